@@ -1,0 +1,650 @@
+"""Reference trajectories: arc length, C2 curvature, speed and time laws, Frenet projection.
+
+A :class:`Trajectory` is the reference Gamma of the paper's eq. (1) re-expressed along its arc
+length s (metres): position r(s) = (x_r, y_r), heading psi_r(s) (rad), curvature
+kappa(s) = dpsi_r/ds (1/m), its derivative dkappa/ds (1/m^2), the speed profile v_r(s) (m/s) and
+the time law t(s) (s), with s(t) its inverse.
+
+It is stored as tables on a uniform grid of step ``ds_m`` (a few millimetres) and evaluated by
+cubic Hermite interpolation that uses the exact derivative of each quantity (dx/ds = cos psi,
+dy/ds = sin psi, dpsi/ds = kappa, dkappa/ds, dv/ds), so evaluation is vectorised, fast and
+accurate to far below a millimetre. The tables come from one of three builders:
+
+- :meth:`Trajectory.from_curvature`: an analytic curvature kappa(s) integrated exactly
+  (clothoids, arcs, blends); curvature is as smooth as the function given.
+- :meth:`Trajectory.from_path`: measured or sampled points ``x, y`` smoothed by a quintic
+  smoothing spline. A quintic spline is C4, so kappa = (x'y'' - y'x'')/|r'|^3 is C2
+  (Assumption 1); the largest distance from the points to the smoothed path is reported.
+- :meth:`Trajectory.from_timed_path`: time-stamped samples ``t, x, y`` (eq. 1): the path as
+  above, and the time law s(t) from the samples, smoothed by a cubic smoothing spline.
+
+Closed loops are handled: geometry and speed are periodic with the lap length, and a trajectory
+of ``laps`` laps has arc length running from 0 to ``laps * length_m`` (s is *not* wrapped in the
+public API, so it increases monotonically along a run).
+
+The Frenet projection (:meth:`Trajectory.project`) implements eqs. (3)-(4): the vehicle position
+is r(s_bar) + e_y n(s_bar) with n = (-sin psi_r, cos psi_r), and psi = psi_r(s_bar) + e_psi.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.integrate import cumulative_simpson
+from scipy.interpolate import make_smoothing_spline, splev, splprep
+
+DEFAULT_DS_M = 0.005  # table step: Hermite error ~ ds^4 * |kappa|^3, far below a micrometre
+# 1 - kappa e_y at or below this is the Frenet singularity (Assumption 2); the margin above 0
+# absorbs rounding at the centre of curvature itself, where every point is equally close.
+FRENET_MIN_DENOM = 1e-6
+
+
+class TrajectoryError(ValueError):
+    """A reference that cannot be built (too few points, repeated points, bad time law...)."""
+
+
+class FrenetError(ValueError):
+    """The vehicle is outside the validity region of the Frenet frame (Assumption 2)."""
+
+
+def wrap_angle(a: ArrayLike) -> NDArray:
+    """Wrap angles (rad) to [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class FrenetPoint:
+    """Frenet coordinates of a pose (eqs. 3-4).
+
+    ``s_m``: arc length of the orthogonal projection s_bar (unwrapped over laps);
+    ``e_y_m``: lateral error, positive to the left of the reference;
+    ``e_psi_rad``: heading error psi - psi_r(s_bar), wrapped to [-pi, pi);
+    ``kappa_1pm``: reference curvature at s_bar.
+    """
+
+    s_m: float
+    e_y_m: float
+    e_psi_rad: float
+    kappa_1pm: float
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """Reference quantities at one or more arc lengths (arrays broadcast like the input s)."""
+
+    s_m: NDArray
+    x_m: NDArray
+    y_m: NDArray
+    psi_rad: NDArray
+    kappa_1pm: NDArray
+    dkappa_1pm2: NDArray
+    v_mps: NDArray
+    a_mps2: NDArray  # longitudinal acceleration of the time law, v dv/ds
+    t_s: NDArray
+
+
+def _hermite(f: NDArray, df: NDArray, h: float, i: NDArray, tau: NDArray) -> NDArray:
+    """Cubic Hermite interpolation on a uniform grid: values f, derivatives df (per metre)."""
+    t2 = tau * tau
+    t3 = t2 * tau
+    return (
+        (2 * t3 - 3 * t2 + 1) * f[i]
+        + (t3 - 2 * t2 + tau) * h * df[i]
+        + (-2 * t3 + 3 * t2) * f[i + 1]
+        + (t3 - t2) * h * df[i + 1]
+    )
+
+
+def _periodic_gradient(f: NDArray, h: float, closed: bool) -> NDArray:
+    """Second-order finite difference on a uniform grid, periodic when ``closed``."""
+    if not closed:
+        return np.gradient(f, h, edge_order=2)
+    core = f[:-1]  # last sample repeats the first
+    d = (np.roll(core, -1) - np.roll(core, 1)) / (2 * h)
+    return np.append(d, d[0])
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A reference trajectory tabulated along its arc length (see the module docstring).
+
+    Tables hold one lap (closed) or the whole path (open) on the grid s_j = j * ds_m,
+    j = 0..n; for a closed path the last entry repeats the first (psi differs by the turning
+    number times 2 pi; evaluated past the first lap, psi keeps increasing by that much per lap, so
+it is continuous in s). Build with the ``from_*`` class methods.
+    """
+
+    ds_m: float
+    x: NDArray
+    y: NDArray
+    psi: NDArray
+    kappa: NDArray
+    dkappa: NDArray
+    v: NDArray
+    dv: NDArray
+    t: NDArray  # time at each grid point, t[0] = 0
+    closed: bool
+    laps: int = 1
+    source: str = ""
+    smoothing_deviation_m: float = 0.0
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def length_m(self) -> float:
+        """Arc length of one lap (closed) or of the whole path (open), m."""
+        return self.ds_m * (len(self.x) - 1)
+
+    @property
+    def total_length_m(self) -> float:
+        """Arc length of the whole reference (all laps), m."""
+        return self.length_m * self.laps
+
+    @property
+    def lap_time_s(self) -> float:
+        return float(self.t[-1])
+
+    @property
+    def duration_s(self) -> float:
+        """Time the reference takes from s = 0 to its end, s."""
+        return self.lap_time_s * self.laps
+
+    # ------------------------------------------------------------- evaluation
+    def _locate(self, s: ArrayLike) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Grid index, fraction, wrapped s and the part of s beyond the ends (open paths)."""
+        s = np.asarray(s, dtype=float)
+        n = len(self.x) - 1
+        if self.closed:
+            sw = np.mod(s, self.length_m)
+            beyond = np.zeros_like(sw)
+        else:
+            sw = np.clip(s, 0.0, self.length_m)
+            beyond = s - sw
+        q = sw / self.ds_m
+        i = np.minimum(np.floor(q).astype(np.intp), n - 1)
+        return i, q - i, sw, beyond
+
+    def sample(self, s: ArrayLike) -> ReferenceSample:
+        """All reference quantities at arc length(s) ``s`` (m), vectorised.
+
+        Beyond the ends of an open path the reference continues as a straight line along the
+        end tangent at the end speed (so an MPC horizon past the end stays well defined).
+        """
+        s_arr = np.asarray(s, dtype=float)
+        i, tau, _, beyond = self._locate(s_arr)
+        h = self.ds_m
+        psi = _hermite(self.psi, self.kappa, h, i, tau)
+        kappa = _hermite(self.kappa, self.dkappa, h, i, tau)
+        dkappa = (1 - tau) * self.dkappa[i] + tau * self.dkappa[i + 1]
+        x = _hermite(self.x, np.cos(self.psi), h, i, tau)
+        y = _hermite(self.y, np.sin(self.psi), h, i, tau)
+        v = _hermite(self.v, self.dv, h, i, tau)
+        dv = (1 - tau) * self.dv[i] + tau * self.dv[i + 1]
+        t = _hermite(self.t, 1.0 / self.v, h, i, tau)
+        if self.closed:
+            # psi and t continue over laps: add one lap's turning angle and time per lap.
+            lap = np.floor(s_arr / self.length_m)
+            t = t + lap * self.lap_time_s
+            psi = psi + lap * (self.psi[-1] - self.psi[0])
+        else:
+            off = beyond != 0.0
+            if np.any(off):
+                x = np.where(off, x + beyond * np.cos(psi), x)
+                y = np.where(off, y + beyond * np.sin(psi), y)
+                kappa = np.where(off, 0.0, kappa)
+                dkappa = np.where(off, 0.0, dkappa)
+                dv = np.where(off, 0.0, dv)
+                t = t + beyond / v
+        return ReferenceSample(s_arr, x, y, psi, kappa, dkappa, v, v * dv, t)
+
+    def position(self, s: ArrayLike) -> tuple[NDArray, NDArray]:
+        r = self.sample(s)
+        return r.x_m, r.y_m
+
+    def heading(self, s: ArrayLike) -> NDArray:
+        return self.sample(s).psi_rad
+
+    def curvature(self, s: ArrayLike) -> NDArray:
+        return self.sample(s).kappa_1pm
+
+    def speed(self, s: ArrayLike) -> NDArray:
+        return self.sample(s).v_mps
+
+    def time_at(self, s: ArrayLike) -> NDArray:
+        """Time law t(s), s."""
+        return self.sample(s).t_s
+
+    def s_at_time(self, t: ArrayLike) -> NDArray:
+        """Time law s(t) (m): where the reference is at time ``t`` (s), clamped to [0, end]."""
+        t_arr = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        lap = np.minimum(np.floor(t_arr / self.lap_time_s), self.laps - 1)
+        tl = t_arr - lap * self.lap_time_s
+        j = np.clip(np.searchsorted(self.t, tl, side="right") - 1, 0, len(self.t) - 2)
+        # Invert the cubic Hermite t(s) on cell j by two Newton steps from the linear guess.
+        frac = (tl - self.t[j]) / (self.t[j + 1] - self.t[j])
+        s_loc = (j + frac) * self.ds_m
+        for _ in range(2):
+            i, tau, _, _ = self._locate(s_loc)
+            ti = _hermite(self.t, 1.0 / self.v, self.ds_m, i, tau)
+            vi = _hermite(self.v, self.dv, self.ds_m, i, tau)
+            s_loc = np.clip(s_loc - (ti - tl) * vi, 0.0, self.length_m)
+        return s_loc + lap * self.length_m
+
+    # ------------------------------------------------------------- projection
+    def project(
+        self,
+        x: float,
+        y: float,
+        psi: float,
+        s_hint: float | None = None,
+        window_m: float = 1.0,
+    ) -> FrenetPoint:
+        """Frenet coordinates (eqs. 3-4) of the pose (x, y, psi) in m, m, rad.
+
+        With ``s_hint`` (the previous s_bar) the closest point is searched within +-window_m of
+        it; when the minimum falls on the window's edge (the vehicle moved further, or the path
+        comes back close to itself) a global search over the whole path is made instead. The
+        candidate is refined by Newton's method on (p - r(s)) . t(s) = 0, whose derivative is
+        -(1 - kappa e_y). Raises :class:`FrenetError` where 1 - kappa e_y <= 0 (Assumption 2).
+        """
+        p = np.array([x, y], dtype=float)
+        s0 = None
+        if s_hint is not None:
+            s0 = self._window_search(p, float(s_hint), window_m)
+        if s0 is None:
+            s0 = self._global_search(p, s_hint)
+        s = s0
+        xf, yf = float(x), float(y)
+        lo, hi = (-np.inf, np.inf) if self.closed else (-self.length_m, 2.0 * self.length_m)
+        for _ in range(20):
+            rx, ry, rpsi, rk = self._eval_scalar(s)
+            c, sn = math.cos(rpsi), math.sin(rpsi)
+            dx, dy = xf - rx, yf - ry
+            e_y = -dx * sn + dy * c
+            denom = 1.0 - rk * e_y
+            if denom <= FRENET_MIN_DENOM:
+                break
+            step = (dx * c + dy * sn) / denom
+            s = min(max(s + step, lo), hi)
+            if abs(step) < 1e-12:
+                break
+        rx, ry, rpsi, rk = self._eval_scalar(s)
+        e_y = -(xf - rx) * math.sin(rpsi) + (yf - ry) * math.cos(rpsi)
+        if 1.0 - rk * e_y <= FRENET_MIN_DENOM:
+            raise FrenetError(
+                f"pose ({x:.3f}, {y:.3f}) is beyond the centre of curvature at s = {s:.3f} m "
+                f"(1 - kappa e_y = {1.0 - rk * e_y:.3f} <= 0, Assumption 2)"
+            )
+        e_psi = (float(psi) - rpsi + math.pi) % (2.0 * math.pi) - math.pi
+        return FrenetPoint(float(s), e_y, e_psi, rk)
+
+    def _eval_scalar(self, s: float) -> tuple[float, float, float, float]:
+        """x, y, psi, kappa at one arc length: the projection's hot path, in plain floats."""
+        n = len(self.x) - 1
+        h = self.ds_m
+        turn = 0.0
+        if self.closed:
+            sw, beyond = s % self.length_m, 0.0
+            turn = math.floor(s / self.length_m) * float(self.psi[-1] - self.psi[0])
+        else:
+            sw = min(max(s, 0.0), self.length_m)
+            beyond = s - sw
+        q = sw / h
+        i = min(int(q), n - 1)
+        tau = q - i
+        t2 = tau * tau
+        t3 = t2 * tau
+        h00, h01 = 2 * t3 - 3 * t2 + 1, -2 * t3 + 3 * t2
+        h10, h11 = (t3 - 2 * t2 + tau) * h, (t3 - t2) * h
+        p0, p1 = float(self.psi[i]), float(self.psi[i + 1])
+        k0, k1 = float(self.kappa[i]), float(self.kappa[i + 1])
+        psi = h00 * p0 + h10 * k0 + h01 * p1 + h11 * k1 + turn
+        kappa = h00 * k0 + h10 * float(self.dkappa[i]) + h01 * k1 + h11 * float(self.dkappa[i + 1])
+        c0, c1, s0, s1 = math.cos(p0), math.cos(p1), math.sin(p0), math.sin(p1)
+        x = h00 * float(self.x[i]) + h10 * c0 + h01 * float(self.x[i + 1]) + h11 * c1
+        y = h00 * float(self.y[i]) + h10 * s0 + h01 * float(self.y[i + 1]) + h11 * s1
+        if beyond != 0.0:
+            x += beyond * math.cos(psi)
+            y += beyond * math.sin(psi)
+            kappa = 0.0
+        return x, y, psi, kappa
+
+    def _grid_xy(self, j: NDArray) -> tuple[NDArray, NDArray]:
+        """Table positions at (possibly unwrapped) grid indices ``j``."""
+        n = len(self.x) - 1
+        if self.closed:
+            jj = np.mod(j, n)
+        else:
+            jj = np.clip(j, 0, n)
+        return self.x[jj], self.y[jj]
+
+    def _window_search(self, p: NDArray, s_hint: float, window_m: float) -> float | None:
+        # A coarse stride (about 2 cm) is enough to seed Newton, and keeps the search cheap.
+        stride = max(int(0.02 / self.ds_m), 1)
+        jh = round(s_hint / self.ds_m)
+        w = max(int(window_m / self.ds_m) // stride, 2) * stride
+        j = np.arange(jh - w, jh + w + 1, stride)
+        if not self.closed:
+            j = j[(j >= 0) & (j <= len(self.x) - 1)]
+            if len(j) < 3:
+                return None
+        gx, gy = self._grid_xy(j)
+        k = int(np.argmin((gx - p[0]) ** 2 + (gy - p[1]) ** 2))
+        interior = 0 < k < len(j) - 1
+        at_open_end = not self.closed and (j[k] == 0 or j[k] == len(self.x) - 1)
+        if not interior and not at_open_end:
+            return None
+        return float(j[k] * self.ds_m)
+
+    def _global_search(self, p: NDArray, s_hint: float | None) -> float:
+        d2 = (self.x - p[0]) ** 2 + (self.y - p[1]) ** 2
+        s = float(np.argmin(d2) * self.ds_m)
+        if self.closed and s_hint is not None:
+            # Choose the lap that puts the candidate closest to the hint.
+            s += self.length_m * round((s_hint - s) / self.length_m)
+        return s
+
+    # ---------------------------------------------------------------- variants
+    def with_laps(self, laps: int) -> Trajectory:
+        """The same closed reference driven ``laps`` times."""
+        if laps < 1:
+            raise TrajectoryError(f"laps must be at least 1, got {laps}")
+        if laps > 1 and not self.closed:
+            raise TrajectoryError("laps > 1 needs a closed path")
+        return replace(self, laps=int(laps))
+
+    def with_speed_profile(self, v_mps: ArrayLike, source: str | None = None) -> Trajectory:
+        """The same path with a new speed profile: a constant or one value per table point."""
+        v = np.broadcast_to(np.asarray(v_mps, dtype=float), self.x.shape).copy()
+        _check_speed(v)
+        if self.closed:
+            v[-1] = v[0]
+        dv = _periodic_gradient(v, self.ds_m, self.closed)
+        return replace(
+            self,
+            v=v,
+            dv=dv,
+            t=_time_law(v, self.ds_m),
+            source=self.source if source is None else source,
+        )
+
+    # ---------------------------------------------------------------- builders
+    @classmethod
+    def from_curvature(
+        cls,
+        kappa: Callable[[NDArray], NDArray],
+        dkappa: Callable[[NDArray], NDArray],
+        length_m: float,
+        speed: float | Callable[[NDArray], NDArray],
+        *,
+        x0: float = 0.0,
+        y0: float = 0.0,
+        psi0: float = 0.0,
+        closed: bool = False,
+        source: str = "analytic",
+        ds_m: float = DEFAULT_DS_M,
+    ) -> Trajectory:
+        """Integrate an analytic curvature kappa(s) (1/m) with derivative dkappa(s) (1/m^2).
+
+        psi = psi0 + int kappa, x = x0 + int cos psi, y = y0 + int sin psi, by Simpson's rule on
+        the table grid (error ~ ds^4). ``speed`` is a constant (m/s) or a function of s. With
+        ``closed`` the end must meet the start in position and tangent (checked to 1 mm and
+        1 mrad) and the tables are made exactly periodic.
+        """
+        n = max(int(np.ceil(length_m / ds_m)), 4)
+        ds = length_m / n
+        s = np.arange(n + 1) * ds
+        k = np.asarray(kappa(s), dtype=float) * np.ones_like(s)
+        dk = np.asarray(dkappa(s), dtype=float) * np.ones_like(s)
+        psi = psi0 + cumulative_simpson(k, dx=ds, initial=0.0)
+        x = x0 + cumulative_simpson(np.cos(psi), dx=ds, initial=0.0)
+        y = y0 + cumulative_simpson(np.sin(psi), dx=ds, initial=0.0)
+        if closed:
+            gap = np.hypot(x[-1] - x[0], y[-1] - y[0])
+            dpsi = float(wrap_angle(psi[-1] - psi[0]))
+            if gap > 1e-3 or abs(dpsi) > 1e-3:
+                raise TrajectoryError(
+                    f"curvature does not close the loop: end is {gap:.4f} m and "
+                    f"{dpsi:.4f} rad from the start"
+                )
+            x[-1], y[-1] = x[0], y[0]
+            k[-1], dk[-1] = k[0], dk[0]
+        v = speed(s) if callable(speed) else np.full_like(s, float(speed))
+        v = np.asarray(v, dtype=float) * np.ones_like(s)
+        _check_speed(v)
+        if closed:
+            v[-1] = v[0]
+        return cls(
+            ds_m=ds,
+            x=x,
+            y=y,
+            psi=psi,
+            kappa=k,
+            dkappa=dk,
+            v=v,
+            dv=_periodic_gradient(v, ds, closed),
+            t=_time_law(v, ds),
+            closed=closed,
+            source=source,
+        )
+
+    @classmethod
+    def from_path(
+        cls,
+        x: ArrayLike,
+        y: ArrayLike,
+        v: ArrayLike | float | None = None,
+        *,
+        closed: bool | None = None,
+        smoothing_m: float = 0.005,
+        source: str = "path",
+        ds_m: float = DEFAULT_DS_M,
+    ) -> Trajectory:
+        """Build from path points ``x, y`` (m) with a speed ``v`` (m/s): constant or per point.
+
+        The points are smoothed by a quintic smoothing spline whose RMS distance to them is at
+        most ``smoothing_m`` (FITPACK's smoothing condition); the largest distance is kept in
+        ``smoothing_deviation_m``. ``closed=None`` detects a loop (end within three point
+        spacings of the start); a last point repeating the first is dropped. A per-point speed is
+        carried to the smoothed path by the points' arc length.
+        """
+        tck, u, closed_, vv = _fit_path(x, y, v, closed, smoothing_m)
+        traj, u_grid = _tables_from_spline(tck, float(u[-1]), closed_, ds_m)
+        s_pts = np.interp(u, u_grid, np.arange(len(u_grid)) * traj.ds_m)
+        if vv is None:
+            raise TrajectoryError("a speed is needed: give v (constant or per point)")
+        if np.ndim(vv) == 0:
+            v_grid = np.full_like(traj.x, float(vv))
+        else:
+            v_grid = np.interp(np.arange(len(traj.x)) * traj.ds_m, s_pts, vv)
+        dev = _deviation(tck, u, np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        out = replace(traj, source=source, smoothing_deviation_m=dev)
+        return out.with_speed_profile(v_grid)
+
+    @classmethod
+    def from_timed_path(
+        cls,
+        t: ArrayLike,
+        x: ArrayLike,
+        y: ArrayLike,
+        *,
+        smoothing_m: float = 0.005,
+        source: str = "timed path",
+        ds_m: float = DEFAULT_DS_M,
+    ) -> Trajectory:
+        """Build from time-stamped samples (t, x, y) (s, m, m): the paper's eq. (1).
+
+        The path is smoothed as in :meth:`from_path` (always open); each sample's arc length
+        s_i is its parameter on the smoothed path, and the time law s(t) is a cubic smoothing
+        spline through (t_i, s_i) (C2, so the speed v = ds/dt is C1 and the acceleration is
+        continuous). The speed must stay positive.
+        """
+        t_arr = np.asarray(t, dtype=float)
+        if np.any(np.diff(t_arr) <= 0):
+            i = int(np.argmax(np.diff(t_arr) <= 0)) + 1
+            raise TrajectoryError(f"time is not increasing at sample {i}")
+        tck, u, _, _ = _fit_path(x, y, None, False, smoothing_m)
+        traj, u_grid = _tables_from_spline(tck, float(u[-1]), False, ds_m)
+        s_grid = np.arange(len(traj.x)) * traj.ds_m
+        s_pts = np.interp(u, u_grid, s_grid)
+        t0 = t_arr - t_arr[0]
+        law = make_smoothing_spline(t0, s_pts, lam=None)
+        tf = np.linspace(0.0, t0[-1], max(20 * len(t0), 2000))
+        sf = law(tf)
+        vf = law.derivative()(tf)
+        if np.any(vf <= 0.0):
+            k = int(np.argmax(vf <= 0.0))
+            raise TrajectoryError(
+                f"the time law stops or reverses near t = {tf[k] + t_arr[0]:.3f} s "
+                f"(speed {vf[k]:.3f} m/s); the reference speed must stay positive"
+            )
+        v_grid = np.interp(s_grid, sf, vf)
+        dev = _deviation(tck, u, np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        out = replace(traj, source=source, smoothing_deviation_m=dev)
+        return out.with_speed_profile(v_grid)
+
+
+# ---------------------------------------------------------------------- helpers
+def _check_speed(v: NDArray) -> None:
+    if not np.all(np.isfinite(v)) or np.any(v <= 0.0):
+        raise TrajectoryError("the reference speed must be finite and positive everywhere")
+
+
+def _time_law(v: NDArray, ds: float) -> NDArray:
+    """t(s) = int ds / v(s), t(0) = 0."""
+    return cumulative_simpson(1.0 / v, dx=ds, initial=0.0)
+
+
+def _fit_path(
+    x: ArrayLike,
+    y: ArrayLike,
+    v: ArrayLike | float | None,
+    closed: bool | None,
+    smoothing_m: float,
+) -> tuple[tuple, NDArray, bool, NDArray | float | None]:
+    """Validate points and fit the quintic (periodic when closed) smoothing spline."""
+    xa = np.asarray(x, dtype=float).ravel()
+    ya = np.asarray(y, dtype=float).ravel()
+    if xa.shape != ya.shape:
+        raise TrajectoryError("x and y must have the same length")
+    if not (np.all(np.isfinite(xa)) and np.all(np.isfinite(ya))):
+        raise TrajectoryError("path points must be finite")
+    vv: NDArray | float | None
+    if v is None or np.ndim(v) == 0:
+        vv = None if v is None else float(v)
+    else:
+        vv = np.asarray(v, dtype=float).ravel()
+        if vv.shape != xa.shape:
+            raise TrajectoryError("v must be a constant or have one value per point")
+    seg = np.hypot(np.diff(xa), np.diff(ya))
+    if len(xa) >= 2 and np.any(seg == 0.0):
+        i = int(np.argmax(seg == 0.0)) + 1
+        raise TrajectoryError(f"point {i} repeats point {i - 1}")
+    if len(xa) >= 3 and np.hypot(xa[-1] - xa[0], ya[-1] - ya[0]) == 0.0:
+        xa, ya, seg = xa[:-1], ya[:-1], seg[:-1]
+        if isinstance(vv, np.ndarray):
+            vv = vv[:-1]
+        closed = True if closed is None else closed
+    if len(xa) < 6:
+        raise TrajectoryError(f"at least 6 path points are needed, got {len(xa)}")
+    gap = float(np.hypot(xa[-1] - xa[0], ya[-1] - ya[0]))
+    if closed is None:
+        # Measured loops often leave a gap of a few point spacings between end and start.
+        closed = gap <= 3.0 * float(np.max(seg))
+    u = np.concatenate([[0.0], np.cumsum(seg)])
+    if closed:
+        xa, ya = np.append(xa, xa[0]), np.append(ya, ya[0])
+        u = np.append(u, u[-1] + gap)
+        if isinstance(vv, np.ndarray):
+            vv = np.append(vv, vv[0])
+    smooth = len(xa) * smoothing_m**2
+    try:
+        tck, _ = splprep([xa, ya], u=u, k=5, s=smooth, per=1 if closed else 0, quiet=1)
+    except (ValueError, TypeError) as exc:  # FITPACK's own complaints about the data
+        raise TrajectoryError(f"the path cannot be smoothed: {exc}") from None
+    return tck, u, bool(closed), vv
+
+
+def _spline_derivs(tck: tuple, u: NDArray, order: int) -> list[tuple[NDArray, NDArray]]:
+    return [tuple(np.asarray(c) for c in splev(u, tck, der=d)) for d in range(1, order + 1)]
+
+
+def _curvature_from_derivs(
+    d1: tuple[NDArray, NDArray], d2: tuple[NDArray, NDArray], d3: tuple[NDArray, NDArray]
+) -> tuple[NDArray, NDArray]:
+    """kappa and dkappa/ds of a parametric curve from its first three parameter derivatives."""
+    (x1, y1), (x2, y2), (x3, y3) = d1, d2, d3
+    sp2 = x1 * x1 + y1 * y1
+    sp = np.sqrt(sp2)
+    cross = x1 * y2 - y1 * x2
+    kappa = cross / sp**3
+    dkappa_du = (x1 * y3 - y1 * x3) / sp**3 - 3.0 * cross * (x1 * x2 + y1 * y2) / sp**5
+    return kappa, dkappa_du / sp
+
+
+def _tables_from_spline(
+    tck: tuple, u_end: float, closed: bool, ds_m: float
+) -> tuple[Trajectory, NDArray]:
+    """Tabulate a parametric spline on a uniform arc-length grid; also return u at the grid."""
+    nf = max(int(np.ceil(u_end / (0.25 * ds_m))), 64)
+    uf = np.linspace(0.0, u_end, nf + 1)
+    (x1, y1), = _spline_derivs(tck, uf, 1)
+    speed_u = np.hypot(x1, y1)
+    if np.any(speed_u < 1e-9):
+        raise TrajectoryError(
+            "the smoothed path has a cusp (zero tangent); smooth less or fix the points"
+        )
+    s_f = cumulative_simpson(speed_u, x=uf, initial=0.0)
+    length = float(s_f[-1])
+    n = max(int(np.ceil(length / ds_m)), 4)
+    ds = length / n
+    s_grid = np.arange(n + 1) * ds
+    u_grid = np.interp(s_grid, s_f, uf)
+    # Polish u(s) with two Newton steps on s(u) - s = 0 (ds/du = |r'(u)|).
+    for _ in range(2):
+        s_at = np.interp(u_grid, uf, s_f)
+        (gx, gy), = _spline_derivs(tck, u_grid, 1)
+        u_grid = u_grid - (s_at - s_grid) / np.hypot(gx, gy)
+    u_grid = np.clip(u_grid, 0.0, u_end)
+    px, py = (np.asarray(c) for c in splev(u_grid, tck))
+    d1, d2, d3 = _spline_derivs(tck, u_grid, 3)
+    psi = np.unwrap(np.arctan2(d1[1], d1[0]))
+    kappa, dkappa = _curvature_from_derivs(d1, d2, d3)
+    if closed:
+        px[-1], py[-1] = px[0], py[0]
+        kappa[-1], dkappa[-1] = kappa[0], dkappa[0]
+    ones = np.ones_like(px)
+    traj = Trajectory(
+        ds_m=ds,
+        x=px,
+        y=py,
+        psi=psi,
+        kappa=kappa,
+        dkappa=dkappa,
+        v=ones,
+        dv=np.zeros_like(px),
+        t=s_grid.copy(),
+        closed=closed,
+    )
+    return traj, u_grid
+
+
+def _deviation(tck: tuple, u: NDArray, x: NDArray, y: NDArray) -> float:
+    """Largest distance from the given points to the smoothed path, m.
+
+    Each point is compared with the closest point of the spline near its own parameter (a
+    local Newton refinement of the parameter), not merely with the spline at that parameter.
+    """
+    uu = u[: len(x)].copy()
+    for _ in range(5):
+        sx, sy = (np.asarray(c) for c in splev(uu, tck))
+        (dx, dy), (ddx, ddy) = _spline_derivs(tck, uu, 2)
+        ex, ey = sx - x, sy - y
+        g = ex * dx + ey * dy
+        hss = dx * dx + dy * dy + ex * ddx + ey * ddy
+        uu = uu - g / np.where(hss > 1e-12, hss, 1e-12)
+    sx, sy = (np.asarray(c) for c in splev(uu, tck))
+    return float(np.max(np.hypot(sx - x, sy - y)))

@@ -1,0 +1,36 @@
+"""Draw every built-in scenario (path, curvature, speed, steering demand) into a folder.
+
+    python scripts/plot_scenarios.py [OUT_DIR]     (default docs/figures)
+
+Prints one line per scenario with its length, duration and feasibility figures.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from mpc.feasibility import check_feasibility
+from testbed.plots import plot_reference
+from testbed.scenarios import SCENARIOS
+
+
+def main(out_dir: str = "docs/figures") -> int:
+    out = Path(out_dir)
+    print(f"{'scenario':12s} {'length_m':>8s} {'dur_s':>6s} {'kappa_max':>9s} {'v_range':>11s} "
+          f"{'a_lat_max':>9s} {'delta_max':>9s} {'delta_id':>8s}")
+    for name, sc in SCENARIOS.items():
+        t = sc.trajectory()
+        rep = check_feasibility(t)
+        plot_reference(t, rep, out / f"scenario-{name}.png", title=f"{name}: {sc.description}")
+        k = max(abs(rep.kappa_range_1pm[0]), abs(rep.kappa_range_1pm[1]))
+        v0, v1 = rep.speed_range_mps
+        print(f"{name:12s} {t.total_length_m:8.1f} {t.duration_s:6.1f} {k:9.2f} "
+              f"{v0:5.2f}-{v1:4.2f} {rep.max_lateral_accel_mps2:9.2f} "
+              f"{rep.max_steering_rad:9.2f} {rep.max_identified_steering_rad:8.2f}"
+              f"{'' if rep.feasible else '  INFEASIBLE'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(*sys.argv[1:]))

@@ -1,0 +1,1 @@
+"""The testbed: scenarios, reference files, the MuJoCo plant and the `testbed` command line."""

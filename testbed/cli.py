@@ -1,0 +1,169 @@
+"""The ``testbed`` command line (CONTRACT.md): the only reader of argv.
+
+Exit codes: 0 success; 1 a run finished but a controller lost the track or failed; 2 bad input,
+reported on stderr as one line naming the file, line or option, with no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from testbed.reference_file import InputError, infeasibility_message, load_reference
+from testbed.scenarios import SCENARIOS, UnknownScenarioError, scenario
+
+EXIT_OK, EXIT_LOST, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse prints the usage line and one error line, and exits 2: as the contract says."""
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v > 0.0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
+    return v
+
+
+def _add_reference_options(p: argparse.ArgumentParser) -> None:
+    """The options that shape a --trajectory file, shared by `trajectory` and (later) `run`."""
+    p.add_argument("--scale", type=_positive_float, default=1.0,
+                   help="multiply x and y by F (e.g. 0.1 for a full-size track)")
+    p.add_argument("--speed", type=_positive_float, default=None, metavar="MPS",
+                   help="constant reference speed for a file without t_s or v_mps")
+    p.add_argument("--laps", type=_positive_int, default=1, metavar="N",
+                   help="laps of a closed path")
+    p.add_argument("--lower-speed", action="store_true",
+                   help="lower the speed profile until the reference is feasible, and say so")
+    p.add_argument("--smoothing", type=_positive_float, default=0.005, metavar="M",
+                   help="RMS distance (m) the smoothed path may keep from the points "
+                        "(default 0.005)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="testbed",
+        description="LPV MPC vs NMPC trajectory tracking on a MuJoCo model of the GIPSA-lab "
+                    "scaled car.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    sub.add_parser("scenarios", help="list the built-in scenarios",
+                   description="List the built-in scenarios: name, length, duration, description.")
+    p = sub.add_parser(
+        "trajectory",
+        help="load a reference file (or a scenario), print its ranges and feasibility",
+        description="Load a reference file exactly as `testbed run --trajectory` does, print its "
+                    "length, curvature and speed ranges and the feasibility verdict; exit 2 if "
+                    "it is malformed or infeasible.",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("file", nargs="?", type=Path, help="CSV with x_m,y_m[,t_s|v_mps]")
+    src.add_argument("--scenario", choices=list(SCENARIOS), help="a built-in scenario instead")
+    _add_reference_options(p)
+    p.add_argument("--plot", type=Path, metavar="PNG", help="draw the reference to this PNG")
+    return parser
+
+
+def _cmd_scenarios(_: argparse.Namespace) -> int:
+    rows = []
+    for name, sc in SCENARIOS.items():
+        t = sc.trajectory()
+        rows.append((name, f"{t.total_length_m:.1f}", f"{t.duration_s:.1f}", sc.description))
+    w = max(len(r[0]) for r in rows)
+    print(f"{'name':<{w}}  {'length_m':>8}  {'duration_s':>10}  description")
+    for name, length, dur, desc in rows:
+        print(f"{name:<{w}}  {length:>8}  {dur:>10}  {desc}")
+    return EXIT_OK
+
+
+def _print_reference(traj, report, points: int | None, lowered: bool) -> None:
+    kind = "closed" if traj.closed else "open"
+    print(f"source        {traj.source}")
+    if points is not None:
+        print(f"points        {points} ({kind} path, {traj.laps} lap{'s' * (traj.laps > 1)})")
+    print(f"length        {traj.length_m:.3f} m per lap, {traj.total_length_m:.3f} m in all")
+    print(f"duration      {traj.duration_s:.2f} s")
+    if points is not None:
+        dev_mm = 1e3 * traj.smoothing_deviation_m
+        print(f"smoothing     largest distance to the points {dev_mm:.1f} mm")
+    k0, k1 = report.kappa_range_1pm
+    rmin = 1.0 / max(abs(k0), abs(k1)) if max(abs(k0), abs(k1)) > 0 else float("inf")
+    print(f"curvature     {k0:.3f} .. {k1:.3f} 1/m (smallest radius {rmin:.3f} m)")
+    v0, v1 = report.speed_range_mps
+    a0, a1 = report.accel_range_mps2
+    print(f"speed         {v0:.3f} .. {v1:.3f} m/s{' (lowered to be feasible)' if lowered else ''}")
+    print(f"acceleration  {a0:.3f} .. {a1:.3f} m/s^2; lateral up to "
+          f"{report.max_lateral_accel_mps2:.3f} m/s^2")
+    print(f"steering      up to {report.max_steering_rad:.3f} rad (atan(L kappa)), rate up to "
+          f"{report.max_steering_rate_radps:.3f} rad/s; identified steady state up to "
+          f"{report.max_identified_steering_rad:.3f} rad")
+    for w in report.warnings:
+        print(f"warning       {w.message()}")
+    if report.feasible:
+        print("feasible      yes")
+    else:
+        for v in report.violations:
+            print(f"infeasible    {v.message()}")
+
+
+def _cmd_trajectory(args: argparse.Namespace) -> int:
+    from mpc.feasibility import check_feasibility
+
+    points_xy = None
+    if args.scenario:
+        traj = scenario(args.scenario).trajectory()
+        report, npts, lowered, label = check_feasibility(traj), None, False, args.scenario
+    else:
+        loaded = load_reference(
+            args.file, scale=args.scale, speed_mps=args.speed, laps=args.laps,
+            lower_speed=args.lower_speed, smoothing_m=args.smoothing, require_feasible=False,
+        )
+        traj, report = loaded.trajectory, loaded.report
+        npts, lowered, label = loaded.points, loaded.speed_lowered, str(args.file)
+        points_xy = loaded.points_xy
+    _print_reference(traj, report, npts, lowered)
+    if args.plot:
+        from testbed.plots import plot_reference
+
+        out = plot_reference(traj, report, args.plot, title=label, points=points_xy)
+        print(f"plot          {out}")
+    if not report.feasible:
+        src = Path(label) if not args.scenario else Path(args.scenario)
+        raise InputError(infeasibility_message(src, report, args.lower_speed))
+    return EXIT_OK
+
+
+COMMANDS = {"scenarios": _cmd_scenarios, "trajectory": _cmd_trajectory}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (InputError, UnknownScenarioError) as exc:
+        print(f"testbed {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:  # `testbed scenarios | head`
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,204 @@
+"""Reading a reference trajectory file (``testbed trajectory FILE``, ``testbed run --trajectory``).
+
+Format (CONTRACT.md, "Trajectory file"): CSV, comma separated, one header line naming the
+columns (a leading ``#`` is allowed), SI units. Required ``x_m,y_m`` (or ``x,y``); optional
+``t_s`` (the reference is then the time law of the paper's eq. 1) or ``v_mps`` (a speed profile
+along the path); other columns are ignored. Blank lines and later ``#`` comment lines are
+skipped. Every problem raises :class:`InputError` whose message names the file and, where there
+is one, the line (1-based, as an editor shows it) and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mpc.feasibility import FeasibilityReport, check_feasibility, limit_speed
+from mpc.reference import Trajectory, TrajectoryError
+
+MAX_FILE_BYTES = 50 * 1024 * 1024  # a 1 mm spaced path around a 1:1 circuit fits easily
+MAX_ROWS = 500_000
+MIN_POINTS = 6  # a quintic smoothing spline needs six
+
+
+class InputError(ValueError):
+    """Bad user input: the message is one line naming the file, line or field."""
+
+
+@dataclass(frozen=True)
+class LoadedReference:
+    """A reference read from a file, with its feasibility report and what was done to it."""
+
+    trajectory: Trajectory
+    report: FeasibilityReport
+    points: int
+    speed_lowered: bool
+    path: Path
+    points_xy: tuple[np.ndarray, np.ndarray]  # the file's points, scaled, before smoothing
+
+
+_ALIASES = {"x": "x_m", "y": "y_m", "t": "t_s", "v": "v_mps"}
+
+
+def _read_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """Header names and (line number, cells) of the data rows."""
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a trajectory file")
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise InputError(f"{path}: {size} bytes is more than the {MAX_FILE_BYTES} accepted")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot be read ({exc.strerror})") from None
+    header: list[str] | None = None
+    rows: list[tuple[int, list[str]]] = []
+    for lineno, line in enumerate(io.StringIO(text), start=1):
+        stripped = line.strip()
+        if not stripped:
+            continue
+        if header is None:
+            cells = next(csv.reader([stripped.lstrip("#").strip()]))
+            header = [c.strip().lower() for c in cells]
+            continue
+        if stripped.startswith("#"):
+            continue
+        rows.append((lineno, [c.strip() for c in next(csv.reader([stripped]))]))
+        if len(rows) > MAX_ROWS:
+            raise InputError(f"{path}: more than {MAX_ROWS} data rows")
+    if header is None:
+        raise InputError(f"{path}: empty file (a header line x_m,y_m is needed)")
+    return header, rows
+
+
+def read_columns(path: Path) -> dict[str, np.ndarray]:
+    """The recognised columns of a trajectory file as float arrays, validated row by row."""
+    header, rows = _read_rows(path)
+    names = [_ALIASES.get(h, h) for h in header]
+    if len(header) == 1:
+        raise InputError(
+            f"{path}:1: the header has one column ({header[0]!r}); the file must be comma "
+            f"separated with columns x_m,y_m"
+        )
+    missing = [c for c in ("x_m", "y_m") if c not in names]
+    if missing:
+        raise InputError(
+            f"{path}:1: missing column {' and '.join(missing)} (header is {','.join(header)}; "
+            f"x_m,y_m or x,y is required)"
+        )
+    for dup in {n for n in names if names.count(n) > 1 and n in _ALIASES.values()}:
+        raise InputError(f"{path}:1: column {dup} appears twice")
+    wanted = [c for c in ("x_m", "y_m", "t_s", "v_mps") if c in names]
+    if "t_s" in wanted and "v_mps" in wanted:
+        raise InputError(f"{path}:1: give t_s (a time law) or v_mps (a speed profile), not both")
+    if not rows:
+        raise InputError(f"{path}: header only, no data rows")
+    idx = {c: names.index(c) for c in wanted}
+    out = {c: np.empty(len(rows)) for c in wanted}
+    for k, (lineno, cells) in enumerate(rows):
+        if len(cells) != len(header):
+            raise InputError(
+                f"{path}:{lineno}: {len(cells)} cells where the header has {len(header)}"
+            )
+        for c in wanted:
+            cell = cells[idx[c]]
+            try:
+                val = float(cell)
+            except ValueError:
+                raise InputError(f"{path}:{lineno}: {c} is not a number: {cell!r}") from None
+            if not math.isfinite(val):
+                raise InputError(f"{path}:{lineno}: {c} is not finite: {cell!r}")
+            out[c][k] = val
+    lines = np.array([ln for ln, _ in rows])
+    if len(rows) < MIN_POINTS:
+        raise InputError(f"{path}: {len(rows)} points; at least {MIN_POINTS} are needed")
+    step = np.hypot(np.diff(out["x_m"]), np.diff(out["y_m"]))
+    if np.any(step == 0.0):
+        k = int(np.argmax(step == 0.0)) + 1
+        raise InputError(f"{path}:{lines[k]}: point repeats the previous one (line {lines[k - 1]})")
+    if "t_s" in out and np.any(np.diff(out["t_s"]) <= 0.0):
+        k = int(np.argmax(np.diff(out["t_s"]) <= 0.0)) + 1
+        raise InputError(
+            f"{path}:{lines[k]}: t_s does not increase ({out['t_s'][k]} after {out['t_s'][k - 1]})"
+        )
+    if "v_mps" in out and np.any(out["v_mps"] <= 0.0):
+        k = int(np.argmax(out["v_mps"] <= 0.0))
+        raise InputError(f"{path}:{lines[k]}: v_mps must be positive, got {out['v_mps'][k]:g}")
+    out["_lines"] = lines
+    return out
+
+
+def load_reference(
+    path: str | Path,
+    *,
+    scale: float = 1.0,
+    speed_mps: float | None = None,
+    laps: int = 1,
+    lower_speed: bool = False,
+    smoothing_m: float = 0.005,
+    require_feasible: bool = True,
+) -> LoadedReference:
+    """Load, smooth and check a trajectory file, as ``testbed run --trajectory`` does.
+
+    ``scale`` multiplies x and y (0.1 for a full-size track at 1:10); ``speed_mps`` is the
+    constant speed of a file without ``t_s`` or ``v_mps``; ``laps`` repeats a closed path;
+    ``lower_speed`` lowers the speed profile until the reference is feasible instead of
+    refusing it. Raises :class:`InputError` (one line, naming the file) on any problem,
+    infeasibility included unless ``require_feasible`` is false (then the report says it).
+    """
+    p = Path(path)
+    if not (math.isfinite(scale) and scale > 0.0):
+        raise InputError(f"--scale must be a positive number, got {scale}")
+    if speed_mps is not None and not (math.isfinite(speed_mps) and speed_mps > 0.0):
+        raise InputError(f"--speed must be a positive number of m/s, got {speed_mps}")
+    if laps < 1:
+        raise InputError(f"--laps must be at least 1, got {laps}")
+    cols = read_columns(p)
+    x, y = cols["x_m"] * scale, cols["y_m"] * scale
+    has_law = "t_s" in cols or "v_mps" in cols
+    if has_law and speed_mps is not None:
+        raise InputError(f"{p}: --speed is for files without t_s or v_mps, and this one has one")
+    if not has_law and speed_mps is None:
+        raise InputError(f"{p}: no t_s or v_mps column; give a constant speed with --speed MPS")
+    try:
+        if "t_s" in cols:
+            traj = Trajectory.from_timed_path(
+                cols["t_s"], x, y, smoothing_m=smoothing_m, source=str(p)
+            )
+        else:
+            v = cols["v_mps"] if "v_mps" in cols else float(speed_mps)  # type: ignore[arg-type]
+            traj = Trajectory.from_path(x, y, v, smoothing_m=smoothing_m, source=str(p))
+        if laps > 1:
+            if not traj.closed:
+                raise InputError(f"{p}: --laps {laps} needs a closed path, and this one is open")
+            traj = traj.with_laps(laps)
+    except TrajectoryError as exc:
+        raise InputError(f"{p}: {exc}") from None
+    report = check_feasibility(traj)
+    lowered = False
+    if not report.feasible and lower_speed:
+        try:
+            traj = limit_speed(traj)
+        except ValueError as exc:
+            raise InputError(f"{p}: {exc}") from None
+        report = check_feasibility(traj)
+        lowered = True
+    if require_feasible and not report.feasible:
+        raise InputError(infeasibility_message(p, report, lower_speed))
+    return LoadedReference(traj, report, len(x), lowered, p, (x, y))
+
+
+def infeasibility_message(path: Path, report: FeasibilityReport, lower_speed: bool) -> str:
+    """One line naming every broken limit and where."""
+    hint = "" if lower_speed else " (--lower-speed lowers the speed profile where that helps)"
+    broken = "; ".join(v.message() for v in report.violations)
+    return f"{path}: infeasible reference: {broken}{hint}"

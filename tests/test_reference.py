@@ -1,0 +1,207 @@
+"""Reference trajectories: analytic geometry, time law, Frenet projection (eqs. 1, 3-4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.special import fresnel
+
+from mpc.generators import Segment, from_segments
+from mpc.reference import FrenetError, Trajectory, TrajectoryError, wrap_angle
+
+R = 1.5
+
+
+def circle(r: float = R, laps: int = 1) -> Trajectory:
+    t = Trajectory.from_curvature(
+        lambda s: np.full_like(s, 1.0 / r), np.zeros_like, 2 * np.pi * r, 1.0, y0=-r, closed=True
+    )
+    return t.with_laps(laps)
+
+
+def clothoid(a: float = 1.0, length: float = 2.0) -> Trajectory:
+    """kappa = s / a^2; x, y are Fresnel integrals."""
+    return Trajectory.from_curvature(
+        lambda s: s / a**2, lambda s: np.full_like(s, 1.0 / a**2), length, 1.0
+    )
+
+
+def s_bend() -> Trajectory:
+    S, A = Segment.straight, Segment.arc
+    return from_segments([S(1.0, 1.0), A(1.0, 1.2, 1.0), A(0.8, -1.5, 1.0), S(1.0, 1.0)])
+
+
+# Tables are integrated by Simpson's rule at 5 mm: error ~ ds^4 kappa^3, below 1e-9 m here.
+GEOM_TOL = 1e-8
+
+
+def test_circle_matches_analytic():
+    t = circle()
+    s = np.linspace(0.0, t.length_m, 1001)
+    r = t.sample(s)
+    np.testing.assert_allclose(np.hypot(r.x_m, r.y_m), R, atol=GEOM_TOL)
+    np.testing.assert_allclose(r.psi_rad, s / R, atol=GEOM_TOL)
+    np.testing.assert_allclose(r.kappa_1pm, 1.0 / R, atol=1e-12)
+    assert t.length_m == pytest.approx(2 * np.pi * R, rel=1e-12)
+
+
+def test_clothoid_matches_fresnel_integrals():
+    a = 1.0
+    t = clothoid(a)
+    s = np.linspace(0.0, t.length_m, 777)
+    r = t.sample(s)
+    fs, fc = fresnel(s / (a * np.sqrt(np.pi)))
+    np.testing.assert_allclose(r.x_m, a * np.sqrt(np.pi) * fc, atol=GEOM_TOL)
+    np.testing.assert_allclose(r.y_m, a * np.sqrt(np.pi) * fs, atol=GEOM_TOL)
+    np.testing.assert_allclose(r.psi_rad, s**2 / (2 * a**2), atol=GEOM_TOL)
+    np.testing.assert_allclose(r.kappa_1pm, s / a**2, atol=1e-9)
+    np.testing.assert_allclose(r.dkappa_1pm2, 1.0 / a**2, atol=1e-9)
+
+
+def test_circle_from_points_recovers_curvature():
+    """Sampled points through the quintic smoothing spline: curvature within 0.1 %."""
+    th = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    t = Trajectory.from_path(R * np.cos(th), R * np.sin(th), 1.0, smoothing_m=1e-5)
+    assert t.closed
+    assert t.length_m == pytest.approx(2 * np.pi * R, rel=1e-6)
+    s = np.linspace(0, t.length_m, 1000)
+    np.testing.assert_allclose(t.curvature(s), 1.0 / R, rtol=1e-3)
+    # FITPACK keeps the RMS distance below the smoothing target; the largest is of that order.
+    assert t.smoothing_deviation_m < 1e-4
+
+
+def test_time_law_is_consistent():
+    t = from_segments(
+        [Segment.straight(5.0, 0.6), Segment.straight(5.0, 1.6), Segment.straight(5.0, 1.6)],
+        accel_mps2=0.6,
+    )
+    s = np.linspace(0.0, t.length_m, 301)
+    np.testing.assert_allclose(t.s_at_time(t.time_at(s)), s, atol=1e-9)
+    # ds/dt = v: the numerical derivative of s(t) matches the speed profile.
+    tt = np.linspace(0.5, t.duration_s - 0.5, 200)
+    dt = 1e-4
+    v_num = (t.s_at_time(tt + dt) - t.s_at_time(tt - dt)) / (2 * dt)
+    np.testing.assert_allclose(v_num, t.speed(t.s_at_time(tt)), rtol=1e-5)
+
+
+def test_timed_samples_give_the_time_law():
+    """Eq. (1): samples of a circle travelled at a speed rising from 0.8 to 1.2 m/s."""
+    tt = np.linspace(0.0, 6.0, 301)
+    s_true = 0.8 * tt + 0.5 * (0.4 / 6.0) * tt**2
+    x, y = R * np.sin(s_true / R), R - R * np.cos(s_true / R)
+    t = Trajectory.from_timed_path(tt, x, y, smoothing_m=1e-6)
+    s = t.s_at_time(tt[5:-5])
+    np.testing.assert_allclose(s, s_true[5:-5], atol=1e-3)
+    v_true = 0.8 + (0.4 / 6.0) * tt[5:-5]
+    np.testing.assert_allclose(t.speed(s), v_true, atol=5e-3)
+
+
+def test_laps_wrap_geometry_and_time():
+    t = circle(laps=3)
+    assert t.total_length_m == pytest.approx(3 * t.length_m)
+    assert t.duration_s == pytest.approx(3 * t.lap_time_s)
+    a, b = t.sample(1.0), t.sample(1.0 + 2 * t.length_m)
+    assert float(a.x_m) == pytest.approx(float(b.x_m), abs=1e-12)
+    assert float(b.t_s) == pytest.approx(float(a.t_s) + 2 * t.lap_time_s)
+    # Projection keeps s unwrapped: near the end of lap 2 it stays there.
+    s2 = 2 * t.length_m - 0.05
+    r = t.sample(s2)
+    fp = t.project(float(r.x_m), float(r.y_m), float(r.psi_rad), s_hint=s2 - 0.1)
+    assert fp.s_m == pytest.approx(s2, abs=1e-9)
+
+
+def test_open_path_extends_straight_beyond_its_end():
+    t = s_bend()
+    end = t.sample(t.length_m)
+    past = t.sample(t.length_m + 0.5)
+    assert float(past.x_m) == pytest.approx(float(end.x_m) + 0.5 * np.cos(float(end.psi_rad)))
+    assert float(past.kappa_1pm) == 0.0
+
+
+@pytest.mark.parametrize(
+    "make",
+    [lambda: circle(laps=2), clothoid, s_bend],
+    ids=["circle", "clothoid", "s-bend"],
+)
+@settings(max_examples=60, deadline=None)
+@given(u=st.floats(0.0, 1.0), lat=st.floats(-1.0, 1.0), dpsi=st.floats(-1.2, 1.2))
+def test_projection_recovers_frenet_coordinates(make, u, lat, dpsi):
+    """r(s) + e_y n(s) with |e_y| below half the smallest radius projects back to (s, e_y)."""
+    t = make()
+    kmax = float(np.max(np.abs(t.kappa)))
+    e_y = 0.49 * lat / max(kmax, 0.5)
+    s = u * t.total_length_m if t.closed else 0.02 + u * (t.length_m - 0.04)
+    r = t.sample(s)
+    psi_r = float(r.psi_rad)
+    x = float(r.x_m) - e_y * np.sin(psi_r)
+    y = float(r.y_m) + e_y * np.cos(psi_r)
+    fp = t.project(x, y, psi_r + dpsi, s_hint=s + 0.15)
+    assert fp.s_m == pytest.approx(s, abs=1e-6)
+    assert fp.e_y_m == pytest.approx(e_y, abs=1e-6)
+    assert fp.e_psi_rad == pytest.approx(dpsi, abs=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(u=st.floats(0.0, 1.0), lat=st.floats(-1.0, 1.0))
+def test_global_search_without_hint(u, lat):
+    """With no hint (or a hopeless one) the global search finds the point on a circle."""
+    t = circle()
+    s = u * t.length_m * 0.999
+    e_y = 0.49 * R * lat
+    r = t.sample(s)
+    x = float(r.x_m) - e_y * np.sin(float(r.psi_rad))
+    y = float(r.y_m) + e_y * np.cos(float(r.psi_rad))
+    for hint in (None, s + 0.5 * t.length_m):
+        fp = t.project(x, y, float(r.psi_rad), s_hint=hint)
+        assert float(wrap_angle(2 * np.pi * (fp.s_m - s) / t.length_m)) == pytest.approx(
+            0.0, abs=1e-6
+        )
+        assert fp.e_y_m == pytest.approx(e_y, abs=1e-6)
+
+
+def test_heading_error_wraps():
+    t = circle()
+    r = t.sample(0.3)
+    fp = t.project(float(r.x_m), float(r.y_m), float(r.psi_rad) + 2 * np.pi + 0.1, s_hint=0.3)
+    assert fp.e_psi_rad == pytest.approx(0.1, abs=1e-9)
+
+
+def test_projection_refuses_the_centre_of_curvature():
+    """Assumption 2: 1 - kappa e_y > 0. At the centre of a circle every point is closest and
+    1 - kappa e_y = 0: refused. (A point past the centre projects, correctly, onto the far side.)
+    """
+    t = circle()  # centred on the origin
+    with pytest.raises(FrenetError, match="Assumption 2"):
+        t.project(0.0, 0.0, 0.0, s_hint=0.0)
+    fp = t.project(0.0, 0.2 * R, 0.0, s_hint=0.2)
+    assert fp.s_m == pytest.approx(0.5 * t.length_m, abs=1e-9)
+    assert fp.e_y_m == pytest.approx(0.8 * R, abs=1e-9)
+
+
+def test_window_miss_falls_back_to_global_search():
+    """A jump well past the search window (a reset, a glitch) is still projected correctly."""
+    t = s_bend()
+    s_true = t.length_m - 0.3
+    r = t.sample(s_true)
+    fp = t.project(float(r.x_m), float(r.y_m), float(r.psi_rad), s_hint=0.1, window_m=0.5)
+    assert fp.s_m == pytest.approx(s_true, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("x", "y", "match"),
+    [
+        ([0, 1, 1, 2, 3, 4, 5], [0, 0, 0, 0, 0, 0, 0], "repeats"),
+        ([0, 1, 2], [0, 0, 0], "at least 6"),
+        ([0, 1, np.nan, 3, 4, 5], [0, 0, 0, 0, 0, 0], "finite"),
+    ],
+)
+def test_bad_points_are_refused(x, y, match):
+    with pytest.raises(TrajectoryError, match=match):
+        Trajectory.from_path(x, y, 1.0)
+
+
+def test_time_must_increase():
+    with pytest.raises(TrajectoryError, match="not increasing"):
+        Trajectory.from_timed_path([0, 1, 2, 2, 3, 4], [0, 1, 2, 3, 4, 5], [0] * 6)
