@@ -31,6 +31,16 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _non_negative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be zero or positive: {text!r}")
+    return v
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -78,6 +88,24 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--scenario", choices=list(SCENARIOS), help="a built-in scenario instead")
     _add_reference_options(p)
     p.add_argument("--plot", type=Path, metavar="PNG", help="draw the reference to this PNG")
+
+    p = sub.add_parser(
+        "openloop",
+        help="drive the MuJoCo plant open loop from a command file",
+        description="Drive the plant with a CSV t_s,a_mps2,w_delta_radps (each command held "
+                    "until the next row; sampled once per 0.1 s control period), starting at "
+                    "rest or at --speed along +x from the origin, and write "
+                    "t_s,x_m,y_m,psi_rad,v_mps,delta_rad,yaw_rate_radps,v_y_mps once per "
+                    "period.",
+    )
+    p.add_argument("--inputs", type=Path, required=True, metavar="FILE")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE")
+    p.add_argument("--plant", choices=["sav", "ideal"], default="sav",
+                   help="sav: identified tyres, servo and motor dynamics (default); ideal: "
+                        "MuJoCo friction, no delays")
+    p.add_argument("--speed", type=_non_negative_float, default=0.0, metavar="MPS",
+                   help="initial speed (default 0: at rest)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     return parser
 
 
@@ -150,7 +178,28 @@ def _cmd_trajectory(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"scenarios": _cmd_scenarios, "trajectory": _cmd_trajectory}
+def _cmd_openloop(args: argparse.Namespace) -> int:
+    from testbed.openloop import PlantDiverged, run_openloop_file
+
+    if args.out.exists() and not args.overwrite:
+        raise InputError(f"{args.out}: exists; pass --overwrite to replace it")
+    if args.out.is_dir():
+        raise InputError(f"{args.out}: is a folder; --out names a CSV file")
+    try:
+        n = run_openloop_file(args.inputs, args.out, args.plant, args.speed)
+    except PlantDiverged as exc:
+        print(f"testbed openloop: the plant diverged: {exc}; rows so far written to {args.out}",
+              file=sys.stderr)
+        return EXIT_LOST
+    print(f"wrote {n} rows to {args.out}")
+    return EXIT_OK
+
+
+COMMANDS = {
+    "scenarios": _cmd_scenarios,
+    "trajectory": _cmd_trajectory,
+    "openloop": _cmd_openloop,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

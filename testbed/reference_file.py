@@ -10,8 +10,6 @@ is one, the line (1-based, as an editor shows it) and the column.
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,14 +18,11 @@ import numpy as np
 
 from mpc.feasibility import FeasibilityReport, check_feasibility, limit_speed
 from mpc.reference import Trajectory, TrajectoryError
+from testbed.csvio import InputError, numeric_columns, read_rows
 
-MAX_FILE_BYTES = 50 * 1024 * 1024  # a 1 mm spaced path around a 1:1 circuit fits easily
-MAX_ROWS = 500_000
+__all__ = ["InputError", "LoadedReference", "load_reference", "read_columns"]
+
 MIN_POINTS = 6  # a quintic smoothing spline needs six
-
-
-class InputError(ValueError):
-    """Bad user input: the message is one line naming the file, line or field."""
 
 
 @dataclass(frozen=True)
@@ -45,44 +40,9 @@ class LoadedReference:
 _ALIASES = {"x": "x_m", "y": "y_m", "t": "t_s", "v": "v_mps"}
 
 
-def _read_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
-    """Header names and (line number, cells) of the data rows."""
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a trajectory file")
-    size = path.stat().st_size
-    if size > MAX_FILE_BYTES:
-        raise InputError(f"{path}: {size} bytes is more than the {MAX_FILE_BYTES} accepted")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot be read ({exc.strerror})") from None
-    header: list[str] | None = None
-    rows: list[tuple[int, list[str]]] = []
-    for lineno, line in enumerate(io.StringIO(text), start=1):
-        stripped = line.strip()
-        if not stripped:
-            continue
-        if header is None:
-            cells = next(csv.reader([stripped.lstrip("#").strip()]))
-            header = [c.strip().lower() for c in cells]
-            continue
-        if stripped.startswith("#"):
-            continue
-        rows.append((lineno, [c.strip() for c in next(csv.reader([stripped]))]))
-        if len(rows) > MAX_ROWS:
-            raise InputError(f"{path}: more than {MAX_ROWS} data rows")
-    if header is None:
-        raise InputError(f"{path}: empty file (a header line x_m,y_m is needed)")
-    return header, rows
-
-
 def read_columns(path: Path) -> dict[str, np.ndarray]:
     """The recognised columns of a trajectory file as float arrays, validated row by row."""
-    header, rows = _read_rows(path)
+    header, rows = read_rows(path)
     names = [_ALIASES.get(h, h) for h in header]
     if len(header) == 1:
         raise InputError(
@@ -100,25 +60,7 @@ def read_columns(path: Path) -> dict[str, np.ndarray]:
     wanted = [c for c in ("x_m", "y_m", "t_s", "v_mps") if c in names]
     if "t_s" in wanted and "v_mps" in wanted:
         raise InputError(f"{path}:1: give t_s (a time law) or v_mps (a speed profile), not both")
-    if not rows:
-        raise InputError(f"{path}: header only, no data rows")
-    idx = {c: names.index(c) for c in wanted}
-    out = {c: np.empty(len(rows)) for c in wanted}
-    for k, (lineno, cells) in enumerate(rows):
-        if len(cells) != len(header):
-            raise InputError(
-                f"{path}:{lineno}: {len(cells)} cells where the header has {len(header)}"
-            )
-        for c in wanted:
-            cell = cells[idx[c]]
-            try:
-                val = float(cell)
-            except ValueError:
-                raise InputError(f"{path}:{lineno}: {c} is not a number: {cell!r}") from None
-            if not math.isfinite(val):
-                raise InputError(f"{path}:{lineno}: {c} is not finite: {cell!r}")
-            out[c][k] = val
-    lines = np.array([ln for ln, _ in rows])
+    out, lines = numeric_columns(path, names, rows, wanted)
     if len(rows) < MIN_POINTS:
         raise InputError(f"{path}: {len(rows)} points; at least {MIN_POINTS} are needed")
     step = np.hypot(np.diff(out["x_m"]), np.diff(out["y_m"]))

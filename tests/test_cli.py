@@ -148,3 +148,45 @@ def test_console_script_gives_no_traceback(tmp_path):
                        text=True, timeout=60)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+# ------------------------------------------------------------------------------ openloop
+def _inputs(tmp_path: Path, text: str | None = None) -> Path:
+    if text is None:
+        t = np.arange(0, 2.0, 0.1)
+        text = "t_s,a_mps2,w_delta_radps\n" + "".join(
+            f"{x:.1f},0.3,{0.4 * np.sin(x):.4f}\n" for x in t
+        )
+    return write(tmp_path, "inputs.csv", text)
+
+
+def test_openloop_writes_the_contract_columns(capsys, tmp_path):
+    out = tmp_path / "states.csv"
+    code, _, err = run(capsys, "openloop", "--inputs", str(_inputs(tmp_path)), "--out", str(out),
+                       "--speed", "0.8", "--plant", "ideal")
+    assert code == 0, err
+    lines = out.read_text().strip().splitlines()
+    assert lines[0] == "t_s,x_m,y_m,psi_rad,v_mps,delta_rad,yaw_rate_radps,v_y_mps"
+    assert len(lines) == 1 + 21  # t = 0 and 20 periods (last command at 1.9 s held 0.1 s)
+    first = [float(c) for c in lines[1].split(",")]
+    assert first[0] == 0.0 and first[4] == pytest.approx(0.8, abs=1e-6)
+    assert float(lines[-1].split(",")[0]) == pytest.approx(2.0)
+    # the existing file is not replaced without --overwrite
+    code, _, err = run(capsys, "openloop", "--inputs", str(_inputs(tmp_path)), "--out", str(out))
+    assert code == 2 and "--overwrite" in err
+
+
+@pytest.mark.parametrize(
+    ("text", "what"),
+    [
+        ("t_s,a_mps2\n0,1\n", "missing column w_delta_radps"),
+        ("t_s,a_mps2,w_delta_radps\n0.5,0,0\n1,0,0\n", "first t_s must be 0"),
+        ("t_s,a_mps2,w_delta_radps\n0,0,0\n0.2,0,0\n0.1,0,0\n", "does not increase"),
+        ("t_s,a_mps2,w_delta_radps\n0,0,0\n0.1,x,0\n", "not a number"),
+    ],
+)
+def test_openloop_bad_inputs(capsys, tmp_path, text, what):
+    f = _inputs(tmp_path, text)
+    code, _, err = run(capsys, "openloop", "--inputs", str(f), "--out", str(tmp_path / "o.csv"))
+    assert code == 2 and what in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o.csv").exists()

@@ -1,0 +1,1 @@
+"""The car model (MJCF), installed as the data package ``testbed.mjcf``."""

@@ -1,0 +1,197 @@
+"""The car's low-level layer: what turns the MPC's (a, w_delta) into servo and wheel commands.
+
+As on the real SAV (VEHICLE.md, "Actuators"), the controller sends at 10 Hz an acceleration
+a (m/s^2) and a steering rate w_delta (rad/s). Between ticks, at every physics step:
+
+- **Steering.** The set point delta_sp integrates w_delta, with the rate limit w_max and the
+  angle limit delta_max. The servo receives it after an input delay of 0.184 s. The servo is
+  second order (natural frequency 49.06 rad/s, damping 1.744), integrated exactly per step
+  (zero-order hold), with the same rate and angle limits on its output. The bicycle angle is
+  shared between the two front wheels by Ackermann geometry.
+- **Drive.** The speed set point v_sp integrates a (limited to a_max, kept in [0, v_top]). The
+  ESC receives it after an input delay of 0.134 s. A software differential splits it between
+  the rear wheels as omega_sp = v_sp/R (1 -/+ (w/2) kappa), with kappa = tan(delta)/L. Each wheel
+  has a PI speed loop with feed-forward that drives a DC motor. The wheel torque is
+  tau = G K (V - K G omega) / R_a, with |V| <= V_supply. That bounds both the torque and the
+  speed. There is no reverse: once a wheel stops, the ESC gives no negative current.
+
+The ``ideal`` preset keeps the limits but has no delays and no servo dynamics: the wheels follow
+delta_sp at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+
+class DelayLine:
+    """A pure delay of ``n`` samples (a ring buffer); ``n = 0`` passes values through."""
+
+    def __init__(self, n: int, value: float = 0.0) -> None:
+        self.n = int(n)
+        self._buf = [float(value)] * max(self.n, 1)
+        self._i = 0
+
+    def reset(self, value: float) -> None:
+        self._buf = [float(value)] * max(self.n, 1)
+        self._i = 0
+
+    def push(self, value: float) -> float:
+        """Store ``value`` and return the one stored ``n`` samples ago."""
+        if self.n == 0:
+            return value
+        out = self._buf[self._i]
+        self._buf[self._i] = value
+        self._i = (self._i + 1) % self.n
+        return out
+
+
+def ackermann(delta: float, wheelbase: float, track: float) -> tuple[float, float]:
+    """Left and right front wheel angles (rad) for the bicycle angle ``delta``.
+
+    tan(delta_l) = L tan(delta) / (L - (w/2) tan(delta)), and with + for the right wheel. The
+    inner wheel turns more, so both wheels roll about the same centre on the rear axle line.
+    """
+    t = math.tan(delta)
+    h = 0.5 * track * t
+    return math.atan2(wheelbase * t, wheelbase - h), math.atan2(wheelbase * t, wheelbase + h)
+
+
+def bicycle_angle(delta_l: float, delta_r: float) -> float:
+    """The bicycle angle of two Ackermann wheel angles: cot(delta) = (cot(d_l) + cot(d_r)) / 2."""
+    tl, tr = math.tan(delta_l), math.tan(delta_r)
+    s = tl + tr
+    if abs(s) < 1e-12:
+        return 0.0
+    return math.atan(2.0 * tl * tr / s)
+
+
+@dataclass(frozen=True)
+class ServoParams:
+    wn_radps: float
+    zeta: float
+    delay_s: float
+    delta_max_rad: float
+    w_max_radps: float
+
+
+class SteeringServo:
+    """Steering set point, input delay and second-order servo (module docstring)."""
+
+    def __init__(self, p: ServoParams, dt: float, dynamics: bool = True) -> None:
+        self.p = p
+        self.dt = dt
+        self.dynamics = dynamics
+        a = np.array([[0.0, 1.0], [-p.wn_radps**2, -2.0 * p.zeta * p.wn_radps]])
+        b = np.array([[0.0], [p.wn_radps**2]])
+        m = np.zeros((3, 3))
+        m[:2, :2], m[:2, 2:] = a * dt, b * dt
+        e = expm(m)
+        # Exact zero-order-hold discretisation, kept as plain floats for the per-step update.
+        self._ad = e[:2, :2].tolist()
+        self._bd = e[:2, 2].tolist()
+        self._delay = DelayLine(round(p.delay_s / dt) if dynamics else 0)
+        self.reset(0.0)
+
+    def reset(self, delta: float) -> None:
+        self.setpoint = float(delta)
+        self.delta = float(delta)
+        self.rate = 0.0
+        self._delay.reset(delta)
+
+    def step(self, w_cmd: float) -> float:
+        """Advance one physics step with the commanded rate (rad/s); return delta (rad)."""
+        p, dt = self.p, self.dt
+        w = min(max(w_cmd, -p.w_max_radps), p.w_max_radps)
+        self.setpoint = min(max(self.setpoint + w * dt, -p.delta_max_rad), p.delta_max_rad)
+        u = self._delay.push(self.setpoint)
+        if not self.dynamics:
+            self.rate = (u - self.delta) / dt
+            self.delta = u
+            return u
+        (a00, a01), (a10, a11) = self._ad
+        b0, b1 = self._bd
+        d_new = a00 * self.delta + a01 * self.rate + b0 * u
+        r_new = a10 * self.delta + a11 * self.rate + b1 * u
+        # Rate and angle limits of the servo's output.
+        step_max = p.w_max_radps * dt
+        d_new = min(max(d_new, self.delta - step_max), self.delta + step_max)
+        r_new = min(max(r_new, -p.w_max_radps), p.w_max_radps)
+        if abs(d_new) >= p.delta_max_rad:
+            d_new = math.copysign(p.delta_max_rad, d_new)
+            r_new = 0.0
+        self.delta, self.rate = d_new, r_new
+        return d_new
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    wheel_radius_m: float
+    wheelbase_m: float
+    track_m: float
+    motor_R_ohm: float
+    motor_K_vs: float
+    gear_ratio: float
+    wheel_viscous_nms: float  # gear^2 * motor viscous friction, at the wheel
+    supply_V: float
+    kp_vs: float
+    ki_v: float
+    delay_s: float
+    a_max_mps2: float
+
+    @property
+    def top_speed_mps(self) -> float:
+        """No-load speed at full voltage: back EMF and viscous friction balance the drive."""
+        gk = self.gear_ratio * self.motor_K_vs
+        w = gk * self.supply_V / (gk * gk + self.wheel_viscous_nms * self.motor_R_ohm)
+        return w * self.wheel_radius_m
+
+    @property
+    def stall_torque_nm(self) -> float:
+        return self.gear_ratio * self.motor_K_vs * self.supply_V / self.motor_R_ohm
+
+
+class DriveESC:
+    """Speed set point, input delay, differential and PI speed loops on DC motors."""
+
+    def __init__(self, p: DriveParams, dt: float, delay: bool = True) -> None:
+        self.p = p
+        self.dt = dt
+        self._gk = p.gear_ratio * p.motor_K_vs
+        # Volts per rad/s that hold a wheel speed against back EMF and viscous friction.
+        self._ff = self._gk + p.wheel_viscous_nms * p.motor_R_ohm / self._gk
+        self._v_top = p.top_speed_mps
+        self._delay = DelayLine(round(p.delay_s / dt) if delay else 0)
+        self.reset(0.0)
+
+    def reset(self, v: float) -> None:
+        self.setpoint = float(v)
+        self._int = [0.0, 0.0]
+        self._delay.reset(v)
+
+    def step(
+        self, a_cmd: float, omega_l: float, omega_r: float, delta: float
+    ) -> tuple[float, float]:
+        """Advance one physics step; return the rear wheel torques (N m), left and right."""
+        p, dt = self.p, self.dt
+        a = min(max(a_cmd, -p.a_max_mps2), p.a_max_mps2)
+        self.setpoint = min(max(self.setpoint + a * dt, 0.0), self._v_top)
+        v_sp = self._delay.push(self.setpoint)
+        k = math.tan(delta) / p.wheelbase_m
+        half = 0.5 * p.track_m * k
+        w0 = v_sp / p.wheel_radius_m
+        out = []
+        for j, (w_sp, w) in enumerate(((w0 * (1.0 - half), omega_l), (w0 * (1.0 + half), omega_r))):
+            err = w_sp - w
+            v_unsat = self._ff * w_sp + p.kp_vs * err + self._int[j]
+            volt = min(max(v_unsat, -p.supply_V), p.supply_V)
+            if volt == v_unsat:  # anti-windup: integrate only while the voltage is not clipped
+                self._int[j] += p.ki_v * err * dt
+            if w <= 0.0:  # no reverse: a stopped wheel gets no negative current
+                volt = max(volt, self._gk * w)
+            out.append(self._gk * (volt - self._gk * w) / p.motor_R_ohm)
+        return out[0], out[1]

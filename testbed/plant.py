@@ -1,0 +1,390 @@
+"""The MuJoCo plant: the GIPSA-lab scaled car of ``mjcf/gipsa_car.xml`` with its low-level layer.
+
+Presets (``Plant(preset=...)``):
+
+=======  ===========================================  ====================================
+preset   tyres                                        actuators
+=======  ===========================================  ====================================
+sav      identified speed-scheduled tyre forces        servo dynamics, 0.184 s steering and
+         (testbed/tyres.py) applied at each contact     0.134 s drive delays, limits
+         patch; MuJoCo contact is frictionless
+ideal    MuJoCo contact friction (mu = 1) alone:       no delays, no servo dynamics; same
+         behaves close to the kinematic model (eq. 2)   limits and motor model
+=======  ===========================================  ====================================
+
+Use ``sav`` to judge a controller against the real car's understeer, slip and delays, and
+``ideal`` to separate a controller's own behaviour from model mismatch: it is close to the
+kinematic model both controllers predict with.
+
+One control period (0.1 s) is a whole number of physics steps (50 at the MJCF's 2 ms). Each
+step runs ``mj_step1`` (kinematics and velocities of the current state), then the tyre forces
+and the low-level layer, then ``mj_step2`` (dynamics and integration). So the forces always see
+the current state. Any MuJoCo warning or non-finite state raises :class:`PlantDiverged`.
+
+The state (:class:`VehicleState`) is referenced at the rear axle's midpoint, as the kinematic
+model of eq. 2 is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from testbed.lowlevel import (
+    DriveESC,
+    DriveParams,
+    ServoParams,
+    SteeringServo,
+    ackermann,
+    bicycle_angle,
+)
+from testbed.tyres import TyreParams, wheel_force
+
+PRESETS = ("sav", "ideal")
+WHEELS = ("fl", "fr", "rl", "rr")
+
+
+class PlantError(RuntimeError):
+    """A problem with the plant's model or configuration."""
+
+
+class PlantDiverged(RuntimeError):
+    """The simulation became invalid (MuJoCo warning, non-finite state)."""
+
+
+def default_mjcf() -> Path:
+    """Path of the car's MJCF shipped with the package."""
+    return Path(str(resources.files("testbed.mjcf") / "gipsa_car.xml"))
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Measured state of the car, referenced at the rear axle's midpoint.
+
+    ======================  =====  ==============================================================
+    field                   unit   meaning
+    ======================  =====  ==============================================================
+    t_s                     s      simulation time
+    x_m, y_m                m      rear axle midpoint in the world frame
+    psi_rad                 rad    heading (yaw) of the chassis, wrapped to [-pi, pi)
+    v_mps                   m/s    longitudinal speed of the rear axle midpoint (body x)
+    delta_rad               rad    bicycle-equivalent steering angle of the two front wheels
+    yaw_rate_radps          rad/s  yaw rate r
+    v_y_mps                 m/s    lateral velocity of the centre of gravity (body y)
+    v_x_cog_mps             m/s    longitudinal velocity of the centre of gravity (body x)
+    wheel_speed_radps       rad/s  spin of the wheels (fl, fr, rl, rr)
+    ======================  =====  ==============================================================
+    """
+
+    t_s: float
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    delta_rad: float
+    yaw_rate_radps: float
+    v_y_mps: float
+    v_x_cog_mps: float
+    wheel_speed_radps: tuple[float, float, float, float]
+
+
+def _numeric(model: mujoco.MjModel, name: str) -> np.ndarray:
+    try:
+        return np.array(model.numeric(name).data, dtype=float)
+    except KeyError:
+        raise PlantError(f"the MJCF has no <numeric name={name!r}> in <custom>") from None
+
+
+def _scalar(model: mujoco.MjModel, name: str) -> float:
+    return float(_numeric(model, name)[0])
+
+
+class Plant:
+    """The car in MuJoCo with its low-level layer (module docstring)."""
+
+    def __init__(
+        self, preset: str = "sav", mjcf: str | Path | None = None, seed: int = 0
+    ) -> None:
+        if preset not in PRESETS:
+            raise PlantError(f"unknown plant preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        self.preset = preset
+        self.seed = seed
+        path = Path(mjcf) if mjcf is not None else default_mjcf()
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as exc:
+            raise PlantError(f"{path}: {exc}".splitlines()[0]) from None
+        m = self.model
+        self.data = mujoco.MjData(m)
+        self.dt = float(m.opt.timestep)
+        self.control_period_s = _scalar(m, "control_period_s")
+        n = self.control_period_s / self.dt
+        if abs(n - round(n)) > 1e-9:
+            raise PlantError(
+                f"control period {self.control_period_s} s is not a whole number of physics "
+                f"steps of {self.dt} s"
+            )
+        self.substeps = round(n)
+        self.wheelbase_m = _scalar(m, "wheelbase_m")
+        self.track_m = _scalar(m, "track_m")
+        self.wheel_radius_m = _scalar(m, "wheel_radius_m")
+        self.delta_max_rad = _scalar(m, "delta_max_rad")
+        self.w_delta_max_radps = _scalar(m, "w_delta_max_radps")
+        self.a_max_mps2 = _scalar(m, "a_max_mps2")
+
+        def ids(kind, names):
+            return np.array([mujoco.mj_name2id(m, kind, nm) for nm in names])
+
+        self._wheel_body = ids(mujoco.mjtObj.mjOBJ_BODY, [f"wheel_{w}" for w in WHEELS])
+        self._wheel_geom = ids(mujoco.mjtObj.mjOBJ_GEOM, [f"tyre_{w}" for w in WHEELS])
+        self._chassis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+        self._wheel_body_list = [int(b) for b in self._wheel_body]
+        self._xfrc = [(0.0,) * 6] * 4
+        self._spin_dof = np.array(
+            [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"spin_{w}")]
+             for w in WHEELS]
+        )
+        self._spin_dof_list = [int(i) for i in self._spin_dof]
+        self._steer_qpos = [
+            m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"steer_{w}")]
+            for w in ("fl", "fr")
+        ]
+        self._spin_qpos = [
+            m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"spin_{w}")]
+            for w in WHEELS
+        ]
+        act = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i): i for i in range(m.nu)}
+        self._act_steer = (act["steer_fl"], act["steer_fr"])
+        self._act_steer_rate = (act["steer_rate_fl"], act["steer_rate_fr"])
+        self._act_drive = (act["drive_rl"], act["drive_rr"])
+        self._sens = {
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i): (
+                int(m.sensor_adr[i]), int(m.sensor_dim[i])
+            )
+            for i in range(m.nsensor)
+        }
+        a0 = self._sens["touch_fl"][0]
+        self._touch = slice(a0, a0 + 4)  # the four touch sensors are consecutive
+        self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        l_r = -float(m.site_pos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "rear_axle")][0])
+        self._rear_offset_m = l_r
+
+        sav = preset == "sav"
+        self.tyres = TyreParams(
+            c_front=tuple(_numeric(m, "c_front")),
+            c_rear=tuple(_numeric(m, "c_rear")),
+            c_slip=tuple(_numeric(m, "c_slip")),
+            v_identified_mps=tuple(_numeric(m, "v_identified_mps")),
+            v_blend_mps=_scalar(m, "v_blend_mps"),
+            mu=_scalar(m, "mu"),
+            wheel_radius_m=self.wheel_radius_m,
+        )
+        if sav:
+            # Frictionless wheel contact: the tyre model supplies the horizontal forces.
+            for g in (*self._wheel_geom, self._floor):
+                m.geom_condim[g] = 1
+        self.servo = SteeringServo(
+            ServoParams(
+                wn_radps=_scalar(m, "servo_wn_radps"),
+                zeta=_scalar(m, "servo_zeta"),
+                delay_s=_scalar(m, "servo_delay_s"),
+                delta_max_rad=self.delta_max_rad,
+                w_max_radps=self.w_delta_max_radps,
+            ),
+            self.dt,
+            dynamics=sav,
+        )
+        g = _scalar(m, "gear_ratio")
+        self.drive = DriveESC(
+            DriveParams(
+                wheel_radius_m=self.wheel_radius_m,
+                wheelbase_m=self.wheelbase_m,
+                track_m=self.track_m,
+                motor_R_ohm=_scalar(m, "motor_R_ohm"),
+                motor_K_vs=_scalar(m, "motor_K_vs"),
+                gear_ratio=g,
+                wheel_viscous_nms=g * g * _scalar(m, "motor_b_nms"),
+                supply_V=_scalar(m, "supply_V"),
+                kp_vs=_scalar(m, "esc_kp_vs"),
+                ki_v=_scalar(m, "esc_ki_v"),
+                delay_s=_scalar(m, "drive_delay_s"),
+                a_max_mps2=self.a_max_mps2,
+            ),
+            self.dt,
+            delay=sav,
+        )
+        self._sav = sav
+        self._rest = self._settle()
+        self._cmd = (0.0, 0.0)
+        self.reset()
+
+    # ------------------------------------------------------------------ reset
+    def _settle(self) -> tuple[float, np.ndarray]:
+        """Height and attitude of the chassis at rest on the floor (found once by dropping it)."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        for _ in range(round(0.5 / self.dt)):
+            mujoco.mj_step(m, d)
+        z = float(d.qpos[2])
+        quat = d.qpos[3:7].copy()
+        # Keep pitch and roll of the rest attitude; yaw is set per reset.
+        yaw = math.atan2(
+            2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)
+        )
+        q_yaw_inv = np.array([math.cos(yaw / 2), 0.0, 0.0, -math.sin(yaw / 2)])
+        rest = np.empty(4)
+        mujoco.mju_mulQuat(rest, q_yaw_inv, quat)
+        return z, rest
+
+    def reset(
+        self, x: float = 0.0, y: float = 0.0, psi: float = 0.0, v: float = 0.0, delta: float = 0.0
+    ) -> VehicleState:
+        """Place the car: rear axle midpoint at (x, y), heading psi, speed v, steering delta.
+
+        The chassis is at its resting height and attitude, all wheels roll at v, and the servo
+        and ESC (with their delay lines) are initialised at delta and v, as if they had held them.
+        """
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        z, rest = self._rest
+        q_yaw = np.array([math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)])
+        quat = np.empty(4)
+        mujoco.mju_mulQuat(quat, q_yaw, rest)
+        c, s = math.cos(psi), math.sin(psi)
+        d.qpos[0:3] = (x + self._rear_offset_m * c, y + self._rear_offset_m * s, z)
+        d.qpos[3:7] = quat
+        dl, dr = ackermann(delta, self.wheelbase_m, self.track_m)
+        d.qpos[self._steer_qpos[0]], d.qpos[self._steer_qpos[1]] = dl, dr
+        d.qvel[0:3] = (v * c, v * s, 0.0)
+        d.qvel[self._spin_dof] = v / self.wheel_radius_m
+        d.ctrl[self._act_steer[0]], d.ctrl[self._act_steer[1]] = dl, dr
+        self.servo.reset(delta)
+        self.drive.reset(v)
+        self._cmd = (0.0, 0.0)
+        mujoco.mj_forward(m, d)
+        self._warnings = self._warning_count()
+        return self.state()
+
+    # ------------------------------------------------------------------- step
+    def _warning_count(self) -> int:
+        return int(sum(w.number for w in self.data.warning))
+
+    def apply(self, a_mps2: float, w_delta_radps: float) -> None:
+        """Set the command held until the next call: acceleration and steering rate."""
+        if not (math.isfinite(a_mps2) and math.isfinite(w_delta_radps)):
+            raise ValueError(f"non-finite command a={a_mps2}, w_delta={w_delta_radps}")
+        self._cmd = (float(a_mps2), float(w_delta_radps))
+
+    def step(self, a_mps2: float | None = None, w_delta_radps: float | None = None) -> VehicleState:
+        """Advance one control period with the given (or the held) command; return the state."""
+        if a_mps2 is not None or w_delta_radps is not None:
+            a_old, w_old = self._cmd
+            self.apply(a_old if a_mps2 is None else a_mps2,
+                       w_old if w_delta_radps is None else w_delta_radps)
+        for _ in range(self.substeps):
+            self._substep()
+        # Sensors were last evaluated before the final integration: bring them up to date.
+        mujoco.mj_forward(self.model, self.data)
+        self._check()
+        return self.state()
+
+    def _substep(self) -> None:
+        m, d = self.model, self.data
+        a_cmd, w_cmd = self._cmd
+        mujoco.mj_step1(m, d)
+        if self._sav:
+            self._apply_tyres()
+        delta = self.servo.step(w_cmd)
+        dl, dr = ackermann(delta, self.wheelbase_m, self.track_m)
+        ctrl = d.ctrl
+        sl, sr = self._act_steer
+        # Rate feed-forward: the wheel angles' change over this step.
+        ctrl[self._act_steer_rate[0]] = (dl - ctrl[sl]) / self.dt
+        ctrl[self._act_steer_rate[1]] = (dr - ctrl[sr]) / self.dt
+        ctrl[sl] = dl
+        ctrl[sr] = dr
+        spin = d.qvel[self._spin_dof]
+        tl, tr = self.drive.step(a_cmd, float(spin[2]), float(spin[3]), delta)
+        d.ctrl[self._act_drive[0]] = tl
+        d.ctrl[self._act_drive[1]] = tr
+        mujoco.mj_step2(m, d)
+
+    def _apply_tyres(self) -> None:
+        """Identified tyre forces at the contact patches (testbed/tyres.py), as xfrc_applied.
+
+        The hot path of the ``sav`` plant: MuJoCo's arrays are read once as lists and the four
+        wheels computed in plain floats (numpy on 4 x 3 arrays costs several times more).
+        """
+        d = self.data
+        qv = d.qvel.tolist()
+        xpos = d.xpos.tolist()
+        xmat = d.xmat.tolist()
+        xipos = d.xipos.tolist()
+        f_z = d.sensordata[self._touch].tolist()
+        c = self._chassis
+        r = xmat[c]
+        wx, wy, wz = qv[3], qv[4], qv[5]  # free joint: angular velocity in the body frame
+        ox = r[0] * wx + r[1] * wy + r[2] * wz
+        oy = r[3] * wx + r[4] * wy + r[5] * wz
+        oz = r[6] * wx + r[7] * wy + r[8] * wz
+        cx, cy, cz = xpos[c]
+        rad = self.wheel_radius_m
+        out = self._xfrc
+        for k in range(4):
+            b = self._wheel_body_list[k]
+            px, py, pz = xpos[b]
+            rx, ry, rz = px - cx, py - cy, pz - cz
+            vx = qv[0] + oy * rz - oz * ry
+            vy = qv[1] + oz * rx - ox * rz
+            m = xmat[b]
+            fx, fy = wheel_force(
+                self.tyres, k < 2, vx, vy, m[1], m[4], qv[self._spin_dof_list[k]], f_z[k]
+            )
+            # Torque of the force at the contact patch (R below the centre) about the CoM.
+            ix, iy, iz = xipos[b]
+            ax, ay, az = px - ix, py - iy, pz - rad - iz
+            out[k] = (fx, fy, 0.0, -az * fy, az * fx, ax * fy - ay * fx)
+        d.xfrc_applied[self._wheel_body] = out
+
+    def _check(self) -> None:
+        d = self.data
+        n = self._warning_count()
+        if n > self._warnings:
+            which = [mujoco.mjtWarning(i).name for i, w in enumerate(d.warning) if w.number]
+            self._warnings = n
+            raise PlantDiverged(f"MuJoCo warning at t = {d.time:.3f} s: {', '.join(which)}")
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise PlantDiverged(f"non-finite state at t = {d.time:.3f} s")
+
+    # ------------------------------------------------------------------ state
+    def _sensor(self, name: str) -> np.ndarray:
+        a, n = self._sens[name]
+        return self.data.sensordata[a : a + n]
+
+    def state(self) -> VehicleState:
+        d = self.data
+        pos = self._sensor("rear_axle_pos")
+        q = self._sensor("cog_quat")
+        psi = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+        v_rear = self._sensor("rear_axle_vel")
+        v_cog = self._sensor("cog_vel")
+        gyro = self._sensor("gyro")
+        steer = d.qpos[self._steer_qpos]
+        spins = tuple(float(self._sensor(f"spin_{w}")[0]) for w in WHEELS)
+        return VehicleState(
+            t_s=float(d.time),
+            x_m=float(pos[0]),
+            y_m=float(pos[1]),
+            psi_rad=psi,
+            v_mps=float(v_rear[0]),
+            delta_rad=bicycle_angle(float(steer[0]), float(steer[1])),
+            yaw_rate_radps=float(gyro[2]),
+            v_y_mps=float(v_cog[1]),
+            v_x_cog_mps=float(v_cog[0]),
+            wheel_speed_radps=spins,  # type: ignore[arg-type]
+        )

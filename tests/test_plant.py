@@ -1,0 +1,262 @@
+"""The MuJoCo plant: model pins, mass properties, validation against reference models, low level."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from mpc.vehicle import SAV, SAV_LIMITS
+from testbed.lowlevel import (
+    DriveESC,
+    ServoParams,
+    SteeringServo,
+    ackermann,
+    bicycle_angle,
+)
+from testbed.plant import Plant, PlantDiverged, PlantError
+from testbed.validation import kinematic_model, run_openloop, steering_step
+
+
+@pytest.fixture(scope="module")
+def sav() -> Plant:
+    return Plant("sav")
+
+
+@pytest.fixture(scope="module")
+def ideal() -> Plant:
+    return Plant("ideal")
+
+
+# ------------------------------------------------------------------------------ model pins
+def test_model_sizes_and_names(sav):
+    m = sav.model
+    # free joint (7/6) + 2 steering hinges + 4 wheel spins; 2 + 2 steering, 2 drive actuators
+    assert (m.nq, m.nv, m.nu) == (13, 12, 6)
+    for kind, names in [
+        (mujoco.mjtObj.mjOBJ_BODY, ["chassis", "wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr"]),
+        (mujoco.mjtObj.mjOBJ_JOINT, ["root", "steer_fl", "steer_fr", "spin_fl", "spin_fr",
+                                     "spin_rl", "spin_rr"]),
+        (mujoco.mjtObj.mjOBJ_ACTUATOR, ["steer_fl", "steer_fr", "steer_rate_fl",
+                                        "steer_rate_fr", "drive_rl", "drive_rr"]),
+        (mujoco.mjtObj.mjOBJ_SITE, ["cog", "rear_axle", "imu"]),
+    ]:
+        for n in names:
+            assert mujoco.mj_name2id(m, kind, n) >= 0, n
+    assert sav.substeps * sav.dt == pytest.approx(0.1)
+    assert sav.substeps == round(0.1 / sav.dt)
+
+
+def test_mass_properties_match_vehicle_md(sav):
+    """Total mass, CoG position and yaw inertia of the compiled model equal VEHICLE.md's."""
+    m = sav.model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)  # qpos0: chassis level, wheels straight
+    chassis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+    assert m.body_subtreemass[chassis] == pytest.approx(SAV.mass_kg, rel=1e-6)
+    com = d.subtree_com[chassis] - d.xpos[chassis]
+    assert np.abs(com[:2]).max() < 1e-6  # the chassis frame sits at the CoG
+    iz = 0.0
+    for b in range(1, m.nbody):
+        r = d.xipos[b] - d.subtree_com[chassis]
+        rot = d.ximat[b].reshape(3, 3)
+        i_world = rot @ np.diag(m.body_inertia[b]) @ rot.T
+        iz += i_world[2, 2] + m.body_mass[b] * (r[0] ** 2 + r[1] ** 2)
+    assert iz == pytest.approx(SAV.yaw_inertia_kgm2, rel=1e-4)
+
+
+def test_geometry_and_limits_match_the_controllers(sav):
+    """What the controllers use (mpc.vehicle) equals the MJCF: wheelbase, track, limits."""
+    m = sav.model
+
+    def body_x(name):
+        return m.body_pos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)]
+
+    assert body_x("wheel_fl")[0] - body_x("wheel_rl")[0] == pytest.approx(SAV.wheelbase_m)
+    assert body_x("wheel_fl")[1] - body_x("wheel_fr")[1] == pytest.approx(SAV.track_m)
+    assert body_x("wheel_fl")[0] == pytest.approx(SAV.l_f_m)
+    assert sav.wheelbase_m == SAV.wheelbase_m
+    assert sav.wheel_radius_m == SAV.wheel_radius_m
+    tyre = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "tyre_fl")
+    assert m.geom_size[tyre][0] == pytest.approx(SAV.wheel_radius_m)
+    assert sav.delta_max_rad == SAV_LIMITS.delta_max_rad
+    assert sav.w_delta_max_radps == SAV_LIMITS.w_delta_max_radps
+    assert sav.a_max_mps2 == SAV_LIMITS.a_max_mps2
+    assert tuple(sav.tyres.c_front) == SAV.c_front and tuple(sav.tyres.c_rear) == SAV.c_rear
+    # The steering joints reach the inner Ackermann angle at full lock.
+    steer = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "steer_fl")
+    inner = ackermann(SAV_LIMITS.delta_max_rad, SAV.wheelbase_m, SAV.track_m)[0]
+    assert m.jnt_range[steer][1] > inner
+
+
+def test_mjcf_parameters_match_derived_joint_values(sav):
+    """Armature and damping of the rear wheels are gear^2 times the motor's J and b."""
+    m = sav.model
+    g = m.numeric("gear_ratio").data[0]
+    dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "spin_rl")]
+    assert m.dof_armature[dof] == pytest.approx(g * g * m.numeric("motor_J_kgm2").data[0], rel=1e-3)
+    assert m.dof_damping[dof] == pytest.approx(g * g * m.numeric("motor_b_nms").data[0], rel=1e-3)
+
+
+def test_unknown_preset_is_refused():
+    with pytest.raises(PlantError, match="ideal"):
+        Plant("nope")
+
+
+# ------------------------------------------------------------------------------ behaviour
+@pytest.mark.parametrize("preset", ["sav", "ideal"])
+def test_straight_line_keeps_heading(preset):
+    """Zero steering on a straight: heading within 1e-3 rad over 10 s (issue 3)."""
+    p = Plant(preset)
+    tr = run_openloop(p, np.zeros((100, 2)), v0=1.0)
+    assert np.abs(tr.psi).max() < 1e-3
+    assert np.abs(tr.y).max() < 1e-3
+
+
+@pytest.mark.parametrize("preset", ["sav", "ideal"])
+def test_two_runs_are_bit_identical(preset):
+    cmds = np.column_stack([0.3 * np.sin(np.arange(40) * 0.2), 0.5 * np.cos(np.arange(40) * 0.3)])
+    a = run_openloop(Plant(preset, seed=3), cmds, v0=0.8)
+    b = run_openloop(Plant(preset, seed=3), cmds, v0=0.8)
+    for f in ("x", "y", "psi", "v", "delta", "r", "v_y"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+
+
+def test_ideal_matches_the_kinematic_model(ideal):
+    """`ideal` at 0.5 m/s with small steering (|delta| <= 0.21 rad) follows eq. 2 integrated by
+    scipy: position error under 2 % of the distance over 10 s (measured: 0.45 %)."""
+    dt = ideal.control_period_s
+    tt = np.arange(100) * dt
+    cmds = np.column_stack([np.zeros(100), 0.12 * np.cos(0.6 * tt)])
+    tr = run_openloop(ideal, cmds, v0=0.5)
+    ref = kinematic_model(tr.t, cmds, np.array([0, 0, 0, 0.5, 0]), SAV.wheelbase_m, dt)
+    dist = np.sum(np.hypot(np.diff(tr.x), np.diff(tr.y)))
+    err = np.hypot(tr.x - ref[:, 0], tr.y - ref[:, 1])
+    assert dist == pytest.approx(5.0, rel=0.01)
+    assert err.max() < 0.02 * dist
+
+
+@pytest.mark.parametrize("speed", [0.75, 1.0, 1.5])
+def test_sav_matches_the_identified_dynamic_bicycle(speed):
+    """`sav` against VEHICLE.md's dynamic bicycle (testbed.validation, which shares no code with
+    the plant), fed the plant's measured steering, speed and rear wheel spins: yaw rate and
+    lateral velocity within 10 % from the end of the servo delay (the issue's figure; the
+    model's inputs are sampled at 10 Hz, which costs about 6 % during the rise) and within 2 %
+    once settled (measured 0.4 % at most)."""
+    sr = steering_step(speed)
+    tr = sr.trace
+    after = tr.t >= 0.2
+    settled = tr.t >= sr.settle_from_s
+    for got, want in ((tr.r, sr.r_model), (tr.v_y, sr.v_y_model)):
+        scale = np.abs(want[settled]).max()
+        assert scale > 0
+        assert np.abs(got[after] - want[after]).max() <= 0.10 * scale
+        assert np.abs(got[settled] - want[settled]).max() <= 0.02 * scale
+    # The identified car understeers: well below the kinematic yaw rate v tan(delta) / L.
+    kin = speed * math.tan(tr.delta[-1]) / SAV.wheelbase_m
+    assert tr.r[-1] < 0.8 * kin
+
+
+def test_plant_starts_from_rest_and_stops(sav):
+    """The low-speed tyre blend: from rest, accelerate, brake to a stop, stay stopped."""
+    cmds = np.zeros((80, 2))
+    cmds[:30, 0] = 0.5
+    cmds[40:, 0] = -1.0
+    cmds[:30, 1] = 0.2 * np.sin(np.arange(30) * 0.3)
+    tr = run_openloop(sav, cmds, v0=0.0)
+    assert tr.v.max() > 1.0
+    assert abs(tr.v[-1]) < 0.02
+    assert tr.v.min() > -0.02  # no reverse
+
+
+# ------------------------------------------------------------------------------ low level
+SERVO = ServoParams(wn_radps=49.06, zeta=1.744, delay_s=0.184, delta_max_rad=0.7, w_max_radps=3.0)
+
+
+def _servo_response(
+    steps: int, w: float, w_steps: int, params: ServoParams = SERVO
+) -> np.ndarray:
+    s = SteeringServo(params, 0.002)
+    return np.array([s.step(w if k < w_steps else 0.0) for k in range(steps)])
+
+
+def test_servo_delay_and_second_order_rise():
+    """A 0.05 rad set-point step: nothing before 0.184 s, then the overdamped second-order
+    response (poles -15.5 and -155.7 rad/s), exact to 1e-9 (zero-order-hold discretisation).
+    The rate limit is lifted here so that the set point can jump (it has its own test)."""
+    dt = 0.002
+    fast = ServoParams(SERVO.wn_radps, SERVO.zeta, SERVO.delay_s, SERVO.delta_max_rad, 1e3)
+    d = _servo_response(500, 0.05 / dt, 1, fast)  # set point jumps to 0.05 rad in one step
+    n_delay = round(0.184 / dt)
+    assert np.all(d[:n_delay] == 0.0)
+    wn, z = SERVO.wn_radps, SERVO.zeta
+    p1, p2 = -wn * (z - math.sqrt(z * z - 1)), -wn * (z + math.sqrt(z * z - 1))
+    # Sample n_delay + j holds the response one step after the delayed set point arrives.
+    t = (np.arange(n_delay, 500) - n_delay + 1) * dt
+    expect = 0.05 * (1 + (p2 * np.exp(p1 * t) - p1 * np.exp(p2 * t)) / (p1 - p2))
+    np.testing.assert_allclose(d[n_delay:], expect, atol=1e-9)
+
+
+def test_servo_rate_and_angle_limits():
+    dt = 0.002
+    d = _servo_response(1000, 100.0, 1000)  # commands far beyond both limits
+    assert np.abs(np.diff(d)).max() <= SERVO.w_max_radps * dt + 1e-12
+    assert np.abs(d).max() <= SERVO.delta_max_rad + 1e-12
+    assert d[-1] == pytest.approx(SERVO.delta_max_rad)
+
+
+def test_plant_wheels_follow_the_servo(sav):
+    """The front wheel joints track the servo's Ackermann angles (stiff position loops)."""
+    sav.reset(v=1.0)
+    errs = []
+    for k in range(30):
+        st = sav.step(0.0, 1.5 if k < 3 else -1.0 if k < 6 else 0.0)
+        errs.append(abs(st.delta_rad - sav.servo.delta))
+    # With the rate feed-forward the joints lag the servo by one physics step: at most the rate
+    # limit times the step (3 rad/s x 2 ms = 6 mrad; before it, a damped loop lagged 6 ms).
+    assert max(errs) <= SAV_LIMITS.w_delta_max_radps * sav.dt
+
+
+def test_ackermann_round_trip():
+    for delta in (-0.7, -0.2, 0.0, 0.05, 0.6):
+        dl, dr = ackermann(delta, SAV.wheelbase_m, SAV.track_m)
+        assert bicycle_angle(dl, dr) == pytest.approx(delta, abs=1e-12)
+        if delta > 0:
+            assert dl > delta > dr  # the inner (left) wheel turns more
+
+
+def test_drive_tracks_the_commanded_acceleration(sav):
+    """0.5 m/s^2 from 0.6 m/s for 2 s: after the 0.134 s delay and the speed loop's lag the
+    car accelerates at the command (within 10 %); a command above the 1 m/s^2 limit is cut."""
+    n = 20
+    tr = run_openloop(sav, np.column_stack([np.full(n, 0.5), np.zeros(n)]), v0=0.6)
+    acc = np.diff(tr.v) / np.diff(tr.t)
+    assert np.median(acc[5:]) == pytest.approx(0.5, rel=0.1)
+    tr = run_openloop(sav, np.column_stack([np.full(n, 5.0), np.zeros(n)]), v0=0.6)
+    acc = np.diff(tr.v) / np.diff(tr.t)
+    assert np.median(acc[5:]) == pytest.approx(1.0, rel=0.1)
+
+
+def test_drive_has_torque_and_speed_limits_and_no_reverse(sav):
+    esc = sav.drive
+    assert 2.0 < esc.p.top_speed_mps < 3.0  # the motor cannot exceed its no-load speed
+    esc2 = DriveESC(esc.p, sav.dt, delay=False)
+    esc2.reset(0.0)
+    tl, tr = esc2.step(-1.0, 0.0, 0.0, 0.0)  # braking command at standstill
+    assert tl >= 0.0 and tr >= 0.0
+    tl, _ = esc2.step(1.0, -50.0, 0.0, 0.0)  # even spinning backwards: no negative torque
+    assert tl >= 0.0
+    esc2.reset(2.0)
+    tl, _ = esc2.step(1.0, 0.0, 0.0, 0.0)
+    assert tl <= esc.p.stall_torque_nm + 1e-12
+
+
+def test_divergence_is_reported(sav):
+    sav.reset(v=1.0)
+    sav.data.qvel[0] = np.nan
+    with pytest.raises(PlantDiverged):
+        sav.step(0.0, 0.0)
+    sav.reset(v=1.0)  # and the plant is usable again after a reset
+    assert math.isfinite(sav.step(0.0, 0.0).x_m)
