@@ -132,11 +132,16 @@ it is continuous in s). Build with the ``from_*`` class methods.
     source: str = ""
     smoothing_deviation_m: float = 0.0
 
+    def __post_init__(self) -> None:
+        # Plain-float copies for the scalar evaluators on the control step's hot path.
+        object.__setattr__(self, "_length", float(self.ds_m * (len(self.x) - 1)))
+        object.__setattr__(self, "_n", len(self.x) - 1)
+
     # ------------------------------------------------------------------ sizes
     @property
     def length_m(self) -> float:
         """Arc length of one lap (closed) or of the whole path (open), m."""
-        return self.ds_m * (len(self.x) - 1)
+        return self._length
 
     @property
     def total_length_m(self) -> float:
@@ -280,6 +285,33 @@ it is continuous in s). Build with the ``from_*`` class methods.
             )
         e_psi = (float(psi) - rpsi + math.pi) % (2.0 * math.pi) - math.pi
         return FrenetPoint(float(s), e_y, e_psi, rk)
+
+    def speed_curvature(self, s: float) -> tuple[float, float, float]:
+        """v_r (m/s), kappa (1/m) and dkappa/ds (1/m^2) at one arc length, in plain floats.
+
+        The MPC's horizon loop calls this; past the end of an open path it gives the end speed
+        and zero curvature, like :meth:`sample`.
+        """
+        n = self._n
+        h = self.ds_m
+        length = self._length
+        if self.closed:
+            sw = s % length
+        else:
+            if s > length or s < 0.0:
+                return float(self.v[-1] if s > 0 else self.v[0]), 0.0, 0.0
+            sw = s
+        q = sw / h
+        i = min(int(q), n - 1)
+        tau = q - i
+        t2 = tau * tau
+        t3 = t2 * tau
+        h00, h01 = 2 * t3 - 3 * t2 + 1, -2 * t3 + 3 * t2
+        h10, h11 = (t3 - 2 * t2 + tau) * h, (t3 - t2) * h
+        v = h00 * self.v[i] + h10 * self.dv[i] + h01 * self.v[i + 1] + h11 * self.dv[i + 1]
+        dk0, dk1 = float(self.dkappa[i]), float(self.dkappa[i + 1])
+        k = h00 * self.kappa[i] + h10 * dk0 + h01 * self.kappa[i + 1] + h11 * dk1
+        return float(v), float(k), (1.0 - tau) * dk0 + tau * dk1
 
     def _eval_scalar(self, s: float) -> tuple[float, float, float, float]:
         """x, y, psi, kappa at one arc length: the projection's hot path, in plain floats."""

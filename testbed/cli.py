@@ -106,6 +106,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_non_negative_float, default=0.0, metavar="MPS",
                    help="initial speed (default 0: at rest)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+
+    p = sub.add_parser(
+        "certify",
+        help="compute (or load) the LPV MPC's terminal ingredients and check them",
+        description="Compute the terminal cost, set and gain from the LMIs (cvxpy + Clarabel), "
+                    "or load them from the cache, check them on a grid in numpy and print the "
+                    "result; exit 0 only if the checks pass.",
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scenario", choices=list(SCENARIOS), default=None,
+                     help="the reference whose parameter boxes are used (default paper)")
+    src.add_argument("--trajectory", type=Path, metavar="FILE", help="a reference file instead")
+    _add_reference_options(p)
+    p.add_argument("--out", type=Path, metavar="FILE", help="write the ingredients as JSON")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     return parser
 
 
@@ -195,7 +210,63 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_certify(args: argparse.Namespace) -> int:
+    import json
+    import os
+
+    import numpy as np
+
+    from mpc.params import TABLE1, InconsistentParametersError
+    from mpc.terminal import TerminalSynthesisError
+    from testbed.terminal_cache import load_or_synthesize
+
+    if args.out is not None and args.out.exists() and not args.overwrite:
+        raise InputError(f"{args.out}: exists; pass --overwrite to replace it")
+    if args.trajectory is not None:
+        loaded = load_reference(
+            args.trajectory, scale=args.scale, speed_mps=args.speed, laps=args.laps,
+            lower_speed=args.lower_speed, smoothing_m=args.smoothing,
+        )
+        traj, label = loaded.trajectory, str(args.trajectory)
+    else:
+        label = args.scenario or "paper"
+        traj = scenario(label).trajectory()
+    params = TABLE1
+    try:
+        ing, cached = load_or_synthesize(traj, params, recheck=True)
+    except InconsistentParametersError as exc:
+        raise InputError(f"{label}: {exc}") from None
+    except TerminalSynthesisError as exc:
+        print(f"testbed certify: {label}: {exc}", file=sys.stderr)
+        return EXIT_LOST
+    c = ing.checks
+    b = ing.box
+    half = np.sqrt(np.diag(ing.Y_at(b.centre))) * np.asarray(params.scaling)
+    print(f"reference     {label} ({'from the cache' if cached else 'computed'})")
+    print(f"parameters    {params.name}: alpha {params.alpha}, gamma {ing.gamma:g}")
+    print(f"rho box       v in [{b.rho_min[0]:.3f}, {b.rho_max[0]:.3f}] m/s, rho2 in "
+          f"[{b.rho_min[1]:.3f}, {b.rho_max[1]:.3f}] 1/m; per step {b.drho_max[0]:.4f}, "
+          f"{b.drho_max[1]:.4f}")
+    print(f"terminal set  half-widths at the box centre: e_y {half[0]:.4f} m, e_psi "
+          f"{half[1]:.4f} rad, v {half[2]:.4f} m/s, delta {half[3]:.4f} rad")
+    print(f"check         {c['grid_points']} grid pairs; decrease condition max eig "
+          f"{c['max_decrease_eig']:.2e} (of ||alpha P||); input use {c['max_input_ratio']:.3f}; "
+          f"state use {c['max_state_ratio']:.3f}")
+    du = ", ".join(f"{x:.4f}" for x in c["terminal_du_max"])
+    print(f"Delta-u       terminal law up to ({du}) of ({c['du_max'][0]:g}, {c['du_max'][1]:g}) "
+          f"per step, eq. 11 units")
+    print(f"verdict       {'passed' if c['passed'] else 'FAILED: ' + c['failed']}")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_name(f".{args.out.name}.tmp")
+        tmp.write_text(json.dumps(ing.to_dict(), indent=1))
+        os.replace(tmp, args.out)
+        print(f"written       {args.out}")
+    return EXIT_OK if c["passed"] else EXIT_LOST
+
+
 COMMANDS = {
+    "certify": _cmd_certify,
     "scenarios": _cmd_scenarios,
     "trajectory": _cmd_trajectory,
     "openloop": _cmd_openloop,

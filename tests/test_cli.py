@@ -190,3 +190,24 @@ def test_openloop_bad_inputs(capsys, tmp_path, text, what):
     code, _, err = run(capsys, "openloop", "--inputs", str(f), "--out", str(tmp_path / "o.csv"))
     assert code == 2 and what in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o.csv").exists()
+
+
+# ------------------------------------------------------------------------------ certify
+def test_certify_writes_the_contract_json_and_caches(capsys, tmp_path, monkeypatch):
+    import json
+
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "terminal.json"
+    code, text, err = run(capsys, "certify", "--scenario", "circle", "--out", str(out))
+    assert code == 0, err
+    assert "verdict       passed" in text and "computed" in text
+    d = json.loads(out.read_text())
+    for key in ("wheelbase_m", "control_period_s", "scaling", "alpha", "rho_min", "rho_max",
+                "drho_max", "Q", "R", "form", "Y", "gamma", "W", "G", "checks"):
+        assert key in d, key
+    assert d["form"] == "inverse_affine" and d["checks"]["passed"] is True
+    assert len(list((tmp_path / "cache").glob("terminal-*.json"))) == 1
+    code, text, _ = run(capsys, "certify", "--scenario", "circle")
+    assert code == 0 and "from the cache" in text
+    code, _, err = run(capsys, "certify", "--scenario", "circle", "--out", str(out))
+    assert code == 2 and "--overwrite" in err

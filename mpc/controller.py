@@ -1,0 +1,94 @@
+"""The interface every controller follows, and its typed results.
+
+A controller takes the measured state and the time and returns a command and a
+:class:`StepResult`. It keeps only warm-start state: no printing, sleeping, logging or file I/O.
+A failed solve never raises out of :meth:`Controller.step`. The controller falls back to the
+shifted previous plan, then to a safe stop, and says so in the result.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class Status(enum.Enum):
+    """Outcome of one optimisation, mapped from each solver's own codes."""
+
+    OPTIMAL = "optimal"
+    INACCURATE = "inaccurate"  # solved to a loose tolerance; the solution is used
+    INFEASIBLE = "infeasible"
+    MAX_ITERATIONS = "max_iterations"
+    FAILED = "failed"  # numerical trouble, an exception inside the solver, a bad projection
+
+    @property
+    def usable(self) -> bool:
+        return self in (Status.OPTIMAL, Status.INACCURATE)
+
+
+class Fallback(enum.Enum):
+    NONE = "none"
+    SHIFTED = "shifted"  # the previous plan, one step on
+    STOP = "stop"  # brake gently with the steering held
+
+
+class MeasuredState(Protocol):
+    """What a controller reads of the car (testbed.plant.VehicleState has these)."""
+
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    delta_rad: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """Longitudinal acceleration (m/s^2) and steering rate (rad/s)."""
+
+    a_mps2: float
+    w_delta_radps: float
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one controller step did.
+
+    ``solve_time_ms`` is the optimisation alone (the paper's "optimisation time");
+    ``step_time_ms`` the whole step (projection, scheduling, matrix updates, solve), both from
+    ``time.perf_counter``. ``predicted_states`` are physical (e_y, e_psi, v, delta) or, for the
+    NMPC, (x, y, psi, v, delta), over the horizon; ``predicted_inputs`` physical (a, w_delta).
+    """
+
+    status: Status
+    fallback: Fallback
+    solve_time_ms: float
+    step_time_ms: float
+    iterations: int
+    s_m: float
+    e_y_m: float
+    e_psi_rad: float
+    v_ref_mps: float
+    predicted_states: NDArray = field(default_factory=lambda: np.zeros((0, 4)))
+    predicted_inputs: NDArray = field(default_factory=lambda: np.zeros((0, 2)))
+    terminal_value: float = float("nan")  # e_N' Pset e_N (<= 1 inside the terminal set)
+    message: str = ""
+
+    @property
+    def csv_status(self) -> str:
+        """The CSV status column: the solver status, with the fallback taken if any."""
+        if self.fallback is Fallback.NONE:
+            return self.status.value
+        return f"{self.status.value}+{self.fallback.value}"
+
+
+class Controller(Protocol):
+    name: str
+
+    def reset(self, state: MeasuredState) -> None: ...
+
+    def step(self, t_s: float, state: MeasuredState) -> tuple[Command, StepResult]: ...

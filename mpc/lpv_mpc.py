@@ -1,0 +1,326 @@
+"""The integrated longitudinal/lateral LPV MPC (the paper's section 4, eqs. 16-23).
+
+At each control step, from the measured pose and speed:
+
+1. **Frenet projection** (eqs. 3-4): s_bar, e_y and e_psi, and z0 = S^-1 (e_y, e_psi, v, delta)
+   (eq. 12).
+2. **Horizon along the path.** s_j+1 = s_j + T_s v_r(s_j), the reference speed advancing the
+   car's own projection. The state has no along-track error, so the reference is followed in
+   space at its speed profile. The reference state is z_ref,j = S^-1 (0, 0, v_r(s_j),
+   L kappa(s_j)); L kappa is the steady-state steering of the LPV model.
+3. **Scheduling** (eqs. 22-23): rho1_j = v_r(s_j), and
+   rho2_j = kappa(s_j) cos(e_psi0) / (1 - kappa(s_j) e_y0), with the errors frozen at the
+   measurement. With ``reschedule`` the plan is solved once more with rho from the predicted
+   speeds and errors.
+4. **Prediction and QP** (eqs. 13-14, 17-21). The predictions z_j+1 = A_z(rho_j) z_j + B_z u_j are
+   condensed into z = Phi z0 + Gamma U. The cost is
+   sum_{j<N} (e_j' Q e_j + u_j' R u_j) + e_N' P(rho_N) e_N, with e_j = z_j - z_ref,j.
+   The constraints (eq. 17) are:
+   - |e_j| <= e_max for j = 1..N;
+   - |u_j| <= u_max;
+   - |u_j - u_j-1| <= du_max, including the first move from the last applied input;
+   - e_N' Pset(rho_N) e_N <= 1 (:mod:`mpc.terminal`), exactly (Clarabel, DAQP) or as a polytope
+     inside it (OSQP).
+5. **Output.** The first input in physical units, (a, w_delta) = u_0 / T_s (:mod:`mpc.models`).
+
+The structure is built once; each step only fills in numbers, warm started from the shifted
+previous plan. A failed or infeasible solve never raises. The controller applies the next input
+of the previous plan (``Fallback.SHIFTED``). Once that plan is used up it brakes gently with the
+steering held (``Fallback.STOP``). The result says which, and the runner counts it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc.controller import Command, Fallback, MeasuredState, Status, StepResult
+from mpc.models import NU, NX, Scaling
+from mpc.params import TABLE1, MPCParams, check_consistency
+from mpc.qp import BACKENDS, check_point, make_backend
+from mpc.reference import FrenetError, Trajectory
+from mpc.terminal import TerminalIngredients, scaled_system, synthesize
+
+TERMINAL_SETS = ("exact", "polytope", "none")
+
+# The 24-cell: 24 vertices on the unit sphere of R^4, so this polytope lies inside the unit
+# ball (|w_i| <= 1/sqrt 2 and |+-w_1 +-w_2 +-w_3 +-w_4| <= sqrt 2); its inradius is 1/sqrt 2.
+_F24 = np.vstack([
+    np.eye(4),
+    np.array([[1, a, b, c] for a in (1, -1) for b in (1, -1) for c in (1, -1)], dtype=float),
+])
+_H24 = np.concatenate([np.full(4, 1 / math.sqrt(2)), np.full(8, math.sqrt(2))])
+
+
+class LPVMPC:
+    """The LPV MPC controller (module docstring).
+
+    ``backend``: "daqp", "osqp" or "clarabel". ``terminal_set``: "exact" (the ellipsoid; not
+    for OSQP), "polytope" (the 24-cell inside it) or "none" (for oracle tests only). With
+    ``terminal_cost=False`` and ``terminal_P`` given, that fixed matrix is the terminal cost
+    instead (oracle tests against LQR). ``reschedule`` re-solves once with the parameters of
+    the predicted plan.
+    """
+
+    def __init__(
+        self,
+        traj: Trajectory,
+        params: MPCParams = TABLE1,
+        terminal: TerminalIngredients | None = None,
+        backend: str = "daqp",
+        terminal_set: str | None = None,
+        reschedule: bool = False,
+        terminal_P: NDArray | None = None,
+        name: str | None = None,
+        backend_options: dict | None = None,
+    ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown QP backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        if terminal_set is None:
+            terminal_set = "polytope" if backend == "osqp" else "exact"
+        if terminal_set not in TERMINAL_SETS:
+            raise ValueError(f"terminal_set must be one of {TERMINAL_SETS}")
+        if terminal_set == "exact" and backend == "osqp":
+            raise ValueError("OSQP cannot take the terminal ellipsoid; use terminal_set='polytope'")
+        self.traj = traj
+        self.params = params
+        self.envelope = check_consistency(traj, params)
+        self.terminal = terminal if terminal is not None or terminal_P is not None else (
+            synthesize(traj, params)
+        )
+        self.backend_name = backend
+        self.terminal_set = terminal_set
+        self.reschedule = reschedule
+        self.name = name or (f"lpv-{backend}" if backend != "daqp" else "lpv")
+        self._terminal_P = terminal_P
+        n_h = params.horizon
+        self._n = NU * n_h
+        (self._a0, self._a1, self._a2), self._bz = scaled_system(params)
+        self._sc = Scaling(params.scaling)
+        self._q = np.asarray(params.q)
+        self._R = np.asarray(params.r)
+        self._emax = params.e_max_scaled
+        self._umax = np.asarray(params.u_max)
+        self._dumax = np.asarray(params.du_max)
+        m = self._n + NX * n_h + (len(_H24) if terminal_set == "polytope" else 0)
+        self._m = m
+        self._qp = make_backend(backend, self._n, m, terminal_set == "exact",
+                                **(backend_options or {}))
+        # Delta-u rows: u_j - u_{j-1}; the first row is u_0 (bounded around the last input).
+        d = np.eye(self._n)
+        d[NU:, :-NU] -= np.eye(self._n - NU)
+        self._D = d
+        self._lb = np.tile(-self._umax, n_h)
+        self._ub = np.tile(self._umax, n_h)
+        self._Rbar = np.tile(self._R, n_h)
+        # Numbers that do not change between steps, kept ready (the step is the hot path).
+        self._emax_t = np.tile(self._emax, n_h)
+        self._du_t = np.tile(self._dumax, n_h)
+        self._qs_t = np.tile(self._q, n_h - 1)
+        self._diag = np.diag_indices(self._n)
+        self._C = np.zeros((m, self._n))
+        self._C[: self._n] = d
+        self.reset()
+
+    # --------------------------------------------------------------------- state
+    def reset(self, state: MeasuredState | None = None) -> None:
+        """Forget the warm start and the previous plan."""
+        self._s_hint: float | None = None
+        self._u_prev = np.zeros(NU)  # last applied input, eq. (11) units
+        self._plan: NDArray | None = None  # last optimal U, eq. (11) units
+        self._plan_age = 0
+        if state is not None:
+            self._u_prev = np.zeros(NU)
+
+    # ---------------------------------------------------------------------- step
+    def step(self, t_s: float, state: MeasuredState) -> tuple[Command, StepResult]:
+        t0 = time.perf_counter()
+        p = self.params
+        try:
+            fp = self.traj.project(state.x_m, state.y_m, state.psi_rad, self._s_hint)
+        except FrenetError as exc:
+            return self._fallback(t0, Status.FAILED, 0.0, 0, math.nan, math.nan, math.nan,
+                                  math.nan, str(exc))
+        self._s_hint = fp.s_m
+        x0 = np.array([fp.e_y_m, fp.e_psi_rad, state.v_mps, state.delta_rad])
+        z0 = self._sc.to_scaled(x0)
+        _s_j, v_r, kap = self._horizon(fp.s_m)
+        rho1 = v_r
+        rho2 = kap * math.cos(fp.e_psi_rad) / (1.0 - kap * fp.e_y_m)
+        try:
+            sol, qp, zref, solve_s, iters = self._solve_once(z0, rho1, rho2, v_r, kap)
+        except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
+            # A solver or linear-algebra error is a failed step, counted, never raised.
+            return self._fallback(t0, Status.FAILED, 0.0, 0, fp.s_m, fp.e_y_m, fp.e_psi_rad,
+                                  float(v_r[0]), f"{type(exc).__name__}: {exc}")
+        if self.reschedule and sol.status.usable:
+            z_pred = self._predict(qp, z0, sol.x)
+            xp = self._sc.to_physical(z_pred)
+            _s2, v2, k2 = self._horizon(fp.s_m, speeds=xp[:, 2])
+            rho2b = k2 * np.cos(xp[:, 1]) / (1.0 - k2 * xp[:, 0])
+            try:
+                sol2, qp2, zref2, t2, it2 = self._solve_once(z0, v2, rho2b, v2, k2, x_warm=sol.x)
+            except (ValueError, RuntimeError, np.linalg.LinAlgError):
+                sol2 = None  # keep the first solution
+            if sol2 is not None:
+                solve_s += t2
+                iters += it2
+                if sol2.status.usable:
+                    sol, qp, zref, v_r = sol2, qp2, zref2, v2
+        if not sol.status.usable:
+            return self._fallback(t0, sol.status, solve_s * 1e3, iters, fp.s_m, fp.e_y_m,
+                                  fp.e_psi_rad, float(v_r[0]), sol.message)
+        U = sol.x
+        u0 = U[:NU]
+        self._u_prev = u0.copy()
+        self._plan = U.copy()
+        self._plan_age = 0
+        z_pred = self._predict(qp, z0, U)
+        e_n = z_pred[-1] - zref[-1]
+        term = float(e_n @ qp["Pset"] @ e_n) if qp["Pset"] is not None else math.nan
+        cmd = Command(float(u0[0] / p.ts), float(u0[1] / p.ts))
+        res = StepResult(
+            status=sol.status,
+            fallback=Fallback.NONE,
+            solve_time_ms=solve_s * 1e3,
+            step_time_ms=(time.perf_counter() - t0) * 1e3,
+            iterations=iters,
+            s_m=fp.s_m,
+            e_y_m=fp.e_y_m,
+            e_psi_rad=fp.e_psi_rad,
+            v_ref_mps=float(v_r[0]),
+            predicted_states=self._sc.to_physical(z_pred),
+            predicted_inputs=U.reshape(-1, NU) / p.ts,
+            terminal_value=term,
+            message=sol.message,
+        )
+        return cmd, res
+
+    # ------------------------------------------------------------------ pieces
+    def _horizon(self, s0: float, speeds: NDArray | None = None):
+        """Arc lengths s_0..s_N along the path, with v_r and kappa there (step 2)."""
+        n_h = self.params.horizon
+        ts = self.params.ts
+        s = np.empty(n_h + 1)
+        v = np.empty(n_h + 1)
+        k = np.empty(n_h + 1)
+        sj = s0
+        for j in range(n_h + 1):
+            vj, kj, _ = self.traj.speed_curvature(sj)
+            s[j], v[j], k[j] = sj, vj, kj
+            sj += ts * (vj if speeds is None else max(float(speeds[j]), 0.0))
+        return s, v, k
+
+    def _solve_once(self, z0, rho1, rho2, v_r, kap, x_warm=None):
+        qp = self._build(z0, rho1, rho2, v_r, kap)
+        if x_warm is None and self._plan is not None:
+            x_warm = np.concatenate([self._plan[NU:], self._plan[-NU:]])
+        sol = self._qp.solve(qp["H"], qp["f"], self._lb, self._ub, qp["C"], qp["lo"], qp["up"],
+                             qp["ell"], x_warm)
+        sol = check_point(sol, self._lb, self._ub, qp["C"], qp["lo"], qp["up"])
+        return sol, qp, qp["zref"], sol.solve_time_s, sol.iterations
+
+    def _build(self, z0, rho1, rho2, v_r, kap) -> dict:
+        """Condensed QP matrices for this step (step 4)."""
+        p = self.params
+        n_h = p.horizon
+        L = p.wheelbase_m
+        # A_z(rho_j) for j = 0..N-1 (eq. 11, scaled by eq. 13).
+        A = np.broadcast_to(self._a0, (n_h, NX, NX)).copy()
+        A += rho1[:n_h, None, None] * self._a1 + rho2[:n_h, None, None] * self._a2
+        B = self._bz
+        Phi = np.empty((n_h, NX, NX))
+        Gam = np.zeros((n_h, NX, n_h * NU))  # block row j: z_{j+1} = Phi_j z0 + Gam_j U
+        Phi[0] = A[0]
+        Gam[0, :, :NU] = B
+        for j in range(1, n_h):
+            Phi[j] = A[j] @ Phi[j - 1]
+            Gam[j, :, : j * NU] = A[j] @ Gam[j - 1, :, : j * NU]
+            Gam[j, :, j * NU : (j + 1) * NU] = B
+        G = Gam.reshape(n_h * NX, n_h * NU)
+        free = (Phi @ z0).reshape(-1)  # z_1..z_N with U = 0
+        zref = np.zeros((n_h + 1, NX))
+        zref[:, 2] = v_r / p.scaling[2]
+        zref[:, 3] = L * kap / p.scaling[3]
+        c = free - zref[1:].reshape(-1)  # e_1..e_N with U = 0
+        # Terminal ingredients at the predicted terminal parameter rho_N.
+        rho_n = np.array([rho1[n_h], rho2[n_h]])
+        if self.terminal is not None:
+            box = self.terminal.box
+            rho_n = np.clip(rho_n, box.rho_min, box.rho_max)
+            Y = self.terminal.Y_at(rho_n)
+            Pset = np.linalg.inv(Y)
+            P = self.terminal.gamma * Pset
+        else:
+            Y = Pset = None
+        if self._terminal_P is not None:
+            P = self._terminal_P
+        Gs, Gn = G[: -NX], G[-NX:]
+        cs, cn = c[: -NX], c[-NX:]
+        qs = self._qs_t
+        H = Gs.T @ (qs[:, None] * Gs) + Gn.T @ P @ Gn
+        H[self._diag] += self._Rbar
+        H = 2.0 * H
+        H = 0.5 * (H + H.T)
+        f = 2.0 * (Gs.T @ (qs * cs) + Gn.T @ (P @ cn))
+        # Constraint rows: Delta-u (constant, set in __init__), error box, (polytope).
+        emax = self._emax_t
+        du = self._du_t
+        du_lo, du_hi = -du, du.copy()
+        du_lo[:NU] += self._u_prev
+        du_hi[:NU] += self._u_prev
+        n = self._n
+        C = self._C
+        C[n : n + NX * n_h] = G
+        lo = [du_lo, -emax - c]
+        up = [du_hi, emax - c]
+        ell = None
+        if self.terminal_set == "polytope":
+            cy = np.linalg.cholesky(Y)
+            F = _F24 @ np.linalg.inv(cy)
+            C[n + NX * n_h :] = F @ Gn
+            lo.append(-_H24 - F @ cn)
+            up.append(_H24 - F @ cn)
+        elif self.terminal_set == "exact":
+            ell = (Gn, cn, Pset)
+        return {
+            "H": H, "f": f, "C": C, "lo": np.concatenate(lo),
+            "up": np.concatenate(up), "ell": ell, "zref": zref, "Phi": Phi, "G": G,
+            "Pset": Pset if self.terminal_set != "none" else None,
+        }
+
+    def _predict(self, qp: dict, z0: NDArray, U: NDArray) -> NDArray:
+        """Predicted scaled states z_0..z_N."""
+        z = (qp["Phi"] @ z0).reshape(-1) + qp["G"] @ U
+        return np.vstack([z0, z.reshape(-1, NX)])
+
+    def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):
+        """Shifted previous plan, then a gentle stop (never raises)."""
+        p = self.params
+        self._plan_age += 1
+        if self._plan is not None and self._plan_age < p.horizon:
+            u = self._plan[NU * self._plan_age : NU * (self._plan_age + 1)].copy()
+            fb = Fallback.SHIFTED
+        else:
+            u = np.array([-0.5 * self._umax[0], 0.0])
+            fb = Fallback.STOP
+        # Keep the fallback input within the Delta-u limits of the last applied one.
+        u = np.clip(u, self._u_prev - self._dumax, self._u_prev + self._dumax)
+        self._u_prev = u
+        cmd = Command(float(u[0] / p.ts), float(u[1] / p.ts))
+        res = StepResult(
+            status=status,
+            fallback=fb,
+            solve_time_ms=solve_ms,
+            step_time_ms=(time.perf_counter() - t0) * 1e3,
+            iterations=iters,
+            s_m=s,
+            e_y_m=e_y,
+            e_psi_rad=e_psi,
+            v_ref_mps=v_ref,
+            message=message,
+        )
+        return cmd, res

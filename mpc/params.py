@@ -1,0 +1,158 @@
+"""Controller parameters: the paper's Table 1 as the default preset, and its consistency check.
+
+Reading of Table 1
+==================
+- **S = (0.01, 1, 0.01, 1)** scales x = S z (eq. 12). The scaled errors are z_ey = e_y / 0.01 (in
+  cm), z_epsi = e_psi (rad), z_v = v / 0.01 (in cm/s) and z_delta = delta (rad).
+- **Q = (10, 10, 0.1, 1)** weighs the scaled error e = z - z_ref (eq. 16). **R = (50, 1)** weighs
+  the input in eq. (11)'s units, u = T_s (a, w_delta) (see :mod:`mpc.models`).
+- **e_max = (0.1, 0.5, 0.1, 0.1)** is read in *physical* units: 0.1 m lateral error, 0.5 rad
+  heading error, 0.1 m/s speed error and 0.1 rad steering error. In scaled units it is
+  (10, 0.5, 10, 0.1). The other reading, scaled, would allow 1 mm of lateral error and 1 mm/s
+  of speed error: no real car holds that, and it would make the paper's own reference
+  infeasible.
+- **u_max = (0.1, 0.3)** is read in eq. (11)'s units, i.e. |a| <= 1 m/s^2 and
+  |w_delta| <= 3 rad/s, exactly the car's limits (VEHICLE.md). Read as physical inputs instead,
+  it would cap the acceleration at 0.1 m/s^2: 15 s to change speed by 1.5 m/s.
+- **Delta-u limits** are not given by the paper. They are chosen from the actuators.
+  - |Delta a| <= 0.5 m/s^2 per period. The drive's delay and speed loop take about 0.2 s, so a
+    command that swings by more than half its range in one 0.1 s period is pointless.
+  - |Delta w_delta| <= 3 rad/s per period. The servo's slow pole (65 ms) follows a full rate
+    step within a period. The measured GIPSA track alone changes its reference steering rate by
+    1.8 rad/s per period, so a tighter limit would leave its terminal law no room.
+  - In eq. (11)'s units these are (0.05, 0.3).
+- **State limits** for eqs. (24)-(25):
+  - speed in [0, 2.4] m/s: the motor's no-load top speed is about 2.47 m/s (docs/plant.md);
+  - steering within +-0.7 rad, the servo's limit.
+
+Consistency (eqs. 24-25): the reference plus the allowed error must stay inside the state
+limits, and the reference input must leave room inside the input limits. :func:`check_consistency`
+refuses a parameter set that breaks this for a given reference, naming what fails.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc.reference import Trajectory
+
+
+class InconsistentParametersError(ValueError):
+    """The parameters cannot hold this reference (eqs. 24-25)."""
+
+
+@dataclass(frozen=True)
+class MPCParams:
+    """LPV MPC parameters. Defaults: Table 1, read as in the module docstring."""
+
+    ts: float = 0.1
+    horizon: int = 10
+    scaling: tuple[float, float, float, float] = (0.01, 1.0, 0.01, 1.0)
+    q: tuple[float, float, float, float] = (10.0, 10.0, 0.1, 1.0)
+    r: tuple[float, float] = (50.0, 1.0)
+    alpha: float = 0.95
+    e_max: tuple[float, float, float, float] = (0.1, 0.5, 0.1, 0.1)  # physical: m, rad, m/s, rad
+    u_max: tuple[float, float] = (0.1, 0.3)  # eq. (11) units: T_s a, T_s w_delta
+    du_max: tuple[float, float] = (0.05, 0.3)  # eq. (11) units per period
+    v_limits_mps: tuple[float, float] = (0.0, 2.4)
+    delta_max_rad: float = 0.7
+    wheelbase_m: float = 0.174
+    gamma: float = 1000.0  # terminal cost P = gamma Y^-1 (see mpc.terminal)
+    name: str = "table1"
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def Q(self) -> NDArray:
+        return np.diag(self.q)
+
+    @property
+    def R(self) -> NDArray:
+        return np.diag(self.r)
+
+    @property
+    def e_max_scaled(self) -> NDArray:
+        return np.asarray(self.e_max) / np.asarray(self.scaling)
+
+    @property
+    def a_max_mps2(self) -> float:
+        return self.u_max[0] / self.ts
+
+    @property
+    def w_max_radps(self) -> float:
+        return self.u_max[1] / self.ts
+
+    def with_(self, **changes) -> MPCParams:
+        return replace(self, **changes)
+
+
+TABLE1 = MPCParams()
+
+
+@dataclass(frozen=True)
+class ReferenceEnvelope:
+    """What a reference asks of the controller (one lap), in physical units."""
+
+    v_range: tuple[float, float]
+    delta_ref_max: float  # max |L kappa|, the LPV model's steady-state steering
+    a_ref_max: float
+    w_ref_max: float
+    kappa_range: tuple[float, float]
+
+
+def envelope(traj: Trajectory, params: MPCParams = TABLE1) -> ReferenceEnvelope:
+    L = params.wheelbase_m
+    v = traj.v
+    return ReferenceEnvelope(
+        v_range=(float(v.min()), float(v.max())),
+        delta_ref_max=float(np.abs(L * traj.kappa).max()),
+        a_ref_max=float(np.abs(v * traj.dv).max()),
+        w_ref_max=float(np.abs(L * traj.dkappa * v).max()),
+        kappa_range=(float(traj.kappa.min()), float(traj.kappa.max())),
+    )
+
+
+def check_consistency(traj: Trajectory, params: MPCParams = TABLE1) -> ReferenceEnvelope:
+    """Eqs. (24)-(25) for ``traj``: raise :class:`InconsistentParametersError` if broken."""
+    env = envelope(traj, params)
+    e_y, _e_psi, e_v, e_d = params.e_max
+    problems = []
+    v0, v1 = params.v_limits_mps
+    if env.v_range[1] + e_v > v1:
+        problems.append(
+            f"max reference speed {env.v_range[1]:.3f} + e_max {e_v} m/s exceeds the speed "
+            f"limit {v1} m/s (eq. 24)"
+        )
+    if env.v_range[0] - e_v < v0:
+        problems.append(
+            f"min reference speed {env.v_range[0]:.3f} - e_max {e_v} m/s is below {v0} m/s "
+            f"(eq. 25)"
+        )
+    if env.delta_ref_max + e_d > params.delta_max_rad:
+        problems.append(
+            f"reference steering {env.delta_ref_max:.3f} + e_max {e_d} rad exceeds the "
+            f"steering limit {params.delta_max_rad} rad (eq. 24)"
+        )
+    if env.a_ref_max >= params.a_max_mps2:
+        problems.append(
+            f"reference acceleration {env.a_ref_max:.3f} m/s^2 leaves no room under "
+            f"u_max = {params.a_max_mps2:g} m/s^2"
+        )
+    if env.w_ref_max >= params.w_max_radps:
+        problems.append(
+            f"reference steering rate {env.w_ref_max:.3f} rad/s leaves no room under "
+            f"u_max = {params.w_max_radps:g} rad/s"
+        )
+    k_max = max(abs(env.kappa_range[0]), abs(env.kappa_range[1]))
+    if k_max * e_y >= 1.0:
+        problems.append(
+            f"e_max {e_y} m reaches the centre of curvature (radius {1 / k_max:.3f} m): "
+            f"1 - kappa e_y must stay positive (Assumption 2)"
+        )
+    if problems:
+        raise InconsistentParametersError(
+            f"parameters {params.name!r} do not fit the reference: " + "; ".join(problems)
+        )
+    return env

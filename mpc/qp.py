@@ -1,0 +1,330 @@
+"""QP backends of the LPV MPC: one problem shape, three solvers (DAQP, OSQP, Clarabel).
+
+The problem, with U the stacked inputs:
+
+    minimise    0.5 U' H U + f' U
+    subject to  lb <= U <= ub                         (input box)
+                l <= C U <= u                         (Delta-u, error box, polytope rows)
+                (c + T U)' M (c + T U) <= 1           (terminal ellipsoid, optional)
+
+How each backend takes the ellipsoid:
+
+- **Clarabel** takes it exactly, as a second-order cone ||L'(c + T U)|| <= 1 with M = L L'.
+- **DAQP** takes it exactly, by cutting planes. Solve without it; if the terminal state e lies
+  outside, add the supporting hyperplane at its radial projection e_b onto the boundary,
+  e_b' M e <= 1. That cut contains the ellipsoid, so no feasible point is lost. Re-solve, warm
+  started, until e' M e <= 1 + 1e-6. Each cut is the tangent of a convex constraint, so this
+  is Kelley's method, and it converges to the QP with the ellipsoid.
+- **OSQP** cannot take a cone. The MPC gives it a polytope inside the ellipsoid instead, as
+  extra rows of C, and reports that it did.
+
+Every backend is set up once with a fixed sparsity and then only updated. Each returns a status
+mapped to :class:`mpc.controller.Status`, its iteration count and the solver's wall time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import sparse
+
+from mpc.controller import Status
+
+BACKENDS = ("daqp", "osqp", "clarabel")
+DAQP_INF = 1e30
+ELLIPSOID_TOL = 1e-6  # accepted e' M e - 1 for the cutting planes (solver accuracy)
+MAX_CUTS = 8
+
+
+@dataclass
+class QPSolution:
+    x: NDArray | None
+    status: Status
+    iterations: int
+    solve_time_s: float
+    cuts: int = 0
+    message: str = ""
+
+
+class QPBackend:
+    """Base: sizes fixed at construction; :meth:`solve` takes the numbers of one problem."""
+
+    name = ""
+    exact_ellipsoid = False
+
+    def __init__(self, n: int, m: int, ellipsoid: bool) -> None:
+        self.n, self.m, self.ellipsoid = n, m, ellipsoid
+
+    def solve(
+        self,
+        H: NDArray,
+        f: NDArray,
+        lb: NDArray,
+        ub: NDArray,
+        C: NDArray,
+        lo: NDArray,
+        up: NDArray,
+        ell: tuple[NDArray, NDArray, NDArray] | None,
+        x_warm: NDArray | None,
+    ) -> QPSolution:
+        raise NotImplementedError
+
+
+class DaqpBackend(QPBackend):
+    """DAQP, dense dual active-set; one workspace reused, cuts in pre-allocated rows."""
+
+    name = "daqp"
+    exact_ellipsoid = True
+
+    def __init__(self, n: int, m: int, ellipsoid: bool) -> None:
+        super().__init__(n, m, ellipsoid)
+        import daqp
+
+        self._daqp = daqp
+        self._cuts = MAX_CUTS if ellipsoid else 0
+        rows = m + self._cuts
+        self._A = np.zeros((rows, n))
+        self._bu = np.full(n + rows, DAQP_INF)
+        self._bl = np.full(n + rows, -DAQP_INF)
+        self._model = daqp.Model()
+        self._set_up = False
+        self._sense = np.zeros(n + rows, dtype=np.int32)
+
+    def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
+        n, m = self.n, self.m
+        A, bu, bl = self._A, self._bu, self._bl
+        A[:m] = C
+        A[m:] = 0.0
+        bu[:n], bl[:n] = ub, lb
+        bu[n : n + m], bl[n : n + m] = up, lo
+        bu[n + m :], bl[n + m :] = DAQP_INF, -DAQP_INF
+        t0 = time.perf_counter()
+        if not self._set_up:
+            # DAQP's presolve can refuse a problem at setup (an infeasible one, say); the
+            # workspace is then not set up, so the next call sets it up again.
+            flag = int(self._model.setup(H, f, A, bu, bl, self._sense)[0])
+            if flag < 0:
+                return QPSolution(None, _daqp_status(flag), 0, time.perf_counter() - t0,
+                                  message=f"DAQP setup exit flag {flag}")
+            self._set_up = True
+        else:
+            self._model.update(H=H, f=f, A=A, bupper=bu, blower=bl)
+        x, _, flag, info = self._model.solve()
+        iters = int(info["iterations"])
+        cuts = 0
+        status = _daqp_status(flag)
+        if status.usable and ell is not None:
+            T, c, M = ell
+            for _ in range(self._cuts):
+                e = c + T @ x
+                val = float(e @ M @ e)
+                if val <= 1.0 + ELLIPSOID_TOL:
+                    break
+                eb = e / np.sqrt(val)  # radial projection onto the boundary
+                g = eb @ M
+                A[m + cuts] = g @ T
+                bu[n + m + cuts] = 1.0 - g @ c
+                cuts += 1
+                self._model.update(A=A, bupper=bu, blower=bl)
+                x, _, flag, info = self._model.solve()
+                iters += int(info["iterations"])
+                status = _daqp_status(flag)
+                if not status.usable:
+                    break
+            else:
+                e = c + T @ x
+                if float(e @ M @ e) > 1.0 + ELLIPSOID_TOL and status.usable:
+                    status = Status.INACCURATE
+        dt = time.perf_counter() - t0
+        return QPSolution(np.array(x) if status.usable else None, status, iters, dt, cuts)
+
+
+def _daqp_status(flag: int) -> Status:
+    if flag > 0:
+        return Status.OPTIMAL
+    if flag == -1:
+        return Status.INFEASIBLE
+    if flag == -4:
+        return Status.MAX_ITERATIONS
+    return Status.FAILED
+
+
+class OsqpBackend(QPBackend):
+    """OSQP (ADMM), set up once with dense patterns, warm started from the shifted plan."""
+
+    name = "osqp"
+    exact_ellipsoid = False
+
+    def __init__(
+        self, n: int, m: int, ellipsoid: bool, eps: float = 1e-6, warm_starting: bool = True,
+        check_termination: int = 25,
+    ) -> None:
+        if ellipsoid:
+            raise ValueError("OSQP cannot take the terminal ellipsoid (a cone)")
+        super().__init__(n, m, ellipsoid)
+        import osqp
+
+        self._osqp = osqp
+        self._solver = None
+        iu = np.triu_indices(n)
+        self._p_rows, self._p_cols = iu
+        # Column-major order of the upper triangle, as csc stores it.
+        order = np.lexsort((self._p_rows, self._p_cols))
+        self._p_rows, self._p_cols = self._p_rows[order], self._p_cols[order]
+        self._eps = eps
+        self._warm = warm_starting
+        self._check = check_termination
+
+    def _p_csc(self, H):
+        return sparse.csc_matrix(
+            (H[self._p_rows, self._p_cols], (self._p_rows, self._p_cols)), shape=H.shape
+        )
+
+    def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
+        n = self.n
+        A = np.vstack([np.eye(n), C])
+        lo_all = np.concatenate([lb, lo])
+        up_all = np.concatenate([ub, up])
+        t0 = time.perf_counter()
+        if self._solver is None:
+            self._solver = self._osqp.OSQP()
+            # A dense pattern, so every later update keeps the same sparsity.
+            rows, cols = np.nonzero(np.ones_like(A))
+            order = np.lexsort((rows, cols))
+            self._a_rows, self._a_cols = rows[order], cols[order]
+            a_csc = sparse.csc_matrix((A[self._a_rows, self._a_cols], (self._a_rows, self._a_cols)),
+                                      shape=A.shape)
+            self._solver.setup(
+                # Polishing stays off: OSQP's C core prints about it even with verbose off.
+                self._p_csc(H), f, a_csc, lo_all, up_all, verbose=False, eps_abs=self._eps,
+                eps_rel=self._eps, polishing=False, max_iter=20000, warm_starting=self._warm,
+                check_termination=self._check,
+            )
+        else:
+            self._solver.update(
+                Px=H[self._p_rows, self._p_cols], q=f, Ax=A[self._a_rows, self._a_cols],
+                l=lo_all, u=up_all,
+            )
+            if x_warm is not None and self._warm:
+                self._solver.warm_start(x=x_warm)
+        res = self._solver.solve()
+        dt = time.perf_counter() - t0
+        st = str(res.info.status).lower()
+        if "inaccurate" in st:
+            status = Status.INACCURATE
+        elif "solved" in st:
+            status = Status.OPTIMAL
+        elif "infeasible" in st:
+            status = Status.INFEASIBLE
+        elif "maximum iterations" in st:
+            status = Status.MAX_ITERATIONS
+        else:
+            status = Status.FAILED
+        x = np.array(res.x) if status.usable else None
+        return QPSolution(x, status, int(res.info.iter), dt, message=st)
+
+
+class ClarabelBackend(QPBackend):
+    """Clarabel (interior point); the terminal ellipsoid as an exact second-order cone."""
+
+    name = "clarabel"
+    exact_ellipsoid = True
+
+    def __init__(self, n: int, m: int, ellipsoid: bool) -> None:
+        super().__init__(n, m, ellipsoid)
+        import clarabel
+
+        self._cl = clarabel
+        self._solver = None
+        iu = np.triu_indices(n)
+        order = np.lexsort((iu[0], iu[1]))
+        self._p_rows, self._p_cols = iu[0][order], iu[1][order]
+
+    def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
+        n, m = self.n, self.m
+        eye = np.eye(n)
+        blocks = [eye, -eye, C, -C]
+        b = [ub, -lb, up, -lo]
+        cones = [self._cl.NonnegativeConeT(2 * n + 2 * m)]
+        if self.ellipsoid:
+            T, c, M = ell
+            L = np.linalg.cholesky(M)
+            blocks.append(np.vstack([np.zeros((1, n)), -L.T @ T]))
+            b.append(np.concatenate([[1.0], L.T @ c]))
+            cones.append(self._cl.SecondOrderConeT(1 + T.shape[0]))
+        A = np.vstack(blocks)
+        bb = np.concatenate(b)
+        t0 = time.perf_counter()
+        if self._solver is None:
+            rows, cols = np.nonzero(np.ones_like(A))
+            order = np.lexsort((rows, cols))
+            self._a_rows, self._a_cols = rows[order], cols[order]
+            settings = self._cl.DefaultSettings()
+            settings.verbose = False
+            settings.presolve_enable = False
+            settings.input_sparse_dropzeros = False
+            settings.tol_gap_abs = settings.tol_gap_rel = 1e-8
+            settings.tol_feas = 1e-8
+            p_csc = sparse.csc_matrix(
+                (H[self._p_rows, self._p_cols], (self._p_rows, self._p_cols)), shape=H.shape
+            )
+            a_csc = sparse.csc_matrix(
+                (A[self._a_rows, self._a_cols], (self._a_rows, self._a_cols)), shape=A.shape
+            )
+            self._solver = self._cl.DefaultSolver(p_csc, f, a_csc, bb, cones, settings)
+        else:
+            self._solver.update(
+                P=H[self._p_rows, self._p_cols], q=f, A=A[self._a_rows, self._a_cols], b=bb
+            )
+        sol = self._solver.solve()
+        dt = time.perf_counter() - t0
+        s = str(sol.status)
+        if s.endswith("AlmostSolved"):
+            status = Status.INACCURATE
+        elif s.endswith("Solved"):
+            status = Status.OPTIMAL
+        elif "Infeasible" in s:
+            status = Status.INFEASIBLE
+        elif "MaxIterations" in s or "MaxTime" in s:
+            status = Status.MAX_ITERATIONS
+        else:
+            status = Status.FAILED
+        x = np.array(sol.x) if status.usable else None
+        return QPSolution(x, status, int(sol.iterations), dt, message=s)
+
+
+# A returned point violating a constraint by more than this (scaled units: 1e-4 cm of lateral
+# error, 1e-4 of T_s a) is refused: it catches a solver that ignored a constraint, not
+# round-off. DAQP, for one, reports "optimal" when a constraint row that U cannot affect
+# excludes zero, if the problem reaches it through an update rather than a setup.
+FEASIBILITY_TOL = 1e-4
+
+
+def check_point(
+    sol: QPSolution, lb: NDArray, ub: NDArray, C: NDArray, lo: NDArray, up: NDArray
+) -> QPSolution:
+    """Refuse (status FAILED, with the violation) a usable solution that breaks a constraint."""
+    if sol.x is None:
+        return sol
+    cu = C @ sol.x
+    viol = max(
+        float(np.max(lb - sol.x, initial=0.0)), float(np.max(sol.x - ub, initial=0.0)),
+        float(np.max(lo - cu, initial=0.0)), float(np.max(cu - up, initial=0.0)),
+    )
+    if viol > FEASIBILITY_TOL:
+        return QPSolution(None, Status.FAILED, sol.iterations, sol.solve_time_s, sol.cuts,
+                          f"the solver's point violates a constraint by {viol:.3g}")
+    return sol
+
+
+def make_backend(name: str, n: int, m: int, ellipsoid: bool, **options) -> QPBackend:
+    if name == "daqp":
+        return DaqpBackend(n, m, ellipsoid)
+    if name == "osqp":
+        return OsqpBackend(n, m, ellipsoid, **options)
+    if name == "clarabel":
+        return ClarabelBackend(n, m, ellipsoid)
+    raise ValueError(f"unknown QP backend {name!r}; choose one of {', '.join(BACKENDS)}")

@@ -1,0 +1,135 @@
+"""Solve and step times of the LPV MPC per QP backend, on the states of a `paper` closed loop.
+
+    python scripts/bench_lpv.py [--scenario NAME] [--repeats N] [--json FILE]
+
+1. Runs the scenario once in closed loop, with the default LPV MPC on the kinematic model of
+   eq. (2) (RK4) as the plant, and records the measured states.
+2. Replays those states, in order, through every backend variant. Each variant keeps its own
+   warm start, as it would in a loop.
+3. Repeats this N times; the first 10 steps of each pass are warm-up and are left out.
+4. Prints the median, p95 and max of the solve time (the optimisation alone) and of the step
+   time (state in, command out), and each median's ratio to the fastest. All variants are
+   timed in the same run on the same machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc.lpv_mpc import LPVMPC
+from mpc.models import kinematic_rk4
+from mpc.params import TABLE1
+from testbed.scenarios import scenario
+from testbed.terminal_cache import load_or_synthesize
+
+VARIANTS = {
+    "lpv": dict(backend="daqp", terminal_set="exact"),
+    "lpv-daqp-polytope": dict(backend="daqp", terminal_set="polytope"),
+    "lpv-clarabel": dict(backend="clarabel", terminal_set="exact"),
+    "lpv-osqp": dict(backend="osqp", terminal_set="polytope"),
+    "lpv-resched": dict(backend="daqp", terminal_set="exact", reschedule=True),
+}
+WARMUP = 10
+
+
+@dataclass
+class State:
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    delta_rad: float
+
+
+def record_states(traj, ing) -> list[State]:
+    mpc = LPVMPC(traj, TABLE1, ing)
+    r = traj.sample(0.0)
+    x = np.array([float(r.x_m), float(r.y_m), float(r.psi_rad), float(r.v_mps), 0.0])
+    states = []
+    for k in range(int(traj.duration_s / TABLE1.ts)):
+        st = State(*x)
+        states.append(st)
+        cmd, _ = mpc.step(k * TABLE1.ts, st)
+        x = kinematic_rk4(x, [cmd.a_mps2, cmd.w_delta_radps], TABLE1.wheelbase_m, TABLE1.ts)
+    return states
+
+
+def stats(v) -> dict:
+    a = np.asarray(v)
+    return {"mean": float(a.mean()), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def compare_blas_threads(traj, ing, states, repeats: int) -> None:
+    """The default LPV MPC's step time with BLAS at its default threads and at one, interleaved."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    threads = sorted({i["num_threads"] for i in threadpool_info()})
+    res: dict[str, list[float]] = {"default": [], "one thread": []}
+    for _ in range(repeats):
+        for label in res:
+            with threadpool_limits(1 if label == "one thread" else None):
+                mpc = LPVMPC(traj, TABLE1, ing)
+                for k, st in enumerate(states):
+                    _, r = mpc.step(k * TABLE1.ts, st)
+                    if k >= WARMUP:
+                        res[label].append(r.step_time_ms)
+    d, o = np.median(res["default"]), np.median(res["one thread"])
+    print(f"BLAS threads (default {threads}): step median {d:.4f} ms vs one thread {o:.4f} ms, "
+          f"ratio {d / o:.3f}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--compare-blas-threads", action="store_true",
+                    help="also time the default variant with BLAS limited to one thread")
+    args = ap.parse_args()
+    traj = scenario(args.scenario).trajectory()
+    ing, _ = load_or_synthesize(traj, TABLE1)
+    states = record_states(traj, ing)
+    if args.compare_blas_threads:
+        compare_blas_threads(traj, ing, states, args.repeats)
+    out = {}
+    for name, kw in VARIANTS.items():
+        solve, step, fails = [], [], 0
+        for _ in range(args.repeats):
+            mpc = LPVMPC(traj, TABLE1, ing, name=name, **kw)
+            for k, st in enumerate(states):
+                _, res = mpc.step(k * TABLE1.ts, st)
+                fails += not res.status.usable
+                if k >= WARMUP:
+                    solve.append(res.solve_time_ms)
+                    step.append(res.step_time_ms)
+        out[name] = {"solve_time_ms": stats(solve), "step_time_ms": stats(step),
+                     "failures": fails}
+    fastest = min(v["step_time_ms"]["median"] for v in out.values())
+    fastest_solve = min(v["solve_time_ms"]["median"] for v in out.values())
+    print(f"{args.scenario}: {len(states)} states x {args.repeats} passes, warm-up {WARMUP} "
+          f"steps per pass excluded; times in ms ({platform.processor() or platform.machine()})")
+    print(f"{'variant':20s} {'solve med':>9s} {'p95':>7s} {'max':>7s} {'x fastest':>9s} "
+          f"{'step med':>9s} {'p95':>7s} {'max':>7s} {'x fastest':>9s} {'fails':>5s}")
+    for name, v in out.items():
+        s, t = v["solve_time_ms"], v["step_time_ms"]
+        print(f"{name:20s} {s['median']:9.4f} {s['p95']:7.4f} {s['max']:7.3f} "
+              f"{s['median'] / fastest_solve:9.1f} {t['median']:9.4f} {t['p95']:7.4f} "
+              f"{t['max']:7.3f} {t['median'] / fastest:9.1f} {v['failures']:5d}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"scenario": args.scenario, "states": len(states),
+                       "repeats": args.repeats, "controllers": out,
+                       "environment": {"python": sys.version.split()[0],
+                                       "machine": platform.machine()}}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,294 @@
+"""The LPV MPC: models, LQR oracle, backends, terminal ingredients, closed loop (issue 4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from mpc.controller import Fallback, Status
+from mpc.generators import Segment, from_segments
+from mpc.lpv_mpc import LPVMPC
+from mpc.models import (
+    frenet_rhs,
+    kinematic_casadi,
+    kinematic_rhs,
+    kinematic_rk4,
+    lpv_A,
+    lpv_B,
+)
+from mpc.params import TABLE1, InconsistentParametersError, check_consistency
+from mpc.terminal import (
+    ParameterBox,
+    TerminalSynthesisError,
+    scaled_system,
+    synthesize,
+    verify,
+)
+from testbed.scenarios import scenario
+
+L = TABLE1.wheelbase_m
+
+
+@dataclass
+class State:
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    delta_rad: float
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return scenario("paper").trajectory()
+
+
+@pytest.fixture(scope="module")
+def ingredients(paper):
+    return synthesize(paper, TABLE1)
+
+
+def pose_at(traj, s, e_y=0.0, e_psi=0.0, dv=0.0, d_delta=0.0) -> State:
+    r = traj.sample(s)
+    psi = float(r.psi_rad)
+    return State(float(r.x_m) - e_y * np.sin(psi), float(r.y_m) + e_y * np.cos(psi),
+                 psi + e_psi, float(r.v_mps) + dv, L * float(r.kappa_1pm) + d_delta)
+
+
+# ----------------------------------------------------------------------------- models
+def test_casadi_and_numpy_kinematic_models_agree():
+    f = kinematic_casadi(L)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        x = rng.uniform([-5, -5, -3, 0, -0.7], [5, 5, 3, 2.5, 0.7])
+        u = rng.uniform([-1, -3], [1, 3])
+        np.testing.assert_allclose(np.array(f(x, u)).ravel(), kinematic_rhs(x, u, L),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_frenet_model_agrees_with_the_cartesian_model():
+    """Eq. (5) on a circle and eq. (2) integrated from the same start give the same motion."""
+    from scipy.integrate import solve_ivp
+
+    R = 2.0
+    x0 = np.array([0.0, -R + 0.05, 0.03, 1.0, 0.1])  # 5 cm inside, 0.03 rad off
+    u = np.array([0.2, 0.05])
+    cart = solve_ivp(lambda t, x: kinematic_rhs(x, u, L), (0, 3), x0, rtol=1e-10, atol=1e-12)
+    xe = cart.y[:, -1]
+    # Frenet coordinates of the circle x^2 + y^2 = R^2 travelled counter-clockwise from (0, -R).
+    fr = solve_ivp(lambda t, q: frenet_rhs(*q, *u, 1.0 / R, L), (0, 3),
+                   [0.0, 0.05, 0.03, 1.0, 0.1], rtol=1e-10, atol=1e-12)
+    s, e_y, e_psi = fr.y[0, -1], fr.y[1, -1], fr.y[2, -1]
+    th = s / R - np.pi / 2
+    x_f = np.array([R * np.cos(th), R * np.sin(th)]) + e_y * np.array([-np.cos(th), -np.sin(th)])
+    np.testing.assert_allclose(x_f, xe[:2], atol=1e-7)
+    assert (e_psi + s / R - xe[2] + np.pi) % (2 * np.pi) - np.pi == pytest.approx(0, abs=1e-7)
+
+
+def test_lpv_form_matches_eq_11():
+    a = lpv_A(1.5, 0.4, 0.1, L)
+    assert a[0, 1] == pytest.approx(0.15)
+    assert a[1, 3] == pytest.approx(0.15 / L)
+    assert a[1, 2] == pytest.approx(-0.04)
+    np.testing.assert_array_equal(lpv_B(0.1), 0.1 * np.array([[0, 0], [0, 0], [1, 0], [0, 1]]))
+
+
+def test_rk4_is_fourth_order():
+    x = np.array([0, 0, 0.2, 1.0, 0.2])
+    u = np.array([0.3, -0.5])
+    ref = x
+    for _ in range(1000):
+        ref = kinematic_rk4(ref, u, L, 1e-4)
+    errs = []
+    for h in (0.05, 0.025):
+        y = x
+        for _ in range(round(0.1 / h)):
+            y = kinematic_rk4(y, u, L, h)
+        errs.append(np.abs(y - ref).max())
+    assert errs[0] / errs[1] > 12  # 2^4 = 16 for a fourth-order method
+
+
+# ----------------------------------------------------------------------- parameters
+def test_table1_is_consistent_with_the_paper_scenario(paper):
+    env = check_consistency(paper, TABLE1)
+    assert env.v_range == pytest.approx((0.5, 2.0))
+
+
+def test_inconsistent_parameters_are_refused(paper):
+    with pytest.raises(InconsistentParametersError, match="steering"):
+        check_consistency(paper, TABLE1.with_(e_max=(0.1, 0.5, 0.1, 0.5)))
+    with pytest.raises(InconsistentParametersError, match="speed"):
+        check_consistency(paper, TABLE1.with_(v_limits_mps=(0.0, 2.0)))
+
+
+# ---------------------------------------------------------------- terminal ingredients
+def test_lmi_result_passes_the_numpy_check(ingredients):
+    c = ingredients.checks
+    assert c["passed"] and c["grid_points"] >= 2000
+    assert c["max_decrease_eig"] <= 1e-7
+    assert c["max_input_ratio"] <= 1 + 1e-6 and c["max_state_ratio"] <= 1 + 1e-6
+    assert c["du_within_limits"]
+    # and an independent recheck on another grid agrees
+    assert verify(ingredients, grid=7, change_grid=3)["passed"]
+
+
+def test_uncontrollable_box_is_refused(paper):
+    """At rho1 = v = 0 the lateral error cannot be steered: no terminal law can decrease."""
+    box = ParameterBox(rho_min=(0.0, -0.5), rho_max=(1.0, 0.5), drho_max=(0.05, 0.1))
+    with pytest.raises(TerminalSynthesisError):
+        synthesize(paper, TABLE1, box=box)
+
+
+def test_tampered_ingredients_fail_the_check(ingredients):
+    bad = type(ingredients)(**{**ingredients.__dict__,
+                               "Y": (3.0 * ingredients.Y[0], *ingredients.Y[1:])})
+    assert not verify(bad, grid=5, change_grid=3)["passed"]
+
+
+def test_ingredients_round_trip_through_the_contract_json(ingredients):
+    import json
+
+    d = json.loads(json.dumps(ingredients.to_dict()))
+    assert d["form"] == "inverse_affine" and len(d["Y"]) == 3 and d["checks"]["passed"]
+    back = type(ingredients).from_dict(d, TABLE1)
+    np.testing.assert_allclose(back.P_at(back.box.centre), ingredients.P_at(ingredients.box.centre))
+
+
+# ----------------------------------------------------------------------------- oracle
+@pytest.mark.parametrize("backend", ["daqp", "clarabel", "osqp"])
+def test_unconstrained_mpc_with_dare_terminal_cost_is_lqr(backend):
+    """Straight path, constant speed: the LPV model is LTI. With the DARE solution as terminal
+    cost and no active constraint, the first move is the LQR gain applied to the error
+    (tolerance: the solvers' accuracy, 1e-6 relative for OSQP, 1e-8 for the others)."""
+    v = 1.2
+    traj = from_segments([Segment.straight(30.0, v)])
+    (a0, a1, _a2), bz = scaled_system(TABLE1)
+    A = a0 + v * a1
+    P = scipy.linalg.solve_discrete_are(A, bz, TABLE1.Q, TABLE1.R)
+    K = np.linalg.solve(TABLE1.R + bz.T @ P @ bz, bz.T @ P @ A)
+    opts = {"eps": 1e-10} if backend == "osqp" else None
+    mpc = LPVMPC(traj, TABLE1, terminal=None, terminal_P=P, terminal_set="none",
+                 backend=backend, backend_options=opts)
+    st = pose_at(traj, 5.0, e_y=0.004, e_psi=-0.003, dv=0.002, d_delta=0.002)
+    cmd, res = mpc.step(0.0, st)
+    assert res.status is Status.OPTIMAL
+    z0 = np.array([0.004 / 0.01, -0.003, 0.002 / 0.01, 0.002])
+    u_lqr = -K @ z0
+    u_mpc = np.array([cmd.a_mps2, cmd.w_delta_radps]) * TABLE1.ts
+    tol = 1e-6 if backend == "osqp" else 1e-8
+    np.testing.assert_allclose(u_mpc, u_lqr, rtol=tol, atol=tol * np.abs(u_lqr).max())
+
+
+# ---------------------------------------------------------------------------- backends
+def _random_states(traj, n, seed=1):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        yield pose_at(traj, rng.uniform(1.0, traj.length_m - 5.0), e_y=rng.uniform(-0.03, 0.03),
+                      e_psi=rng.uniform(-0.05, 0.05), dv=rng.uniform(-0.05, 0.05),
+                      d_delta=rng.uniform(-0.03, 0.03))
+
+
+def _first_moves(mpc, states):
+    out = []
+    for st in states:
+        mpc.reset()
+        _, res = mpc.step(0.0, st)
+        out.append(res.predicted_inputs[0] * TABLE1.ts if res.status is Status.OPTIMAL else None)
+    return out
+
+
+# Clarabel stops at a relative duality gap of 1e-8 (mpc/qp.py). The QP's Hessian has a
+# condition number of about 7e6 with Table 1's weights (lambda_min ~ 78), so the gap pins U only
+# to sqrt(2 gap / lambda_min) ~ 5e-4 (measured worst 8e-4). DAQP (active set) is exact, and OSQP
+# at eps 1e-12 agrees with it to 1e-8.
+CLARABEL_TOL = 2e-3
+
+
+@pytest.mark.parametrize(
+    ("other", "tset", "tol"),
+    [("osqp", "polytope", 1e-6), ("clarabel", "polytope", CLARABEL_TOL),
+     ("clarabel", "exact", CLARABEL_TOL)],
+)
+def test_backends_agree_on_the_same_qp(paper, ingredients, other, tset, tol):
+    """The same QP (same terminal set) on 100 random states, DAQP as the reference: first moves
+    within ``tol`` in eq. (11)'s input units wherever both solve (OSQP run at eps 1e-12, where
+    it sometimes reaches its iteration limit instead)."""
+    states = list(_random_states(paper, 100))
+
+    def make(name):
+        return LPVMPC(paper, TABLE1, ingredients, backend=name, terminal_set=tset,
+                      backend_options={"eps": 1e-12} if name == "osqp" else None)
+
+    ua, ub = _first_moves(make("daqp"), states), _first_moves(make(other), states)
+    assert sum(x is not None for x in ua) >= 95  # the states are feasible
+    both = [(x, y) for x, y in zip(ua, ub, strict=True) if x is not None and y is not None]
+    assert len(both) >= 85
+    worst = max(np.abs(x - y).max() for x, y in both)
+    assert worst <= tol
+
+
+# -------------------------------------------------------------------------- closed loop
+def run_kinematic(traj, mpc, steps=None):
+    r = traj.sample(0.0)
+    x = np.array([float(r.x_m), float(r.y_m), float(r.psi_rad), float(r.v_mps), 0.0])
+    results = []
+    n = steps or int(traj.duration_s / 0.1)
+    for k in range(n):
+        cmd, res = mpc.step(0.1 * k, State(*x))
+        x = kinematic_rk4(x, [cmd.a_mps2, cmd.w_delta_radps], L, 0.1)
+        results.append(res)
+    return results
+
+
+def test_closed_loop_on_the_kinematic_model(paper, ingredients):
+    """The `paper` scenario with eq. (2) as the plant (RK4): no infeasible step, the terminal
+    constraint holds at every step (to the cutting planes' 1e-6), |e_psi| < 0.1 rad."""
+    res = run_kinematic(paper, LPVMPC(paper, TABLE1, ingredients, backend="daqp"))
+    assert all(r.status is Status.OPTIMAL and r.fallback is Fallback.NONE for r in res)
+    assert max(r.terminal_value for r in res) <= 1.0 + 1e-6
+    assert max(abs(r.e_psi_rad) for r in res) < 0.1
+    assert max(abs(r.e_y_m) for r in res) < TABLE1.e_max[0]
+
+
+def test_warm_start_cuts_iterations(paper, ingredients):
+    """OSQP warm started from the shifted plan needs fewer iterations than a cold start on the
+    same states (termination checked every iteration so that the counts are exact)."""
+    opts = {"check_termination": 1}
+    warm = LPVMPC(paper, TABLE1, ingredients, backend="osqp", backend_options=opts)
+    cold = LPVMPC(paper, TABLE1, ingredients, backend="osqp",
+                  backend_options={**opts, "warm_starting": False})
+    r = paper.sample(0.0)
+    x = np.array([float(r.x_m), float(r.y_m), float(r.psi_rad), float(r.v_mps), 0.0])
+    it_warm, it_cold = [], []
+    for k in range(30):
+        st = State(*x)
+        u_prev = warm._u_prev.copy()
+        cmd, rw = warm.step(0.1 * k, st)
+        cold.reset()
+        cold._u_prev = u_prev  # the same QP: same last input
+        _, rc = cold.step(0.1 * k, st)
+        assert rw.status is Status.OPTIMAL and rc.status is Status.OPTIMAL
+        if k:
+            it_warm.append(rw.iterations)
+            it_cold.append(rc.iterations)
+        x = kinematic_rk4(x, [cmd.a_mps2, cmd.w_delta_radps], L, 0.1)
+    assert np.median(it_warm) < np.median(it_cold)
+
+
+# ----------------------------------------------------------------------------- failures
+def test_infeasible_state_falls_back_and_never_raises(paper, ingredients):
+    mpc = LPVMPC(paper, TABLE1, ingredients)
+    cmd, res = mpc.step(0.0, pose_at(paper, 10.0, e_y=0.3))  # e_y beyond e_max: infeasible
+    assert res.status is Status.INFEASIBLE and res.fallback is Fallback.STOP
+    assert cmd.a_mps2 < 0 and cmd.w_delta_radps == 0.0
+    mpc.reset()
+    mpc.step(0.0, pose_at(paper, 10.0))
+    _, res = mpc.step(0.1, pose_at(paper, 10.1, e_y=0.3))
+    # DAQP, updated rather than set up, reports "optimal" here; the feasibility check of the
+    # returned point (mpc.qp.check_point) turns that into a failure.
+    assert res.status in (Status.INFEASIBLE, Status.FAILED) and res.fallback is Fallback.SHIFTED
+    _, res = mpc.step(0.2, State(1e3, 1e3, 0.0, 1.0, 0.0))  # far away: projection still works
+    assert res.status in (Status.INFEASIBLE, Status.FAILED)
