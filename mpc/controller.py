@@ -86,6 +86,47 @@ class StepResult:
         return f"{self.status.value}+{self.fallback.value}"
 
 
+class PlanFallback:
+    """The fallback of every controller: the shifted previous plan, then a gentle stop.
+
+    Works in the controller's own input units. ``u_max`` and ``du_max`` bound the inputs and
+    their change per step; the stop brakes at half the acceleration limit with the steering
+    rate at zero, and every fallback input is kept within ``du_max`` of the last applied one.
+    """
+
+    def __init__(self, u_max: NDArray, du_max: NDArray) -> None:
+        self.u_max = np.asarray(u_max, dtype=float)
+        self.du_max = np.asarray(du_max, dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self.u_prev = np.zeros(2)
+        self._plan: NDArray | None = None  # (N, 2)
+        self._age = 0
+
+    def accept(self, plan: NDArray) -> NDArray:
+        """Record an optimal plan (N, 2); return its first input, now the applied one."""
+        self._plan = np.array(plan, dtype=float).reshape(-1, 2)
+        self._age = 0
+        self.u_prev = self._plan[0].copy()
+        return self.u_prev
+
+    @property
+    def plan(self) -> NDArray | None:
+        return self._plan
+
+    def next(self) -> tuple[NDArray, Fallback]:
+        """The input to apply after a failed solve, and which fallback it is."""
+        self._age += 1
+        if self._plan is not None and self._age < len(self._plan):
+            u, fb = self._plan[self._age].copy(), Fallback.SHIFTED
+        else:
+            u, fb = np.array([-0.5 * self.u_max[0], 0.0]), Fallback.STOP
+        u = np.clip(u, self.u_prev - self.du_max, self.u_prev + self.du_max)
+        self.u_prev = u
+        return u, fb
+
+
 class Controller(Protocol):
     name: str
 

@@ -37,7 +37,8 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.controller import Command, Fallback, MeasuredState, Status, StepResult
+from mpc.controller import Command, Fallback, MeasuredState, PlanFallback, Status, StepResult
+from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling
 from mpc.params import TABLE1, MPCParams, check_consistency
 from mpc.qp import BACKENDS, check_point, make_backend
@@ -129,11 +130,21 @@ class LPVMPC:
     def reset(self, state: MeasuredState | None = None) -> None:
         """Forget the warm start and the previous plan."""
         self._s_hint: float | None = None
-        self._u_prev = np.zeros(NU)  # last applied input, eq. (11) units
-        self._plan: NDArray | None = None  # last optimal U, eq. (11) units
-        self._plan_age = 0
-        if state is not None:
-            self._u_prev = np.zeros(NU)
+        self._fb = PlanFallback(self._umax, self._dumax)  # eq. (11) units
+
+    @property
+    def _u_prev(self) -> NDArray:
+        """The last applied input, eq. (11) units."""
+        return self._fb.u_prev
+
+    @_u_prev.setter
+    def _u_prev(self, u: NDArray) -> None:
+        self._fb.u_prev = np.asarray(u, dtype=float)
+
+    @property
+    def _plan(self) -> NDArray | None:
+        """The last optimal U (stacked), eq. (11) units."""
+        return None if self._fb.plan is None else self._fb.plan.reshape(-1)
 
     # ---------------------------------------------------------------------- step
     def step(self, t_s: float, state: MeasuredState) -> tuple[Command, StepResult]:
@@ -174,10 +185,7 @@ class LPVMPC:
             return self._fallback(t0, sol.status, solve_s * 1e3, iters, fp.s_m, fp.e_y_m,
                                   fp.e_psi_rad, float(v_r[0]), sol.message)
         U = sol.x
-        u0 = U[:NU]
-        self._u_prev = u0.copy()
-        self._plan = U.copy()
-        self._plan_age = 0
+        u0 = self._fb.accept(U.reshape(-1, NU))
         z_pred = self._predict(qp, z0, U)
         e_n = z_pred[-1] - zref[-1]
         term = float(e_n @ qp["Pset"] @ e_n) if qp["Pset"] is not None else math.nan
@@ -202,17 +210,7 @@ class LPVMPC:
     # ------------------------------------------------------------------ pieces
     def _horizon(self, s0: float, speeds: NDArray | None = None):
         """Arc lengths s_0..s_N along the path, with v_r and kappa there (step 2)."""
-        n_h = self.params.horizon
-        ts = self.params.ts
-        s = np.empty(n_h + 1)
-        v = np.empty(n_h + 1)
-        k = np.empty(n_h + 1)
-        sj = s0
-        for j in range(n_h + 1):
-            vj, kj, _ = self.traj.speed_curvature(sj)
-            s[j], v[j], k[j] = sj, vj, kj
-            sj += ts * (vj if speeds is None else max(float(speeds[j]), 0.0))
-        return s, v, k
+        return path_horizon(self.traj, s0, self.params.horizon, self.params.ts, speeds)
 
     def _solve_once(self, z0, rho1, rho2, v_r, kap, x_warm=None):
         qp = self._build(z0, rho1, rho2, v_r, kap)
@@ -299,17 +297,8 @@ class LPVMPC:
 
     def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):
         """Shifted previous plan, then a gentle stop (never raises)."""
+        u, fb = self._fb.next()
         p = self.params
-        self._plan_age += 1
-        if self._plan is not None and self._plan_age < p.horizon:
-            u = self._plan[NU * self._plan_age : NU * (self._plan_age + 1)].copy()
-            fb = Fallback.SHIFTED
-        else:
-            u = np.array([-0.5 * self._umax[0], 0.0])
-            fb = Fallback.STOP
-        # Keep the fallback input within the Delta-u limits of the last applied one.
-        u = np.clip(u, self._u_prev - self._dumax, self._u_prev + self._dumax)
-        self._u_prev = u
         cmd = Command(float(u[0] / p.ts), float(u[1] / p.ts))
         res = StepResult(
             status=status,

@@ -1,6 +1,7 @@
-"""Solve and step times of the LPV MPC per QP backend, on the states of a `paper` closed loop.
+"""Solve and step times of every controller and LPV backend, on the states of one closed loop.
 
-    python scripts/bench_lpv.py [--scenario NAME] [--repeats N] [--json FILE]
+    python scripts/bench_controllers.py [--scenario NAME] [--repeats N] [--json FILE]
+                                        [--compare-blas-threads]
 
 1. Runs the scenario once in closed loop, with the default LPV MPC on the kinematic model of
    eq. (2) (RK4) as the plant, and records the measured states.
@@ -8,8 +9,9 @@
    warm start, as it would in a loop.
 3. Repeats this N times; the first 10 steps of each pass are warm-up and are left out.
 4. Prints the median, p95 and max of the solve time (the optimisation alone) and of the step
-   time (state in, command out), and each median's ratio to the fastest. All variants are
-   timed in the same run on the same machine.
+   time (state in, command out), and each median's ratio to the LPV MPC's (``lpv``). All
+   controllers are timed in the same run on the same machine. The NMPCs use IPOPT's own wall
+   time as their solve time.
 """
 
 from __future__ import annotations
@@ -24,16 +26,22 @@ import numpy as np
 
 from mpc.lpv_mpc import LPVMPC
 from mpc.models import kinematic_rk4
+from mpc.nmpc import NMPC
+from mpc.nmpc_rti import NMPCRTI
 from mpc.params import TABLE1
 from testbed.scenarios import scenario
 from testbed.terminal_cache import load_or_synthesize
 
 VARIANTS = {
-    "lpv": dict(backend="daqp", terminal_set="exact"),
-    "lpv-daqp-polytope": dict(backend="daqp", terminal_set="polytope"),
-    "lpv-clarabel": dict(backend="clarabel", terminal_set="exact"),
-    "lpv-osqp": dict(backend="osqp", terminal_set="polytope"),
-    "lpv-resched": dict(backend="daqp", terminal_set="exact", reschedule=True),
+    "lpv": lambda t, i: LPVMPC(t, TABLE1, i, backend="daqp", terminal_set="exact"),
+    "lpv-daqp-polytope": lambda t, i: LPVMPC(t, TABLE1, i, backend="daqp",
+                                             terminal_set="polytope", name="lpv-daqp-polytope"),
+    "lpv-clarabel": lambda t, i: LPVMPC(t, TABLE1, i, backend="clarabel"),
+    "lpv-osqp": lambda t, i: LPVMPC(t, TABLE1, i, backend="osqp"),
+    "lpv-resched": lambda t, i: LPVMPC(t, TABLE1, i, reschedule=True, name="lpv-resched"),
+    "nmpc": lambda t, i: NMPC(t, TABLE1, expand=True),
+    "nmpc-noexpand": lambda t, i: NMPC(t, TABLE1, expand=False),
+    "nmpc-rti": lambda t, i: NMPCRTI(t, TABLE1),
 }
 WARMUP = 10
 
@@ -99,10 +107,10 @@ def main() -> int:
     if args.compare_blas_threads:
         compare_blas_threads(traj, ing, states, args.repeats)
     out = {}
-    for name, kw in VARIANTS.items():
+    for name, make in VARIANTS.items():
         solve, step, fails = [], [], 0
         for _ in range(args.repeats):
-            mpc = LPVMPC(traj, TABLE1, ing, name=name, **kw)
+            mpc = make(traj, ing)
             for k, st in enumerate(states):
                 _, res = mpc.step(k * TABLE1.ts, st)
                 fails += not res.status.usable
@@ -111,17 +119,17 @@ def main() -> int:
                     step.append(res.step_time_ms)
         out[name] = {"solve_time_ms": stats(solve), "step_time_ms": stats(step),
                      "failures": fails}
-    fastest = min(v["step_time_ms"]["median"] for v in out.values())
-    fastest_solve = min(v["solve_time_ms"]["median"] for v in out.values())
+    base = out["lpv"]["step_time_ms"]["median"]
+    base_solve = out["lpv"]["solve_time_ms"]["median"]
     print(f"{args.scenario}: {len(states)} states x {args.repeats} passes, warm-up {WARMUP} "
           f"steps per pass excluded; times in ms ({platform.processor() or platform.machine()})")
-    print(f"{'variant':20s} {'solve med':>9s} {'p95':>7s} {'max':>7s} {'x fastest':>9s} "
-          f"{'step med':>9s} {'p95':>7s} {'max':>7s} {'x fastest':>9s} {'fails':>5s}")
+    print(f"{'controller':20s} {'solve med':>9s} {'p95':>7s} {'max':>7s} {'x lpv':>7s} "
+          f"{'step med':>9s} {'p95':>7s} {'max':>7s} {'x lpv':>7s} {'fails':>5s}")
     for name, v in out.items():
         s, t = v["solve_time_ms"], v["step_time_ms"]
         print(f"{name:20s} {s['median']:9.4f} {s['p95']:7.4f} {s['max']:7.3f} "
-              f"{s['median'] / fastest_solve:9.1f} {t['median']:9.4f} {t['p95']:7.4f} "
-              f"{t['max']:7.3f} {t['median'] / fastest:9.1f} {v['failures']:5d}")
+              f"{s['median'] / base_solve:7.1f} {t['median']:9.4f} {t['p95']:7.4f} "
+              f"{t['max']:7.3f} {t['median'] / base:7.1f} {v['failures']:5d}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"scenario": args.scenario, "states": len(states),
