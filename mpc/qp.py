@@ -210,7 +210,7 @@ class OsqpBackend(QPBackend):
             )
             if x_warm is not None and self._warm:
                 self._solver.warm_start(x=x_warm)
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)  # the status is mapped below
         dt = time.perf_counter() - t0
         st = str(res.info.status).lower()
         if "inaccurate" in st:

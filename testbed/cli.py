@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from testbed.controllers import UnknownControllerError
 from testbed.reference_file import InputError, infeasibility_message, load_reference
 from testbed.scenarios import SCENARIOS, UnknownScenarioError, scenario
 
@@ -38,6 +39,19 @@ def _non_negative_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not 0.0 <= v < float("inf"):
         raise argparse.ArgumentTypeError(f"must be zero or positive: {text!r}")
+    return v
+
+
+def _latency(text: str) -> str | float:
+    if text in ("none", "measured"):
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"none, measured or a number of milliseconds, not {text!r}") from None
+    if not 0.0 <= v < 1e5:
+        raise argparse.ArgumentTypeError(f"a latency in ms from 0 to 1e5, not {text!r}")
     return v
 
 
@@ -121,6 +135,66 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reference_options(p)
     p.add_argument("--out", type=Path, metavar="FILE", help="write the ingredients as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+
+    from testbed.controllers import CONTROLLERS
+
+    ctrl_help = "; ".join(f"{n}: {d[0]}" for n, d in CONTROLLERS.items())
+    p = sub.add_parser(
+        "run",
+        help="run controllers in lockstep against identical MuJoCo plants",
+        description="Run controllers in lockstep at 10 Hz, each on its own copy of the MuJoCo "
+                    "plant started from the same state, and write a result folder: "
+                    "summary.json, one CSV per controller, figures/ and replay.html. "
+                    "Exit 1 if a controller lost the track or failed.",
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scenario", choices=list(SCENARIOS), default=None,
+                     help="built-in scenario (default paper)")
+    src.add_argument("--trajectory", type=Path, metavar="FILE", help="a reference file instead")
+    _add_reference_options(p)
+    p.add_argument("--controllers", default="lpv,nmpc", metavar="LIST",
+                   help=f"comma separated (default lpv,nmpc). {ctrl_help}")
+    p.add_argument("--plant", choices=["sav", "ideal"], default="sav",
+                   help="sav: identified tyres, servo and motor dynamics (default); ideal: "
+                        "MuJoCo friction, no delays")
+    p.add_argument("--latency", type=_latency, default="none", metavar="none|measured|MS",
+                   help="computation delay: none (default), measured (the step time), or a "
+                        "fixed number of milliseconds")
+    p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                   help="run length; a controller that lasts it completes (default: until "
+                        "each reaches the end of the reference, at most 1.25 times its "
+                        "duration plus 2 s)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="result folder (default results/<scenario>-<UTC time>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into an existing non-empty --out folder")
+    p.add_argument("--seed", type=int, default=0, help="seed of noise and perturbations")
+    p.add_argument("--no-replay", action="store_true", help="skip replay.html")
+    p.add_argument("--no-plots", action="store_true", help="skip figures/")
+
+    p = sub.add_parser(
+        "replay",
+        help="view a finished run in meshcat (live, or as standalone HTML)",
+        description="Serve a live meshcat view of a finished run on 127.0.0.1 and print its "
+                    "URL (Ctrl-C to stop), or with --html write a standalone replay file.",
+    )
+    p.add_argument("dir", type=Path, metavar="DIR", help="a result folder of testbed run")
+    p.add_argument("--html", type=Path, metavar="FILE", help="write a standalone HTML replay")
+
+    p = sub.add_parser(
+        "bench",
+        help="time every controller and LPV backend on the same states",
+        description="Run a scenario once with lpv to record the states, then time each "
+                    "controller on those same states (warm-up excluded, repeated); print the "
+                    "median, p95 and max of solve and step time and the ratio to the fastest.",
+    )
+    p.add_argument("--scenario", choices=list(SCENARIOS), default="paper")
+    p.add_argument("--controllers", default=None, metavar="LIST",
+                   help="comma separated (default: all)")
+    p.add_argument("--plant", choices=["sav", "ideal"], default="sav")
+    p.add_argument("--repeats", type=_positive_int, default=3, metavar="N")
+    p.add_argument("--duration", type=_positive_float, default=None, metavar="S")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     return parser
 
 
@@ -265,7 +339,172 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     return EXIT_OK if c["passed"] else EXIT_LOST
 
 
+def _reference_for(args: argparse.Namespace):
+    """(trajectory, scenario name, source label, lost bounds) from --scenario/--trajectory."""
+    if args.trajectory is not None:
+        loaded = load_reference(
+            args.trajectory, scale=args.scale, speed_mps=args.speed, laps=args.laps,
+            lower_speed=args.lower_speed, smoothing_m=args.smoothing,
+        )
+        return loaded.trajectory, args.trajectory.stem, str(args.trajectory), (0.5, 1.0)
+    name = args.scenario or "paper"
+    sc = scenario(name)
+    return sc.trajectory(), name, name, (sc.lost_e_y_m, sc.lost_e_psi_rad)
+
+
+def _fmt(v, scale=1.0, digits=4):
+    return "-" if v is None else f"{v * scale:.{digits}g}"
+
+
+def _print_run_table(summary: dict) -> None:
+    head = (f"{'controller':14s} {'status':11s} {'e_y rms/max (cm)':>17s} "
+            f"{'e_psi rms/max (rad)':>20s} {'v err rms/max':>14s} "
+            f"{'solve med/p95/max (ms)':>24s} {'step med/p95/max (ms)':>23s} "
+            f"{'fail':>4s} {'miss':>4s}")
+    print(head)
+    for n, c in summary["controllers"].items():
+        ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
+        so, st = c["solve_time_ms"], c["step_time_ms"]
+        print(f"{n:14s} {c['status']:11s} "
+              f"{_fmt(ey['rms'], 100, 3):>8s}/{_fmt(ey['max'], 100, 3):<8s} "
+              f"{_fmt(ep['rms'], 1, 3):>10s}/{_fmt(ep['max'], 1, 3):<9s} "
+              f"{_fmt(ev['rms'], 1, 3):>7s}/{_fmt(ev['max'], 1, 3):<6s} "
+              f"{_fmt(so['median'], 1, 3):>8s}/{_fmt(so['p95'], 1, 3)}/{_fmt(so['max'], 1, 3):<6s} "
+              f"{_fmt(st['median'], 1, 3):>7s}/{_fmt(st['p95'], 1, 3)}/{_fmt(st['max'], 1, 3):<6s} "
+              f"{c['solver_failures']:4d} {c['deadline_misses']:4d}")
+        if c.get("error"):
+            print(f"{'':14s} {c['error']}")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    import datetime
+
+    from testbed.controllers import build_controllers, parse_controllers
+    from testbed.plant import Plant
+    from testbed.results import (
+        build_summary,
+        write_figures_and_replay,
+        write_json_atomic,
+        write_logs,
+    )
+    from testbed.runner import Clock, RunConfig, Runner
+
+    names = parse_controllers(args.controllers)
+    traj, name, source, (lost_y, lost_psi) = _reference_for(args)
+    if args.out is None:
+        stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+        out = Path("results") / f"{name}-{stamp}"
+    else:
+        out = args.out
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+        raise InputError(f"--out {out}: folder is not empty; pass --overwrite to write into it")
+    from mpc.params import InconsistentParametersError
+
+    try:
+        controllers = build_controllers(names, traj)
+    except InconsistentParametersError as exc:
+        raise InputError(f"{source}: {exc}") from None
+    probe = Plant(args.plant)
+    # Default: the reference's duration with slack for a car that lags behind its time law.
+    duration = args.duration if args.duration is not None else 1.25 * traj.duration_s + 2.0
+    config = RunConfig(duration_s=duration, latency=args.latency, lost_e_y_m=lost_y,
+                       lost_e_psi_rad=lost_psi, a_max_mps2=probe.a_max_mps2,
+                       w_max_radps=probe.w_delta_max_radps,
+                       fixed_duration=args.duration is not None)
+    runner = Runner(traj, controllers, lambda: Plant(args.plant, seed=args.seed), config)
+    clock = Clock()
+    bar = _progress_bar(duration, names)
+    try:
+        runs = runner.run(progress=bar.update if bar else None)
+    finally:
+        if bar:
+            bar.close()
+    out.mkdir(parents=True, exist_ok=True)
+    write_logs(out, traj, runs)
+    summary = build_summary(name, traj, source, runs, config, args.plant, probe.dt,
+                            probe.control_period_s, clock.elapsed_s, args.seed)
+    write_json_atomic(out / "summary.json", summary)
+    problems = write_figures_and_replay(out, traj, runs, title=f"{name}, {args.plant} plant",
+                                        plots=not args.no_plots, replay=not args.no_replay)
+    _print_run_table(summary)
+    print(f"results in {out} ({clock.elapsed_s:.1f} s)")
+    for p in problems:
+        print(f"testbed run: warning: {p}", file=sys.stderr)
+    bad = [n for n, c in summary["controllers"].items() if c["status"] != "completed"]
+    return EXIT_LOST if bad else EXIT_OK
+
+
+class _Bar:
+    def __init__(self, total: int, desc: str) -> None:
+        from tqdm import tqdm
+
+        self._t = tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False,
+                       disable=None, mininterval=0.5)
+        self._n = 0
+
+    def update(self, k: int, n: int) -> None:
+        self._t.update(k - self._n)
+        self._n = k
+
+    def close(self) -> None:
+        self._t.close()
+
+
+def _progress_bar(duration_s: float, names: list[str]):
+    """A progress bar on stderr for runs that last more than a few seconds (not on a pipe)."""
+    if duration_s * len(names) < 20.0:
+        return None
+    return _Bar(round(duration_s / 0.1), ",".join(names))
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from testbed.replay import build_scene, load_run, visualizer, write_html
+
+    ref, runs = load_run(args.dir)
+    if args.html is not None:
+        write_html(args.html, ref, runs)
+        print(f"wrote {args.html}")
+        return EXIT_OK
+    import time
+
+    with visualizer() as vis:
+        build_scene(vis, ref, runs)
+        print(f"meshcat replay of {args.dir} at {vis.url()} (Ctrl-C to stop)", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    return EXIT_OK
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from testbed.bench import DEFAULT_CONTROLLERS, bench, table
+    from testbed.controllers import parse_controllers
+    from testbed.results import environment, write_json_atomic
+
+    names = parse_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
+    traj = scenario(args.scenario).trajectory()
+    duration = args.duration if args.duration is not None else traj.duration_s
+    results, n = bench(traj, names, args.plant, args.repeats, duration,
+                       progress=lambda name: print(f"timing {name} ...", file=sys.stderr))
+    print(f"{args.scenario} on the {args.plant} plant: {n} states x {args.repeats} passes, "
+          f"first steps of each pass excluded; times in ms")
+    print(table(results))
+    if args.json is not None:
+        write_json_atomic(args.json, {"scenario": args.scenario, "states": n,
+                                      "repeats": args.repeats, "controllers": results,
+                                      "environment": environment()})
+        print(f"wrote {args.json}")
+    return EXIT_OK
+
+
 COMMANDS = {
+    "run": _cmd_run,
+    "replay": _cmd_replay,
+    "bench": _cmd_bench,
     "certify": _cmd_certify,
     "scenarios": _cmd_scenarios,
     "trajectory": _cmd_trajectory,
@@ -278,7 +517,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (InputError, UnknownScenarioError) as exc:
+    except (InputError, UnknownScenarioError, UnknownControllerError) as exc:
         print(f"testbed {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # `testbed scenarios | head`

@@ -280,13 +280,27 @@ class Plant:
             raise ValueError(f"non-finite command a={a_mps2}, w_delta={w_delta_radps}")
         self._cmd = (float(a_mps2), float(w_delta_radps))
 
-    def step(self, a_mps2: float | None = None, w_delta_radps: float | None = None) -> VehicleState:
-        """Advance one control period with the given (or the held) command; return the state."""
+    def step(
+        self,
+        a_mps2: float | None = None,
+        w_delta_radps: float | None = None,
+        delay_s: float = 0.0,
+    ) -> VehicleState:
+        """Advance one control period with the given (or the held) command; return the state.
+
+        With ``delay_s`` the new command takes effect that long into the period (rounded to
+        whole physics steps) and the previous one holds until then: a controller's computation
+        delay. A delay of a whole period or more is the caller's to carry over.
+        """
+        n_old = min(max(round(delay_s / self.dt), 0), self.substeps)
+        if n_old:
+            for _ in range(n_old):
+                self._substep()
         if a_mps2 is not None or w_delta_radps is not None:
             a_old, w_old = self._cmd
             self.apply(a_old if a_mps2 is None else a_mps2,
                        w_old if w_delta_radps is None else w_delta_radps)
-        for _ in range(self.substeps):
+        for _ in range(self.substeps - n_old):
             self._substep()
         # Sensors were last evaluated before the final integration: bring them up to date.
         mujoco.mj_forward(self.model, self.data)

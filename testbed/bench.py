@@ -1,0 +1,80 @@
+"""``testbed bench``: every controller and LPV backend timed on the same recorded states.
+
+1. Runs the scenario once with ``lpv`` on the chosen plant and records the measured states.
+2. Replays those states, in order, through each controller. Each controller keeps its own warm
+   start, as it would in a loop.
+3. Repeats this ``repeats`` times; the first ``WARMUP`` steps of each pass are left out.
+4. Reports the median, p95 and max of the solve time and of the step time, and each median's
+   ratio to the fastest. Everything is measured in one run on one machine.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from mpc.params import TABLE1
+from mpc.reference import Trajectory
+from testbed.controllers import build_controllers
+from testbed.plant import Plant
+from testbed.runner import RunConfig, Runner
+
+WARMUP = 10
+DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "lpv-resched",
+                       "nmpc", "nmpc-noexpand", "nmpc-rti")
+
+
+class _Recorded:
+    def __init__(self, row) -> None:
+        (_, self.x_m, self.y_m, self.psi_rad, self.v_mps, self.delta_rad) = row[:6]
+
+
+def record_states(traj: Trajectory, plant: str, duration_s: float) -> list[_Recorded]:
+    ctrl = build_controllers(["lpv"], traj)
+    runner = Runner(traj, ctrl, lambda: Plant(plant), RunConfig(duration_s=duration_s))
+    runs = runner.run()
+    return [_Recorded(r) for r in runs["lpv"].rows]
+
+
+def _stats(v) -> dict:
+    a = np.asarray(v, dtype=float)
+    return {"mean": float(a.mean()), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def bench(
+    traj: Trajectory, names: list[str], plant: str, repeats: int, duration_s: float,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict, int]:
+    """Time each named controller on the recorded states; returns (results, state count)."""
+    states = record_states(traj, plant, duration_s)
+    out = {}
+    for name in names:
+        if progress:
+            progress(name)
+        solve, step, fails = [], [], 0
+        for _ in range(repeats):
+            ctrl = build_controllers([name], traj, TABLE1)[name]
+            for k, st in enumerate(states):
+                _, res = ctrl.step(k * TABLE1.ts, st)
+                fails += not res.status.usable
+                if k >= WARMUP:
+                    solve.append(res.solve_time_ms)
+                    step.append(res.step_time_ms)
+        out[name] = {"solve_time_ms": _stats(solve), "step_time_ms": _stats(step),
+                     "failures": fails}
+    return out, len(states)
+
+
+def table(results: dict) -> str:
+    fs = min(v["solve_time_ms"]["median"] for v in results.values())
+    ft = min(v["step_time_ms"]["median"] for v in results.values())
+    lines = [f"{'controller':18s} {'solve med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} "
+             f"{'step med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} {'fails':>5s}"]
+    for n, v in results.items():
+        s, t = v["solve_time_ms"], v["step_time_ms"]
+        lines.append(f"{n:18s} {s['median']:9.4f} {s['p95']:8.4f} {s['max']:8.3f} "
+                     f"{s['median'] / fs:9.1f} {t['median']:9.4f} {t['p95']:8.4f} "
+                     f"{t['max']:8.3f} {t['median'] / ft:9.1f} {v['failures']:5d}")
+    return "\n".join(lines)

@@ -1,0 +1,80 @@
+"""The controller names the command line takes, and how each is built."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from mpc.controller import Controller
+from mpc.lpv_mpc import LPVMPC
+from mpc.params import TABLE1, MPCParams
+from mpc.reference import Trajectory
+from testbed.terminal_cache import load_or_synthesize
+
+# name -> (description, needs terminal ingredients, factory)
+_Factory = Callable[[Trajectory, MPCParams, object], Controller]
+
+
+def _lpv(**kw) -> _Factory:
+    return lambda t, p, ing: LPVMPC(t, p, ing, **kw)
+
+
+def _nmpc(**kw) -> _Factory:
+    from mpc.nmpc import NMPC
+
+    return lambda t, p, ing: NMPC(t, p, **kw)
+
+
+def _rti() -> _Factory:
+    from mpc.nmpc_rti import NMPCRTI
+
+    return lambda t, p, ing: NMPCRTI(t, p)
+
+
+CONTROLLERS: dict[str, tuple[str, bool, Callable[[], _Factory]]] = {
+    "lpv": ("LPV MPC, DAQP, exact terminal ellipsoid (default)", True, lambda: _lpv()),
+    "lpv-daqp-polytope": ("LPV MPC, DAQP, terminal polytope", True,
+                          lambda: _lpv(terminal_set="polytope", name="lpv-daqp-polytope")),
+    "lpv-clarabel": ("LPV MPC, Clarabel, exact terminal ellipsoid", True,
+                     lambda: _lpv(backend="clarabel")),
+    "lpv-osqp": ("LPV MPC, OSQP, terminal polytope", True, lambda: _lpv(backend="osqp")),
+    "lpv-resched": ("LPV MPC, DAQP, rescheduled once from the plan", True,
+                    lambda: _lpv(reschedule=True, name="lpv-resched")),
+    "nmpc": ("NMPC, CasADi + IPOPT, expand=True", False, lambda: _nmpc()),
+    "nmpc-noexpand": ("NMPC, CasADi + IPOPT, expand=False", False,
+                      lambda: _nmpc(expand=False)),
+    "nmpc-rti": ("NMPC, real-time iteration (Gauss-Newton SQP, DAQP)", False, _rti),
+}
+
+
+class UnknownControllerError(KeyError):
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+def parse_controllers(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UnknownControllerError("--controllers: give at least one controller")
+    for n in names:
+        if n not in CONTROLLERS:
+            raise UnknownControllerError(
+                f"--controllers: unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}"
+            )
+    if len(set(names)) != len(names):
+        raise UnknownControllerError(f"--controllers: a controller is named twice in {text!r}")
+    return names
+
+
+def build_controllers(
+    names: list[str], traj: Trajectory, params: MPCParams = TABLE1
+) -> dict[str, Controller]:
+    """Build the named controllers; terminal ingredients are computed once (or cached)."""
+    ing = None
+    if any(CONTROLLERS[n][1] for n in names):
+        ing, _ = load_or_synthesize(traj, params)
+    out = {}
+    for n in names:
+        ctrl = CONTROLLERS[n][2]()(traj, params, ing)
+        ctrl.name = n
+        out[n] = ctrl
+    return out

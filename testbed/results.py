@@ -1,0 +1,139 @@
+"""The result folder of ``testbed run`` (CONTRACT.md, "Result folder").
+
+- ``summary.json``;
+- one ``<controller>.csv`` per controller (testbed.runner.CSV_COLUMNS);
+- ``reference.csv`` (the reference path, for replays);
+- ``figures/``;
+- ``replay.html``.
+
+Every file is written to a temporary name and renamed into place, so a crash never leaves a
+half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from mpc.reference import Trajectory
+from testbed.csvio import write_csv_atomic
+from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
+
+PACKAGES = ("numpy", "scipy", "mujoco", "casadi", "osqp", "clarabel", "daqp", "cvxpy",
+            "meshcat", "matplotlib")
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _git_commit() -> str:
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                           timeout=5, cwd=Path(__file__).resolve().parent)
+        return r.stdout.strip() if r.returncode == 0 else ""
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def environment() -> dict:
+    pk = {}
+    for p in PACKAGES:
+        try:
+            pk[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            pk[p] = None
+    return {"python": platform.python_version(), "packages": pk, "cpu": _cpu(),
+            "cores": os.cpu_count(), "git_commit": _git_commit()}
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False, default=_jsonable))
+    os.replace(tmp, path)
+
+
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def build_summary(
+    scenario: str, traj: Trajectory, source: str, runs: dict[str, ControllerRun],
+    config: RunConfig, plant: str, physics_timestep_s: float, control_period_s: float,
+    wall_s: float, seed: int,
+) -> dict:
+    return {
+        "scenario": scenario,
+        "trajectory": {"source": source, "length_m": traj.total_length_m,
+                       "duration_s": traj.duration_s},
+        "control_period_s": control_period_s,
+        "physics_timestep_s": physics_timestep_s,
+        "plant": plant,
+        "latency": config.latency,
+        "duration_s": config.duration_s,
+        "seed": seed,
+        "wall_time_s": wall_s,
+        "controllers": {n: summarize(r) for n, r in runs.items()},
+        "environment": environment(),
+    }
+
+
+def write_logs(out: Path, traj: Trajectory, runs: dict[str, ControllerRun]) -> None:
+    for name, run in runs.items():
+        write_csv_atomic(out / f"{name}.csv", CSV_COLUMNS, run.rows)
+    s = np.linspace(0.0, traj.total_length_m, max(int(traj.total_length_m / 0.02), 200))
+    r = traj.sample(s)
+    write_csv_atomic(out / "reference.csv", ("s_m", "x_m", "y_m", "psi_rad", "v_mps"),
+                     zip(s.tolist(), r.x_m.tolist(), r.y_m.tolist(), r.psi_rad.tolist(),
+                         r.v_mps.tolist(), strict=True))
+
+
+def write_figures_and_replay(
+    out: Path, traj: Trajectory, runs: dict[str, ControllerRun], title: str,
+    plots: bool = True, replay: bool = True,
+) -> list[str]:
+    """Figures and replay; returns what could not be made (never raises for them)."""
+    problems = []
+    rows = {n: r.rows for n, r in runs.items()}
+    if plots:
+        try:
+            from testbed.plots import plot_run
+
+            plot_run(traj, rows, out / "figures", title=title)
+        except Exception as exc:  # a figure must never cost the run's data
+            problems.append(f"figures: {exc}")
+    if replay:
+        try:
+            from testbed.replay import load_run, write_html
+
+            ref, logs = load_run(out)
+            write_html(out / "replay.html", ref, logs)
+        except Exception as exc:
+            problems.append(f"replay: {exc}")
+    return problems
+
+
+__all__ = [
+    "build_summary",
+    "environment",
+    "sys",
+    "write_figures_and_replay",
+    "write_json_atomic",
+    "write_logs",
+]

@@ -1,0 +1,261 @@
+"""The lockstep loop: every controller on its own copy of the plant, advanced together.
+
+Each controller gets its own plant, built by the same factory and reset to the same state at the
+start of the reference, so the only difference between two runs is the controller. Every
+control period (0.1 s), for each controller still running:
+
+1. The runner reads its plant's state, and computes the tracking errors itself: s, e_y, e_psi
+   and v_r by its own Frenet projection, not from what the controller reports.
+2. The controller computes a command from the time and the state.
+3. The command is applied with the chosen latency, and the plant advances one period.
+4. One log row is written.
+
+A controller stops when:
+- it reaches the end of the reference (``completed``), or survives a duration the user set;
+- it leaves the Frenet model's validity region (``lost``): |e_y| or |e_psi| beyond the
+  scenario's bounds, or no projection at all;
+- its controller or its plant raises (``failed``, with the message);
+- the run's default duration (the reference's, plus slack) ends before it reaches the end
+  (``lost``: a car that stalls or falls far behind has not tracked the reference).
+
+The others go on. The runner owns the clock and the log; it knows nothing of MuJoCo and is
+tested with a fake plant and a fake controller.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from mpc.controller import Command, Controller, StepResult
+from mpc.reference import FrenetError, Trajectory
+
+CSV_COLUMNS = (
+    "t_s", "x_m", "y_m", "psi_rad", "v_mps", "delta_rad", "s_m", "e_y_m", "e_psi_rad",
+    "v_ref_mps", "a_mps2", "w_delta_radps", "solve_time_ms", "step_time_ms", "status",
+)
+
+
+class PlantLike(Protocol):
+    control_period_s: float
+
+    def reset(self, x: float, y: float, psi: float, v: float, delta: float): ...
+
+    def step(self, a_mps2: float, w_delta_radps: float, delay_s: float = 0.0): ...
+
+    def apply(self, a_mps2: float, w_delta_radps: float) -> None: ...
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How a run goes: its length, the latency model and the limits it checks."""
+
+    duration_s: float
+    latency: str | float = "none"  # "none", "measured", or a fixed delay in ms
+    # True when the user set the duration: surviving it is completing. Otherwise a controller
+    # completes only by reaching the end of the reference, and one that has not by then is lost.
+    fixed_duration: bool = False
+    lost_e_y_m: float = 0.5
+    lost_e_psi_rad: float = 1.0
+    a_max_mps2: float = 1.0
+    w_max_radps: float = 3.0
+
+
+@dataclass
+class ControllerRun:
+    """One controller's run: its log rows, its end status and its counters."""
+
+    name: str
+    rows: list[tuple] = field(default_factory=list)
+    status: str = "running"
+    error: str = ""
+    solver_failures: int = 0
+    deadline_misses: int = 0
+    constraint_violations: int = 0
+    _s_hint: float | None = None
+    _pending: list[tuple[float, Command]] = field(default_factory=list)
+    _held: Command = field(default_factory=lambda: Command(0.0, 0.0))
+
+
+def _latency_s(config: RunConfig, res: StepResult) -> float:
+    if config.latency == "none":
+        return 0.0
+    if config.latency == "measured":
+        return res.step_time_ms / 1e3
+    return float(config.latency) / 1e3
+
+
+class Runner:
+    """Run controllers in lockstep on identical plants (module docstring)."""
+
+    def __init__(
+        self,
+        traj: Trajectory,
+        controllers: dict[str, Controller],
+        plant_factory: Callable[[], PlantLike],
+        config: RunConfig,
+    ) -> None:
+        self.traj = traj
+        self.controllers = controllers
+        self.config = config
+        self.plants = {name: plant_factory() for name in controllers}
+        self.runs = {name: ControllerRun(name) for name in controllers}
+        first = next(iter(self.plants.values()))
+        self.ts = float(first.control_period_s)
+
+    def start_state(self) -> tuple[float, float, float, float, float]:
+        r = self.traj.sample(0.0)
+        return float(r.x_m), float(r.y_m), float(r.psi_rad), float(r.v_mps), 0.0
+
+    def run(self, progress: Callable[[int, int], None] | None = None) -> dict[str, ControllerRun]:
+        """Run to the end. ``progress(k, n)`` is called once per period, if given.
+
+        A KeyboardInterrupt stops the run, marks the controllers still running ``interrupted``
+        and returns what was logged, so the caller can still write it.
+        """
+        x0 = self.start_state()
+        states = {}
+        for name, plant in self.plants.items():
+            states[name] = plant.reset(*x0)
+            self.controllers[name].reset(states[name])
+        n = math.ceil(self.config.duration_s / self.ts - 1e-9)
+        try:
+            for k in range(n):
+                t = k * self.ts
+                active = [r for r in self.runs.values() if r.status == "running"]
+                if not active:
+                    break
+                for run in active:
+                    states[run.name] = self._tick(run, t, states[run.name], k == n - 1)
+                if progress is not None:
+                    progress(k + 1, n)
+        except KeyboardInterrupt:
+            for run in self.runs.values():
+                if run.status == "running":
+                    run.status = "interrupted"
+                    run.error = "interrupted (KeyboardInterrupt)"
+            return self.runs
+        for run in self.runs.values():
+            if run.status == "running":
+                if self.config.fixed_duration:
+                    run.status = "completed"
+                else:
+                    s = run.rows[-1][6] if run.rows else 0.0
+                    run.status = "lost"
+                    run.error = (f"did not reach the end of the reference in "
+                                 f"{self.config.duration_s:.1f} s (s = {s:.2f} of "
+                                 f"{self.traj.total_length_m:.2f} m)")
+        return self.runs
+
+    def _tick(self, run: ControllerRun, t: float, st, last: bool):
+        cfg = self.config
+        plant = self.plants[run.name]
+        ctrl = self.controllers[run.name]
+        try:
+            fp = self.traj.project(st.x_m, st.y_m, st.psi_rad, run._s_hint)
+        except FrenetError as exc:
+            run.status, run.error = "lost", f"t = {t:.1f} s: {exc}"
+            return st
+        run._s_hint = fp.s_m
+        v_ref = float(self.traj.speed_curvature(fp.s_m)[0])
+        try:
+            cmd, res = ctrl.step(t, st)
+        except Exception as exc:  # a controller must not raise; if it does, it failed
+            run.status, run.error = "failed", f"t = {t:.1f} s: controller raised {exc!r}"
+            return st
+        if not res.status.usable:
+            run.solver_failures += 1
+        if res.step_time_ms > 1e3 * self.ts:
+            run.deadline_misses += 1
+        if (abs(cmd.a_mps2) > cfg.a_max_mps2 * (1 + 1e-6)
+                or abs(cmd.w_delta_radps) > cfg.w_max_radps * (1 + 1e-6)):
+            run.constraint_violations += 1
+        run.rows.append((
+            t, st.x_m, st.y_m, st.psi_rad, st.v_mps, st.delta_rad, fp.s_m, fp.e_y_m,
+            fp.e_psi_rad, v_ref, cmd.a_mps2, cmd.w_delta_radps, res.solve_time_ms,
+            res.step_time_ms, res.csv_status,
+        ))
+        if abs(fp.e_y_m) > cfg.lost_e_y_m or abs(fp.e_psi_rad) > cfg.lost_e_psi_rad:
+            run.status = "lost"
+            run.error = (f"t = {t:.1f} s: e_y {fp.e_y_m:.3f} m, e_psi {fp.e_psi_rad:.3f} rad "
+                         f"beyond the bounds {cfg.lost_e_y_m} m, {cfg.lost_e_psi_rad} rad")
+            return st
+        if fp.s_m >= self.traj.total_length_m:
+            run.status = "completed"
+            return st
+        # Latency: the command takes effect delay seconds after t; earlier ones hold until then.
+        run._pending.append((t + _latency_s(cfg, res), cmd))
+        new, offset = None, 0.0
+        keep = []
+        for t_eff, c in run._pending:
+            if t_eff <= t + 1e-12:
+                run._held = c
+            elif t_eff < t + self.ts - 1e-12:
+                new, offset = c, t_eff - t
+            else:
+                keep.append((t_eff, c))
+        run._pending = keep
+        try:
+            plant.apply(run._held.a_mps2, run._held.w_delta_radps)
+            if new is None:
+                st = plant.step(None, None)
+            else:
+                st = plant.step(new.a_mps2, new.w_delta_radps, delay_s=offset)
+                run._held = new
+        except Exception as exc:
+            run.status, run.error = "failed", f"t = {t:.1f} s: plant: {exc}"
+        return st
+
+
+# ---------------------------------------------------------------------- metrics
+def _stats(values: Iterable[float]) -> dict:
+    a = np.asarray(list(values), dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"mean": None, "median": None, "p95": None, "max": None}
+    return {"mean": float(a.mean()), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def _err(values: Iterable[float]) -> dict:
+    a = np.asarray(list(values), dtype=float)
+    if a.size == 0:
+        return {"rms": None, "max": None}
+    return {"rms": float(np.sqrt(np.mean(a**2))), "max": float(np.max(np.abs(a)))}
+
+
+def summarize(run: ControllerRun) -> dict:
+    """The contract's per-controller summary (CONTRACT.md, summary.json)."""
+    rows = run.rows
+    col = {c: [r[i] for r in rows] for i, c in enumerate(CSV_COLUMNS)}
+    out = {
+        "status": run.status if run.status != "running" else "interrupted",
+        "steps": len(rows),
+        "lateral_error_m": _err(col["e_y_m"]),
+        "heading_error_rad": _err(col["e_psi_rad"]),
+        "speed_error_mps": _err(np.subtract(col["v_mps"], col["v_ref_mps"])),
+        "solve_time_ms": _stats(col["solve_time_ms"]),
+        "step_time_ms": _stats(col["step_time_ms"]),
+        "solver_failures": run.solver_failures,
+        "deadline_misses": run.deadline_misses,
+        "constraint_violations": run.constraint_violations,
+    }
+    if run.error:
+        out["error"] = run.error
+    return out
+
+
+class Clock:
+    """Wall time of a run, for the summary."""
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+
+    @property
+    def elapsed_s(self) -> float:
+        return time.perf_counter() - self.t0

@@ -1,0 +1,152 @@
+"""The lockstep runner with a fake plant and fake controllers (no MuJoCo)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from mpc.controller import Command, Fallback, Status, StepResult
+from mpc.generators import Segment, from_segments
+from mpc.models import kinematic_rk4
+from testbed.runner import CSV_COLUMNS, RunConfig, Runner, summarize
+
+
+@dataclass
+class FakeState:
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    delta_rad: float
+
+
+class FakePlant:
+    """Eq. (2) with RK4 per period; records the delays it was given."""
+
+    control_period_s = 0.1
+
+    def __init__(self) -> None:
+        self.delays: list[float] = []
+        self.cmd = (0.0, 0.0)
+
+    def reset(self, x, y, psi, v, delta):
+        self.x = np.array([x, y, psi, v, delta])
+        return FakeState(*self.x)
+
+    def apply(self, a, w):
+        self.cmd = (a, w)
+
+    def step(self, a=None, w=None, delay_s=0.0):
+        self.delays.append(delay_s)
+        if delay_s:
+            self.x = kinematic_rk4(self.x, self.cmd, 0.174, delay_s)
+        if a is not None:
+            self.cmd = (a, w)
+        self.x = kinematic_rk4(self.x, self.cmd, 0.174, 0.1 - delay_s)
+        return FakeState(*self.x)
+
+
+def _result(step_ms: float = 1.0, status: Status = Status.OPTIMAL) -> StepResult:
+    return StepResult(status, Fallback.NONE, 0.5, step_ms, 3, 0.0, 0.0, 0.0, 1.0)
+
+
+class Straight:
+    """Holds the wheel straight; a = 0."""
+
+    name = "straight"
+
+    def __init__(self, step_ms: float = 1.0, fail_from: int | None = None,
+                 raise_at: int | None = None, steer: float = 0.0) -> None:
+        self.k = 0
+        self.step_ms, self.fail_from = step_ms, fail_from
+        self.raise_at, self.steer = raise_at, steer
+
+    def reset(self, state):
+        self.k = 0
+
+    def step(self, t, state):
+        self.k += 1
+        if self.raise_at is not None and self.k >= self.raise_at:
+            raise RuntimeError("boom")
+        bad = self.fail_from is not None and self.k >= self.fail_from
+        return Command(0.0, self.steer), _result(self.step_ms,
+                                                  Status.INFEASIBLE if bad else Status.OPTIMAL)
+
+
+@pytest.fixture
+def straight_ref():
+    return from_segments([Segment.straight(3.0, 1.0)])  # 3 s at 1 m/s
+
+
+def run(traj, controllers, **cfg):
+    config = RunConfig(duration_s=cfg.pop("duration_s", 5.0), **cfg)
+    r = Runner(traj, controllers, FakePlant, config)
+    return r, r.run()
+
+
+def test_completes_at_the_end_of_the_reference(straight_ref):
+    _, runs = run(straight_ref, {"a": Straight()})
+    assert runs["a"].status == "completed"
+    assert len(runs["a"].rows) == pytest.approx(31, abs=1)  # 3 m at 1 m/s, one row per 0.1 s
+    row = runs["a"].rows[10]
+    assert len(row) == len(CSV_COLUMNS)
+    assert row[0] == pytest.approx(1.0) and row[6] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_each_controller_has_its_own_plant_and_the_others_go_on(straight_ref):
+    _, runs = run(straight_ref, {"ok": Straight(), "boom": Straight(raise_at=5),
+                                 "off": Straight(steer=0.5)})
+    assert runs["ok"].status == "completed"
+    assert runs["boom"].status == "failed" and "boom" in runs["boom"].error
+    assert len(runs["boom"].rows) == 4
+    assert runs["off"].status == "lost" and "beyond the bounds" in runs["off"].error
+
+
+def test_failures_deadlines_and_violations_are_counted(straight_ref):
+    _, runs = run(straight_ref, {"a": Straight(step_ms=150.0, fail_from=10)})
+    s = summarize(runs["a"])
+    n = s["steps"]
+    assert s["solver_failures"] == n - 9
+    assert s["deadline_misses"] == n
+    assert s["constraint_violations"] == 0
+    assert runs["a"].rows[-1][-1] == "infeasible"
+
+
+def test_a_stalled_car_does_not_complete(straight_ref):
+    class Brake(Straight):
+        def step(self, t, state):
+            return Command(-1.0, 0.0), _result()
+
+    _, runs = run(straight_ref, {"a": Brake()})
+    assert runs["a"].status == "lost" and "did not reach the end" in runs["a"].error
+    _, runs = run(straight_ref, {"a": Brake()}, fixed_duration=True, duration_s=2.0)
+    assert runs["a"].status == "completed"
+
+
+@pytest.mark.parametrize(("latency", "expect"), [("none", 0.0), ("measured", 0.04), (25.0, 0.025)])
+def test_latency_delays_the_command_within_the_period(straight_ref, latency, expect):
+    r, _ = run(straight_ref, {"a": Straight(step_ms=40.0)}, latency=latency)
+    delays = r.plants["a"].delays
+    assert delays[0] == pytest.approx(expect)
+    assert all(d == pytest.approx(expect) for d in delays)
+
+
+def test_latency_of_more_than_a_period_carries_over(straight_ref):
+    r, _runs = run(straight_ref, {"a": Straight(step_ms=150.0)}, latency="measured")
+    d = r.plants["a"].delays
+    assert d[0] == 0.0  # nothing new arrives in the first period: the previous command holds
+    assert d[1] == pytest.approx(0.05)  # the first command lands 0.15 s after t = 0
+
+
+def test_interrupt_keeps_the_rows(straight_ref):
+    r = Runner(straight_ref, {"a": Straight()}, FakePlant, RunConfig(duration_s=5.0))
+
+    def stop(k, n):
+        if k == 7:
+            raise KeyboardInterrupt
+
+    runs = r.run(progress=stop)
+    assert runs["a"].status == "interrupted" and len(runs["a"].rows) == 7
+    assert summarize(runs["a"])["status"] == "interrupted"
