@@ -54,6 +54,17 @@ def build_scene(vis, reference_xy: np.ndarray, runs: dict[str, dict[str, np.ndar
     from meshcat.animation import Animation
 
     vis.delete()
+    # The viewer orbits the origin: shift the scene so that the reference's centre is there,
+    # and put the camera above it, far enough to see all of it (meshcat's camera frame is
+    # y-up: its "position" is (side, up, back) from the target).
+    lo, hi = reference_xy.min(axis=0), reference_xy.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    extent = float(max(hi - lo)) + 1.0
+    root = vis["replay"]
+    root.set_transform(_pose(-float(centre[0]), -float(centre[1]), 0.0))
+    vis["/Cameras/default/rotated/<object>"].set_property(
+        "position", [0.0, 0.9 * extent, 0.45 * extent])
+    vis = root  # everything below lives in the shifted frame
     ref = np.vstack([reference_xy[:, 0], reference_xy[:, 1], np.full(len(reference_xy), 0.002)])
     vis["reference"].set_object(
         g.Line(g.PointsGeometry(ref.astype(np.float32)), g.LineBasicMaterial(color=0x555555))
@@ -86,7 +97,7 @@ def build_scene(vis, reference_xy: np.ndarray, runs: dict[str, dict[str, np.ndar
                     _pose(WHEELBASE, TRACK / 2, dl, WHEEL_R))
                 frame[f"cars/{name}/wheel_fr"].set_transform(
                     _pose(WHEELBASE, -TRACK / 2, dr, WHEEL_R))
-    vis.set_animation(anim, play=False)
+    root.set_animation(anim, play=False)
 
 
 def write_html(out: Path, reference_xy: np.ndarray, runs: dict[str, dict[str, np.ndarray]]) -> Path:
