@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from mpc.controller import Command, Fallback, MeasuredState, PlanFallback, Status, StepResult
 from mpc.horizon import path_horizon
-from mpc.models import NU, NX, Scaling
+from mpc.models import NU, NX, Scaling, lpv_zoh
 from mpc.params import TABLE1, MPCParams, check_consistency
 from mpc.qp import BACKENDS, check_point, make_backend
 from mpc.reference import FrenetError, Trajectory
@@ -98,7 +98,10 @@ class LPVMPC:
         self.name = name or (f"lpv-{backend}" if backend != "daqp" else "lpv")
         self._terminal_P = terminal_P
         n_h = params.horizon
-        self._n = NU * n_h
+        self._n = NU * n_h  # inputs U
+        self._soft = bool(params.soft_error_box)
+        self._ns = NX if self._soft else 0  # slacks of the error box, one per error component
+        self._nv = self._n + self._ns
         (self._a0, self._a1, self._a2), self._bz = scaled_system(params)
         self._sc = Scaling(params.scaling)
         self._q = np.asarray(params.q)
@@ -106,24 +109,32 @@ class LPVMPC:
         self._emax = params.e_max_scaled
         self._umax = np.asarray(params.u_max)
         self._dumax = np.asarray(params.du_max)
-        m = self._n + NX * n_h + (len(_H24) if terminal_set == "polytope" else 0)
+        n_err = NX * n_h * (2 if self._soft else 1)  # soft: upper and lower rows apart
+        m = self._n + n_err + (len(_H24) if terminal_set == "polytope" else 0)
         self._m = m
-        self._qp = make_backend(backend, self._n, m, terminal_set == "exact",
+        self._qp = make_backend(backend, self._nv, m, terminal_set == "exact",
                                 **(backend_options or {}))
         # Delta-u rows: u_j - u_{j-1}; the first row is u_0 (bounded around the last input).
         d = np.eye(self._n)
         d[NU:, :-NU] -= np.eye(self._n - NU)
         self._D = d
-        self._lb = np.tile(-self._umax, n_h)
-        self._ub = np.tile(self._umax, n_h)
+        self._lb = np.concatenate([np.tile(-self._umax, n_h), np.zeros(self._ns)])
+        self._ub = np.concatenate([np.tile(self._umax, n_h), np.full(self._ns, np.inf)])
         self._Rbar = np.tile(self._R, n_h)
+        w1, w2 = params.slack_weights
+        self._slack_f = np.full(self._ns, w1)
+        self._slack_h = np.full(self._ns, 2.0 * w2)
+        self._E = np.tile(np.eye(NX), (n_h, 1))  # error row -> its slack
         # Numbers that do not change between steps, kept ready (the step is the hot path).
         self._emax_t = np.tile(self._emax, n_h)
         self._du_t = np.tile(self._dumax, n_h)
         self._qs_t = np.tile(self._q, n_h - 1)
         self._diag = np.diag_indices(self._n)
-        self._C = np.zeros((m, self._n))
-        self._C[: self._n] = d
+        self._C = np.zeros((m, self._nv))
+        self._C[: self._n, : self._n] = d
+        if self._soft:
+            self._C[self._n : self._n + NX * n_h, self._n :] = -self._E
+            self._C[self._n + NX * n_h : self._n + 2 * NX * n_h, self._n :] = -self._E
         self.reset()
 
     # --------------------------------------------------------------------- state
@@ -184,7 +195,7 @@ class LPVMPC:
         if not sol.status.usable:
             return self._fallback(t0, sol.status, solve_s * 1e3, iters, fp.s_m, fp.e_y_m,
                                   fp.e_psi_rad, float(v_r[0]), sol.message)
-        U = sol.x
+        U = sol.x[: self._n]
         u0 = self._fb.accept(U.reshape(-1, NU))
         z_pred = self._predict(qp, z0, U)
         e_n = z_pred[-1] - zref[-1]
@@ -215,7 +226,7 @@ class LPVMPC:
     def _solve_once(self, z0, rho1, rho2, v_r, kap, x_warm=None):
         qp = self._build(z0, rho1, rho2, v_r, kap)
         if x_warm is None and self._plan is not None:
-            x_warm = np.concatenate([self._plan[NU:], self._plan[-NU:]])
+            x_warm = np.concatenate([self._plan[NU:], self._plan[-NU:], np.zeros(self._ns)])
         sol = self._qp.solve(qp["H"], qp["f"], self._lb, self._ub, qp["C"], qp["lo"], qp["up"],
                              qp["ell"], x_warm)
         sol = check_point(sol, self._lb, self._ub, qp["C"], qp["lo"], qp["up"])
@@ -227,17 +238,21 @@ class LPVMPC:
         n_h = p.horizon
         L = p.wheelbase_m
         # A_z(rho_j) for j = 0..N-1 (eq. 11, scaled by eq. 13).
-        A = np.broadcast_to(self._a0, (n_h, NX, NX)).copy()
-        A += rho1[:n_h, None, None] * self._a1 + rho2[:n_h, None, None] * self._a2
-        B = self._bz
+        if p.discretisation == "zoh":
+            A, Bs = lpv_zoh(rho1[:n_h], rho2[:n_h], p.ts, L)
+            A, Bs = self._sc.A(A), self._sc.B_stack(Bs)
+        else:
+            A = np.broadcast_to(self._a0, (n_h, NX, NX)).copy()
+            A += rho1[:n_h, None, None] * self._a1 + rho2[:n_h, None, None] * self._a2
+            Bs = np.broadcast_to(self._bz, (n_h, NX, NU))
         Phi = np.empty((n_h, NX, NX))
         Gam = np.zeros((n_h, NX, n_h * NU))  # block row j: z_{j+1} = Phi_j z0 + Gam_j U
         Phi[0] = A[0]
-        Gam[0, :, :NU] = B
+        Gam[0, :, :NU] = Bs[0]
         for j in range(1, n_h):
             Phi[j] = A[j] @ Phi[j - 1]
             Gam[j, :, : j * NU] = A[j] @ Gam[j - 1, :, : j * NU]
-            Gam[j, :, j * NU : (j + 1) * NU] = B
+            Gam[j, :, j * NU : (j + 1) * NU] = Bs[j]
         G = Gam.reshape(n_h * NX, n_h * NU)
         free = (Phi @ z0).reshape(-1)  # z_1..z_N with U = 0
         zref = np.zeros((n_h + 1, NX))
@@ -259,11 +274,18 @@ class LPVMPC:
         Gs, Gn = G[: -NX], G[-NX:]
         cs, cn = c[: -NX], c[-NX:]
         qs = self._qs_t
-        H = Gs.T @ (qs[:, None] * Gs) + Gn.T @ P @ Gn
-        H[self._diag] += self._Rbar
-        H = 2.0 * H
-        H = 0.5 * (H + H.T)
-        f = 2.0 * (Gs.T @ (qs * cs) + Gn.T @ (P @ cn))
+        Hu = Gs.T @ (qs[:, None] * Gs) + Gn.T @ P @ Gn
+        Hu[self._diag] += self._Rbar
+        Hu = 2.0 * Hu
+        Hu = 0.5 * (Hu + Hu.T)
+        fu = 2.0 * (Gs.T @ (qs * cs) + Gn.T @ (P @ cn))
+        if self._soft:
+            H = np.zeros((self._nv, self._nv))
+            H[: self._n, : self._n] = Hu
+            H[self._n :, self._n :] = np.diag(self._slack_h)
+            f = np.concatenate([fu, self._slack_f])
+        else:
+            H, f = Hu, fu
         # Constraint rows: Delta-u (constant, set in __init__), error box, (polytope).
         emax = self._emax_t
         du = self._du_t
@@ -272,27 +294,39 @@ class LPVMPC:
         du_hi[:NU] += self._u_prev
         n = self._n
         C = self._C
-        C[n : n + NX * n_h] = G
-        lo = [du_lo, -emax - c]
-        up = [du_hi, emax - c]
+        ne = NX * n_h
+        if self._soft:
+            # e <= emax + eps and -e <= emax + eps, as one-sided rows
+            C[n : n + ne, :n] = G
+            C[n + ne : n + 2 * ne, :n] = -G
+            inf = np.full(ne, -np.inf)
+            lo = [du_lo, inf, inf]
+            up = [du_hi, emax - c, emax + c]
+            row = n + 2 * ne
+        else:
+            C[n : n + ne, :n] = G
+            lo = [du_lo, -emax - c]
+            up = [du_hi, emax - c]
+            row = n + ne
         ell = None
+        Tn = Gn if not self._soft else np.hstack([Gn, np.zeros((NX, self._ns))])
         if self.terminal_set == "polytope":
             cy = np.linalg.cholesky(Y)
             F = _F24 @ np.linalg.inv(cy)
-            C[n + NX * n_h :] = F @ Gn
+            C[row:, :n] = F @ Gn
             lo.append(-_H24 - F @ cn)
             up.append(_H24 - F @ cn)
         elif self.terminal_set == "exact":
-            ell = (Gn, cn, Pset)
+            ell = (Tn, cn, Pset)
         return {
             "H": H, "f": f, "C": C, "lo": np.concatenate(lo),
             "up": np.concatenate(up), "ell": ell, "zref": zref, "Phi": Phi, "G": G,
             "Pset": Pset if self.terminal_set != "none" else None,
         }
 
-    def _predict(self, qp: dict, z0: NDArray, U: NDArray) -> NDArray:
-        """Predicted scaled states z_0..z_N."""
-        z = (qp["Phi"] @ z0).reshape(-1) + qp["G"] @ U
+    def _predict(self, qp: dict, z0: NDArray, x: NDArray) -> NDArray:
+        """Predicted scaled states z_0..z_N (x: the QP's solution, inputs first)."""
+        z = (qp["Phi"] @ z0).reshape(-1) + qp["G"] @ x[: self._n]
         return np.vstack([z0, z.reshape(-1, NX)])
 
     def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):

@@ -127,6 +127,31 @@ def lpv_affine_terms(ts: float, wheelbase: float) -> tuple[NDArray, NDArray, NDA
     return a0, a1, a2
 
 
+def lpv_zoh(
+    rho1: ArrayLike, rho2: ArrayLike, ts: float, wheelbase: float
+) -> tuple[NDArray, NDArray]:
+    """Exact zero-order-hold discretisation of eq. (10) with rho frozen over the period.
+
+    A_c(rho) is nilpotent of order 3 (only e_y and e_psi have dynamics, driven by v and delta),
+    so the matrix exponential is a finite sum: A = I + A_c T + A_c^2 T^2 / 2, and
+    B = (T + A_c T^2 / 2 + A_c^2 T^3 / 6) B_c. Eq. (11) is its first-order (Euler) truncation.
+    B is returned in eq. (11)'s input units (input u = T (a, w_delta)), so it reduces to B_EQ11
+    when rho = 0. Vectorised: shapes (..., 4, 4) and (..., 4, 2).
+    """
+    r1 = np.asarray(rho1, dtype=float)
+    r2 = np.asarray(rho2, dtype=float)
+    shape = np.broadcast(r1, r2).shape
+    ac = np.zeros((*shape, NX, NX))
+    ac[..., 0, 1] = r1
+    ac[..., 1, 2] = -r2
+    ac[..., 1, 3] = r1 / wheelbase
+    ac2 = ac @ ac
+    eye = np.broadcast_to(np.eye(NX), ac.shape)
+    a = eye + ts * ac + 0.5 * ts**2 * ac2
+    b = (eye + 0.5 * ts * ac + ts**2 / 6.0 * ac2) @ B_EQ11  # (T ... ) B_c / T
+    return a, b
+
+
 # B of eq. (11): the input is the per-period change of v and delta.
 B_EQ11 = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
@@ -164,4 +189,8 @@ class Scaling:
 
     def B(self, b: NDArray) -> NDArray:
         """Eq. (13)-(14): B_z = S^-1 B."""
+        return b / np.asarray(self.s)[:, None]
+
+    def B_stack(self, b: NDArray) -> NDArray:
+        """S^-1 B for a stack of B matrices (..., 4, m)."""
         return b / np.asarray(self.s)[:, None]

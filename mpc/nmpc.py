@@ -18,8 +18,9 @@ The same problem as the LPV MPC, solved as a nonlinear program:
   weight on (a, w_delta) is T_s^2 R (R acts on eq. 11's u = T_s (a, w_delta)). So the two
   controllers minimise the same number for the same plan.
 - **Constraints:** the same input box, Delta-u (including the first move from the last applied
-  input) and error box |e_j| <= e_max for j = 1..N. There are no terminal ingredients, as in the
-  paper.
+  input) and error box |e_j| <= e_max for j = 1..N. The error box is soft or hard as in the LPV
+  MPC (``MPCParams.soft_error_box``), with the same slacks and weights in scaled units. There
+  are no terminal ingredients, as in the paper.
 - **Solver:** built once with ``expand=True`` (SX, fast) by default, silent. The measurement and
   the reference are parameters. The warm start is the shifted previous primal and dual solution.
   The solve time is IPOPT's own wall time; the step time covers the whole step. IPOPT's return
@@ -96,6 +97,12 @@ class NMPC:
         f = kinematic_casadi(L)
         X = ca.MX.sym("X", NXC, n + 1)
         U = ca.MX.sym("U", 2, n)
+        soft = bool(params.soft_error_box)
+        self._soft = soft
+        ns = 4 if soft else 0
+        self._ns = ns
+        eps = ca.MX.sym("eps", ns)  # slacks of the error box, scaled units as in the LPV MPC
+        sc = np.asarray(params.scaling)
         P = ca.MX.sym("P", NXC + NXC * (n + 1) + 2)  # x0, reference r_0..r_N, u_prev
         x0 = P[:NXC]
         ref = ca.reshape(P[NXC : NXC + NXC * (n + 1)], NXC, n + 1)
@@ -126,10 +133,21 @@ class NMPC:
             )
             # Q on every stage j = 1..N: no terminal ingredients, as in the paper.
             cost += ca.mtimes([e.T, Qp, e])
-            g.append(e)
-            lbg.append(-emax)
-            ubg.append(emax)
-        w = ca.veccat(X, U)
+            if soft:  # |e| <= e_max + S eps, the LPV MPC's soft box in physical units
+                g.append(e - sc * eps)
+                lbg.append(np.full(4, -np.inf))
+                ubg.append(emax)
+                g.append(e + sc * eps)
+                lbg.append(-emax)
+                ubg.append(np.full(4, np.inf))
+            else:
+                g.append(e)
+                lbg.append(-emax)
+                ubg.append(emax)
+        if soft:
+            w1, w2 = params.slack_weights
+            cost += w1 * ca.sum1(eps) + w2 * ca.sumsqr(eps)
+        w = ca.veccat(X, U, eps) if soft else ca.veccat(X, U)
         nlp = {"x": w, "f": cost, "g": ca.vertcat(*g), "p": P}
         opts = {
             "expand": expand,
@@ -150,13 +168,15 @@ class NMPC:
         self._solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
         self._lbg = np.concatenate(lbg)
         self._ubg = np.concatenate(ubg)
-        nw = NXC * (n + 1) + 2 * n
+        nw = NXC * (n + 1) + 2 * n + ns
         self._nw = nw
         umax = np.asarray(params.u_max) / ts
         lbx = np.full(nw, -np.inf)
         ubx = np.full(nw, np.inf)
-        lbx[NXC * (n + 1) :] = np.tile(-umax, n)
-        ubx[NXC * (n + 1) :] = np.tile(umax, n)
+        k0, k1 = NXC * (n + 1), NXC * (n + 1) + 2 * n
+        lbx[k0:k1] = np.tile(-umax, n)
+        ubx[k0:k1] = np.tile(umax, n)
+        lbx[k1:] = 0.0
         self._lbx, self._ubx = lbx, ubx
         self._umax, self._du = umax, du
         self.reset()
@@ -212,7 +232,7 @@ class NMPC:
         self._lam_x = np.array(sol["lam_x"]).ravel()
         self._lam_g = np.array(sol["lam_g"]).ravel()
         X = w[: NXC * (n + 1)].reshape(n + 1, NXC)
-        Umat = w[NXC * (n + 1) :].reshape(n, 2)
+        Umat = w[NXC * (n + 1) : NXC * (n + 1) + 2 * n].reshape(n, 2)
         u0 = self._fb.accept(Umat)
         res = StepResult(
             status=status,
@@ -239,18 +259,18 @@ class NMPC:
             U = np.zeros((n, 2))
         else:
             Xp = self._w[: NXC * (n + 1)].reshape(n + 1, NXC)
-            Up = self._w[NXC * (n + 1) :].reshape(n, 2)
+            Up = self._w[NXC * (n + 1) : NXC * (n + 1) + 2 * n].reshape(n, 2)
             X = np.vstack([Xp[1:], Xp[-1:]])
             X[0] = x0
             U = np.vstack([Up[1:], Up[-1:]])
-        return np.concatenate([X.reshape(-1), U.reshape(-1)])
+        return np.concatenate([X.reshape(-1), U.reshape(-1), np.zeros(self._ns)])
 
     def _shifted_duals(self) -> tuple[NDArray, NDArray]:
         """The previous multipliers moved one stage on, the last stage repeated.
 
         g is laid out as: the initial condition (5); then per stage, the dynamics (5) and
-        Delta-u (2); then per stage, the error box (4). x is laid out as X (5 per stage), then
-        U (2 per stage).
+        Delta-u (2); then per stage, the error box (4, or 8 with the soft box). x is laid out as
+        X (5 per stage), then U (2 per stage), then the slacks (kept).
         """
         n = self._n
 
@@ -260,10 +280,11 @@ class NMPC:
 
         lg = self._lam_g
         i0, i1 = NXC, NXC + 7 * n
-        lam_g = np.concatenate([lg[:i0], shift(lg[i0:i1], 7), shift(lg[i1:], 4)])
+        lam_g = np.concatenate([lg[:i0], shift(lg[i0:i1], 7),
+                                shift(lg[i1:], 8 if self._soft else 4)])
         lx = self._lam_x
-        k = NXC * (n + 1)
-        lam_x = np.concatenate([shift(lx[:k], NXC), shift(lx[k:], 2)])
+        k, k2 = NXC * (n + 1), NXC * (n + 1) + 2 * n
+        lam_x = np.concatenate([shift(lx[:k], NXC), shift(lx[k:k2], 2), lx[k2:]])
         return lam_x, lam_g
 
     def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):

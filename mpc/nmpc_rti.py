@@ -59,12 +59,17 @@ class NMPCRTI:
         self._emax = np.asarray(params.e_max)
         self._umax = np.asarray(params.u_max) / ts
         self._du = np.asarray(params.du_max) / ts
-        self._nv = 2 * n
-        m = self._nv + 4 * n  # Delta-u rows, error rows
+        self._nu = 2 * n
+        self._soft = bool(params.soft_error_box)
+        self._ns = 4 if self._soft else 0
+        self._nv = self._nu + self._ns
+        m = self._nu + 4 * n * (2 if self._soft else 1)  # Delta-u rows, error rows
         self._qp = make_backend(backend, self._nv, m, False)
-        d = np.eye(self._nv)
-        d[2:, :-2] -= np.eye(self._nv - 2)
+        d = np.eye(self._nu)
+        d[2:, :-2] -= np.eye(self._nu - 2)
         self._D = d
+        self._sc = np.asarray(params.scaling)
+        self._w1, self._w2 = params.slack_weights
         self.reset()
 
     def reset(self, state: MeasuredState | None = None) -> None:
@@ -102,7 +107,7 @@ class NMPCRTI:
         Bj = np.array(Bj).reshape(NXC, n, 2).transpose(1, 0, 2)  # (N, 5, 2)
         # dX_{j+1} = A_j dX_j + B_j dU_j + d_j, with dX_0 = 0 and d_j = F_j - X_bar_{j+1}
         dres = Fx - Xb[1:]
-        Gam = np.zeros((n, NXC, self._nv))
+        Gam = np.zeros((n, NXC, self._nu))
         off = np.zeros((n, NXC))
         Gam[0, :, :2] = Bj[0]
         off[0] = dres[0]
@@ -119,7 +124,7 @@ class NMPCRTI:
         e0 = np.einsum("jab,jb->ja", E, Xlin)
         e0[:, 0] -= -sn * ref[1:, 0] + c * ref[1:, 1]
         e0[:, 1:] -= ref[1:, 2:]
-        Je = np.einsum("jab,jbk->jak", E, Gam).reshape(4 * n, self._nv)
+        Je = np.einsum("jab,jbk->jak", E, Gam).reshape(4 * n, self._nu)
         e0f = e0.reshape(-1)
         qd = np.tile(np.diag(self._Q), n)
         rd = np.tile(np.diag(self._R), n)
@@ -136,9 +141,25 @@ class NMPCRTI:
         lo_du[:2] += self._fb.u_prev
         up_du[:2] += self._fb.u_prev
         emax = np.tile(self._emax, n)
-        C = np.vstack([self._D, Je])
-        lo = np.concatenate([lo_du, -emax - e0f])
-        up = np.concatenate([up_du, emax - e0f])
+        if self._soft:
+            # |e| <= e_max + S eps (the LPV MPC's soft box in physical units), eps >= 0
+            ns = self._ns
+            Se = np.tile(np.diag(self._sc), (n, 1))
+            C = np.block([[self._D, np.zeros((self._nu, ns))], [Je, -Se], [-Je, -Se]])
+            inf = np.full(4 * n, -np.inf)
+            lo = np.concatenate([lo_du, inf, inf])
+            up = np.concatenate([up_du, emax - e0f, emax + e0f])
+            Hf = np.zeros((self._nv, self._nv))
+            Hf[: self._nu, : self._nu] = H
+            Hf[self._nu :, self._nu :] = 2.0 * self._w2 * np.eye(ns)
+            H = Hf
+            f = np.concatenate([f, np.full(ns, self._w1)])
+            lb = np.concatenate([lb, np.zeros(ns)])
+            ub = np.concatenate([ub, np.full(ns, np.inf)])
+        else:
+            C = np.vstack([self._D, Je])
+            lo = np.concatenate([lo_du, -emax - e0f])
+            up = np.concatenate([up_du, emax - e0f])
         try:
             sol = self._qp.solve(H, f, lb, ub, C, lo, up, None, None)
             sol = check_point(sol, lb, ub, C, lo, up)
@@ -149,7 +170,7 @@ class NMPCRTI:
             self._X = self._U = None
             return self._fallback(t0, sol.status, sol.solve_time_s * 1e3, fp.s_m, fp.e_y_m,
                                   fp.e_psi_rad, float(v[0]), sol.message)
-        dU = sol.x
+        dU = sol.x[: self._nu]
         # 4. full step
         U = Ub + dU.reshape(n, 2)
         X = np.vstack([x0, Xlin + (Gam @ dU).reshape(n, NXC)])

@@ -21,6 +21,11 @@ Reading of Table 1
     step within a period. The measured GIPSA track alone changes its reference steering rate by
     1.8 rad/s per period, so a tighter limit would leave its terminal law no room.
   - In eq. (11)'s units these are (0.05, 0.3).
+- **Soft error box** (not in the paper, which has it hard). On the MuJoCo car, delays and
+  understeer push the measured error past e_max now and then. A hard box then makes the QP
+  infeasible, and the fallback takes over. Here the box is an exact penalty: it is the same
+  as the hard box whenever that is feasible. ``soft_error_box=False`` restores the paper's
+  hard box. The terminal set stays hard.
 - **State limits** for eqs. (24)-(25):
   - speed in [0, 2.4] m/s: the motor's no-load top speed is about 2.47 m/s (docs/plant.md);
   - steering within +-0.7 rad, the servo's limit.
@@ -61,6 +66,16 @@ class MPCParams:
     delta_max_rad: float = 0.7
     wheelbase_m: float = 0.174
     gamma: float = 1000.0  # terminal cost P = gamma Y^-1 (see mpc.terminal)
+    # Soft error box: |e_j,i| <= e_max,i + eps_i with eps >= 0 costing w1 sum eps + w2 sum eps^2
+    # (scaled units). With w1 above the constraints' multipliers the soft problem has the hard
+    # one's solution whenever that is feasible (an exact penalty); otherwise it degrades
+    # gracefully instead of failing. The terminal constraint stays hard.
+    # "euler" is eq. (11) as printed; "zoh" the exact discretisation of eq. (10) with rho frozen
+    # over the period (mpc.models.lpv_zoh), for the predictions. The terminal LMIs are solved
+    # on eq. (11) and checked on the prediction model.
+    discretisation: str = "euler"
+    soft_error_box: bool = True
+    slack_weights: tuple[float, float] = (1e5, 1e4)
     name: str = "table1"
     notes: tuple[str, ...] = field(default=())
 
@@ -89,6 +104,12 @@ class MPCParams:
 
 
 TABLE1 = MPCParams()
+
+# Tuned on the MuJoCo `sav` plant by measurement (docs/tuning.md): exact discretisation of eq. 10
+# (eq. 11's Euler truncation makes the LPV MPC ring at the Nyquist rate), and lateral weights
+# that keep the loop's bandwidth below the servo's 2.5 Hz pole. Everything else is Table 1's.
+TUNED = MPCParams(q=(0.2, 20.0, 0.1, 1.0), r=(50.0, 50.0), discretisation="zoh", name="tuned")
+PRESETS = {"table1": TABLE1, "tuned": TUNED}
 
 
 @dataclass(frozen=True)

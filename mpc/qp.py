@@ -98,8 +98,9 @@ class DaqpBackend(QPBackend):
         A, bu, bl = self._A, self._bu, self._bl
         A[:m] = C
         A[m:] = 0.0
-        bu[:n], bl[:n] = ub, lb
-        bu[n : n + m], bl[n : n + m] = up, lo
+        bu[:n], bl[:n] = np.minimum(ub, DAQP_INF), np.maximum(lb, -DAQP_INF)
+        bu[n : n + m] = np.minimum(up, DAQP_INF)
+        bl[n : n + m] = np.maximum(lo, -DAQP_INF)
         bu[n + m :], bl[n + m :] = DAQP_INF, -DAQP_INF
         t0 = time.perf_counter()
         if not self._set_up:
@@ -244,11 +245,15 @@ class ClarabelBackend(QPBackend):
         self._p_rows, self._p_cols = iu[0][order], iu[1][order]
 
     def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
-        n, m = self.n, self.m
+        n = self.n
         eye = np.eye(n)
-        blocks = [eye, -eye, C, -C]
-        b = [ub, -lb, up, -lo]
-        cones = [self._cl.NonnegativeConeT(2 * n + 2 * m)]
+        # Infinite bounds are structural (the same every step): keep only the finite rows.
+        if self._solver is None:
+            self._rows = [np.isfinite(v) for v in (ub, lb, up, lo)]
+        k_ub, k_lb, k_up, k_lo = self._rows
+        blocks = [eye[k_ub], -eye[k_lb], C[k_up], -C[k_lo]]
+        b = [ub[k_ub], -lb[k_lb], up[k_up], -lo[k_lo]]
+        cones = [self._cl.NonnegativeConeT(int(sum(int(k.sum()) for k in self._rows)))]
         if self.ellipsoid:
             T, c, M = ell
             L = np.linalg.cholesky(M)

@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.models import B_EQ11, NX, Scaling, lpv_affine_terms
+from mpc.models import B_EQ11, NX, Scaling, lpv_affine_terms, lpv_zoh
 from mpc.params import MPCParams, check_consistency
 from mpc.reference import Trajectory
 
@@ -178,6 +178,16 @@ class TerminalIngredients:
         )
 
 
+def prediction_model(params: MPCParams, rho1: float, rho2: float) -> tuple[NDArray, NDArray]:
+    """A_z(rho), B_z(rho) of the model the MPC predicts with (params.discretisation)."""
+    sc = Scaling(params.scaling)
+    if params.discretisation == "zoh":
+        a, b = lpv_zoh(rho1, rho2, params.ts, params.wheelbase_m)
+        return sc.A(a), sc.B(b)
+    (a0, a1, a2), bz = scaled_system(params)
+    return a0 + rho1 * a1 + rho2 * a2, bz
+
+
 def scaled_system(params: MPCParams) -> tuple[tuple[NDArray, NDArray, NDArray], NDArray]:
     """(A0_z, A1_z, A2_z) and B_z of the scaled error dynamics (eqs. 11, 13-14)."""
     sc = Scaling(params.scaling)
@@ -249,6 +259,10 @@ def synthesize(
 
     cons = []
     eps = 1e-6
+    # The LMIs are solved on eq. (11) with a slightly stronger contraction than alpha, so that
+    # the result also passes the check on the exact (ZOH) prediction model, whose A and B
+    # differ from eq. (11)'s by O(T^2) terms.
+    alpha_lmi = params.alpha - (0.01 if params.discretisation == "zoh" else 0.0)
     for r in box.vertices():
         a = a0 + r[0] * a1 + r[1] * a2
         yr, wr = Y(r), W(r)
@@ -258,7 +272,7 @@ def synthesize(
             yp = Y(r + d)
             acl = a @ G + bz @ wr
             lmi = cp.bmat([
-                [params.alpha * gg, acl.T, G.T @ qh, wr.T @ rh],
+                [alpha_lmi * gg, acl.T, G.T @ qh, wr.T @ rh],
                 [acl, yp, np.zeros((n, n)), np.zeros((n, m))],
                 [qh @ G, np.zeros((n, n)), gam * np.eye(n), np.zeros((n, m))],
                 [rh @ wr, np.zeros((m, n)), np.zeros((m, n)), gam * np.eye(m)],
@@ -309,7 +323,6 @@ def verify(ing: TerminalIngredients, grid: int = 9, change_grid: int = 5) -> dic
     limits less the reference's own change.
     """
     p = ing.params
-    (a0, a1, a2), bz = scaled_system(p)
     box = ing.box
     lo, hi = np.asarray(box.rho_min), np.asarray(box.rho_max)
     dm = np.asarray(box.drho_max)
@@ -334,7 +347,8 @@ def verify(ing: TerminalIngredients, grid: int = 9, change_grid: int = 5) -> dic
                 continue
             k = ing.K_at(rho)
             pr = ing.gamma * np.linalg.inv(yr)
-            acl = a0 + x1 * a1 + x2 * a2 + bz @ k
+            a_r, b_r = prediction_model(p, x1, x2)
+            acl = a_r + b_r @ k
             stage = p.Q + k.T @ p.R @ k
             for j in range(k.shape[0]):
                 worst["input"] = max(

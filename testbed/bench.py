@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mpc.params import TABLE1
+from mpc.params import TUNED as TABLE1
 from mpc.reference import Trajectory
 from testbed.controllers import build_controllers
 from testbed.plant import Plant
@@ -31,7 +31,7 @@ class _Recorded:
 
 
 def record_states(traj: Trajectory, plant: str, duration_s: float) -> list[_Recorded]:
-    ctrl = build_controllers(["lpv"], traj)
+    ctrl = build_controllers(["lpv"], traj, TABLE1, plant=plant)
     runner = Runner(traj, ctrl, lambda: Plant(plant), RunConfig(duration_s=duration_s))
     runs = runner.run()
     return [_Recorded(r) for r in runs["lpv"].rows]
@@ -55,7 +55,7 @@ def bench(
             progress(name)
         solve, step, fails = [], [], 0
         for _ in range(repeats):
-            ctrl = build_controllers([name], traj, TABLE1)[name]
+            ctrl = build_controllers([name], traj, TABLE1, plant=plant)[name]
             for k, st in enumerate(states):
                 _, res = ctrl.step(k * TABLE1.ts, st)
                 fails += not res.status.usable

@@ -169,6 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out folder")
     p.add_argument("--seed", type=int, default=0, help="seed of noise and perturbations")
+    p.add_argument("--params", choices=["tuned", "table1"], default="tuned",
+                   help="controller parameters: tuned on the MuJoCo car (default) or the "
+                        "paper's Table 1 as printed (docs/tuning.md)")
+    p.add_argument("--no-compensation", action="store_true",
+                   help="do not wrap the controllers in the plant's delay and understeer "
+                        "compensation")
     p.add_argument("--no-replay", action="store_true", help="skip replay.html")
     p.add_argument("--no-plots", action="store_true", help="skip figures/")
 
@@ -400,10 +406,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not args.overwrite:
         raise InputError(f"--out {out}: folder is not empty; pass --overwrite to write into it")
-    from mpc.params import InconsistentParametersError
+    from mpc.params import PRESETS, InconsistentParametersError
 
     try:
-        controllers = build_controllers(names, traj)
+        controllers = build_controllers(
+            names, traj, PRESETS[args.params],
+            plant=None if args.no_compensation else args.plant)
     except InconsistentParametersError as exc:
         raise InputError(f"{source}: {exc}") from None
     probe = Plant(args.plant)
@@ -425,6 +433,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     write_logs(out, traj, runs)
     summary = build_summary(name, traj, source, runs, config, args.plant, probe.dt,
                             probe.control_period_s, clock.elapsed_s, args.seed)
+    summary["params"] = args.params
+    summary["compensation"] = None if args.no_compensation else args.plant
     write_json_atomic(out / "summary.json", summary)
     problems = write_figures_and_replay(out, traj, runs, title=f"{name}, {args.plant} plant",
                                         plots=not args.no_plots, replay=not args.no_replay)

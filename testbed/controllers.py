@@ -65,16 +65,33 @@ def parse_controllers(text: str) -> list[str]:
     return names
 
 
+# What each plant preset gets around every controller (mpc.compensation): the `sav` car has the
+# actuator delays (0.184 s steering + the servo's 65 ms lag) and the identified understeer;
+# `ideal` has neither. The delay was chosen by measurement (docs/tuning.md).
+COMPENSATION = {"sav": {"delay_s": 0.25, "understeer": True}, "ideal": None}
+
+
 def build_controllers(
-    names: list[str], traj: Trajectory, params: MPCParams = TABLE1
+    names: list[str], traj: Trajectory, params: MPCParams = TABLE1, plant: str | None = None,
 ) -> dict[str, Controller]:
-    """Build the named controllers; terminal ingredients are computed once (or cached)."""
+    """Build the named controllers; terminal ingredients are computed once (or cached).
+
+    With ``plant`` ("sav" or "ideal"), each controller is wrapped in the compensation that
+    plant calls for (:data:`COMPENSATION`), identically for every controller.
+    """
+    from mpc.compensation import DelayUndersteerCompensator
+
     ing = None
     if any(CONTROLLERS[n][1] for n in names):
         ing, _ = load_or_synthesize(traj, params)
+    comp = COMPENSATION.get(plant) if plant else None
     out = {}
     for n in names:
         ctrl = CONTROLLERS[n][2]()(traj, params, ing)
         ctrl.name = n
+        if comp:
+            ctrl = DelayUndersteerCompensator(
+                ctrl, traj, ts=params.ts, delta_max_rad=params.delta_max_rad,
+                w_max_radps=params.w_max_radps, **comp)
         out[n] = ctrl
     return out

@@ -208,18 +208,20 @@ CLARABEL_TOL = 2e-3
 
 
 @pytest.mark.parametrize(
-    ("other", "tset", "tol"),
-    [("osqp", "polytope", 1e-6), ("clarabel", "polytope", CLARABEL_TOL),
-     ("clarabel", "exact", CLARABEL_TOL)],
+    ("other", "tset", "tol", "soft"),
+    [("osqp", "polytope", 1e-6, False), ("clarabel", "polytope", CLARABEL_TOL, True),
+     ("clarabel", "exact", CLARABEL_TOL, True), ("clarabel", "exact", CLARABEL_TOL, False)],
 )
-def test_backends_agree_on_the_same_qp(paper, ingredients, other, tset, tol):
-    """The same QP (same terminal set) on 100 random states, DAQP as the reference: first moves
-    within ``tol`` in eq. (11)'s input units wherever both solve (OSQP run at eps 1e-12, where
-    it sometimes reaches its iteration limit instead)."""
+def test_backends_agree_on_the_same_qp(paper, ingredients, other, tset, tol, soft):
+    """The same QP (same terminal set, same error box) on 100 random states, DAQP as the
+    reference: first moves within ``tol`` in eq. (11)'s input units wherever both solve. OSQP
+    runs at eps 1e-12 on the hard-box QP: the soft box's large slack weights leave ADMM short
+    of that accuracy within its iteration limit."""
     states = list(_random_states(paper, 100))
+    params = TABLE1.with_(soft_error_box=soft)
 
     def make(name):
-        return LPVMPC(paper, TABLE1, ingredients, backend=name, terminal_set=tset,
+        return LPVMPC(paper, params, ingredients, backend=name, terminal_set=tset,
                       backend_options={"eps": 1e-12} if name == "osqp" else None)
 
     ua, ub = _first_moves(make("daqp"), states), _first_moves(make(other), states)
@@ -279,8 +281,34 @@ def test_warm_start_cuts_iterations(paper, ingredients):
 
 
 # ----------------------------------------------------------------------------- failures
+def test_soft_error_box_solves_what_the_hard_box_cannot(paper, ingredients):
+    """12 cm off the path (e_max is 10 cm): infeasible with the paper's hard box, solved with
+    the soft one, whose slack then brings the error back inside."""
+    st = pose_at(paper, 10.0, e_y=0.12)
+    _, hard = LPVMPC(paper, TABLE1.with_(soft_error_box=False), ingredients).step(0.0, st)
+    _, soft = LPVMPC(paper, TABLE1, ingredients).step(0.0, st)
+    assert not hard.status.usable
+    assert soft.status is Status.OPTIMAL
+    assert abs(soft.predicted_states[-1, 0]) < TABLE1.e_max[0]
+
+
+def test_soft_box_matches_the_hard_box_when_that_is_feasible(paper, ingredients):
+    """The exact penalty: where the hard QP is feasible, the soft one has the same solution."""
+    hard = LPVMPC(paper, TABLE1.with_(soft_error_box=False), ingredients)
+    soft = LPVMPC(paper, TABLE1, ingredients)
+    worst = 0.0
+    for st in _random_states(paper, 30, seed=4):
+        hard.reset()
+        soft.reset()
+        _, rh = hard.step(0.0, st)
+        _, rs = soft.step(0.0, st)
+        assert rh.status is Status.OPTIMAL and rs.status is Status.OPTIMAL
+        worst = max(worst, float(np.abs(rh.predicted_inputs - rs.predicted_inputs).max()))
+    assert worst < 1e-6  # DAQP's accuracy on both QPs
+
+
 def test_infeasible_state_falls_back_and_never_raises(paper, ingredients):
-    mpc = LPVMPC(paper, TABLE1, ingredients)
+    mpc = LPVMPC(paper, TABLE1.with_(soft_error_box=False), ingredients)
     cmd, res = mpc.step(0.0, pose_at(paper, 10.0, e_y=0.3))  # e_y beyond e_max: infeasible
     assert res.status is Status.INFEASIBLE and res.fallback is Fallback.STOP
     assert cmd.a_mps2 < 0 and cmd.w_delta_radps == 0.0

@@ -58,11 +58,13 @@ def test_tracks_the_paper_scenario_on_the_kinematic_model(paper, make, rms_bound
 
 
 def test_far_off_start_is_a_failure_not_an_exception(paper):
-    ctrl = NMPC(paper, TABLE1)
+    """1 m off with the paper's hard error box (0.1 m): infeasible, reported, not raised."""
+    hard = TABLE1.with_(soft_error_box=False)
+    ctrl = NMPC(paper, hard)
     cmd, res = ctrl.step(0.0, pose_at(paper, 10.0, e_y=1.0))
     assert not res.status.usable and res.fallback is Fallback.STOP
     assert cmd.a_mps2 < 0.0
-    rti = NMPCRTI(paper, TABLE1)
+    rti = NMPCRTI(paper, hard)
     _, res = rti.step(0.0, pose_at(paper, 10.0, e_y=1.0))
     assert not res.status.usable
 
