@@ -38,7 +38,7 @@ class NMPCRTI:
 
     def __init__(
         self, traj: Trajectory, params: MPCParams = TABLE1, backend: str = "daqp",
-        name: str = "nmpc-rti",
+        name: str = "nmpc-rti", backend_options: dict | None = None,
     ) -> None:
         import casadi as ca
 
@@ -64,7 +64,7 @@ class NMPCRTI:
         self._ns = 4 if self._soft else 0
         self._nv = self._nu + self._ns
         m = self._nu + 4 * n * (2 if self._soft else 1)  # Delta-u rows, error rows
-        self._qp = make_backend(backend, self._nv, m, False)
+        self._qp = make_backend(backend, self._nv, m, False, **(backend_options or {}))
         d = np.eye(self._nu)
         d[2:, :-2] -= np.eye(self._nu - 2)
         self._D = d

@@ -79,7 +79,7 @@ class DaqpBackend(QPBackend):
     name = "daqp"
     exact_ellipsoid = True
 
-    def __init__(self, n: int, m: int, ellipsoid: bool) -> None:
+    def __init__(self, n: int, m: int, ellipsoid: bool, max_iter: int | None = None) -> None:
         super().__init__(n, m, ellipsoid)
         import daqp
 
@@ -90,6 +90,7 @@ class DaqpBackend(QPBackend):
         self._bu = np.full(n + rows, DAQP_INF)
         self._bl = np.full(n + rows, -DAQP_INF)
         self._model = daqp.Model()
+        self._max_iter = max_iter
         self._set_up = False
         self._sense = np.zeros(n + rows, dtype=np.int32)
 
@@ -111,6 +112,8 @@ class DaqpBackend(QPBackend):
                 return QPSolution(None, _daqp_status(flag), 0, time.perf_counter() - t0,
                                   message=f"DAQP setup exit flag {flag}")
             self._set_up = True
+            if self._max_iter is not None:
+                self._model.settings = {"iter_limit": int(self._max_iter)}
         else:
             self._model.update(H=H, f=f, A=A, bupper=bu, blower=bl)
         x, _, flag, info = self._model.solve()
@@ -161,7 +164,7 @@ class OsqpBackend(QPBackend):
 
     def __init__(
         self, n: int, m: int, ellipsoid: bool, eps: float = 1e-6, warm_starting: bool = True,
-        check_termination: int = 25,
+        check_termination: int = 25, max_iter: int = 20000,
     ) -> None:
         if ellipsoid:
             raise ValueError("OSQP cannot take the terminal ellipsoid (a cone)")
@@ -178,6 +181,7 @@ class OsqpBackend(QPBackend):
         self._eps = eps
         self._warm = warm_starting
         self._check = check_termination
+        self._max_iter = int(max_iter)
 
     def _p_csc(self, H):
         return sparse.csc_matrix(
@@ -201,7 +205,8 @@ class OsqpBackend(QPBackend):
             self._solver.setup(
                 # Polishing stays off: OSQP's C core prints about it even with verbose off.
                 self._p_csc(H), f, a_csc, lo_all, up_all, verbose=False, eps_abs=self._eps,
-                eps_rel=self._eps, polishing=False, max_iter=20000, warm_starting=self._warm,
+                eps_rel=self._eps, polishing=False, max_iter=self._max_iter,
+                warm_starting=self._warm,
                 check_termination=self._check,
             )
         else:
@@ -234,8 +239,9 @@ class ClarabelBackend(QPBackend):
     name = "clarabel"
     exact_ellipsoid = True
 
-    def __init__(self, n: int, m: int, ellipsoid: bool) -> None:
+    def __init__(self, n: int, m: int, ellipsoid: bool, max_iter: int | None = None) -> None:
         super().__init__(n, m, ellipsoid)
+        self._max_iter = max_iter
         import clarabel
 
         self._cl = clarabel
@@ -273,6 +279,8 @@ class ClarabelBackend(QPBackend):
             settings.input_sparse_dropzeros = False
             settings.tol_gap_abs = settings.tol_gap_rel = 1e-8
             settings.tol_feas = 1e-8
+            if self._max_iter is not None:
+                settings.max_iter = int(self._max_iter)
             p_csc = sparse.csc_matrix(
                 (H[self._p_rows, self._p_cols], (self._p_rows, self._p_cols)), shape=H.shape
             )
@@ -327,9 +335,9 @@ def check_point(
 
 def make_backend(name: str, n: int, m: int, ellipsoid: bool, **options) -> QPBackend:
     if name == "daqp":
-        return DaqpBackend(n, m, ellipsoid)
+        return DaqpBackend(n, m, ellipsoid, **options)
     if name == "osqp":
         return OsqpBackend(n, m, ellipsoid, **options)
     if name == "clarabel":
-        return ClarabelBackend(n, m, ellipsoid)
+        return ClarabelBackend(n, m, ellipsoid, **options)
     raise ValueError(f"unknown QP backend {name!r}; choose one of {', '.join(BACKENDS)}")

@@ -169,6 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out folder")
     p.add_argument("--seed", type=int, default=0, help="seed of noise and perturbations")
+    p.add_argument("--perturb", default=None, metavar="KEY=VALUE,...",
+                   help="seeded faults: mass, inertia, tyre_stiffness, friction (scales), "
+                        "patch (friction scale on a 2 m band at 40 %% of the reference), "
+                        "delay_s (extra actuator delay), noise (sensor noise scale), offset_m "
+                        "(initial lateral offset), solver_max_iter (solver budget); see "
+                        "docs/testbed.md")
     p.add_argument("--params", choices=["tuned", "table1"], default="tuned",
                    help="controller parameters: tuned on the MuJoCo car (default) or the "
                         "paper's Table 1 as printed (docs/tuning.md)")
@@ -385,7 +391,10 @@ def _print_run_table(summary: dict) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     import datetime
 
+    import numpy as np
+
     from testbed.controllers import build_controllers, parse_controllers
+    from testbed.perturb import parse as parse_perturb
     from testbed.plant import Plant
     from testbed.results import (
         build_summary,
@@ -396,6 +405,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from testbed.runner import Clock, RunConfig, Runner
 
     names = parse_controllers(args.controllers)
+    pert = parse_perturb(args.perturb)
     traj, name, source, (lost_y, lost_psi) = _reference_for(args)
     if args.out is None:
         stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -411,7 +421,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         controllers = build_controllers(
             names, traj, PRESETS[args.params],
-            plant=None if args.no_compensation else args.plant)
+            plant=None if args.no_compensation else args.plant,
+            solver_max_iter=pert.solver_max_iter)
     except InconsistentParametersError as exc:
         raise InputError(f"{source}: {exc}") from None
     probe = Plant(args.plant)
@@ -420,8 +431,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
     config = RunConfig(duration_s=duration, latency=args.latency, lost_e_y_m=lost_y,
                        lost_e_psi_rad=lost_psi, a_max_mps2=probe.a_max_mps2,
                        w_max_radps=probe.w_delta_max_radps,
-                       fixed_duration=args.duration is not None)
-    runner = Runner(traj, controllers, lambda: Plant(args.plant, seed=args.seed), config)
+                       fixed_duration=args.duration is not None, noise=pert.noise,
+                       seed=args.seed, offset_m=pert.offset_m)
+
+    def make_plant():
+        plant = Plant(args.plant, seed=args.seed, perturbation=pert if pert.any else None)
+        if pert.patch != 1.0:
+            s = 0.4 * traj.total_length_m
+            r = traj.sample(s)
+            plant.set_patch(float(r.x_m), float(r.y_m), float(np.cos(r.psi_rad)),
+                            float(np.sin(r.psi_rad)), 1.0, pert.patch)
+        return plant
+
+    runner = Runner(traj, controllers, make_plant, config)
     clock = Clock()
     bar = _progress_bar(duration, names)
     try:
@@ -434,6 +456,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     summary = build_summary(name, traj, source, runs, config, args.plant, probe.dt,
                             probe.control_period_s, clock.elapsed_s, args.seed)
     summary["params"] = args.params
+    summary["perturb"] = {k: v for k, v in vars(pert).items()} if pert.any else {}
     summary["compensation"] = None if args.no_compensation else args.plant
     write_json_atomic(out / "summary.json", summary)
     problems = write_figures_and_replay(out, traj, runs, title=f"{name}, {args.plant} plant",

@@ -10,24 +10,36 @@ from mpc.params import TABLE1, MPCParams
 from mpc.reference import Trajectory
 from testbed.terminal_cache import load_or_synthesize
 
-# name -> (description, needs terminal ingredients, factory)
-_Factory = Callable[[Trajectory, MPCParams, object], Controller]
+# name -> (description, needs terminal ingredients, factory); a factory takes the reference,
+# the parameters, the terminal ingredients and a solver iteration budget (None: the default).
+_Factory = Callable[[Trajectory, MPCParams, object, "int | None"], Controller]
 
 
 def _lpv(**kw) -> _Factory:
-    return lambda t, p, ing: LPVMPC(t, p, ing, **kw)
+    def make(t, p, ing, max_iter):
+        opts = {"max_iter": max_iter} if max_iter is not None else None
+        return LPVMPC(t, p, ing, backend_options=opts, **kw)
+
+    return make
 
 
 def _nmpc(**kw) -> _Factory:
     from mpc.nmpc import NMPC
 
-    return lambda t, p, ing: NMPC(t, p, **kw)
+    def make(t, p, ing, max_iter):
+        return NMPC(t, p, **({"max_iter": max_iter} if max_iter is not None else {}), **kw)
+
+    return make
 
 
 def _rti() -> _Factory:
     from mpc.nmpc_rti import NMPCRTI
 
-    return lambda t, p, ing: NMPCRTI(t, p)
+    def make(t, p, ing, max_iter):
+        opts = {"max_iter": max_iter} if max_iter is not None else None
+        return NMPCRTI(t, p, backend_options=opts)
+
+    return make
 
 
 CONTROLLERS: dict[str, tuple[str, bool, Callable[[], _Factory]]] = {
@@ -73,6 +85,7 @@ COMPENSATION = {"sav": {"delay_s": 0.25, "understeer": True}, "ideal": None}
 
 def build_controllers(
     names: list[str], traj: Trajectory, params: MPCParams = TABLE1, plant: str | None = None,
+    solver_max_iter: int | None = None,
 ) -> dict[str, Controller]:
     """Build the named controllers; terminal ingredients are computed once (or cached).
 
@@ -87,7 +100,7 @@ def build_controllers(
     comp = COMPENSATION.get(plant) if plant else None
     out = {}
     for n in names:
-        ctrl = CONTROLLERS[n][2]()(traj, params, ing)
+        ctrl = CONTROLLERS[n][2]()(traj, params, ing, solver_max_iter)
         ctrl.name = n
         if comp:
             ctrl = DelayUndersteerCompensator(

@@ -82,7 +82,9 @@ class ServoParams:
 class SteeringServo:
     """Steering set point, input delay and second-order servo (module docstring)."""
 
-    def __init__(self, p: ServoParams, dt: float, dynamics: bool = True) -> None:
+    def __init__(
+        self, p: ServoParams, dt: float, dynamics: bool = True, extra_delay_s: float = 0.0
+    ) -> None:
         self.p = p
         self.dt = dt
         self.dynamics = dynamics
@@ -94,7 +96,8 @@ class SteeringServo:
         # Exact zero-order-hold discretisation, kept as plain floats for the per-step update.
         self._ad = e[:2, :2].tolist()
         self._bd = e[:2, 2].tolist()
-        self._delay = DelayLine(round(p.delay_s / dt) if dynamics else 0)
+        delay = (p.delay_s if dynamics else 0.0) + extra_delay_s
+        self._delay = DelayLine(round(delay / dt))
         self.reset(0.0)
 
     def reset(self, delta: float) -> None:
@@ -158,14 +161,16 @@ class DriveParams:
 class DriveESC:
     """Speed set point, input delay, differential and PI speed loops on DC motors."""
 
-    def __init__(self, p: DriveParams, dt: float, delay: bool = True) -> None:
+    def __init__(
+        self, p: DriveParams, dt: float, delay: bool = True, extra_delay_s: float = 0.0
+    ) -> None:
         self.p = p
         self.dt = dt
         self._gk = p.gear_ratio * p.motor_K_vs
         # Volts per rad/s that hold a wheel speed against back EMF and viscous friction.
         self._ff = self._gk + p.wheel_viscous_nms * p.motor_R_ohm / self._gk
         self._v_top = p.top_speed_mps
-        self._delay = DelayLine(round(p.delay_s / dt) if delay else 0)
+        self._delay = DelayLine(round(((p.delay_s if delay else 0.0) + extra_delay_s) / dt))
         self.reset(0.0)
 
     def reset(self, v: float) -> None:

@@ -108,7 +108,8 @@ class Plant:
     """The car in MuJoCo with its low-level layer (module docstring)."""
 
     def __init__(
-        self, preset: str = "sav", mjcf: str | Path | None = None, seed: int = 0
+        self, preset: str = "sav", mjcf: str | Path | None = None, seed: int = 0,
+        perturbation=None,
     ) -> None:
         if preset not in PRESETS:
             raise PlantError(f"unknown plant preset {preset!r}; choose one of {', '.join(PRESETS)}")
@@ -175,6 +176,15 @@ class Plant:
         self._rear_offset_m = l_r
 
         sav = preset == "sav"
+        pert = perturbation
+        if pert is not None:
+            # Chassis mass and inertia (all axes, so that it stays a physical inertia).
+            m.body_mass[self._chassis] *= pert.mass
+            m.body_inertia[self._chassis] *= pert.inertia * pert.mass
+            if not sav:
+                m.geom_friction[:, 0] *= pert.friction
+            mujoco.mj_setConst(m, self.data)
+        self._patch = None  # (cx, cy, tx, ty, half_width, scale), set by set_patch
         self.tyres = TyreParams(
             c_front=tuple(_numeric(m, "c_front")),
             c_rear=tuple(_numeric(m, "c_rear")),
@@ -183,7 +193,10 @@ class Plant:
             v_blend_mps=_scalar(m, "v_blend_mps"),
             mu=_scalar(m, "mu"),
             wheel_radius_m=self.wheel_radius_m,
+            stiffness_scale=pert.tyre_stiffness if pert is not None else 1.0,
+            friction_scale=pert.friction if pert is not None else 1.0,
         )
+        extra = pert.delay_s if pert is not None else 0.0
         if sav:
             # Frictionless wheel contact: the tyre model supplies the horizontal forces.
             for g in (*self._wheel_geom, self._floor):
@@ -198,6 +211,7 @@ class Plant:
             ),
             self.dt,
             dynamics=sav,
+            extra_delay_s=extra,
         )
         g = _scalar(m, "gear_ratio")
         self.drive = DriveESC(
@@ -217,11 +231,19 @@ class Plant:
             ),
             self.dt,
             delay=sav,
+            extra_delay_s=extra,
         )
         self._sav = sav
         self._rest = self._settle()
         self._cmd = (0.0, 0.0)
         self.reset()
+
+    def set_patch(self, cx: float, cy: float, tx: float, ty: float, half_width_m: float,
+                  scale: float) -> None:
+        """A band of the floor, across the direction (tx, ty) at (cx, cy), where the tyres'
+        friction is scaled by ``scale`` (sav preset: the tyre model sees it per wheel)."""
+        n = math.hypot(tx, ty)
+        self._patch = (cx, cy, tx / n, ty / n, half_width_m, scale)
 
     # ------------------------------------------------------------------ reset
     def _settle(self) -> tuple[float, np.ndarray]:
@@ -356,8 +378,13 @@ class Plant:
             vx = qv[0] + oy * rz - oz * ry
             vy = qv[1] + oz * rx - ox * rz
             m = xmat[b]
+            fz = f_z[k]
+            if self._patch is not None:
+                pcx, pcy, ptx, pty, hw, sc = self._patch
+                if abs((px - pcx) * ptx + (py - pcy) * pty) < hw:
+                    fz *= sc  # the friction circle mu F_z shrinks on the patch
             fx, fy = wheel_force(
-                self.tyres, k < 2, vx, vy, m[1], m[4], qv[self._spin_dof_list[k]], f_z[k]
+                self.tyres, k < 2, vx, vy, m[1], m[4], qv[self._spin_dof_list[k]], fz
             )
             # Torque of the force at the contact patch (R below the centre) about the CoM.
             ix, iy, iz = xipos[b]

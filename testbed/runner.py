@@ -34,6 +34,7 @@ import numpy as np
 
 from mpc.controller import Command, Controller, StepResult
 from mpc.reference import FrenetError, Trajectory
+from testbed.perturb import add_noise
 
 CSV_COLUMNS = (
     "t_s", "x_m", "y_m", "psi_rad", "v_mps", "delta_rad", "s_m", "e_y_m", "e_psi_rad",
@@ -60,6 +61,9 @@ class RunConfig:
     # True when the user set the duration: surviving it is completing. Otherwise a controller
     # completes only by reaching the end of the reference, and one that has not by then is lost.
     fixed_duration: bool = False
+    noise: float = 0.0  # sensor noise scale (testbed.perturb), on what controllers see
+    seed: int = 0
+    offset_m: float = 0.0  # initial lateral offset from the reference
     lost_e_y_m: float = 0.5
     lost_e_psi_rad: float = 1.0
     a_max_mps2: float = 1.0
@@ -110,7 +114,10 @@ class Runner:
 
     def start_state(self) -> tuple[float, float, float, float, float]:
         r = self.traj.sample(0.0)
-        return float(r.x_m), float(r.y_m), float(r.psi_rad), float(r.v_mps), 0.0
+        psi = float(r.psi_rad)
+        off = self.config.offset_m
+        return (float(r.x_m) - off * math.sin(psi), float(r.y_m) + off * math.cos(psi), psi,
+                float(r.v_mps), 0.0)
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> dict[str, ControllerRun]:
         """Run to the end. ``progress(k, n)`` is called once per period, if given.
@@ -120,6 +127,9 @@ class Runner:
         """
         x0 = self.start_state()
         states = {}
+        # One seeded noise stream per controller, so that each run repeats bit for bit.
+        self._rng = {name: np.random.default_rng([self.config.seed, i])
+                     for i, name in enumerate(self.plants)}
         for name, plant in self.plants.items():
             states[name] = plant.reset(*x0)
             self.controllers[name].reset(states[name])
@@ -163,8 +173,9 @@ class Runner:
             return st
         run._s_hint = fp.s_m
         v_ref = float(self.traj.speed_curvature(fp.s_m)[0])
+        seen = add_noise(st, cfg.noise, self._rng[run.name]) if cfg.noise > 0 else st
         try:
-            cmd, res = ctrl.step(t, st)
+            cmd, res = ctrl.step(t, seen)
         except Exception as exc:  # a controller must not raise; if it does, it failed
             run.status, run.error = "failed", f"t = {t:.1f} s: controller raised {exc!r}"
             return st

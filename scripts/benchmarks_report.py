@@ -1,0 +1,94 @@
+"""Write BENCHMARKS.md: tracking and timing of every controller on every built-in scenario.
+
+    python scripts/benchmarks_report.py [--repeats N] [--out BENCHMARKS.md]
+
+For each scenario, on the `sav` plant with the testbed's defaults, it makes:
+- one `testbed run` with every controller in lockstep (tracking, status, solve and step times);
+- one `testbed bench` (every controller on the states `lpv` met, warm-up excluded, repeated).
+
+Everything is measured in this one invocation, on this machine, whose CPU and package versions
+head the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from testbed.bench import DEFAULT_CONTROLLERS, bench
+from testbed.cli import main as cli
+from testbed.results import environment
+from testbed.scenarios import SCENARIOS, scenario
+
+PAPER = ("The paper (MATLAB/Simulink, MOSEK, its own machine): mean optimisation time 4 ms for the"
+         " LPV MPC, 28 ms for the CasADi NMPC and 109 ms for MATLAB's NMPC; |e_psi| below 0.1 rad;"
+         " the LPV MPC's max lateral error slightly above the NMPC's.")
+
+
+def fmt(x, scale=1.0, d=3):
+    return "-" if x is None else f"{x * scale:.{d}g}"
+
+
+def main() -> int:
+    import json
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--out", default="BENCHMARKS.md")
+    args = ap.parse_args()
+    env = environment()
+    lines = ["# Benchmarks", "",
+             "Made by `python scripts/benchmarks_report.py` in one run on "
+             f"{env['cpu']} ({env['cores']} cores), Python {env['python']}, "
+             + ", ".join(f"{k} {v}" for k, v in env["packages"].items() if v) + ".",
+             "All runs: `sav` plant, tuned parameters, the plant's delay and understeer "
+             "compensation around every controller (docs/tuning.md). Times in ms, measured "
+             "in-process with `time.perf_counter`; compare ratios, not absolute figures.", "",
+             PAPER, ""]
+    names = ",".join(DEFAULT_CONTROLLERS)
+    with tempfile.TemporaryDirectory() as tmp:
+        for sc in SCENARIOS:
+            out = Path(tmp) / sc
+            cli(["run", "--scenario", sc, "--controllers", names, "--out", str(out),
+                 "--no-replay", "--no-plots"])
+            s = json.loads((out / "summary.json").read_text())
+            t = scenario(sc).trajectory()
+            lines += [f"## {sc}", "", f"{SCENARIOS[sc].description}; {t.total_length_m:.1f} m, "
+                      f"{t.duration_s:.1f} s. Command: `testbed run --scenario {sc} "
+                      f"--controllers {names}`.", "",
+                      "| controller | status | e_y rms / max (cm) | e_psi rms / max (rad) | "
+                      "speed err rms / max (m/s) | solve median / p95 / max | step median / "
+                      "p95 / max | solver failures |", "|---|---|---|---|---|---|---|---|"]
+            for n, c in s["controllers"].items():
+                ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
+                so, st = c["solve_time_ms"], c["step_time_ms"]
+                lines.append(
+                    f"| `{n}` | {c['status']} | {fmt(ey['rms'], 100)} / {fmt(ey['max'], 100)} | "
+                    f"{fmt(ep['rms'])} / {fmt(ep['max'])} | {fmt(ev['rms'])} / {fmt(ev['max'])} "
+                    f"| {fmt(so['median'])} / {fmt(so['p95'])} / {fmt(so['max'])} | "
+                    f"{fmt(st['median'])} / {fmt(st['p95'])} / {fmt(st['max'])} | "
+                    f"{c['solver_failures']} |")
+            res, n_states = bench(t, list(DEFAULT_CONTROLLERS), "sav", args.repeats,
+                                  1.25 * t.duration_s + 2.0)
+            fs = min(v["solve_time_ms"]["median"] for v in res.values())
+            ft = min(v["step_time_ms"]["median"] for v in res.values())
+            lines += ["", f"`testbed bench --scenario {sc}`: {n_states} states x {args.repeats} "
+                      "passes, first 10 steps of each excluded.", "",
+                      "| controller | solve median | p95 | max | x fastest | step median | p95 | "
+                      "max | x fastest | failures |", "|---|---|---|---|---|---|---|---|---|---|"]
+            for n, v in res.items():
+                so, st = v["solve_time_ms"], v["step_time_ms"]
+                lines.append(f"| `{n}` | {fmt(so['median'])} | {fmt(so['p95'])} | "
+                             f"{fmt(so['max'])} | {so['median'] / fs:.1f} | {fmt(st['median'])} "
+                             f"| {fmt(st['p95'])} | {fmt(st['max'])} | {st['median'] / ft:.1f} | "
+                             f"{v['failures']} |")
+            lines.append("")
+            print(f"{sc} done", flush=True)
+    Path(args.out).write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,63 @@
+"""The paper's section 5 comparison on the `paper` scenario: figures 3 to 5 and a table.
+
+    python scripts/paper_figures.py [OUT_DIR]      (default docs/figures/paper)
+
+It runs `testbed run --scenario paper --controllers lpv,nmpc` (sav plant, the testbed's
+defaults), copies the figures to OUT_DIR, and prints a Markdown table with the paper's figures
+beside ours. The paper gives optimisation times as means; ours are means too, with the medians
+beside them.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from testbed.cli import main as cli
+from testbed.results import environment
+
+
+def main(out_dir: str = "docs/figures/paper") -> int:
+    out = Path(out_dir)
+    with tempfile.TemporaryDirectory() as tmp:
+        run = Path(tmp) / "run"
+        cli(["run", "--scenario", "paper", "--controllers", "lpv,nmpc", "--out", str(run)])
+        s = json.loads((run / "summary.json").read_text())
+        out.mkdir(parents=True, exist_ok=True)
+        for f in (run / "figures").iterdir():
+            shutil.copy(f, out / f.name)
+        shutil.copy(run / "summary.json", out / "summary.json")
+    c = s["controllers"]
+    lpv, nm = c["lpv"], c["nmpc"]
+    env = environment()
+    rows = [
+        ("mean optimisation time, LPV MPC (ms)", "4 (MOSEK)",
+         f"{lpv['solve_time_ms']['mean']:.3f} (DAQP; median {lpv['solve_time_ms']['median']:.3f})"),
+        ("mean optimisation time, CasADi NMPC (ms)", "28 (IPOPT)",
+         f"{nm['solve_time_ms']['mean']:.2f} (IPOPT; median {nm['solve_time_ms']['median']:.2f})"),
+        ("NMPC / LPV MPC optimisation time", "7",
+         f"{nm['solve_time_ms']['mean'] / lpv['solve_time_ms']['mean']:.0f} (means), "
+         f"{nm['solve_time_ms']['median'] / lpv['solve_time_ms']['median']:.0f} (medians)"),
+        ("max \\|e_psi\\| (rad), LPV MPC / NMPC", "below 0.1 / below 0.1",
+         f"{lpv['heading_error_rad']['max']:.3f} / {nm['heading_error_rad']['max']:.3f}"),
+        ("max \\|e_y\\| (m), LPV MPC / NMPC", "slightly above NMPC / -",
+         f"{lpv['lateral_error_m']['max']:.4f} / {nm['lateral_error_m']['max']:.4f}"),
+        ("RMS e_y (m), LPV MPC / NMPC", "not given",
+         f"{lpv['lateral_error_m']['rms']:.4f} / {nm['lateral_error_m']['rms']:.4f}"),
+        ("solver failures, LPV MPC / NMPC", "not given",
+         f"{lpv['solver_failures']} / {nm['solver_failures']}"),
+    ]
+    print(f"Made by `python scripts/paper_figures.py` on {env['cpu']} ({env['cores']} cores); "
+          f"figures in {out}.\n")
+    print("| quantity | paper (section 5) | this testbed (`paper` scenario, `sav` plant) |")
+    print("|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(*sys.argv[1:]))

@@ -1,0 +1,117 @@
+"""Tracking-error regression: what the tests compare against the stored baselines.
+
+For each built-in scenario and each of ``lpv`` and ``nmpc``, on the MuJoCo ``sav`` plant with
+the testbed's defaults (the tuned parameters and the plant's compensation), one run gives:
+- the end status;
+- the RMS and max of e_y, e_psi and the speed error.
+
+The baselines (``tests/baselines/tracking.json``) hold these with a band per metric. A band
+comes from measured spread: three times the spread of the same metric across variants that
+solve the same problem, with floors of 5 % of the value and of FLOORS. For ``lpv`` the variants
+are its two exact-ellipsoid QP backends (DAQP, Clarabel); for ``nmpc`` it is with and without
+``expand``. Runs repeat
+bit-identically, so repeated runs add no spread. The baselines also keep a hash of every input
+(parameters, compensation, MJCF, the scenarios' tables), the package versions and the date. A
+changed input makes them stale, and the test says which script regenerates them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from mpc.params import TUNED
+from testbed.controllers import COMPENSATION, build_controllers
+from testbed.plant import Plant, default_mjcf
+from testbed.runner import RunConfig, Runner, summarize
+from testbed.scenarios import SCENARIOS, scenario
+
+BASELINE_FILE = Path(__file__).resolve().parent.parent / "tests" / "baselines" / "tracking.json"
+PLANT = "sav"
+CONTROLLERS = ("lpv", "nmpc")
+# Variants that solve the same problem: the LPV MPC with both exact-ellipsoid QP backends (OSQP
+# takes a polytope instead, a different QP), the NMPC with and without expand.
+VARIANTS = {"lpv": ("lpv", "lpv-clarabel"), "nmpc": ("nmpc", "nmpc-noexpand")}
+METRICS = ("e_y_rms", "e_y_max", "e_psi_rms", "e_psi_max", "v_rms", "v_max")
+# Absolute floors of the bands: 1 mm, 5 mrad and 2 mm/s, about what the plant's own sensors
+# and a 10 Hz sampling resolve.
+FLOORS = {"e_y_rms": 1e-3, "e_y_max": 1e-3, "e_psi_rms": 5e-3, "e_psi_max": 5e-3,
+          "v_rms": 2e-3, "v_max": 2e-3}
+RELATIVE_FLOOR = 0.05
+SPREAD_FACTOR = 3.0
+
+
+def inputs_hash() -> str:
+    """A hash of everything the tracking depends on, apart from the code itself."""
+    h = hashlib.sha256()
+    h.update(json.dumps(asdict(TUNED), sort_keys=True).encode())
+    h.update(json.dumps(COMPENSATION, sort_keys=True).encode())
+    h.update(default_mjcf().read_bytes())
+    for name in SCENARIOS:
+        t = scenario(name).trajectory()
+        for arr in (t.x, t.y, t.kappa, t.v):
+            h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()[:20]
+
+
+def metrics(summary: dict) -> dict:
+    ey, ep, ev = (summary[k] for k in ("lateral_error_m", "heading_error_rad", "speed_error_mps"))
+    return {"status": summary["status"], "e_y_rms": ey["rms"], "e_y_max": ey["max"],
+            "e_psi_rms": ep["rms"], "e_psi_max": ep["max"], "v_rms": ev["rms"], "v_max": ev["max"]}
+
+
+def run_scenario(name: str, controllers: tuple[str, ...]) -> dict[str, dict]:
+    """One lockstep run of ``controllers`` on the scenario; the metrics of each."""
+    t = scenario(name).trajectory()
+    sc = SCENARIOS[name]
+    ctrls = build_controllers(list(controllers), t, TUNED, plant=PLANT)
+    cfg = RunConfig(duration_s=1.25 * t.duration_s + 2.0, lost_e_y_m=sc.lost_e_y_m,
+                    lost_e_psi_rad=sc.lost_e_psi_rad)
+    runs = Runner(t, ctrls, lambda: Plant(PLANT), cfg).run()
+    return {n: metrics(summarize(r)) for n, r in runs.items()}
+
+
+def band(values: list[float], base: float, key: str) -> float:
+    spread = max(values) - min(values)
+    return max(SPREAD_FACTOR * spread, RELATIVE_FLOOR * abs(base), FLOORS[key])
+
+
+def make_baselines() -> dict:
+    """Run every scenario with every variant and build the baseline document."""
+    import datetime
+    from importlib import metadata
+
+    out = {}
+    for name in SCENARIOS:
+        all_variants = tuple(v for c in CONTROLLERS for v in VARIANTS[c])
+        res = run_scenario(name, all_variants)
+        entry = {}
+        for c in CONTROLLERS:
+            base = res[c]
+            bands = {}
+            for k in METRICS:
+                vals = [res[v][k] for v in VARIANTS[c] if res[v][k] is not None]
+                bands[k] = band(vals, base[k], k) if base[k] is not None else None
+            entry[c] = {"baseline": base, "band": bands,
+                        "variants": {v: res[v] for v in VARIANTS[c]}}
+        out[name] = entry
+    versions = {}
+    for p in ("numpy", "scipy", "mujoco", "casadi", "daqp", "osqp", "clarabel", "cvxpy"):
+        try:
+            versions[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            versions[p] = None
+    return {"inputs_hash": inputs_hash(), "plant": PLANT, "params": TUNED.name,
+            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
+            "versions": versions,
+            "band_rule": f"{SPREAD_FACTOR} x spread across {VARIANTS}, at least "
+                         f"{RELATIVE_FLOOR:.0%} of the value and {FLOORS}",
+            "scenarios": out}
+
+
+def load_baselines() -> dict:
+    return json.loads(BASELINE_FILE.read_text())
