@@ -446,9 +446,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     runner = Runner(traj, controllers, make_plant, config)
     clock = Clock()
     bar = _progress_bar(duration, names)
+    # SIGTERM (a job scheduler, `kill`) and SIGINT stop the run like Ctrl-C, and what was logged
+    # is written. SIGINT is set explicitly: a process started in the background by a
+    # non-interactive shell inherits it ignored.
+    import signal
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, _term)
+    old_int = signal.signal(signal.SIGINT, _term)
     try:
         runs = runner.run(progress=bar.update if bar else None)
+    except Exception as exc:  # a bug in the loop itself: keep what was logged, say what failed
+        runs = runner.runs
+        for r in runs.values():
+            if r.status == "running":
+                r.status, r.error = "failed", f"the run stopped: {exc!r}"
     finally:
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
         if bar:
             bar.close()
     out.mkdir(parents=True, exist_ok=True)
@@ -466,6 +483,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for p in problems:
         print(f"testbed run: warning: {p}", file=sys.stderr)
     bad = [n for n, c in summary["controllers"].items() if c["status"] != "completed"]
+    if any(c["status"] == "interrupted" for c in summary["controllers"].values()):
+        print("testbed run: interrupted; the results so far are written", file=sys.stderr)
     return EXIT_LOST if bad else EXIT_OK
 
 
