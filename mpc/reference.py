@@ -99,6 +99,18 @@ def _hermite(f: NDArray, df: NDArray, h: float, i: NDArray, tau: NDArray) -> NDA
     )
 
 
+def _hermite_cell(s: float, h: float, n: int) -> tuple[int, float, float, float, float, float]:
+    """Cell index, fraction and the four cubic Hermite weights at one arc length (plain floats;
+    the derivative weights are multiplied by the step h)."""
+    q = s / h
+    i = min(int(q), n - 1)
+    tau = q - i
+    t2 = tau * tau
+    t3 = t2 * tau
+    return (i, tau, 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + tau) * h, -2 * t3 + 3 * t2,
+            (t3 - t2) * h)
+
+
 def _periodic_gradient(f: NDArray, h: float, closed: bool) -> NDArray:
     """Second-order finite difference on a uniform grid, periodic when ``closed``."""
     if not closed:
@@ -301,13 +313,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
             if s > length or s < 0.0:
                 return float(self.v[-1] if s > 0 else self.v[0]), 0.0, 0.0
             sw = s
-        q = sw / h
-        i = min(int(q), n - 1)
-        tau = q - i
-        t2 = tau * tau
-        t3 = t2 * tau
-        h00, h01 = 2 * t3 - 3 * t2 + 1, -2 * t3 + 3 * t2
-        h10, h11 = (t3 - 2 * t2 + tau) * h, (t3 - t2) * h
+        i, tau, h00, h10, h01, h11 = _hermite_cell(sw, h, n)
         v = h00 * self.v[i] + h10 * self.dv[i] + h01 * self.v[i + 1] + h11 * self.dv[i + 1]
         dk0, dk1 = float(self.dkappa[i]), float(self.dkappa[i + 1])
         k = h00 * self.kappa[i] + h10 * dk0 + h01 * self.kappa[i + 1] + h11 * dk1
@@ -324,13 +330,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
         else:
             sw = min(max(s, 0.0), self.length_m)
             beyond = s - sw
-        q = sw / h
-        i = min(int(q), n - 1)
-        tau = q - i
-        t2 = tau * tau
-        t3 = t2 * tau
-        h00, h01 = 2 * t3 - 3 * t2 + 1, -2 * t3 + 3 * t2
-        h10, h11 = (t3 - 2 * t2 + tau) * h, (t3 - t2) * h
+        i, _, h00, h10, h01, h11 = _hermite_cell(sw, h, n)
         p0, p1 = float(self.psi[i]), float(self.psi[i + 1])
         k0, k1 = float(self.kappa[i]), float(self.kappa[i + 1])
         psi = h00 * p0 + h10 * k0 + h01 * p1 + h11 * k1 + turn

@@ -29,6 +29,7 @@ from mpc.models import kinematic_rk4
 from mpc.nmpc import NMPC
 from mpc.nmpc_rti import NMPCRTI
 from mpc.params import TABLE1
+from testbed.bench import _stats as stats
 from testbed.scenarios import scenario
 from testbed.terminal_cache import load_or_synthesize
 
@@ -66,12 +67,6 @@ def record_states(traj, ing) -> list[State]:
         cmd, _ = mpc.step(k * TABLE1.ts, st)
         x = kinematic_rk4(x, [cmd.a_mps2, cmd.w_delta_radps], TABLE1.wheelbase_m, TABLE1.ts)
     return states
-
-
-def stats(v) -> dict:
-    a = np.asarray(v)
-    return {"mean": float(a.mean()), "median": float(np.median(a)),
-            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
 
 
 def compare_blas_threads(traj, ing, states, repeats: int) -> None:

@@ -11,16 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from testbed.cli import main
+from tests.conftest import run_cli
 
-
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    try:
-        code = main(list(argv))
-    except SystemExit as exc:  # argparse errors
-        code = int(exc.code)
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 @pytest.fixture

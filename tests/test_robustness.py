@@ -14,21 +14,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from testbed.cli import main
 from testbed.perturb import Perturbation, parse
+from tests.conftest import run_cli
 
 FAULTS = ["mass=1.5", "inertia=2", "tyre_stiffness=0.5", "friction=0.3", "patch=0.2",
           "delay_s=0.1", "noise=1", "offset_m=0.08", "solver_max_iter=3"]
 ALL = ",".join(FAULTS)
 
 
-def run(capsys, *argv):
-    try:
-        code = main(list(argv))
-    except SystemExit as exc:
-        code = int(exc.code)
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 @pytest.fixture(autouse=True)

@@ -10,6 +10,7 @@ import pytest
 
 from testbed.cli import main
 from testbed.runner import CSV_COLUMNS
+from tests.conftest import run_cli
 
 SUMMARY_KEYS = {"status", "steps", "lateral_error_m", "heading_error_rad", "speed_error_mps",
                 "solve_time_ms", "step_time_ms", "solver_failures", "deadline_misses",
@@ -20,13 +21,7 @@ FIGURES = {"paths.png", "inputs.png", "speed_steering.png", "errors.png", "solve
 ALLOWED_URL = re.compile(r"^http://www\.w3\.org/")
 
 
-def run(capsys, *argv):
-    try:
-        code = main(list(argv))
-    except SystemExit as exc:
-        code = int(exc.code)
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 @pytest.fixture(scope="module")
