@@ -446,16 +446,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     runner = Runner(traj, controllers, make_plant, config)
     clock = Clock()
     bar = _progress_bar(duration, names)
-    # SIGTERM (a job scheduler, `kill`) and SIGINT stop the run like Ctrl-C, and what was logged
-    # is written. SIGINT is set explicitly: a process started in the background by a
-    # non-interactive shell inherits it ignored.
-    import signal
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-
-    old_term = signal.signal(signal.SIGTERM, _term)
-    old_int = signal.signal(signal.SIGINT, _term)
+    print(f"running {','.join(names)} on {name} ({args.plant} plant), up to {duration:.0f} s "
+          f"simulated; results in {out}", flush=True)
     try:
         runs = runner.run(progress=bar.update if bar else None)
     except Exception as exc:  # a bug in the loop itself: keep what was logged, say what failed
@@ -464,8 +456,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if r.status == "running":
                 r.status, r.error = "failed", f"the run stopped: {exc!r}"
     finally:
-        signal.signal(signal.SIGTERM, old_term)
-        signal.signal(signal.SIGINT, old_int)
         if bar:
             bar.close()
     out.mkdir(parents=True, exist_ok=True)
@@ -564,16 +554,32 @@ COMMANDS = {
 }
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    # SIGTERM (a job scheduler, `kill`) and SIGINT stop a command like Ctrl-C; `run` then
+    # writes what it has. SIGINT is set explicitly: a process started in the background by a
+    # non-interactive shell inherits it ignored.
+    old = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        print(f"testbed {args.command}: interrupted", file=sys.stderr)
+        return EXIT_LOST
     except (InputError, UnknownScenarioError, UnknownControllerError) as exc:
         print(f"testbed {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # `testbed scenarios | head`
         return EXIT_OK
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 if __name__ == "__main__":

@@ -92,7 +92,9 @@ def test_an_interrupted_run_leaves_a_readable_summary(tmp_path, sig):
         [sys.executable, "-m", "testbed.cli", "run", "--scenario", "paper", "--controllers",
          "lpv,nmpc", "--out", str(out), "--no-replay", "--no-plots"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(6.0)  # well into the run (it takes about 10 s)
+    line = proc.stdout.readline()  # "running ...": the loop starts now
+    assert line.startswith("running"), line
+    time.sleep(2.0)  # some periods into the run (it lasts about 8 s)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1, err
