@@ -448,8 +448,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     bar = _progress_bar(duration, names)
     print(f"running {','.join(names)} on {name} ({args.plant} plant), up to {duration:.0f} s "
           f"simulated; results in {out}", flush=True)
+    def progress(k: int, n: int) -> None:
+        if _STOP["requested"]:
+            raise KeyboardInterrupt  # the signal came while a solver held it
+        if bar:
+            bar.update(k, n)
+
     try:
-        runs = runner.run(progress=bar.update if bar else None)
+        runs = runner.run(progress=progress)
     except Exception as exc:  # a bug in the loop itself: keep what was logged, say what failed
         runs = runner.runs
         for r in runs.values():
@@ -554,7 +560,14 @@ COMMANDS = {
 }
 
 
+_STOP = {"requested": False}
+
+
 def _interrupt(signum, frame):
+    # A flag as well as the exception: a solver may catch the KeyboardInterrupt raised inside
+    # its own callback (CasADi's IPOPT interface turns it into a solver status), and the
+    # runner then stops at the next period on the flag.
+    _STOP["requested"] = True
     raise KeyboardInterrupt
 
 
@@ -566,6 +579,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # SIGTERM (a job scheduler, `kill`) and SIGINT stop a command like Ctrl-C; `run` then
     # writes what it has. SIGINT is set explicitly: a process started in the background by a
     # non-interactive shell inherits it ignored.
+    _STOP["requested"] = False
     old = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return COMMANDS[args.command](args)
