@@ -164,7 +164,7 @@ class OsqpBackend(QPBackend):
 
     def __init__(
         self, n: int, m: int, ellipsoid: bool, eps: float = 1e-6, warm_starting: bool = True,
-        check_termination: int = 25, max_iter: int = 20000,
+        check_termination: int = 25, max_iter: int = 20000, time_limit_s: float = 0.05,
     ) -> None:
         if ellipsoid:
             raise ValueError("OSQP cannot take the terminal ellipsoid (a cone)")
@@ -182,6 +182,8 @@ class OsqpBackend(QPBackend):
         self._warm = warm_starting
         self._check = check_termination
         self._max_iter = int(max_iter)
+        # Half the control period: an ADMM that has not converged by then has missed the tick.
+        self._time_limit = float(time_limit_s)
 
     def _p_csc(self, H):
         return sparse.csc_matrix(
@@ -206,7 +208,7 @@ class OsqpBackend(QPBackend):
                 # Polishing stays off: OSQP's C core prints about it even with verbose off.
                 self._p_csc(H), f, a_csc, lo_all, up_all, verbose=False, eps_abs=self._eps,
                 eps_rel=self._eps, polishing=False, max_iter=self._max_iter,
-                warm_starting=self._warm,
+                time_limit=self._time_limit, warm_starting=self._warm,
                 check_termination=self._check,
             )
         else:
@@ -225,7 +227,7 @@ class OsqpBackend(QPBackend):
             status = Status.OPTIMAL
         elif "infeasible" in st:
             status = Status.INFEASIBLE
-        elif "maximum iterations" in st:
+        elif "maximum iterations" in st or "time limit" in st:
             status = Status.MAX_ITERATIONS
         else:
             status = Status.FAILED

@@ -169,7 +169,7 @@ def test_unconstrained_mpc_with_dare_terminal_cost_is_lqr(backend):
     A = a0 + v * a1
     P = scipy.linalg.solve_discrete_are(A, bz, TABLE1.Q, TABLE1.R)
     K = np.linalg.solve(TABLE1.R + bz.T @ P @ bz, bz.T @ P @ A)
-    opts = {"eps": 1e-10} if backend == "osqp" else None
+    opts = {"eps": 1e-10, "time_limit_s": 10.0} if backend == "osqp" else None
     mpc = LPVMPC(traj, TABLE1, terminal=None, terminal_P=P, terminal_set="none",
                  backend=backend, backend_options=opts)
     st = pose_at(traj, 5.0, e_y=0.004, e_psi=-0.003, dv=0.002, d_delta=0.002)
@@ -222,7 +222,8 @@ def test_backends_agree_on_the_same_qp(paper, ingredients, other, tset, tol, sof
 
     def make(name):
         return LPVMPC(paper, params, ingredients, backend=name, terminal_set=tset,
-                      backend_options={"eps": 1e-12} if name == "osqp" else None)
+                      backend_options={"eps": 1e-12, "time_limit_s": 10.0}
+                      if name == "osqp" else None)  # accuracy, not the 50 ms real-time cap
 
     ua, ub = _first_moves(make("daqp"), states), _first_moves(make(other), states)
     assert sum(x is not None for x in ua) >= 95  # the states are feasible
