@@ -29,20 +29,11 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
-from mpc.controller import Command, Controller, MeasuredState, StepResult
+from mpc.controller import Command, Controller, MeasuredState, State, StepResult
 from mpc.reference import Trajectory
 from mpc.vehicle import SAV, VehicleParams
-
-
-@dataclass(frozen=True)
-class _State:
-    x_m: float
-    y_m: float
-    psi_rad: float
-    v_mps: float
-    delta_rad: float
 
 
 class DelayUndersteerCompensator:
@@ -98,11 +89,11 @@ class DelayUndersteerCompensator:
         _, c_r = vp.cornering_stiffness(v)
         return float(vp.mass_kg * v * v * k * vp.l_f_m / (vp.wheelbase_m * c_r))
 
-    def _predict(self, st: MeasuredState) -> _State:
+    def _predict(self, st: MeasuredState) -> State:
         """The state after ``delay_s`` under the commands in the pipe (oldest first)."""
         x, y, psi, v, d = st.x_m, st.y_m, st.psi_rad, st.v_mps, st.delta_rad
         if self.delay_s <= 0.0 or not self._pipe:
-            return _State(x, y, psi, v, d)
+            return State(x, y, psi, v, d)
         cmds = list(self._pipe)[-self._n_pipe:]
         # The command sent k periods ago acts over [t + delay - k Ts, ...]: over the next delay
         # seconds the commands still in the pipe act in order, each for one period (the oldest
@@ -136,7 +127,7 @@ class DelayUndersteerCompensator:
                                    for a, b1, b2, b3, b4 in zip(s0, k1, k2, k3, k4, strict=True))
                 d = min(max(d, -self.delta_max), self.delta_max)
                 v = max(v, 0.0)
-        return _State(x, y, psi, v, d)
+        return State(x, y, psi, v, d)
 
     def step(self, t_s: float, state: MeasuredState) -> tuple[Command, StepResult]:
         t0 = time.perf_counter()

@@ -47,6 +47,17 @@ class MeasuredState(Protocol):
 
 
 @dataclass(frozen=True)
+class State:
+    """A concrete MeasuredState: a pose, speed and steering angle (m, m, rad, m/s, rad)."""
+
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    delta_rad: float
+
+
+@dataclass(frozen=True)
 class Command:
     """Longitudinal acceleration (m/s^2) and steering rate (rad/s)."""
 
@@ -125,6 +136,23 @@ class PlanFallback:
         u = np.clip(u, self.u_prev - self.du_max, self.u_prev + self.du_max)
         self.u_prev = u
         return u, fb
+
+
+def fallback_step(
+    fb: PlanFallback, t0: float, status: Status, solve_ms: float, iters: int, s: float,
+    e_y: float, e_psi: float, v_ref: float, message: str, to_physical: float = 1.0,
+) -> tuple[Command, StepResult]:
+    """The command and result of a failed step: the fallback's input (times ``to_physical``,
+    for controllers that work in other input units) and the status that caused it."""
+    import time
+
+    u, kind = fb.next()
+    res = StepResult(
+        status=status, fallback=kind, solve_time_ms=solve_ms,
+        step_time_ms=(time.perf_counter() - t0) * 1e3, iterations=iters, s_m=s, e_y_m=e_y,
+        e_psi_rad=e_psi, v_ref_mps=v_ref, message=message,
+    )
+    return Command(float(u[0] * to_physical), float(u[1] * to_physical)), res
 
 
 class Controller(Protocol):

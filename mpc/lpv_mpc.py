@@ -37,7 +37,15 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.controller import Command, Fallback, MeasuredState, PlanFallback, Status, StepResult
+from mpc.controller import (
+    Command,
+    Fallback,
+    MeasuredState,
+    PlanFallback,
+    Status,
+    StepResult,
+    fallback_step,
+)
 from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling, lpv_zoh
 from mpc.params import TABLE1, MPCParams, check_consistency
@@ -330,20 +338,6 @@ class LPVMPC:
         return np.vstack([z0, z.reshape(-1, NX)])
 
     def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):
-        """Shifted previous plan, then a gentle stop (never raises)."""
-        u, fb = self._fb.next()
-        p = self.params
-        cmd = Command(float(u[0] / p.ts), float(u[1] / p.ts))
-        res = StepResult(
-            status=status,
-            fallback=fb,
-            solve_time_ms=solve_ms,
-            step_time_ms=(time.perf_counter() - t0) * 1e3,
-            iterations=iters,
-            s_m=s,
-            e_y_m=e_y,
-            e_psi_rad=e_psi,
-            v_ref_mps=v_ref,
-            message=message,
-        )
-        return cmd, res
+        """Shifted previous plan, then a gentle stop (never raises); eq. (11) units / T_s."""
+        return fallback_step(self._fb, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message,
+                             to_physical=1.0 / self.params.ts)

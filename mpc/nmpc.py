@@ -36,7 +36,15 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.controller import Command, Fallback, MeasuredState, PlanFallback, Status, StepResult
+from mpc.controller import (
+    Command,
+    Fallback,
+    MeasuredState,
+    PlanFallback,
+    Status,
+    StepResult,
+    fallback_step,
+)
 from mpc.horizon import path_horizon
 from mpc.models import kinematic_casadi
 from mpc.params import TABLE1, MPCParams, check_consistency
@@ -288,11 +296,5 @@ class NMPC:
         return lam_x, lam_g
 
     def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):
-        u, fb = self._fb.next()
         self._w = None  # the next solve starts from the reference again
-        res = StepResult(
-            status=status, fallback=fb, solve_time_ms=solve_ms,
-            step_time_ms=(time.perf_counter() - t0) * 1e3, iterations=iters, s_m=s, e_y_m=e_y,
-            e_psi_rad=e_psi, v_ref_mps=v_ref, message=message,
-        )
-        return Command(float(u[0]), float(u[1])), res
+        return fallback_step(self._fb, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message)

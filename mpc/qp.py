@@ -49,6 +49,23 @@ class QPSolution:
     message: str = ""
 
 
+def csc_pattern(shape: tuple[int, int], upper: bool = False) -> tuple[NDArray, NDArray]:
+    """(rows, cols) of every entry of a dense matrix (its upper triangle with ``upper``), in
+    the column-major order a csc matrix stores them: the fixed sparsity that OSQP and Clarabel
+    are set up with, so that each step only updates the values."""
+    if upper:
+        rows, cols = np.triu_indices(shape[0])
+    else:
+        rows, cols = np.nonzero(np.ones(shape, dtype=bool))
+    order = np.lexsort((rows, cols))
+    return rows[order], cols[order]
+
+
+def to_csc(M: NDArray, pattern: tuple[NDArray, NDArray]) -> sparse.csc_matrix:
+    rows, cols = pattern
+    return sparse.csc_matrix((M[rows, cols], (rows, cols)), shape=M.shape)
+
+
 class QPBackend:
     """Base: sizes fixed at construction; :meth:`solve` takes the numbers of one problem."""
 
@@ -173,22 +190,13 @@ class OsqpBackend(QPBackend):
 
         self._osqp = osqp
         self._solver = None
-        iu = np.triu_indices(n)
-        self._p_rows, self._p_cols = iu
-        # Column-major order of the upper triangle, as csc stores it.
-        order = np.lexsort((self._p_rows, self._p_cols))
-        self._p_rows, self._p_cols = self._p_rows[order], self._p_cols[order]
+        self._p_pat = csc_pattern((n, n), upper=True)
         self._eps = eps
         self._warm = warm_starting
         self._check = check_termination
         self._max_iter = int(max_iter)
         # Half the control period: an ADMM that has not converged by then has missed the tick.
         self._time_limit = float(time_limit_s)
-
-    def _p_csc(self, H):
-        return sparse.csc_matrix(
-            (H[self._p_rows, self._p_cols], (self._p_rows, self._p_cols)), shape=H.shape
-        )
 
     def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
         n = self.n
@@ -198,23 +206,18 @@ class OsqpBackend(QPBackend):
         t0 = time.perf_counter()
         if self._solver is None:
             self._solver = self._osqp.OSQP()
-            # A dense pattern, so every later update keeps the same sparsity.
-            rows, cols = np.nonzero(np.ones_like(A))
-            order = np.lexsort((rows, cols))
-            self._a_rows, self._a_cols = rows[order], cols[order]
-            a_csc = sparse.csc_matrix((A[self._a_rows, self._a_cols], (self._a_rows, self._a_cols)),
-                                      shape=A.shape)
+            self._a_pat = csc_pattern(A.shape)
             self._solver.setup(
                 # Polishing stays off: OSQP's C core prints about it even with verbose off.
-                self._p_csc(H), f, a_csc, lo_all, up_all, verbose=False, eps_abs=self._eps,
+                to_csc(H, self._p_pat), f, to_csc(A, self._a_pat), lo_all, up_all,
+                verbose=False, eps_abs=self._eps,
                 eps_rel=self._eps, polishing=False, max_iter=self._max_iter,
                 time_limit=self._time_limit, warm_starting=self._warm,
                 check_termination=self._check,
             )
         else:
             self._solver.update(
-                Px=H[self._p_rows, self._p_cols], q=f, Ax=A[self._a_rows, self._a_cols],
-                l=lo_all, u=up_all,
+                Px=H[self._p_pat], q=f, Ax=A[self._a_pat], l=lo_all, u=up_all,
             )
             if x_warm is not None and self._warm:
                 self._solver.warm_start(x=x_warm)
@@ -248,9 +251,7 @@ class ClarabelBackend(QPBackend):
 
         self._cl = clarabel
         self._solver = None
-        iu = np.triu_indices(n)
-        order = np.lexsort((iu[0], iu[1]))
-        self._p_rows, self._p_cols = iu[0][order], iu[1][order]
+        self._p_pat = csc_pattern((n, n), upper=True)
 
     def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
         n = self.n
@@ -272,9 +273,7 @@ class ClarabelBackend(QPBackend):
         bb = np.concatenate(b)
         t0 = time.perf_counter()
         if self._solver is None:
-            rows, cols = np.nonzero(np.ones_like(A))
-            order = np.lexsort((rows, cols))
-            self._a_rows, self._a_cols = rows[order], cols[order]
+            self._a_pat = csc_pattern(A.shape)
             settings = self._cl.DefaultSettings()
             settings.verbose = False
             settings.presolve_enable = False
@@ -283,17 +282,10 @@ class ClarabelBackend(QPBackend):
             settings.tol_feas = 1e-8
             if self._max_iter is not None:
                 settings.max_iter = int(self._max_iter)
-            p_csc = sparse.csc_matrix(
-                (H[self._p_rows, self._p_cols], (self._p_rows, self._p_cols)), shape=H.shape
-            )
-            a_csc = sparse.csc_matrix(
-                (A[self._a_rows, self._a_cols], (self._a_rows, self._a_cols)), shape=A.shape
-            )
-            self._solver = self._cl.DefaultSolver(p_csc, f, a_csc, bb, cones, settings)
+            self._solver = self._cl.DefaultSolver(
+                to_csc(H, self._p_pat), f, to_csc(A, self._a_pat), bb, cones, settings)
         else:
-            self._solver.update(
-                P=H[self._p_rows, self._p_cols], q=f, A=A[self._a_rows, self._a_cols], b=bb
-            )
+            self._solver.update(P=H[self._p_pat], q=f, A=A[self._a_pat], b=bb)
         sol = self._solver.solve()
         dt = time.perf_counter() - t0
         s = str(sol.status)

@@ -20,10 +20,10 @@ import argparse
 import json
 import platform
 import sys
-from dataclasses import dataclass
 
 import numpy as np
 
+from mpc.controller import State
 from mpc.lpv_mpc import LPVMPC
 from mpc.models import kinematic_rk4
 from mpc.nmpc import NMPC
@@ -45,15 +45,6 @@ VARIANTS = {
     "nmpc-rti": lambda t, i: NMPCRTI(t, TABLE1),
 }
 WARMUP = 10
-
-
-@dataclass
-class State:
-    x_m: float
-    y_m: float
-    psi_rad: float
-    v_mps: float
-    delta_rad: float
 
 
 def record_states(traj, ing) -> list[State]:

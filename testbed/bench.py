@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mpc.controller import State
 from mpc.params import TUNED as TABLE1
 from mpc.reference import Trajectory
 from testbed.controllers import build_controllers
@@ -25,16 +26,11 @@ DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "
                        "nmpc", "nmpc-noexpand", "nmpc-rti")
 
 
-class _Recorded:
-    def __init__(self, row) -> None:
-        (_, self.x_m, self.y_m, self.psi_rad, self.v_mps, self.delta_rad) = row[:6]
-
-
-def record_states(traj: Trajectory, plant: str, duration_s: float) -> list[_Recorded]:
+def record_states(traj: Trajectory, plant: str, duration_s: float) -> list[State]:
     ctrl = build_controllers(["lpv"], traj, TABLE1, plant=plant)
     runner = Runner(traj, ctrl, lambda: Plant(plant), RunConfig(duration_s=duration_s))
     runs = runner.run()
-    return [_Recorded(r) for r in runs["lpv"].rows]
+    return [State(*r[1:6]) for r in runs["lpv"].rows]  # x, y, psi, v, delta of each row
 
 
 def _stats(v) -> dict:

@@ -22,24 +22,24 @@ class _Parser(argparse.ArgumentParser):
     """argparse prints the usage line and one error line, and exits 2: as the contract says."""
 
 
-def _positive_float(text: str) -> float:
+def _finite_float(text: str, zero_ok: bool) -> float:
+    """A finite float above zero (or at least zero); argparse's one-line error otherwise."""
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v > 0.0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
+    if not (v >= 0.0 if zero_ok else v > 0.0) or v == float("inf"):
+        what = "zero or positive" if zero_ok else "a positive number"
+        raise argparse.ArgumentTypeError(f"must be {what}: {text!r}")
     return v
+
+
+def _positive_float(text: str) -> float:
+    return _finite_float(text, zero_ok=False)
 
 
 def _non_negative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= v < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be zero or positive: {text!r}")
-    return v
+    return _finite_float(text, zero_ok=True)
 
 
 def _latency(text: str) -> str | float:

@@ -24,37 +24,36 @@ def _lpv(**kw) -> _Factory:
 
 
 def _nmpc(**kw) -> _Factory:
-    from mpc.nmpc import NMPC
-
     def make(t, p, ing, max_iter):
+        from mpc.nmpc import NMPC  # CasADi is imported only when an NMPC is built
+
         return NMPC(t, p, **({"max_iter": max_iter} if max_iter is not None else {}), **kw)
 
     return make
 
 
 def _rti() -> _Factory:
-    from mpc.nmpc_rti import NMPCRTI
-
     def make(t, p, ing, max_iter):
+        from mpc.nmpc_rti import NMPCRTI
+
         opts = {"max_iter": max_iter} if max_iter is not None else None
         return NMPCRTI(t, p, backend_options=opts)
 
     return make
 
 
-CONTROLLERS: dict[str, tuple[str, bool, Callable[[], _Factory]]] = {
-    "lpv": ("LPV MPC, DAQP, exact terminal ellipsoid (default)", True, lambda: _lpv()),
+CONTROLLERS: dict[str, tuple[str, bool, _Factory]] = {
+    "lpv": ("LPV MPC, DAQP, exact terminal ellipsoid (default)", True, _lpv()),
     "lpv-daqp-polytope": ("LPV MPC, DAQP, terminal polytope", True,
-                          lambda: _lpv(terminal_set="polytope", name="lpv-daqp-polytope")),
+                          _lpv(terminal_set="polytope", name="lpv-daqp-polytope")),
     "lpv-clarabel": ("LPV MPC, Clarabel, exact terminal ellipsoid", True,
-                     lambda: _lpv(backend="clarabel")),
-    "lpv-osqp": ("LPV MPC, OSQP, terminal polytope", True, lambda: _lpv(backend="osqp")),
+                     _lpv(backend="clarabel")),
+    "lpv-osqp": ("LPV MPC, OSQP, terminal polytope", True, _lpv(backend="osqp")),
     "lpv-resched": ("LPV MPC, DAQP, rescheduled once from the plan", True,
-                    lambda: _lpv(reschedule=True, name="lpv-resched")),
-    "nmpc": ("NMPC, CasADi + IPOPT, expand=True", False, lambda: _nmpc()),
-    "nmpc-noexpand": ("NMPC, CasADi + IPOPT, expand=False", False,
-                      lambda: _nmpc(expand=False)),
-    "nmpc-rti": ("NMPC, real-time iteration (Gauss-Newton SQP, DAQP)", False, _rti),
+                    _lpv(reschedule=True, name="lpv-resched")),
+    "nmpc": ("NMPC, CasADi + IPOPT, expand=True", False, _nmpc()),
+    "nmpc-noexpand": ("NMPC, CasADi + IPOPT, expand=False", False, _nmpc(expand=False)),
+    "nmpc-rti": ("NMPC, real-time iteration (Gauss-Newton SQP, DAQP)", False, _rti()),
 }
 
 
@@ -100,7 +99,7 @@ def build_controllers(
     comp = COMPENSATION.get(plant) if plant else None
     out = {}
     for n in names:
-        ctrl = CONTROLLERS[n][2]()(traj, params, ing, solver_max_iter)
+        ctrl = CONTROLLERS[n][2](traj, params, ing, solver_max_iter)
         ctrl.name = n
         if comp:
             ctrl = DelayUndersteerCompensator(

@@ -29,6 +29,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from mpc.controller import State
 from testbed.csvio import InputError
 
 
@@ -85,18 +86,9 @@ def parse(text: str | None) -> Perturbation:
 NOISE_SIGMA = {"x_m": 0.005, "y_m": 0.005, "psi_rad": 0.005, "v_mps": 0.01, "delta_rad": 0.002}
 
 
-@dataclass(frozen=True)
-class NoisyState:
-    x_m: float
-    y_m: float
-    psi_rad: float
-    v_mps: float
-    delta_rad: float
-
-
 def add_noise(state, scale: float, rng: np.random.Generator):
     """What a controller sees: the state with seeded Gaussian sensor noise (module table)."""
     if scale <= 0.0:
         return state
-    return NoisyState(**{k: float(getattr(state, k)) + scale * s * float(rng.standard_normal())
+    return State(**{k: float(getattr(state, k)) + scale * s * float(rng.standard_normal())
                          for k, s in NOISE_SIGMA.items()})

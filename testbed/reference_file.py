@@ -75,7 +75,6 @@ def read_columns(path: Path) -> dict[str, np.ndarray]:
     if "v_mps" in out and np.any(out["v_mps"] <= 0.0):
         k = int(np.argmax(out["v_mps"] <= 0.0))
         raise InputError(f"{path}:{lines[k]}: v_mps must be positive, got {out['v_mps'][k]:g}")
-    out["_lines"] = lines
     return out
 
 

@@ -16,7 +16,6 @@ import json
 import os
 import platform
 import subprocess
-import sys
 from importlib import metadata
 from pathlib import Path
 
@@ -132,7 +131,6 @@ def write_figures_and_replay(
 __all__ = [
     "build_summary",
     "environment",
-    "sys",
     "write_figures_and_replay",
     "write_json_atomic",
     "write_logs",

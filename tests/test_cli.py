@@ -50,7 +50,7 @@ def test_trajectory_accepts_the_lab_track(capsys, gipsa_xy, tmp_path):
     assert code == 0, err
     assert "feasible      yes" in out
     assert "closed path" in out
-    assert png.stat().st_size > 10_000
+    assert png.stat().st_size > 10_000  # a drawn 4-panel figure is ~100 kB; a blank one ~5 kB
 
 
 def test_trajectory_of_a_scenario(capsys):

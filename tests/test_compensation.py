@@ -2,25 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 
 from mpc.compensation import DelayUndersteerCompensator
-from mpc.controller import Command, Fallback, Status, StepResult
+from mpc.controller import Command, Fallback, State, Status, StepResult
 from mpc.generators import Segment, from_segments
 from mpc.vehicle import SAV
-
-
-@dataclass
-class S:
-    x_m: float
-    y_m: float
-    psi_rad: float
-    v_mps: float
-    delta_rad: float
-
 
 FIXED = Command(0.2, 0.5)
 
@@ -50,7 +38,7 @@ def arc():
 def test_off_means_unchanged(arc):
     spy = Spy()
     comp = DelayUndersteerCompensator(spy, arc, delay_s=0.0, understeer=False)
-    st = S(0.3, 0.01, 0.02, 1.0, 0.05)
+    st = State(0.3, 0.01, 0.02, 1.0, 0.05)
     cmd, _ = comp.step(0.0, st)
     assert cmd == spy.cmd
     seen = spy.seen[0]
@@ -63,12 +51,14 @@ def test_delay_prediction_uses_the_commands_in_the_pipe(arc):
     steering and moves the car about v * 0.2 = 0.2 m ahead."""
     spy = Spy(Command(0.0, 0.5))
     comp = DelayUndersteerCompensator(spy, arc, delay_s=0.2, understeer=False)
-    st = S(0.0, 0.0, 0.0, 1.0, 0.0)
+    st = State(0.0, 0.0, 0.0, 1.0, 0.0)
     comp.step(0.0, st)
     comp.step(0.1, st)
     comp.step(0.2, st)
     seen = spy.seen[-1]
     assert seen.delta_rad == pytest.approx(0.1, abs=1e-9)
+    # The heading turns by at most v tan(0.1)/L * 0.2 s = 0.115 rad over the prediction, so
+    # x falls short of v * 0.2 s = 0.2 m by at most 0.2 (1 - cos 0.115) = 1.3 mm.
     assert seen.x_m == pytest.approx(0.2, abs=2e-3)
 
 
@@ -80,7 +70,7 @@ def test_understeer_offset_and_rear_slip_in_a_turn(arc):
     comp = DelayUndersteerCompensator(spy, arc, delay_s=0.0, understeer=True)
     s = 3.0
     r = arc.sample(s)
-    st = S(float(r.x_m), float(r.y_m), float(r.psi_rad), 1.0, 0.3)
+    st = State(float(r.x_m), float(r.y_m), float(r.psi_rad), 1.0, 0.3)
     cmd, _ = comp.step(0.0, st)
     k_us = float(SAV.understeer_gradient(1.0))
     assert spy.seen[0].delta_rad == pytest.approx(0.3 - k_us * 1.0, abs=1e-6)

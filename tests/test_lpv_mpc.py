@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 import scipy.linalg
 
-from mpc.controller import Fallback, Status
+from mpc.controller import Fallback, State, Status
 from mpc.generators import Segment, from_segments
 from mpc.lpv_mpc import LPVMPC
 from mpc.models import (
@@ -30,15 +28,6 @@ from mpc.terminal import (
 from testbed.scenarios import scenario
 
 L = TABLE1.wheelbase_m
-
-
-@dataclass
-class State:
-    x_m: float
-    y_m: float
-    psi_rad: float
-    v_mps: float
-    delta_rad: float
 
 
 @pytest.fixture(scope="module")

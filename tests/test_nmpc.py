@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpc.controller import Fallback, Status
+from mpc.controller import Fallback, State, Status
 from mpc.models import kinematic_rk4
 from mpc.nmpc import NMPC, ipopt_status, physical_weights
 from mpc.nmpc_rti import NMPCRTI
 from mpc.params import TABLE1
 from testbed.scenarios import scenario
-from tests.test_lpv_mpc import State, pose_at
+from tests.test_lpv_mpc import pose_at
 
 L = TABLE1.wheelbase_m
 A_MAX, W_MAX = TABLE1.a_max_mps2, TABLE1.w_max_radps

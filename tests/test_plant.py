@@ -167,8 +167,10 @@ def test_plant_starts_from_rest_and_stops(sav):
     cmds[:30, 1] = 0.2 * np.sin(np.arange(30) * 0.3)
     tr = run_openloop(sav, cmds, v0=0.0)
     assert tr.v.max() > 1.0
-    assert abs(tr.v[-1]) < 0.02
-    assert tr.v.min() > -0.02  # no reverse
+    # At rest the blended tyres are viscous (a few N s/m per wheel), so a stopped car may creep
+    # by millimetres per second, no more: measured 0.1 mm/s at the end, -0.65 mm/s at worst.
+    assert abs(tr.v[-1]) < 5e-3
+    assert tr.v.min() > -5e-3  # no reverse
 
 
 # ------------------------------------------------------------------------------ low level

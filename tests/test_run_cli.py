@@ -59,7 +59,21 @@ def test_result_folder_matches_the_contract(result_dir):
 def test_replay_html_is_standalone_and_small(result_dir):
     html = (result_dir / "replay.html").read_text()
     assert len(html.encode()) < 20e6
-    assert ("MeshCat" in html and "set_animation" in html) or "animation" in html
+    # The scene is stored as base64 msgpack commands: decode them and check what they draw.
+    import base64
+
+    import umsgpack
+
+    blobs = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"', html)
+    cmds = [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+    objects = {c["path"].split("/replay/")[-1] for c in cmds if c["type"] == "set_object"}
+    for name in ("lpv", "nmpc-rti"):
+        assert {f"cars/{name}/body", f"traces/{name}"} <= objects
+        assert {f"cars/{name}/wheel_{w}" for w in ("fl", "fr", "rl", "rr")} <= objects
+    assert "reference" in objects
+    anims = [c for c in cmds if c["type"] == "set_animation"]
+    assert len(anims) == 1
+    assert len(anims[0]["animations"]) == 2 * 3  # each car, and its two steered wheels
     for pat in (r"src\s*=\s*[\"']https?:", r"href\s*=\s*[\"']https?:", r"url\(\s*[\"']?https?:",
                 r"import\s*\(?\s*[\"']https?:", r"fetch\(\s*[\"']https?:"):
         assert not re.search(pat, html), pat
@@ -70,7 +84,9 @@ def test_replay_html_is_standalone_and_small(result_dir):
 def test_replay_html_from_a_finished_run(result_dir, capsys, tmp_path):
     out = tmp_path / "again.html"
     code, _text, _ = run(capsys, "replay", str(result_dir), "--html", str(out))
-    assert code == 0 and out.stat().st_size > 100_000
+    # The viewer's inlined JavaScript alone is 0.85 MB (meshcat 0.3.2): a file far smaller
+    # has lost it.
+    assert code == 0 and out.stat().st_size > 800_000
 
 
 def test_existing_results_are_not_overwritten(result_dir, capsys):

@@ -2,24 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 
-from mpc.controller import Command, Fallback, Status, StepResult
+from mpc.controller import Command, Fallback, State, Status, StepResult
 from mpc.generators import Segment, from_segments
 from mpc.models import kinematic_rk4
 from testbed.runner import CSV_COLUMNS, RunConfig, Runner, summarize
-
-
-@dataclass
-class FakeState:
-    x_m: float
-    y_m: float
-    psi_rad: float
-    v_mps: float
-    delta_rad: float
 
 
 class FakePlant:
@@ -33,7 +22,7 @@ class FakePlant:
 
     def reset(self, x, y, psi, v, delta):
         self.x = np.array([x, y, psi, v, delta])
-        return FakeState(*self.x)
+        return State(*self.x)
 
     def apply(self, a, w):
         self.cmd = (a, w)
@@ -45,7 +34,7 @@ class FakePlant:
         if a is not None:
             self.cmd = (a, w)
         self.x = kinematic_rk4(self.x, self.cmd, 0.174, 0.1 - delay_s)
-        return FakeState(*self.x)
+        return State(*self.x)
 
 
 def _result(step_ms: float = 1.0, status: Status = Status.OPTIMAL) -> StepResult:
