@@ -48,13 +48,19 @@ class MeasuredState(Protocol):
 
 @dataclass(frozen=True)
 class State:
-    """A concrete MeasuredState: a pose, speed and steering angle (m, m, rad, m/s, rad)."""
+    """A concrete MeasuredState: a pose, speed and steering angle (m, m, rad, m/s, rad).
+
+    ``yaw_rate_radps`` (rad/s) and ``v_y_mps`` (lateral velocity of the centre of gravity, m/s)
+    are optional measurements; :mod:`mpc.compensation` uses them when they are given.
+    """
 
     x_m: float
     y_m: float
     psi_rad: float
     v_mps: float
     delta_rad: float
+    yaw_rate_radps: float | None = None
+    v_y_mps: float | None = None
 
 
 @dataclass(frozen=True)

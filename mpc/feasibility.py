@@ -97,10 +97,12 @@ class ReferenceDemand:
     delta_rad: NDArray
     w_delta_radps: NDArray
     delta_identified_rad: NDArray
+    rear_slip_rad: NDArray  # the identified car's steady rear-axle crab (heading error floor)
 
 
 def demand(traj: Trajectory, params: VehicleParams = SAV) -> ReferenceDemand:
-    """Speed, accelerations, kinematic steering angle and rate, identified steering."""
+    """Speed, accelerations, kinematic steering angle and rate, identified steering and the
+    identified car's steady rear-axle slip."""
     L = params.wheelbase_m
     s = np.arange(len(traj.x)) * traj.ds_m
     k, dk, v = traj.kappa, traj.dkappa, traj.v
@@ -113,6 +115,7 @@ def demand(traj: Trajectory, params: VehicleParams = SAV) -> ReferenceDemand:
         delta_rad=np.arctan(lk),
         w_delta_radps=L * v * dk / (1.0 + lk**2),
         delta_identified_rad=params.steady_state_steering(k, v),
+        rear_slip_rad=params.rear_slip_angle(k, v),
     )
 
 

@@ -228,8 +228,22 @@ class LPVMPC:
 
     # ------------------------------------------------------------------ pieces
     def _horizon(self, s0: float, speeds: NDArray | None = None):
-        """Arc lengths s_0..s_N along the path, with v_r and kappa there (step 2)."""
-        return path_horizon(self.traj, s0, self.params.horizon, self.params.ts, speeds)
+        """Arc lengths s_0..s_N along the path, with v_r and the curvature there (step 2).
+
+        With ``params.curvature == "mean"`` entry j < N of the curvature is its mean over
+        [s_j, s_j+1]: the reference heading's change over the period divided by its length.
+        Frozen over the period (eq. 23), that turns the predicted reference heading by exactly
+        the path's turn; kappa(s_j) alone lags it by half a period where the curvature changes.
+        Entry N, for the terminal parameter, stays kappa(s_N).
+        """
+        s, v, k = path_horizon(self.traj, s0, self.params.horizon, self.params.ts, speeds)
+        if self.params.curvature == "mean":
+            ds = np.diff(s)
+            dpsi = np.diff(self.traj.heading(s))
+            moving = ds > 1e-9  # a stopped horizon keeps the point curvature
+            k = k.copy()
+            k[:-1][moving] = dpsi[moving] / ds[moving]
+        return s, v, k
 
     def _solve_once(self, z0, rho1, rho2, v_r, kap, x_warm=None):
         qp = self._build(z0, rho1, rho2, v_r, kap)

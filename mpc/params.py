@@ -74,10 +74,23 @@ class MPCParams:
     # over the period (mpc.models.lpv_zoh), for the predictions. The terminal LMIs are solved
     # on eq. (11) and checked on the prediction model.
     discretisation: str = "euler"
+    # The curvature each prediction period is scheduled with (rho2, eq. 23, and the reference
+    # steering L kappa): "point" samples kappa(s_j) at the period's start, as the paper predicts
+    # it; "mean" takes its mean over the period, (psi_r(s_j+1) - psi_r(s_j)) / (s_j+1 - s_j).
+    # With rho frozen over the period, "mean" turns the reference heading by exactly as much as
+    # the path does; "point" lags by half a period where kappa changes (mpc.lpv_mpc).
+    curvature: str = "point"
     soft_error_box: bool = True
     slack_weights: tuple[float, float] = (1e5, 1e4)
     name: str = "table1"
     notes: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if self.discretisation not in ("euler", "zoh"):
+            raise ValueError(
+                f"discretisation must be 'euler' or 'zoh', not {self.discretisation!r}")
+        if self.curvature not in ("point", "mean"):
+            raise ValueError(f"curvature must be 'point' or 'mean', not {self.curvature!r}")
 
     @property
     def Q(self) -> NDArray:
@@ -106,9 +119,13 @@ class MPCParams:
 TABLE1 = MPCParams()
 
 # Tuned on the MuJoCo `sav` plant by measurement (docs/tuning.md): exact discretisation of eq. 10
-# (eq. 11's Euler truncation makes the LPV MPC ring at the Nyquist rate), and lateral weights
-# that keep the loop's bandwidth below the servo's 2.5 Hz pole. Everything else is Table 1's.
-TUNED = MPCParams(q=(0.2, 20.0, 0.1, 1.0), r=(50.0, 50.0), discretisation="zoh", name="tuned")
+# (eq. 11's Euler truncation makes the LPV MPC ring at the Nyquist rate); the curvature averaged
+# over each period (sampled, it lags the path in quick bends); Table 1's lateral
+# weights; R_w = 50 instead of 1, which otherwise lets the steering rate alternate sign every
+# period; and q_v = 1 instead of 0.1, which halves the LPV MPC's speed error on `gipsa-track`.
+# Everything else is Table 1's.
+TUNED = MPCParams(q=(10.0, 10.0, 1.0, 1.0), r=(50.0, 50.0), discretisation="zoh",
+                  curvature="mean", name="tuned")
 PRESETS = {"table1": TABLE1, "tuned": TUNED}
 
 

@@ -148,6 +148,12 @@ it is continuous in s). Build with the ``from_*`` class methods.
         # Plain-float copies for the scalar evaluators on the control step's hot path.
         object.__setattr__(self, "_length", float(self.ds_m * (len(self.x) - 1)))
         object.__setattr__(self, "_n", len(self.x) - 1)
+        # The Hermite slopes of x, y and t, computed once: per call they cost O(table), about
+        # 0.3 ms on a 100 m reference at 5 mm, for 11 points of an MPC horizon.
+        object.__setattr__(self, "_cos_psi", np.cos(self.psi))
+        object.__setattr__(self, "_sin_psi", np.sin(self.psi))
+        with np.errstate(divide="ignore"):
+            object.__setattr__(self, "_inv_v", 1.0 / self.v)
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -196,11 +202,11 @@ it is continuous in s). Build with the ``from_*`` class methods.
         psi = _hermite(self.psi, self.kappa, h, i, tau)
         kappa = _hermite(self.kappa, self.dkappa, h, i, tau)
         dkappa = (1 - tau) * self.dkappa[i] + tau * self.dkappa[i + 1]
-        x = _hermite(self.x, np.cos(self.psi), h, i, tau)
-        y = _hermite(self.y, np.sin(self.psi), h, i, tau)
+        x = _hermite(self.x, self._cos_psi, h, i, tau)
+        y = _hermite(self.y, self._sin_psi, h, i, tau)
         v = _hermite(self.v, self.dv, h, i, tau)
         dv = (1 - tau) * self.dv[i] + tau * self.dv[i + 1]
-        t = _hermite(self.t, 1.0 / self.v, h, i, tau)
+        t = _hermite(self.t, self._inv_v, h, i, tau)
         if self.closed:
             # psi and t continue over laps: add one lap's turning angle and time per lap.
             lap = np.floor(s_arr / self.length_m)
@@ -222,7 +228,14 @@ it is continuous in s). Build with the ``from_*`` class methods.
         return r.x_m, r.y_m
 
     def heading(self, s: ArrayLike) -> NDArray:
-        return self.sample(s).psi_rad
+        """Reference heading psi_r(s) (rad), continuous over laps; beyond the ends of an open
+        path, the end tangent's. The same values as ``sample(s).psi_rad``, computed alone."""
+        s_arr = np.asarray(s, dtype=float)
+        i, tau, _, _ = self._locate(s_arr)
+        psi = _hermite(self.psi, self.kappa, self.ds_m, i, tau)
+        if self.closed:
+            psi = psi + np.floor(s_arr / self.length_m) * (self.psi[-1] - self.psi[0])
+        return psi
 
     def curvature(self, s: ArrayLike) -> NDArray:
         return self.sample(s).kappa_1pm

@@ -65,6 +65,19 @@ class VehicleParams:
         v = np.asarray(v_mps, dtype=float)
         return np.arctan(self.wheelbase_m * kappa) + self.understeer_gradient(v) * v**2 * kappa
 
+    def rear_slip_angle(self, kappa_1pm: ArrayLike, v_mps: ArrayLike) -> NDArray:
+        """Steady-state slip angle (rad) of the rear axle holding curvature ``kappa`` at ``v``.
+
+        The rear tyres carry F_yr = m v^2 kappa l_f / L, so they slip at alpha_r = F_yr / C_r(v).
+        The rear axle then travels at psi - alpha_r: with e_y held at zero, the body heading
+        stays alpha_r off the path tangent. No controller removes that heading error; the
+        kinematic model (eq. 2) has alpha_r = 0.
+        """
+        kappa = np.asarray(kappa_1pm, dtype=float)
+        v = np.asarray(v_mps, dtype=float)
+        _, cr = self.cornering_stiffness(v)
+        return self.mass_kg * v**2 * kappa * self.l_f_m / (self.wheelbase_m * cr)
+
 
 @dataclass(frozen=True)
 class ActuatorLimits:

@@ -1,14 +1,19 @@
-"""The measurements behind docs/tuning.md: the delay scan and the weight scan on `paper`.
+"""The measurements behind docs/tuning.md: the delay scan and the weight scan.
 
     python scripts/tuning_scan.py
 
-Both scans run `lpv` and `nmpc` in lockstep on the `sav` plant, with the soft error box and the
-exact (ZOH) discretisation.
-- The delay scan varies the compensator's delay prediction, with the tuned weights.
-- The weight scan varies q and r, with the 0.25 s delay prediction.
+Both scans run `lpv` and `nmpc` in lockstep on the `sav` plant, with the soft error box, the
+exact (ZOH) discretisation and the compensator of mpc.compensation.
+- The curvature scan compares the LPV MPC scheduled with kappa(s_j) against its mean over
+  each period, on `ideal` (no compensator) and `sav` (the NMPC does not use kappa: its column
+  repeats).
+- The delay scan varies the compensator's base delay, with and without the tyre-lag term, on
+  `paper` and `gipsa-track`, with the tuned weights.
+- The weight scan varies q and r on `paper` and `gipsa-track`, with the compensator's defaults
+  for `sav` (the rest of the parameters are the tuned ones: ZOH, soft box, Table 1's limits).
 
 Each line prints the status, the RMS and max of e_y, the max of e_psi and the RMS of the
-steering-rate command, as Markdown table rows.
+steering-rate command, as Markdown table rows (LPV MPC / NMPC in each cell).
 """
 
 from __future__ import annotations
@@ -16,23 +21,38 @@ from __future__ import annotations
 import numpy as np
 
 from mpc.compensation import DelayUndersteerCompensator
-from mpc.params import TUNED
-from testbed.controllers import build_controllers
+from mpc.params import TABLE1, TUNED
+from mpc.terminal import TerminalSynthesisError
+from testbed.controllers import COMPENSATION, build_controllers
 from testbed.plant import Plant
 from testbed.runner import RunConfig, Runner, summarize
-from testbed.scenarios import scenario
+from testbed.scenarios import SCENARIOS, scenario
 
-DELAYS = (0.15, 0.2, 0.25, 0.28, 0.32)
-WEIGHTS = [((10, 10, 0.1, 1), (50, 1)), ((10, 10, 0.1, 1), (50, 1000)),
-           ((1, 10, 0.1, 1), (50, 200)), ((0.2, 5, 0.1, 1), (50, 50)), (TUNED.q, TUNED.r)]
+# (base delay s, tyre lag): the chosen one, 0.03 s either side of it, and the horizon without
+# the tyre term at about its mean value over `paper` (0.28 + 0.1 s).
+DELAYS = ((0.22, True), (0.25, True), (0.28, True), (0.31, True), (0.34, True),
+          (0.25, False), (0.38, False))
+# Table 1; the previous tuning (for the kinematic delay predictor); Table 1's q with R_w raised;
+# one factor at a time around the chosen weights.
+WEIGHTS = [(TABLE1.q, TABLE1.r), ((0.2, 20, 0.1, 1), (50, 50)), ((10, 10, 0.1, 1), (50, 50)),
+           ((1, 10, 1, 1), (50, 50)), ((10, 10, 1, 1), (50, 20)), ((10, 10, 1, 1), (50, 200)),
+           (TUNED.q, TUNED.r)]
 
 
-def run(params, delay: float) -> dict:
-    traj = scenario("paper").trajectory()
-    ctrls = {n: DelayUndersteerCompensator(c, traj, delay_s=delay)
-             for n, c in build_controllers(["lpv", "nmpc"], traj, params).items()}
-    runs = Runner(traj, ctrls, lambda: Plant("sav"),
-                  RunConfig(duration_s=1.25 * traj.duration_s + 2.0)).run()
+def run(name: str, params, delay: float | None, tyre_lag: bool = True,
+        plant: str = "sav") -> dict:
+    """One lockstep run of lpv and nmpc; ``delay=None`` means no compensator (``ideal``)."""
+    traj = scenario(name).trajectory()
+    sc = SCENARIOS[name]
+    ctrls = build_controllers(["lpv", "nmpc"], traj, params)
+    if delay is not None:
+        comp = {**COMPENSATION["sav"], "delay_s": delay, "tyre_lag": tyre_lag}
+        ctrls = {n: DelayUndersteerCompensator(c, traj, delta_max_rad=params.delta_max_rad,
+                                               w_max_radps=params.w_max_radps, **comp)
+                 for n, c in ctrls.items()}
+    runs = Runner(traj, ctrls, lambda: Plant(plant),
+                  RunConfig(duration_s=1.25 * traj.duration_s + 2.0, lost_e_y_m=sc.lost_e_y_m,
+                            lost_e_psi_rad=sc.lost_e_psi_rad)).run()
     out = {}
     for n, r in runs.items():
         s = summarize(r)
@@ -47,19 +67,36 @@ def cell(out: dict, i: int, fmt: str) -> str:
 
 
 def main() -> int:
-    print("| delay prediction (s) | status lpv / nmpc | e_y RMS (cm) | e_y max (cm) | "
-          "e_psi max (rad) |\n|---|---|---|---|---|")
-    for d in DELAYS:
-        o = run(TUNED, d)
-        print(f"| {d} | {cell(o, 0, 's')} | {cell(o, 1, '.2f')} | {cell(o, 2, '.1f')} | "
-              f"{cell(o, 3, '.2f')} |", flush=True)
-    print("\n| q (e_y, e_psi, v, delta) | r (a, w) | e_y RMS (cm) | e_y max (cm) | "
-          "e_psi max (rad) | |w| RMS (rad/s) |\n|---|---|---|---|---|---|")
-    for q, r in WEIGHTS:
-        o = run(TUNED.with_(q=tuple(map(float, q)), r=tuple(map(float, r))), 0.25)
-        qs, rs = ", ".join(f"{x:g}" for x in q), ", ".join(f"{x:g}" for x in r)
-        print(f"| {qs} | {rs} | {cell(o, 1, '.2f')} | {cell(o, 2, '.1f')} | {cell(o, 3, '.2f')} "
-              f"| {cell(o, 4, '.2f')} |", flush=True)
+    base = COMPENSATION["sav"]
+    print("| scenario | plant | curvature | e_y RMS (cm) | e_y max (cm) | e_psi max (rad) |\n"
+          "|---|---|---|---|---|---|")
+    for name in ("paper", "gipsa-track"):
+        for plant in ("ideal", "sav"):
+            for curv in ("point", "mean"):
+                o = run(name, TUNED.with_(curvature=curv),
+                        base["delay_s"] if plant == "sav" else None, plant=plant)
+                print(f"| {name} | {plant} | {curv} | {cell(o, 1, '.2f')} | {cell(o, 2, '.2f')} "
+                      f"| {cell(o, 3, '.3f')} |", flush=True)
+    print("\n| scenario | base delay (s) | tyre lag | status | e_y RMS (cm) | e_y max (cm) | "
+          "e_psi max (rad) |\n|---|---|---|---|---|---|---|")
+    for name in ("paper", "gipsa-track"):
+        for d, lag in DELAYS:
+            o = run(name, TUNED, d, lag)
+            print(f"| {name} | {d} | {'yes' if lag else 'no'} | {cell(o, 0, 's')} | "
+                  f"{cell(o, 1, '.2f')} | {cell(o, 2, '.2f')} | {cell(o, 3, '.3f')} |", flush=True)
+    print("\n| scenario | q (e_y, e_ψ, v, δ) | r (a, w) | e_y RMS (cm) | e_y max (cm) | "
+          "e_ψ max (rad) | \\|w\\| RMS (rad/s) |\n|---|---|---|---|---|---|---|")
+    for name in ("paper", "gipsa-track"):
+        for q, r in WEIGHTS:
+            p = TUNED.with_(q=tuple(map(float, q)), r=tuple(map(float, r)))
+            try:
+                o = run(name, p, base["delay_s"], base["tyre_lag"])
+            except TerminalSynthesisError as exc:  # the a-posteriori check refused them
+                print(f"| {name} | {q} | {r} | terminal ingredients refused: {exc} |||||")
+                continue
+            qs, rs = ", ".join(f"{x:g}" for x in q), ", ".join(f"{x:g}" for x in r)
+            print(f"| {name} | {qs} | {rs} | {cell(o, 1, '.2f')} | {cell(o, 2, '.2f')} | "
+                  f"{cell(o, 3, '.3f')} | {cell(o, 4, '.2f')} |", flush=True)
     return 0
 
 

@@ -77,9 +77,10 @@ def parse_controllers(text: str) -> list[str]:
 
 
 # What each plant preset gets around every controller (mpc.compensation): the `sav` car has the
-# actuator delays (0.184 s steering + the servo's 65 ms lag) and the identified understeer;
-# `ideal` has neither. The delay was chosen by measurement (docs/tuning.md).
-COMPENSATION = {"sav": {"delay_s": 0.25, "understeer": True}, "ideal": None}
+# actuator delays (0.184 s steering + the servo's 65 ms lag), the identified tyres' understeer
+# and their lateral lag; `ideal` has none of them. The base delay was chosen by measurement
+# (docs/tuning.md).
+COMPENSATION = {"sav": {"delay_s": 0.28, "understeer": True, "tyre_lag": True}, "ideal": None}
 
 
 def build_controllers(

@@ -11,8 +11,9 @@ patch              friction scale inside a low-friction patch, a 2 m wide      1
                    band across the reference at 40 % of its length
 delay_s            extra actuator delay added to steering and drive, s         0
 noise              sensor noise scale: 1 means sigma 5 mm on x and y, 5 mrad   0
-                   on psi, 10 mm/s on v, 2 mrad on delta (what controllers
-                   see; the metrics use the true state)
+                   on psi, 10 mm/s on v, 2 mrad on delta, 10 mrad/s on the
+                   yaw rate, 10 mm/s on v_y (what controllers see; the
+                   metrics use the true state)
 offset_m           initial lateral offset from the reference, m                0
 solver_max_iter    iteration budget of every solver (forces failures when     none
                    small)
@@ -83,7 +84,8 @@ def parse(text: str | None) -> Perturbation:
     return Perturbation(**values)
 
 
-NOISE_SIGMA = {"x_m": 0.005, "y_m": 0.005, "psi_rad": 0.005, "v_mps": 0.01, "delta_rad": 0.002}
+NOISE_SIGMA = {"x_m": 0.005, "y_m": 0.005, "psi_rad": 0.005, "v_mps": 0.01, "delta_rad": 0.002,
+               "yaw_rate_radps": 0.01, "v_y_mps": 0.01}
 
 
 def add_noise(state, scale: float, rng: np.random.Generator):

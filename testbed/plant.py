@@ -35,6 +35,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from mpc.vehicle import SAV
 from testbed.lowlevel import (
     DriveESC,
     DriveParams,
@@ -263,13 +264,29 @@ class Plant:
         mujoco.mju_mulQuat(rest, q_yaw_inv, quat)
         return z, rest
 
+    def steady_steering_rad(self, kappa_1pm: float, v_mps: float) -> float:
+        """Steering angle (rad) that holds curvature ``kappa`` at speed ``v`` on this plant.
+
+        ``sav``: the identified steady state, atan(L kappa) + K_us(v) v^2 kappa (mpc.vehicle);
+        ``ideal``: the kinematic atan(L kappa). Clipped to the steering limit.
+        """
+        if self.preset == "sav":
+            d = float(SAV.steady_state_steering(kappa_1pm, v_mps))
+        else:
+            d = math.atan(self.wheelbase_m * kappa_1pm)
+        lim = self.servo.p.delta_max_rad
+        return min(max(d, -lim), lim)
+
     def reset(
-        self, x: float = 0.0, y: float = 0.0, psi: float = 0.0, v: float = 0.0, delta: float = 0.0
+        self, x: float = 0.0, y: float = 0.0, psi: float = 0.0, v: float = 0.0, delta: float = 0.0,
+        yaw_rate: float = 0.0,
     ) -> VehicleState:
-        """Place the car: rear axle midpoint at (x, y), heading psi, speed v, steering delta.
+        """Place the car: rear axle midpoint at (x, y), heading psi, speed v, steering delta,
+        yaw rate ``yaw_rate`` (rad/s).
 
         The chassis is at its resting height and attitude, all wheels roll at v, and the servo
         and ESC (with their delay lines) are initialised at delta and v, as if they had held them.
+        The rear axle moves along the heading (no slip yet); the chassis turns at ``yaw_rate``.
         """
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
@@ -282,7 +299,12 @@ class Plant:
         d.qpos[3:7] = quat
         dl, dr = ackermann(delta, self.wheelbase_m, self.track_m)
         d.qpos[self._steer_qpos[0]], d.qpos[self._steer_qpos[1]] = dl, dr
-        d.qvel[0:3] = (v * c, v * s, 0.0)
+        # The free joint's origin sits _rear_offset_m ahead of the rear axle: turning at
+        # yaw_rate, it moves sideways at yaw_rate * offset. Its angular velocity is in the body
+        # frame, whose z is the world's at the rest attitude (pitch and roll are tiny).
+        off = self._rear_offset_m * yaw_rate
+        d.qvel[0:3] = (v * c - off * s, v * s + off * c, 0.0)
+        d.qvel[5] = yaw_rate
         d.qvel[self._spin_dof] = v / self.wheel_radius_m
         d.ctrl[self._act_steer[0]], d.ctrl[self._act_steer[1]] = dl, dr
         self.servo.reset(delta)

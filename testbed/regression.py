@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mpc.feasibility import demand
 from mpc.params import TUNED
 from testbed.controllers import COMPENSATION, build_controllers
 from testbed.plant import Plant, default_mjcf
@@ -75,6 +76,24 @@ def run_scenario(name: str, controllers: tuple[str, ...]) -> dict[str, dict]:
     return {n: metrics(summarize(r)) for n, r in runs.items()}
 
 
+# The paper's bound on the heading error (its Fig. 4B), for a kinematic car that does not crab.
+PAPER_HEADING_RAD = 0.1
+
+
+def heading_floor_rad(name: str) -> float:
+    """The scenario's heading-error floor: the identified car's largest steady rear-axle slip
+    along the reference (mpc.vehicle.rear_slip_angle). Keeping e_y at zero, the body must point
+    that far off the path tangent; no controller can do better in a steady turn."""
+    return float(np.abs(demand(scenario(name).trajectory()).rear_slip_rad).max())
+
+
+def heading_limit_rad(name: str) -> float:
+    """The absolute limit on max |e_psi|: the paper's 0.1 rad on top of the floor. The paper's
+    e_psi is the heading of a kinematic car, whose rear axle runs along it; on the identified car
+    that is the rear axle's course, which differs from the body heading by the rear slip."""
+    return PAPER_HEADING_RAD + heading_floor_rad(name)
+
+
 def band(values: list[float], base: float, key: str) -> float:
     spread = max(values) - min(values)
     return max(SPREAD_FACTOR * spread, RELATIVE_FLOOR * abs(base), FLOORS[key])
@@ -110,6 +129,7 @@ def make_baselines() -> dict:
             "versions": versions,
             "band_rule": f"{SPREAD_FACTOR} x spread across {VARIANTS}, at least "
                          f"{RELATIVE_FLOOR:.0%} of the value and {FLOORS}",
+            "heading_floor_rad": {name: heading_floor_rad(name) for name in SCENARIOS},
             "scenarios": out}
 
 

@@ -112,12 +112,22 @@ class Runner:
         first = next(iter(self.plants.values()))
         self.ts = float(first.control_period_s)
 
-    def start_state(self) -> tuple[float, float, float, float, float]:
+    def start_state(self) -> tuple[float, float, float, float, float, float]:
+        """(x, y, psi, v, delta, yaw rate) at the start: on the reference (or ``offset_m`` to its
+        left), at its speed, in its steady turn when it starts in a curve.
+
+        A plant that says which steering holds a curvature (``steady_steering_rad``) starts with
+        it and turns at v kappa; otherwise the wheels start straight, as a car placed by hand.
+        """
         r = self.traj.sample(0.0)
         psi = float(r.psi_rad)
         off = self.config.offset_m
+        v, kappa, _ = self.traj.speed_curvature(0.0)
+        first = next(iter(self.plants.values()))
+        steady = getattr(first, "steady_steering_rad", None)
+        delta, yaw_rate = (steady(kappa, v), v * kappa) if steady is not None else (0.0, 0.0)
         return (float(r.x_m) - off * math.sin(psi), float(r.y_m) + off * math.cos(psi), psi,
-                float(r.v_mps), 0.0)
+                float(r.v_mps), delta, yaw_rate)
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> dict[str, ControllerRun]:
         """Run to the end. ``progress(k, n)`` is called once per period, if given.
@@ -131,7 +141,9 @@ class Runner:
         self._rng = {name: np.random.default_rng([self.config.seed, i])
                      for i, name in enumerate(self.plants)}
         for name, plant in self.plants.items():
-            states[name] = plant.reset(*x0)
+            # Only a plant that knows steady turns (steady_steering_rad) takes the yaw rate.
+            states[name] = (plant.reset(*x0[:5], yaw_rate=x0[5])
+                            if hasattr(plant, "steady_steering_rad") else plant.reset(*x0[:5]))
             self.controllers[name].reset(states[name])
         n = math.ceil(self.config.duration_s / self.ts - 1e-9)
         try:

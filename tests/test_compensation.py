@@ -37,7 +37,7 @@ def arc():
 
 def test_off_means_unchanged(arc):
     spy = Spy()
-    comp = DelayUndersteerCompensator(spy, arc, delay_s=0.0, understeer=False)
+    comp = DelayUndersteerCompensator(spy, arc, delay_s=0.0, understeer=False, steer_delay_s=0.0)
     st = State(0.3, 0.01, 0.02, 1.0, 0.05)
     cmd, _ = comp.step(0.0, st)
     assert cmd == spy.cmd
@@ -46,11 +46,12 @@ def test_off_means_unchanged(arc):
                                                                                1.0, 0.05)
 
 
-def test_delay_prediction_uses_the_commands_in_the_pipe(arc):
-    """After two commands of w = 0.5 rad/s, a 0.2 s prediction adds 0.5 * 0.2 = 0.1 rad to the
-    steering and moves the car about v * 0.2 = 0.2 m ahead."""
+def test_delay_prediction_uses_the_commands_sent(arc):
+    """Kinematic car, no servo: after two commands of w = 0.5 rad/s the set point is 0.1 rad,
+    and a 0.2 s prediction moves the car about v * 0.2 = 0.2 m ahead."""
     spy = Spy(Command(0.0, 0.5))
-    comp = DelayUndersteerCompensator(spy, arc, delay_s=0.2, understeer=False)
+    comp = DelayUndersteerCompensator(spy, arc, delay_s=0.2, understeer=False, steer_delay_s=0.0,
+                                      servo_tau_s=0.0)
     st = State(0.0, 0.0, 0.0, 1.0, 0.0)
     comp.step(0.0, st)
     comp.step(0.1, st)
@@ -62,20 +63,90 @@ def test_delay_prediction_uses_the_commands_in_the_pipe(arc):
     assert seen.x_m == pytest.approx(0.2, abs=2e-3)
 
 
-def test_understeer_offset_and_rear_slip_in_a_turn(arc):
-    """In the arc (kappa = 1, v = 1) the inner controller sees the steering less the identified
-    understeer offset, and the heading less the rear slip; the output adds no feed-forward in a
-    steady arc."""
+def test_predicted_wheel_angle_follows_the_servo(arc):
+    """The wheel follows the set point sent, 0.184 s late, through a 65 ms first-order lag.
+
+    One command of w = 1 rad/s at t = 0 ramps the set point from 0 to 0.1 rad over [0, 0.1] s.
+    Predicted at t = 0.1 over 0.3 s, the wheel angle at t = 0.4 s is the lag's closed-form
+    response to that ramp delayed by 0.184 s, starting from the measured 0 rad.
+    """
+    spy = Spy(Command(0.0, 1.0))
+    tau, delay = 0.065, 0.184
+    comp = DelayUndersteerCompensator(spy, arc, delay_s=0.3, understeer=False,
+                                      steer_delay_s=delay, servo_tau_s=tau)
+    st = State(0.0, 0.0, 0.0, 1.0, 0.0)
+    comp.step(0.0, st)
+    spy.cmd = Command(0.0, 0.0)
+    comp.step(0.1, st)
+    t0, t1, t = delay, delay + 0.1, 0.4  # the ramp reaches the servo over [t0, t1]
+    k = 1.0
+    # Ramp response of y' = (u - y)/tau from y(t0) = 0 (the wheel is still at 0 until t0, as
+    # measured at t = 0.1 < t0), then the decay toward the held 0.1 rad after t1.
+    y1 = k * ((t1 - t0) - tau * (1.0 - np.exp(-(t1 - t0) / tau)))
+    expected = 0.1 + (y1 - 0.1) * np.exp(-(t - t1) / tau)
+    # RK4 in 25 ms steps across the input's two kinks (not on the step grid): 1e-4 rad, 0.1 %.
+    assert spy.seen[-1].delta_rad == pytest.approx(expected, abs=1e-4)
+
+
+def _steady_turn(radius: float, speed: float):
+    """Steady state of the identified single-track model (VEHICLE.md, linear tyres, no
+    differential) whose rear axle runs on a circle of ``radius`` at ``speed``: (delta, v_x,
+    v_y, r). Solved here from the force and moment balances, independently of the code."""
+    from scipy.optimize import fsolve
+
+    p = SAV
+
+    def eqs(z):
+        delta, vy, r = z
+        vx = np.sqrt(speed**2 - (vy - p.l_r_m * r) ** 2)
+        cf, cr = (float(c) for c in SAV.cornering_stiffness(vx))  # C(v_x), as identified
+        fyf = cf * (delta - np.arctan2(vy + p.l_f_m * r, vx))
+        fyr = -cr * np.arctan2(vy - p.l_r_m * r, vx)
+        return [fyr + fyf * np.cos(delta) - p.mass_kg * r * vx,
+                p.l_f_m * fyf * np.cos(delta) - p.l_r_m * fyr, r * radius - speed]
+
+    delta, vy, r = fsolve(eqs, [0.3, 0.0, speed / radius], xtol=1e-13)
+    vx = float(np.sqrt(speed**2 - (vy - p.l_r_m * r) ** 2))
+    return float(delta), vx, float(vy), float(r)
+
+
+def test_steady_turn_is_predicted_on_the_arc_with_its_course(arc):
+    """A car in the identified steady turn on the arc (kappa = 1, 1 m/s) stays on it over the
+    prediction: the pose handed on is on the arc (e_y ~ 0), its heading is the rear axle's
+    course, i.e. the path tangent (e_psi ~ 0), not the body heading psi = tangent + alpha_r.
+    The steering handed on is the wheel angle less the identified understeer offset, and a steady
+    arc adds no feed-forward."""
+    s0 = 2.8
+    for s in (s0, s0 + 0.5):
+        assert arc.speed_curvature(s)[1] == pytest.approx(1.0)
+    delta, vx, vy, r = _steady_turn(1.0, 1.0)
+    crab = -np.arctan2(vy - SAV.l_r_m * r, vx)  # the rear axle's slip angle
+    assert 0.03 < crab < 0.1  # the identified car crabs visibly at 1 m/s in a 1 m turn
+    ref = arc.sample(s0)
     spy = Spy(Command(0.0, 0.0))
-    comp = DelayUndersteerCompensator(spy, arc, delay_s=0.0, understeer=True)
-    s = 3.0
-    r = arc.sample(s)
-    st = State(float(r.x_m), float(r.y_m), float(r.psi_rad), 1.0, 0.3)
+    comp = DelayUndersteerCompensator(spy, arc)  # the `sav` defaults: tyres, servo, tyre lag
+    st = State(float(ref.x_m), float(ref.y_m), float(ref.psi_rad) + crab, vx, delta,
+               yaw_rate_radps=r, v_y_mps=vy)
     cmd, _ = comp.step(0.0, st)
+    seen = spy.seen[0]
+    fp = arc.project(seen.x_m, seen.y_m, seen.psi_rad)
+    horizon = comp.horizon_s(vx)
+    assert fp.s_m == pytest.approx(s0 + horizon, abs=2e-3)  # 1 m/s over the horizon
+    # RK4 over a steady state: errors far below the 0.1 mm and 0.1 mrad asked.
+    assert abs(fp.e_y_m) < 1e-4
+    assert abs(fp.e_psi_rad) < 1e-4
     k_us = float(SAV.understeer_gradient(1.0))
-    assert spy.seen[0].delta_rad == pytest.approx(0.3 - k_us * 1.0, abs=1e-6)
-    _, cr = SAV.cornering_stiffness(1.0)
-    slip = SAV.mass_kg * SAV.l_f_m / (SAV.wheelbase_m * float(cr))
-    assert spy.seen[0].psi_rad == pytest.approx(float(r.psi_rad) - slip, abs=1e-6)
+    assert seen.delta_rad == pytest.approx(delta - k_us, abs=1e-6)
     assert abs(cmd.w_delta_radps) < 1e-6
     assert np.isfinite(cmd.a_mps2)
+
+
+def test_horizon_adds_the_tyre_lag():
+    """D(v) = delay + m v / (C_f + C_r): 0.19 s more at 0.5 m/s, 0.07 s at 2 m/s."""
+    comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]),
+                                      delay_s=0.28)
+    assert comp.horizon_s(0.5) - 0.28 == pytest.approx(0.19, abs=0.005)
+    assert comp.horizon_s(2.0) - 0.28 == pytest.approx(0.069, abs=0.002)
+    off = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]),
+                                     delay_s=0.28, tyre_lag=False)
+    assert off.horizon_s(1.0) == 0.28

@@ -310,3 +310,24 @@ def test_infeasible_state_falls_back_and_never_raises(paper, ingredients):
     assert res.status in (Status.INFEASIBLE, Status.FAILED) and res.fallback is Fallback.SHIFTED
     _, res = mpc.step(0.2, State(1e3, 1e3, 0.0, 1.0, 0.0))  # far away: projection still works
     assert res.status in (Status.INFEASIBLE, Status.FAILED)
+
+
+def test_mean_curvature_is_the_curvature_at_each_period_midpoint():
+    """On a clothoid (kappa = c s, linear) the mean of kappa over [s_j, s_j+1] is exactly kappa
+    at the midpoint: ``curvature="mean"`` schedules with it, ``"point"`` with kappa(s_j). The
+    last entry (the terminal parameter's) is kappa(s_N) either way. The tolerance is the Hermite
+    tables' (5 mm grid): 1e-9 1/m."""
+    from mpc.params import TUNED
+    from mpc.reference import Trajectory
+
+    c = 0.4
+    clothoid = Trajectory.from_curvature(lambda s: c * s, lambda s: np.full_like(s, c), 8.0, 1.0)
+    mpcs = {k: LPVMPC(clothoid, TUNED.with_(curvature=k), terminal_P=np.eye(4),
+                      terminal_set="none") for k in ("point", "mean")}
+    s, _, k_mean = mpcs["mean"]._horizon(1.0)
+    _, _, k_point = mpcs["point"]._horizon(1.0)
+    assert np.allclose(k_point, c * s, atol=1e-9)
+    assert np.allclose(k_mean[:-1], c * 0.5 * (s[:-1] + s[1:]), atol=1e-9)
+    assert k_mean[-1] == pytest.approx(k_point[-1])
+    with pytest.raises(ValueError, match="curvature"):
+        TUNED.with_(curvature="midpoint")

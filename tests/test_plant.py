@@ -159,6 +159,23 @@ def test_sav_matches_the_identified_dynamic_bicycle(speed):
     assert tr.r[-1] < 0.8 * kin
 
 
+def test_reset_in_a_steady_turn(sav, ideal):
+    """A reset with a yaw rate starts the chassis turning at it, the rear axle still moving
+    along the heading at v (to 1e-6: the rest attitude's pitch of the chassis is not exactly
+    zero, which tilts the velocities by less than that; the state is read before any step). The
+    steering that holds a curvature is the identified one on `sav`, the kinematic one on
+    `ideal`."""
+    st = sav.reset(0.0, 0.0, 0.3, 1.0, 0.2, yaw_rate=0.8)
+    assert st.yaw_rate_radps == pytest.approx(0.8, abs=1e-6)
+    assert st.v_mps == pytest.approx(1.0, abs=1e-6)
+    # v_y of the CoG, l_r ahead of the rear axle, is l_r r when the rear axle does not slip.
+    assert st.v_y_mps == pytest.approx(SAV.l_r_m * 0.8, abs=1e-6)
+    assert sav.steady_steering_rad(1.0, 1.0) == pytest.approx(
+        float(SAV.steady_state_steering(1.0, 1.0)))
+    assert ideal.steady_steering_rad(1.0, 1.0) == pytest.approx(math.atan(SAV.wheelbase_m))
+    assert sav.steady_steering_rad(10.0, 1.0) == SAV_LIMITS.delta_max_rad  # clipped
+
+
 def test_plant_starts_from_rest_and_stops(sav):
     """The low-speed tyre blend: from rest, accelerate, brake to a stop, stay stopped."""
     cmds = np.zeros((80, 2))

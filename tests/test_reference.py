@@ -205,3 +205,14 @@ def test_bad_points_are_refused(x, y, match):
 def test_time_must_increase():
     with pytest.raises(TrajectoryError, match="not increasing"):
         Trajectory.from_timed_path([0, 1, 2, 2, 3, 4], [0, 1, 2, 3, 4, 5], [0] * 6)
+
+
+@pytest.mark.parametrize("name", ["paper", "circle", "lemniscate"])
+def test_heading_alone_equals_the_sampled_heading(name):
+    """Trajectory.heading (the LPV MPC's mean curvature needs only psi) returns exactly what
+    sample() does, on open and closed paths, across laps and past the ends."""
+    from testbed.scenarios import scenario
+
+    t = scenario(name).trajectory()
+    s = np.linspace(-1.0, 1.5 * t.total_length_m, 2001)
+    assert np.array_equal(t.heading(s), t.sample(s).psi_rad)

@@ -139,3 +139,29 @@ def test_interrupt_keeps_the_rows(straight_ref):
     runs = r.run(progress=stop)
     assert runs["a"].status == "interrupted" and len(runs["a"].rows) == 7
     assert summarize(runs["a"])["status"] == "interrupted"
+
+
+class SteadyPlant(FakePlant):
+    """A FakePlant that knows the kinematic steady turn and records how it was reset."""
+
+    def steady_steering_rad(self, kappa, v):
+        return float(np.arctan(0.174 * kappa))
+
+    def reset(self, x, y, psi, v, delta, yaw_rate=0.0):
+        self.reset_args = (x, y, psi, v, delta, yaw_rate)
+        return super().reset(x, y, psi, v, delta)
+
+
+def test_a_run_that_starts_in_a_curve_starts_in_its_steady_turn():
+    """On a circle (kappa = 1/1.5 from s = 0) a plant that knows its steady steering starts with
+    it and turns at v kappa; a plant that does not starts with the wheels straight."""
+    circle = from_segments([Segment.arc(1.5, 3.0, 1.0)], kappa_blend_m=0.0)
+    v, kappa, _ = circle.speed_curvature(0.0)
+    assert kappa == pytest.approx(1 / 1.5)
+    r = Runner(circle, {"a": Straight()}, SteadyPlant, RunConfig(duration_s=0.2))
+    r.run()
+    *_, delta, yaw = r.plants["a"].reset_args
+    assert delta == pytest.approx(np.arctan(0.174 / 1.5))
+    assert yaw == pytest.approx(v * kappa)
+    r = Runner(circle, {"a": Straight()}, FakePlant, RunConfig(duration_s=0.2))
+    assert r.start_state()[4:] == (0.0, 0.0)
