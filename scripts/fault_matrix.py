@@ -44,7 +44,7 @@ def main() -> int:
                 cell = (f"{c['status']}, {100 * e['rms']:.2f} / {100 * e['max']:.2f}, "
                         f"{c['solver_failures']}")
                 if c.get("error"):
-                    cell += f" ({c['error'][:60]})"
+                    cell += f" ({c['error']})"
                 cells.append(cell)
             label = "all of the above" if i == len(faults) - 1 else f"`{f}`"
             print(f"| {label} | {cells[0]} | {cells[1]} |")
