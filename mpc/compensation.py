@@ -120,7 +120,15 @@ class DelayUndersteerCompensator:
         if not self.understeer:
             return 0.0
         v, k, _ = self.traj.speed_curvature(s)
-        return float(self.vehicle.understeer_gradient(v)) * v * v * k
+        return self._k_us(v) * v * v * k
+
+    def _k_us(self, v_mps: float) -> float:
+        """VehicleParams.understeer_gradient for one speed, in plain floats (the same
+        arithmetic, without numpy's per-call overhead on the control step)."""
+        vp = self.vehicle
+        v = min(max(v_mps, vp.v_identified_mps[0]), vp.v_identified_mps[1])
+        cf, cr = _horner(vp.c_front, v), _horner(vp.c_rear, v)
+        return vp.mass_kg / vp.wheelbase_m * (vp.l_r_m / cf - vp.l_f_m / cr)
 
     def horizon_s(self, v_mps: float) -> float:
         """Prediction horizon D(v) (s): ``delay_s`` plus the tyres' lateral time constant."""
@@ -158,7 +166,7 @@ class DelayUndersteerCompensator:
         vy = getattr(st, "v_y_mps", None)
         if r is None or vy is None or not (math.isfinite(r) and math.isfinite(vy)):
             # Steady state for the measured steering: kappa = tan(delta) / (L + K_us v^2).
-            k_us = float(vp.understeer_gradient(v)) if self.understeer else 0.0
+            k_us = self._k_us(v) if self.understeer else 0.0
             kap = math.tan(d) / (L + k_us * v * v)
             r = v * kap
             slip = 0.0
@@ -180,20 +188,25 @@ class DelayUndersteerCompensator:
                     return a
             return 0.0
 
-        def f(u: float, acc: float, s: tuple) -> tuple:
-            """Time derivative at servo input u and acceleration acc (module docstring)."""
-            _, _, p, vx, vy_, rr, dd = s
+        # Locals for the hot loop: C(v) = (a v + b) v + c, as _horner.
+        (fa, fb, fc), (ra, rb, rc) = vp.c_front, vp.c_rear
+        cos, sin, atan2 = math.cos, math.sin, math.atan2
+
+        def f(u: float, acc: float, p: float, vx: float, vy_: float, rr: float,
+              dd: float) -> tuple:
+            """Time derivative of (x, y, psi, v_x, v_y, r, delta), which does not depend on x, y,
+            at servo input u and acceleration acc (module docstring)."""
             dd_dot = (u - dd) / tau_s if tau_s > 0.0 else 0.0
-            c, sn = math.cos(p), math.sin(p)
+            c, sn = cos(p), sin(p)
             if not dynamic:
                 rr = vx * math.tan(dd) / L
                 return (vx * c, vx * sn, rr, acc, 0.0, 0.0, dd_dot)
             vxc = max(vx, V_DYNAMIC_MIN_MPS)
             vc = min(max(vxc, v_lo), v_hi)
-            fyf = _horner(vp.c_front, vc) * (dd - math.atan2(vy_ + lf * rr, vxc))
-            fyr = -_horner(vp.c_rear, vc) * math.atan2(vy_ - lr * rr, vxc)
+            fyf = ((fa * vc + fb) * vc + fc) * (dd - atan2(vy_ + lf * rr, vxc))
+            fyr = -((ra * vc + rb) * vc + rc) * atan2(vy_ - lr * rr, vxc)
             vry = vy_ - lr * rr  # lateral velocity of the rear axle
-            cd = math.cos(dd)
+            cd = cos(dd)
             return (vx * c - vry * sn, vx * sn + vry * c, rr, acc,
                     (fyr + fyf * cd) / m - rr * vx, (lf * fyf * cd - lr * fyr) / iz, dd_dot)
 
@@ -204,14 +217,18 @@ class DelayUndersteerCompensator:
         grid = [t + 0.5 * h * i for i in range(2 * n + 1)]
         us = [self._servo_input(g) for g in grid]
         accs = [accel(g) for g in grid]
+        # RK4, written out: the stages need only (psi, v_x, v_y, r, delta), not the position.
         for j in range(n):
             i = 2 * j
-            k1 = f(us[i], accs[i], s)
-            k2 = f(us[i + 1], accs[i + 1],
-                   tuple(a + 0.5 * h * b for a, b in zip(s, k1, strict=True)))
-            k3 = f(us[i + 1], accs[i + 1],
-                   tuple(a + 0.5 * h * b for a, b in zip(s, k2, strict=True)))
-            k4 = f(us[i + 2], accs[i + 2], tuple(a + h * b for a, b in zip(s, k3, strict=True)))
+            _, _, p0, v0, y0, r0, d0 = s
+            k1 = f(us[i], accs[i], p0, v0, y0, r0, d0)
+            hh = 0.5 * h
+            k2 = f(us[i + 1], accs[i + 1], p0 + hh * k1[2], v0 + hh * k1[3], y0 + hh * k1[4],
+                   r0 + hh * k1[5], d0 + hh * k1[6])
+            k3 = f(us[i + 1], accs[i + 1], p0 + hh * k2[2], v0 + hh * k2[3], y0 + hh * k2[4],
+                   r0 + hh * k2[5], d0 + hh * k2[6])
+            k4 = f(us[i + 2], accs[i + 2], p0 + h * k3[2], v0 + h * k3[3], y0 + h * k3[4],
+                   r0 + h * k3[5], d0 + h * k3[6])
             s = tuple(a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                       for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True))
             if tau_s <= 0.0:  # no servo lag: the wheel is at its input

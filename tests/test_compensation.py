@@ -150,3 +150,11 @@ def test_horizon_adds_the_tyre_lag():
     off = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]),
                                      delay_s=0.28, tyre_lag=False)
     assert off.horizon_s(1.0) == 0.28
+
+
+def test_scalar_understeer_gradient_is_the_vehicle_s():
+    """The compensator's plain-float K_us(v) (a hot-path copy) is VehicleParams' exactly,
+    inside and outside the identified speed range."""
+    comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]))
+    for v in np.linspace(0.1, 2.5, 97):
+        assert comp._k_us(float(v)) == float(SAV.understeer_gradient(v))
