@@ -100,8 +100,12 @@ class DelayUndersteerCompensator:
         self.steer_delay_s = float(steer_delay_s)
         self.servo_tau_s = float(servo_tau_s)
         self.tyre_lag = tyre_lag and understeer
-        v_hi = vehicle.v_identified_mps[1]
-        self._n_pipe = max(math.ceil(self.horizon_s(v_hi) / ts - 1e-9), 1)
+        # Commands sent within the longest horizon act in the prediction. D(v) is longest at
+        # the low end of the identified range (the tyre lag m v / (C_f + C_r) falls with v),
+        # but take the largest over the range rather than rely on that.
+        v_lo, v_hi = vehicle.v_identified_mps
+        d_max = max(self.horizon_s(v_lo + (v_hi - v_lo) * i / 32) for i in range(33))
+        self._n_pipe = max(math.ceil(d_max / ts - 1e-9), 1)
         # Set points sent: enough periods to cover the steering delay.
         self._n_hist = math.ceil(self.steer_delay_s / ts) + 2
         self.reset()
@@ -180,6 +184,11 @@ class DelayUndersteerCompensator:
             end = horizon - (len(cmds) - 1 - i) * self.ts
             if end > 0.0:
                 a_spans.append((t + max(end - self.ts, 0.0), t + end, c.a_mps2))
+        if a_spans:
+            # The spans are half-open; the newest one also covers the horizon's end, where
+            # RK4's last stage evaluates.
+            t0, t1, a = a_spans[-1]
+            a_spans[-1] = (t0, t1 + 1e-9, a)
         tau_s = self.servo_tau_s
 
         def accel(tau: float) -> float:

@@ -158,3 +158,19 @@ def test_scalar_understeer_gradient_is_the_vehicle_s():
     comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]))
     for v in np.linspace(0.1, 2.5, 97):
         assert comp._k_us(float(v)) == float(SAV.understeer_gradient(v))
+
+
+def test_every_command_within_the_horizon_acts_at_low_speed():
+    """At 0.5 m/s the horizon is at its longest (0.28 + 0.19 s): the five commands sent in it
+    all act, so after a steady 1 m/s^2 the predicted speed is v + 1 m/s^2 * D(0.5) exactly (RK4
+    integrates a constant acceleration exactly). A pipe sized for the horizon at 2 m/s held
+    four and dropped 0.07 s of it."""
+    spy = Spy(Command(1.0, 0.0))
+    straight = from_segments([Segment.straight(20.0, 1.0)])
+    comp = DelayUndersteerCompensator(spy, straight)
+    st = State(1.0, 0.0, 0.0, 0.5, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0)
+    for k in range(6):
+        comp.step(0.1 * k, st)
+    horizon = comp.horizon_s(0.5)
+    assert horizon > 0.4
+    assert spy.seen[-1].v_mps == pytest.approx(0.5 + horizon, abs=1e-9)
