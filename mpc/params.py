@@ -122,7 +122,7 @@ TABLE1 = MPCParams()
 # (eq. 11's Euler truncation makes the LPV MPC ring at the Nyquist rate); the curvature averaged
 # over each period (sampled, it lags the path in quick bends); Table 1's lateral
 # weights; R_w = 50 instead of 1, which otherwise lets the steering rate alternate sign every
-# period; and q_v = 1 instead of 0.1, which lowers the LPV MPC's max e_y on `gipsa-track`.
+# period; and q_v = 1 instead of 0.1, which halves the LPV MPC's speed error on `gipsa-track`.
 # Everything else is Table 1's.
 TUNED = MPCParams(q=(10.0, 10.0, 1.0, 1.0), r=(50.0, 50.0), discretisation="zoh",
                   curvature="mean", name="tuned")
