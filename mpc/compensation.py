@@ -59,10 +59,6 @@ V_DYNAMIC_MIN_MPS = 0.3
 DT_PREDICT_S = 0.025
 
 
-def _horner(c: tuple[float, float, float], v: float) -> float:
-    return (c[0] * v + c[1]) * v + c[2]
-
-
 class DelayUndersteerCompensator:
     """Wrap ``inner`` (any Controller) with delay prediction and understeer feed-forward.
 
@@ -124,15 +120,8 @@ class DelayUndersteerCompensator:
         if not self.understeer:
             return 0.0
         v, k, _ = self.traj.speed_curvature(s)
-        return self._k_us(v) * v * v * k
+        return self.vehicle.understeer_gradient_at(v) * v * v * k
 
-    def _k_us(self, v_mps: float) -> float:
-        """VehicleParams.understeer_gradient for one speed, in plain floats (the same
-        arithmetic, without numpy's per-call overhead on the control step)."""
-        vp = self.vehicle
-        v = min(max(v_mps, vp.v_identified_mps[0]), vp.v_identified_mps[1])
-        cf, cr = _horner(vp.c_front, v), _horner(vp.c_rear, v)
-        return vp.mass_kg / vp.wheelbase_m * (vp.l_r_m / cf - vp.l_f_m / cr)
 
     def horizon_s(self, v_mps: float) -> float:
         """Prediction horizon D(v) (s): ``delay_s`` plus the tyres' lateral time constant."""
@@ -140,8 +129,8 @@ class DelayUndersteerCompensator:
             return self.delay_s
         vp = self.vehicle
         v = min(max(v_mps, vp.v_identified_mps[0]), vp.v_identified_mps[1])
-        c = _horner(vp.c_front, v) + _horner(vp.c_rear, v)
-        return self.delay_s + vp.mass_kg * v / c
+        cf, cr = vp.stiffness_at(v)
+        return self.delay_s + vp.mass_kg * v / (cf + cr)
 
     # ------------------------------------------------------------------ prediction
     def _servo_input(self, tau: float) -> float:
@@ -170,12 +159,12 @@ class DelayUndersteerCompensator:
         vy = getattr(st, "v_y_mps", None)
         if r is None or vy is None or not (math.isfinite(r) and math.isfinite(vy)):
             # Steady state for the measured steering: kappa = tan(delta) / (L + K_us v^2).
-            k_us = self._k_us(v) if self.understeer else 0.0
+            k_us = vp.understeer_gradient_at(v) if self.understeer else 0.0
             kap = math.tan(d) / (L + k_us * v * v)
             r = v * kap
             slip = 0.0
             if self.understeer:
-                slip = m * v * v * kap * lf / (L * _horner(vp.c_rear, min(max(v, v_lo), v_hi)))
+                slip = float(vp.rear_slip_angle(kap, v))
             vy = lr * r - v * math.tan(slip)
         # Accelerations: each command acts ``horizon`` after it was sent, for one period.
         cmds = list(self._pipe)
@@ -197,7 +186,7 @@ class DelayUndersteerCompensator:
                     return a
             return 0.0
 
-        # Locals for the hot loop: C(v) = (a v + b) v + c, as _horner.
+        # Locals for the hot loop: C(v) = (a v + b) v + c, as VehicleParams.stiffness_at.
         (fa, fb, fc), (ra, rb, rc) = vp.c_front, vp.c_rear
         cos, sin, atan2 = math.cos, math.sin, math.atan2
 

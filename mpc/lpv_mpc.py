@@ -241,8 +241,7 @@ class LPVMPC:
             ds = np.diff(s)
             dpsi = np.diff(self.traj.heading(s))
             moving = ds > 1e-9  # a stopped horizon keeps the point curvature
-            k = k.copy()
-            k[:-1][moving] = dpsi[moving] / ds[moving]
+            k[:-1][moving] = dpsi[moving] / ds[moving]  # path_horizon's arrays are fresh
         return s, v, k
 
     def _solve_once(self, z0, rho1, rho2, v_r, kap, x_warm=None):

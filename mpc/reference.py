@@ -148,6 +148,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
         # Plain-float copies for the scalar evaluators on the control step's hot path.
         object.__setattr__(self, "_length", float(self.ds_m * (len(self.x) - 1)))
         object.__setattr__(self, "_n", len(self.x) - 1)
+        object.__setattr__(self, "_last_projection", [None, None])  # [arguments, FrenetPoint]
         # The Hermite slopes of x, y and t, computed once: per call they cost O(table), about
         # 0.3 ms on a 100 m reference at 5 mm, for 11 points of an MPC horizon.
         object.__setattr__(self, "_cos_psi", np.cos(self.psi))
@@ -199,7 +200,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
         s_arr = np.asarray(s, dtype=float)
         i, tau, _, beyond = self._locate(s_arr)
         h = self.ds_m
-        psi = _hermite(self.psi, self.kappa, h, i, tau)
+        psi = self._psi(s_arr, i, tau)
         kappa = _hermite(self.kappa, self.dkappa, h, i, tau)
         dkappa = (1 - tau) * self.dkappa[i] + tau * self.dkappa[i + 1]
         x = _hermite(self.x, self._cos_psi, h, i, tau)
@@ -208,10 +209,9 @@ it is continuous in s). Build with the ``from_*`` class methods.
         dv = (1 - tau) * self.dv[i] + tau * self.dv[i + 1]
         t = _hermite(self.t, self._inv_v, h, i, tau)
         if self.closed:
-            # psi and t continue over laps: add one lap's turning angle and time per lap.
+            # t continues over laps (as psi does, in _psi): add one lap time per lap.
             lap = np.floor(s_arr / self.length_m)
             t = t + lap * self.lap_time_s
-            psi = psi + lap * (self.psi[-1] - self.psi[0])
         else:
             off = beyond != 0.0
             if np.any(off):
@@ -232,6 +232,10 @@ it is continuous in s). Build with the ``from_*`` class methods.
         path, the end tangent's. The same values as ``sample(s).psi_rad``, computed alone."""
         s_arr = np.asarray(s, dtype=float)
         i, tau, _, _ = self._locate(s_arr)
+        return self._psi(s_arr, i, tau)
+
+    def _psi(self, s_arr: NDArray, i: NDArray, tau: NDArray) -> NDArray:
+        """psi_r at s_arr, located at (i, tau): continuous over the laps of a closed path."""
         psi = _hermite(self.psi, self.kappa, self.ds_m, i, tau)
         if self.closed:
             psi = psi + np.floor(s_arr / self.length_m) * (self.psi[-1] - self.psi[0])
@@ -258,7 +262,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
         s_loc = (j + frac) * self.ds_m
         for _ in range(2):
             i, tau, _, _ = self._locate(s_loc)
-            ti = _hermite(self.t, 1.0 / self.v, self.ds_m, i, tau)
+            ti = _hermite(self.t, self._inv_v, self.ds_m, i, tau)
             vi = _hermite(self.v, self.dv, self.ds_m, i, tau)
             s_loc = np.clip(s_loc - (ti - tl) * vi, 0.0, self.length_m)
         return s_loc + lap * self.length_m
@@ -279,7 +283,21 @@ it is continuous in s). Build with the ``from_*`` class methods.
         comes back close to itself) a global search over the whole path is made instead. The
         candidate is refined by Newton's method on (p - r(s)) . t(s) = 0, whose derivative is
         -(1 - kappa e_y). Raises :class:`FrenetError` where 1 - kappa e_y <= 0 (Assumption 2).
+
+        The last result is kept: the compensator (mpc.compensation) and the controller it wraps
+        project the same predicted pose from the same hint each step, and the second asks for
+        work already done. The result is a pure function of the arguments, so this changes no
+        value.
         """
+        key = (x, y, psi, s_hint, window_m)
+        if self._last_projection[0] == key:
+            return self._last_projection[1]
+        fp = self._project(x, y, psi, s_hint, window_m)
+        self._last_projection[:] = [key, fp]
+        return fp
+
+    def _project(self, x: float, y: float, psi: float, s_hint: float | None,
+                 window_m: float) -> FrenetPoint:
         p = np.array([x, y], dtype=float)
         s0 = None
         if s_hint is not None:

@@ -47,6 +47,19 @@ class VehicleParams:
         cr = np.polyval(self.c_rear, v)
         return cf, cr
 
+    def stiffness_at(self, v_mps: float) -> tuple[float, float]:
+        """:meth:`cornering_stiffness` for one speed, in plain floats: the same clip and the
+        same Horner evaluation as ``np.polyval``, so the same values to the last bit, without
+        numpy's per-call overhead (the control step calls it)."""
+        v = min(max(v_mps, self.v_identified_mps[0]), self.v_identified_mps[1])
+        (a, b, c), (d, e, f) = self.c_front, self.c_rear
+        return (a * v + b) * v + c, (d * v + e) * v + f
+
+    def understeer_gradient_at(self, v_mps: float) -> float:
+        """:meth:`understeer_gradient` for one speed, in plain floats (same values)."""
+        cf, cr = self.stiffness_at(v_mps)
+        return self.mass_kg / self.wheelbase_m * (self.l_r_m / cf - self.l_f_m / cr)
+
     def understeer_gradient(self, v_mps: ArrayLike) -> NDArray:
         """Understeer gradient K_us(v) = m/L (l_r/C_f - l_f/C_r), rad/(m/s^2).
 

@@ -26,25 +26,11 @@ import numpy as np
 from mpc.controller import State
 from mpc.lpv_mpc import LPVMPC
 from mpc.models import kinematic_rk4
-from mpc.nmpc import NMPC
-from mpc.nmpc_rti import NMPCRTI
 from mpc.params import TABLE1
-from testbed.bench import _stats as stats
+from testbed.bench import DEFAULT_CONTROLLERS, WARMUP, time_on_states
+from testbed.controllers import build_controllers
 from testbed.scenarios import scenario
 from testbed.terminal_cache import load_or_synthesize
-
-VARIANTS = {
-    "lpv": lambda t, i: LPVMPC(t, TABLE1, i, backend="daqp", terminal_set="exact"),
-    "lpv-daqp-polytope": lambda t, i: LPVMPC(t, TABLE1, i, backend="daqp",
-                                             terminal_set="polytope", name="lpv-daqp-polytope"),
-    "lpv-clarabel": lambda t, i: LPVMPC(t, TABLE1, i, backend="clarabel"),
-    "lpv-osqp": lambda t, i: LPVMPC(t, TABLE1, i, backend="osqp"),
-    "lpv-resched": lambda t, i: LPVMPC(t, TABLE1, i, reschedule=True, name="lpv-resched"),
-    "nmpc": lambda t, i: NMPC(t, TABLE1, expand=True),
-    "nmpc-noexpand": lambda t, i: NMPC(t, TABLE1, expand=False),
-    "nmpc-rti": lambda t, i: NMPCRTI(t, TABLE1),
-}
-WARMUP = 10
 
 
 def record_states(traj, ing) -> list[State]:
@@ -92,19 +78,10 @@ def main() -> int:
     states = record_states(traj, ing)
     if args.compare_blas_threads:
         compare_blas_threads(traj, ing, states, args.repeats)
-    out = {}
-    for name, make in VARIANTS.items():
-        solve, step, fails = [], [], 0
-        for _ in range(args.repeats):
-            mpc = make(traj, ing)
-            for k, st in enumerate(states):
-                _, res = mpc.step(k * TABLE1.ts, st)
-                fails += not res.status.usable
-                if k >= WARMUP:
-                    solve.append(res.solve_time_ms)
-                    step.append(res.step_time_ms)
-        out[name] = {"solve_time_ms": stats(solve), "step_time_ms": stats(step),
-                     "failures": fails}
+    # Table 1 on eq. 2: every controller as the command line builds it, without compensation.
+    out = {name: time_on_states(
+        lambda n=name: build_controllers([n], traj, TABLE1)[n], states, args.repeats, TABLE1.ts)
+        for name in DEFAULT_CONTROLLERS}
     base = out["lpv"]["step_time_ms"]["median"]
     base_solve = out["lpv"]["solve_time_ms"]["median"]
     print(f"{args.scenario}: {len(states)} states x {args.repeats} passes, warm-up {WARMUP} "

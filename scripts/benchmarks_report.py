@@ -19,6 +19,7 @@ from pathlib import Path
 from testbed.bench import DEFAULT_CONTROLLERS, bench
 from testbed.cli import main as cli
 from testbed.results import environment
+from testbed.runner import default_duration_s
 from testbed.scenarios import SCENARIOS, scenario
 
 PAPER = ("The paper (MATLAB/Simulink, MOSEK, its own machine): mean optimisation time 4 ms for the"
@@ -70,7 +71,7 @@ def main() -> int:
                     f"{fmt(st['median'])} / {fmt(st['p95'])} / {fmt(st['max'])} | "
                     f"{c['solver_failures']} |")
             res, n_states = bench(t, list(DEFAULT_CONTROLLERS), "sav", args.repeats,
-                                  1.25 * t.duration_s + 2.0)
+                                  default_duration_s(t))
             fs = min(v["solve_time_ms"]["median"] for v in res.values())
             ft = min(v["step_time_ms"]["median"] for v in res.values())
             lines += ["", f"`testbed bench --scenario {sc}`: {n_states} states x {args.repeats} "

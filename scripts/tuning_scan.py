@@ -2,7 +2,8 @@
 
     python scripts/tuning_scan.py
 
-Both scans run `lpv` and `nmpc` in lockstep on the `sav` plant, with the soft error box, the
+It first prints what `paper` and `gipsa-track` ask of the identified car. The scans run `lpv`
+and `nmpc` in lockstep on the `sav` plant, with the soft error box, the
 exact (ZOH) discretisation and the compensator of mpc.compensation.
 - The curvature scan compares the LPV MPC scheduled with kappa(s_j) against its mean over
   each period, on `ideal` (no compensator) and `sav` (the NMPC does not use kappa: its column
@@ -20,16 +21,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpc.compensation import DelayUndersteerCompensator
+from mpc.feasibility import demand
 from mpc.params import TABLE1, TUNED
 from mpc.terminal import TerminalSynthesisError
-from testbed.controllers import COMPENSATION, build_controllers
-from testbed.plant import Plant
-from testbed.runner import RunConfig, Runner, summarize
-from testbed.scenarios import SCENARIOS, scenario
+from testbed.controllers import COMPENSATION
+from testbed.regression import run_lockstep
+from testbed.runner import CSV_COLUMNS, summarize
+from testbed.scenarios import scenario
 
-# (base delay s, tyre lag): the chosen one, 0.03 s either side of it, and the horizon without
-# the tyre term at about its mean value over `paper` (0.28 + 0.1 s).
+# (base delay s, tyre lag): the chosen one with 0.03 s steps either side of it, and the horizon
+# without the tyre term at about its mean value over `paper` (0.28 + 0.1 s).
 DELAYS = ((0.22, True), (0.25, True), (0.28, True), (0.31, True), (0.34, True),
           (0.25, False), (0.38, False))
 # Table 1; the previous tuning (for the kinematic delay predictor); Table 1's q with R_w raised;
@@ -38,25 +39,18 @@ WEIGHTS = [(TABLE1.q, TABLE1.r), ((0.2, 20, 0.1, 1), (50, 50)), ((10, 10, 0.1, 1
            ((1, 10, 1, 1), (50, 50)), ((10, 10, 1, 1), (50, 20)), ((10, 10, 1, 1), (50, 200)),
            (TUNED.q, TUNED.r)]
 
+W_COL = CSV_COLUMNS.index("w_delta_radps")
+
 
 def run(name: str, params, delay: float | None, tyre_lag: bool = True,
         plant: str = "sav") -> dict:
-    """One lockstep run of lpv and nmpc; ``delay=None`` means no compensator (``ideal``)."""
-    traj = scenario(name).trajectory()
-    sc = SCENARIOS[name]
-    ctrls = build_controllers(["lpv", "nmpc"], traj, params)
-    if delay is not None:
-        comp = {**COMPENSATION["sav"], "delay_s": delay, "tyre_lag": tyre_lag}
-        ctrls = {n: DelayUndersteerCompensator(c, traj, delta_max_rad=params.delta_max_rad,
-                                               w_max_radps=params.w_max_radps, **comp)
-                 for n, c in ctrls.items()}
-    runs = Runner(traj, ctrls, lambda: Plant(plant),
-                  RunConfig(duration_s=1.25 * traj.duration_s + 2.0, lost_e_y_m=sc.lost_e_y_m,
-                            lost_e_psi_rad=sc.lost_e_psi_rad)).run()
+    """One lockstep run of lpv and nmpc; on ``ideal`` (``delay=None``) there is no compensator."""
+    comp = None if delay is None else {"delay_s": delay, "tyre_lag": tyre_lag}
+    runs = run_lockstep(name, ("lpv", "nmpc"), params, plant=plant, compensation=comp)
     out = {}
     for n, r in runs.items():
         s = summarize(r)
-        w = np.array([row[11] for row in r.rows])
+        w = np.array([row[W_COL] for row in r.rows])
         out[n] = (s["status"], 100 * s["lateral_error_m"]["rms"], 100 * s["lateral_error_m"]["max"],
                   s["heading_error_rad"]["max"], float(np.sqrt(np.mean(w**2))))
     return out
@@ -66,7 +60,23 @@ def cell(out: dict, i: int, fmt: str) -> str:
     return " / ".join(format(out[n][i], fmt) for n in ("lpv", "nmpc"))
 
 
+def demands() -> None:
+    """What `paper` and `gipsa-track` ask of the identified car (docs/tuning.md quotes it)."""
+    print("| scenario | max identified δ (rad) | max identified δ rate (rad/s) | "
+          "max change of κ in one period (1/m) | max rear slip (rad) |\n|---|---|---|---|---|")
+    for name in ("paper", "gipsa-track"):
+        t = scenario(name).trajectory()
+        d = demand(t)
+        rate = d.v_mps * np.gradient(d.delta_identified_rad, t.ds_m)
+        k_next = t.curvature(np.minimum(d.s_m + TUNED.ts * d.v_mps, t.length_m))
+        print(f"| {name} | {np.abs(d.delta_identified_rad).max():.2f} | "
+              f"{np.abs(rate).max():.2f} | {np.abs(k_next - t.kappa).max():.2f} | "
+              f"{np.abs(d.rear_slip_rad).max():.3f} |", flush=True)
+    print()
+
+
 def main() -> int:
+    demands()
     base = COMPENSATION["sav"]
     print("| scenario | plant | curvature | e_y RMS (cm) | e_y max (cm) | e_psi max (rad) |\n"
           "|---|---|---|---|---|---|")

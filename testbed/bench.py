@@ -14,8 +14,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mpc.controller import State
-from mpc.params import TUNED as TABLE1
+from mpc.controller import Controller, State
+from mpc.params import TUNED
 from mpc.reference import Trajectory
 from testbed.controllers import build_controllers
 from testbed.plant import Plant
@@ -27,7 +27,7 @@ DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "
 
 
 def record_states(traj: Trajectory, plant: str, duration_s: float) -> list[State]:
-    ctrl = build_controllers(["lpv"], traj, TABLE1, plant=plant)
+    ctrl = build_controllers(["lpv"], traj, TUNED, plant=plant)
     runner = Runner(traj, ctrl, lambda: Plant(plant), RunConfig(duration_s=duration_s))
     runs = runner.run()
     return [State(*r[1:6]) for r in runs["lpv"].rows]  # x, y, psi, v, delta of each row
@@ -37,6 +37,24 @@ def _stats(v) -> dict:
     a = np.asarray(v, dtype=float)
     return {"mean": float(a.mean()), "median": float(np.median(a)),
             "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def time_on_states(
+    make: Callable[[], Controller], states: list[State], repeats: int, ts: float,
+) -> dict:
+    """Replay ``states`` in order through a fresh controller from ``make``, ``repeats`` times:
+    the solve and step time statistics (the first WARMUP steps of each pass left out) and the
+    count of unusable solves."""
+    solve, step, fails = [], [], 0
+    for _ in range(repeats):
+        ctrl = make()
+        for k, st in enumerate(states):
+            _, res = ctrl.step(k * ts, st)
+            fails += not res.status.usable
+            if k >= WARMUP:
+                solve.append(res.solve_time_ms)
+                step.append(res.step_time_ms)
+    return {"solve_time_ms": _stats(solve), "step_time_ms": _stats(step), "failures": fails}
 
 
 def bench(
@@ -49,17 +67,9 @@ def bench(
     for name in names:
         if progress:
             progress(name)
-        solve, step, fails = [], [], 0
-        for _ in range(repeats):
-            ctrl = build_controllers([name], traj, TABLE1, plant=plant)[name]
-            for k, st in enumerate(states):
-                _, res = ctrl.step(k * TABLE1.ts, st)
-                fails += not res.status.usable
-                if k >= WARMUP:
-                    solve.append(res.solve_time_ms)
-                    step.append(res.step_time_ms)
-        out[name] = {"solve_time_ms": _stats(solve), "step_time_ms": _stats(step),
-                     "failures": fails}
+        out[name] = time_on_states(
+            lambda n=name: build_controllers([n], traj, TUNED, plant=plant)[n], states,
+            repeats, TUNED.ts)
     return out, len(states)
 
 

@@ -402,7 +402,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         write_json_atomic,
         write_logs,
     )
-    from testbed.runner import Clock, RunConfig, Runner
+    from testbed.runner import Clock, RunConfig, Runner, default_duration_s
 
     names = parse_controllers(args.controllers)
     pert = parse_perturb(args.perturb)
@@ -426,8 +426,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except InconsistentParametersError as exc:
         raise InputError(f"{source}: {exc}") from None
     probe = Plant(args.plant)
-    # Default: the reference's duration with slack for a car that lags behind its time law.
-    duration = args.duration if args.duration is not None else 1.25 * traj.duration_s + 2.0
+    duration = args.duration if args.duration is not None else default_duration_s(traj)
     config = RunConfig(duration_s=duration, latency=args.latency, lost_e_y_m=lost_y,
                        lost_e_psi_rad=lost_psi, a_max_mps2=probe.a_max_mps2,
                        w_max_radps=probe.w_delta_max_radps,

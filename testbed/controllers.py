@@ -85,12 +85,13 @@ COMPENSATION = {"sav": {"delay_s": 0.28, "understeer": True, "tyre_lag": True}, 
 
 def build_controllers(
     names: list[str], traj: Trajectory, params: MPCParams = TABLE1, plant: str | None = None,
-    solver_max_iter: int | None = None,
+    solver_max_iter: int | None = None, compensation: dict | None = None,
 ) -> dict[str, Controller]:
     """Build the named controllers; terminal ingredients are computed once (or cached).
 
     With ``plant`` ("sav" or "ideal"), each controller is wrapped in the compensation that
     plant calls for (:data:`COMPENSATION`), identically for every controller.
+    ``compensation`` overrides some of those settings (a scan's delay, say).
     """
     from mpc.compensation import DelayUndersteerCompensator
 
@@ -98,6 +99,8 @@ def build_controllers(
     if any(CONTROLLERS[n][1] for n in names):
         ing, _ = load_or_synthesize(traj, params)
     comp = COMPENSATION.get(plant) if plant else None
+    if comp and compensation:
+        comp = {**comp, **compensation}
     out = {}
     for n in names:
         ctrl = CONTROLLERS[n][2](traj, params, ing, solver_max_iter)

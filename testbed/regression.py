@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from mpc.feasibility import demand
-from mpc.params import TUNED
+from mpc.params import TUNED, MPCParams
 from testbed.controllers import COMPENSATION, build_controllers
 from testbed.plant import Plant, default_mjcf
-from testbed.runner import RunConfig, Runner, summarize
+from testbed.runner import ControllerRun, RunConfig, Runner, default_duration_s, summarize
 from testbed.scenarios import SCENARIOS, scenario
 
 BASELINE_FILE = Path(__file__).resolve().parent.parent / "tests" / "baselines" / "tracking.json"
@@ -65,15 +65,25 @@ def metrics(summary: dict) -> dict:
             "e_psi_rms": ep["rms"], "e_psi_max": ep["max"], "v_rms": ev["rms"], "v_max": ev["max"]}
 
 
-def run_scenario(name: str, controllers: tuple[str, ...]) -> dict[str, dict]:
-    """One lockstep run of ``controllers`` on the scenario; the metrics of each."""
+def run_lockstep(
+    name: str, controllers: tuple[str, ...], params: MPCParams = TUNED, plant: str = PLANT,
+    compensation: dict | None = None,
+) -> dict[str, ControllerRun]:
+    """One lockstep run of ``controllers`` on the scenario, with the testbed's defaults: the
+    plant's compensation (``compensation`` overrides some of it), the default duration and the
+    scenario's bounds. The regression tests and scripts/tuning_scan.py both run through here."""
     t = scenario(name).trajectory()
     sc = SCENARIOS[name]
-    ctrls = build_controllers(list(controllers), t, TUNED, plant=PLANT)
-    cfg = RunConfig(duration_s=1.25 * t.duration_s + 2.0, lost_e_y_m=sc.lost_e_y_m,
+    ctrls = build_controllers(list(controllers), t, params, plant=plant,
+                              compensation=compensation)
+    cfg = RunConfig(duration_s=default_duration_s(t), lost_e_y_m=sc.lost_e_y_m,
                     lost_e_psi_rad=sc.lost_e_psi_rad)
-    runs = Runner(t, ctrls, lambda: Plant(PLANT), cfg).run()
-    return {n: metrics(summarize(r)) for n, r in runs.items()}
+    return Runner(t, ctrls, lambda: Plant(plant), cfg).run()
+
+
+def run_scenario(name: str, controllers: tuple[str, ...]) -> dict[str, dict]:
+    """One lockstep run of ``controllers`` on the scenario; the metrics of each."""
+    return {n: metrics(summarize(r)) for n, r in run_lockstep(name, controllers).items()}
 
 
 # The paper's bound on the heading error (its Fig. 4B), for a kinematic car that does not crab.

@@ -46,10 +46,17 @@ class PlantLike(Protocol):
     control_period_s: float
 
     def reset(self, x: float, y: float, psi: float, v: float, delta: float): ...
+    # Optional: steady_steering_rad(kappa, v) -> float, and then reset(..., yaw_rate=...).
 
     def step(self, a_mps2: float, w_delta_radps: float, delay_s: float = 0.0): ...
 
     def apply(self, a_mps2: float, w_delta_radps: float) -> None: ...
+
+
+def default_duration_s(traj: Trajectory) -> float:
+    """A run's default length (s): the reference's duration, with slack for a car that lags
+    behind its time law (25 % and 2 s)."""
+    return 1.25 * traj.duration_s + 2.0
 
 
 @dataclass(frozen=True)
@@ -140,10 +147,10 @@ class Runner:
         # One seeded noise stream per controller, so that each run repeats bit for bit.
         self._rng = {name: np.random.default_rng([self.config.seed, i])
                      for i, name in enumerate(self.plants)}
+        # A yaw rate only comes from a plant that knows steady turns; others get none.
+        turn = {"yaw_rate": x0[5]} if x0[5] else {}
         for name, plant in self.plants.items():
-            # Only a plant that knows steady turns (steady_steering_rad) takes the yaw rate.
-            states[name] = (plant.reset(*x0[:5], yaw_rate=x0[5])
-                            if hasattr(plant, "steady_steering_rad") else plant.reset(*x0[:5]))
+            states[name] = plant.reset(*x0[:5], **turn)
             self.controllers[name].reset(states[name])
         n = math.ceil(self.config.duration_s / self.ts - 1e-9)
         try:

@@ -131,33 +131,40 @@ def test_steady_turn_is_predicted_on_the_arc_with_its_course(arc):
     seen = spy.seen[0]
     fp = arc.project(seen.x_m, seen.y_m, seen.psi_rad)
     horizon = comp.horizon_s(vx)
-    assert fp.s_m == pytest.approx(s0 + horizon, abs=2e-3)  # 1 m/s over the horizon
-    # RK4 over a steady state: errors far below the 0.1 mm and 0.1 mrad asked.
-    assert abs(fp.e_y_m) < 1e-4
-    assert abs(fp.e_psi_rad) < 1e-4
+    # The rear axle runs the arc at 1 m/s. RK4 (25 ms steps) integrates this rotation at 1 rad/s
+    # with a local error of about (r h)^5 / 120 = 8e-11 per step, 15 steps: 1e-8 bounds it
+    # (measured 5e-11).
+    assert fp.s_m == pytest.approx(s0 + horizon, abs=1e-8)
+    assert abs(fp.e_y_m) < 1e-8
+    assert abs(fp.e_psi_rad) < 1e-8
     k_us = float(SAV.understeer_gradient(1.0))
-    assert seen.delta_rad == pytest.approx(delta - k_us, abs=1e-6)
+    # The wheel already sits at its set point, so it holds it: exact up to rounding.
+    assert seen.delta_rad == pytest.approx(delta - k_us, abs=1e-12)
     assert abs(cmd.w_delta_radps) < 1e-6
     assert np.isfinite(cmd.a_mps2)
 
 
 def test_horizon_adds_the_tyre_lag():
-    """D(v) = delay + m v / (C_f + C_r): 0.19 s more at 0.5 m/s, 0.07 s at 2 m/s."""
+    """D(v) = delay + m v / (C_f + C_r), against VEHICLE.md's printed stiffnesses: C_f + C_r =
+    1.04 + 2.10 N/rad at 0.5 m/s and 8.65 + 26.18 at 2 m/s. They are rounded to 0.01 N/rad, so
+    the sum is known to 0.01, which moves m v / C by (m v / C^2) 0.01: 6e-4 s and 2e-5 s."""
     comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]),
                                       delay_s=0.28)
-    assert comp.horizon_s(0.5) - 0.28 == pytest.approx(0.19, abs=0.005)
-    assert comp.horizon_s(2.0) - 0.28 == pytest.approx(0.069, abs=0.002)
+    m = SAV.mass_kg
+    assert comp.horizon_s(0.5) - 0.28 == pytest.approx(m * 0.5 / (1.04 + 2.10), abs=6e-4)
+    assert comp.horizon_s(2.0) - 0.28 == pytest.approx(m * 2.0 / (8.65 + 26.18), abs=2e-5)
     off = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]),
                                      delay_s=0.28, tyre_lag=False)
     assert off.horizon_s(1.0) == 0.28
 
 
-def test_scalar_understeer_gradient_is_the_vehicle_s():
-    """The compensator's plain-float K_us(v) (a hot-path copy) is VehicleParams' exactly,
-    inside and outside the identified speed range."""
-    comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]))
+def test_plain_float_tyre_figures_are_the_numpy_ones():
+    """VehicleParams' plain-float stiffness and understeer gradient (the compensator's hot path)
+    equal the numpy versions exactly, inside and outside the identified speed range."""
     for v in np.linspace(0.1, 2.5, 97):
-        assert comp._k_us(float(v)) == float(SAV.understeer_gradient(v))
+        cf, cr = SAV.cornering_stiffness(v)
+        assert SAV.stiffness_at(float(v)) == (float(cf), float(cr))
+        assert SAV.understeer_gradient_at(float(v)) == float(SAV.understeer_gradient(v))
 
 
 def test_every_command_within_the_horizon_acts_at_low_speed():
