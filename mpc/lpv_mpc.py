@@ -46,9 +46,10 @@ from mpc.controller import (
     StepResult,
     fallback_step,
 )
+from mpc.feasibility import check_consistency
 from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling, lpv_zoh
-from mpc.params import TABLE1, MPCParams, check_consistency
+from mpc.params import TABLE1, MPCParams
 from mpc.qp import BACKENDS, check_point, make_backend
 from mpc.reference import FrenetError, Trajectory
 from mpc.terminal import TerminalIngredients, scaled_system, synthesize
@@ -96,9 +97,11 @@ class LPVMPC:
             raise ValueError("OSQP cannot take the terminal ellipsoid; use terminal_set='polytope'")
         self.traj = traj
         self.params = params
-        self.envelope = check_consistency(traj, params)
+        self.feasibility = check_consistency(traj, params)
+        # The terminal certificate covers the parameters' whole operating envelope
+        # (mpc.envelope); testbed reads it from disk, a bare LPVMPC solves its LMIs.
         self.terminal = terminal if terminal is not None or terminal_P is not None else (
-            synthesize(traj, params)
+            synthesize(params)
         )
         self.backend_name = backend
         self.terminal_set = terminal_set
@@ -283,8 +286,9 @@ class LPVMPC:
         # Terminal ingredients at the predicted terminal parameter rho_N.
         rho_n = np.array([rho1[n_h], rho2[n_h]])
         if self.terminal is not None:
-            box = self.terminal.box
-            rho_n = np.clip(rho_n, box.rho_min, box.rho_max)
+            # Clipped into the certified box: below v_min (a rest phase) the certificate does
+            # not hold, and the set of the box's edge is used (docs/lpv_mpc.md).
+            rho_n = self.terminal.box.clip(rho_n)
             Y = self.terminal.Y_at(rho_n)
             Pset = np.linalg.inv(Y)
             P = self.terminal.gamma * Pset

@@ -45,9 +45,10 @@ from mpc.controller import (
     StepResult,
     fallback_step,
 )
+from mpc.feasibility import check_consistency
 from mpc.horizon import path_horizon
 from mpc.models import kinematic_casadi
-from mpc.params import TABLE1, MPCParams, check_consistency
+from mpc.params import TABLE1, MPCParams
 from mpc.reference import FrenetError, Trajectory
 
 NXC = 5  # x, y, psi, v, delta

@@ -33,10 +33,11 @@ from mpc.controller import (
     StepResult,
     fallback_step,
 )
+from mpc.feasibility import check_consistency
 from mpc.horizon import path_horizon
 from mpc.models import kinematic_casadi
 from mpc.nmpc import NXC, physical_weights, rk4_casadi
-from mpc.params import TABLE1, MPCParams, check_consistency
+from mpc.params import TABLE1, MPCParams
 from mpc.qp import check_point, make_backend
 from mpc.reference import FrenetError, Trajectory
 

@@ -31,8 +31,9 @@ Reading of Table 1
   - steering within +-0.7 rad, the servo's limit.
 
 Consistency (eqs. 24-25): the reference plus the allowed error must stay inside the state
-limits, and the reference input must leave room inside the input limits. :func:`check_consistency`
-refuses a parameter set that breaks this for a given reference, naming what fails.
+limits, and the reference input must leave room inside the input limits. Both are built into the
+parameters' operating envelope (:func:`mpc.envelope.envelope_for`);
+:func:`mpc.feasibility.check_consistency` refuses a reference that leaves it, naming what fails.
 """
 
 from __future__ import annotations
@@ -41,8 +42,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
-
-from mpc.reference import Trajectory
 
 
 class InconsistentParametersError(ValueError):
@@ -127,70 +126,3 @@ TABLE1 = MPCParams()
 TUNED = MPCParams(q=(10.0, 10.0, 1.0, 1.0), r=(50.0, 50.0), discretisation="zoh",
                   curvature="mean", name="tuned")
 PRESETS = {"table1": TABLE1, "tuned": TUNED}
-
-
-@dataclass(frozen=True)
-class ReferenceEnvelope:
-    """What a reference asks of the controller (one lap), in physical units."""
-
-    v_range: tuple[float, float]
-    delta_ref_max: float  # max |L kappa|, the LPV model's steady-state steering
-    a_ref_max: float
-    w_ref_max: float
-    kappa_range: tuple[float, float]
-
-
-def envelope(traj: Trajectory, params: MPCParams = TABLE1) -> ReferenceEnvelope:
-    L = params.wheelbase_m
-    v = traj.v
-    return ReferenceEnvelope(
-        v_range=(float(v.min()), float(v.max())),
-        delta_ref_max=float(np.abs(L * traj.kappa).max()),
-        a_ref_max=float(np.abs(v * traj.dv).max()),
-        w_ref_max=float(np.abs(L * traj.dkappa * v).max()),
-        kappa_range=(float(traj.kappa.min()), float(traj.kappa.max())),
-    )
-
-
-def check_consistency(traj: Trajectory, params: MPCParams = TABLE1) -> ReferenceEnvelope:
-    """Eqs. (24)-(25) for ``traj``: raise :class:`InconsistentParametersError` if broken."""
-    env = envelope(traj, params)
-    e_y, _e_psi, e_v, e_d = params.e_max
-    problems = []
-    v0, v1 = params.v_limits_mps
-    if env.v_range[1] + e_v > v1:
-        problems.append(
-            f"max reference speed {env.v_range[1]:.3f} + e_max {e_v} m/s exceeds the speed "
-            f"limit {v1} m/s (eq. 24)"
-        )
-    if env.v_range[0] - e_v < v0:
-        problems.append(
-            f"min reference speed {env.v_range[0]:.3f} - e_max {e_v} m/s is below {v0} m/s "
-            f"(eq. 25)"
-        )
-    if env.delta_ref_max + e_d > params.delta_max_rad:
-        problems.append(
-            f"reference steering {env.delta_ref_max:.3f} + e_max {e_d} rad exceeds the "
-            f"steering limit {params.delta_max_rad} rad (eq. 24)"
-        )
-    if env.a_ref_max >= params.a_max_mps2:
-        problems.append(
-            f"reference acceleration {env.a_ref_max:.3f} m/s^2 leaves no room under "
-            f"u_max = {params.a_max_mps2:g} m/s^2"
-        )
-    if env.w_ref_max >= params.w_max_radps:
-        problems.append(
-            f"reference steering rate {env.w_ref_max:.3f} rad/s leaves no room under "
-            f"u_max = {params.w_max_radps:g} rad/s"
-        )
-    k_max = max(abs(env.kappa_range[0]), abs(env.kappa_range[1]))
-    if k_max * e_y >= 1.0:
-        problems.append(
-            f"e_max {e_y} m reaches the centre of curvature (radius {1 / k_max:.3f} m): "
-            f"1 - kappa e_y must stay positive (Assumption 2)"
-        )
-    if problems:
-        raise InconsistentParametersError(
-            f"parameters {params.name!r} do not fit the reference: " + "; ".join(problems)
-        )
-    return env

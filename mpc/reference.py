@@ -35,7 +35,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import cumulative_simpson
-from scipy.interpolate import make_smoothing_spline, splev, splprep
+from scipy.interpolate import make_smoothing_spline, splev
+
+from mpc.smoothing import SmoothingError, smooth_path
 
 DEFAULT_DS_M = 0.005  # table step: Hermite error ~ ds^4 * |kappa|^3, far below a micrometre
 # 1 - kappa e_y at or below this is the Frenet singularity (Assumption 2); the margin above 0
@@ -83,7 +85,7 @@ class ReferenceSample:
     kappa_1pm: NDArray
     dkappa_1pm2: NDArray
     v_mps: NDArray
-    a_mps2: NDArray  # longitudinal acceleration of the time law, v dv/ds
+    a_mps2: NDArray  # longitudinal acceleration of the time law, v dv/ds = d(v^2/2)/ds
     t_s: NDArray
 
 
@@ -149,12 +151,16 @@ it is continuous in s). Build with the ``from_*`` class methods.
         object.__setattr__(self, "_length", float(self.ds_m * (len(self.x) - 1)))
         object.__setattr__(self, "_n", len(self.x) - 1)
         object.__setattr__(self, "_last_projection", [None, None])  # [arguments, FrenetPoint]
-        # The Hermite slopes of x, y and t, computed once: per call they cost O(table), about
+        # The Hermite slopes of x and y, computed once: per call they cost O(table), about
         # 0.3 ms on a 100 m reference at 5 mm, for 11 points of an MPC horizon.
         object.__setattr__(self, "_cos_psi", np.cos(self.psi))
         object.__setattr__(self, "_sin_psi", np.sin(self.psi))
-        with np.errstate(divide="ignore"):
-            object.__setattr__(self, "_inv_v", 1.0 / self.v)
+        # The time law's constant acceleration per cell (see _time_law), and the acceleration
+        # at each grid point as d(v^2/2)/ds, which stays finite where v = 0 (a start from rest
+        # has v ~ sqrt(s): dv/ds is infinite there, v dv/ds is not).
+        w = self.v * self.v
+        object.__setattr__(self, "_cell_acc", np.diff(w) / (2.0 * self.ds_m))
+        object.__setattr__(self, "_acc", 0.5 * _periodic_gradient(w, self.ds_m, self.closed))
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -206,8 +212,8 @@ it is continuous in s). Build with the ``from_*`` class methods.
         x = _hermite(self.x, self._cos_psi, h, i, tau)
         y = _hermite(self.y, self._sin_psi, h, i, tau)
         v = _hermite(self.v, self.dv, h, i, tau)
-        dv = (1 - tau) * self.dv[i] + tau * self.dv[i + 1]
-        t = _hermite(self.t, self._inv_v, h, i, tau)
+        acc = (1 - tau) * self._acc[i] + tau * self._acc[i + 1]
+        t = self._cell_time(i, tau)
         if self.closed:
             # t continues over laps (as psi does, in _psi): add one lap time per lap.
             lap = np.floor(s_arr / self.length_m)
@@ -219,9 +225,22 @@ it is continuous in s). Build with the ``from_*`` class methods.
                 y = np.where(off, y + beyond * np.sin(psi), y)
                 kappa = np.where(off, 0.0, kappa)
                 dkappa = np.where(off, 0.0, dkappa)
-                dv = np.where(off, 0.0, dv)
-                t = t + beyond / v
-        return ReferenceSample(s_arr, x, y, psi, kappa, dkappa, v, v * dv, t)
+                acc = np.where(off, 0.0, acc)
+                # Past an end at rest the reference stays there: its time is the end's.
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t = np.where(off & (v > 0.0), t + beyond / np.where(v > 0.0, v, 1.0), t)
+        return ReferenceSample(s_arr, x, y, psi, kappa, dkappa, v, acc, t)
+
+    def _cell_time(self, i: NDArray, tau: NDArray) -> NDArray:
+        """Time law at fraction tau of cell i: constant acceleration a_i over the cell, so
+        x = v_i t + a_i t^2 / 2 and t = 2 x / (v_i + sqrt(v_i^2 + 2 a_i x)), finite at rest."""
+        x = tau * self.ds_m
+        vi = self.v[i]
+        root = np.sqrt(np.maximum(vi * vi + 2.0 * self._cell_acc[i] * x, 0.0))
+        den = vi + root
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dt = np.where(den > 0.0, 2.0 * x / np.where(den > 0.0, den, 1.0), 0.0)
+        return self.t[i] + dt
 
     def position(self, s: ArrayLike) -> tuple[NDArray, NDArray]:
         r = self.sample(s)
@@ -252,19 +271,26 @@ it is continuous in s). Build with the ``from_*`` class methods.
         return self.sample(s).t_s
 
     def s_at_time(self, t: ArrayLike) -> NDArray:
-        """Time law s(t) (m): where the reference is at time ``t`` (s), clamped to [0, end]."""
-        t_arr = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
-        lap = np.minimum(np.floor(t_arr / self.lap_time_s), self.laps - 1)
-        tl = t_arr - lap * self.lap_time_s
+        """Time law s(t) (m): where the reference is at time ``t`` (s); 0 before the start.
+
+        The exact inverse of :meth:`time_at` (constant acceleration over each table cell).
+        After the end, a closed path goes on lapping and an open one continues along its end
+        tangent at its end speed (it stays at the end if that is 0), as :meth:`sample` does.
+        """
+        t_arr = np.maximum(np.asarray(t, dtype=float), 0.0)
+        lap_t = self.lap_time_s
+        if self.closed:
+            lap = np.floor(t_arr / lap_t)
+            tl = t_arr - lap * lap_t
+        else:
+            lap = np.zeros_like(t_arr)
+            tl = np.minimum(t_arr, lap_t)
         j = np.clip(np.searchsorted(self.t, tl, side="right") - 1, 0, len(self.t) - 2)
-        # Invert the cubic Hermite t(s) on cell j by two Newton steps from the linear guess.
-        frac = (tl - self.t[j]) / (self.t[j + 1] - self.t[j])
-        s_loc = (j + frac) * self.ds_m
-        for _ in range(2):
-            i, tau, _, _ = self._locate(s_loc)
-            ti = _hermite(self.t, self._inv_v, self.ds_m, i, tau)
-            vi = _hermite(self.v, self.dv, self.ds_m, i, tau)
-            s_loc = np.clip(s_loc - (ti - tl) * vi, 0.0, self.length_m)
+        dt = tl - self.t[j]
+        x = self.v[j] * dt + 0.5 * self._cell_acc[j] * dt * dt
+        s_loc = j * self.ds_m + np.clip(x, 0.0, self.ds_m)
+        if not self.closed:
+            s_loc = s_loc + self.v[-1] * np.maximum(t_arr - lap_t, 0.0)
         return s_loc + lap * self.length_m
 
     # ------------------------------------------------------------- projection
@@ -422,7 +448,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
     def with_speed_profile(self, v_mps: ArrayLike, source: str | None = None) -> Trajectory:
         """The same path with a new speed profile: a constant or one value per table point."""
         v = np.broadcast_to(np.asarray(v_mps, dtype=float), self.x.shape).copy()
-        _check_speed(v)
+        _check_speed(v, self.closed)
         if self.closed:
             v[-1] = v[0]
         dv = _periodic_gradient(v, self.ds_m, self.closed)
@@ -477,7 +503,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
             k[-1], dk[-1] = k[0], dk[0]
         v = speed(s) if callable(speed) else np.full_like(s, float(speed))
         v = np.asarray(v, dtype=float) * np.ones_like(s)
-        _check_speed(v)
+        _check_speed(v, closed)
         if closed:
             v[-1] = v[0]
         return cls(
@@ -510,21 +536,24 @@ it is continuous in s). Build with the ``from_*`` class methods.
 
         The points are smoothed by a quintic smoothing spline whose RMS distance to them is at
         most ``smoothing_m`` (FITPACK's smoothing condition); the largest distance is kept in
-        ``smoothing_deviation_m``. ``closed=None`` detects a loop (end within three point
-        spacings of the start); a last point repeating the first is dropped. A per-point speed is
-        carried to the smoothed path by the points' arc length.
+        ``smoothing_deviation_m``. The path is closed when ``closed`` says so or, with
+        ``closed=None``, when its last point repeats its first within :data:`CLOSE_TOL_M`
+        (that point is then dropped); never because the ends are merely near. The smoothing
+        (:mod:`mpc.smoothing`) leaves the ends of an open path the heading and curvature of the
+        points near them. A per-point speed is carried
+        to the smoothed path by the points' arc length, linearly, so it never leaves the range
+        of the data.
         """
-        tck, u, closed_, vv = _fit_path(x, y, v, closed, smoothing_m)
-        traj, u_grid = _tables_from_spline(tck, float(u[-1]), closed_, ds_m)
-        s_pts = np.interp(u, u_grid, np.arange(len(u_grid)) * traj.ds_m)
-        if vv is None:
+        if v is None:
             raise TrajectoryError("a speed is needed: give v (constant or per point)")
-        if np.ndim(vv) == 0:
-            v_grid = np.full_like(traj.x, float(vv))
+        fit = _fit_path(x, y, v, closed, smoothing_m)
+        traj, u_grid = _tables_from_spline(fit.tck, fit.u[-1], fit.closed, ds_m)
+        s_pts = np.interp(fit.u, u_grid, np.arange(len(u_grid)) * traj.ds_m)
+        if np.ndim(fit.v) == 0:
+            v_grid = np.full_like(traj.x, float(fit.v))
         else:
-            v_grid = np.interp(np.arange(len(traj.x)) * traj.ds_m, s_pts, vv)
-        dev = _deviation(tck, u, np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        out = replace(traj, source=source, smoothing_deviation_m=dev)
+            v_grid = np.interp(np.arange(len(traj.x)) * traj.ds_m, s_pts, fit.v)
+        out = replace(traj, source=source, smoothing_deviation_m=fit.deviation())
         return out.with_speed_profile(v_grid)
 
     @classmethod
@@ -540,45 +569,125 @@ it is continuous in s). Build with the ``from_*`` class methods.
     ) -> Trajectory:
         """Build from time-stamped samples (t, x, y) (s, m, m): the paper's eq. (1).
 
-        The path is smoothed as in :meth:`from_path` (always open); each sample's arc length
-        s_i is its parameter on the smoothed path, and the time law s(t) is a cubic smoothing
-        spline through (t_i, s_i) (C2, so the speed v = ds/dt is C1 and the acceleration is
-        continuous). The speed must stay positive.
+        Leading samples at the first position (within :data:`CLOSE_TOL_M`) mean the car waits
+        there: the reference starts from rest; trailing samples at the last position mean it
+        stops at the end. The moving samples' path is smoothed as in :meth:`from_path` (always
+        open); each sample's arc length s_i is its parameter on the smoothed path, and the time
+        law s(t) is a cubic smoothing spline through (t_i, s_i). Its speed ds/dt is then kept
+        within the data: in each interval, within the range of the mean speeds
+        (s_i+1 - s_i) / (t_i+1 - t_i) of that interval and its neighbours, so smoothing never
+        invents a dip or an overshoot (down to 0 in the first or last interval of a rest end,
+        where it is 0 at the end itself).
         """
-        t_arr = np.asarray(t, dtype=float)
+        t_arr = np.asarray(t, dtype=float).ravel()
+        xa = np.asarray(x, dtype=float).ravel()
+        ya = np.asarray(y, dtype=float).ravel()
+        if not (t_arr.shape == xa.shape == ya.shape):
+            raise TrajectoryError("t, x and y must have the same length")
+        if not np.all(np.isfinite(t_arr)):
+            raise TrajectoryError("time stamps must be finite")
         if np.any(np.diff(t_arr) <= 0):
             i = int(np.argmax(np.diff(t_arr) <= 0)) + 1
             raise TrajectoryError(f"time is not increasing at sample {i}")
-        tck, u, _, _ = _fit_path(x, y, None, False, smoothing_m)
-        traj, u_grid = _tables_from_spline(tck, float(u[-1]), False, ds_m)
+        first = np.hypot(xa - xa[0], ya - ya[0]) <= CLOSE_TOL_M
+        last = np.hypot(xa - xa[-1], ya - ya[-1]) <= CLOSE_TOL_M
+        i0 = int(np.argmin(first)) - 1 if not first.all() else 0  # last sample still waiting
+        i1 = len(xa) - int(np.argmin(last[::-1])) + 1 if not last.all() else len(xa)
+        rest_start, rest_end = i0 > 0, i1 < len(xa)
+        t_m, x_m, y_m = t_arr[i0:i1], xa[i0:i1], ya[i0:i1]
+        fit = _fit_path(x_m, y_m, None, False, smoothing_m)
+        traj, u_grid = _tables_from_spline(fit.tck, fit.u[-1], False, ds_m)
         s_grid = np.arange(len(traj.x)) * traj.ds_m
-        s_pts = np.interp(u, u_grid, s_grid)
-        t0 = t_arr - t_arr[0]
-        law = make_smoothing_spline(t0, s_pts, lam=None)
-        tf = np.linspace(0.0, t0[-1], max(20 * len(t0), 2000))
-        sf = law(tf)
-        vf = law.derivative()(tf)
-        if np.any(vf <= 0.0):
-            k = int(np.argmax(vf <= 0.0))
+        s_pts = np.interp(fit.u, u_grid, s_grid)
+        t0 = t_m - t_m[0]
+        if not (t0[-1] < 1e9 and np.min(np.diff(t0)) > 1e-9 * t0[-1]):
             raise TrajectoryError(
-                f"the time law stops or reverses near t = {tf[k] + t_arr[0]:.3f} s "
-                f"(speed {vf[k]:.3f} m/s); the reference speed must stay positive"
-            )
+                f"the time stamps span {t0[-1]:.3g} s with gaps down to {np.min(np.diff(t0)):.3g} "
+                f"s: too ill-posed to smooth (give seconds, from 1e-9 of the span to 1e9 s)")
+        try:
+            law = make_smoothing_spline(t0, s_pts, lam=None)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise TrajectoryError(f"the time law cannot be smoothed: {exc}") from None
+        tf = np.linspace(0.0, t0[-1], max(20 * len(t0), 2000))
+        vf = law.derivative()(tf)
+        # The data's own speeds: the mean over each interval, and around each interval the
+        # range of its own and its neighbours' (module docstring of from_timed_path).
+        vd = np.diff(fit.u) / np.diff(t0)  # the points' own chord speeds
+        pad = np.concatenate([[vd[0]], vd, [vd[-1]]])
+        lo = np.minimum(np.minimum(pad[:-2], pad[1:-1]), pad[2:])
+        hi = np.maximum(np.maximum(pad[:-2], pad[1:-1]), pad[2:])
+        if rest_start:
+            lo[0] = 0.0
+        if rest_end:
+            lo[-1] = 0.0
+        cell = np.clip(np.searchsorted(t0, tf, side="right") - 1, 0, len(vd) - 1)
+        vf = np.clip(vf, lo[cell], hi[cell])
+        if rest_start:
+            vf[0] = 0.0
+        if rest_end:
+            vf[-1] = 0.0
+        # The arc length at each fine time, from the clipped speed (so that s and v agree).
+        sf = np.concatenate([[0.0], np.cumsum(0.5 * (vf[1:] + vf[:-1]) * np.diff(tf))])
+        sf *= s_pts[-1] / sf[-1] if sf[-1] > 0 else 1.0
+        inner = vf[1:-1] if len(vf) > 2 else vf
+        if np.any(inner <= 0.0):
+            k = int(np.argmax(inner <= 0.0)) + 1
+            raise TrajectoryError(
+                f"the time law stops or reverses near t = {tf[k] + t_m[0]:.3f} s "
+                f"(speed {vf[k]:.3f} m/s); the reference speed must stay positive but at a "
+                f"start from rest or a stop at the end")
         v_grid = np.interp(s_grid, sf, vf)
-        dev = _deviation(tck, u, np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        out = replace(traj, source=source, smoothing_deviation_m=dev)
+        v_grid[0] = 0.0 if rest_start else max(v_grid[0], inner.min())
+        v_grid[-1] = 0.0 if rest_end else max(v_grid[-1], inner.min())
+        out = replace(traj, source=source, smoothing_deviation_m=fit.deviation())
         return out.with_speed_profile(v_grid)
 
 
 # ---------------------------------------------------------------------- helpers
-def _check_speed(v: NDArray) -> None:
-    if not np.all(np.isfinite(v)) or np.any(v <= 0.0):
-        raise TrajectoryError("the reference speed must be finite and positive everywhere")
+def _check_speed(v: NDArray, closed: bool) -> None:
+    """A speed profile: finite and positive, but for a rest (v = 0) at an end of an open path."""
+    if not np.all(np.isfinite(v)) or np.any(v < 0.0):
+        raise TrajectoryError("the reference speed must be finite and not negative")
+    inner = v if closed else v[1:-1]
+    if np.any(inner <= 0.0):
+        raise TrajectoryError(
+            "the reference speed must be positive but at the ends of an open path (a start "
+            "from rest or a stop at the end)"
+        )
 
 
 def _time_law(v: NDArray, ds: float) -> NDArray:
-    """t(s) = int ds / v(s), t(0) = 0."""
-    return cumulative_simpson(1.0 / v, dx=ds, initial=0.0)
+    """t(s), t(0) = 0: constant acceleration over each table cell, so a cell takes
+    2 ds / (v_i + v_i+1). Exact for the piecewise-constant acceleration it assumes, second order
+    for any smooth profile, and finite where the profile starts or ends at rest (v ~ sqrt(s),
+    where int ds / v is integrable but a quadrature of 1 / v is not)."""
+    return np.concatenate([[0.0], np.cumsum(2.0 * ds / (v[:-1] + v[1:]))])
+
+
+# The ends of a path coincide (it is a loop) when they are this close, m: a repeated first point,
+# as closed polylines are usually written, survives rounding and --scale at this tolerance,
+# while any real gap between the ends of an open path is larger.
+CLOSE_TOL_M = 1e-3
+MIN_PATH_LENGTH_M = 1.0  # four car lengths: shorter paths are refused, not tracked
+# Largest mismatch (rad) between the heading's change over one table cell and the curvature's
+# integral over it, far above the interpolation's error (1e-9 rad) and far below a reversal.
+CUSP_TOL_RAD = 0.1
+
+
+@dataclass(frozen=True)
+class _PathFit:
+    """A smoothing spline through path points: its parameter u (chord length, 0 at the first
+    point) at the points, whether it is closed, the points' speeds, and the points."""
+
+    tck: tuple
+    u: NDArray
+    closed: bool
+    v: NDArray | float | None
+    x: NDArray
+    y: NDArray
+
+    def deviation(self) -> float:
+        return _deviation(self.tck, self.u, self.x, self.y)
 
 
 def _fit_path(
@@ -587,7 +696,7 @@ def _fit_path(
     v: ArrayLike | float | None,
     closed: bool | None,
     smoothing_m: float,
-) -> tuple[tuple, NDArray, bool, NDArray | float | None]:
+) -> _PathFit:
     """Validate points and fit the quintic (periodic when closed) smoothing spline."""
     xa = np.asarray(x, dtype=float).ravel()
     ya = np.asarray(y, dtype=float).ravel()
@@ -602,33 +711,41 @@ def _fit_path(
         vv = np.asarray(v, dtype=float).ravel()
         if vv.shape != xa.shape:
             raise TrajectoryError("v must be a constant or have one value per point")
-    seg = np.hypot(np.diff(xa), np.diff(ya))
+    with np.errstate(over="ignore", invalid="ignore"):
+        seg = np.hypot(np.diff(xa), np.diff(ya))
+    if not np.all(np.isfinite(seg)):
+        raise TrajectoryError("path points are too large to measure (over 1e150 m apart)")
     if len(xa) >= 2 and np.any(seg == 0.0):
         i = int(np.argmax(seg == 0.0)) + 1
         raise TrajectoryError(f"point {i} repeats point {i - 1}")
-    if len(xa) >= 3 and np.hypot(xa[-1] - xa[0], ya[-1] - ya[0]) == 0.0:
-        xa, ya, seg = xa[:-1], ya[:-1], seg[:-1]
-        if isinstance(vv, np.ndarray):
-            vv = vv[:-1]
-        closed = True if closed is None else closed
+    x_pts, y_pts = xa, ya
+    if len(xa) >= 3 and np.hypot(xa[-1] - xa[0], ya[-1] - ya[0]) <= CLOSE_TOL_M:
+        if closed is None:
+            closed = True
+        if closed:  # the last point repeats the first: drop it
+            xa, ya, seg = xa[:-1], ya[:-1], seg[:-1]
+            if isinstance(vv, np.ndarray):
+                vv = vv[:-1]
+    closed = bool(closed)
     if len(xa) < 6:
         raise TrajectoryError(f"at least 6 path points are needed, got {len(xa)}")
     gap = float(np.hypot(xa[-1] - xa[0], ya[-1] - ya[0]))
-    if closed is None:
-        # Measured loops often leave a gap of a few point spacings between end and start.
-        closed = gap <= 3.0 * float(np.max(seg))
     u = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(u[-1] + (gap if closed else 0.0))
+    if length < MIN_PATH_LENGTH_M:
+        raise TrajectoryError(
+            f"the path is {length:.3g} m long; at least {MIN_PATH_LENGTH_M} m is needed")
+    xs, ys, us = xa, ya, u
     if closed:
-        xa, ya = np.append(xa, xa[0]), np.append(ya, ya[0])
-        u = np.append(u, u[-1] + gap)
+        xs, ys = np.append(xa, xa[0]), np.append(ya, ya[0])
+        us = np.append(u, u[-1] + gap)
         if isinstance(vv, np.ndarray):
             vv = np.append(vv, vv[0])
-    smooth = len(xa) * smoothing_m**2
     try:
-        tck, _ = splprep([xa, ya], u=u, k=5, s=smooth, per=1 if closed else 0, quiet=1)
-    except (ValueError, TypeError) as exc:  # FITPACK's own complaints about the data
+        fit = smooth_path(xs, ys, us, closed, smoothing_m)
+    except SmoothingError as exc:
         raise TrajectoryError(f"the path cannot be smoothed: {exc}") from None
-    return tck, u, bool(closed), vv
+    return _PathFit(fit.tck, us, closed, vv, x_pts, y_pts)
 
 
 def _spline_derivs(tck: tuple, u: NDArray, order: int) -> list[tuple[NDArray, NDArray]]:
@@ -676,6 +793,16 @@ def _tables_from_spline(
     d1, d2, d3 = _spline_derivs(tck, u_grid, 3)
     psi = np.unwrap(np.arctan2(d1[1], d1[0]))
     kappa, dkappa = _curvature_from_derivs(d1, d2, d3)
+    # The heading must turn as the curvature says (dpsi/ds = kappa). Where it does not, the
+    # tangent flipped between two grid points: the path reverses on itself (a cusp), which no
+    # car drives and whose curvature can even read zero (out and back along one line).
+    miss = np.abs(np.diff(psi) - 0.5 * (kappa[1:] + kappa[:-1]) * ds)
+    if np.any(miss > CUSP_TOL_RAD):
+        j = int(np.argmax(miss))
+        raise TrajectoryError(
+            f"the path reverses on itself near s = {j * ds:.2f} m (its heading turns by "
+            f"{abs(psi[j + 1] - psi[j]):.2f} rad in {1e3 * ds:.0f} mm, which its curvature does "
+            f"not explain): a cusp, not a drivable path")
     if closed:
         px[-1], py[-1] = px[0], py[0]
         kappa[-1], dkappa[-1] = kappa[0], dkappa[0]

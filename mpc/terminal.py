@@ -2,7 +2,11 @@
 
 Error dynamics in scaled coordinates (eqs. 13-16), with the input deviation u~ = u - u_ref:
 
-    e+ = A_z(rho) e + B_z u~,      A_z(rho) = S^-1 (A0 + A1 rho1 + A2 rho2) S,  B_z = S^-1 B.
+    e+ = A_z(rho) e + B_z(rho) u~
+
+with (A_z, B_z) the model the MPC predicts with (:func:`prediction_model`): eq. (11) as printed
+(``"euler"``: A_z = S^-1 (A0 + A1 rho1 + A2 rho2) S, B_z = S^-1 B), or the exact discretisation
+of eq. (10) with rho frozen over the period (``"zoh"``, :func:`mpc.models.lpv_zoh`).
 
 Decision variables (Kothare-style, dilated, parameter-affine):
 - G, a constant n x n matrix;
@@ -11,11 +15,10 @@ Decision variables (Kothare-style, dilated, parameter-affine):
 
 From them:
 - the terminal gain is K(rho) = W(rho) G^-1;
-- the terminal cost is V(e) = e' P(rho) e with P(rho) = gamma Y(rho)^-1;
-- the terminal set is {e : e' Y(rho)^-1 e <= 1}.
+- the terminal cost is V(e) = e' P(rho) e with P(rho) = gamma Y(rho)^-1 (eq. 21);
+- the terminal set is {e : e' Y(rho)^-1 e <= 1} (eq. 17, last line).
 
-They are imposed at every vertex pair (rho, rho+ = rho + d) of the parameter box and of the box
-of per-step parameter changes d. All the LMIs are affine in (rho, d), so the vertices suffice:
+The LMIs, at a parameter rho and every rho+ it can reach in one period:
 
     [ alpha(G + G' - Y(rho))   (A_z G + B_z W)'   G' Q^1/2   W' R^1/2 ]
     [ A_z G + B_z W            Y(rho+)            0          0        ]  >= 0      (decrease)
@@ -27,92 +30,121 @@ of per-step parameter changes d. All the LMIs are affine in (rho, d), so the ver
 
     Y(rho)_ii <= e_max,i^2                                  (the set inside the error box)
 
-The objective maximises log det Y at the box centre. G' Y^-1 G >= G + G' - Y and a Schur
-complement turn the first LMI into the decrease condition
+G' Y^-1 G >= G + G' - Y and a Schur complement turn the first LMI into the decrease condition
 
     (A_z + B_z K)' P(rho+) (A_z + B_z K) - alpha P(rho) + Q + K' R K <= 0,
 
-so V decreases by the stage cost (and contracts by alpha) along the terminal law. The set is
-then invariant when the parameter moves within the boxes. The Delta-u limits are covered through
-the input room (:func:`input_room`), and :func:`verify` measures the terminal law's Delta-u
-on the set.
+so V decreases by the stage cost (and contracts by alpha) along the terminal law, and the set is
+invariant while rho moves within its box by at most its per-period change.
+
+**Where they are imposed.** The pairs (rho, rho+) are those of the box with |rho+ - rho| <=
+drho: per axis a hexagon, whose vertices have rho at the ends or one change in from them
+(:meth:`mpc.envelope.ParameterBox.axis_points`). For a fixed rho the decrease condition is
+convex in rho+ (Y -> Y^-1 is operator convex and Y is affine), so the corners of rho+'s
+reachable box suffice (:meth:`~mpc.envelope.ParameterBox.successors`). With ``"euler"`` every
+LMI is affine in (rho, rho+) jointly, and those points make the synthesis exact. With ``"zoh"``
+A_z and B_z are polynomial in rho, so the LMIs are imposed on a grid of rho that includes those
+points, and the numpy check (:func:`verify`) covers a finer grid.
+
+**Margins.** The solver's answer sits on the edge of the constraints it meets, so it would fail
+an exact check by rounding. The LMIs are solved with a stated margin (:data:`MARGIN`): alpha
+less ``alpha``, u~max and e_max scaled by ``1 - bounds``, Y(rho) >= ``min_eig`` I. The check
+then holds the result to the true bounds.
 
 Solvers can report "optimal" for a point that is not feasible, so every result goes through
-:func:`verify`. That check is plain numpy on a fine grid of (rho, rho+), independent of the
-solver, and :func:`synthesize` refuses ingredients that fail it. The boxes come from the
-reference (:func:`parameter_box`). This module does no file I/O: the cache lives in
-``testbed``.
+:func:`verify`: plain numpy, independent of the solver. :func:`synthesize` refuses what fails
+it. The box and the input room come from the operating envelope (:mod:`mpc.envelope`), once
+per parameter set; this module does no file I/O (the shipped certificates and the cache live in
+``testbed``).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import warnings
 from dataclasses import asdict, dataclass, field
+from itertools import product
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc.envelope import OperatingEnvelope, ParameterBox, envelope_for
 from mpc.models import B_EQ11, NX, Scaling, lpv_affine_terms, lpv_zoh
-from mpc.params import MPCParams, check_consistency
-from mpc.reference import Trajectory
+from mpc.params import MPCParams
+
+__all__ = ["MARGIN", "CertificateError", "ParameterBox", "TerminalIngredients",
+           "TerminalSynthesisError", "certificate_key", "prediction_model", "scaled_system",
+           "synthesize", "verify"]
+
+# Bump when the synthesis or the check changes what a certificate means (keys change with it).
+SYNTHESIS_VERSION = 2
+# Synthesis margins (module docstring): 0.005 off alpha, 1 % off u~max and e_max, Y >= 1e-6 I.
+MARGIN = {"alpha": 0.005, "bounds": 0.01, "min_eig": 1e-6}
+# The numpy check's tolerances: floating-point rounding only, relative to the quantity checked.
+CHECK_TOL = 1e-9
+ZOH_SYNTHESIS_GRID = 7  # evenly spaced rho points per axis for the "zoh" LMIs (plus the vertices)
+CHECK_GRID = 17  # and for the check
 
 
 class TerminalSynthesisError(RuntimeError):
     """The LMIs are infeasible, the solver failed, or the result does not pass the check."""
 
 
-@dataclass(frozen=True)
-class ParameterBox:
-    """Range of the scheduling parameters and of their change per control period."""
-
-    rho_min: tuple[float, float]
-    rho_max: tuple[float, float]
-    drho_max: tuple[float, float]
-
-    @property
-    def centre(self) -> NDArray:
-        return 0.5 * (np.asarray(self.rho_min) + np.asarray(self.rho_max))
-
-    def vertices(self) -> list[NDArray]:
-        lo, hi = self.rho_min, self.rho_max
-        return [np.array([a, b]) for a in (lo[0], hi[0]) for b in (lo[1], hi[1])]
-
-    def change_vertices(self) -> list[NDArray]:
-        d1, d2 = self.drho_max
-        return [np.array([a, b]) for a in (-d1, d1) for b in (-d2, d2)]
+class CertificateError(ValueError):
+    """A certificate (a JSON dict) that is malformed: wrong keys, shapes, types or values."""
 
 
-def parameter_box(traj: Trajectory, params: MPCParams, margin: float = 1.1) -> ParameterBox:
-    """The boxes the scheduling of eqs. (22)-(23) can reach on this reference.
+def prediction_model(params: MPCParams, rho1: float, rho2: float) -> tuple[NDArray, NDArray]:
+    """A_z(rho), B_z(rho) of the model the MPC predicts with (``params.discretisation``)."""
+    sc = Scaling(params.scaling)
+    if params.discretisation == "zoh":
+        a, b = lpv_zoh(rho1, rho2, params.ts, params.wheelbase_m)
+        return sc.A(a), sc.B(b)
+    (a0, a1, a2), bz = scaled_system(params)
+    return a0 + rho1 * a1 + rho2 * a2, bz
 
-    rho1 = v_r is the reference speed range. rho2 = kappa cos(e_psi)/(1 - kappa e_y) is bounded
-    by the curvature range with |e_y| <= e_max (Assumption 2 keeps 1 - kappa e_y > 0). The
-    per-period changes are the largest changes of v_r and kappa over the distance covered in one
-    period, scaled like rho2, times ``margin``.
-    """
-    e_y = params.e_max[0]
-    v = traj.v
-    k = traj.kappa
-    kmin, kmax = float(k.min()), float(k.max())
-    r2_hi = max(kmax / (1.0 - kmax * e_y) if kmax > 0 else kmax, 0.0)
-    r2_lo = min(kmin / (1.0 + kmin * e_y) if kmin < 0 else kmin, 0.0)
-    s = np.arange(len(traj.x)) * traj.ds_m
-    ahead = traj.sample(s + v * params.ts)
-    dv = float(np.max(np.abs(ahead.v_mps - v)))
-    gain = 1.0 / (1.0 - max(abs(kmin), abs(kmax)) * e_y)
-    dk = float(np.max(np.abs(ahead.kappa_1pm - k))) * gain
-    return ParameterBox(
-        rho_min=(float(v.min()), r2_lo * margin),
-        rho_max=(float(v.max()), r2_hi * margin),
-        drho_max=(max(dv * margin, 1e-3), max(dk * margin, 1e-3)),
+
+def scaled_system(params: MPCParams) -> tuple[tuple[NDArray, NDArray, NDArray], NDArray]:
+    """(A0_z, A1_z, A2_z) and B_z of the scaled error dynamics (eqs. 11, 13-14)."""
+    sc = Scaling(params.scaling)
+    a0, a1, a2 = lpv_affine_terms(params.ts, params.wheelbase_m)
+    return (sc.A(a0), sc.A(a1), sc.A(a2)), sc.B(B_EQ11)
+
+
+def _model_description(params: MPCParams) -> dict:
+    """The model a certificate is for, in its own words (CONTRACT.md, "Terminal ingredients")."""
+    sc = Scaling(params.scaling)
+    if params.discretisation == "euler":
+        (a0, a1, a2), bz = scaled_system(params)
+        return {"A0": a0.tolist(), "A1": a1.tolist(), "A2": a2.tolist(), "B": bz.tolist()}
+    ac1 = np.zeros((NX, NX))
+    ac1[0, 1], ac1[1, 3] = 1.0, 1.0 / params.wheelbase_m
+    ac2 = np.zeros((NX, NX))
+    ac2[1, 2] = -1.0
+    return {"Ac1": sc.A(ac1).tolist(), "Ac2": sc.A(ac2).tolist(), "Bc": sc.B(B_EQ11).tolist(),
+            "zoh_formula": "de/dt = Ac e + Bc (a, w_delta) with Ac = rho1 Ac1 + rho2 Ac2 frozen "
+                           "over the period; e+ = A e + B u with u = T (a, w_delta): "
+                           "A = I + T Ac + T^2/2 Ac^2, B = (I + T/2 Ac + T^2/6 Ac^2) Bc "
+                           "(exact: Ac is nilpotent, Ac^3 = 0)"}
+
+
+def certificate_key(params: MPCParams, box: ParameterBox, u_tilde_max: NDArray) -> str:
+    """A hash of everything a certificate depends on: the parameters, the box, the input room,
+    the margins and the synthesis version."""
+    blob = json.dumps(
+        {"params": asdict(params), "box": asdict(box),
+         "u_tilde_max": [round(float(u), 15) for u in u_tilde_max], "margin": MARGIN,
+         "version": SYNTHESIS_VERSION},
+        sort_keys=True,
     )
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
 class TerminalIngredients:
-    """Y(rho), W(rho), G and gamma (form "inverse_affine" of CONTRACT.md), and their check."""
+    """Y(rho), W(rho), G and gamma (form "inverse_affine" of the contract), and their check."""
 
     Y: tuple[NDArray, NDArray, NDArray]
     W: tuple[NDArray, NDArray, NDArray]
@@ -122,6 +154,7 @@ class TerminalIngredients:
     params: MPCParams
     u_tilde_max: NDArray
     checks: dict = field(default_factory=dict)
+    envelope: OperatingEnvelope | None = None
 
     def Y_at(self, rho: NDArray) -> NDArray:
         return self.Y[0] + rho[0] * self.Y[1] + rho[1] * self.Y[2]
@@ -141,10 +174,21 @@ class TerminalIngredients:
         """Terminal set {e : e' Pset e <= 1}, Pset = Y(rho)^-1 (eq. 17, last line)."""
         return np.linalg.inv(self.Y_at(rho))
 
+    @property
+    def key(self) -> str:
+        return certificate_key(self.params, self.box, self.u_tilde_max)
+
     def to_dict(self) -> dict:
-        """The contract's JSON form (CONTRACT.md, "Terminal ingredients file")."""
+        """The contract's JSON form: the ingredients with their conventions and model."""
         p = self.params
         return {
+            "params": p.name,
+            "key": self.key,
+            "input_units": "per_period",
+            "input_units_note": "u = T_s (a, w_delta): eq. (11)'s B with ones; physical "
+                                "(a, w_delta) = u / T_s",
+            "discretisation": p.discretisation,
+            **_model_description(p),
             "wheelbase_m": p.wheelbase_m,
             "control_period_s": p.ts,
             "scaling": list(p.scaling),
@@ -152,139 +196,153 @@ class TerminalIngredients:
             "rho_min": list(self.box.rho_min),
             "rho_max": list(self.box.rho_max),
             "drho_max": list(self.box.drho_max),
+            "envelope": self.envelope.as_dict() if self.envelope is not None else None,
             "Q": p.Q.tolist(),
             "R": p.R.tolist(),
+            "e_max_scaled": p.e_max_scaled.tolist(),
             "form": "inverse_affine",
             "Y": [y.tolist() for y in self.Y],
             "gamma": self.gamma,
             "W": [w.tolist() for w in self.W],
             "G": self.G.tolist(),
             "u_tilde_max": self.u_tilde_max.tolist(),
+            "margin": MARGIN,
+            "version": SYNTHESIS_VERSION,
             "checks": self.checks,
         }
 
     @classmethod
-    def from_dict(cls, d: dict, params: MPCParams) -> TerminalIngredients:
-        box = ParameterBox(tuple(d["rho_min"]), tuple(d["rho_max"]), tuple(d["drho_max"]))
-        return cls(
-            Y=tuple(np.array(y) for y in d["Y"]),
-            W=tuple(np.array(w) for w in d["W"]),
-            G=np.array(d["G"]),
-            gamma=float(d["gamma"]),
-            box=box,
-            params=params,
-            u_tilde_max=np.array(d["u_tilde_max"]),
-            checks=d.get("checks", {}),
-        )
+    def from_dict(cls, d: object, params: MPCParams) -> TerminalIngredients:
+        """Read the contract's JSON form for ``params``; :class:`CertificateError` names what is
+        wrong (keys, shapes, types, non-finite or implausible values). It does not check the
+        decrease condition: :func:`verify` does."""
+        if not isinstance(d, dict):
+            raise CertificateError(f"a certificate is a JSON object, not {type(d).__name__}")
+
+        def arr(key: str, shape: tuple[int, ...]) -> NDArray:
+            if key not in d:
+                raise CertificateError(f"missing key {key!r}")
+            try:
+                a = np.array(d[key], dtype=float)
+            except (TypeError, ValueError):
+                raise CertificateError(f"{key!r} is not an array of numbers") from None
+            if a.shape != shape:
+                raise CertificateError(f"{key!r} has shape {a.shape}, expected {shape}")
+            if not np.all(np.isfinite(a)):
+                raise CertificateError(f"{key!r} has non-finite entries")
+            return a
+
+        if d.get("form") != "inverse_affine":
+            raise CertificateError(f"form {d.get('form')!r} is not 'inverse_affine'")
+        Y = arr("Y", (3, NX, NX))
+        W = arr("W", (3, 2, NX))
+        G = arr("G", (NX, NX))
+        gamma = arr("gamma", ())
+        ut = arr("u_tilde_max", (2,))
+        lo, hi, dm = arr("rho_min", (2,)), arr("rho_max", (2,)), arr("drho_max", (2,))
+        if not float(gamma) > 0.0:
+            raise CertificateError(f"gamma {float(gamma)} is not positive")
+        if np.any(ut <= 0.0) or np.any(hi < lo) or np.any(dm <= 0.0):
+            raise CertificateError("u_tilde_max, the rho box or its changes are not positive")
+        for k in range(3):
+            if not np.allclose(Y[k], Y[k].T, rtol=0.0, atol=1e-9 * max(1.0, np.abs(Y[k]).max())):
+                raise CertificateError(f"Y[{k}] is not symmetric")
+        if abs(np.linalg.det(G)) < 1e-300 or np.linalg.cond(G) > 1e12:
+            raise CertificateError("G is singular")
+        checks = d.get("checks", {})
+        box = ParameterBox(tuple(lo.tolist()), tuple(hi.tolist()), tuple(dm.tolist()))
+        env = d.get("envelope")
+        envelope = None
+        if isinstance(env, dict):
+            try:
+                envelope = OperatingEnvelope(**env)
+            except TypeError:
+                raise CertificateError("'envelope' has unknown or missing fields") from None
+        return cls(Y=tuple(Y), W=tuple(W), G=G, gamma=float(gamma), box=box, params=params,
+                   u_tilde_max=ut, checks=checks if isinstance(checks, dict) else {},
+                   envelope=envelope)
 
 
-def prediction_model(params: MPCParams, rho1: float, rho2: float) -> tuple[NDArray, NDArray]:
-    """A_z(rho), B_z(rho) of the model the MPC predicts with (params.discretisation)."""
-    sc = Scaling(params.scaling)
-    if params.discretisation == "zoh":
-        a, b = lpv_zoh(rho1, rho2, params.ts, params.wheelbase_m)
-        return sc.A(a), sc.B(b)
-    (a0, a1, a2), bz = scaled_system(params)
-    return a0 + rho1 * a1 + rho2 * a2, bz
-
-
-def scaled_system(params: MPCParams) -> tuple[tuple[NDArray, NDArray, NDArray], NDArray]:
-    """(A0_z, A1_z, A2_z) and B_z of the scaled error dynamics (eqs. 11, 13-14)."""
-    sc = Scaling(params.scaling)
-    a0, a1, a2 = lpv_affine_terms(params.ts, params.wheelbase_m)
-    return (sc.A(a0), sc.A(a1), sc.A(a2)), sc.B(B_EQ11)
-
-
-def input_room(traj: Trajectory, params: MPCParams) -> NDArray:
-    """u~max, what the terminal law may use of each input (eq. 11 units).
-
-    It is the smaller of two rooms:
-    - u_max - max |u_ref|, so that u = u_ref + K e stays within the input limits;
-    - (du_max - max |Delta u_ref|) / 2, so that the terminal law's Delta-u is covered too, by
-      the triangle inequality: |K(rho+) e+ - K(rho) e| <= |K(rho+) e+| + |K(rho) e| <= 2 u~max,
-      because e and e+ both lie in their terminal sets.
-    """
-    env = check_consistency(traj, params)
-    ts = params.ts
-    u_ref = np.array([env.a_ref_max, env.w_ref_max]) * ts
-    s = np.arange(len(traj.x)) * traj.ds_m
-    now, ahead = traj.sample(s), traj.sample(s + traj.v * ts)
-    L = params.wheelbase_m
-    a_now, a_next = now.a_mps2, ahead.a_mps2
-    w_now = L * now.dkappa_1pm2 * now.v_mps
-    w_next = L * ahead.dkappa_1pm2 * ahead.v_mps
-    du_ref = np.array([np.abs(a_next - a_now).max(), np.abs(w_next - w_now).max()]) * ts
-    return np.minimum(np.asarray(params.u_max) - u_ref, 0.5 * (np.asarray(params.du_max) - du_ref))
-
-
-def inputs_key(traj: Trajectory, params: MPCParams) -> str:
-    """A hash of everything the synthesis depends on (for a cache kept outside ``mpc``)."""
-    box = parameter_box(traj, params)
-    blob = json.dumps(
-        {"params": asdict(params), "box": asdict(box),
-         "u_tilde_max": input_room(traj, params).tolist(), "version": 1},
-        sort_keys=True,
-    )
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+def _rho_points(box: ParameterBox, params: MPCParams, grid: int) -> list[NDArray]:
+    """The rho points of the synthesis (module docstring, "Where they are imposed")."""
+    n = 0 if params.discretisation == "euler" else grid
+    return [np.array(r) for r in product(box.axis_points(0, n), box.axis_points(1, n))]
 
 
 def synthesize(
-    traj: Trajectory,
     params: MPCParams,
     box: ParameterBox | None = None,
     u_tilde_max: NDArray | None = None,
+    envelope: OperatingEnvelope | None = None,
 ) -> TerminalIngredients:
-    """Solve the LMIs of the module docstring with cvxpy + Clarabel, then :func:`verify`."""
+    """Solve the LMIs of the module docstring with cvxpy + Clarabel, then :func:`verify`.
+
+    The box and the input room default to those of the parameters' operating envelope
+    (:func:`mpc.envelope.envelope_for`).
+    """
     import cvxpy as cp
 
-    box = box or parameter_box(traj, params)
-    ut = input_room(traj, params) if u_tilde_max is None else np.asarray(u_tilde_max)
+    if box is None or u_tilde_max is None:
+        envelope = envelope or envelope_for(params)
+    box = box or envelope.parameter_box()
+    ut = envelope.input_room(params) if u_tilde_max is None else np.asarray(u_tilde_max, float)
     if np.any(ut <= 0):
         raise TerminalSynthesisError(f"no input room for the terminal law: u~max = {ut}")
-    (a0, a1, a2), bz = scaled_system(params)
-    n, m = NX, bz.shape[1]
+    n, m = NX, 2
     gam = params.gamma
-    qh = np.sqrt(params.Q)
-    rh = np.sqrt(params.R)
-    emax = params.e_max_scaled
+    # Solved in normalised coordinates, for the solver's conditioning (the scaled errors span
+    # 1e-1 to 1e1 and rho2 spans +-5): errors in units of e_max (T), inputs in units of u~max
+    # (U), rho in units of the box's half-widths about its centre. Each LMI below is the
+    # original one by a congruence with diag(T, T, I, I) (resp. diag(u~max_j, T)), so nothing
+    # changes but the numbers the solver sees; the result is mapped back after the solve.
+    t = params.e_max_scaled
+    qh = np.sqrt(params.Q) * t[None, :]
+    rh = np.sqrt(params.R) * ut[None, :]
+    shrink = 1.0 - MARGIN["bounds"]
+    alpha = params.alpha - MARGIN["alpha"]
+    centre = box.centre
+    half = 0.5 * (np.asarray(box.rho_max) - np.asarray(box.rho_min))
+    half = np.where(half > 0.0, half, 1.0)
     G = cp.Variable((n, n))
     Ys = [cp.Variable((n, n), symmetric=True) for _ in range(3)]
     Ws = [cp.Variable((m, n)) for _ in range(3)]
 
+    def unit(r):
+        return (np.asarray(r) - centre) / half
+
     def Y(r):
-        return Ys[0] + r[0] * Ys[1] + r[1] * Ys[2]
+        q = unit(r)
+        return Ys[0] + q[0] * Ys[1] + q[1] * Ys[2]
 
     def W(r):
-        return Ws[0] + r[0] * Ws[1] + r[1] * Ws[2]
+        q = unit(r)
+        return Ws[0] + q[0] * Ws[1] + q[1] * Ws[2]
 
     cons = []
-    eps = 1e-6
-    # The LMIs are solved on eq. (11) with a slightly stronger contraction than alpha, so that
-    # the result also passes the check on the exact (ZOH) prediction model, whose A and B
-    # differ from eq. (11)'s by O(T^2) terms.
-    alpha_lmi = params.alpha - (0.01 if params.discretisation == "zoh" else 0.0)
-    for r in box.vertices():
-        a = a0 + r[0] * a1 + r[1] * a2
+    z_nn, z_nm = np.zeros((n, n)), np.zeros((n, m))
+    min_eig = MARGIN["min_eig"] / float(np.max(t)) ** 2
+    for r in _rho_points(box, params, ZOH_SYNTHESIS_GRID):
+        az, bz = prediction_model(params, r[0], r[1])
+        az, bz = az * t[None, :] / t[:, None], bz * ut[None, :] / t[:, None]
         yr, wr = Y(r), W(r)
-        cons.append(yr >> eps * np.eye(n))
+        cons.append(yr >> min_eig * np.eye(n))
         gg = G + G.T - yr
-        for d in box.change_vertices():
-            yp = Y(r + d)
-            acl = a @ G + bz @ wr
+        acl = az @ G + bz @ wr
+        for rp in box.successors(r):
             lmi = cp.bmat([
-                [alpha_lmi * gg, acl.T, G.T @ qh, wr.T @ rh],
-                [acl, yp, np.zeros((n, n)), np.zeros((n, m))],
-                [qh @ G, np.zeros((n, n)), gam * np.eye(n), np.zeros((n, m))],
-                [rh @ wr, np.zeros((m, n)), np.zeros((m, n)), gam * np.eye(m)],
+                [alpha * gg, acl.T, G.T @ qh.T, wr.T @ rh.T],
+                [acl, Y(rp), z_nn, z_nm],
+                [qh @ G, z_nn, gam * np.eye(n), z_nm],
+                [rh @ wr, z_nm.T, z_nm.T, gam * np.eye(m)],
             ])
             cons.append(0.5 * (lmi + lmi.T) >> 0)
         for j in range(m):
             wj = wr[j : j + 1, :]
-            blk = cp.bmat([[np.array([[ut[j] ** 2]]), wj], [wj.T, gg]])
+            blk = cp.bmat([[np.array([[shrink**2]]), wj], [wj.T, gg]])
             cons.append(0.5 * (blk + blk.T) >> 0)
         for i in range(n):
-            cons.append(yr[i, i] <= emax[i] ** 2)
-    prob = cp.Problem(cp.Maximize(cp.log_det(Y(box.centre))), cons)
+            cons.append(yr[i, i] <= shrink**2)
+    prob = cp.Problem(cp.Maximize(cp.log_det(Y(centre))), cons)
     try:
         with warnings.catch_warnings():
             # cvxpy warns on "optimal_inaccurate"; the status is kept and verify() decides.
@@ -294,14 +352,24 @@ def synthesize(
         raise TerminalSynthesisError(f"the LMI solver failed: {exc}") from None
     if prob.status not in ("optimal", "optimal_inaccurate") or G.value is None:
         raise TerminalSynthesisError(f"the LMIs are {prob.status}")
+    # Back to the scaled coordinates of eq. (13) and to rho itself: Y = T Yn T, G = T Gn T,
+    # W = U Wn T, and Y(rho) = Yn0 + sum_i (rho_i - c_i) / h_i Yn_i.
+    Tm, Um = np.diag(t), np.diag(ut)
+    yn = [Tm @ (0.5 * (np.array(y.value) + np.array(y.value).T)) @ Tm for y in Ys]
+    wn = [Um @ np.array(w.value) @ Tm for w in Ws]
+    ys = (yn[0] - centre[0] / half[0] * yn[1] - centre[1] / half[1] * yn[2],
+          yn[1] / half[0], yn[2] / half[1])
+    ws = (wn[0] - centre[0] / half[0] * wn[1] - centre[1] / half[1] * wn[2],
+          wn[1] / half[0], wn[2] / half[1])
     ing = TerminalIngredients(
-        Y=tuple(np.array(y.value) for y in Ys),
-        W=tuple(np.array(w.value) for w in Ws),
-        G=np.array(G.value),
+        Y=ys,
+        W=ws,
+        G=Tm @ np.array(G.value) @ Tm,
         gamma=gam,
         box=box,
         params=params,
         u_tilde_max=ut,
+        envelope=envelope,
     )
     checks = verify(ing)
     ing = TerminalIngredients(**{**ing.__dict__, "checks": checks})
@@ -312,84 +380,87 @@ def synthesize(
     return ing
 
 
-def verify(ing: TerminalIngredients, grid: int = 9, change_grid: int = 5) -> dict:
-    """Check the ingredients in plain numpy on a grid of (rho, rho+ = rho + d).
+def verify(ing: TerminalIngredients, grid: int = CHECK_GRID) -> dict:
+    """Check the ingredients in plain numpy against the true bounds.
 
-    On every grid pair: Y(rho) > 0; the decrease condition's largest eigenvalue <= 0
-    (relative tolerance 1e-7 of ||alpha P||, for the solver's accuracy); each input of the
-    terminal law within u~max on the set, sqrt(K_j Y K_j') <= u~max_j; the set inside the error
-    box, Y_ii <= e_max,i^2. Also reports the largest Delta-u of the terminal law over the set,
-    max |K_j(rho+) (A + B K(rho)) e - K_j(rho) e| = sqrt(M_j Y M_j'), against the Delta-u
-    limits less the reference's own change.
+    At every rho of a grid (``grid`` points per axis plus the box's vertices and the points one
+    change in from them) and every corner rho+ of its reachable box: Y(rho) > 0; the decrease
+    condition's largest eigenvalue <= 0; each input of the terminal law within u~max on the set,
+    sqrt(K_j Y K_j') <= u~max_j; the set inside the error box, Y_ii <= e_max,i^2; the terminal
+    law's Delta-u over the set, max |K_j(rho+) (A + B K(rho)) e - K_j(rho) e| = sqrt(M_j Y M_j'),
+    within the Delta-u limits. Tolerances are floating-point rounding only (:data:`CHECK_TOL`).
+    Also reports the P(rho) condition number the QP sees, and never raises on bad numbers: a
+    matrix that cannot be inverted is a failed check.
     """
     p = ing.params
     box = ing.box
-    lo, hi = np.asarray(box.rho_min), np.asarray(box.rho_max)
-    dm = np.asarray(box.drho_max)
-    r1 = np.linspace(lo[0], hi[0], grid)
-    r2 = np.linspace(lo[1], hi[1], grid)
-    d1 = np.linspace(-dm[0], dm[0], change_grid)
-    d2 = np.linspace(-dm[1], dm[1], change_grid)
     emax2 = p.e_max_scaled**2
-    worst = {
-        "decrease": -np.inf, "input": 0.0, "state": 0.0, "du": np.zeros(2), "min_eig_Y": np.inf,
-    }
+    worst = {"decrease": -np.inf, "input": 0.0, "state": 0.0, "du": np.zeros(2),
+             "min_eig_Y": np.inf, "cond_P": 0.0}
     failed: list[str] = []
     n_pairs = 0
-    for x1 in r1:
-        for x2 in r2:
-            rho = np.array([x1, x2])
+    pts = [np.array(r) for r in product(box.axis_points(0, grid), box.axis_points(1, grid))]
+    cache: dict[tuple, tuple] = {}
+
+    def at(rho: NDArray):
+        key = (float(rho[0]), float(rho[1]))
+        if key not in cache:
             yr = ing.Y_at(rho)
             ev = np.linalg.eigvalsh(0.5 * (yr + yr.T))
-            worst["min_eig_Y"] = min(worst["min_eig_Y"], float(ev[0]))
-            if ev[0] <= 0:
+            if ev[0] <= 0 or not np.all(np.isfinite(ev)):
+                cache[key] = (yr, float(ev[0]), None, None)
+            else:
+                cache[key] = (yr, float(ev[0]), ing.gamma * np.linalg.inv(yr), ing.K_at(rho))
+        return cache[key]
+
+    try:
+        for rho in pts:
+            yr, ev0, pr, k = at(rho)
+            worst["min_eig_Y"] = min(worst["min_eig_Y"], ev0)
+            if pr is None:
                 failed.append(f"Y not positive definite at rho={rho.tolist()}")
                 continue
-            k = ing.K_at(rho)
-            pr = ing.gamma * np.linalg.inv(yr)
-            a_r, b_r = prediction_model(p, x1, x2)
+            worst["cond_P"] = max(worst["cond_P"], float(np.linalg.cond(pr)))
+            a_r, b_r = prediction_model(p, rho[0], rho[1])
             acl = a_r + b_r @ k
             stage = p.Q + k.T @ p.R @ k
             for j in range(k.shape[0]):
                 worst["input"] = max(
-                    worst["input"], float(np.sqrt(k[j] @ yr @ k[j]) / ing.u_tilde_max[j])
-                )
+                    worst["input"], float(np.sqrt(k[j] @ yr @ k[j]) / ing.u_tilde_max[j]))
             worst["state"] = max(worst["state"], float(np.max(np.diag(yr) / emax2)))
-            for y1 in d1:
-                for y2 in d2:
-                    rp = rho + np.array([y1, y2])
-                    yp = ing.Y_at(rp)
-                    if np.linalg.eigvalsh(0.5 * (yp + yp.T))[0] <= 0:
-                        failed.append(f"Y not positive definite at rho+={rp.tolist()}")
-                        continue
-                    pp = ing.gamma * np.linalg.inv(yp)
-                    mdec = acl.T @ pp @ acl - p.alpha * pr + stage
-                    lam = float(np.linalg.eigvalsh(0.5 * (mdec + mdec.T))[-1])
-                    rel = lam / float(np.linalg.norm(p.alpha * pr, 2))
-                    worst["decrease"] = max(worst["decrease"], rel)
-                    kp = ing.K_at(rp)
-                    mdu = kp @ acl - k
-                    for j in range(mdu.shape[0]):
-                        worst["du"][j] = max(worst["du"][j], float(np.sqrt(mdu[j] @ yr @ mdu[j])))
-                    n_pairs += 1
-    tol = 1e-7
-    if worst["decrease"] > tol:
+            scale = float(np.linalg.norm(p.alpha * pr, 2))
+            for rp in box.successors(rho):
+                _, _, pp, kp = at(rp)
+                if pp is None:
+                    failed.append(f"Y not positive definite at rho+={rp.tolist()}")
+                    continue
+                mdec = acl.T @ pp @ acl - p.alpha * pr + stage
+                lam = float(np.linalg.eigvalsh(0.5 * (mdec + mdec.T))[-1])
+                worst["decrease"] = max(worst["decrease"], lam / scale)
+                mdu = kp @ acl - k
+                for j in range(mdu.shape[0]):
+                    worst["du"][j] = max(worst["du"][j], float(np.sqrt(mdu[j] @ yr @ mdu[j])))
+                n_pairs += 1
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        failed.append(f"the ingredients cannot be evaluated: {exc}")
+    if not math.isfinite(worst["decrease"]) or worst["decrease"] > CHECK_TOL:
         failed.append(f"decrease condition violated (largest eigenvalue {worst['decrease']:.2e} "
                       f"of ||alpha P||)")
-    if worst["input"] > 1.0 + 1e-6:
-        failed.append(f"terminal law exceeds u~max by a factor {worst['input']:.4f}")
-    if worst["state"] > 1.0 + 1e-6:
-        failed.append(f"terminal set leaves the error box by a factor {worst['state']:.4f}")
-    du_room = np.asarray(p.du_max)
-    du_ok = bool(np.all(worst["du"] <= du_room * (1 + 1e-6)))
+    if not worst["input"] <= 1.0 + CHECK_TOL:
+        failed.append(f"terminal law exceeds u~max by a factor {worst['input']:.6f}")
+    if not worst["state"] <= 1.0 + CHECK_TOL:
+        failed.append(f"terminal set leaves the error box by a factor {worst['state']:.6f}")
+    du_ok = bool(np.all(worst["du"] <= np.asarray(p.du_max) * (1 + CHECK_TOL)))
     if not du_ok:
         failed.append(f"terminal law's Delta-u {worst['du'].tolist()} exceeds {list(p.du_max)}")
     return {
         "grid_points": n_pairs,
-        "max_decrease_eig": worst["decrease"],
-        "max_input_ratio": worst["input"],
-        "max_state_ratio": worst["state"],
-        "min_eig_Y": worst["min_eig_Y"],
+        "rho_points": len(pts),
+        "max_decrease_eig": float(worst["decrease"]),
+        "max_input_ratio": float(worst["input"]),
+        "max_state_ratio": float(worst["state"]),
+        "min_eig_Y": float(worst["min_eig_Y"]),
+        "max_cond_P": float(worst["cond_P"]),
         "terminal_du_max": worst["du"].tolist(),
         "du_max": list(p.du_max),
         "du_within_limits": du_ok,

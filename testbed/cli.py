@@ -18,6 +18,13 @@ from testbed.scenarios import SCENARIOS, UnknownScenarioError, scenario
 EXIT_OK, EXIT_LOST, EXIT_BAD_INPUT = 0, 1, 2
 
 
+def one_line(text: str) -> str:
+    """``text`` with every character that would break a line (for ``str.splitlines`` too:
+    vertical tab, form feed, the information separators, NEL, the Unicode line and paragraph
+    separators) written as an escape, so a message that quotes a user's file stays one line."""
+    return "".join(c if len(("x" + c + "x").splitlines()) == 1 else repr(c)[1:-1] for c in text)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse prints the usage line and one error line, and exits 2: as the contract says."""
 
@@ -55,6 +62,13 @@ def _latency(text: str) -> str | float:
     return v
 
 
+def _fraction(text: str) -> float:
+    v = _finite_float(text, zero_ok=False)
+    if v > 1.0:
+        raise argparse.ArgumentTypeError(f"a fraction in (0, 1], not {text!r}")
+    return v
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -65,12 +79,30 @@ def _positive_int(text: str) -> int:
     return v
 
 
+# The options that shape a reference file, with their defaults: given with --scenario they
+# would do nothing, so they are refused there.
+FILE_OPTIONS = {"scale": 1.0, "speed": None, "laps": 1, "lower_speed": False, "smoothing": 0.005,
+                "speed_profile": False, "rest": None, "closed": False, "safety": 0.97}
+
+
 def _add_reference_options(p: argparse.ArgumentParser) -> None:
-    """The options that shape a --trajectory file, shared by `trajectory` and (later) `run`."""
+    """The options that shape a --trajectory file, shared by `trajectory`, `run` and `certify`."""
     p.add_argument("--scale", type=_positive_float, default=1.0,
-                   help="multiply x and y by F (e.g. 0.1 for a full-size track)")
+                   help="multiply x and y by F (e.g. 0.0667 for a full-size track at 1:15)")
     p.add_argument("--speed", type=_positive_float, default=None, metavar="MPS",
-                   help="constant reference speed for a file without t_s or v_mps")
+                   help="constant reference speed for a file without t_s or v_mps; with "
+                        "--speed-profile, the speed cap")
+    p.add_argument("--speed-profile", action="store_true",
+                   help="compute the fastest speed profile within the car's limits (lateral "
+                        "and longitudinal acceleration, steering rate and their changes)")
+    p.add_argument("--rest", choices=["start", "end", "both"], default=None,
+                   help="with --speed-profile: start from rest, stop at the end, or both")
+    p.add_argument("--safety", type=_fraction, default=0.97, metavar="F",
+                   help="with --speed-profile: the fraction of each limit the profile may use "
+                        "(default 0.97; 0.7 keeps the lateral acceleration within 2.8 m/s^2)")
+    p.add_argument("--closed", action="store_true",
+                   help="the path is a loop (otherwise it is closed only when its last point "
+                        "repeats its first within 1 mm)")
     p.add_argument("--laps", type=_positive_int, default=1, metavar="N",
                    help="laps of a closed path")
     p.add_argument("--lower-speed", action="store_true",
@@ -78,6 +110,26 @@ def _add_reference_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--smoothing", type=_positive_float, default=0.005, metavar="M",
                    help="RMS distance (m) the smoothed path may keep from the points "
                         "(default 0.005)")
+
+
+def _check_scenario_options(args: argparse.Namespace) -> None:
+    """A built-in scenario is fixed: options that shape a file would be silently ignored."""
+    if getattr(args, "scenario", None) is None:
+        return
+    given = [k for k, d in FILE_OPTIONS.items() if getattr(args, k, d) != d]
+    if given:
+        opts = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise InputError(f"{opts}: shape(s) a --trajectory file; a --scenario is built in and "
+                         f"takes none")
+
+
+def _load(args: argparse.Namespace, path: Path, require_feasible: bool = True):
+    return load_reference(
+        path, scale=args.scale, speed_mps=args.speed, laps=args.laps,
+        lower_speed=args.lower_speed, smoothing_m=args.smoothing,
+        require_feasible=require_feasible, speed_profile=args.speed_profile, rest=args.rest,
+        closed=args.closed, safety=args.safety,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -102,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--scenario", choices=list(SCENARIOS), help="a built-in scenario instead")
     _add_reference_options(p)
     p.add_argument("--plot", type=Path, metavar="PNG", help="draw the reference to this PNG")
+    p.add_argument("--export", type=Path, metavar="CSV",
+                   help="write the reference exactly as a run uses it: "
+                        "s_m,x_m,y_m,psi_rad,kappa_1pm,v_mps,t_s")
+    p.add_argument("--overwrite", action="store_true", help="replace existing --plot/--export")
 
     p = sub.add_parser(
         "openloop",
@@ -123,14 +179,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "certify",
-        help="compute (or load) the LPV MPC's terminal ingredients and check them",
-        description="Compute the terminal cost, set and gain from the LMIs (cvxpy + Clarabel), "
-                    "or load them from the cache, check them on a grid in numpy and print the "
-                    "result; exit 0 only if the checks pass.",
+        help="load (or compute) the LPV MPC's terminal certificate and check it",
+        description="Load the terminal cost, set and gain of a parameter set (shipped with the "
+                    "package or cached), or compute them from the LMIs (cvxpy + Clarabel), "
+                    "check them in numpy and print the operating envelope they certify. With "
+                    "--scenario or --trajectory, also check that the reference lies in that "
+                    "envelope. Exit 0 only if every check passes.",
     )
+    p.add_argument("--params", choices=["tuned", "table1"], default="tuned",
+                   help="the parameter set (default tuned, as testbed run uses)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--scenario", choices=list(SCENARIOS), default=None,
-                     help="the reference whose parameter boxes are used (default paper)")
+                     help="a built-in reference to check against the envelope")
     src.add_argument("--trajectory", type=Path, metavar="FILE", help="a reference file instead")
     _add_reference_options(p)
     p.add_argument("--out", type=Path, metavar="FILE", help="write the ingredients as JSON")
@@ -222,8 +282,9 @@ def _cmd_scenarios(_: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _print_reference(traj, report, points: int | None, lowered: bool) -> None:
-    kind = "closed" if traj.closed else "open"
+def _print_reference(traj, report, points: int | None, lowered: bool,
+                     closure: str | None = None) -> None:
+    kind = closure or ("closed" if traj.closed else "open")
     print(f"source        {traj.source}")
     if points is not None:
         print(f"points        {points} ({kind} path, {traj.laps} lap{'s' * (traj.laps > 1)})")
@@ -243,6 +304,16 @@ def _print_reference(traj, report, points: int | None, lowered: bool) -> None:
     print(f"steering      up to {report.max_steering_rad:.3f} rad (atan(L kappa)), rate up to "
           f"{report.max_steering_rate_radps:.3f} rad/s; identified steady state up to "
           f"{report.max_identified_steering_rad:.3f} rad")
+    print(f"per period    acceleration change up to {report.max_accel_change_mps2:.3f} m/s^2, "
+          f"steering-rate change up to {report.max_steering_rate_change_radps:.3f} rad/s")
+    if report.rest_start_m or report.rest_end_m:
+        ends = [f"starts from rest ({report.rest_start_m:.2f} m below "
+                f"{report.envelope.v_min_mps:g} m/s)"] if report.rest_start_m else []
+        if report.rest_end_m:
+            ends.append(f"stops at the end ({report.rest_end_m:.2f} m below "
+                        f"{report.envelope.v_min_mps:g} m/s)")
+        print(f"rest          {'; '.join(ends)}: outside the certified speed range there")
+    print(f"envelope      {report.envelope.describe()}")
     for w in report.warnings:
         print(f"warning       {w.message()}")
     if report.feasible:
@@ -255,24 +326,31 @@ def _print_reference(traj, report, points: int | None, lowered: bool) -> None:
 def _cmd_trajectory(args: argparse.Namespace) -> int:
     from mpc.feasibility import check_feasibility
 
+    _check_scenario_options(args)
+    for out in (args.plot, args.export):
+        if out is not None and out.exists() and not args.overwrite:
+            raise InputError(f"{out}: exists; pass --overwrite to replace it")
     points_xy = None
+    closure = None
     if args.scenario:
         traj = scenario(args.scenario).trajectory()
         report, npts, lowered, label = check_feasibility(traj), None, False, args.scenario
     else:
-        loaded = load_reference(
-            args.file, scale=args.scale, speed_mps=args.speed, laps=args.laps,
-            lower_speed=args.lower_speed, smoothing_m=args.smoothing, require_feasible=False,
-        )
+        loaded = _load(args, args.file, require_feasible=False)
         traj, report = loaded.trajectory, loaded.report
         npts, lowered, label = loaded.points, loaded.speed_lowered, str(args.file)
-        points_xy = loaded.points_xy
-    _print_reference(traj, report, npts, lowered)
+        points_xy, closure = loaded.points_xy, loaded.closure
+    _print_reference(traj, report, npts, lowered, closure)
     if args.plot:
         from testbed.plots import plot_reference
 
         out = plot_reference(traj, report, args.plot, title=label, points=points_xy)
         print(f"plot          {out}")
+    if args.export:
+        from testbed.results import export_reference
+
+        n = export_reference(args.export, traj)
+        print(f"export        {n} rows to {args.export}")
     if not report.feasible:
         src = Path(label) if not args.scenario else Path(args.scenario)
         raise InputError(infeasibility_message(src, report, args.lower_speed))
@@ -297,67 +375,74 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
 
 
 def _cmd_certify(args: argparse.Namespace) -> int:
-    import json
-    import os
-
     import numpy as np
 
-    from mpc.params import TABLE1, InconsistentParametersError
+    from mpc.feasibility import check_feasibility
+    from mpc.params import PRESETS
     from mpc.terminal import TerminalSynthesisError
-    from testbed.terminal_cache import load_or_synthesize
+    from testbed.terminal_cache import load_certificate, write_certificate
 
-    if args.out is not None and args.out.exists() and not args.overwrite:
-        raise InputError(f"{args.out}: exists; pass --overwrite to replace it")
-    if args.trajectory is not None:
-        loaded = load_reference(
-            args.trajectory, scale=args.scale, speed_mps=args.speed, laps=args.laps,
-            lower_speed=args.lower_speed, smoothing_m=args.smoothing,
-        )
-        traj, label = loaded.trajectory, str(args.trajectory)
-    else:
-        label = args.scenario or "paper"
-        traj = scenario(label).trajectory()
-    params = TABLE1
+    _check_scenario_options(args)
+    if args.out is not None:
+        if args.out.exists() and not args.overwrite:
+            raise InputError(f"{args.out}: exists; pass --overwrite to replace it")
+        if args.out.is_dir():
+            raise InputError(f"{args.out}: is a folder; --out names a JSON file")
+    params = PRESETS[args.params]
     try:
-        ing, cached = load_or_synthesize(traj, params, recheck=True)
-    except InconsistentParametersError as exc:
-        raise InputError(f"{label}: {exc}") from None
+        ing, source = load_certificate(params, warn=lambda m: print(f"testbed certify: {m}",
+                                                                    file=sys.stderr))
     except TerminalSynthesisError as exc:
-        print(f"testbed certify: {label}: {exc}", file=sys.stderr)
+        print(f"testbed certify: parameters {params.name}: {exc}", file=sys.stderr)
         return EXIT_LOST
     c = ing.checks
     b = ing.box
     half = np.sqrt(np.diag(ing.Y_at(b.centre))) * np.asarray(params.scaling)
-    print(f"reference     {label} ({'from the cache' if cached else 'computed'})")
-    print(f"parameters    {params.name}: alpha {params.alpha}, gamma {ing.gamma:g}")
+    where = {"shipped": "shipped with the package", "cache": "from the cache",
+             "computed": "computed"}[source]
+    print(f"certificate   {params.name} ({where}; key {ing.key})")
+    print(f"parameters    {params.name}: alpha {params.alpha}, gamma {ing.gamma:g}, "
+          f"{params.discretisation} prediction model, inputs per period (eq. 11 units)")
+    print(f"envelope      {ing.envelope.describe()}")
     print(f"rho box       v in [{b.rho_min[0]:.3f}, {b.rho_max[0]:.3f}] m/s, rho2 in "
-          f"[{b.rho_min[1]:.3f}, {b.rho_max[1]:.3f}] 1/m; per step {b.drho_max[0]:.4f}, "
+          f"[{b.rho_min[1]:.3f}, {b.rho_max[1]:.3f}] 1/m; per period {b.drho_max[0]:.4f}, "
           f"{b.drho_max[1]:.4f}")
+    print(f"input room    u~max ({ing.u_tilde_max[0]:.4f}, {ing.u_tilde_max[1]:.4f}) of "
+          f"u_max ({params.u_max[0]:g}, {params.u_max[1]:g}), eq. 11 units")
     print(f"terminal set  half-widths at the box centre: e_y {half[0]:.4f} m, e_psi "
           f"{half[1]:.4f} rad, v {half[2]:.4f} m/s, delta {half[3]:.4f} rad")
-    print(f"check         {c['grid_points']} grid pairs; decrease condition max eig "
-          f"{c['max_decrease_eig']:.2e} (of ||alpha P||); input use {c['max_input_ratio']:.3f}; "
-          f"state use {c['max_state_ratio']:.3f}")
+    print(f"check         {c['rho_points']} rho points, {c['grid_points']} (rho, rho+) pairs; "
+          f"decrease condition max eig {c['max_decrease_eig']:.2e} (of ||alpha P||); input "
+          f"use {c['max_input_ratio']:.4f}; state use {c['max_state_ratio']:.4f}; "
+          f"cond P up to {c['max_cond_P']:.3g}")
     du = ", ".join(f"{x:.4f}" for x in c["terminal_du_max"])
     print(f"Delta-u       terminal law up to ({du}) of ({c['du_max'][0]:g}, {c['du_max'][1]:g}) "
-          f"per step, eq. 11 units")
+          f"per period, eq. 11 units")
     print(f"verdict       {'passed' if c['passed'] else 'FAILED: ' + c['failed']}")
+    ok = bool(c["passed"])
+    if args.trajectory is not None or args.scenario is not None:
+        if args.trajectory is not None:
+            traj, label = _load(args, args.trajectory, require_feasible=False).trajectory, \
+                str(args.trajectory)
+        else:
+            traj, label = scenario(args.scenario).trajectory(), args.scenario
+        rep = check_feasibility(traj, envelope=ing.envelope)
+        inside = "yes" if rep.feasible else "NO: " + rep.violations[0].message()
+        print(f"reference     {label} within the envelope: {inside}")
+        ok = ok and rep.feasible
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_name(f".{args.out.name}.tmp")
-        tmp.write_text(json.dumps(ing.to_dict(), indent=1))
-        os.replace(tmp, args.out)
+        if not write_certificate(args.out, ing, warn=lambda m: print(f"testbed certify: {m}",
+                                                                      file=sys.stderr)):
+            return EXIT_LOST
         print(f"written       {args.out}")
-    return EXIT_OK if c["passed"] else EXIT_LOST
+    return EXIT_OK if ok else EXIT_LOST
 
 
 def _reference_for(args: argparse.Namespace):
     """(trajectory, scenario name, source label, lost bounds) from --scenario/--trajectory."""
+    _check_scenario_options(args)
     if args.trajectory is not None:
-        loaded = load_reference(
-            args.trajectory, scale=args.scale, speed_mps=args.speed, laps=args.laps,
-            lower_speed=args.lower_speed, smoothing_m=args.smoothing,
-        )
+        loaded = _load(args, args.trajectory)
         return loaded.trajectory, args.trajectory.stem, str(args.trajectory), (0.5, 1.0)
     name = args.scenario or "paper"
     sc = scenario(name)
@@ -586,7 +671,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"testbed {args.command}: interrupted", file=sys.stderr)
         return EXIT_LOST
     except (InputError, UnknownScenarioError, UnknownControllerError) as exc:
-        print(f"testbed {args.command}: error: {exc}", file=sys.stderr)
+        print(f"testbed {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # `testbed scenarios | head`
         return EXIT_OK

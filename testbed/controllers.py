@@ -6,9 +6,10 @@ from collections.abc import Callable
 
 from mpc.controller import Controller
 from mpc.lpv_mpc import LPVMPC
-from mpc.params import TABLE1, MPCParams
+from mpc.params import TABLE1, InconsistentParametersError, MPCParams
 from mpc.reference import Trajectory
-from testbed.terminal_cache import load_or_synthesize
+from mpc.terminal import TerminalSynthesisError
+from testbed.terminal_cache import load_certificate
 
 # name -> (description, needs terminal ingredients, factory); a factory takes the reference,
 # the parameters, the terminal ingredients and a solver iteration budget (None: the default).
@@ -57,6 +58,22 @@ CONTROLLERS: dict[str, tuple[str, bool, _Factory]] = {
 }
 
 
+class UnbuiltController:
+    """Stands in for a controller that could not be built (no terminal certificate, a solver
+    that failed to load): the runner marks it ``failed`` with ``build_error`` before the first
+    period and runs the others."""
+
+    def __init__(self, name: str, error: str) -> None:
+        self.name = name
+        self.build_error = error
+
+    def reset(self, state=None) -> None:
+        pass
+
+    def step(self, t_s, state):
+        raise RuntimeError(self.build_error)
+
+
 class UnknownControllerError(KeyError):
     def __str__(self) -> str:
         return str(self.args[0])
@@ -95,15 +112,27 @@ def build_controllers(
     """
     from mpc.compensation import DelayUndersteerCompensator
 
-    ing = None
+    ing, no_certificate = None, ""
     if any(CONTROLLERS[n][1] for n in names):
-        ing, _ = load_or_synthesize(traj, params)
+        try:
+            ing, _ = load_certificate(params)
+        except TerminalSynthesisError as exc:
+            no_certificate = f"no terminal certificate for parameters {params.name!r}: {exc}"
     comp = COMPENSATION.get(plant) if plant else None
     if comp and compensation:
         comp = {**comp, **compensation}
-    out = {}
+    out: dict[str, Controller] = {}
     for n in names:
-        ctrl = CONTROLLERS[n][2](traj, params, ing, solver_max_iter)
+        if CONTROLLERS[n][1] and no_certificate:
+            out[n] = UnbuiltController(n, no_certificate)
+            continue
+        try:
+            ctrl = CONTROLLERS[n][2](traj, params, ing, solver_max_iter)
+        except InconsistentParametersError:
+            raise  # the reference is outside the parameters' envelope: the user's input
+        except Exception as exc:  # reported as the controller's failure; the others run
+            out[n] = UnbuiltController(n, f"could not be built: {type(exc).__name__}: {exc}")
+            continue
         ctrl.name = n
         if comp:
             ctrl = DelayUndersteerCompensator(

@@ -103,6 +103,21 @@ def write_logs(out: Path, traj: Trajectory, runs: dict[str, ControllerRun]) -> N
                          r.v_mps.tolist(), strict=True))
 
 
+EXPORT_COLUMNS = ("s_m", "x_m", "y_m", "psi_rad", "kappa_1pm", "v_mps", "t_s")
+
+
+def export_reference(path: Path, traj: Trajectory) -> int:
+    """Write the reference exactly as a run uses it, one row per table point over all laps
+    (the contract's ``testbed trajectory --export``); returns the number of rows."""
+    n = round(traj.total_length_m / traj.ds_m)
+    s = np.arange(n + 1) * traj.ds_m
+    r = traj.sample(s)
+    write_csv_atomic(path, EXPORT_COLUMNS,
+                     zip(s.tolist(), r.x_m.tolist(), r.y_m.tolist(), r.psi_rad.tolist(),
+                         r.kappa_1pm.tolist(), r.v_mps.tolist(), r.t_s.tolist(), strict=True))
+    return n + 1
+
+
 def write_figures_and_replay(
     out: Path, traj: Trajectory, runs: dict[str, ControllerRun], title: str,
     plots: bool = True, replay: bool = True,
@@ -131,6 +146,7 @@ def write_figures_and_replay(
 __all__ = [
     "build_summary",
     "environment",
+    "export_reference",
     "write_figures_and_replay",
     "write_json_atomic",
     "write_logs",

@@ -53,6 +53,13 @@ class PlantLike(Protocol):
     def apply(self, a_mps2: float, w_delta_radps: float) -> None: ...
 
 
+# A reference that ends at rest is completed by a car standing still (below STOP_SPEED_MPS)
+# within STOP_TOLERANCE_M of its end: half the lateral error box of Table 1, and about the
+# standstill resolution of the rear wheels' speed loop.
+STOP_TOLERANCE_M = 0.05
+STOP_SPEED_MPS = 0.02
+
+
 def default_duration_s(traj: Trajectory) -> float:
     """A run's default length (s): the reference's duration, with slack for a car that lags
     behind its time law (25 % and 2 s)."""
@@ -116,6 +123,10 @@ class Runner:
         self.config = config
         self.plants = {name: plant_factory() for name in controllers}
         self.runs = {name: ControllerRun(name) for name in controllers}
+        for name, ctrl in controllers.items():
+            error = getattr(ctrl, "build_error", None)  # testbed.controllers.UnbuiltController
+            if error:
+                self.runs[name].status, self.runs[name].error = "failed", error
         first = next(iter(self.plants.values()))
         self.ts = float(first.control_period_s)
 
@@ -151,7 +162,8 @@ class Runner:
         turn = {"yaw_rate": x0[5]} if x0[5] else {}
         for name, plant in self.plants.items():
             states[name] = plant.reset(*x0[:5], **turn)
-            self.controllers[name].reset(states[name])
+            if self.runs[name].status == "running":
+                self.controllers[name].reset(states[name])
         n = math.ceil(self.config.duration_s / self.ts - 1e-9)
         try:
             for k in range(n):
@@ -180,6 +192,15 @@ class Runner:
                                  f"{self.config.duration_s:.1f} s (s = {s:.2f} of "
                                  f"{self.traj.total_length_m:.2f} m)")
         return self.runs
+
+    def _reached_end(self, s_m: float, v_mps: float) -> bool:
+        """The end of the reference: passing it, or for a reference that stops there, standing
+        within STOP_TOLERANCE_M of it (a car that tracks v_r(s) -> 0 approaches its end
+        without passing it)."""
+        end = self.traj.total_length_m
+        if self.traj.closed or self.traj.v[-1] > 0.0:
+            return s_m >= end
+        return s_m >= end - STOP_TOLERANCE_M and abs(v_mps) <= STOP_SPEED_MPS
 
     def _tick(self, run: ControllerRun, t: float, st, last: bool):
         cfg = self.config
@@ -215,7 +236,7 @@ class Runner:
             run.error = (f"t = {t:.1f} s: e_y {fp.e_y_m:.3f} m, e_psi {fp.e_psi_rad:.3f} rad "
                          f"beyond the bounds {cfg.lost_e_y_m} m, {cfg.lost_e_psi_rad} rad")
             return st
-        if fp.s_m >= self.traj.total_length_m:
+        if self._reached_end(fp.s_m, st.v_mps):
             run.status = "completed"
             return st
         # Latency: the command takes effect delay seconds after t; earlier ones hold until then.

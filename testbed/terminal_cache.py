@@ -1,52 +1,123 @@
-"""On-disk cache of terminal ingredients (``mpc`` does no file I/O; this is where it lives).
+"""Terminal certificates on disk: the ones shipped with the package, and a cache for the rest.
 
-Files are ``<key>.json`` in ``$LPV_TESTBED_CACHE`` (default ``~/.cache/lpv-mpc-testbed``), where
-the key hashes every input of the synthesis (:func:`mpc.terminal.inputs_key`): parameters,
-parameter boxes, input room. A file that does not parse, or whose ingredients fail the check, is
-recomputed, never trusted. Writes go to a temporary file and are renamed into place.
+``mpc`` does no file I/O; this is where its certificates (:mod:`mpc.terminal`) are read and
+written. A parameter set's certificate covers its whole operating envelope
+(:mod:`mpc.envelope`), so it is computed once, not per reference. :func:`load_certificate` looks,
+in order, for:
+
+1. the certificate shipped with the package, ``testbed/data/certificates/<params name>.json``
+   (the presets; ``python scripts/make_certificates.py --write`` regenerates them);
+2. ``terminal-<key>.json`` in the cache, ``$LPV_TESTBED_CACHE`` (default
+   ``~/.cache/lpv-mpc-testbed``);
+
+where the key (:func:`mpc.terminal.certificate_key`) hashes everything the synthesis depends on.
+Nothing is trusted on its own word: every file is parsed with its shapes and types validated,
+its key compared, and its ingredients verified again in numpy (:func:`mpc.terminal.verify`,
+whatever its ``checks`` say). A file that fails any of that is reported in one line (``warn``)
+and passed over; when none is usable the LMIs are solved and the result cached (written to a
+temporary file and renamed into place).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
+from collections.abc import Callable
+from importlib import resources
 from pathlib import Path
 
+from mpc.envelope import envelope_for
 from mpc.params import MPCParams
-from mpc.reference import Trajectory
-from mpc.terminal import TerminalIngredients, inputs_key, synthesize, verify
+from mpc.terminal import (
+    CertificateError,
+    TerminalIngredients,
+    certificate_key,
+    synthesize,
+    verify,
+)
+
+MAX_CERTIFICATE_BYTES = 1_000_000  # a certificate is about 20 kB
 
 
 def cache_dir() -> Path:
     return Path(os.environ.get("LPV_TESTBED_CACHE", Path.home() / ".cache" / "lpv-mpc-testbed"))
 
 
-def load_or_synthesize(
-    traj: Trajectory, params: MPCParams, recheck: bool = False
-) -> tuple[TerminalIngredients, bool]:
-    """The ingredients for (traj, params), and whether they came from the cache.
+def shipped_path(params: MPCParams) -> Path:
+    """Where the package keeps the certificate of a preset (it may not exist)."""
+    return Path(str(resources.files("testbed") / "data" / "certificates")) / f"{params.name}.json"
 
-    With ``recheck`` a cached result is verified again (``testbed certify`` does).
-    """
-    key = inputs_key(traj, params)
-    path = cache_dir() / f"terminal-{key}.json"
-    if path.is_file():
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def read_certificate(path: Path, params: MPCParams, key: str) -> TerminalIngredients:
+    """Read, validate and verify one certificate file; :class:`CertificateError` says why not."""
+    try:
+        if not path.is_file():
+            raise CertificateError("not a regular file")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_CERTIFICATE_BYTES + 1)
+    except OSError as exc:
+        raise CertificateError(f"cannot be read ({exc.strerror})") from None
+    if len(raw) > MAX_CERTIFICATE_BYTES:
+        raise CertificateError(f"larger than {MAX_CERTIFICATE_BYTES} bytes")
+    try:
+        d = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise CertificateError(f"not JSON ({exc})") from None
+    if not isinstance(d, dict):
+        raise CertificateError("not a JSON object")
+    if d.get("key") != key:
+        raise CertificateError(f"stale: its key {d.get('key')!r} is not this parameter set's "
+                               f"{key!r} (the parameters, envelope or synthesis changed)")
+    ing = TerminalIngredients.from_dict(d, params)
+    checks = verify(ing)
+    if not checks["passed"]:
+        raise CertificateError(f"fails the check: {checks['failed']}")
+    return TerminalIngredients(**{**ing.__dict__, "checks": checks,
+                                  "envelope": ing.envelope or envelope_for(params)})
+
+
+def load_certificate(
+    params: MPCParams, warn: Callable[[str], None] | None = _stderr
+) -> tuple[TerminalIngredients, str]:
+    """The envelope certificate of ``params`` and where it came from: "shipped", "cache" or
+    "computed" (module docstring). Raises :class:`mpc.terminal.TerminalSynthesisError` only if
+    the LMIs themselves cannot be met."""
+    env = envelope_for(params)
+    box, room = env.parameter_box(), env.input_room(params)
+    key = certificate_key(params, box, room)
+    cached = cache_dir() / f"terminal-{key}.json"
+    for source, path in (("shipped", shipped_path(params)), ("cache", cached)):
+        if not path.exists():
+            continue
         try:
-            ing = TerminalIngredients.from_dict(json.loads(path.read_text()), params)
-        except (OSError, ValueError, KeyError, TypeError):
-            ing = None
-        if ing is not None:
-            if recheck:
-                checks = verify(ing)
-                ing = TerminalIngredients(**{**ing.__dict__, "checks": checks})
-            if ing.checks.get("passed"):
-                return ing, True
-    ing = synthesize(traj, params)
+            return read_certificate(path, params, key), source
+        except CertificateError as exc:
+            if warn is not None:
+                warn(f"warning: terminal certificate {path}: {exc}; "
+                     f"{'trying the cache' if source == 'shipped' else 'recomputing it'}")
+    ing = synthesize(params, box=box, u_tilde_max=room, envelope=env)
+    write_certificate(cached, ing, warn)
+    return ing, "computed"
+
+
+def write_certificate(path: Path, ing: TerminalIngredients,
+                      warn: Callable[[str], None] | None = _stderr) -> bool:
+    """Write ``ing`` to ``path`` atomically; a failure (read-only home, full disk) is reported
+    and returns False: the cache is an optimisation, the certificate in memory stands."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(ing.to_dict()))
+        tmp.write_text(json.dumps(ing.to_dict(), indent=1))
         os.replace(tmp, path)
-    except OSError:
-        pass  # a read-only home: the cache is an optimisation, the result stands
-    return ing, False
+        return True
+    except OSError as exc:
+        if warn is not None:
+            warn(f"warning: cannot write the terminal certificate {path} ({exc.strerror})")
+        return False
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -46,10 +46,11 @@ def test_scenarios_lists_at_least_eight(capsys):
 
 def test_trajectory_accepts_the_lab_track(capsys, gipsa_xy, tmp_path):
     png = tmp_path / "gipsa.png"
-    code, out, err = run(capsys, "trajectory", str(gipsa_xy), "--speed", "1.0", "--plot", str(png))
+    code, out, err = run(capsys, "trajectory", str(gipsa_xy), "--speed", "1.0", "--closed",
+                         "--plot", str(png))
     assert code == 0, err
     assert "feasible      yes" in out
-    assert "closed path" in out
+    assert "closed (--closed) path" in out
     assert png.stat().st_size > 10_000  # a drawn 4-panel figure is ~100 kB; a blank one ~5 kB
 
 
@@ -86,8 +87,8 @@ BAD_FILES = [
      ":6:", "does not increase"),
     ("infeasible curvature",
      "x_m,y_m\n" + "\n".join(
-         f"{0.1 * np.cos(a):.5f},{0.1 * np.sin(a):.5f}" for a in np.linspace(0, 6, 60)),
-     "s = ", "steering angle"),
+         f"{0.2 * np.cos(a):.5f},{0.2 * np.sin(a):.5f}" for a in np.linspace(0, 6, 60)),
+     "s = ", "curvature"),
     ("empty file", "", "empty", "header"),
     ("header only", "x_m,y_m\n", "header only", "no data"),
     ("wrong delimiter", "x_m;y_m\n" + "\n".join(f"{i};{i}" for i in range(10)), ":1:",
@@ -183,24 +184,3 @@ def test_openloop_bad_inputs(capsys, tmp_path, text, what):
     code, _, err = run(capsys, "openloop", "--inputs", str(f), "--out", str(tmp_path / "o.csv"))
     assert code == 2 and what in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o.csv").exists()
-
-
-# ------------------------------------------------------------------------------ certify
-def test_certify_writes_the_contract_json_and_caches(capsys, tmp_path, monkeypatch):
-    import json
-
-    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
-    out = tmp_path / "terminal.json"
-    code, text, err = run(capsys, "certify", "--scenario", "circle", "--out", str(out))
-    assert code == 0, err
-    assert "verdict       passed" in text and "computed" in text
-    d = json.loads(out.read_text())
-    for key in ("wheelbase_m", "control_period_s", "scaling", "alpha", "rho_min", "rho_max",
-                "drho_max", "Q", "R", "form", "Y", "gamma", "W", "G", "checks"):
-        assert key in d, key
-    assert d["form"] == "inverse_affine" and d["checks"]["passed"] is True
-    assert len(list((tmp_path / "cache").glob("terminal-*.json"))) == 1
-    code, text, _ = run(capsys, "certify", "--scenario", "circle")
-    assert code == 0 and "from the cache" in text
-    code, _, err = run(capsys, "certify", "--scenario", "circle", "--out", str(out))
-    assert code == 2 and "--overwrite" in err

@@ -7,6 +7,7 @@ import pytest
 import scipy.linalg
 
 from mpc.controller import Fallback, State, Status
+from mpc.feasibility import check_consistency
 from mpc.generators import Segment, from_segments
 from mpc.lpv_mpc import LPVMPC
 from mpc.models import (
@@ -17,7 +18,7 @@ from mpc.models import (
     lpv_A,
     lpv_B,
 )
-from mpc.params import TABLE1, InconsistentParametersError, check_consistency
+from mpc.params import TABLE1, InconsistentParametersError
 from mpc.terminal import (
     ParameterBox,
     TerminalSynthesisError,
@@ -36,8 +37,8 @@ def paper():
 
 
 @pytest.fixture(scope="module")
-def ingredients(paper):
-    return synthesize(paper, TABLE1)
+def ingredients():
+    return synthesize(TABLE1)
 
 
 def pose_at(traj, s, e_y=0.0, e_psi=0.0, dv=0.0, d_delta=0.0) -> State:
@@ -102,8 +103,8 @@ def test_rk4_is_fourth_order():
 
 # ----------------------------------------------------------------------- parameters
 def test_table1_is_consistent_with_the_paper_scenario(paper):
-    env = check_consistency(paper, TABLE1)
-    assert env.v_range == pytest.approx((0.5, 2.0))
+    report = check_consistency(paper, TABLE1)
+    assert report.speed_range_mps == pytest.approx((0.5, 2.0))
 
 
 def test_inconsistent_parameters_are_refused(paper):
@@ -116,25 +117,26 @@ def test_inconsistent_parameters_are_refused(paper):
 # ---------------------------------------------------------------- terminal ingredients
 def test_lmi_result_passes_the_numpy_check(ingredients):
     c = ingredients.checks
-    assert c["passed"] and c["grid_points"] >= 2000
-    assert c["max_decrease_eig"] <= 1e-7
-    assert c["max_input_ratio"] <= 1 + 1e-6 and c["max_state_ratio"] <= 1 + 1e-6
+    assert c["passed"] and c["grid_points"] >= 1000
+    # Held to the true bounds, up to rounding: the synthesis's margin leaves room.
+    assert c["max_decrease_eig"] <= 0.0
+    assert c["max_input_ratio"] <= 1.0 and c["max_state_ratio"] <= 1.0
     assert c["du_within_limits"]
-    # and an independent recheck on another grid agrees
-    assert verify(ingredients, grid=7, change_grid=3)["passed"]
+    # and an independent recheck on a finer grid agrees
+    assert verify(ingredients, grid=41)["passed"]
 
 
-def test_uncontrollable_box_is_refused(paper):
+def test_uncontrollable_box_is_refused():
     """At rho1 = v = 0 the lateral error cannot be steered: no terminal law can decrease."""
     box = ParameterBox(rho_min=(0.0, -0.5), rho_max=(1.0, 0.5), drho_max=(0.05, 0.1))
     with pytest.raises(TerminalSynthesisError):
-        synthesize(paper, TABLE1, box=box)
+        synthesize(TABLE1, box=box)
 
 
 def test_tampered_ingredients_fail_the_check(ingredients):
     bad = type(ingredients)(**{**ingredients.__dict__,
                                "Y": (3.0 * ingredients.Y[0], *ingredients.Y[1:])})
-    assert not verify(bad, grid=5, change_grid=3)["passed"]
+    assert not verify(bad, grid=5)["passed"]
 
 
 def test_ingredients_round_trip_through_the_contract_json(ingredients):

@@ -63,9 +63,10 @@ def test_clothoid_matches_fresnel_integrals():
 def test_circle_from_points_recovers_curvature():
     """Sampled points through the quintic smoothing spline: curvature within 0.1 %."""
     th = np.linspace(0, 2 * np.pi, 200, endpoint=False)
-    t = Trajectory.from_path(R * np.cos(th), R * np.sin(th), 1.0, smoothing_m=1e-5)
+    t = Trajectory.from_path(R * np.cos(th), R * np.sin(th), 1.0, smoothing_m=1e-5, closed=True)
     assert t.closed
-    assert t.length_m == pytest.approx(2 * np.pi * R, rel=1e-6)
+    # Smoothing may pull the circle in by its RMS bound, which shortens it by 2 pi times that.
+    assert t.length_m == pytest.approx(2 * np.pi * R, abs=2 * np.pi * 1e-5)
     s = np.linspace(0, t.length_m, 1000)
     np.testing.assert_allclose(t.curvature(s), 1.0 / R, rtol=1e-3)
     # FITPACK keeps the RMS distance below the smoothing target; the largest is of that order.
@@ -216,3 +217,90 @@ def test_heading_alone_equals_the_sampled_heading(name):
     t = scenario(name).trajectory()
     s = np.linspace(-1.0, 1.5 * t.total_length_m, 2001)
     assert np.array_equal(t.heading(s), t.sample(s).psi_rad)
+
+
+# ------------------------------------------------------------- issue 12: honest smoothing
+def chicane_points(spacing: float = 0.05):
+    """A clothoid double chicane that starts and ends with 3 m straights, sampled as points."""
+    from mpc.generators import Segment
+
+    S, A = Segment.straight, Segment.arc
+    d = np.pi / 180
+    segs = [S(3.0, 1.2), A(1.5, 40 * d, 1.2), A(1.5, -80 * d, 1.2), A(1.5, 40 * d, 1.2),
+            S(2.0, 1.2), A(1.5, -40 * d, 1.2), A(1.5, 80 * d, 1.2), A(1.5, -40 * d, 1.2),
+            S(3.0, 1.2)]
+    t = from_segments(segs, kappa_blend_m=1.0)
+    r = t.sample(np.arange(0.0, t.length_m, spacing))
+    return t, r.x_m, r.y_m
+
+
+@pytest.mark.parametrize("spacing", [0.02, 0.05, 0.33])
+def test_ends_of_an_open_path_keep_the_datas_heading_and_curvature(spacing):
+    """A path that starts and ends straight: |kappa| < 0.01 1/m and the heading within
+    0.005 rad at both ends (it was -0.34 1/m and 0.1 rad off with a free end)."""
+    _, x, y = chicane_points(spacing)
+    t = Trajectory.from_path(x, y, 1.2)
+    assert abs(t.kappa[0]) < 0.01 and abs(t.kappa[-1]) < 0.01
+    end_heading = np.arctan2(y[-1] - y[-2], x[-1] - x[-2])
+    assert abs(t.psi[0] - 0.0) < 0.005 and abs(wrap_angle(t.psi[-1] - end_heading)) < 0.005
+
+
+def test_ends_on_a_curve_keep_the_datas_curvature():
+    """A path that starts and ends on an arc of 2 m radius: the ends keep 0.5 1/m."""
+    th = np.linspace(0.0, 2.0, 200)
+    t = Trajectory.from_path(2 * np.cos(th), 2 * np.sin(th), 1.0)
+    assert t.kappa[0] == pytest.approx(0.5, abs=0.01)
+    assert t.kappa[-1] == pytest.approx(0.5, abs=0.01)
+
+
+def test_near_ends_do_not_close_a_path():
+    """A U-turn whose ends are 2 m apart, and points 1 cm apart: open (it became a loop with
+    a corner it does not have); closed only when told, or when the last point repeats the
+    first."""
+    a = np.arange(0.0, 5.0, 0.01)
+    th = np.linspace(-np.pi / 2, np.pi / 2, 80)[1:-1]
+    x = np.concatenate([a, 5 + np.cos(th), a[::-1]])
+    y = np.concatenate([np.zeros_like(a), 1 + np.sin(th), np.full_like(a, 2.0)])
+    x, y = x[:-100], y[:-100]  # the ends are now 1 m apart along x and 2 m across
+    u_turn = Trajectory.from_path(x, y, 0.8)
+    assert not u_turn.closed
+    th = np.linspace(0, 2 * np.pi, 201)  # the last point repeats the first
+    assert Trajectory.from_path(np.cos(th), np.sin(th), 1.0).closed
+    assert Trajectory.from_path(np.cos(th[:-1]), np.sin(th[:-1]), 1.0, closed=True).closed
+    assert not Trajectory.from_path(np.cos(th[:-3]), np.sin(th[:-3]), 1.0).closed
+
+
+def test_a_path_out_and_back_along_one_line_is_refused():
+    x = np.concatenate([np.linspace(0, 5, 51), np.linspace(5, 0, 51)[1:]])
+    with pytest.raises(TrajectoryError, match="cusp"):
+        Trajectory.from_path(x, np.zeros_like(x), 1.0)
+
+
+def test_the_time_law_keeps_within_the_data():
+    """A 0.5 m/s hold, then a ramp: smoothing dipped it to 0.497 m/s (below the identified
+    range); now the speed stays within the samples' own interval speeds."""
+    tt = np.arange(0, 20, 0.1)
+    v = np.where(tt < 5, 0.5, np.where(tt < 10, 0.5 + 0.2 * (tt - 5), 1.5))
+    s = np.concatenate([[0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.1)])
+    t = Trajectory.from_timed_path(tt, s, np.zeros_like(tt))
+    assert t.v.min() >= 0.5 - 1e-12 and t.v.max() <= 1.5 + 1e-12
+
+
+def test_a_time_law_that_waits_at_its_ends_starts_and_stops_at_rest():
+    t_s = np.arange(0.0, 8.0, 0.05)
+    v = np.clip(np.minimum(t_s - 1.0, 7.0 - t_s), 0.0, 1.0)  # wait, ramp, ramp down, wait
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.05)])
+    t = Trajectory.from_timed_path(t_s, s, 0.1 * np.sin(s))
+    assert t.v[0] == 0.0 and t.v[-1] == 0.0 and t.v[1:-1].min() > 0.0
+    assert np.isfinite(t.duration_s) and t.duration_s == pytest.approx(6.0, abs=0.1)
+
+
+def test_time_law_from_rest_is_finite_and_exact():
+    """v = sqrt(2 a s): t = sqrt(2 s / a), which a quadrature of 1 / v cannot give."""
+    a = 0.5
+    t = Trajectory.from_curvature(np.zeros_like, np.zeros_like, 4.0,
+                                  lambda s: np.sqrt(2 * a * s))
+    s = np.array([0.0, 0.01, 1.0, 4.0])
+    np.testing.assert_allclose(t.time_at(s), np.sqrt(2 * s / a), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(t.s_at_time(np.sqrt(2 * s / a)), s, atol=1e-9)
+    assert float(t.sample(0.0).a_mps2) == pytest.approx(a, rel=1e-6)
