@@ -30,7 +30,7 @@ from mpc.params import TABLE1
 from testbed.bench import DEFAULT_CONTROLLERS, WARMUP, time_on_states
 from testbed.controllers import build_controllers
 from testbed.scenarios import scenario
-from testbed.terminal_cache import load_or_synthesize
+from testbed.terminal_cache import load_certificate
 
 
 def record_states(traj, ing) -> list[State]:
@@ -74,7 +74,7 @@ def main() -> int:
                     help="also time the default variant with BLAS limited to one thread")
     args = ap.parse_args()
     traj = scenario(args.scenario).trajectory()
-    ing, _ = load_or_synthesize(traj, TABLE1)
+    ing, _ = load_certificate(TABLE1)
     states = record_states(traj, ing)
     if args.compare_blas_threads:
         compare_blas_threads(traj, ing, states, args.repeats)

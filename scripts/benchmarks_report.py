@@ -13,6 +13,7 @@ head the report.
 from __future__ import annotations
 
 import argparse
+import re
 import tempfile
 from pathlib import Path
 
@@ -86,7 +87,12 @@ def main() -> int:
                              f"{v['failures']} |")
             lines.append("")
             print(f"{sc} done", flush=True)
-    Path(args.out).write_text("\n".join(lines) + "\n")
+    # Sections other scripts own (between "<!-- begin: scripts/X -->" and its end mark) are
+    # kept as they are: this script does not measure them.
+    old = Path(args.out).read_text() if Path(args.out).exists() else ""
+    blocks = [m.group(0) for m in re.finditer(
+        r"<!-- begin: (scripts/\S+) -->.*?<!-- end: \1 -->", old, flags=re.S)]
+    Path(args.out).write_text("\n".join(lines + blocks) + "\n")
     print(f"wrote {args.out}")
     return 0
 

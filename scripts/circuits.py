@@ -31,8 +31,11 @@ from testbed.reference_file import load_reference
 
 CIRCUIT_OPTIONS = ["--speed-profile", "--speed", "1.8", "--safety", "0.7"]
 EXTRA = ("stop-and-go", "hairpin")
-MARK_BEGIN = "<!-- circuits table: scripts/circuits.py --write -->"
-MARK_END = "<!-- end of circuits table -->"
+# BENCHMARKS.md keeps this section between these marks (scripts/benchmarks_report.py keeps
+# every such block when it rewrites the rest).
+MARK_BEGIN = "<!-- begin: scripts/circuits.py -->"
+MARK_END = "<!-- end: scripts/circuits.py -->"
+HEADING = "## Real circuits, stop-and-go, hairpin"
 
 
 def reference_file(name: str, folder: Path) -> tuple[Path, list[str]]:
@@ -87,12 +90,12 @@ def table(rows: list[dict]) -> str:
 
 def write_benchmarks(text: str, path: Path = Path("BENCHMARKS.md")) -> None:
     doc = path.read_text()
-    block = f"{MARK_BEGIN}\n{text}\n{MARK_END}"
+    block = f"{MARK_BEGIN}\n{HEADING}\n\n{text}\n{MARK_END}"
     if MARK_BEGIN in doc:
         doc = re.sub(re.escape(MARK_BEGIN) + ".*?" + re.escape(MARK_END), lambda _: block, doc,
                      flags=re.S)
     else:
-        doc = doc.rstrip() + "\n\n## Real circuits, stop-and-go, hairpin\n\n" + block + "\n"
+        doc = doc.rstrip() + "\n\n" + block + "\n"
     path.write_text(doc)
 
 

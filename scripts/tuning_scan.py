@@ -23,7 +23,6 @@ import numpy as np
 
 from mpc.feasibility import demand
 from mpc.params import TABLE1, TUNED
-from mpc.terminal import TerminalSynthesisError
 from testbed.controllers import COMPENSATION
 from testbed.regression import run_lockstep
 from testbed.runner import CSV_COLUMNS, summarize
@@ -50,9 +49,11 @@ def run(name: str, params, delay: float | None, tyre_lag: bool = True,
     out = {}
     for n, r in runs.items():
         s = summarize(r)
-        w = np.array([row[W_COL] for row in r.rows])
-        out[n] = (s["status"], 100 * s["lateral_error_m"]["rms"], 100 * s["lateral_error_m"]["max"],
-                  s["heading_error_rad"]["max"], float(np.sqrt(np.mean(w**2))))
+        w = np.array([row[W_COL] for row in r.rows] or [np.nan])
+        ey, ep = s["lateral_error_m"], s["heading_error_rad"]
+        nan = float("nan")  # a controller that never ran (its error is in its status)
+        out[n] = (s["status"], 100 * (ey["rms"] or nan), 100 * (ey["max"] or nan),
+                  ep["max"] or nan, float(np.sqrt(np.mean(w**2))))
     return out
 
 
@@ -99,11 +100,8 @@ def main() -> int:
     for name in ("paper", "gipsa-track"):
         for q, r in WEIGHTS:
             p = TUNED.with_(q=tuple(map(float, q)), r=tuple(map(float, r)))
-            try:
-                o = run(name, p, base["delay_s"], base["tyre_lag"])
-            except TerminalSynthesisError as exc:  # the a-posteriori check refused them
-                print(f"| {name} | {q} | {r} | terminal ingredients refused: {exc} |||||")
-                continue
+            # A weight set the LMIs refuse leaves `lpv` failed, with the reason, in its cell.
+            o = run(name, p, base["delay_s"], base["tyre_lag"])
             qs, rs = ", ".join(f"{x:g}" for x in q), ", ".join(f"{x:g}" for x in r)
             print(f"| {name} | {qs} | {rs} | {cell(o, 1, '.2f')} | {cell(o, 2, '.2f')} | "
                   f"{cell(o, 3, '.3f')} | {cell(o, 4, '.2f')} |", flush=True)

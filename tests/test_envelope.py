@@ -157,10 +157,11 @@ def test_certify_writes_the_contract_json(capsys, tmp_path):
 
 def test_a_reference_outside_the_envelope_is_refused_before_any_run(capsys, tmp_path):
     """A speed change at constant acceleration within the limit (as a forward-backward pass
-    makes it) but whose acceleration jumps from 0 to 0.8 m/s^2: more than the terminal law
-    leaves room for per period. Refused by `trajectory` and `run` alike, naming s."""
+    makes it) but whose acceleration jumps from 0 to 0.7 m/s^2: more than the terminal law
+    leaves room for per period. `trajectory` called it feasible and `run` crashed with a
+    TerminalSynthesisError traceback; now both refuse it, naming s."""
     def speed(s):
-        return np.sqrt(0.6**2 + 2 * 0.8 * np.clip(s - 4.0, 0.0, (1.6**2 - 0.6**2) / 1.6))
+        return np.sqrt(0.6**2 + 2 * 0.7 * np.clip(s - 4.0, 0.0, (1.6**2 - 0.6**2) / 1.4))
 
     t = Trajectory.from_curvature(np.zeros_like, np.zeros_like, 12.0, speed)
     rep = check_feasibility(t)

@@ -254,16 +254,12 @@ def test_ends_on_a_curve_keep_the_datas_curvature():
 
 
 def test_near_ends_do_not_close_a_path():
-    """A U-turn whose ends are 2 m apart, and points 1 cm apart: open (it became a loop with
-    a corner it does not have); closed only when told, or when the last point repeats the
-    first."""
-    a = np.arange(0.0, 5.0, 0.01)
-    th = np.linspace(-np.pi / 2, np.pi / 2, 80)[1:-1]
-    x = np.concatenate([a, 5 + np.cos(th), a[::-1]])
-    y = np.concatenate([np.zeros_like(a), 1 + np.sin(th), np.full_like(a, 2.0)])
-    x, y = x[:-100], y[:-100]  # the ends are now 1 m apart along x and 2 m across
-    u_turn = Trajectory.from_path(x, y, 0.8)
-    assert not u_turn.closed
+    """A 340 degree turn of 1.5 m radius, points 0.3 m apart: its ends are 0.72 m apart, within
+    three spacings, and it was closed into a loop with a corner it does not have. Now a path is
+    closed only when told, or when its last point repeats its first."""
+    th = np.arange(0, np.deg2rad(340), 0.3 / 1.5)
+    x, y = 1.5 * np.sin(th), 1.5 * (1 - np.cos(th))
+    assert not Trajectory.from_path(x, y, 1.0).closed
     th = np.linspace(0, 2 * np.pi, 201)  # the last point repeats the first
     assert Trajectory.from_path(np.cos(th), np.sin(th), 1.0).closed
     assert Trajectory.from_path(np.cos(th[:-1]), np.sin(th[:-1]), 1.0, closed=True).closed
