@@ -132,6 +132,10 @@ class LPVMPC:
         self._lb = np.concatenate([np.tile(-self._umax, n_h), np.zeros(self._ns)])
         self._ub = np.concatenate([np.tile(self._umax, n_h), np.full(self._ns, np.inf)])
         self._Rbar = np.tile(self._R, n_h)
+        # The input-change weight: U' D' diag(r_du) D U - 2 r_du u_prev' u_0 (+ constant).
+        r_du = np.tile(np.asarray(params.r_du, dtype=float), n_h)
+        self._r_du0 = np.asarray(params.r_du, dtype=float)
+        self._HDu = d.T @ (r_du[:, None] * d) if np.any(r_du) else None
         w1, w2 = params.slack_weights
         self._slack_f = np.full(self._ns, w1)
         self._slack_h = np.full(self._ns, 2.0 * w2)
@@ -301,9 +305,12 @@ class LPVMPC:
         qs = self._qs_t
         Hu = Gs.T @ (qs[:, None] * Gs) + Gn.T @ P @ Gn
         Hu[self._diag] += self._Rbar
+        fu = 2.0 * (Gs.T @ (qs * cs) + Gn.T @ (P @ cn))
+        if self._HDu is not None:
+            Hu += self._HDu
+            fu[:NU] -= 2.0 * self._r_du0 * self._u_prev
         Hu = 2.0 * Hu
         Hu = 0.5 * (Hu + Hu.T)
-        fu = 2.0 * (Gs.T @ (qs * cs) + Gn.T @ (P @ cn))
         if self._soft:
             H = np.zeros((self._nv, self._nv))
             H[: self._n, : self._n] = Hu

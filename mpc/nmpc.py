@@ -117,6 +117,7 @@ class NMPC:
         ref = ca.reshape(P[NXC : NXC + NXC * (n + 1)], NXC, n + 1)
         u_prev = P[-2:]
         Qp, Rp = physical_weights(params)
+        Rdu = np.diag(np.asarray(params.r_du) * ts**2)  # eq. 11 units to (a, w_delta)
         cost = 0
         g = [X[:, 0] - x0]
         lbg = [np.zeros(NXC)]
@@ -132,6 +133,8 @@ class NMPC:
             lbg.append(-du)
             ubg.append(du)
             cost += ca.mtimes([U[:, j].T, Rp, U[:, j]])
+            if np.any(np.asarray(params.r_du)):  # the same input-change weight as the LPV MPC
+                cost += ca.mtimes([(U[:, j] - prev).T, Rdu, U[:, j] - prev])
         for j in range(1, n + 1):
             xr, yr, pr, vr, dr = (ref[i, j] for i in range(NXC))
             e = ca.vertcat(

@@ -77,6 +77,8 @@ class NMPCRTI:
         d = np.eye(self._nu)
         d[2:, :-2] -= np.eye(self._nu - 2)
         self._D = d
+        rdu = np.tile(np.asarray(params.r_du, dtype=float) * ts**2, n)  # eq. 11 units to SI
+        self._rdu = rdu if np.any(rdu) else None
         self._sc = np.asarray(params.scaling)
         self._w1, self._w2 = params.slack_weights
         self.reset()
@@ -140,8 +142,15 @@ class NMPCRTI:
         ub_flat = Ub.reshape(-1)
         H = 2.0 * (Je.T @ (qd[:, None] * Je))
         H[np.diag_indices_from(H)] += 2.0 * rd
-        H = 0.5 * (H + H.T)
         f = 2.0 * (Je.T @ (qd * e0f) + rd * ub_flat)
+        if self._rdu is not None:
+            # The input-change weight of mpc.nmpc: (D U - e)' Rdu (D U - e), U = U_bar + dU,
+            # e = (u_prev, 0, ...).
+            res = self._D @ ub_flat
+            res[:2] -= self._fb.u_prev
+            H += 2.0 * self._D.T @ (self._rdu[:, None] * self._D)
+            f += 2.0 * self._D.T @ (self._rdu * res)
+        H = 0.5 * (H + H.T)
         lb = np.tile(-self._umax, n) - ub_flat
         ub = np.tile(self._umax, n) - ub_flat
         du = np.tile(self._du, n)

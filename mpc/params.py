@@ -81,6 +81,9 @@ class MPCParams:
     curvature: str = "point"
     soft_error_box: bool = True
     slack_weights: tuple[float, float] = (1e5, 1e4)
+    # Weight on the change of the input per period, (u_j - u_j-1)' diag(r_du) (u_j - u_j-1),
+    # eq. (11) units, the first change from the last applied input. Not in the paper (0, 0).
+    r_du: tuple[float, float] = (0.0, 0.0)
     name: str = "table1"
     notes: tuple[str, ...] = field(default=())
 
@@ -121,8 +124,10 @@ TABLE1 = MPCParams()
 # (eq. 11's Euler truncation makes the LPV MPC ring at the Nyquist rate); the curvature averaged
 # over each period (sampled, it lags the path in quick bends); Table 1's lateral
 # weights; R_w = 50 instead of 1, which otherwise lets the steering rate alternate sign every
-# period; and q_v = 1 instead of 0.1, which halves the LPV MPC's speed error on `gipsa-track`.
-# Everything else is Table 1's.
-TUNED = MPCParams(q=(10.0, 10.0, 1.0, 1.0), r=(50.0, 50.0), discretisation="zoh",
-                  curvature="mean", name="tuned")
+# period; q_v = 1 instead of 0.1, which halves the LPV MPC's speed error on `gipsa-track`; and a
+# weight of 50 on the steering rate's change per period, which damps the Nyquist-rate chatter
+# the delay prediction's lead drives at speed (docs/tuning.md, section 7). Everything else is
+# Table 1's.
+TUNED = MPCParams(q=(10.0, 10.0, 1.0, 1.0), r=(50.0, 50.0), r_du=(0.0, 50.0),
+                  discretisation="zoh", curvature="mean", name="tuned")
 PRESETS = {"table1": TABLE1, "tuned": TUNED}

@@ -130,11 +130,17 @@ def _model_description(params: MPCParams) -> dict:
                            "(exact: Ac is nilpotent, Ac^3 = 0)"}
 
 
+# The parameters a certificate depends on (the others shape only the MPC's cost and QP).
+SYNTHESIS_FIELDS = ("ts", "scaling", "q", "r", "alpha", "gamma", "e_max", "u_max", "du_max",
+                    "wheelbase_m", "discretisation")
+
+
 def certificate_key(params: MPCParams, box: ParameterBox, u_tilde_max: NDArray) -> str:
-    """A hash of everything a certificate depends on: the parameters, the box, the input room,
-    the margins and the synthesis version."""
+    """A hash of everything a certificate depends on: the parameters the synthesis reads, the
+    box, the input room, the margins and the synthesis version."""
+    used = {k: v for k, v in asdict(params).items() if k in SYNTHESIS_FIELDS}
     blob = json.dumps(
-        {"params": asdict(params), "box": asdict(box),
+        {"params": used, "box": asdict(box),
          "u_tilde_max": [round(float(u), 15) for u in u_tilde_max], "margin": MARGIN,
          "version": SYNTHESIS_VERSION},
         sort_keys=True,

@@ -56,21 +56,29 @@ def main() -> int:
                  "--no-replay", "--no-plots"])
             s = json.loads((out / "summary.json").read_text())
             t = scenario(sc).trajectory()
+            rd = s["reference_demand"]
             lines += [f"## {sc}", "", f"{SCENARIOS[sc].description}; {t.total_length_m:.1f} m, "
                       f"{t.duration_s:.1f} s. Command: `testbed run --scenario {sc} "
-                      f"--controllers {names}`.", "",
+                      f"--controllers {names}`. The reference itself demands Δa "
+                      f"{fmt(rd['a_change_rms_max_mps2'])} m/s² and Δw_δ "
+                      f"{fmt(rd['w_change_rms_max_radps'])} rad/s kinematically, "
+                      f"{fmt(rd['w_identified_change_rms_max_radps'])} rad/s on the identified "
+                      f"car (2 s windowed RMS of the per-period change, testbed.smoothness).", "",
                       "| controller | status | e_y rms / max (cm) | e_psi rms / max (rad) | "
                       "speed err rms / max (m/s) | solve median / p95 / max | step median / "
-                      "p95 / max | solver failures |", "|---|---|---|---|---|---|---|---|"]
+                      "p95 / max | solver failures | Δa, Δw_δ (2 s RMS) |",
+                      "|---|---|---|---|---|---|---|---|---|"]
             for n, c in s["controllers"].items():
                 ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
                 so, st = c["solve_time_ms"], c["step_time_ms"]
+                sm = c["command_smoothness"]
                 lines.append(
                     f"| `{n}` | {c['status']} | {fmt(ey['rms'], 100)} / {fmt(ey['max'], 100)} | "
                     f"{fmt(ep['rms'])} / {fmt(ep['max'])} | {fmt(ev['rms'])} / {fmt(ev['max'])} "
                     f"| {fmt(so['median'])} / {fmt(so['p95'])} / {fmt(so['max'])} | "
                     f"{fmt(st['median'])} / {fmt(st['p95'])} / {fmt(st['max'])} | "
-                    f"{c['solver_failures']} |")
+                    f"{c['solver_failures']} | {fmt(sm['a_change_rms_max_mps2'])}, "
+                    f"{fmt(sm['w_change_rms_max_radps'])} |")
             res, n_states = bench(t, list(DEFAULT_CONTROLLERS), "sav", args.repeats,
                                   default_duration_s(t))
             fs = min(v["solve_time_ms"]["median"] for v in res.values())

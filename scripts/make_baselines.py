@@ -1,6 +1,7 @@
 """Regenerate the tracking-error regression baselines (tests/baselines/tracking.json).
 
-    python scripts/make_baselines.py            (regenerate, then print the table)
+    python scripts/make_baselines.py --write    (regenerate, write, print the table)
+    python scripts/make_baselines.py            (regenerate and print, write nothing)
     python scripts/make_baselines.py --table    (print the stored baselines' table only)
 
 Runs every built-in scenario on the `sav` plant with `lpv`, `lpv-clarabel`, `nmpc` and
@@ -11,8 +12,8 @@ an intended change of the parameters, the plant or the scenarios, and say why in
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 import time
 
 from testbed.regression import BASELINE_FILE, make_baselines
@@ -20,33 +21,45 @@ from testbed.regression import BASELINE_FILE, make_baselines
 
 def table(doc: dict) -> str:
     """The baselines as a Markdown table (docs/tuning.md): lpv / nmpc in each cell."""
-    rows = ["| scenario | status | e_y RMS (cm) | e_y max (cm) | max e_y, LPV / NMPC | "
-            "e_ψ max (rad) | heading floor (rad) |", "|---|---|---|---|---|---|---|"]
+    rows = ["| case | status | e_y RMS (cm) | e_y max (cm) | max e_y, LPV / NMPC | "
+            "e_ψ max (rad) | heading floor (rad) | Δa, 2 s (m/s²) | Δw_δ, 2 s (rad/s) |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for name, entry in doc["scenarios"].items():
         lb, nb = entry["lpv"]["baseline"], entry["nmpc"]["baseline"]
+        floor = doc["heading_floor_rad"].get(name)
         rows.append(
             f"| {name} | {lb['status']} / {nb['status']} | {100 * lb['e_y_rms']:.2f} / "
             f"{100 * nb['e_y_rms']:.2f} | {100 * lb['e_y_max']:.2f} / {100 * nb['e_y_max']:.2f} | "
             f"{lb['e_y_max'] / nb['e_y_max']:.2f} | {lb['e_psi_max']:.3f} / "
-            f"{nb['e_psi_max']:.3f} | {doc['heading_floor_rad'][name]:.3f} |")
+            f"{nb['e_psi_max']:.3f} | {'-' if floor is None else f'{floor:.3f}'} | "
+            f"{lb['da_2s']:.3f} / {nb['da_2s']:.3f} | {lb['dw_2s']:.2f} / {nb['dw_2s']:.2f} |")
     return "\n".join(rows)
 
 
-def main() -> int:
-    if sys.argv[1:] == ["--table"]:
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--table", action="store_true",
+                    help="print the stored baselines' table and exit (runs nothing)")
+    ap.add_argument("--write", action="store_true",
+                    help="write the regenerated baselines into tests/baselines/tracking.json")
+    args = ap.parse_args(argv)
+    if args.table:
         print(table(json.loads(BASELINE_FILE.read_text())))
         return 0
     t0 = time.perf_counter()
     doc = make_baselines()
-    BASELINE_FILE.parent.mkdir(parents=True, exist_ok=True)
-    BASELINE_FILE.write_text(json.dumps(doc, indent=1) + "\n")
+    if args.write:
+        BASELINE_FILE.parent.mkdir(parents=True, exist_ok=True)
+        BASELINE_FILE.write_text(json.dumps(doc, indent=1) + "\n")
     for name, entry in doc["scenarios"].items():
         for c, e in entry.items():
             b = e["baseline"]
-            print(f"{name:12s} {c:5s} {b['status']:9s} e_y rms {100 * b['e_y_rms']:.2f} "
+            print(f"{name:24s} {c:5s} {b['status']:9s} e_y rms {100 * b['e_y_rms']:.2f} "
                   f"+-{100 * e['band']['e_y_rms']:.2f} cm, max {100 * b['e_y_max']:.2f} cm; "
-                  f"e_psi max {b['e_psi_max']:.3f} +-{e['band']['e_psi_max']:.3f} rad")
-    print(f"wrote {BASELINE_FILE} in {time.perf_counter() - t0:.0f} s\n")
+                  f"e_psi max {b['e_psi_max']:.3f} +-{e['band']['e_psi_max']:.3f} rad; "
+                  f"dw {b['dw_2s']:.2f} +-{e['band']['dw_2s']:.2f} rad/s")
+    what = f"wrote {BASELINE_FILE}" if args.write else "not written (pass --write)"
+    print(f"{what}; {time.perf_counter() - t0:.0f} s\n")
     print(table(doc))
     return 0
 

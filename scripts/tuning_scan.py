@@ -1,6 +1,12 @@
 """The measurements behind docs/tuning.md: the delay scan and the weight scan.
 
-    python scripts/tuning_scan.py
+    python scripts/tuning_scan.py                 (everything below)
+    python scripts/tuning_scan.py --actuators     (only the actuators' step-response fits)
+
+`--actuators` identifies the car's low level from open-loop steps on the `sav` plant, as one
+would on the real car: the drive's response to an acceleration step (0.134 s delay and a
+first-order lag, whose time constant is fitted) and the course's effective delay after a
+steering step (docs/tuning.md, section 7).
 
 It first prints what `paper` and `gipsa-track` ask of the identified car. The scans run `lpv`
 and `nmpc` in lockstep on the `sav` plant, with the soft error box, the
@@ -76,7 +82,73 @@ def demands() -> None:
     print()
 
 
-def main() -> int:
+def actuators() -> None:
+    """The drive's lag and the course's effective delay, fitted to open-loop steps on `sav`."""
+    import math
+
+    from mpc.vehicle import SAV
+    from testbed.plant import Plant
+
+    print("| speed (m/s) | drive lag after 0.134 s (s) | fit RMS (mm/s) | course delay (s) | "
+          "D(v) = 0.28 s + tyre lag (s) |\n|---|---|---|---|---|")
+    for v0 in (0.5, 0.7, 1.0, 1.5, 2.0):
+        p = Plant("sav")
+        p.reset(0, 0, 0, v0, 0)
+        t, v = [], []
+        for k in range(40):  # a = 0.5 m/s^2 over 0.5 s
+            p.apply(0.5 if 5 <= k < 10 else 0.0, 0.0)
+            for j in range(p.substeps):
+                p._substep()
+                if j % 25 == 0:
+                    t.append(p.data.time)
+                    v.append(p.state().v_mps)
+        t, v = np.array(t), np.array(v)
+        tt = np.arange(0.0, 4.0, 1e-3)
+        u = v0 + 0.5 * np.clip(tt - 0.5 - 0.134, 0.0, 0.5)
+        best = (math.inf, 0.0)
+        for tau in np.arange(0.05, 0.40, 0.01):
+            y = np.empty_like(tt)
+            y[0] = v0
+            for i in range(1, len(tt)):
+                y[i] = y[i - 1] + 1e-3 * (u[i - 1] - y[i - 1]) / tau
+            e = float(np.sqrt(np.mean((np.interp(t, tt, y) - v) ** 2)))
+            best = min(best, (e, float(tau)))
+        p = Plant("sav")
+        p.reset(0, 0, 0, v0, 0)
+        t, c, sp = [], [], []
+        for k in range(25):  # a steering-rate pulse of 0.5 rad/s over 0.2 s
+            p.apply(0.0, 0.5 if 2 <= k < 4 else 0.0)
+            for j in range(p.substeps):
+                p._substep()
+                if j % 5 == 0:
+                    st = p.state()
+                    vry = st.v_y_mps - SAV.l_r_m * st.yaw_rate_radps
+                    t.append(p.data.time)
+                    c.append(st.psi_rad + math.atan2(vry, st.v_x_cog_mps))
+                    sp.append(p.servo.setpoint)
+        t, c, sp = np.array(t), np.array(c), np.array(sp)
+        gain = SAV.wheelbase_m + SAV.understeer_gradient_at(v0) * v0 * v0
+        fit = (math.inf, 0.0)
+        for d in np.arange(0.15, 0.6, 0.005):
+            rate = v0 * np.tan(np.interp(t - d, t, sp, left=0.0)) / gain
+            cm = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
+            fit = min(fit, (float(np.sqrt(np.mean((cm - c) ** 2))), float(d)))
+        lag = SAV.mass_kg * v0 / sum(SAV.stiffness_at(v0))
+        print(f"| {v0} | {best[1]:.2f} | {1e3 * best[0]:.1f} | {fit[1]:.3f} | {0.28 + lag:.3f} |",
+              flush=True)
+    print()
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--actuators", action="store_true",
+                    help="only the actuators' step-response fits (a few seconds)")
+    args = ap.parse_args(argv)
+    actuators()
+    if args.actuators:
+        return 0
     demands()
     base = COMPENSATION["sav"]
     print("| scenario | plant | curvature | e_y RMS (cm) | e_y max (cm) | e_psi max (rad) |\n"

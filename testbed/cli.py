@@ -457,18 +457,21 @@ def _print_run_table(summary: dict) -> None:
     head = (f"{'controller':14s} {'status':11s} {'e_y rms/max (cm)':>17s} "
             f"{'e_psi rms/max (rad)':>20s} {'v err rms/max':>14s} "
             f"{'solve med/p95/max (ms)':>24s} {'step med/p95/max (ms)':>23s} "
-            f"{'fail':>4s} {'miss':>4s}")
+            f"{'fail':>4s} {'miss':>4s} {'da, dw (2 s)':>13s}")
     print(head)
     for n, c in summary["controllers"].items():
         ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
         so, st = c["solve_time_ms"], c["step_time_ms"]
+        sm = c.get("command_smoothness", {})
+        chat = (f"{_fmt(sm.get('a_change_rms_max_mps2'), 1, 2)}, "
+                f"{_fmt(sm.get('w_change_rms_max_radps'), 1, 2)}")
         print(f"{n:14s} {c['status']:11s} "
               f"{_fmt(ey['rms'], 100, 3):>8s}/{_fmt(ey['max'], 100, 3):<8s} "
               f"{_fmt(ep['rms'], 1, 3):>10s}/{_fmt(ep['max'], 1, 3):<9s} "
               f"{_fmt(ev['rms'], 1, 3):>7s}/{_fmt(ev['max'], 1, 3):<6s} "
               f"{_fmt(so['median'], 1, 3):>8s}/{_fmt(so['p95'], 1, 3)}/{_fmt(so['max'], 1, 3):<6s} "
               f"{_fmt(st['median'], 1, 3):>7s}/{_fmt(st['p95'], 1, 3)}/{_fmt(st['max'], 1, 3):<6s} "
-              f"{c['solver_failures']:4d} {c['deadline_misses']:4d}")
+              f"{c['solver_failures']:4d} {c['deadline_misses']:4d} {chat:>13s}")
         if c.get("error"):
             print(f"{'':14s} {c['error']}")
 

@@ -97,7 +97,9 @@ def parse_controllers(text: str) -> list[str]:
 # actuator delays (0.184 s steering + the servo's 65 ms lag), the identified tyres' understeer
 # and their lateral lag; `ideal` has none of them. The base delay was chosen by measurement
 # (docs/tuning.md).
-COMPENSATION = {"sav": {"delay_s": 0.28, "understeer": True, "tyre_lag": True}, "ideal": None}
+COMPENSATION = {"sav": {"delay_s": 0.28, "understeer": True, "tyre_lag": True,
+                        "drive_delay_s": 0.134, "drive_tau_s": 0.19,
+                        "estimate_understeer": True, "estimate_delay": True}, "ideal": None}
 
 
 def build_controllers(

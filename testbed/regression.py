@@ -27,6 +27,7 @@ import numpy as np
 from mpc.feasibility import demand
 from mpc.params import TUNED, MPCParams
 from testbed.controllers import COMPENSATION, build_controllers
+from testbed.perturb import Perturbation
 from testbed.plant import Plant, default_mjcf
 from testbed.runner import ControllerRun, RunConfig, Runner, default_duration_s, summarize
 from testbed.scenarios import SCENARIOS, scenario
@@ -37,11 +38,19 @@ CONTROLLERS = ("lpv", "nmpc")
 # Variants that solve the same problem: the LPV MPC with both exact-ellipsoid QP backends (OSQP
 # takes a polytope instead, a different QP), the NMPC with and without expand.
 VARIANTS = {"lpv": ("lpv", "lpv-clarabel"), "nmpc": ("nmpc", "nmpc-noexpand")}
-METRICS = ("e_y_rms", "e_y_max", "e_psi_rms", "e_psi_max", "v_rms", "v_max")
+METRICS = ("e_y_rms", "e_y_max", "e_psi_rms", "e_psi_max", "v_rms", "v_max", "da_2s", "dw_2s")
 # Absolute floors of the bands: 1 mm, 5 mrad and 2 mm/s, about what the plant's own sensors
-# and a 10 Hz sampling resolve.
+# and a 10 Hz sampling resolve; for the commands' smoothness (testbed.smoothness), a tenth of
+# the chatter goals (0.15 m/s^2 and 0.5 rad/s per period, issue 13).
 FLOORS = {"e_y_rms": 1e-3, "e_y_max": 1e-3, "e_psi_rms": 5e-3, "e_psi_max": 5e-3,
-          "v_rms": 2e-3, "v_max": 2e-3}
+          "v_rms": 2e-3, "v_max": 2e-3, "da_2s": 0.015, "dw_2s": 0.05}
+# Every built-in scenario as it is, and runs of the car the controllers do not know: softer
+# tyres and a heavier chassis (testbed.perturb), which the compensation's estimate must absorb.
+CASES: dict[str, tuple[str, dict]] = {
+    **{name: (name, {}) for name in SCENARIOS},
+    "paper+tyre_stiffness=0.8": ("paper", {"tyre_stiffness": 0.8}),
+    "chicane+mass=1.3": ("chicane", {"mass": 1.3}),
+}
 RELATIVE_FLOOR = 0.05
 SPREAD_FACTOR = 3.0
 
@@ -51,6 +60,7 @@ def inputs_hash() -> str:
     h = hashlib.sha256()
     h.update(json.dumps(asdict(TUNED), sort_keys=True).encode())
     h.update(json.dumps(COMPENSATION, sort_keys=True).encode())
+    h.update(json.dumps(CASES, sort_keys=True).encode())
     h.update(default_mjcf().read_bytes())
     for name in SCENARIOS:
         t = scenario(name).trajectory()
@@ -61,29 +71,37 @@ def inputs_hash() -> str:
 
 def metrics(summary: dict) -> dict:
     ey, ep, ev = (summary[k] for k in ("lateral_error_m", "heading_error_rad", "speed_error_mps"))
+    sm = summary["command_smoothness"]
     return {"status": summary["status"], "e_y_rms": ey["rms"], "e_y_max": ey["max"],
-            "e_psi_rms": ep["rms"], "e_psi_max": ep["max"], "v_rms": ev["rms"], "v_max": ev["max"]}
+            "e_psi_rms": ep["rms"], "e_psi_max": ep["max"], "v_rms": ev["rms"], "v_max": ev["max"],
+            "da_2s": sm["a_change_rms_max_mps2"], "dw_2s": sm["w_change_rms_max_radps"]}
 
 
 def run_lockstep(
     name: str, controllers: tuple[str, ...], params: MPCParams = TUNED, plant: str = PLANT,
-    compensation: dict | None = None,
+    compensation: dict | None = None, perturbation: dict | None = None,
 ) -> dict[str, ControllerRun]:
     """One lockstep run of ``controllers`` on the scenario, with the testbed's defaults: the
     plant's compensation (``compensation`` overrides some of it), the default duration and the
-    scenario's bounds. The regression tests and scripts/tuning_scan.py both run through here."""
+    scenario's bounds; ``perturbation`` changes the plant alone (testbed.perturb keys). The
+    regression tests and the tuning and robustness scripts run through here."""
     t = scenario(name).trajectory()
     sc = SCENARIOS[name]
     ctrls = build_controllers(list(controllers), t, params, plant=plant,
                               compensation=compensation)
     cfg = RunConfig(duration_s=default_duration_s(t), lost_e_y_m=sc.lost_e_y_m,
                     lost_e_psi_rad=sc.lost_e_psi_rad)
-    return Runner(t, ctrls, lambda: Plant(plant), cfg).run()
+    pert = Perturbation(**(perturbation or {}))
+    return Runner(t, ctrls, lambda: Plant(plant, perturbation=pert if pert.any else None),
+                  cfg).run()
 
 
-def run_scenario(name: str, controllers: tuple[str, ...]) -> dict[str, dict]:
-    """One lockstep run of ``controllers`` on the scenario; the metrics of each."""
-    return {n: metrics(summarize(r)) for n, r in run_lockstep(name, controllers).items()}
+def run_scenario(case: str, controllers: tuple[str, ...]) -> dict[str, dict]:
+    """One lockstep run of ``controllers`` on a regression case (:data:`CASES`); the metrics of
+    each."""
+    name, pert = CASES[case]
+    runs = run_lockstep(name, controllers, perturbation=pert)
+    return {n: metrics(summarize(r)) for n, r in runs.items()}
 
 
 # The paper's bound on the heading error (its Fig. 4B), for a kinematic car that does not crab.
@@ -115,7 +133,7 @@ def make_baselines() -> dict:
     from importlib import metadata
 
     out = {}
-    for name in SCENARIOS:
+    for name in CASES:
         all_variants = tuple(v for c in CONTROLLERS for v in VARIANTS[c])
         res = run_scenario(name, all_variants)
         entry = {}

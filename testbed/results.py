@@ -24,6 +24,7 @@ import numpy as np
 from mpc.reference import Trajectory
 from testbed.csvio import write_csv_atomic
 from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
+from testbed.smoothness import reference_demand
 
 PACKAGES = ("numpy", "scipy", "mujoco", "casadi", "osqp", "clarabel", "daqp", "cvxpy",
             "meshcat", "matplotlib")
@@ -88,7 +89,8 @@ def build_summary(
         "duration_s": config.duration_s,
         "seed": seed,
         "wall_time_s": wall_s,
-        "controllers": {n: summarize(r) for n, r in runs.items()},
+        "reference_demand": reference_demand(traj, control_period_s),
+        "controllers": {n: summarize(r, control_period_s) for n, r in runs.items()},
         "environment": environment(),
     }
 

@@ -35,6 +35,7 @@ import numpy as np
 from mpc.controller import Command, Controller, StepResult
 from mpc.reference import FrenetError, Trajectory
 from testbed.perturb import add_noise
+from testbed.smoothness import command_smoothness
 
 CSV_COLUMNS = (
     "t_s", "x_m", "y_m", "psi_rad", "v_mps", "delta_rad", "s_m", "e_y_m", "e_psi_rad",
@@ -95,6 +96,7 @@ class ControllerRun:
     solver_failures: int = 0
     deadline_misses: int = 0
     constraint_violations: int = 0
+    estimates: dict = field(default_factory=dict)  # what the controller estimated, at the end
     _s_hint: float | None = None
     _pending: list[tuple[float, Command]] = field(default_factory=list)
     _held: Command = field(default_factory=lambda: Command(0.0, 0.0))
@@ -180,7 +182,9 @@ class Runner:
                 if run.status == "running":
                     run.status = "interrupted"
                     run.error = "interrupted (KeyboardInterrupt)"
+            self._collect_estimates()
             return self.runs
+        self._collect_estimates()
         for run in self.runs.values():
             if run.status == "running":
                 if self.config.fixed_duration:
@@ -192,6 +196,16 @@ class Runner:
                                  f"{self.config.duration_s:.1f} s (s = {s:.2f} of "
                                  f"{self.traj.total_length_m:.2f} m)")
         return self.runs
+
+    def _collect_estimates(self) -> None:
+        """Controllers that estimate the car (mpc.compensation) say what they found."""
+        for name, ctrl in self.controllers.items():
+            est = getattr(ctrl, "estimates", None)
+            if callable(est):
+                try:
+                    self.runs[name].estimates = dict(est())
+                except Exception as exc:  # reporting must not cost the run
+                    self.runs[name].estimates = {"error": repr(exc)}
 
     def _reached_end(self, s_m: float, v_mps: float) -> bool:
         """The end of the reference: passing it, or for a reference that stops there, standing
@@ -280,8 +294,9 @@ def _err(values: Iterable[float]) -> dict:
     return {"rms": float(np.sqrt(np.mean(a**2))), "max": float(np.max(np.abs(a)))}
 
 
-def summarize(run: ControllerRun) -> dict:
-    """The contract's per-controller summary (CONTRACT.md, summary.json)."""
+def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
+    """The contract's per-controller summary (docs/contract.md, summary.json); ``ts`` is the
+    control period the rows are apart (for the commands' smoothness, testbed.smoothness)."""
     rows = run.rows
     col = {c: [r[i] for r in rows] for i, c in enumerate(CSV_COLUMNS)}
     out = {
@@ -295,7 +310,10 @@ def summarize(run: ControllerRun) -> dict:
         "solver_failures": run.solver_failures,
         "deadline_misses": run.deadline_misses,
         "constraint_violations": run.constraint_violations,
+        "command_smoothness": command_smoothness(col["a_mps2"], col["w_delta_radps"], ts),
     }
+    if run.estimates:
+        out["estimates"] = run.estimates
     if run.error:
         out["error"] = run.error
     return out

@@ -144,6 +144,16 @@ def _slalom() -> Trajectory:
     return Trajectory.from_curvature(kappa, dkappa, length, 1.2, source="slalom")
 
 
+def _chicane() -> Trajectory:
+    """A clothoid double chicane at 1.2 m/s: two S-bends of 1.5 m radius (40-80-40 degrees each
+    way), joined by clothoids (curvature blends of 1 m) and a 2 m straight between them."""
+    S, A = Segment.straight, Segment.arc
+    v, r = 1.2, 1.5
+    segs = [S(3.0, v), A(r, 40 * DEG, v), A(r, -80 * DEG, v), A(r, 40 * DEG, v), S(2.0, v),
+            A(r, -40 * DEG, v), A(r, 80 * DEG, v), A(r, -40 * DEG, v), S(3.0, v)]
+    return from_segments(segs, kappa_blend_m=1.0, source="chicane")
+
+
 def _hairpin() -> Trajectory:
     """Fast approach, braking, a 180 degree turn of 0.5 m radius, and acceleration out."""
     S, A = Segment.straight, Segment.arc
@@ -196,6 +206,8 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("lemniscate", "figure eight (Gerono, 2.5 m) at 1 m/s, two laps", _lemniscate),
         Scenario("lane-change", "double lane change of 0.45 m at 1.5 m/s", _lane_change),
         Scenario("slalom", "six slalom periods of 4 m, curvature up to 0.9 1/m, 1.2 m/s", _slalom),
+        Scenario("chicane", "a clothoid double chicane at 1.2 m/s: two S-bends of 1.5 m radius",
+                 _chicane),
         Scenario(
             "hairpin", "braking from 1.5 to 0.6 m/s into a 0.5 m radius hairpin and out", _hairpin
         ),

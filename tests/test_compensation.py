@@ -181,3 +181,116 @@ def test_every_command_within_the_horizon_acts_at_low_speed():
     horizon = comp.horizon_s(0.5)
     assert horizon > 0.4
     assert spy.seen[-1].v_mps == pytest.approx(0.5 + horizon, abs=1e-9)
+
+
+# --------------------------------------------------------- issue 13: drive, estimate, smoothness
+def _lag(t, u, tau=0.19):
+    """A first-order lag's output for input u on the fine grid t (exact for u linear between
+    grid points), from rest at u[0]."""
+    y = np.empty_like(t)
+    y[0] = u[0]
+    for i in range(1, len(t)):
+        h = t[i] - t[i - 1]
+        r = (u[i] - u[i - 1]) / h
+        y[i] = u[i] - r * tau + (y[i - 1] - u[i - 1] + r * tau) * np.exp(-h / tau)
+    return y
+
+
+def test_drive_model_is_the_exact_lag_of_the_delayed_set_point():
+    """A constant acceleration of 0.5 m/s^2 for 0.5 s from 1 m/s: the set point ramps to
+    1.25 m/s, and the model's speed is the first-order lag of the set point delayed 0.134 s.
+    The model integrates exactly for an input linear over each 5 ms step; the delayed set
+    point's two kinks fall inside steps, where the linear input is off by at most
+    |slope change| h / 4 = 6e-4 m/s for h = 5 ms, which moves the lag's output by at most that
+    times h / tau: 2e-5 m/s, the tolerance."""
+    from mpc.compensation import DriveModel
+
+    dm = DriveModel(0.1, 0.134, 0.19)
+    dm.reset(0.0, 1.0)
+    for k in range(5):
+        dm.advance(0.1 * k)
+        dm.send(0.1 * k, 0.5)
+    assert dm.setpoint == pytest.approx(1.25)
+    for k in range(5, 25):
+        dm.advance(0.1 * k)
+        dm.send(0.1 * k, 0.0)
+    t = np.linspace(0.0, 2.5, 2501)
+    y = _lag(t, 1.0 + 0.5 * np.clip(t - 0.134, 0.0, 0.5))  # of the delayed set point
+    dm.advance(2.4)
+    assert dm.speed == pytest.approx(float(np.interp(2.4, t, y)), abs=2e-5)
+    # The prediction uses the commands already sent alone: after two of them (at 0 and 0.1 s)
+    # the set point holds at 1.1 m/s, and the model's speed follows its lag.
+    dm2 = DriveModel(0.1, 0.134, 0.19)
+    dm2.reset(0.0, 1.0)
+    dm2.send(0.0, 0.5)
+    dm2.advance(0.1)
+    dm2.send(0.1, 0.5)
+    pred = dm2.predict(0.1, 1.0)
+    y2 = _lag(t, 1.0 + 0.5 * np.clip(t - 0.134, 0.0, 0.2))
+    for tq in (0.1, 0.3, 0.6, 1.0):
+        assert pred(tq) == pytest.approx(float(np.interp(tq, t, y2)), abs=2e-5)
+
+
+@pytest.mark.parametrize("scale", [0.7, 1.0, 1.4])
+def test_the_stiffness_estimate_finds_a_single_track_car(scale):
+    """A single-track car with tyres scale times the identified ones, driven through steady
+    turns: the estimate converges to scale, but for the prior's stated pull, and on a straight
+    it holds."""
+    from mpc.compensation import UndersteerEstimator
+
+    est = UndersteerEstimator(SAV, 0.1)
+    v, L = 1.2, SAV.wheelbase_m
+    for kappa in (0.5, -0.8, 0.6):
+        # the steady turn of the scaled car: delta = atan(L kappa) + K_us / scale v^2 kappa
+        d = np.arctan(L * kappa) + SAV.understeer_gradient_at(v) / scale * v * v * kappa
+        for _ in range(30):
+            est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=v * kappa, v_y_mps=0.0))
+    # The prior theta = 1 pulls phi = 1/theta by at most w0 / (w0 + Sxx) of |1 - phi|.
+    phi = 1.0 / scale
+    pull = est._w0 / (est._w0 + est._sxx) * abs(1.0 - phi)
+    assert abs(1.0 / est.theta - phi) <= pull + 1e-9
+    assert est.theta == pytest.approx(scale, rel=0.05)
+    before = est.theta
+    for _ in range(50):
+        est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0))
+    assert est.theta == before
+
+
+def test_smoothness_measures():
+    """A steering rate flipping sign every period at +-1.5 rad/s changes by 3 rad/s per period,
+    all of its power at the 5 Hz Nyquist rate; a 1 rad/s ramp over 1 s changes by 0.1."""
+    from testbed.smoothness import change_rms_max, hf_share
+
+    flip = 1.5 * (-1.0) ** np.arange(100)
+    assert change_rms_max(flip, 0.1) == pytest.approx(3.0)
+    assert hf_share(flip, 0.1) == pytest.approx(1.0)
+    ramp = np.concatenate([np.zeros(20), np.linspace(0.0, 1.0, 11), np.ones(20)])
+    assert change_rms_max(ramp, 0.1) == pytest.approx(np.sqrt(10 * 0.1**2 / 20))
+    assert hf_share(ramp, 0.1) < 0.05
+    assert change_rms_max([], 0.1) is None and hf_share([1.0, 1.0, 1.0, 1.0], 0.1) is None
+
+
+@pytest.mark.parametrize("extra", [0.0, 0.03, 0.08])
+def test_the_delay_estimate_finds_an_extra_latency(extra):
+    """The plant's own servo (testbed.lowlevel: delay, second order, limits) driven by random set
+    points within its rate limit: the estimate reads its delay within 2 ms (the candidates are
+    10 ms apart and a parabola through the least-error three refines them; the error curve is
+    not quite a parabola)."""
+    from mpc.compensation import DelayEstimator
+    from testbed.lowlevel import ServoParams, SteeringServo
+
+    servo = SteeringServo(ServoParams(49.06, 1.744, 0.184, 0.7, 3.0), 0.002,
+                          extra_delay_s=extra)
+    est = DelayEstimator(0.1, 0.184)
+    est.reset(0.0)
+    sp, rng = 0.0, np.random.default_rng(1)
+    for k in range(300):
+        w = float(np.clip(rng.normal(0.0, 1.0), -2.5, 2.5))  # within the 3 rad/s rate limit
+        if abs(sp + w * 0.1) > 0.5:  # and off the angle limit
+            w = float(np.clip(-sp / 0.1, -2.5, 2.5))
+        est.record(0.1 * k, sp, w)
+        for _ in range(50):
+            servo.step(w)
+        sp = min(max(sp + w * 0.1, -0.7), 0.7)
+        est.update(0.1 * (k + 1), servo.delta, 0.7)
+    assert est.delay_s == pytest.approx(0.184 + extra, abs=2e-3)
