@@ -123,8 +123,12 @@ class LPVMPC:
         n_err = NX * n_h * (2 if self._soft else 1)  # soft: upper and lower rows apart
         m = self._n + n_err + (len(_H24) if terminal_set == "polytope" else 0)
         self._m = m
-        self._qp = make_backend(backend, self._nv, m, terminal_set == "exact",
-                                **(backend_options or {}))
+        opts = dict(backend_options or {})
+        if backend == "osqp":
+            # OSQP's wall-clock cap: half the control period, unless the caller sets it (None:
+            # no cap, as the tests do).
+            opts.setdefault("time_limit_s", 0.5 * params.ts)
+        self._qp = make_backend(backend, self._nv, m, terminal_set == "exact", **opts)
         # Delta-u rows: u_j - u_{j-1}; the first row is u_0 (bounded around the last input).
         d = np.eye(self._n)
         d[NU:, :-NU] -= np.eye(self._n - NU)

@@ -181,7 +181,7 @@ class OsqpBackend(QPBackend):
 
     def __init__(
         self, n: int, m: int, ellipsoid: bool, eps: float = 1e-6, warm_starting: bool = True,
-        check_termination: int = 25, max_iter: int = 20000, time_limit_s: float = 0.05,
+        check_termination: int = 25, max_iter: int = 20000, time_limit_s: float | None = None,
     ) -> None:
         if ellipsoid:
             raise ValueError("OSQP cannot take the terminal ellipsoid (a cone)")
@@ -195,8 +195,10 @@ class OsqpBackend(QPBackend):
         self._warm = warm_starting
         self._check = check_termination
         self._max_iter = int(max_iter)
-        # Half the control period: an ADMM that has not converged by then has missed the tick.
-        self._time_limit = float(time_limit_s)
+        # A wall-clock cap (None: none). The LPV MPC sets half its control period: an ADMM that
+        # has not converged by then has missed the tick. Tests leave it off, so that a busy
+        # machine cannot change their result.
+        self._time_limit = None if time_limit_s is None else float(time_limit_s)
 
     def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
         n = self.n
@@ -207,13 +209,13 @@ class OsqpBackend(QPBackend):
         if self._solver is None:
             self._solver = self._osqp.OSQP()
             self._a_pat = csc_pattern(A.shape)
+            cap = {} if self._time_limit is None else {"time_limit": self._time_limit}
             self._solver.setup(
                 # Polishing stays off: OSQP's C core prints about it even with verbose off.
                 to_csc(H, self._p_pat), f, to_csc(A, self._a_pat), lo_all, up_all,
                 verbose=False, eps_abs=self._eps,
                 eps_rel=self._eps, polishing=False, max_iter=self._max_iter,
-                time_limit=self._time_limit, warm_starting=self._warm,
-                check_termination=self._check,
+                warm_starting=self._warm, check_termination=self._check, **cap,
             )
         else:
             self._solver.update(

@@ -35,6 +35,11 @@ def test_a_circuit_segment_runs_to_the_end(capsys, tmp_path, name):
     assert code == 0, err
     for c in s["controllers"].values():
         assert c["status"] == "completed" and c["solver_failures"] == 0
+        # The compensation's estimates of the nominal car: the steering delay within 10 ms of
+        # VEHICLE.md's 0.184 s (one candidate step), the stiffness scale within its clip.
+        est = c["estimates"]
+        assert abs(est["steer_delay_s"] - 0.184) <= 0.01
+        assert 1 / 3 <= est["stiffness_scale"] <= 3
 
 
 def test_a_stop_and_go_law_launches_tracks_and_stops(capsys, tmp_path):

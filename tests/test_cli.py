@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import run_cli
+from tests.conftest import HANG_GUARD_S, run_cli
 
 run = run_cli
 
@@ -139,7 +139,7 @@ def test_console_script_gives_no_traceback(tmp_path):
     cmd = [exe] if exe else [sys.executable, "-m", "testbed.cli"]
     f = write(tmp_path, "bad.csv", "x_m,y_m\n1,2\n")
     r = subprocess.run([*cmd, "trajectory", str(f), "--speed", "1"], capture_output=True,
-                       text=True, timeout=60)
+                       text=True, timeout=HANG_GUARD_S)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 

@@ -160,7 +160,7 @@ def test_unconstrained_mpc_with_dare_terminal_cost_is_lqr(backend):
     A = a0 + v * a1
     P = scipy.linalg.solve_discrete_are(A, bz, TABLE1.Q, TABLE1.R)
     K = np.linalg.solve(TABLE1.R + bz.T @ P @ bz, bz.T @ P @ A)
-    opts = {"eps": 1e-10, "time_limit_s": 10.0} if backend == "osqp" else None
+    opts = {"eps": 1e-10, "time_limit_s": None} if backend == "osqp" else None
     mpc = LPVMPC(traj, TABLE1, terminal=None, terminal_P=P, terminal_set="none",
                  backend=backend, backend_options=opts)
     st = pose_at(traj, 5.0, e_y=0.004, e_psi=-0.003, dv=0.002, d_delta=0.002)
@@ -213,7 +213,7 @@ def test_backends_agree_on_the_same_qp(paper, ingredients, other, tset, tol, sof
 
     def make(name):
         return LPVMPC(paper, params, ingredients, backend=name, terminal_set=tset,
-                      backend_options={"eps": 1e-12, "time_limit_s": 10.0}
+                      backend_options={"eps": 1e-12, "time_limit_s": None}
                       if name == "osqp" else None)  # accuracy, not the 50 ms real-time cap
 
     ua, ub = _first_moves(make("daqp"), states), _first_moves(make(other), states)
@@ -249,8 +249,9 @@ def test_closed_loop_on_the_kinematic_model(paper, ingredients):
 
 def test_warm_start_cuts_iterations(paper, ingredients):
     """OSQP warm started from the shifted plan needs fewer iterations than a cold start on the
-    same states (termination checked every iteration so that the counts are exact)."""
-    opts = {"check_termination": 1}
+    same states (termination checked every iteration so that the counts are exact; no
+    wall-clock cap, so that a busy machine cannot end a solve early)."""
+    opts = {"check_termination": 1, "time_limit_s": None}
     warm = LPVMPC(paper, TABLE1, ingredients, backend="osqp", backend_options=opts)
     cold = LPVMPC(paper, TABLE1, ingredients, backend="osqp",
                   backend_options={**opts, "warm_starting": False})

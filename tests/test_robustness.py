@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from testbed.perturb import Perturbation, parse
-from tests.conftest import run_cli
+from tests.conftest import HANG_GUARD_S, run_cli
 
 FAULTS = ["mass=1.5", "inertia=2", "tyre_stiffness=0.5", "friction=0.3", "patch=0.2",
           "delay_s=0.1", "noise=1", "offset_m=0.08", "solver_max_iter=3"]
@@ -96,7 +96,7 @@ def test_an_interrupted_run_leaves_a_readable_summary(tmp_path, sig):
     assert line.startswith("running"), line
     time.sleep(2.0)  # some periods into the run (it lasts about 8 s)
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
     assert proc.returncode == 1, err
     assert "Traceback" not in err
     s = json.loads((out / "summary.json").read_text())

@@ -14,7 +14,8 @@ from tests.conftest import run_cli
 
 SUMMARY_KEYS = {"status", "steps", "lateral_error_m", "heading_error_rad", "speed_error_mps",
                 "solve_time_ms", "step_time_ms", "solver_failures", "deadline_misses",
-                "constraint_violations"}
+                "constraint_violations", "command_smoothness"}
+SMOOTHNESS_KEYS = {"a_change_rms_max_mps2", "w_change_rms_max_radps", "a_hf_share", "w_hf_share"}
 FIGURES = {"paths.png", "inputs.png", "speed_steering.png", "errors.png", "solve_time.png",
            "solve_time_hist.png"}
 # Only XML namespace names may appear as URLs: they are identifiers, never fetched.
@@ -38,8 +39,10 @@ def result_dir(tmp_path_factory):
 def test_result_folder_matches_the_contract(result_dir):
     s = json.loads((result_dir / "summary.json").read_text())
     for key in ("scenario", "trajectory", "control_period_s", "physics_timestep_s",
-                "controllers", "environment"):
+                "controllers", "environment", "reference_demand"):
         assert key in s, key
+    assert set(s["reference_demand"]) == {"a_change_rms_max_mps2", "w_change_rms_max_radps",
+                                          "w_identified_change_rms_max_radps"}
     assert s["scenario"] == "lane-change" and s["control_period_s"] == 0.1
     assert s["physics_timestep_s"] == 0.002
     assert set(s["trajectory"]) >= {"source", "length_m", "duration_s"}
@@ -50,6 +53,7 @@ def test_result_folder_matches_the_contract(result_dir):
         assert c["status"] == "completed" and c["steps"] == 30
         assert set(c["solve_time_ms"]) == {"mean", "median", "p95", "max"}
         assert set(c["lateral_error_m"]) == {"rms", "max"}
+        assert set(c["command_smoothness"]) == SMOOTHNESS_KEYS
         with open(result_dir / f"{name}.csv") as f:
             rows = list(csv.reader(f))
         assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 31
