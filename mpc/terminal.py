@@ -114,7 +114,8 @@ def scaled_system(params: MPCParams) -> tuple[tuple[NDArray, NDArray, NDArray], 
 
 
 def _model_description(params: MPCParams) -> dict:
-    """The model a certificate is for, in its own words (CONTRACT.md, "Terminal ingredients")."""
+    """The model a certificate is for, in its own words (docs/contract.md, "Terminal
+    ingredients")."""
     sc = Scaling(params.scaling)
     if params.discretisation == "euler":
         (a0, a1, a2), bz = scaled_system(params)

@@ -1,6 +1,8 @@
 """Write BENCHMARKS.md: tracking and timing of every controller on every built-in scenario.
 
-    python scripts/benchmarks_report.py [--repeats N] [--out BENCHMARKS.md]
+    python scripts/benchmarks_report.py [--repeats N]           (print the report)
+    python scripts/benchmarks_report.py --write                 (and rewrite BENCHMARKS.md)
+    python scripts/benchmarks_report.py --out FILE              (or write it to FILE)
 
 For each scenario, on the `sav` plant with the testbed's defaults, it makes:
 - one `testbed run` with every controller in lockstep (tracking, status, solve and step times);
@@ -13,15 +15,12 @@ head the report.
 from __future__ import annotations
 
 import argparse
-import re
+import contextlib
+import sys
 import tempfile
 from pathlib import Path
 
-from testbed.bench import DEFAULT_CONTROLLERS, bench
-from testbed.cli import main as cli
-from testbed.results import environment
-from testbed.runner import default_duration_s
-from testbed.scenarios import SCENARIOS, scenario
+REPO = Path(__file__).resolve().parents[1]
 
 PAPER = ("The paper (MATLAB/Simulink, MOSEK, its own machine): mean optimisation time 4 ms for the"
          " LPV MPC, 28 ms for the CasADi NMPC and 109 ms for MATLAB's NMPC; |e_psi| below 0.1 rad;"
@@ -36,12 +35,22 @@ def main() -> int:
     import json
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--out", default="BENCHMARKS.md")
+    ap.add_argument("--repeats", type=int, default=2, help="bench passes per controller")
+    where = ap.add_mutually_exclusive_group()
+    where.add_argument("--write", action="store_true",
+                       help="rewrite BENCHMARKS.md (keeping the blocks other scripts own)")
+    where.add_argument("--out", type=Path, metavar="FILE", help="write the report to FILE")
     args = ap.parse_args()
+    from testbed.bench import DEFAULT_CONTROLLERS, bench
+    from testbed.cli import main as cli
+    from testbed.docblocks import blocks
+    from testbed.results import environment
+    from testbed.runner import default_duration_s
+    from testbed.scenarios import SCENARIOS, scenario
+
     env = environment()
     lines = ["# Benchmarks", "",
-             "Made by `python scripts/benchmarks_report.py` in one run on "
+             "Made by `python scripts/benchmarks_report.py --write` in one run on "
              f"{env['cpu']} ({env['cores']} cores), Python {env['python']}, "
              + ", ".join(f"{k} {v}" for k, v in env["packages"].items() if v) + ".",
              "All runs: `sav` plant, tuned parameters, the plant's delay and understeer "
@@ -52,8 +61,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for sc in SCENARIOS:
             out = Path(tmp) / sc
-            cli(["run", "--scenario", sc, "--controllers", names, "--out", str(out),
-                 "--no-replay", "--no-plots"])
+            with contextlib.redirect_stdout(sys.stderr):
+                cli(["run", "--scenario", sc, "--controllers", names, "--out", str(out),
+                     "--no-replay", "--no-plots"])
             s = json.loads((out / "summary.json").read_text())
             t = scenario(sc).trajectory()
             rd = s["reference_demand"]
@@ -94,14 +104,16 @@ def main() -> int:
                              f"| {fmt(st['p95'])} | {fmt(st['max'])} | {st['median'] / ft:.1f} | "
                              f"{v['failures']} |")
             lines.append("")
-            print(f"{sc} done", flush=True)
+            print(f"{sc} done", file=sys.stderr, flush=True)
+    target = REPO / "BENCHMARKS.md" if args.write else args.out
+    if target is None:
+        print("\n".join(lines))
+        return 0
     # Sections other scripts own (between "<!-- begin: scripts/X -->" and its end mark) are
     # kept as they are: this script does not measure them.
-    old = Path(args.out).read_text() if Path(args.out).exists() else ""
-    blocks = [m.group(0) for m in re.finditer(
-        r"<!-- begin: (scripts/\S+) -->.*?<!-- end: \1 -->", old, flags=re.S)]
-    Path(args.out).write_text("\n".join(lines + blocks) + "\n")
-    print(f"wrote {args.out}")
+    old = target.read_text() if target.exists() else ""
+    target.write_text("\n".join(lines) + "\n" + "\n\n".join(blocks(old)) + "\n")
+    print(f"wrote {target}", file=sys.stderr)
     return 0
 
 

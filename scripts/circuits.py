@@ -19,7 +19,6 @@ import argparse
 import contextlib
 import io
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -27,14 +26,15 @@ import numpy as np
 from mpc.feasibility import demand
 from testbed import circuits
 from testbed.cli import main as testbed
+from testbed.docblocks import replace_block
 from testbed.reference_file import load_reference
 
 CIRCUIT_OPTIONS = ["--speed-profile", "--speed", "1.8", "--safety", "0.7"]
 EXTRA = ("stop-and-go", "hairpin")
-# BENCHMARKS.md keeps this section between these marks (scripts/benchmarks_report.py keeps
-# every such block when it rewrites the rest).
-MARK_BEGIN = "<!-- begin: scripts/circuits.py -->"
-MARK_END = "<!-- end: scripts/circuits.py -->"
+# BENCHMARKS.md keeps this section as this script's block (testbed.docblocks;
+# scripts/benchmarks_report.py keeps every such block when it rewrites the rest).
+OWNER = "scripts/circuits.py"
+REPO = Path(__file__).resolve().parents[1]
 HEADING = "## Real circuits, stop-and-go, hairpin"
 
 
@@ -88,15 +88,8 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_benchmarks(text: str, path: Path = Path("BENCHMARKS.md")) -> None:
-    doc = path.read_text()
-    block = f"{MARK_BEGIN}\n{HEADING}\n\n{text}\n{MARK_END}"
-    if MARK_BEGIN in doc:
-        doc = re.sub(re.escape(MARK_BEGIN) + ".*?" + re.escape(MARK_END), lambda _: block, doc,
-                     flags=re.S)
-    else:
-        doc = doc.rstrip() + "\n\n" + block + "\n"
-    path.write_text(doc)
+def write_benchmarks(text: str) -> None:
+    replace_block(REPO / "BENCHMARKS.md", OWNER, f"{HEADING}\n\n{text}")
 
 
 def main(argv: list[str] | None = None) -> int:

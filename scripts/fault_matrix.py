@@ -1,33 +1,42 @@
 """One fault-matrix run: each `--perturb` fault alone and all together, `lpv` and `nmpc`.
 
-    python scripts/fault_matrix.py [--scenario lane-change]
+    python scripts/fault_matrix.py [--scenario lane-change]    (print the table)
+    python scripts/fault_matrix.py --write                     (and put it in docs/robustness.md)
 
 Prints a Markdown table of each controller's status, lateral error and solver failures per
-fault (docs/robustness.md shows it).
+fault; the runs' own output goes to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import sys
 import tempfile
 from pathlib import Path
 
-from testbed.cli import main as cli
-
+REPO = Path(__file__).resolve().parents[1]
+OWNER = "scripts/fault_matrix.py"
 FAULTS = ["none", "mass=1.5", "inertia=2", "tyre_stiffness=0.5", "friction=0.3", "patch=0.2",
           "delay_s=0.1", "noise=1", "offset_m=0.08", "solver_max_iter=3"]
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="lane-change")
-    args = ap.parse_args()
+    ap.add_argument("--scenario", default="lane-change", help="built-in scenario to perturb")
+    ap.add_argument("--write", action="store_true",
+                    help="put the table into docs/robustness.md (its fault-matrix block)")
+    args = ap.parse_args(argv)
+    from testbed.cli import main as cli
+    from testbed.docblocks import replace_block
+
     faults = [*FAULTS, ",".join(FAULTS[1:])]
-    print(f"`{args.scenario}` on the `sav` plant, seed 0, `testbed run --perturb FAULT`:\n")
-    print("| fault | lpv: status, e_y rms / max (cm), solver failures | nmpc: status, e_y rms / "
-          "max (cm), solver failures |")
-    print("|---|---|---|")
+    lines = [f"One fault-matrix run (`python scripts/fault_matrix.py`), on `{args.scenario}` "
+             "with the `sav` plant and seed 0; each row is `testbed run --perturb FAULT "
+             "--controllers lpv,nmpc`:", "",
+             "| fault | lpv: status, e_y rms / max (cm), solver failures | nmpc: status, e_y rms "
+             "/ max (cm), solver failures |", "|---|---|---|"]
     with tempfile.TemporaryDirectory() as tmp:
         for i, f in enumerate(faults):
             out = Path(tmp) / str(i)
@@ -35,7 +44,8 @@ def main() -> int:
                     str(out), "--no-replay", "--no-plots"]
             if f != "none":
                 argv += ["--perturb", f]
-            cli(argv)
+            with contextlib.redirect_stdout(sys.stderr):
+                cli(argv)
             s = json.loads((out / "summary.json").read_text())
             cells = []
             for n in ("lpv", "nmpc"):
@@ -47,7 +57,12 @@ def main() -> int:
                     cell += f" ({c['error']})"
                 cells.append(cell)
             label = "all of the above" if i == len(faults) - 1 else f"`{f}`"
-            print(f"| {label} | {cells[0]} | {cells[1]} |")
+            lines.append(f"| {label} | {cells[0]} | {cells[1]} |")
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        replace_block(REPO / "docs" / "robustness.md", OWNER, text, append=False)
+        print("wrote docs/robustness.md", file=sys.stderr)
     return 0
 
 

@@ -1,30 +1,46 @@
 """The paper's section 5 comparison on the `paper` scenario: figures 3 to 5 and a table.
 
-    python scripts/paper_figures.py [OUT_DIR]      (default docs/figures/paper)
+    python scripts/paper_figures.py --out DIR     (figures into DIR; nothing tracked changes)
+    python scripts/paper_figures.py --write       (docs/figures/paper and README.md's table)
 
 It runs `testbed run --scenario paper --controllers lpv,nmpc` (sav plant, the testbed's
-defaults), copies the figures to OUT_DIR, and prints a Markdown table with the paper's figures
-beside ours. The paper gives optimisation times as means; ours are means too, with the medians
-beside them.
+defaults), copies the figures and summary.json, and prints a Markdown table with the paper's
+figures beside ours. The paper gives optimisation times as means; ours are means too, with the
+medians beside them.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import json
 import shutil
 import sys
 import tempfile
 from pathlib import Path
 
-from testbed.cli import main as cli
-from testbed.results import environment
+REPO = Path(__file__).resolve().parents[1]
+OWNER = "scripts/paper_figures.py"
 
 
-def main(out_dir: str = "docs/figures/paper") -> int:
-    out = Path(out_dir)
+def main(argv: list[str] | None = None) -> int:
+    from testbed.docblocks import output_options
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    output_options(ap, "docs/figures/paper and the table in README.md")
+    args = ap.parse_args(argv)
+    from testbed.cli import main as cli
+    from testbed.docblocks import replace_block
+    from testbed.results import environment
+
+    out = REPO / "docs" / "figures" / "paper" if args.write else args.out
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
-        cli(["run", "--scenario", "paper", "--controllers", "lpv,nmpc", "--out", str(run)])
+        with contextlib.redirect_stdout(sys.stderr):  # the run's table; ours goes to stdout
+            code = cli(["run", "--scenario", "paper", "--controllers", "lpv,nmpc", "--out",
+                        str(run)])
+        if code != 0:
+            print(f"paper_figures: testbed run exited {code}", file=sys.stderr)
         s = json.loads((run / "summary.json").read_text())
         out.mkdir(parents=True, exist_ok=True)
         for f in (run / "figures").iterdir():
@@ -50,14 +66,17 @@ def main(out_dir: str = "docs/figures/paper") -> int:
         ("solver failures, LPV MPC / NMPC", "not given",
          f"{lpv['solver_failures']} / {nm['solver_failures']}"),
     ]
-    print(f"Made by `python scripts/paper_figures.py` on {env['cpu']} ({env['cores']} cores); "
-          f"figures in {out}.\n")
-    print("| quantity | paper (section 5) | this testbed (`paper` scenario, `sav` plant) |")
-    print("|---|---|---|")
-    for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]} |")
-    return 0
+    lines = [f"Made by `python scripts/paper_figures.py --write` on {env['cpu']} "
+             f"({env['cores']} cores); the figures are in `docs/figures/paper/`.", "",
+             "| quantity | paper (section 5) | this testbed (`paper` scenario, `sav` plant) |",
+             "|---|---|---|", *(f"| {r[0]} | {r[1]} | {r[2]} |" for r in rows)]
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        replace_block(REPO / "README.md", OWNER, text, append=False)
+        print(f"wrote {out} and README.md", file=sys.stderr)
+    return 0 if code == 0 else 1
 
 
 if __name__ == "__main__":
-    sys.exit(main(*sys.argv[1:]))
+    sys.exit(main())

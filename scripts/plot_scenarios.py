@@ -1,22 +1,31 @@
 """Draw every built-in scenario (path, curvature, speed, steering demand) into a folder.
 
-    python scripts/plot_scenarios.py [OUT_DIR]     (default docs/figures)
+    python scripts/plot_scenarios.py --out DIR     (figures into DIR)
+    python scripts/plot_scenarios.py --write       (docs/figures/scenario-*.png)
 
 Prints one line per scenario with its length, duration and feasibility figures.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
-from mpc.feasibility import check_feasibility
-from testbed.plots import plot_reference
-from testbed.scenarios import SCENARIOS
+REPO = Path(__file__).resolve().parents[1]
 
 
-def main(out_dir: str = "docs/figures") -> int:
-    out = Path(out_dir)
+def main(argv: list[str] | None = None) -> int:
+    from testbed.docblocks import output_options
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    output_options(ap, "docs/figures/scenario-*.png")
+    args = ap.parse_args(argv)
+    from mpc.feasibility import check_feasibility
+    from testbed.plots import plot_reference
+    from testbed.scenarios import SCENARIOS
+
+    out = REPO / "docs" / "figures" if args.write else args.out
     print(f"{'scenario':12s} {'length_m':>8s} {'dur_s':>6s} {'kappa_max':>9s} {'v_range':>11s} "
           f"{'a_lat_max':>9s} {'delta_max':>9s} {'delta_id':>8s}")
     for name, sc in SCENARIOS.items():
@@ -33,4 +42,4 @@ def main(out_dir: str = "docs/figures") -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(*sys.argv[1:]))
+    sys.exit(main())

@@ -25,11 +25,11 @@ import argparse
 import contextlib
 import io
 import json
-import re
 import statistics
 from pathlib import Path
 
 from testbed.cli import main as testbed
+from testbed.docblocks import replace_block
 
 SCENARIOS = ("paper", "gipsa-track", "chicane")
 MINOR = {"tyre_stiffness=0.8": "tyre ×0.8", "tyre_stiffness=1.2": "tyre ×1.2",
@@ -40,6 +40,7 @@ NOISE = (1.0, 2.0, 4.0)
 SEEDS = (0, 1, 2)
 CHATTER_W, CHATTER_A = 0.5, 0.15
 MARK = "scripts/robustness.py"
+REPO = Path(__file__).resolve().parents[1]
 
 
 def run(out: Path, scenario: str, perturb: str | None, plant: str = "sav",
@@ -140,19 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(lines)
     print(text)
     if args.write:
-        for doc in (Path("BENCHMARKS.md"), Path("docs/robustness.md")):
-            body = doc.read_text()
-            block = (f"<!-- begin: {MARK} -->\n## A car the controllers do not know\n\n"
-                     f"Made by `python {MARK}`; every cell is `testbed run --scenario S "
-                     f"--perturb FAULT --controllers lpv,nmpc` on the `sav` plant.\n\n{text}\n"
-                     f"<!-- end: {MARK} -->")
-            pat = (re.escape(f"<!-- begin: {MARK} -->") + ".*?"
-                   + re.escape(f"<!-- end: {MARK} -->"))
-            if re.search(pat, body, re.S):
-                body = re.sub(pat, lambda _, b=block: b, body, flags=re.S)
-            else:
-                body = body.rstrip() + "\n\n" + block + "\n"
-            doc.write_text(body)
+        body = (f"## A car the controllers do not know\n\nMade by `python {MARK}`; every cell "
+                f"is `testbed run --scenario S --perturb FAULT --controllers lpv,nmpc` on the "
+                f"`sav` plant.\n\n{text}")
+        for doc in (REPO / "BENCHMARKS.md", REPO / "docs" / "robustness.md"):
+            replace_block(doc, MARK, body)
         print("wrote BENCHMARKS.md and docs/robustness.md")
     return 0
 

@@ -1,6 +1,7 @@
 """Validation figures of the MuJoCo plant (the experiments of tests/test_plant.py, drawn).
 
-    python scripts/validate_plant.py [OUT_DIR]     (default docs/figures)
+    python scripts/validate_plant.py --out DIR     (figures into DIR)
+    python scripts/validate_plant.py --write       (docs/figures/plant-*.png)
 
 Writes plant-ideal-vs-kinematic.png, plant-sav-vs-bicycle.png, plant-servo.png and
 plant-drive.png, and prints the agreement figures.
@@ -18,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mpc.vehicle import SAV
+from testbed.docblocks import output_options
 from testbed.lowlevel import SteeringServo
 from testbed.plant import Plant
 from testbed.validation import kinematic_model, run_openloop, steering_step
@@ -162,8 +164,13 @@ def timestep_convergence() -> None:
                   f"yaw rate {100 * dr:.2f} %, speed {np.abs(a.v - b.v).max() * 1e3:.2f} mm/s")
 
 
-def main(out_dir: str = "docs/figures") -> int:
-    out = Path(out_dir)
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    output_options(ap, "docs/figures/plant-*.png")
+    args = ap.parse_args(argv)
+    out = Path(__file__).resolve().parents[1] / "docs" / "figures" if args.write else args.out
     out.mkdir(parents=True, exist_ok=True)
     timestep_convergence()
     ideal_vs_kinematic(out)
@@ -174,4 +181,4 @@ def main(out_dir: str = "docs/figures") -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(*sys.argv[1:]))
+    sys.exit(main())

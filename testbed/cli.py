@@ -1,4 +1,4 @@
-"""The ``testbed`` command line (CONTRACT.md): the only reader of argv.
+"""The ``testbed`` command line (docs/contract.md): the only reader of argv.
 
 Exit codes: 0 success; 1 a run finished but a controller lost the track or failed; 2 bad input,
 reported on stderr as one line naming the file, line or option, with no traceback.
@@ -12,8 +12,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from testbed.controllers import UnknownControllerError
-from testbed.reference_file import InputError, infeasibility_message, load_reference
+from testbed.csvio import InputError
 from testbed.scenarios import SCENARIOS, UnknownScenarioError, scenario
+
+# Only what the parser needs is imported here: `testbed --help` must answer at once. Each
+# command imports its own numerics (mpc, mujoco, matplotlib, the solvers).
 
 EXIT_OK, EXIT_LOST, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -124,6 +127,8 @@ def _check_scenario_options(args: argparse.Namespace) -> None:
 
 
 def _load(args: argparse.Namespace, path: Path, require_feasible: bool = True):
+    from testbed.reference_file import load_reference
+
     return load_reference(
         path, scale=args.scale, speed_mps=args.speed, laps=args.laps,
         lower_speed=args.lower_speed, smoothing_m=args.smoothing,
@@ -132,14 +137,23 @@ def _load(args: argparse.Namespace, path: Path, require_feasible: bool = True):
     )
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("lpv-mpc-testbed")
+    except PackageNotFoundError:  # run from a checkout that is not installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="testbed",
         description="LPV MPC vs NMPC trajectory tracking on a MuJoCo model of the GIPSA-lab "
                     "scaled car.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
     sub.add_parser("scenarios", help="list the built-in scenarios",
                    description="List the built-in scenarios: name, length, duration, description.")
     p = sub.add_parser(
@@ -247,11 +261,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "replay",
         help="view a finished run in meshcat (live, or as standalone HTML)",
-        description="Serve a live meshcat view of a finished run on 127.0.0.1 and print its "
-                    "URL (Ctrl-C to stop), or with --html write a standalone replay file.",
+        description="Serve the meshcat replay of a finished run from an HTTP server bound to "
+                    "127.0.0.1 only and print its URL (Ctrl-C to stop), or with --html write "
+                    "the standalone replay file (no server). The page follows a car (chase "
+                    "view) or shows the whole track (overview), with a readout of time, speed "
+                    "and errors; append #t=12.5&view=overview&car=NAME&play=0 to its URL to "
+                    "open it at a time, view or car.",
     )
     p.add_argument("dir", type=Path, metavar="DIR", help="a result folder of testbed run")
     p.add_argument("--html", type=Path, metavar="FILE", help="write a standalone HTML replay")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --html file")
+    p.add_argument("--port", type=int, metavar="N",
+                   help="port on 127.0.0.1 (default: the first free one from 7000; 0: any)")
+    p.add_argument("--open", action="store_true", help="open the page in the web browser")
 
     p = sub.add_parser(
         "bench",
@@ -267,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=_positive_int, default=3, metavar="N")
     p.add_argument("--duration", type=_positive_float, default=None, metavar="S")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
     return parser
 
 
@@ -352,6 +375,8 @@ def _cmd_trajectory(args: argparse.Namespace) -> int:
         n = export_reference(args.export, traj)
         print(f"export        {n} rows to {args.export}")
     if not report.feasible:
+        from testbed.reference_file import infeasibility_message
+
         src = Path(label) if not args.scenario else Path(args.scenario)
         raise InputError(infeasibility_message(src, report, args.lower_speed))
     return EXIT_OK
@@ -453,27 +478,73 @@ def _fmt(v, scale=1.0, digits=4):
     return "-" if v is None else f"{v * scale:.{digits}g}"
 
 
+RUN_COLUMNS = ("controller", "status", "e_y rms/max (cm)", "e_psi rms/max (rad)",
+               "v err rms/max (m/s)", "solve med/p95/max (ms)", "step med/p95/max (ms)",
+               "fail", "miss", "da (m/s²), dw (rad/s)")
+
+
+def _ratio_baseline(names: list[str]) -> str | None:
+    """The controller the others' times are divided by: ``lpv``, else the first LPV variant."""
+    if "lpv" in names:
+        return "lpv"
+    return next((n for n in names if n.startswith("lpv")), None)
+
+
 def _print_run_table(summary: dict) -> None:
-    head = (f"{'controller':14s} {'status':11s} {'e_y rms/max (cm)':>17s} "
-            f"{'e_psi rms/max (rad)':>20s} {'v err rms/max':>14s} "
-            f"{'solve med/p95/max (ms)':>24s} {'step med/p95/max (ms)':>23s} "
-            f"{'fail':>4s} {'miss':>4s} {'da, dw (2 s)':>13s}")
-    print(head)
+    """The run's table (every column with its unit), what the counters count, and the time
+    ratios to the LPV MPC (the paper's headline figure is the NMPC / LPV MPC ratio)."""
+    rows = []
     for n, c in summary["controllers"].items():
         ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
         so, st = c["solve_time_ms"], c["step_time_ms"]
         sm = c.get("command_smoothness", {})
-        chat = (f"{_fmt(sm.get('a_change_rms_max_mps2'), 1, 2)}, "
-                f"{_fmt(sm.get('w_change_rms_max_radps'), 1, 2)}")
-        print(f"{n:14s} {c['status']:11s} "
-              f"{_fmt(ey['rms'], 100, 3):>8s}/{_fmt(ey['max'], 100, 3):<8s} "
-              f"{_fmt(ep['rms'], 1, 3):>10s}/{_fmt(ep['max'], 1, 3):<9s} "
-              f"{_fmt(ev['rms'], 1, 3):>7s}/{_fmt(ev['max'], 1, 3):<6s} "
-              f"{_fmt(so['median'], 1, 3):>8s}/{_fmt(so['p95'], 1, 3)}/{_fmt(so['max'], 1, 3):<6s} "
-              f"{_fmt(st['median'], 1, 3):>7s}/{_fmt(st['p95'], 1, 3)}/{_fmt(st['max'], 1, 3):<6s} "
-              f"{c['solver_failures']:4d} {c['deadline_misses']:4d} {chat:>13s}")
+        rows.append([
+            n, c["status"], f"{_fmt(ey['rms'], 100, 3)}/{_fmt(ey['max'], 100, 3)}",
+            f"{_fmt(ep['rms'], 1, 3)}/{_fmt(ep['max'], 1, 3)}",
+            f"{_fmt(ev['rms'], 1, 3)}/{_fmt(ev['max'], 1, 3)}",
+            f"{_fmt(so['median'], 1, 3)}/{_fmt(so['p95'], 1, 3)}/{_fmt(so['max'], 1, 3)}",
+            f"{_fmt(st['median'], 1, 3)}/{_fmt(st['p95'], 1, 3)}/{_fmt(st['max'], 1, 3)}",
+            str(c["solver_failures"]), str(c["deadline_misses"]),
+            f"{_fmt(sm.get('a_change_rms_max_mps2'), 1, 2)}, "
+            f"{_fmt(sm.get('w_change_rms_max_radps'), 1, 2)}",
+        ])
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(RUN_COLUMNS)]
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if i < 2 else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    print(line(RUN_COLUMNS))
+    for r, c in zip(rows, summary["controllers"].values(), strict=True):
+        print(line(r))
         if c.get("error"):
-            print(f"{'':14s} {c['error']}")
+            print(f"{'':{widths[0]}s}  {c['error']}")
+    ts_ms = 1e3 * summary.get("control_period_s", 0.1)
+    import textwrap
+
+    print(textwrap.fill(
+        f"fail: steps whose solve returned no usable solution (a fallback was applied); miss: "
+        f"steps whose whole controller step took longer than the {ts_ms:g} ms control period; "
+        f"da, dw: the largest RMS over 2 s of the per-period change of a and w_delta", 100))
+    names = list(summary["controllers"])
+    base = _ratio_baseline(names)
+    if base is None or len(names) < 2:
+        return
+    b = summary["controllers"][base]
+    for n in names:
+        if n == base:
+            continue
+        c = summary["controllers"][n]
+        parts = []
+        for key, what in (("solve_time_ms", "solve"), ("step_time_ms", "step")):
+            num, den = c[key], b[key]
+            if den["median"] > 0 and den["mean"] > 0 and c["steps"] and b["steps"]:
+                parts.append(f"{what} {num['median'] / den['median']:.3g}x "
+                             f"(means {num['mean'] / den['mean']:.3g}x)")
+        if parts:
+            paper = "; the paper: NMPC / LPV MPC optimisation time 7x (means)" \
+                if n.startswith("nmpc") else ""
+            print(f"{n} / {base} time, medians: {', '.join(parts)}{paper}")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -481,7 +552,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from testbed.controllers import build_controllers, parse_controllers
+    from testbed.controllers import build_controllers, describe, parse_controllers
     from testbed.perturb import parse as parse_perturb
     from testbed.plant import Plant
     from testbed.results import (
@@ -532,14 +603,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     runner = Runner(traj, controllers, make_plant, config)
     clock = Clock()
-    bar = _progress_bar(duration, names)
-    print(f"running {','.join(names)} on {name} ({args.plant} plant), up to {duration:.0f} s "
-          f"simulated; results in {out}", flush=True)
+    latency = args.latency if isinstance(args.latency, str) else f"{args.latency:g} ms"
+    settings = [f"{args.plant} plant", f"parameters {args.params}", f"latency {latency}",
+                f"seed {args.seed}",
+                "perturb " + (args.perturb if pert.any else "none")]
+    if args.no_compensation:
+        settings.append("no compensation")
+    limit = (f"{duration:.1f} s simulated" if args.duration is not None else
+             f"the reference's {traj.duration_s:.1f} s, at most {duration:.1f} s simulated")
+    print(f"running {','.join(names)} on {name} ({'; '.join(settings)}), {limit}; results in "
+          f"{out}", flush=True)
+    # The bar comes after the header, and counts the reference's time (the slack beyond it is
+    # for a car that lags behind).
+    bar = _progress_bar(duration if args.duration is not None else traj.duration_s, names,
+                        probe.control_period_s)
+
     def progress(k: int, n: int) -> None:
         if _STOP["requested"]:
             raise KeyboardInterrupt  # the signal came while a solver held it
         if bar:
-            bar.update(k, n)
+            bar.update(k)
 
     try:
         runs = runner.run(progress=progress)
@@ -554,13 +637,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_logs(out, traj, runs)
     summary = build_summary(name, traj, source, runs, config, args.plant, probe.dt,
-                            probe.control_period_s, clock.elapsed_s, args.seed)
+                            probe.control_period_s, clock.elapsed_s, args.seed,
+                            soft_error_box=PRESETS[args.params].e_max[:3])
+    for n, c in summary["controllers"].items():
+        c["description"] = describe(n)
     summary["params"] = args.params
-    summary["perturb"] = {k: v for k, v in vars(pert).items()} if pert.any else {}
+    summary["perturb"] = pert.changes()
     summary["compensation"] = None if args.no_compensation else args.plant
     write_json_atomic(out / "summary.json", summary)
     problems = write_figures_and_replay(out, traj, runs, title=f"{name}, {args.plant} plant",
-                                        plots=not args.no_plots, replay=not args.no_replay)
+                                        plots=not args.no_plots, replay=not args.no_replay,
+                                        bounds=summary["bounds"])
     _print_run_table(summary)
     print(f"results in {out} ({clock.elapsed_s:.1f} s)")
     for p in problems:
@@ -572,46 +659,63 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 class _Bar:
-    def __init__(self, total: int, desc: str) -> None:
+    """Simulated time out of the reference's duration, on stderr (tqdm; off on a pipe)."""
+
+    def __init__(self, total_s: float, desc: str, ts: float) -> None:
         from tqdm import tqdm
 
-        self._t = tqdm(total=total, desc=desc, unit="step", file=sys.stderr, leave=False,
-                       disable=None, mininterval=0.5)
-        self._n = 0
+        self._ts = ts
+        self._t = tqdm(total=round(total_s, 1), desc=desc, file=sys.stderr, leave=False,
+                       disable=None, mininterval=0.5,
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s "
+                                  "simulated [{elapsed}<{remaining}]")
 
-    def update(self, k: int, n: int) -> None:
-        self._t.update(k - self._n)
-        self._n = k
+    def update(self, k: int) -> None:
+        t = round(k * self._ts, 1)
+        if t > self._t.total:  # a car still short of the end, in the run's slack
+            self._t.total = t
+        self._t.update(t - self._t.n)
 
     def close(self) -> None:
         self._t.close()
 
 
-def _progress_bar(duration_s: float, names: list[str]):
-    """A progress bar on stderr for runs that last more than a few seconds (not on a pipe)."""
-    if duration_s * len(names) < 20.0:
+def _progress_bar(total_s: float, names: list[str], ts: float):
+    """A progress bar for runs that last more than a few seconds."""
+    if total_s * len(names) < 20.0:
         return None
-    return _Bar(round(duration_s / 0.1), ",".join(names))
+    return _Bar(total_s, ",".join(names), ts)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from testbed.replay import build_scene, load_run, visualizer, write_html
+    from testbed.replay import load_run, render_html, serve, write_html
 
-    ref, runs = load_run(args.dir)
+    if args.port is not None and not 0 <= args.port <= 65535:
+        raise InputError(f"--port {args.port}: not a port number (0 to 65535)")
+    if args.html is not None and args.html.exists() and not args.overwrite:
+        raise InputError(f"{args.html}: exists; pass --overwrite to replace it")
+    replay = load_run(args.dir)
     if args.html is not None:
-        write_html(args.html, ref, runs)
+        write_html(args.html, replay)
         print(f"wrote {args.html}")
         return EXIT_OK
-    import time
+    server = serve(render_html(replay), args.port)
+    host, port = server.server_address[:2]
+    url = f"http://{host}:{port}/"
+    print(f"replay of {args.dir} at {url} (Ctrl-C to stop)", flush=True)
+    if args.open:
+        import webbrowser
 
-    with visualizer() as vis:
-        build_scene(vis, ref, runs)
-        print(f"meshcat replay of {args.dir} at {vis.url()} (Ctrl-C to stop)", flush=True)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
+        webbrowser.open(url, new=2)
+    import threading
+
+    try:
+        threading.Event().wait()  # until Ctrl-C or SIGTERM (main's handlers)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.shutdown()
+        server.server_close()
     return EXIT_OK
 
 
@@ -621,6 +725,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.results import environment, write_json_atomic
 
     names = parse_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
+    if args.json is not None and args.json.exists() and not args.overwrite:
+        raise InputError(f"{args.json}: exists; pass --overwrite to replace it")
     traj = scenario(args.scenario).trajectory()
     duration = args.duration if args.duration is not None else traj.duration_s
     results, n = bench(traj, names, args.plant, args.repeats, duration,
@@ -663,6 +769,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is None:  # a bare `testbed`: say what it does
+        parser.print_help()
+        return EXIT_OK
     # SIGTERM (a job scheduler, `kill`) and SIGINT stop a command like Ctrl-C; `run` then
     # writes what it has. SIGINT is set explicitly: a process started in the background by a
     # non-interactive shell inherits it ignored.

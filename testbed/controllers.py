@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from mpc.controller import Controller
-from mpc.lpv_mpc import LPVMPC
 from mpc.params import TABLE1, InconsistentParametersError, MPCParams
-from mpc.reference import Trajectory
-from mpc.terminal import TerminalSynthesisError
-from testbed.terminal_cache import load_certificate
+
+if TYPE_CHECKING:
+    from mpc.controller import Controller
+    from mpc.reference import Trajectory
+
+# The solvers are imported when a controller is built, not when the names are listed: the
+# command line's parser (and `testbed --help`) reads this module.
 
 # name -> (description, needs terminal ingredients, factory); a factory takes the reference,
 # the parameters, the terminal ingredients and a solver iteration budget (None: the default).
-_Factory = Callable[[Trajectory, MPCParams, object, "int | None"], Controller]
+_Factory = Callable[["Trajectory", MPCParams, object, "int | None"], "Controller"]
 
 
 def _lpv(**kw) -> _Factory:
     def make(t, p, ing, max_iter):
+        from mpc.lpv_mpc import LPVMPC
+
         opts = {"max_iter": max_iter} if max_iter is not None else None
         return LPVMPC(t, p, ing, backend_options=opts, **kw)
 
@@ -56,6 +61,12 @@ CONTROLLERS: dict[str, tuple[str, bool, _Factory]] = {
     "nmpc-noexpand": ("NMPC, CasADi + IPOPT, expand=False", False, _nmpc(expand=False)),
     "nmpc-rti": ("NMPC, real-time iteration (Gauss-Newton SQP, DAQP)", False, _rti()),
 }
+
+
+def describe(name: str) -> str:
+    """A controller's one-line description (its name if it has none)."""
+    entry = CONTROLLERS.get(name)
+    return entry[0] if entry else name
 
 
 class UnbuiltController:
@@ -113,6 +124,8 @@ def build_controllers(
     ``compensation`` overrides some of those settings (a scan's delay, say).
     """
     from mpc.compensation import DelayUndersteerCompensator
+    from mpc.terminal import TerminalSynthesisError
+    from testbed.terminal_cache import load_certificate
 
     ing, no_certificate = None, ""
     if any(CONTROLLERS[n][1] for n in names):

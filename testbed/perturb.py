@@ -50,6 +50,12 @@ class Perturbation:
     def any(self) -> bool:
         return self != Perturbation()
 
+    def changes(self) -> dict[str, float | int]:
+        """The fields that differ from the nominal car, as given (for the summary)."""
+        nominal = Perturbation()
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if getattr(self, f.name) != getattr(nominal, f.name)}
+
 
 _LIMITS = {"mass": (0.1, 10.0), "inertia": (0.1, 10.0), "tyre_stiffness": (0.05, 20.0),
            "friction": (0.01, 5.0), "patch": (0.01, 5.0), "delay_s": (0.0, 1.0),

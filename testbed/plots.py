@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import LineCollection
+from matplotlib.ticker import MaxNLocator
 
 from mpc.feasibility import FeasibilityReport, demand
 from mpc.reference import Trajectory
@@ -90,6 +91,13 @@ def plot_reference(
 
 
 # --------------------------------------------------------------------------- runs
+# Where the run's summary does not say (older result folders): testbed.runner's lost-track
+# bounds and mpc.params' soft error box.
+DEFAULT_BOUNDS = {"lost_e_y_m": 0.5, "lost_e_psi_rad": 1.0, "soft_e_y_m": 0.1,
+                  "soft_e_psi_rad": 0.5, "soft_v_mps": 0.1}
+ENDED_BADLY = ("lost", "failed")
+
+
 def _colour(i: int) -> str:
     return f"C{i % 10}"
 
@@ -101,6 +109,52 @@ def _cols(rows: list[tuple]) -> dict[str, np.ndarray]:
             for i, c in enumerate(CSV_COLUMNS) if c != "status"}
 
 
+def _peaks(data: dict[str, dict[str, np.ndarray]], n: int, apart_m: float) -> list[tuple]:
+    """Up to ``n`` places (x, y, |e_y|) of the largest lateral errors of any controller, at
+    least ``apart_m`` from each other."""
+    cand = []
+    for d in data.values():
+        cand += list(zip(np.abs(d["e_y_m"]), d["x_m"], d["y_m"], strict=True))
+    cand.sort(reverse=True)
+    out: list[tuple] = []
+    for e, x, y in cand:
+        if all(np.hypot(x - px, y - py) >= apart_m for px, py, _ in out):
+            out.append((x, y, e))
+        if len(out) == n:
+            break
+    return out
+
+
+def _bounds(ax, data_max: float, lines: list[tuple[float, str, str]], unit: str,
+            scale: float = 1.0) -> None:
+    """Symmetric y-limits from the data, the bounds drawn where they fit (within 2.5 times the
+    data's range), the others named in a corner as off scale."""
+    data_max = max(data_max, 1e-9)
+    shown = [b for b in lines if b[0] <= 2.5 * data_max]
+    top = max([1.25 * data_max] + [1.08 * b[0] for b in shown])
+    ax.set_ylim(-top * scale, top * scale)
+    for value, label, style in shown:
+        ax.axhline(value * scale, color="k", ls=style, lw=0.9, label=label)
+        ax.axhline(-value * scale, color="k", ls=style, lw=0.9)
+    off = [f"{label} ±{value * scale:g} {unit}" for value, label, _ in lines
+           if value > 2.5 * data_max]
+    if off:
+        ax.text(0.01, 0.97, "off scale: " + "; ".join(off), transform=ax.transAxes, fontsize=7.5,
+                va="top", color="0.3", bbox={"fc": "white", "ec": "0.8", "alpha": 0.8})
+
+
+def _mark_ends(ax, data, statuses, y_key=None, scale=1.0):
+    """A dashed vertical line, in the car's colour, where a car was declared lost or failed."""
+    for i, (n, d) in enumerate(data.items()):
+        st = statuses.get(n, ("completed", ""))[0]
+        if st in ENDED_BADLY and len(d["t_s"]):
+            ax.axvline(d["t_s"][-1], color=_colour(i), ls="--", lw=1)
+            ax.annotate(f"{n} {st}", (d["t_s"][-1], 0.05 + 0.1 * i),
+                        xycoords=("data", "axes fraction"), xytext=(-3, 0),
+                        textcoords="offset points", fontsize=7.5, ha="right",
+                        color=_colour(i))
+
+
 def plot_run(
     traj: Trajectory,
     runs: dict[str, list[tuple]],
@@ -108,14 +162,22 @@ def plot_run(
     title: str = "",
     wheelbase_m: float = 0.174,
     limits: ActuatorLimits = SAV_LIMITS,
+    bounds: dict[str, float] | None = None,
+    statuses: dict[str, tuple[str, str]] | None = None,
 ) -> list[Path]:
     """The paper's figures 3 to 5 for a run, plus a solve-time histogram; returns the files.
 
-    ``runs`` maps each controller's name to its log rows (testbed.runner.CSV_COLUMNS).
+    ``runs`` maps each controller's name to its log rows (testbed.runner.CSV_COLUMNS);
+    ``bounds`` holds the lost-track bounds and the soft error box (summary.json's ``bounds``);
+    ``statuses`` each controller's (status, reason), to mark where a car was lost.
     """
+    from mpc.vehicle import SAV
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = {n: _cols(r) for n, r in runs.items() if r}
+    b = {**DEFAULT_BOUNDS, **(bounds or {})}
+    statuses = statuses or {}
     files = []
     suffix = f" — {title}" if title else ""
 
@@ -125,19 +187,71 @@ def plot_run(
         plt.close(fig)
         files.append(p)
 
-    # Fig. 5A: paths over the reference
-    fig, ax = plt.subplots(figsize=(8, 7), constrained_layout=True)
+    # Fig. 5A: paths over the reference, with zooms at the largest errors (at the track's
+    # scale the lines of controllers a centimetre apart cover each other).
     s = np.linspace(0, traj.total_length_m, max(int(traj.total_length_m / 0.02), 200))
     r = traj.sample(s)
-    ax.plot(r.x_m, r.y_m, color="0.3", lw=3, alpha=0.35, label="reference")
-    for i, (n, d) in enumerate(data.items()):
-        ax.plot(d["x_m"], d["y_m"], color=_colour(i), lw=1.2, label=n)
-    ax.plot(r.x_m[0], r.y_m[0], "o", color="tab:green", label="start")
-    ax.set_aspect("equal")
+    peaks = _peaks(data, 2, apart_m=0.1 * traj.total_length_m) if data else []
+    # A second zoom only where the error is comparable with the largest one.
+    peaks = [p for p in peaks if p[2] >= 0.25 * peaks[0][2] and p[2] > 0]
+    span = np.ptp(r.x_m), np.ptp(r.y_m)
+    fig = plt.figure(figsize=(12, 7), constrained_layout=True)
+    if span[0] > 2.2 * max(span[1], 1e-9):  # a long, flat track: the zooms go below it
+        gs = fig.add_gridspec(2, 2, height_ratios=[1.0, 1.3])
+        ax = fig.add_subplot(gs[0, :])
+        zooms = ([fig.add_subplot(gs[1, :])] if len(peaks) == 1 else
+                 [fig.add_subplot(gs[1, k]) for k in range(len(peaks))])
+    else:
+        gs = fig.add_gridspec(2, 2, width_ratios=[1.7, 1.0])
+        ax = fig.add_subplot(gs[:, 0])
+        zooms = ([fig.add_subplot(gs[:, 1])] if len(peaks) == 1 else
+                 [fig.add_subplot(gs[k, 1]) for k in range(len(peaks))])
+
+    def draw(a, lw_ref, lw, zoom=False):
+        if zoom:  # a thin line: the offsets are what the zoom is for
+            a.plot(r.x_m, r.y_m, color="k", lw=1.0, ls="--", label="reference")
+        else:
+            a.plot(r.x_m, r.y_m, color="0.55", lw=lw_ref, alpha=0.5, solid_capstyle="butt",
+                   label="reference")
+        for i, (n, d) in enumerate(data.items()):
+            a.plot(d["x_m"], d["y_m"], color=_colour(i), lw=lw, label=n)
+            st = statuses.get(n, ("completed", ""))[0]
+            if len(d["x_m"]):
+                if st in ENDED_BADLY:
+                    a.plot(d["x_m"][-1], d["y_m"][-1], "X", color="#b00020", ms=11, mec="white",
+                           zorder=6, label=f"{n} {st} here")
+                else:
+                    a.plot(d["x_m"][-1], d["y_m"][-1], "s", color=_colour(i), ms=5,
+                           mec="k", mew=0.5, zorder=5)
+        a.set_aspect("equal")
+
+    draw(ax, 4, 1.2)
+    ax.plot(r.x_m[0], r.y_m[0], ">", color="k", ms=9, zorder=6, label="start")
+    ax.plot(r.x_m[-1], r.y_m[-1], "o", mfc="white", mec="k", ms=8, zorder=6,
+            label="end of the reference")
+    ax.plot([], [], "s", color="0.5", mec="k", mew=0.5, ms=5, label="where each car ended")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title("paths over the reference (paper fig. 5A)" + suffix)
-    ax.legend(loc="best", fontsize=8)
+    ax.set_title("paths over the reference (paper fig. 5A)" + suffix, fontsize=10)
+    for k, za in enumerate(zooms):
+        x, y, e = peaks[k]
+        half = max(0.02, 2.5 * e)  # the error is a fifth of the window or more
+        draw(za, 10, 1.5, zoom=True)
+        za.set_xlim(x - half, x + half)
+        za.set_ylim(y - half, y + half)
+        label = "AB"[k]
+        what = "the largest" if k == 0 else "the next largest"
+        za.set_title(f"{label}: {what} |e_y|, {100 * e:.2f} cm ({200 * half:.0f} cm window)",
+                     fontsize=9)
+        za.tick_params(labelsize=7)
+        za.xaxis.set_major_locator(MaxNLocator(4))
+        za.yaxis.set_major_locator(MaxNLocator(5))
+        za.grid(alpha=0.3)
+        # The window is too small to see at the track's scale: circle it and letter it.
+        ax.plot(x, y, "o", mfc="none", mec="k", ms=14, mew=1.2, zorder=7)
+        ax.annotate(label, (x, y), xytext=(9, 7), textcoords="offset points", fontsize=10,
+                    fontweight="bold")
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=5, fontsize=8)
     save(fig, "paths.png")
 
     # Fig. 3A-B: inputs
@@ -149,6 +263,7 @@ def plot_run(
         a.axhline(lim, color="k", ls=":", lw=0.8)
         a.axhline(-lim, color="k", ls=":", lw=0.8)
         a.grid(alpha=0.3)
+        _mark_ends(a, data, statuses)
     ax[0].set_ylabel("acceleration a (m/s²)")
     ax[1].set_ylabel("steering rate w_δ (rad/s)")
     ax[1].set_xlabel("t (s)")
@@ -156,8 +271,8 @@ def plot_run(
     ax[0].legend(fontsize=8, loc="upper right")
     save(fig, "inputs.png")
 
-    # Fig. 3C-D: speed and steering against their references
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
+    # Fig. 3C-D: speed and steering against their references and limits
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
     for i, (n, d) in enumerate(data.items()):
         ax[0].plot(d["t_s"], d["v_mps"], color=_colour(i), lw=1, label=n)
         ax[1].plot(d["t_s"], d["delta_rad"], color=_colour(i), lw=1, label=n)
@@ -166,29 +281,55 @@ def plot_run(
         ax[0].plot(d0["t_s"], d0["v_ref_mps"], "k--", lw=1, label="reference v_r")
         kappa = traj.curvature(d0["s_m"])
         ax[1].plot(d0["t_s"], np.arctan(wheelbase_m * kappa), "k--", lw=1,
-                   label="reference atan(Lκ)")
+                   label="reference atan(Lκ) (kinematic, eq. 2)")
+        ax[1].plot(d0["t_s"], SAV.steady_state_steering(kappa, d0["v_ref_mps"]), "k:", lw=1.2,
+                   label="atan(Lκ) + K_us v² κ (the identified car's understeer)")
+    ax[0].axhspan(limits.v_min_mps, limits.v_max_mps, color="tab:green", alpha=0.07,
+                  label=f"identified speed range {limits.v_min_mps:g}-{limits.v_max_mps:g} m/s")
+    lim = limits.delta_max_rad
+    ax[1].axhline(lim, color="tab:red", ls="-", lw=0.9, label=f"steering limit ±{lim:g} rad")
+    ax[1].axhline(-lim, color="tab:red", ls="-", lw=0.9)
+    top = max([0.05] + [float(np.abs(d["delta_rad"]).max()) for d in data.values()])
+    ax[1].set_ylim(-max(1.15 * top, 1.05 * lim if lim < 2.5 * top else 0),
+                   max(1.15 * top, 1.05 * lim if lim < 2.5 * top else 0))
+    ax[1].text(0.01, 0.03, "δ sits beyond atan(Lκ) in turns: the compensator steers for the "
+               "identified understeer (dotted), as the real car needs", transform=ax[1].transAxes,
+               fontsize=7.5, color="0.25", bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
     ax[0].set_ylabel("speed v (m/s)")
     ax[1].set_ylabel("steering angle δ (rad)")
     ax[1].set_xlabel("t (s)")
     for a in ax:
         a.grid(alpha=0.3)
-        a.legend(fontsize=8, loc="upper right")
+        a.legend(fontsize=7.5, loc="upper right")
+        _mark_ends(a, data, statuses)
     ax[0].set_title("speed and steering (paper fig. 3C-D)" + suffix)
     save(fig, "speed_steering.png")
 
-    # Fig. 4: errors
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
+    # Fig. 4: errors, with the soft error box and the lost-track bounds
+    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True, constrained_layout=True)
     for i, (n, d) in enumerate(data.items()):
         ax[0].plot(d["t_s"], 100 * d["e_y_m"], color=_colour(i), lw=1, label=n)
         ax[1].plot(d["t_s"], d["e_psi_rad"], color=_colour(i), lw=1, label=n)
-    ax[1].axhline(0.1, color="k", ls=":", lw=0.8, label="0.1 rad (the paper's bound)")
-    ax[1].axhline(-0.1, color="k", ls=":", lw=0.8)
+        ax[2].plot(d["t_s"], d["v_mps"] - d["v_ref_mps"], color=_colour(i), lw=1, label=n)
+
+    def peak(key, f=lambda d, k: d[k]):
+        return max([0.0] + [float(np.abs(f(d, key)).max()) for d in data.values() if len(d[key])])
+
+    _bounds(ax[0], peak("e_y_m"), [(b["soft_e_y_m"], "soft error box", ":"),
+                                   (b["lost_e_y_m"], "lost beyond", "--")], "cm", scale=100)
+    _bounds(ax[1], peak("e_psi_rad"), [(0.1, "the paper's bound", "-."),
+                                       (b["soft_e_psi_rad"], "soft error box", ":"),
+                                       (b["lost_e_psi_rad"], "lost beyond", "--")], "rad")
+    _bounds(ax[2], peak("v_mps", lambda d, k: d[k] - d["v_ref_mps"]),
+            [(b["soft_v_mps"], "soft error box", ":")], "m/s")
     ax[0].set_ylabel("lateral error e_y (cm)")
     ax[1].set_ylabel("heading error e_ψ (rad)")
-    ax[1].set_xlabel("t (s)")
+    ax[2].set_ylabel("speed error v − v_r (m/s)")
+    ax[2].set_xlabel("t (s)")
     for a in ax:
         a.grid(alpha=0.3)
-        a.legend(fontsize=8, loc="upper right")
+        a.legend(fontsize=7.5, loc="upper right")
+        _mark_ends(a, data, statuses)
     ax[0].set_title("tracking errors (paper fig. 4)" + suffix)
     save(fig, "errors.png")
 

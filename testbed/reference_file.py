@@ -1,6 +1,6 @@
 """Reading a reference trajectory file (``testbed trajectory FILE``, ``testbed run --trajectory``).
 
-Format (CONTRACT.md, "Trajectory file"): CSV, comma separated, one header line naming the
+Format (docs/contract.md, "Trajectory file"): CSV, comma separated, one header line naming the
 columns (a leading ``#`` is allowed), SI units. Required ``x_m,y_m`` (or ``x,y``); optional
 ``t_s`` (the reference is then the time law of the paper's eq. 1) or ``v_mps`` (a speed profile
 along the path); other columns are ignored. Blank lines and later ``#`` comment lines are

@@ -1,4 +1,4 @@
-"""The result folder of ``testbed run`` (CONTRACT.md, "Result folder").
+"""The result folder of ``testbed run`` (docs/contract.md, "Result folder").
 
 - ``summary.json``;
 - one ``<controller>.csv`` per controller (testbed.runner.CSV_COLUMNS);
@@ -76,8 +76,13 @@ def _jsonable(x):
 def build_summary(
     scenario: str, traj: Trajectory, source: str, runs: dict[str, ControllerRun],
     config: RunConfig, plant: str, physics_timestep_s: float, control_period_s: float,
-    wall_s: float, seed: int,
+    wall_s: float, seed: int, soft_error_box: tuple[float, float, float] | None = None,
 ) -> dict:
+    """The contract's summary.json (docs/contract.md). ``soft_error_box`` is the MPC's
+    (e_y m, e_psi rad, speed m/s) box, drawn in the figures and the replay."""
+    soft_box = {} if soft_error_box is None else dict(zip(
+        ("soft_e_y_m", "soft_e_psi_rad", "soft_v_mps"), map(float, soft_error_box),
+        strict=True))
     return {
         "scenario": scenario,
         "trajectory": {"source": source, "length_m": traj.total_length_m,
@@ -89,6 +94,8 @@ def build_summary(
         "duration_s": config.duration_s,
         "seed": seed,
         "wall_time_s": wall_s,
+        "bounds": {"lost_e_y_m": config.lost_e_y_m, "lost_e_psi_rad": config.lost_e_psi_rad,
+                   **soft_box},
         "reference_demand": reference_demand(traj, control_period_s),
         "controllers": {n: summarize(r, control_period_s) for n, r in runs.items()},
         "environment": environment(),
@@ -122,24 +129,25 @@ def export_reference(path: Path, traj: Trajectory) -> int:
 
 def write_figures_and_replay(
     out: Path, traj: Trajectory, runs: dict[str, ControllerRun], title: str,
-    plots: bool = True, replay: bool = True,
+    plots: bool = True, replay: bool = True, bounds: dict[str, float] | None = None,
 ) -> list[str]:
-    """Figures and replay; returns what could not be made (never raises for them)."""
+    """Figures and replay; returns what could not be made (never raises for them).
+    ``bounds`` is summary.json's (lost-track bounds, soft error box)."""
     problems = []
     rows = {n: r.rows for n, r in runs.items()}
     if plots:
         try:
             from testbed.plots import plot_run
 
-            plot_run(traj, rows, out / "figures", title=title)
+            plot_run(traj, rows, out / "figures", title=title, bounds=bounds,
+                     statuses={n: (r.status, r.error) for n, r in runs.items()})
         except Exception as exc:  # a figure must never cost the run's data
             problems.append(f"figures: {exc}")
     if replay:
         try:
             from testbed.replay import load_run, write_html
 
-            ref, logs = load_run(out)
-            write_html(out / "replay.html", ref, logs)
+            write_html(out / "replay.html", load_run(out))
         except Exception as exc:
             problems.append(f"replay: {exc}")
     return problems

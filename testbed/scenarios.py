@@ -8,18 +8,21 @@ nothing is read from outside the package at run time.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
-from mpc.feasibility import limit_speed
-from mpc.generators import Segment, from_segments, smoothstep
-from mpc.reference import Trajectory
+    from mpc.reference import Trajectory
 
-DEG = np.pi / 180.0
+# The builders import mpc (and with it numpy and scipy) when they run: listing the scenarios,
+# and building the command line's parser, must stay fast (`testbed --help`).
+DEG = math.pi / 180.0
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,8 @@ def _data_path(name: str):
 
 
 def _load_xy(name: str, header_lines: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    import numpy as np
+
     with resources.as_file(_data_path(name)) as p:
         d = np.loadtxt(p, delimiter=",", skiprows=header_lines)
     return d[:, 0], d[:, 1]
@@ -54,6 +59,8 @@ def _load_xy(name: str, header_lines: int = 1) -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- builders
 def _paper() -> Trajectory:
     """Speed changes within 0.5-2 m/s; left and right turns of radius 0.7 to 4 m."""
+    from mpc.generators import Segment, from_segments
+
     S, A = Segment.straight, Segment.arc
     # Speed changes sit between two pieces long enough for a blend that keeps v dv/ds within
     # 0.6 m/s^2 (from_segments refuses them otherwise).
@@ -91,6 +98,10 @@ def _paper() -> Trajectory:
 
 
 def _circle() -> Trajectory:
+    import numpy as np
+
+    from mpc.reference import Trajectory
+
     r = 1.5
     t = Trajectory.from_curvature(
         lambda s: np.full_like(s, 1.0 / r),
@@ -106,6 +117,10 @@ def _circle() -> Trajectory:
 
 def _lemniscate() -> Trajectory:
     """Lemniscate of Gerono x = a sin u, y = a sin u cos u (a figure eight), two laps."""
+    import numpy as np
+
+    from mpc.reference import Trajectory
+
     a = 2.5
     u = np.linspace(0.0, 2 * np.pi, 2000, endpoint=False)
     t = Trajectory.from_path(
@@ -117,6 +132,8 @@ def _lemniscate() -> Trajectory:
 
 def _lane_change() -> Trajectory:
     """Double lane change, about 0.45 m to the left and back, at 1.5 m/s."""
+    from mpc.generators import Segment, from_segments
+
     S, A = Segment.straight, Segment.arc
     th, r, v = 30 * DEG, 2.0, 1.5
     segs = [S(5.0, v), A(r, th, v), A(r, -th, v), S(4.0, v), A(r, -th, v), A(r, th, v), S(6.0, v)]
@@ -125,6 +142,11 @@ def _lane_change() -> Trajectory:
 
 def _slalom() -> Trajectory:
     """Sinusoidal curvature kappa(s) = k sin(2 pi s / lambda) with a smooth onset and end."""
+    import numpy as np
+
+    from mpc.generators import smoothstep
+    from mpc.reference import Trajectory
+
     k0, lam, n, ramp, lead = 0.9, 4.0, 6, 4.0, 3.0
     length = 2 * lead + n * lam
 
@@ -147,6 +169,8 @@ def _slalom() -> Trajectory:
 def _chicane() -> Trajectory:
     """A clothoid double chicane at 1.2 m/s: two S-bends of 1.5 m radius (40-80-40 degrees each
     way), joined by clothoids (curvature blends of 1 m) and a 2 m straight between them."""
+    from mpc.generators import Segment, from_segments
+
     S, A = Segment.straight, Segment.arc
     v, r = 1.2, 1.5
     segs = [S(3.0, v), A(r, 40 * DEG, v), A(r, -80 * DEG, v), A(r, 40 * DEG, v), S(2.0, v),
@@ -156,6 +180,8 @@ def _chicane() -> Trajectory:
 
 def _hairpin() -> Trajectory:
     """Fast approach, braking, a 180 degree turn of 0.5 m radius, and acceleration out."""
+    from mpc.generators import Segment, from_segments
+
     S, A = Segment.straight, Segment.arc
     segs = [
         S(5.0, 1.5),
@@ -169,6 +195,9 @@ def _hairpin() -> Trajectory:
 
 def _gipsa_track() -> Trajectory:
     """The lab's measured track, smoothed (5 mm RMS), two laps at up to 1.25 m/s."""
+    from mpc.feasibility import limit_speed
+    from mpc.reference import Trajectory
+
     x, y = _load_xy("gipsa_track.csv")
     t = Trajectory.from_path(x, y, 1.25, closed=True, smoothing_m=0.005, source="gipsa-track")
     # Slow down where the identified car's understeer would need more than the steering limit.
@@ -177,6 +206,11 @@ def _gipsa_track() -> Trajectory:
 
 def _spielberg() -> Trajectory:
     """A 120 m segment of the Red Bull Ring race line at 1:15 scale, up to 1.8 m/s."""
+    import numpy as np
+
+    from mpc.feasibility import limit_speed
+    from mpc.reference import Trajectory
+
     x, y = _load_xy("spielberg_raceline.csv")
     x, y = x / 15.0, y / 15.0
     chord = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])

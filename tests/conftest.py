@@ -9,6 +9,19 @@ from testbed.cli import main
 HANG_GUARD_S = 900
 
 
+def run_folder(tmp_path_factory, *argv: str):
+    """A result folder of `testbed run ARGV --out DIR` (with a fresh terminal cache); the run
+    must exit 0."""
+    import pytest
+
+    out = tmp_path_factory.mktemp("run") / "out"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("LPV_TESTBED_CACHE", str(tmp_path_factory.mktemp("cache")))
+        code = main(["run", *argv, "--out", str(out)])
+    assert code == 0
+    return out
+
+
 def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
     """Run the `testbed` command line in-process: (exit code, stdout, stderr)."""
     try:
@@ -17,3 +30,11 @@ def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
         code = int(exc.code)
     out, err = capsys.readouterr()
     return code, out, err
+
+
+# Hypothesis times each example against a deadline by default: on a busy machine that fails
+# tests for being slow. The suite's profile turns it off (tests/test_hygiene.py checks).
+from hypothesis import settings as _settings  # noqa: E402
+
+_settings.register_profile("suite", deadline=None)
+_settings.load_profile("suite")

@@ -17,13 +17,9 @@ run = run_cli
 
 
 @pytest.fixture
-def gipsa_xy(tmp_path: Path) -> Path:
-    """The lab track written as x_m,y_m (the shipped file is headed Var1,Var2)."""
-    src = resources.files("testbed") / "data" / "gipsa_track.csv"
-    lines = src.read_text().splitlines()
-    p = tmp_path / "gipsa.csv"
-    p.write_text("\n".join(["x_m,y_m", *lines[1:]]) + "\n")
-    return p
+def gipsa_xy() -> Path:
+    """The lab track as shipped (headed x_m,y_m: a file `testbed trajectory` reads as is)."""
+    return Path(str(resources.files("testbed") / "data" / "gipsa_track.csv"))
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:
@@ -184,3 +180,33 @@ def test_openloop_bad_inputs(capsys, tmp_path, text, what):
     code, _, err = run(capsys, "openloop", "--inputs", str(f), "--out", str(tmp_path / "o.csv"))
     assert code == 2 and what in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o.csv").exists()
+
+
+# --------------------------------------------------------------------------- the console
+def test_bare_testbed_prints_the_help(capsys):
+    code, out, _ = run(capsys)
+    assert code == 0 and out.startswith("usage: testbed") and "run" in out and "replay" in out
+
+
+def test_version(capsys):
+    from importlib.metadata import version
+
+    code, out, _ = run(capsys, "--version")
+    assert code == 0 and out.strip() == f"testbed {version('lpv-mpc-testbed')}"
+
+
+HEAVY = ("scipy", "mujoco", "casadi", "matplotlib", "cvxpy", "osqp", "daqp", "clarabel",
+         "meshcat", "zmq", "tqdm")
+
+
+def test_help_imports_no_numerics():
+    """`testbed --help` took 1.3 s of imports (scipy through the scenarios, the solvers through
+    the controllers): the parser now needs none of them. Checked by what is imported, not by
+    how long it takes."""
+    probe = ("import sys\nfrom testbed.cli import build_parser\n"
+             "try:\n    build_parser().parse_args(['run', '--help'])\nexcept SystemExit:\n"
+             "    pass\n"
+             f"print(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r})))")
+    res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=HANG_GUARD_S, check=True)
+    assert res.stdout.strip().splitlines()[-1] == "[]", res.stdout

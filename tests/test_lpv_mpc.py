@@ -334,3 +334,13 @@ def test_mean_curvature_is_the_curvature_at_each_period_midpoint():
     assert k_mean[-1] == pytest.approx(k_point[-1])
     with pytest.raises(ValueError, match="curvature"):
         TUNED.with_(curvature="midpoint")
+
+
+def test_osqp_cap_is_half_the_control_period(paper, ingredients):
+    """OSQP's wall-clock cap comes from the control period (it was a literal 50 ms), and a
+    caller (the tests) can remove it."""
+    capped = LPVMPC(paper, TABLE1, ingredients, backend="osqp")
+    assert capped._qp._time_limit == pytest.approx(0.5 * TABLE1.ts)
+    free = LPVMPC(paper, TABLE1, ingredients, backend="osqp",
+                  backend_options={"time_limit_s": None})
+    assert free._qp._time_limit is None

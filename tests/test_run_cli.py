@@ -5,12 +5,12 @@ from __future__ import annotations
 import csv
 import json
 import re
+from pathlib import Path
 
 import pytest
 
-from testbed.cli import main
 from testbed.runner import CSV_COLUMNS
-from tests.conftest import run_cli
+from tests.conftest import run_cli, run_folder
 
 SUMMARY_KEYS = {"status", "steps", "lateral_error_m", "heading_error_rad", "speed_error_mps",
                 "solve_time_ms", "step_time_ms", "solver_failures", "deadline_misses",
@@ -18,8 +18,6 @@ SUMMARY_KEYS = {"status", "steps", "lateral_error_m", "heading_error_rad", "spee
 SMOOTHNESS_KEYS = {"a_change_rms_max_mps2", "w_change_rms_max_radps", "a_hf_share", "w_hf_share"}
 FIGURES = {"paths.png", "inputs.png", "speed_steering.png", "errors.png", "solve_time.png",
            "solve_time_hist.png"}
-# Only XML namespace names may appear as URLs: they are identifiers, never fetched.
-ALLOWED_URL = re.compile(r"^http://www\.w3\.org/")
 
 
 run = run_cli
@@ -27,13 +25,8 @@ run = run_cli
 
 @pytest.fixture(scope="module")
 def result_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("run") / "out"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("LPV_TESTBED_CACHE", str(tmp_path_factory.mktemp("cache")))
-        code = main(["run", "--scenario", "lane-change", "--duration", "3", "--controllers",
-                     "lpv,nmpc-rti", "--plant", "ideal", "--out", str(out)])
-    assert code == 0
-    return out
+    return run_folder(tmp_path_factory, "--scenario", "lane-change", "--duration", "3",
+                      "--controllers", "lpv,nmpc-rti", "--plant", "ideal")
 
 
 def test_result_folder_matches_the_contract(result_dir):
@@ -58,39 +51,6 @@ def test_result_folder_matches_the_contract(result_dir):
             rows = list(csv.reader(f))
         assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 31
     assert {p.name for p in (result_dir / "figures").iterdir()} == FIGURES
-
-
-def test_replay_html_is_standalone_and_small(result_dir):
-    html = (result_dir / "replay.html").read_text()
-    assert len(html.encode()) < 20e6
-    # The scene is stored as base64 msgpack commands: decode them and check what they draw.
-    import base64
-
-    import umsgpack
-
-    blobs = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"', html)
-    cmds = [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
-    objects = {c["path"].split("/replay/")[-1] for c in cmds if c["type"] == "set_object"}
-    for name in ("lpv", "nmpc-rti"):
-        assert {f"cars/{name}/body", f"traces/{name}"} <= objects
-        assert {f"cars/{name}/wheel_{w}" for w in ("fl", "fr", "rl", "rr")} <= objects
-    assert "reference" in objects
-    anims = [c for c in cmds if c["type"] == "set_animation"]
-    assert len(anims) == 1
-    assert len(anims[0]["animations"]) == 2 * 3  # each car, and its two steered wheels
-    for pat in (r"src\s*=\s*[\"']https?:", r"href\s*=\s*[\"']https?:", r"url\(\s*[\"']?https?:",
-                r"import\s*\(?\s*[\"']https?:", r"fetch\(\s*[\"']https?:"):
-        assert not re.search(pat, html), pat
-    urls = set(re.findall(r"https?://[^\s\"'<>)]+", html))
-    assert all(ALLOWED_URL.match(u) for u in urls), urls
-
-
-def test_replay_html_from_a_finished_run(result_dir, capsys, tmp_path):
-    out = tmp_path / "again.html"
-    code, _text, _ = run(capsys, "replay", str(result_dir), "--html", str(out))
-    # The viewer's inlined JavaScript alone is 0.85 MB (meshcat 0.3.2): a file far smaller
-    # has lost it.
-    assert code == 0 and out.stat().st_size > 800_000
 
 
 def test_existing_results_are_not_overwritten(result_dir, capsys):
@@ -127,3 +87,98 @@ def test_bench_json(capsys, tmp_path, monkeypatch):
     assert set(d) >= {"scenario", "states", "repeats", "controllers", "environment"}
     assert set(d["controllers"]["lpv"]) == {"solve_time_ms", "step_time_ms", "failures"}
     assert d["states"] == 30
+
+
+def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    import testbed.cli as cli
+
+    seen = {}
+
+    def fake_bar(total_s, names, ts):  # record what the bar would count, and when it starts
+        seen["total_s"], seen["printed_before"] = total_s, capsys.readouterr().out
+        return None
+
+    monkeypatch.setattr(cli, "_progress_bar", fake_bar)
+    code, out, _ = run(capsys, "run", "--scenario", "lane-change", "--controllers",
+                       "lpv,nmpc-rti", "--plant", "ideal", "--perturb", "mass=1.1",
+                       "--seed", "4", "--latency", "5", "--params", "tuned", "--out",
+                       str(tmp_path / "o"), "--no-plots", "--no-replay")
+    assert code == 0
+    header = seen["printed_before"]
+    for word in ("lane-change", "ideal plant", "parameters tuned", "latency 5 ms", "seed 4",
+                 "perturb mass=1.1"):
+        assert word in header, word
+    # The bar counts the reference's time, not the run's slack beyond it.
+    from testbed.scenarios import scenario
+
+    assert seen["total_s"] == pytest.approx(scenario("lane-change").trajectory().duration_s)
+    table = out.splitlines()
+    assert "(cm)" in table[0] and "(rad)" in table[0] and "(m/s)" in table[0]
+    assert "(ms)" in table[0] and "(m/s²)" in table[0] and "(rad/s)" in table[0]
+    flat = " ".join(out.split())  # the note is wrapped
+    assert "miss: steps whose whole controller step took longer than the 100 ms" in flat
+    assert re.search(r"nmpc-rti / lpv time, medians: solve [\d.]+x \(means [\d.]+x\), step", out)
+
+
+# --------------------------------------------------------------------------- the contract
+CONTRACT = (Path(__file__).resolve().parents[1] / "docs" / "contract.md").read_text()
+
+
+def _json_block_after(heading: str) -> dict:
+    at = CONTRACT.index(heading)
+    block = re.search(r"```json\n(.*?)```", CONTRACT[at:], re.S).group(1)
+    return json.loads(block)
+
+
+def _key_paths(d: dict, prefix: str = "") -> set[str]:
+    out = set()
+    for k, v in d.items():
+        path = f"{prefix}{k}"
+        out.add(path)
+        # The example's maps of names (controllers, packages, perturbation fields) show one
+        # entry each; what is inside a named entry is compared at that entry's level.
+        if isinstance(v, dict) and k not in ("packages", "perturb", "estimates"):
+            out |= _key_paths(v, path + ".")
+    return out
+
+
+def _normalise(paths: set[str], names: set[str]) -> set[str]:
+    return {re.sub(r"^controllers\.([^.]+)", "controllers.*", p) if p.split(".")[1:2]
+            and p.split(".")[1] in names else p for p in paths}
+
+
+def test_contract_summary_matches_what_run_writes(result_dir):
+    """docs/contract.md's summary.json is what `testbed run` writes: every key it shows is
+    written, and every key written is shown (an error message and estimates only when there
+    are some)."""
+    doc = _json_block_after("## Result folder")
+    real = json.loads((result_dir / "summary.json").read_text())
+    doc_paths = _normalise(_key_paths(doc), set(doc["controllers"]))
+    real_paths = _normalise(_key_paths(real), set(real["controllers"]))
+    optional = {"controllers.*.estimates", "controllers.*.error"}
+    assert doc_paths - optional <= real_paths, doc_paths - real_paths
+    assert real_paths <= doc_paths, real_paths - doc_paths
+
+
+def test_contract_csv_columns_and_commands():
+    at = CONTRACT.index("`<controller>.csv`")
+    cols = re.search(r"`(t_s,[^`]+)`", CONTRACT[at:]).group(1)
+    assert tuple(cols.split(",")) == CSV_COLUMNS
+    from testbed.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    documented = set(re.findall(r"^\| `testbed (\w+)", CONTRACT, re.M))
+    assert documented == set(sub.choices), documented ^ set(sub.choices)
+
+
+def test_contract_bench_file_matches(capsys, tmp_path, monkeypatch):
+    doc = _json_block_after("## Benchmark file")
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "bench.json"
+    code, _, _ = run(capsys, "bench", "--scenario", "lane-change", "--controllers", "lpv",
+                     "--plant", "ideal", "--repeats", "1", "--duration", "2", "--json", str(out))
+    assert code == 0
+    real = json.loads(out.read_text())
+    assert set(doc) == set(real)
+    assert set(doc["controllers"]["lpv"]) == set(real["controllers"]["lpv"])

@@ -1,0 +1,98 @@
+"""The README's examples run as printed, and its Quickstart is what CI runs.
+
+Each line of the README's "Commands" block runs in a fresh folder that sees the repository's
+`examples/` and `testbed/` (the paths the examples name), as a new user would run it from the
+repository root. A command that serves (`testbed replay DIR`) is stopped with Ctrl-C once it
+prints its URL.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import HANG_GUARD_S
+
+REPO = Path(__file__).resolve().parents[1]
+README = (REPO / "README.md").read_text()
+
+
+def _block_after(heading: str) -> str:
+    m = re.search(rf"^#+ {heading}\s*$", README, re.M)
+    assert m, f"README has no '{heading}' section"
+    return re.findall(r"```[a-z]*\n(.*?)```", README[m.end():], re.S)[0]
+
+
+def _commands(block: str) -> list[str]:
+    """The block's commands: continuation lines joined, comments dropped."""
+    text = re.sub(r"\\\n\s*", " ", block)
+    out = []
+    for line in text.splitlines():
+        line = line.split(" #", 1)[0].strip()
+        if line and not line.startswith("#"):
+            out.append(line)
+    return out
+
+
+EXAMPLES = _commands(_block_after("Commands"))
+
+
+def test_quickstart_is_two_commands_in_a_virtual_environment():
+    cmds = _commands(_block_after("Quickstart"))
+    assert len(cmds) == 2  # .ci/run reads the second one
+    for c in cmds:
+        # A stock Debian or Ubuntu refuses a system-wide pip (externally-managed-environment).
+        assert c.startswith("python3 -m venv .venv && . .venv/bin/activate && pip install"), c
+    assert cmds[0].endswith("&& testbed run") and cmds[1].endswith("&& pytest")
+
+
+def test_examples_name_only_shipped_files():
+    for cmd in EXAMPLES:
+        for word in shlex.split(cmd):
+            if word.startswith(("examples/", "testbed/")):
+                assert (REPO / word).is_file(), f"{cmd}: {word} is not in the repository"
+
+
+def _executable() -> list[str]:
+    found = shutil.which("testbed")
+    return [found] if found else [sys.executable, "-m", "testbed.cli"]
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    """A folder that looks like the repository root to the examples, and keeps what they
+    write out of the checkout."""
+    d = tmp_path_factory.mktemp("readme")
+    for name in ("examples", "testbed"):
+        (d / name).symlink_to(REPO / name)
+    return d
+
+
+@pytest.mark.parametrize("cmd", EXAMPLES)
+def test_example_runs_as_printed(cmd, workdir, tmp_path_factory):
+    argv = shlex.split(cmd)
+    assert argv[0] == "testbed", cmd
+    env = {**os.environ, "LPV_TESTBED_CACHE": str(tmp_path_factory.mktemp("cache"))}
+    exe = _executable() + argv[1:]
+    if argv[1] == "replay" and "--html" not in argv:
+        proc = subprocess.Popen(exe, cwd=workdir, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            line = proc.stdout.readline()
+            assert "http://127.0.0.1:" in line, line + proc.stderr.read()
+        finally:
+            proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=HANG_GUARD_S)
+        assert code == 0
+        return
+    res = subprocess.run(exe, cwd=workdir, env=env, capture_output=True, text=True,
+                         timeout=HANG_GUARD_S, check=False)
+    assert res.returncode == 0, f"{cmd}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}"
