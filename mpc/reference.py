@@ -145,6 +145,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
     laps: int = 1
     source: str = ""
     smoothing_deviation_m: float = 0.0
+    timing_deviation_s: float = 0.0  # a time-stamped path: how far the time law is from them
 
     def __post_init__(self) -> None:
         # Plain-float copies for the scalar evaluators on the control step's hot path.
@@ -640,7 +641,25 @@ it is continuous in s). Build with the ``from_*`` class methods.
         v_grid[0] = 0.0 if rest_start else max(v_grid[0], inner.min())
         v_grid[-1] = 0.0 if rest_end else max(v_grid[-1], inner.min())
         out = replace(traj, source=source, smoothing_deviation_m=fit.deviation())
-        return out.with_speed_profile(v_grid)
+        out = out.with_speed_profile(v_grid)
+        # How far the law is from each sample at its stamp: the law is smoothed and kept
+        # within the data's speeds, and the rescaling above may stretch it; a law that strays
+        # is refused, not silently driven. The gap is measured along the path and expressed
+        # as time at the local speed (at least TIMING_V_FLOOR: near a stop, time is not a
+        # well-posed measure of a position error).
+        s_tab = np.arange(len(out.t)) * out.ds_m
+        s_law = np.interp(t0, out.t - out.t[0], s_tab)
+        v_pts = np.maximum(np.interp(s_pts, s_tab, out.v), TIMING_V_FLOOR_MPS)
+        gap = np.abs(s_law - s_pts) / v_pts
+        dev = float(np.max(gap))
+        if not dev <= TIMING_TOL_S:
+            k = int(np.argmax(gap))
+            raise TrajectoryError(
+                f"the time stamps cannot be followed smoothly: at t = {t_m[k]:.3f} s the "
+                f"smoothed time law is {abs(s_law[k] - s_pts[k]):.3g} m ({dev:.3g} s) off the "
+                f"sample (at most {TIMING_TOL_S} s); the stamps ask for up to {vd.max():.3g} "
+                f"m/s between two samples")
+        return replace(out, timing_deviation_s=dev)
 
 
 # ---------------------------------------------------------------------- helpers
@@ -669,6 +688,13 @@ def _time_law(v: NDArray, ds: float) -> NDArray:
 # while any real gap between the ends of an open path is larger.
 CLOSE_TOL_M = 1e-3
 MIN_PATH_LENGTH_M = 1.0  # four car lengths: shorter paths are refused, not tracked
+# The longest path (one lap) tabulated: 2 km is a 30 km circuit at 1:15, 400,000 table points
+# at 5 mm. Beyond that the tables would take gigabytes (millimetres read as metres, say).
+MAX_PATH_LENGTH_M = 2000.0
+# A time law may differ from the stamps it is fitted to by at most one control period: more,
+# and it is not the reference the file asked for (it was re-timed to stay smooth).
+TIMING_TOL_S = 0.1
+TIMING_V_FLOOR_MPS = 0.5  # the identified speed range's lower end
 # Largest mismatch (rad) between the heading's change over one table cell and the curvature's
 # integral over it, far above the interpolation's error (1e-9 rad) and far below a reversal.
 CUSP_TOL_RAD = 0.1
@@ -735,6 +761,10 @@ def _fit_path(
     if length < MIN_PATH_LENGTH_M:
         raise TrajectoryError(
             f"the path is {length:.3g} m long; at least {MIN_PATH_LENGTH_M} m is needed")
+    if length > MAX_PATH_LENGTH_M:
+        raise TrajectoryError(
+            f"the path is {length:.3g} m long; at most {MAX_PATH_LENGTH_M:g} m is accepted (a "
+            f"full-size track needs --scale, e.g. 0.0667 for 1:15; millimetres need 0.001)")
     xs, ys, us = xa, ya, u
     if closed:
         xs, ys = np.append(xa, xa[0]), np.append(ya, ya[0])

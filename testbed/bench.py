@@ -22,6 +22,7 @@ from testbed.plant import Plant
 from testbed.runner import RunConfig, Runner
 
 WARMUP = 10
+MIN_TIMED = 10  # fewer timed steps per pass make no statistics
 DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "lpv-resched",
                        "nmpc", "nmpc-noexpand", "nmpc-rti")
 
@@ -63,6 +64,13 @@ def bench(
 ) -> tuple[dict, int]:
     """Time each named controller on the recorded states; returns (results, state count)."""
     states = record_states(traj, plant, duration_s)
+    if len(states) < WARMUP + MIN_TIMED:
+        from testbed.csvio import InputError
+
+        raise InputError(
+            f"--duration {duration_s:g}: {len(states)} states recorded; the bench needs at least "
+            f"{WARMUP + MIN_TIMED} ({WARMUP} warm-up steps and {MIN_TIMED} timed ones, "
+            f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
     out = {}
     for name in names:
         if progress:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.csvio import InputError, numeric_columns, read_rows, write_csv_atomic
+from testbed.atomic import write_csv
+from testbed.csvio import InputError, numeric_columns, read_rows
 from testbed.plant import Plant, PlantDiverged, VehicleState
 
 INPUT_COLUMNS = ("t_s", "a_mps2", "w_delta_radps")
@@ -63,7 +64,7 @@ def run_openloop_file(
             a, w = cmds[j]
             rows.append(_row(plant.step(float(a), float(w))))
     finally:
-        write_csv_atomic(out, OUTPUT_COLUMNS, rows)
+        write_csv(out, OUTPUT_COLUMNS, rows)
     return len(rows)
 
 

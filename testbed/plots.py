@@ -16,6 +16,7 @@ from matplotlib.ticker import MaxNLocator
 from mpc.feasibility import FeasibilityReport, demand
 from mpc.reference import Trajectory
 from mpc.vehicle import SAV_LIMITS, ActuatorLimits
+from testbed.atomic import save_figure
 
 
 def plot_reference(
@@ -84,9 +85,10 @@ def plot_reference(
         f"{traj.total_length_m:.1f} m, {traj.duration_s:.1f} s{laps}, {verdict}", fontsize=11
     )
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, out, dpi=110)
+    finally:
+        plt.close(fig)
     return out
 
 
@@ -183,8 +185,10 @@ def plot_run(
 
     def save(fig, name):
         p = out / name
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
+        try:
+            save_figure(fig, p, dpi=100)
+        finally:
+            plt.close(fig)
         files.append(p)
 
     # Fig. 5A: paths over the reference, with zooms at the largest errors (at the track's

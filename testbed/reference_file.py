@@ -29,6 +29,9 @@ from testbed.csvio import InputError, numeric_columns, read_rows
 __all__ = ["InputError", "LoadedReference", "load_reference", "read_columns"]
 
 MIN_POINTS = 6  # a quintic smoothing spline needs six
+# The longest reference a run drives, all laps together: 20 km is almost 3 hours at the car's
+# 2 m/s, and reference.csv stays a few megabytes.
+MAX_TOTAL_LENGTH_M = 20_000.0
 
 
 @dataclass(frozen=True)
@@ -182,6 +185,10 @@ def load_reference(
             if not traj.closed:
                 raise InputError(f"{p}: --laps {laps} needs a closed path, and this one is open "
                                  f"(--closed closes it)")
+            if laps * traj.length_m > MAX_TOTAL_LENGTH_M:
+                raise InputError(f"{p}: {laps} laps of {traj.length_m:.1f} m is "
+                                 f"{laps * traj.length_m:.3g} m; at most {MAX_TOTAL_LENGTH_M:g} m "
+                                 f"is accepted")
             traj = traj.with_laps(laps)
     except (TrajectoryError, InfeasibleReferenceError) as exc:
         raise InputError(f"{p}: {exc}") from None

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.csvio import InputError, numeric_columns, read_rows
+from testbed.csvio import InputError, numeric_columns, read_json, read_rows
 
 ASSETS = Path(__file__).with_name("replay_assets")
 # matplotlib's default cycle (tab10), so that a car has the same colour in the figures.
@@ -147,12 +147,9 @@ def render_html(replay: Replay) -> str:
 
 def write_html(out: Path, replay: Replay) -> Path:
     """Write the standalone replay atomically; returns its path."""
-    text = render_html(replay)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(out)
-    return out
+    from testbed.atomic import write_text
+
+    return write_text(out, render_html(replay))
 
 
 def _finite(v) -> bool:
@@ -162,14 +159,11 @@ def _finite(v) -> bool:
 def load_run(run_dir: Path) -> Replay:
     """The replay of a result folder (summary.json, reference.csv, one CSV per controller)."""
     summary_path = run_dir / "summary.json"
-    if not summary_path.is_file():
+    if not run_dir.is_dir() or not summary_path.exists():
         raise InputError(f"{run_dir}: not a result folder (no summary.json)")
-    try:
-        summary = json.loads(summary_path.read_text())
-    except ValueError as exc:
-        raise InputError(f"{summary_path}: not valid JSON ({exc})") from None
+    summary = read_json(summary_path)
     if not isinstance(summary, dict) or not isinstance(summary.get("controllers"), dict):
-        raise InputError(f"{summary_path}: no 'controllers' object")
+        raise InputError(f"{summary_path}: not a run's summary (no 'controllers' object)")
     ref_path = run_dir / "reference.csv"
     header, rows = read_rows(ref_path)
     cols, _ = numeric_columns(ref_path, header, rows, ("x_m", "y_m"))
@@ -180,10 +174,12 @@ def load_run(run_dir: Path) -> Replay:
     given = summary.get("bounds")
     if isinstance(given, dict):
         bounds.update({k: float(v) for k, v in given.items() if k in bounds and _finite(v)})
+    from testbed.outdir import controller_csv
+
     cars = []
     for i, (name, c) in enumerate(summary["controllers"].items()):
         c = c if isinstance(c, dict) else {}
-        p = run_dir / f"{name}.csv"
+        p = controller_csv(run_dir, name, summary_path)
         header, rows = read_rows(p)
         if rows:
             log, _ = numeric_columns(p, header, rows, LOG_COLUMNS)
@@ -195,13 +191,14 @@ def load_run(run_dir: Path) -> Replay:
                         log=log))
     scenario = str(summary.get("scenario", run_dir.name))
     names = ", ".join(car.name for car in cars) or "no controllers"
-    traj = summary.get("trajectory") or {}
+    traj = summary.get("trajectory")
+    traj = traj if isinstance(traj, dict) else {}
     bits = [f"run {run_dir.resolve().name}", f"{summary.get('plant', '?')} plant"]
     if summary.get("params"):
         bits.append(f"parameters {summary['params']}")
     if _finite(traj.get("length_m")) and _finite(traj.get("duration_s")):
         bits.append(f"reference {traj['length_m']:.1f} m, {traj['duration_s']:.1f} s")
-    if summary.get("perturb"):
+    if isinstance(summary.get("perturb"), dict) and summary["perturb"]:
         bits.append("perturbed: " + ", ".join(f"{k}={v}" for k, v in summary["perturb"].items()))
     if summary.get("latency") not in (None, "none"):
         bits.append(f"latency {summary['latency']}")

@@ -6,13 +6,12 @@
 - ``figures/``;
 - ``replay.html``.
 
-Every file is written to a temporary name and renamed into place, so a crash never leaves a
-half-written file.
+Every file is written through testbed.atomic: to a temporary name, renamed into place, and
+removed if writing fails, so a crash or a full disk never leaves a half-written file.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import subprocess
@@ -22,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mpc.reference import Trajectory
-from testbed.csvio import write_csv_atomic
+from testbed.atomic import WriteError, write_csv, write_json
 from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
 from testbed.smoothness import reference_demand
 
@@ -61,10 +60,7 @@ def environment() -> dict:
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, allow_nan=False, default=_jsonable))
-    os.replace(tmp, path)
+    write_json(path, data, default=_jsonable)
 
 
 def _jsonable(x):
@@ -102,14 +98,85 @@ def build_summary(
     }
 
 
-def write_logs(out: Path, traj: Trajectory, runs: dict[str, ControllerRun]) -> None:
-    for name, run in runs.items():
-        write_csv_atomic(out / f"{name}.csv", CSV_COLUMNS, run.rows)
-    s = np.linspace(0.0, traj.total_length_m, max(int(traj.total_length_m / 0.02), 200))
+USABLE = ("optimal", "inaccurate")  # mpc.controller.Status.usable, as the CSV spells it
+REFERENCE_SPACING_M = 0.02
+MAX_REFERENCE_ROWS = 200_000  # reference.csv is for the replay: a 4 km reference at 2 cm
+
+
+def write_reference(out: Path, traj: Trajectory) -> None:
+    """reference.csv: the reference path every 2 cm (at most MAX_REFERENCE_ROWS rows), for the
+    replay. Written before the run, so that a killed run's folder can still be replayed."""
+    n = min(max(int(traj.total_length_m / REFERENCE_SPACING_M), 200), MAX_REFERENCE_ROWS)
+    s = np.linspace(0.0, traj.total_length_m, n)
     r = traj.sample(s)
-    write_csv_atomic(out / "reference.csv", ("s_m", "x_m", "y_m", "psi_rad", "v_mps"),
-                     zip(s.tolist(), r.x_m.tolist(), r.y_m.tolist(), r.psi_rad.tolist(),
-                         r.v_mps.tolist(), strict=True))
+    write_csv(out / "reference.csv", ("s_m", "x_m", "y_m", "psi_rad", "v_mps"),
+              zip(s.tolist(), r.x_m.tolist(), r.y_m.tolist(), r.psi_rad.tolist(),
+                  r.v_mps.tolist(), strict=True))
+
+
+def write_logs(out: Path, runs: dict[str, ControllerRun]) -> list[str]:
+    """Each controller's CSV, whole; returns the files that could not be written (each
+    attempted: one failure does not cost the others)."""
+    problems = []
+    for name, run in runs.items():
+        try:
+            write_csv(out / f"{name}.csv", CSV_COLUMNS, run.rows)
+        except WriteError as exc:
+            problems.append(str(exc))
+    return problems
+
+
+def rebuild_summary(folder: Path) -> tuple[dict, list[str]]:
+    """summary.json rebuilt from a result folder's CSVs (a run that was killed leaves the
+    summary it wrote at its start and the rows it flushed): the statistics of each controller
+    recomputed from its rows; the settings kept from the old summary. Returns the summary and
+    the controllers whose status was changed."""
+    from testbed.csvio import InputError, read_json, read_rows
+    from testbed.outdir import controller_csv
+
+    path = folder / "summary.json"
+    old = read_json(path)
+    if not isinstance(old, dict) or not isinstance(old.get("controllers"), dict):
+        raise InputError(f"{path}: not a run's summary (no 'controllers' object)")
+    ts = old.get("control_period_s", 0.1)
+    ts = ts if isinstance(ts, int | float) and 0.0 < ts < 10.0 else 0.1
+    changed = []
+    new = dict(old)
+    new["controllers"] = {}
+    for name, c in old["controllers"].items():
+        c = c if isinstance(c, dict) else {}
+        csv_path = controller_csv(folder, name, path)
+        header, rows = read_rows(csv_path)
+        if tuple(header) != CSV_COLUMNS:
+            raise InputError(f"{csv_path}: not a controller log (its header is not "
+                             f"{','.join(CSV_COLUMNS)})")
+        parsed = []
+        for lineno, cells in rows:
+            if len(cells) != len(CSV_COLUMNS):
+                break  # a row cut by the kill: the ones before it stand
+            try:
+                parsed.append((*(float(x) for x in cells[:-1]), cells[-1]))
+            except ValueError:
+                raise InputError(f"{csv_path}:{lineno}: not a number in the row") from None
+        status = str(c.get("status", "interrupted"))
+        error = str(c.get("error", ""))
+        if status not in ("completed", "lost", "failed"):
+            t_end = parsed[-1][0] if parsed else 0.0
+            status, error = "interrupted", (f"rebuilt by `testbed summarize` from {len(parsed)} "
+                                            f"logged rows: the run stopped after t = {t_end:.1f} s")
+            changed.append(name)
+        run = ControllerRun(name=name, rows=parsed, status=status, error=error,
+                            solver_failures=sum(1 for r in parsed
+                                                if r[-1].split("+")[0] not in USABLE),
+                            deadline_misses=sum(1 for r in parsed if r[13] > 1e3 * ts))
+        summ = summarize(run, ts)
+        summ = {**summ, **{k: v for k, v in c.items() if k in ("description", "estimates")}}
+        # Counters the rows cannot tell are kept from the old summary when it had them.
+        for k in ("solver_failures", "constraint_violations"):
+            if k in c and status == c.get("status"):
+                summ[k] = c[k]
+        new["controllers"][name] = summ
+    return new, changed
 
 
 EXPORT_COLUMNS = ("s_m", "x_m", "y_m", "psi_rad", "kappa_1pm", "v_mps", "t_s")
@@ -121,9 +188,9 @@ def export_reference(path: Path, traj: Trajectory) -> int:
     n = round(traj.total_length_m / traj.ds_m)
     s = np.arange(n + 1) * traj.ds_m
     r = traj.sample(s)
-    write_csv_atomic(path, EXPORT_COLUMNS,
-                     zip(s.tolist(), r.x_m.tolist(), r.y_m.tolist(), r.psi_rad.tolist(),
-                         r.kappa_1pm.tolist(), r.v_mps.tolist(), r.t_s.tolist(), strict=True))
+    write_csv(path, EXPORT_COLUMNS,
+              zip(s.tolist(), r.x_m.tolist(), r.y_m.tolist(), r.psi_rad.tolist(),
+                  r.kappa_1pm.tolist(), r.v_mps.tolist(), r.t_s.tolist(), strict=True))
     return n + 1
 
 
@@ -157,7 +224,9 @@ __all__ = [
     "build_summary",
     "environment",
     "export_reference",
+    "rebuild_summary",
     "write_figures_and_replay",
     "write_json_atomic",
     "write_logs",
+    "write_reference",
 ]

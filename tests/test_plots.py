@@ -6,7 +6,7 @@ drifts away and is declared lost. The figures are captured as matplotlib objects
 
 from __future__ import annotations
 
-import matplotlib.figure
+import matplotlib.colors
 import numpy as np
 import pytest
 
@@ -35,16 +35,18 @@ def _rows(traj, offset, steps, drift=0.0):
 
 @pytest.fixture(scope="module")
 def figures(traj, tmp_path_factory):
-    saved = {}
-    original = matplotlib.figure.Figure.savefig
+    import testbed.plots as plots
 
-    def capture(self, fname, *args, **kwargs):
-        saved[str(fname).rsplit("/", 1)[-1]] = self
-        return original(self, fname, *args, **kwargs)
+    saved = {}
+    original = plots.save_figure
+
+    def capture(fig, path, **kwargs):
+        saved[path.name] = fig
+        return original(fig, path, **kwargs)
 
     runs = {"a": _rows(traj, 0.003, 120), "b": _rows(traj, 0.0, 60, drift=0.015)}
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(matplotlib.figure.Figure, "savefig", capture)
+        mp.setattr(plots, "save_figure", capture)
         plot_run(traj, runs, tmp_path_factory.mktemp("fig"), title="test",
                  statuses={"a": ("completed", ""), "b": ("lost", "e_y beyond 0.5 m")})
     return saved

@@ -84,7 +84,8 @@ def test_perturb_parse_round_trip():
     assert not parse("").any
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
+                         ids=["SIGINT", "SIGTERM", "SIGHUP"])
 def test_an_interrupted_run_leaves_a_readable_summary(tmp_path, sig):
     out = tmp_path / "out"
     env = {**os.environ, "LPV_TESTBED_CACHE": str(tmp_path / "cache")}

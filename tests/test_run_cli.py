@@ -91,7 +91,7 @@ def test_bench_json(capsys, tmp_path, monkeypatch):
 
 def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monkeypatch):
     monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
-    import testbed.cli as cli
+    import testbed.runcmd as runcmd
 
     seen = {}
 
@@ -99,7 +99,7 @@ def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monk
         seen["total_s"], seen["printed_before"] = total_s, capsys.readouterr().out
         return None
 
-    monkeypatch.setattr(cli, "_progress_bar", fake_bar)
+    monkeypatch.setattr(runcmd, "progress_bar", fake_bar)
     code, out, _ = run(capsys, "run", "--scenario", "lane-change", "--controllers",
                        "lpv,nmpc-rti", "--plant", "ideal", "--perturb", "mass=1.1",
                        "--seed", "4", "--latency", "5", "--params", "tuned", "--out",

@@ -1,0 +1,91 @@
+"""Every file the testbed writes goes through here: written whole, or not at all.
+
+A file is written to a temporary name beside it and renamed into place, so no reader ever sees
+half a file. If writing fails (disk full, a read-only or vanished folder, a signal), the
+temporary file is removed and a :class:`WriteError` names the file in one line; what was
+written before stays.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+
+class WriteError(OSError):
+    """A file could not be written; the message is one line naming it."""
+
+
+def _tmp_for(path: Path) -> Path:
+    # The pid keeps two processes writing the same name (a shared cache) from sharing a tmp.
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def describe(exc: BaseException) -> str:
+    return getattr(exc, "strerror", None) or type(exc).__name__
+
+
+@contextlib.contextmanager
+def atomic_open(path: Path, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
+    """Open a temporary file beside ``path``; rename it into place when the block ends."""
+    path = Path(path)
+    tmp = _tmp_for(path)
+    done = False
+    try:
+        try:
+            f = open(tmp, mode, **kwargs)
+        except OSError as exc:
+            raise WriteError(f"{path}: cannot write ({describe(exc)})") from None
+        try:
+            yield f
+            f.flush()
+        finally:
+            f.close()
+        os.replace(tmp, path)
+        done = True
+    except OSError as exc:
+        if isinstance(exc, WriteError):
+            raise
+        raise WriteError(f"{path}: cannot write ({describe(exc)})") from None
+    finally:
+        if not done:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+
+
+def write_text(path: Path, text: str) -> Path:
+    with atomic_open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+    return Path(path)
+
+
+def write_json(path: Path, data: Any, default: Callable | None = None) -> Path:
+    text = json.dumps(data, indent=1, allow_nan=False, default=default)
+    return write_text(path, text)
+
+
+def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+    """Floats with 9 significant digits (enough to read back what was computed)."""
+    with atomic_open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for r in rows:
+            w.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in r])
+    return Path(path)
+
+
+def save_figure(fig, path: Path, **kwargs: Any) -> Path:
+    """``fig.savefig`` through a temporary file (the format from ``path``'s suffix)."""
+    fmt = Path(path).suffix.lstrip(".") or "png"
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, format=fmt, **kwargs)
+    return Path(path)
+
+
+__all__ = ["WriteError", "atomic_open", "save_figure", "write_csv", "write_json",
+           "write_text"]

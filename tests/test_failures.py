@@ -1,0 +1,538 @@
+"""Issue 15's 17 failure-handling defects, one test (or a few) each: nothing lost, nothing
+clobbered, nothing leaked. Each test names its defect (dNN) and fails on the code before the
+fix. The cases are listed with what the user gets in docs/robustness.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from testbed.cli import main
+from tests.conftest import HANG_GUARD_S, run_cli
+
+SHORT = ["--scenario", "lane-change", "--duration", "2", "--controllers", "lpv", "--plant",
+         "ideal", "--no-plots", "--no-replay"]
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def cli(*argv: str, cwd: Path | None = None, **kw) -> subprocess.CompletedProcess:
+    """The command line in a process of its own, as a user runs it."""
+    return subprocess.run([sys.executable, "-m", "testbed.entry", *argv], cwd=cwd,
+                          capture_output=True, text=True, timeout=HANG_GUARD_S, check=False,
+                          **kw)
+
+
+def one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def csv_file(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+# --------------------------------------------------------------------------- high
+def test_d01_concurrent_runs_into_one_folder_do_not_clobber(tmp_path):
+    out = tmp_path / "same"
+    procs = [subprocess.Popen([sys.executable, "-m", "testbed.entry", "run", *SHORT, "--out",
+                               str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(4)]
+    results = [(p.wait(timeout=HANG_GUARD_S), p.stderr.read()) for p in procs]
+    for p in procs:
+        p.stdout.close()
+        p.stderr.close()
+    codes = sorted(c for c, _ in results)
+    assert codes == [0, 2, 2, 2], results  # one run owns the folder; the others are refused
+    for code, err in results:
+        if code == 2:
+            assert re.search(r"in use by another run|not empty", one_error_line(err)), err
+    s = json.loads((out / "summary.json").read_text())
+    assert list(s["controllers"]) == ["lpv"] and s["controllers"]["lpv"]["status"] == "completed"
+    assert sorted(p.name for p in out.iterdir()) == ["lpv.csv", "reference.csv", "summary.json"]
+
+
+def test_d01_concurrent_default_names_are_distinct(tmp_path):
+    procs = [subprocess.Popen([sys.executable, "-m", "testbed.entry", "run", *SHORT],
+                              cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True) for _ in range(3)]
+    errs = [p.communicate(timeout=HANG_GUARD_S)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0], errs
+    folders = sorted((tmp_path / "results").iterdir())
+    assert len(folders) == 3
+    for f in folders:
+        assert json.loads((f / "summary.json").read_text())["controllers"]["lpv"]["steps"] == 20
+
+
+@pytest.mark.parametrize("where", ["proc", "long", "under_file"])
+def test_d02_a_bad_out_is_refused_before_the_run(tmp_path, where):
+    bad = {"proc": Path("/proc/testbed-out"), "long": tmp_path / ("x" * 300),
+           "under_file": tmp_path / "file" / "sub"}[where]
+    (tmp_path / "file").write_text("a file, not a folder")
+    res = cli("run", *SHORT, "--out", str(bad))
+    assert res.returncode == 2
+    assert "--out" in one_error_line(res.stderr)
+    assert "running" not in res.stdout  # refused before the run, not after it
+
+
+def test_d02_a_long_trajectory_name_gives_a_usable_default_folder(tmp_path):
+    from testbed.outdir import claim
+
+    with claim(None, "t" * 400, overwrite=False, base=tmp_path / "results") as folder:
+        assert folder.path.is_dir() and len(folder.path.name) < 120
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc")
+def test_d03_a_killed_replay_leaves_no_process_or_port(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", *SHORT, "--out", str(out)]) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "testbed.entry", "replay", str(out), "--port",
+                             "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        port = int(re.search(r"127\.0\.0\.1:(\d+)/", line).group(1))
+        children = [c for t in Path(f"/proc/{proc.pid}/task").glob("*/children")
+                    for c in t.read_text().split()]
+        assert children == []  # the server is a thread of the process: nothing to orphan
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=HANG_GUARD_S)
+        proc.stdout.close()
+        proc.stderr.close()
+    with pytest.raises(OSError), socket.create_connection(("127.0.0.1", port),
+                                                       timeout=HANG_GUARD_S):
+        pass
+
+
+# --------------------------------------------------------------------------- medium
+def test_d04_a_path_out_and_back_along_one_line_is_refused(tmp_path):
+    xs = np.concatenate([np.linspace(0, 5, 26), np.linspace(5, 0, 26)[1:]])
+    f = csv_file(tmp_path / "back.csv", "x_m,y_m\n" + "\n".join(f"{x:.3f},0" for x in xs))
+    res = cli("trajectory", str(f), "--speed", "1")
+    assert res.returncode == 2
+    assert re.search(r"reverses on itself|cusp", one_error_line(res.stderr))
+
+
+def test_d04_a_path_of_no_length_is_refused(tmp_path):
+    pts = "\n".join(f"{1e-7 * k:.9f},{1e-7 * (k % 2):.9f}" for k in range(8))
+    res = cli("trajectory", str(csv_file(tmp_path / "dot.csv", "x_m,y_m\n" + pts)),
+              "--speed", "1")
+    assert res.returncode == 2 and "at least 1" in one_error_line(res.stderr)
+
+
+def test_d05_a_signal_while_the_folder_is_written_costs_nothing(tmp_path, monkeypatch):
+    """Once the loop has stopped, a signal only sets the flag: here one arrives while the
+    CSVs are written, the moment a second Ctrl-C used to cost summary.json."""
+    import testbed.results as results
+
+    original = results.write_logs
+
+    def write_logs_with_a_signal(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # handled at once, in this thread
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(results, "write_logs", write_logs_with_a_signal)
+    out = tmp_path / "out"
+    code = main(["run", *SHORT, "--out", str(out)])
+    assert code == 0  # the run had completed: the signal came after
+    s = json.loads((out / "summary.json").read_text())
+    assert s["controllers"]["lpv"]["status"] == "completed"
+    assert len((out / "lpv.csv").read_text().splitlines()) == 21
+    assert not list(out.glob(".*.tmp"))
+
+
+def _tampered(tmp_path: Path, change) -> Path:
+    from mpc.params import TABLE1
+    from testbed.terminal_cache import shipped_path
+
+    d = json.loads(shipped_path(TABLE1).read_text())
+    change(d)
+    p = tmp_path / "tampered.json"
+    p.write_text(json.dumps(d))
+    return p
+
+
+def _neg(key):
+    def change(d):
+        d[key] = (-np.asarray(d[key])).tolist()
+        d["checks"]["passed"] = True
+    return change
+
+
+def _times(key, k):
+    def change(d):
+        d[key] = (k * np.asarray(d[key])).tolist()
+    return change
+
+
+def _reshape(key):
+    def change(d):
+        d[key] = [row[:-1] for row in d[key][0]]
+    return change
+
+
+def _no_checks(d):
+    d["checks"] = []
+
+
+def _key():
+    from mpc.envelope import envelope_for
+    from mpc.params import TABLE1
+    from mpc.terminal import certificate_key
+
+    env = envelope_for(TABLE1)
+    return certificate_key(TABLE1, env.parameter_box(), env.input_room(TABLE1))
+
+
+def test_d06_an_untouched_copy_is_read(tmp_path):
+    """The control for the next test: a copy changed in nothing passes (so that a refusal
+    there is the tampering's, not a stale key's)."""
+    from mpc.params import TABLE1
+    from testbed.terminal_cache import read_certificate
+
+    assert read_certificate(_tampered(tmp_path, lambda d: None), TABLE1, _key()).checks["passed"]
+
+
+@pytest.mark.parametrize("change", [_neg("Y"), _times("W", 100.0), _reshape("Y")],
+                         ids=["Y negated, passed", "W x 100", "Y wrong shape"])
+def test_d06_a_tampered_certificate_is_refused(tmp_path, change):
+    from mpc.params import TABLE1
+    from mpc.terminal import CertificateError
+    from testbed.terminal_cache import read_certificate
+
+    with pytest.raises(CertificateError) as exc:
+        read_certificate(_tampered(tmp_path, change), TABLE1, _key())
+    assert "stale" not in str(exc.value)
+
+
+def test_d06_a_certificate_s_own_checks_are_not_read(tmp_path):
+    """"checks": [] used to crash the run (AttributeError): the checks are always computed
+    again from the matrices, never read from the file."""
+    from mpc.params import TABLE1
+    from testbed.terminal_cache import read_certificate
+
+    ing = read_certificate(_tampered(tmp_path, _no_checks), TABLE1, _key())
+    assert ing.checks["passed"] and ing.checks["grid_points"] > 0
+
+
+def test_d06_certify_recomputes_over_a_tampered_cache(tmp_path, monkeypatch, capsys):
+    """The shipped file taken away and the cache tampered (Y of the wrong shape): certify
+    warns in one line, recomputes, and passes."""
+    import testbed.terminal_cache as tc
+    from mpc.envelope import envelope_for
+    from mpc.params import TABLE1
+    from mpc.terminal import certificate_key
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    env = envelope_for(TABLE1)
+    key = certificate_key(TABLE1, env.parameter_box(), env.input_room(TABLE1))
+    _tampered(tmp_path, _reshape("Y")).replace(cache / f"terminal-{key}.json")
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(cache))
+    monkeypatch.setattr(tc, "shipped_path", lambda params: tmp_path / "none.json")
+    code, _, err = run_cli(capsys, "certify", "--params", "table1")
+    assert code == 0, err
+    assert "recomputing" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("kind", ["device", "symlink", "replay"])
+def test_d07_device_files_are_refused(tmp_path, kind):
+    if not Path("/dev/zero").exists():
+        pytest.skip("no /dev/zero")
+    if kind == "device":
+        res = cli("trajectory", "/dev/zero", "--speed", "1")
+    elif kind == "symlink":
+        link = tmp_path / "track.csv"
+        link.symlink_to("/dev/zero")
+        res = cli("trajectory", str(link), "--speed", "1")
+    else:
+        out = tmp_path / "run"
+        assert main(["run", *SHORT, "--out", str(out)]) == 0
+        (out / "reference.csv").unlink()
+        (out / "reference.csv").symlink_to("/dev/zero")
+        res = cli("replay", str(out), "--html", str(tmp_path / "r.html"))
+    assert res.returncode == 2 and "not a regular file" in one_error_line(res.stderr)
+
+
+@pytest.mark.parametrize("case", ["10 km apart", "1e200", "scale 1e300", "laps 1e9",
+                                  "laps x length"])
+def test_d08_sizes_are_bounded_when_read(tmp_path, case):
+    ring = [(np.cos(a), np.sin(a)) for a in np.linspace(0, 2 * np.pi, 40, endpoint=False)]
+    args = ["--speed", "1"]
+    if case == "10 km apart":
+        text = "\n".join(f"{10_000.0 * k},{(k % 2) * 1000.0}" for k in range(8))
+    elif case == "1e200":
+        text = "\n".join(f"{1e200 * x},{1e200 * y}" for x, y in ring)
+    else:
+        text = "\n".join(f"{x},{y}" for x, y in ring)
+        args += {"scale 1e300": ["--scale", "1e300"], "laps 1e9": ["--closed", "--laps",
+                                                                    "1000000000"],
+                 "laps x length": ["--closed", "--scale", "300", "--laps", "20"]}[case]
+    res = cli("trajectory", str(csv_file(tmp_path / "big.csv", "x_m,y_m\n" + text)), *args)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and "MemoryError" not in res.stderr
+    assert re.search(r"at most|from .* to", res.stderr), res.stderr
+
+
+def _disk_full_after(monkeypatch, names: tuple[str, ...]):
+    """Writes to a temporary file for one of ``names`` fail with ENOSPC, as on a full disk."""
+    import errno
+
+    import testbed.atomic as atomic
+
+    real_open = open
+
+    class Full:
+        def __init__(self, f):
+            self._f = f
+
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(self._f, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self._f.close()
+
+    def fake_open(path, *args, **kwargs):
+        f = real_open(path, *args, **kwargs)
+        if any(f".{n}." in str(path) for n in names):
+            return Full(f)
+        return f
+
+    monkeypatch.setattr(atomic, "open", fake_open, raising=False)
+
+
+def test_d09_a_full_disk_keeps_what_was_written_and_says_so(tmp_path, monkeypatch, capsys):
+    _disk_full_after(monkeypatch, ("lpv.csv",))
+    out = tmp_path / "out"
+    code, _, err = run_cli(capsys, "run", *SHORT, "--out", str(out))
+    assert code == 1
+    assert "lpv.csv: cannot write (No space left on device)" in err and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())  # written before the CSVs
+    assert s["controllers"]["lpv"]["status"] == "completed"
+    assert not list(out.glob(".*.tmp"))
+    # The live log's rows are still there (the final rewrite failed, not the rows).
+    assert len((out / "lpv.csv").read_text().splitlines()) > 1
+
+
+def test_d09_stdout_on_a_full_device(tmp_path):
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    with open("/dev/full", "w") as full:
+        res = subprocess.run([sys.executable, "-m", "testbed.entry", "run", *SHORT, "--out",
+                              str(tmp_path / "out")], stdout=full, stderr=subprocess.PIPE,
+                             text=True, timeout=HANG_GUARD_S, check=False)
+    assert res.returncode == 0 and "Traceback" not in res.stderr
+    assert "cannot write to stdout" in res.stderr
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["controllers"]
+
+
+# --------------------------------------------------------------------------- low
+@pytest.mark.parametrize("case", ["cell 200 kB", "t_s 9e300", "csv without a column",
+                                  "summary []", "summary null", "controllers 5"])
+def test_d10_bad_files_give_one_line(tmp_path, case):
+    if case == "cell 200 kB":
+        f = csv_file(tmp_path / "a.csv", "x_m,y_m,note\n" + "\n".join(
+            f"{k},0,{'z' * 200_000 if k == 3 else ''}" for k in range(8)))
+        res = cli("trajectory", str(f), "--speed", "1")
+    elif case == "t_s 9e300":
+        f = csv_file(tmp_path / "a.csv", "t_s,x_m,y_m\n" + "\n".join(
+            f"{9e300 * k / 7},{k},0" for k in range(8)))
+        res = cli("trajectory", str(f))
+    else:
+        out = tmp_path / "run"
+        assert main(["run", *SHORT, "--out", str(out)]) == 0
+        if case == "csv without a column":
+            text = (out / "lpv.csv").read_text().replace("delta_rad,", "d,")
+            (out / "lpv.csv").write_text(text)
+        else:
+            (out / "summary.json").write_text({"summary []": "[]", "summary null": "null",
+                                               "controllers 5": '{"controllers": 5}'}[case])
+        res = cli("replay", str(out), "--html", str(tmp_path / "r.html"))
+    assert res.returncode == 2
+    one_error_line(res.stderr)
+
+
+@pytest.mark.parametrize("argv", [
+    ["bench", "--scenario", "lane-change", "--controllers", "lpv", "--duration", "1"],
+    ["trajectory", "--scenario", "paper", "--plot", "out.exe"],
+    ["trajectory", "--scenario", "paper", "--plot", "/proc/x.png"],
+    ["certify", "--params", "table1", "--out", "DIR", "--overwrite"],
+    ["certify", "--params", "table1", "--out", "/proc/x.json"],
+    ["bench", "--scenario", "lane-change", "--json", "/proc/b.json"],
+    ["replay", "RUN", "--html", "DIR"],
+], ids=["bench 1 s", "plot .exe", "plot /proc", "certify into a folder", "certify /proc",
+        "bench json /proc", "replay html folder"])
+def test_d10_bad_outputs_give_one_line_before_any_work(tmp_path, argv):
+    run_dir = tmp_path / "run"
+    if "RUN" in argv:
+        assert main(["run", *SHORT, "--out", str(run_dir)]) == 0
+    (tmp_path / "DIR").mkdir()
+    argv = [str(run_dir) if a == "RUN" else str(tmp_path / "DIR") if a == "DIR" else a
+            for a in argv]
+    res = cli(*argv, cwd=tmp_path)
+    assert res.returncode == 2
+    one_error_line(res.stderr)
+    assert "timing" not in res.stderr  # bench refused before it timed anything
+    assert not [p for p in tmp_path.rglob(".*.tmp")]
+
+
+def test_d10_ctrl_c_while_the_command_line_loads(monkeypatch, capsys):
+    import importlib.abc
+
+    class Interrupting(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path, target=None):
+            if name == "testbed.cli":
+                raise KeyboardInterrupt
+            return None
+
+    monkeypatch.delitem(sys.modules, "testbed.cli")
+    monkeypatch.setattr(sys, "meta_path", [Interrupting(), *sys.meta_path])
+    from testbed.entry import main as entry
+
+    assert entry() == 1
+    assert capsys.readouterr().err.strip() == "testbed: interrupted"
+
+
+def test_d11_replay_and_bench_outputs_are_not_clobbered(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", *SHORT, "--out", str(out)]) == 0
+    before = (out / "summary.json").read_text()
+    res = cli("replay", str(out), "--html", str(out / "summary.json"))
+    assert res.returncode == 2 and (out / "summary.json").read_text() == before
+    (tmp_path / "b.json").write_text("{}")
+    res = cli("bench", "--scenario", "lane-change", "--json", str(tmp_path / "b.json"))
+    assert res.returncode == 2 and "--overwrite" in one_error_line(res.stderr)
+
+
+def test_d12_overwrite_leaves_only_the_new_run(tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", "--scenario", "lane-change", "--duration", "2", "--controllers",
+                 "lpv,nmpc-rti", "--plant", "ideal", "--out", str(out)]) == 0
+    assert (out / "nmpc-rti.csv").exists() and (out / "figures").exists()
+    assert main(["run", *SHORT[:1], "circle", *SHORT[2:], "--out", str(out),
+                 "--overwrite"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["lpv.csv", "reference.csv", "summary.json"]
+    assert json.loads((out / "summary.json").read_text())["scenario"] == "circle"
+
+
+def test_d12_overwrite_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
+    (tmp_path / "mine.txt").write_text("my notes")
+    code, _, err = run_cli(capsys, "run", *SHORT, "--out", str(tmp_path), "--overwrite")
+    assert code == 2 and "not a result folder" in err and (tmp_path / "mine.txt").exists()
+
+
+def test_d13_a_negative_seed_is_an_option_error(capsys):
+    code, out, err = run_cli(capsys, "run", *SHORT, "--seed", "-1")
+    assert code == 2 and "must be zero or more" in err and "running" not in out
+
+
+def test_d13_a_closed_pipe_does_not_hide_a_lost_controller(tmp_path):
+    """`testbed run ... | head -1` with a controller that is lost: exit 1, not 0."""
+    # Tyres at 0.3 of their stiffness cannot hold the hairpin: lost at about 14 s.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "testbed.entry", "run", "--scenario", "hairpin",
+         "--controllers", "lpv", "--perturb", "tyre_stiffness=0.3", "--no-plots",
+         "--no-replay", "--out", str(tmp_path / "out")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.readline()
+    proc.stdout.close()  # `head -1` has read its line and gone
+    err = proc.stderr.read()
+    proc.stderr.close()
+    code = proc.wait(timeout=HANG_GUARD_S)
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["controllers"]["lpv"]["status"] != "completed"
+    assert code == 1 and "Traceback" not in err and "BrokenPipe" not in err
+
+
+@pytest.mark.parametrize("opt", [["--speed", "1"], ["--scale", "2"], ["--laps", "2"],
+                                 ["--smoothing", "0.01"], ["--lower-speed"]])
+def test_d14_file_options_with_a_scenario_are_refused(capsys, opt):
+    code, _, err = run_cli(capsys, "run", "--scenario", "circle", *opt)
+    assert code == 2 and "a --scenario is built in" in err
+
+
+def test_d15_time_stamps_the_car_cannot_follow_are_refused(tmp_path):
+    t = [0.1 * k for k in range(31)] + [3.0 + 1e-6 + 0.1 * k for k in range(30)]
+    x = [0.1 * k for k in range(31)] + [3.8 + 0.1 * k for k in range(30)]
+    f = csv_file(tmp_path / "jump.csv", "t_s,x_m,y_m\n" + "\n".join(
+        f"{a:.7f},{b:.4f},0" for a, b in zip(t, x, strict=True)))
+    res = cli("trajectory", str(f))
+    assert res.returncode == 2 and "cannot be followed" in one_error_line(res.stderr)
+
+
+def test_d15_the_time_law_reports_its_distance_to_the_stamps():
+    res = cli("trajectory", str(Path(__file__).resolve().parents[1] / "examples" /
+                                "stop_and_go.csv"))
+    assert res.returncode == 0 and re.search(r"time law\s+within \d+ ms of the time stamps",
+                                             res.stdout)
+
+
+def test_d16_replay_never_reads_outside_the_folder(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", *SHORT, "--out", str(out)]) == 0
+    (tmp_path / "secret.csv").write_text((out / "lpv.csv").read_text().replace(
+        "optimal", "SECRET"))
+    s = json.loads((out / "summary.json").read_text())
+    s["controllers"] = {"../secret": s["controllers"]["lpv"]}
+    (out / "summary.json").write_text(json.dumps(s))
+    res = cli("replay", str(out), "--html", str(tmp_path / "r.html"))
+    assert res.returncode == 2 and "not a controller name" in one_error_line(res.stderr)
+    assert not (tmp_path / "r.html").exists()
+
+
+@pytest.mark.parametrize("coord", ["1e308", "-1.7e308"])
+def test_d17_no_warning_before_the_error_line(tmp_path, coord):
+    f = csv_file(tmp_path / "huge.csv", "x_m,y_m\n" + "\n".join(
+        f"{coord if k == 3 else k},{k % 2}" for k in range(8)))
+    res = cli("trajectory", str(f), "--speed", "1")
+    assert res.returncode == 2
+    one_error_line(res.stderr)
+
+
+# --------------------------------------------------------------------------- also
+def test_sigkill_keeps_the_rows_and_summarize_rebuilds_the_summary(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "testbed.entry", "run", "--scenario", "paper", "--controllers",
+         "lpv", "--plant", "ideal", "--no-plots", "--no-replay", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    assert proc.stdout.readline().startswith("running")
+    # Wait, by the rows themselves, until the live log has flushed twice (40 rows).
+    log = out / "lpv.csv"
+    while len(log.read_text().splitlines()) < 41:
+        assert proc.poll() is None, "the run ended before it could be killed"
+        time.sleep(0.2)
+    proc.kill()
+    proc.wait(timeout=HANG_GUARD_S)
+    proc.stdout.close()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["controllers"]["lpv"]["status"] == "interrupted"
+    res = cli("summarize", str(out))
+    assert res.returncode == 0, res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    c = s["controllers"]["lpv"]
+    assert c["status"] == "interrupted" and c["steps"] >= 40 and "summarize" in c["error"]
+    assert cli("replay", str(out), "--html", str(tmp_path / "r.html")).returncode == 0
