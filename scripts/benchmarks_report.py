@@ -89,7 +89,7 @@ def main() -> int:
                     f"{fmt(st['median'])} / {fmt(st['p95'])} / {fmt(st['max'])} | "
                     f"{c['solver_failures']} | {fmt(sm['a_change_rms_max_mps2'])}, "
                     f"{fmt(sm['w_change_rms_max_radps'])} |")
-            res, n_states = bench(t, list(DEFAULT_CONTROLLERS), "sav", args.repeats,
+            res, n_states = bench(sc, list(DEFAULT_CONTROLLERS), "sav", args.repeats,
                                   default_duration_s(t))
             fs = min(v["solve_time_ms"]["median"] for v in res.values())
             ft = min(v["step_time_ms"]["median"] for v in res.values())

@@ -31,7 +31,7 @@ from mpc.feasibility import demand
 from mpc.params import TABLE1, TUNED
 from testbed.controllers import COMPENSATION
 from testbed.regression import run_lockstep
-from testbed.runner import CSV_COLUMNS, summarize
+from testbed.runner import summarize
 from testbed.scenarios import scenario
 
 # (base delay s, tyre lag): the chosen one with 0.03 s steps either side of it, and the horizon
@@ -44,8 +44,6 @@ WEIGHTS = [(TABLE1.q, TABLE1.r), ((0.2, 20, 0.1, 1), (50, 50)), ((10, 10, 0.1, 1
            ((1, 10, 1, 1), (50, 50)), ((10, 10, 1, 1), (50, 20)), ((10, 10, 1, 1), (50, 200)),
            (TUNED.q, TUNED.r)]
 
-W_COL = CSV_COLUMNS.index("w_delta_radps")
-
 
 def run(name: str, params, delay: float | None, tyre_lag: bool = True,
         plant: str = "sav") -> dict:
@@ -55,7 +53,7 @@ def run(name: str, params, delay: float | None, tyre_lag: bool = True,
     out = {}
     for n, r in runs.items():
         s = summarize(r)
-        w = np.array([row[W_COL] for row in r.rows] or [np.nan])
+        w = np.array([row.w_delta_radps for row in r.rows] or [np.nan])
         ey, ep = s["lateral_error_m"], s["heading_error_rad"]
         nan = float("nan")  # a controller that never ran (its error is in its status)
         out[n] = (s["status"], 100 * (ey["rms"] or nan), 100 * (ey["max"] or nan),

@@ -12,14 +12,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import numpy as np
-
 from mpc.controller import Controller, State
 from mpc.params import TUNED
-from mpc.reference import Trajectory
 from testbed.controllers import build_controllers
-from testbed.plant import Plant
-from testbed.runner import RunConfig, Runner
+from testbed.experiment import Experiment, run_experiment
+from testbed.stats import time_stats
 
 WARMUP = 10
 MIN_TIMED = 10  # fewer timed steps per pass make no statistics
@@ -27,17 +24,12 @@ DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "
                        "nmpc", "nmpc-noexpand", "nmpc-rti")
 
 
-def record_states(traj: Trajectory, plant: str, duration_s: float) -> list[State]:
-    ctrl = build_controllers(["lpv"], traj, TUNED, plant=plant)
-    runner = Runner(traj, ctrl, lambda: Plant(plant), RunConfig(duration_s=duration_s))
-    runs = runner.run()
-    return [State(*r[1:6]) for r in runs["lpv"].rows]  # x, y, psi, v, delta of each row
-
-
-def _stats(v) -> dict:
-    a = np.asarray(v, dtype=float)
-    return {"mean": float(a.mean()), "median": float(np.median(a)),
-            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+def record_states(scenario: str, plant: str, duration_s: float) -> list[State]:
+    """The states ``lpv`` meets on the scenario, one per control period."""
+    exp = Experiment(scenario=scenario, controllers=("lpv",), plant=plant,
+                     duration_s=duration_s)
+    _, runs = run_experiment(exp)
+    return [State(r.x_m, r.y_m, r.psi_rad, r.v_mps, r.delta_rad) for r in runs["lpv"].rows]
 
 
 def time_on_states(
@@ -55,15 +47,19 @@ def time_on_states(
             if k >= WARMUP:
                 solve.append(res.solve_time_ms)
                 step.append(res.step_time_ms)
-    return {"solve_time_ms": _stats(solve), "step_time_ms": _stats(step), "failures": fails}
+    return {"solve_time_ms": time_stats(solve), "step_time_ms": time_stats(step),
+            "failures": fails}
 
 
 def bench(
-    traj: Trajectory, names: list[str], plant: str, repeats: int, duration_s: float,
+    scenario: str, names: list[str], plant: str, repeats: int, duration_s: float,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[dict, int]:
     """Time each named controller on the recorded states; returns (results, state count)."""
-    states = record_states(traj, plant, duration_s)
+    from testbed.scenarios import scenario as get_scenario
+
+    traj = get_scenario(scenario).trajectory()
+    states = record_states(scenario, plant, duration_s)
     if len(states) < WARMUP + MIN_TIMED:
         from testbed.csvio import InputError
 

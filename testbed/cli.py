@@ -130,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--scenario", choices=list(SCENARIOS), default=None,
                      help="built-in scenario (default paper)")
     src.add_argument("--trajectory", type=Path, metavar="FILE", help="a reference file instead")
+    src.add_argument("--from", dest="from_dir", type=Path, metavar="DIR",
+                     help="repeat the run recorded in a result folder (its summary.json's "
+                          "experiment; the reference file from the folder's copy)")
     add_reference_options(p)
     p.add_argument("--controllers", default="lpv,nmpc", metavar="LIST",
                    help=f"comma separated (default lpv,nmpc). {ctrl_help}")
@@ -421,8 +424,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 def _cmd_summarize(args: argparse.Namespace) -> int:
     from testbed.outdir import in_use
+    from testbed.report import print_run_table
     from testbed.results import rebuild_summary, write_json_atomic
-    from testbed.runcmd import print_run_table
 
     if not (args.dir / "summary.json").exists():
         raise InputError(f"{args.dir}: not a result folder (no summary.json)")
@@ -448,7 +451,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         check_output_file(args.json, "--json", args.overwrite, (".json",))
     traj = scenario(args.scenario).trajectory()
     duration = args.duration if args.duration is not None else traj.duration_s
-    results, n = bench(traj, names, args.plant, args.repeats, duration,
+    results, n = bench(args.scenario, names, args.plant, args.repeats, duration,
                        progress=lambda name: print(f"timing {name} ...", file=sys.stderr))
     print(f"{args.scenario} on the {args.plant} plant: {n} states x {args.repeats} passes, "
           f"first steps of each pass excluded; times in ms")

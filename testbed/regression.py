@@ -26,10 +26,10 @@ import numpy as np
 
 from mpc.feasibility import demand
 from mpc.params import TUNED, MPCParams
-from testbed.controllers import COMPENSATION, build_controllers
-from testbed.perturb import Perturbation
-from testbed.plant import Plant, default_mjcf
-from testbed.runner import ControllerRun, RunConfig, Runner, default_duration_s, summarize
+from testbed.controllers import COMPENSATION
+from testbed.experiment import Experiment, params_changes, run_experiment
+from testbed.plant import default_mjcf
+from testbed.runner import ControllerRun, summarize
 from testbed.scenarios import SCENARIOS, scenario
 
 BASELINE_FILE = Path(__file__).resolve().parent.parent / "tests" / "baselines" / "tracking.json"
@@ -85,15 +85,10 @@ def run_lockstep(
     plant's compensation (``compensation`` overrides some of it), the default duration and the
     scenario's bounds; ``perturbation`` changes the plant alone (testbed.perturb keys). The
     regression tests and the tuning and robustness scripts run through here."""
-    t = scenario(name).trajectory()
-    sc = SCENARIOS[name]
-    ctrls = build_controllers(list(controllers), t, params, plant=plant,
-                              compensation=compensation)
-    cfg = RunConfig(duration_s=default_duration_s(t), lost_e_y_m=sc.lost_e_y_m,
-                    lost_e_psi_rad=sc.lost_e_psi_rad)
-    pert = Perturbation(**(perturbation or {}))
-    return Runner(t, ctrls, lambda: Plant(plant, perturbation=pert if pert.any else None),
-                  cfg).run()
+    exp = Experiment(scenario=name, controllers=tuple(controllers), params=params.name,
+                     params_changes=params_changes(params), plant=plant,
+                     compensation_changes=compensation or {}, perturb=perturbation or {})
+    return run_experiment(exp)[1]
 
 
 def run_scenario(case: str, controllers: tuple[str, ...]) -> dict[str, dict]:

@@ -12,6 +12,7 @@ removed if writing fails, so a crash or a full disk never leaves a half-written 
 
 from __future__ import annotations
 
+import csv
 import os
 import platform
 import subprocess
@@ -192,6 +193,40 @@ def export_reference(path: Path, traj: Trajectory) -> int:
               zip(s.tolist(), r.x_m.tolist(), r.y_m.tolist(), r.psi_rad.tolist(),
                   r.kappa_1pm.tolist(), r.v_mps.tolist(), r.t_s.tolist(), strict=True))
     return n + 1
+
+
+# The only columns a machine changes between two runs of the same experiment.
+TIMING_COLUMNS = ("solve_time_ms", "step_time_ms")
+
+
+def _rows_without_timing(path: Path) -> list[list[str]]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    keep = [i for i, c in enumerate(rows[0]) if c not in TIMING_COLUMNS]
+    return [[r[i] for i in keep] for r in rows]
+
+
+def compare_runs(a: Path, b: Path) -> list[str]:
+    """The differences between two result folders' CSVs, timing columns aside (empty if they
+    are the same run: scripts/compare_runs.py, tests/test_experiment.py)."""
+    problems = []
+    names_a = sorted(p.name for p in a.glob("*.csv"))
+    names_b = sorted(p.name for p in b.glob("*.csv"))
+    if names_a != names_b:
+        return [f"{a} has {names_a}, {b} has {names_b}"]
+    for name in names_a:
+        ra, rb = _rows_without_timing(a / name), _rows_without_timing(b / name)
+        if ra == rb:
+            continue
+        for k, (x, y) in enumerate(zip(ra, rb, strict=False)):
+            if x != y:
+                problems.append(f"{name}: line {k + 1} differs:\n  {','.join(x)}\n  "
+                                f"{','.join(y)}")
+                break
+        else:
+            problems.append(f"{name}: {len(ra)} lines against {len(rb)}")
+    return problems
+
 
 
 def write_figures_and_replay(

@@ -24,11 +24,12 @@ tested with a fake plant and a fake controller.
 
 from __future__ import annotations
 
+import enum
 import math
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -36,11 +37,43 @@ from mpc.controller import Command, Controller, StepResult
 from mpc.reference import FrenetError, Trajectory
 from testbed.perturb import add_noise
 from testbed.smoothness import command_smoothness
+from testbed.stats import error_stats, time_stats
 
-CSV_COLUMNS = (
-    "t_s", "x_m", "y_m", "psi_rad", "v_mps", "delta_rad", "s_m", "e_y_m", "e_psi_rad",
-    "v_ref_mps", "a_mps2", "w_delta_radps", "solve_time_ms", "step_time_ms", "status",
-)
+
+class LogRow(NamedTuple):
+    """One control period of one controller, as its CSV has it (SI units): the state the
+    controller saw (before noise), the runner's own Frenet errors, the command and the
+    controller's timing and solver status."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    delta_rad: float
+    s_m: float
+    e_y_m: float
+    e_psi_rad: float
+    v_ref_mps: float
+    a_mps2: float
+    w_delta_radps: float
+    solve_time_ms: float
+    step_time_ms: float
+    status: str
+
+
+CSV_COLUMNS = LogRow._fields
+
+
+class RunStatus(enum.StrEnum):
+    """How a controller's run ended (docs/contract.md, ``status``); a StrEnum, so it is its
+    own value in JSON and text."""
+
+    RUNNING = "running"
+    COMPLETED = "completed"
+    LOST = "lost"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
 
 
 class PlantLike(Protocol):
@@ -90,8 +123,8 @@ class ControllerRun:
     """One controller's run: its log rows, its end status and its counters."""
 
     name: str
-    rows: list[tuple] = field(default_factory=list)
-    status: str = "running"
+    rows: list[LogRow] = field(default_factory=list)
+    status: RunStatus = RunStatus.RUNNING
     error: str = ""
     solver_failures: int = 0
     deadline_misses: int = 0
@@ -128,7 +161,7 @@ class Runner:
         for name, ctrl in controllers.items():
             error = getattr(ctrl, "build_error", None)  # testbed.controllers.UnbuiltController
             if error:
-                self.runs[name].status, self.runs[name].error = "failed", error
+                self.runs[name].status, self.runs[name].error = RunStatus.FAILED, error
         first = next(iter(self.plants.values()))
         self.ts = float(first.control_period_s)
 
@@ -164,13 +197,13 @@ class Runner:
         turn = {"yaw_rate": x0[5]} if x0[5] else {}
         for name, plant in self.plants.items():
             states[name] = plant.reset(*x0[:5], **turn)
-            if self.runs[name].status == "running":
+            if self.runs[name].status is RunStatus.RUNNING:
                 self.controllers[name].reset(states[name])
         n = math.ceil(self.config.duration_s / self.ts - 1e-9)
         try:
             for k in range(n):
                 t = k * self.ts
-                active = [r for r in self.runs.values() if r.status == "running"]
+                active = [r for r in self.runs.values() if r.status is RunStatus.RUNNING]
                 if not active:
                     break
                 for run in active:
@@ -179,19 +212,19 @@ class Runner:
                     progress(k + 1, n)
         except KeyboardInterrupt:
             for run in self.runs.values():
-                if run.status == "running":
-                    run.status = "interrupted"
+                if run.status is RunStatus.RUNNING:
+                    run.status = RunStatus.INTERRUPTED
                     run.error = "interrupted (KeyboardInterrupt)"
             self._collect_estimates()
             return self.runs
         self._collect_estimates()
         for run in self.runs.values():
-            if run.status == "running":
+            if run.status is RunStatus.RUNNING:
                 if self.config.fixed_duration:
-                    run.status = "completed"
+                    run.status = RunStatus.COMPLETED
                 else:
-                    s = run.rows[-1][6] if run.rows else 0.0
-                    run.status = "lost"
+                    s = run.rows[-1].s_m if run.rows else 0.0
+                    run.status = RunStatus.LOST
                     run.error = (f"did not reach the end of the reference in "
                                  f"{self.config.duration_s:.1f} s (s = {s:.2f} of "
                                  f"{self.traj.total_length_m:.2f} m)")
@@ -223,7 +256,7 @@ class Runner:
         try:
             fp = self.traj.project(st.x_m, st.y_m, st.psi_rad, run._s_hint)
         except FrenetError as exc:
-            run.status, run.error = "lost", f"t = {t:.1f} s: {exc}"
+            run.status, run.error = RunStatus.LOST, f"t = {t:.1f} s: {exc}"
             return st
         run._s_hint = fp.s_m
         v_ref = float(self.traj.speed_curvature(fp.s_m)[0])
@@ -231,7 +264,8 @@ class Runner:
         try:
             cmd, res = ctrl.step(t, seen)
         except Exception as exc:  # a controller must not raise; if it does, it failed
-            run.status, run.error = "failed", f"t = {t:.1f} s: controller raised {exc!r}"
+            run.status = RunStatus.FAILED
+            run.error = f"t = {t:.1f} s: controller raised {exc!r}"
             return st
         if not res.status.usable:
             run.solver_failures += 1
@@ -240,18 +274,18 @@ class Runner:
         if (abs(cmd.a_mps2) > cfg.a_max_mps2 * (1 + 1e-6)
                 or abs(cmd.w_delta_radps) > cfg.w_max_radps * (1 + 1e-6)):
             run.constraint_violations += 1
-        run.rows.append((
+        run.rows.append(LogRow(
             t, st.x_m, st.y_m, st.psi_rad, st.v_mps, st.delta_rad, fp.s_m, fp.e_y_m,
             fp.e_psi_rad, v_ref, cmd.a_mps2, cmd.w_delta_radps, res.solve_time_ms,
             res.step_time_ms, res.csv_status,
         ))
         if abs(fp.e_y_m) > cfg.lost_e_y_m or abs(fp.e_psi_rad) > cfg.lost_e_psi_rad:
-            run.status = "lost"
+            run.status = RunStatus.LOST
             run.error = (f"t = {t:.1f} s: e_y {fp.e_y_m:.3f} m, e_psi {fp.e_psi_rad:.3f} rad "
                          f"beyond the bounds {cfg.lost_e_y_m} m, {cfg.lost_e_psi_rad} rad")
             return st
         if self._reached_end(fp.s_m, st.v_mps):
-            run.status = "completed"
+            run.status = RunStatus.COMPLETED
             return st
         # Latency: the command takes effect delay seconds after t; earlier ones hold until then.
         run._pending.append((t + _latency_s(cfg, res), cmd))
@@ -273,40 +307,25 @@ class Runner:
                 st = plant.step(new.a_mps2, new.w_delta_radps, delay_s=offset)
                 run._held = new
         except Exception as exc:
-            run.status, run.error = "failed", f"t = {t:.1f} s: plant: {exc}"
+            run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: plant: {exc}"
         return st
 
 
 # ---------------------------------------------------------------------- metrics
-def _stats(values: Iterable[float]) -> dict:
-    a = np.asarray(list(values), dtype=float)
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        return {"mean": None, "median": None, "p95": None, "max": None}
-    return {"mean": float(a.mean()), "median": float(np.median(a)),
-            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
-
-
-def _err(values: Iterable[float]) -> dict:
-    a = np.asarray(list(values), dtype=float)
-    if a.size == 0:
-        return {"rms": None, "max": None}
-    return {"rms": float(np.sqrt(np.mean(a**2))), "max": float(np.max(np.abs(a)))}
-
-
 def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
     """The contract's per-controller summary (docs/contract.md, summary.json); ``ts`` is the
     control period the rows are apart (for the commands' smoothness, testbed.smoothness)."""
     rows = run.rows
     col = {c: [r[i] for r in rows] for i, c in enumerate(CSV_COLUMNS)}
     out = {
-        "status": run.status if run.status != "running" else "interrupted",
+        "status": str(run.status if run.status is not RunStatus.RUNNING
+                      else RunStatus.INTERRUPTED),
         "steps": len(rows),
-        "lateral_error_m": _err(col["e_y_m"]),
-        "heading_error_rad": _err(col["e_psi_rad"]),
-        "speed_error_mps": _err(np.subtract(col["v_mps"], col["v_ref_mps"])),
-        "solve_time_ms": _stats(col["solve_time_ms"]),
-        "step_time_ms": _stats(col["step_time_ms"]),
+        "lateral_error_m": error_stats(col["e_y_m"]),
+        "heading_error_rad": error_stats(col["e_psi_rad"]),
+        "speed_error_mps": error_stats(np.subtract(col["v_mps"], col["v_ref_mps"])),
+        "solve_time_ms": time_stats(col["solve_time_ms"]),
+        "step_time_ms": time_stats(col["step_time_ms"]),
         "solver_failures": run.solver_failures,
         "deadline_misses": run.deadline_misses,
         "constraint_violations": run.constraint_violations,

@@ -91,7 +91,7 @@ def test_bench_json(capsys, tmp_path, monkeypatch):
 
 def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monkeypatch):
     monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
-    import testbed.runcmd as runcmd
+    import testbed.report as report
 
     seen = {}
 
@@ -99,7 +99,7 @@ def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monk
         seen["total_s"], seen["printed_before"] = total_s, capsys.readouterr().out
         return None
 
-    monkeypatch.setattr(runcmd, "progress_bar", fake_bar)
+    monkeypatch.setattr(report, "progress_bar", fake_bar)
     code, out, _ = run(capsys, "run", "--scenario", "lane-change", "--controllers",
                        "lpv,nmpc-rti", "--plant", "ideal", "--perturb", "mass=1.1",
                        "--seed", "4", "--latency", "5", "--params", "tuned", "--out",
@@ -138,7 +138,9 @@ def _key_paths(d: dict, prefix: str = "") -> set[str]:
         out.add(path)
         # The example's maps of names (controllers, packages, perturbation fields) show one
         # entry each; what is inside a named entry is compared at that entry's level.
-        if isinstance(v, dict) and k not in ("packages", "perturb", "estimates"):
+        if isinstance(v, dict) and k not in ("packages", "perturb", "estimates",
+                                             "reference_options", "params_changes",
+                                             "compensation_changes"):
             out |= _key_paths(v, path + ".")
     return out
 

@@ -81,7 +81,7 @@ def test_completes_at_the_end_of_the_reference(straight_ref):
     assert len(runs["a"].rows) == pytest.approx(31, abs=1)  # 3 m at 1 m/s, one row per 0.1 s
     row = runs["a"].rows[10]
     assert len(row) == len(CSV_COLUMNS)
-    assert row[0] == pytest.approx(1.0) and row[6] == pytest.approx(1.0, abs=1e-6)
+    assert row.t_s == pytest.approx(1.0) and row.s_m == pytest.approx(1.0, abs=1e-6)
 
 
 def test_each_controller_has_its_own_plant_and_the_others_go_on(straight_ref):

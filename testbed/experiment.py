@@ -1,0 +1,230 @@
+"""One record of what a run is made of, and the one function that runs it.
+
+An :class:`Experiment` is plain data (it round-trips through JSON): the reference (a built-in
+scenario, or a trajectory file with its options), the controllers by name with their parameter
+set, the plant preset, the compensation, the perturbations, the latency, the duration and the
+seed. :func:`prepare` turns it into a :class:`Setup` (the reference, the controllers, the run's
+configuration, the plants' factory), checking on the way that the controllers' period is the
+plant's; :func:`run_experiment` runs it. `testbed run`, `testbed bench`, the regression tests
+and the scripts all compose their runs here: none builds one by hand.
+
+The result folder of `testbed run` records the Experiment in ``summary.json``
+(``"experiment"``), and ``testbed run --from DIR`` repeats it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from testbed.csvio import InputError
+
+if TYPE_CHECKING:
+    from mpc.params import MPCParams
+    from mpc.reference import Trajectory
+    from testbed.runner import ControllerRun, RunConfig
+
+# The options that shape a trajectory file (testbed.reference_options), with their defaults.
+REFERENCE_OPTIONS = {"scale": 1.0, "speed": None, "laps": 1, "lower_speed": False,
+                     "smoothing": 0.005, "speed_profile": False, "rest": None, "closed": False,
+                     "safety": 0.97}
+FILE_BOUNDS = (0.5, 1.0)  # lost-track bounds (m, rad) of a reference file (the scenarios' own)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """What a run is made of (module docstring). ``scenario`` or ``trajectory`` names the
+    reference; ``reference_options`` are the file's (REFERENCE_OPTIONS keys);
+    ``params_changes`` and ``compensation_changes`` change the named parameter set and the
+    plant's compensation (a scan's weights or delay); ``perturb`` holds testbed.perturb's
+    fields; ``duration_s`` None is the reference's duration with slack."""
+
+    scenario: str | None = "paper"
+    trajectory: str | None = None
+    reference_options: dict[str, Any] = field(default_factory=dict)
+    controllers: tuple[str, ...] = ("lpv", "nmpc")
+    params: str = "tuned"
+    params_changes: dict[str, Any] = field(default_factory=dict)
+    plant: str = "sav"
+    compensation: bool = True
+    compensation_changes: dict[str, Any] = field(default_factory=dict)
+    perturb: dict[str, Any] = field(default_factory=dict)
+    latency: str | float = "none"
+    duration_s: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "controllers", tuple(self.controllers))
+        # JSON has no tuples: parameter vectors (q, r, e_max...) come back as lists.
+        object.__setattr__(self, "params_changes", {
+            k: tuple(v) if isinstance(v, list) else v for k, v in self.params_changes.items()})
+        if self.trajectory is not None:
+            object.__setattr__(self, "scenario", None)
+        unknown = set(self.reference_options) - set(REFERENCE_OPTIONS)
+        if unknown:
+            raise InputError(f"experiment: unknown reference option(s) {sorted(unknown)}")
+
+    # ------------------------------------------------------------------ plain data
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["controllers"] = list(self.controllers)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: object, where: str = "experiment") -> Experiment:
+        if not isinstance(d, dict):
+            raise InputError(f"{where}: not an experiment (a JSON object is needed)")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise InputError(f"{where}: unknown field(s) {', '.join(unknown)}")
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise InputError(f"{where}: {exc}") from None
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str, where: str = "experiment") -> Experiment:
+        try:
+            return cls.from_dict(json.loads(text), where)
+        except ValueError as exc:
+            raise InputError(f"{where}: not valid JSON ({exc})") from None
+
+    def with_(self, **changes) -> Experiment:
+        return Experiment(**{**self.to_dict(), **changes})
+
+
+@dataclass
+class Setup:
+    """An experiment made concrete: what the runner needs, and what the summary records."""
+
+    experiment: Experiment
+    trajectory: Trajectory
+    name: str  # the scenario's name, or the file's stem
+    source: str
+    params: MPCParams
+    controllers: dict
+    config: RunConfig
+    plant_factory: Callable
+    physics_timestep_s: float
+    control_period_s: float
+
+    def runner(self):
+        from testbed.runner import Runner
+
+        return Runner(self.trajectory, self.controllers, self.plant_factory, self.config)
+
+    def summary(self, runs: dict[str, ControllerRun], wall_s: float) -> dict:
+        """The contract's summary.json of these runs (docs/contract.md)."""
+        from testbed.controllers import describe
+        from testbed.perturb import Perturbation
+        from testbed.results import build_summary
+
+        exp = self.experiment
+        s = build_summary(self.name, self.trajectory, self.source, runs, self.config, exp.plant,
+                          self.physics_timestep_s, self.control_period_s, wall_s, exp.seed,
+                          soft_error_box=self.params.e_max[:3])
+        for n, c in s["controllers"].items():
+            c["description"] = describe(n)
+        s["params"] = exp.params
+        s["perturb"] = Perturbation(**exp.perturb).changes()
+        s["compensation"] = exp.plant if exp.compensation else None
+        s["experiment"] = exp.to_dict()
+        return s
+
+
+def params_changes(params: MPCParams) -> dict[str, Any]:
+    """How ``params`` differs from the preset it is named after (for an Experiment)."""
+    from mpc.params import PRESETS
+
+    base = PRESETS[params.name]
+    return {f.name: getattr(params, f.name) for f in fields(params)
+            if getattr(params, f.name) != getattr(base, f.name)}
+
+
+def build_reference(exp: Experiment) -> tuple[Trajectory, str, str, tuple[float, float]]:
+    """(trajectory, name, source label, lost bounds) of the experiment's reference; an
+    InputError (one line, naming the file) for a reference the car cannot drive."""
+    if exp.trajectory is not None:
+        from testbed.reference_file import load_reference
+
+        o = {**REFERENCE_OPTIONS, **exp.reference_options}
+        path = Path(exp.trajectory)
+        loaded = load_reference(
+            path, scale=o["scale"], speed_mps=o["speed"], laps=o["laps"],
+            lower_speed=o["lower_speed"], smoothing_m=o["smoothing"],
+            speed_profile=o["speed_profile"], rest=o["rest"], closed=o["closed"],
+            safety=o["safety"])
+        return loaded.trajectory, path.stem, str(path), FILE_BOUNDS
+    from testbed.scenarios import scenario
+
+    sc = scenario(exp.scenario or "paper")
+    return sc.trajectory(), sc.name, sc.name, (sc.lost_e_y_m, sc.lost_e_psi_rad)
+
+
+def prepare(exp: Experiment, reference: tuple | None = None) -> Setup:
+    """Build everything the run needs; ``reference`` (build_reference's result) if already
+    built. An InputError if the experiment cannot be run as given."""
+    import numpy as np
+
+    from mpc.params import PRESETS, InconsistentParametersError
+    from testbed.controllers import build_controllers, parse_controllers
+    from testbed.perturb import Perturbation
+    from testbed.plant import Plant
+    from testbed.runner import RunConfig, default_duration_s
+
+    traj, name, source, (lost_y, lost_psi) = reference or build_reference(exp)
+    names = parse_controllers(",".join(exp.controllers))
+    if exp.params not in PRESETS:
+        raise InputError(f"experiment: unknown parameter set {exp.params!r}; choose from "
+                         f"{', '.join(PRESETS)}")
+    params = PRESETS[exp.params]
+    if exp.params_changes:
+        params = params.with_(**exp.params_changes)
+    pert = Perturbation(**exp.perturb)
+    probe = Plant(exp.plant)  # its limits and periods (cheap: no physics is stepped)
+    if abs(params.ts - probe.control_period_s) > 1e-12:
+        raise InputError(f"experiment: the controllers' period {params.ts} s is not the "
+                         f"plant's {probe.control_period_s} s")
+    try:
+        controllers = build_controllers(
+            names, traj, params, plant=exp.plant if exp.compensation else None,
+            solver_max_iter=pert.solver_max_iter,
+            compensation=exp.compensation_changes or None)
+    except InconsistentParametersError as exc:
+        raise InputError(f"{source}: {exc}") from None
+    duration = exp.duration_s if exp.duration_s is not None else default_duration_s(traj)
+    config = RunConfig(duration_s=duration, latency=exp.latency, lost_e_y_m=lost_y,
+                       lost_e_psi_rad=lost_psi, a_max_mps2=probe.a_max_mps2,
+                       w_max_radps=probe.w_delta_max_radps,
+                       fixed_duration=exp.duration_s is not None, noise=pert.noise,
+                       seed=exp.seed, offset_m=pert.offset_m)
+
+    def make_plant():
+        plant = Plant(exp.plant, seed=exp.seed, perturbation=pert if pert.any else None)
+        if pert.patch != 1.0:  # the low-friction band at 40 % of the reference
+            r = traj.sample(0.4 * traj.total_length_m)
+            plant.set_patch(float(r.x_m), float(r.y_m), float(np.cos(r.psi_rad)),
+                            float(np.sin(r.psi_rad)), 1.0, pert.patch)
+        return plant
+
+    return Setup(experiment=exp, trajectory=traj, name=name, source=source, params=params,
+                 controllers=controllers, config=config, plant_factory=make_plant,
+                 physics_timestep_s=probe.dt, control_period_s=probe.control_period_s)
+
+
+def run_experiment(exp: Experiment, progress: Callable[[int, int], None] | None = None
+                   ) -> tuple[Setup, dict[str, ControllerRun]]:
+    """Prepare and run ``exp``; the setup and each controller's run."""
+    setup = prepare(exp)
+    return setup, setup.runner().run(progress=progress)
+
+
+__all__ = ["REFERENCE_OPTIONS", "Experiment", "Setup", "build_reference", "params_changes",
+           "prepare", "run_experiment"]

@@ -1,0 +1,111 @@
+"""What the commands print about a run: the table (every column with its unit), what its
+counters count, the time ratios to the LPV MPC, and the progress bar (stderr)."""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+
+
+def _fmt(v, scale=1.0, digits=4):
+    return "-" if v is None else f"{v * scale:.{digits}g}"
+
+
+RUN_COLUMNS = ("controller", "status", "e_y rms/max (cm)", "e_psi rms/max (rad)",
+               "v err rms/max (m/s)", "solve med/p95/max (ms)", "step med/p95/max (ms)",
+               "fail", "miss", "da (m/s²), dw (rad/s)")
+
+
+def _ratio_baseline(names: list[str]) -> str | None:
+    """The controller the others' times are divided by: ``lpv``, else the first LPV variant."""
+    if "lpv" in names:
+        return "lpv"
+    return next((n for n in names if n.startswith("lpv")), None)
+
+
+def print_run_table(summary: dict) -> None:
+    """The run's table (every column with its unit), what the counters count, and the time
+    ratios to the LPV MPC (the paper's headline figure is the NMPC / LPV MPC ratio)."""
+    rows = []
+    for n, c in summary["controllers"].items():
+        ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
+        so, st = c["solve_time_ms"], c["step_time_ms"]
+        sm = c.get("command_smoothness", {})
+        rows.append([
+            n, c["status"], f"{_fmt(ey['rms'], 100, 3)}/{_fmt(ey['max'], 100, 3)}",
+            f"{_fmt(ep['rms'], 1, 3)}/{_fmt(ep['max'], 1, 3)}",
+            f"{_fmt(ev['rms'], 1, 3)}/{_fmt(ev['max'], 1, 3)}",
+            f"{_fmt(so['median'], 1, 3)}/{_fmt(so['p95'], 1, 3)}/{_fmt(so['max'], 1, 3)}",
+            f"{_fmt(st['median'], 1, 3)}/{_fmt(st['p95'], 1, 3)}/{_fmt(st['max'], 1, 3)}",
+            str(c["solver_failures"]), str(c["deadline_misses"]),
+            f"{_fmt(sm.get('a_change_rms_max_mps2'), 1, 2)}, "
+            f"{_fmt(sm.get('w_change_rms_max_radps'), 1, 2)}",
+        ])
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(RUN_COLUMNS)]
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if i < 2 else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    print(line(RUN_COLUMNS))
+    for r, c in zip(rows, summary["controllers"].values(), strict=True):
+        print(line(r))
+        if c.get("error"):
+            print(f"{'':{widths[0]}s}  {c['error']}")
+    ts_ms = 1e3 * summary.get("control_period_s", 0.1)
+    print(textwrap.fill(
+        f"fail: steps whose solve returned no usable solution (a fallback was applied); miss: "
+        f"steps whose whole controller step took longer than the {ts_ms:g} ms control period; "
+        f"da, dw: the largest RMS over 2 s of the per-period change of a and w_delta", 100))
+    names = list(summary["controllers"])
+    base = _ratio_baseline(names)
+    if base is None or len(names) < 2:
+        return
+    b = summary["controllers"][base]
+    for n in names:
+        if n == base:
+            continue
+        c = summary["controllers"][n]
+        parts = []
+        for key, what in (("solve_time_ms", "solve"), ("step_time_ms", "step")):
+            num, den = c[key], b[key]
+            if (c["steps"] and b["steps"] and den["median"] and den["mean"]
+                    and num["median"] is not None):
+                parts.append(f"{what} {num['median'] / den['median']:.3g}x "
+                             f"(means {num['mean'] / den['mean']:.3g}x)")
+        if parts:
+            paper = ("; the paper: NMPC / LPV MPC optimisation time 7x (means)"
+                     if n.startswith("nmpc") else "")
+            print(f"{n} / {base} time, medians: {', '.join(parts)}{paper}")
+
+
+class _Bar:
+    """Simulated time out of the reference's duration, on stderr (tqdm; off on a pipe)."""
+
+    def __init__(self, total_s: float, desc: str, ts: float) -> None:
+        from tqdm import tqdm
+
+        self._ts = ts
+        self._t = tqdm(total=round(total_s, 1), desc=desc, file=sys.stderr, leave=False,
+                       disable=None, mininterval=0.5,
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s "
+                                  "simulated [{elapsed}<{remaining}]")
+
+    def update(self, k: int) -> None:
+        t = round(k * self._ts, 1)
+        if t > self._t.total:  # a car still short of the end, in the run's slack
+            self._t.total = t
+        self._t.update(t - self._t.n)
+
+    def close(self) -> None:
+        self._t.close()
+
+
+def progress_bar(total_s: float, names: list[str], ts: float):
+    """A progress bar for runs that last more than a few seconds."""
+    if total_s * len(names) < 20.0:
+        return None
+    return _Bar(total_s, ",".join(names), ts)
+
+
+__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar"]

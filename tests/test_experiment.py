@@ -1,0 +1,112 @@
+"""testbed.experiment: one record of a run, plain data, repeatable from its own folder."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from testbed.csvio import InputError
+from testbed.experiment import Experiment, params_changes, prepare
+from testbed.results import compare_runs
+from tests.conftest import run_cli, run_folder
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_an_experiment_round_trips_through_json():
+    exp = Experiment(trajectory="examples/hairpin.csv", reference_options={"speed": 1.2},
+                     controllers=("lpv",), params="table1",
+                     params_changes={"q": [1.0, 2.0, 3.0, 4.0]}, plant="ideal",
+                     compensation=False, perturb={"noise": 0.5}, latency=12.0,
+                     duration_s=3.0, seed=7)
+    back = Experiment.from_json(exp.to_json())
+    assert back == exp
+    # JSON has no tuples: a parameter vector comes back as the tuple MPCParams holds.
+    assert back.params_changes["q"] == (1.0, 2.0, 3.0, 4.0)
+    assert back.scenario is None  # a trajectory file names the reference, not a scenario
+
+
+@pytest.mark.parametrize("text, words", [
+    ('{"scenario": "paper", "colour": "red"}', "unknown field(s) colour"),
+    ('[1, 2]', "not an experiment"),
+    ('{"scenario": ', "not valid JSON"),
+    ('{"reference_options": {"sped": 1}}', "unknown reference option"),
+])
+def test_a_malformed_experiment_is_one_line(text, words):
+    with pytest.raises(InputError, match=None) as info:
+        Experiment.from_json(text, "x.json")
+    assert words in str(info.value) and "\n" not in str(info.value)
+
+
+def test_prepare_refuses_a_controller_period_that_is_not_the_plants():
+    from mpc.params import TUNED
+
+    exp = Experiment(scenario="lane-change", controllers=("lpv",), plant="ideal",
+                     params_changes={"ts": TUNED.ts / 2})
+    with pytest.raises(InputError, match="period"):
+        prepare(exp)
+
+
+def test_params_changes_names_only_what_differs():
+    from mpc.params import TUNED
+
+    assert params_changes(TUNED) == {}
+    assert params_changes(TUNED.with_(gamma=3.0)) == {"gamma": 3.0}
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A run of a reference file, its folder recording the experiment and the file's copy."""
+    src = tmp_path_factory.mktemp("src") / "hairpin.csv"
+    shutil.copy(REPO / "examples" / "hairpin.csv", src)
+    out = run_folder(tmp_path_factory, "--trajectory", str(src), "--speed", "1.0",
+                     "--duration", "2", "--controllers", "lpv", "--plant", "ideal", "--seed", "3",
+                     "--perturb", "noise=0.5", "--no-plots", "--no-replay")
+    src.unlink()  # --from must not need the original file
+    return out
+
+
+def test_the_result_folder_records_its_experiment(recorded):
+    s = json.loads((recorded / "summary.json").read_text())
+    exp = Experiment.from_dict(s["experiment"])
+    assert exp.controllers == ("lpv",) and exp.plant == "ideal" and exp.seed == 3
+    assert exp.perturb == {"noise": 0.5} and exp.duration_s == 2.0
+    assert exp.reference_options == {"speed": 1.0}
+    assert (recorded / "input.csv").read_bytes() == (REPO / "examples" / "hairpin.csv"
+                                                     ).read_bytes()
+
+
+def test_from_repeats_the_run_bit_identically(recorded, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    again = tmp_path / "again"
+    code, _, err = run_cli(capsys, "run", "--from", str(recorded), "--out", str(again),
+                           "--no-plots", "--no-replay")
+    assert code == 0, err
+    # Timing columns aside, every byte of every controller's CSV: a seeded run is
+    # deterministic, and the noise's seed is part of the record.
+    assert compare_runs(recorded, again) == []
+
+
+def test_from_refuses_shaping_options_and_foreign_folders(recorded, tmp_path, capsys):
+    code, _, err = run_cli(capsys, "run", "--from", str(recorded), "--seed", "4",
+                           "--out", str(tmp_path / "x"))
+    assert code == 2 and "--seed" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli(capsys, "run", "--from", str(tmp_path), "--out",
+                           str(tmp_path / "y"))
+    assert code == 2 and "no summary.json" in err
+
+
+def test_the_comparison_sees_a_different_run(recorded, tmp_path, capsys, monkeypatch):
+    """The check above can fail: another noise seed gives other rows."""
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    other = tmp_path / "other"
+    code, _, err = run_cli(capsys, "run", "--trajectory", str(recorded / "input.csv"),
+                           "--speed", "1.0", "--duration", "2", "--controllers", "lpv",
+                           "--plant", "ideal", "--seed", "4", "--perturb", "noise=0.5",
+                           "--out", str(other), "--no-plots", "--no-replay")
+    assert code == 0, err
+    diffs = compare_runs(recorded, other)
+    assert len(diffs) == 1 and diffs[0].startswith("lpv.csv: line 2 differs")
