@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,11 +49,12 @@ from mpc.controller import (
 )
 from mpc.feasibility import check_consistency
 from mpc.horizon import path_horizon
-from mpc.models import NU, NX, Scaling, lpv_zoh
+from mpc.models import NU, NX, Scaling, scheduling_rho2
 from mpc.params import TABLE1, MPCParams
-from mpc.qp import BACKENDS, check_point, make_backend
+from mpc.prediction import Condensed, PredictionModel, condense
+from mpc.qp import BACKENDS, Ellipsoid, QPProblem, QPSolution, make_backend
 from mpc.reference import FrenetError, Trajectory
-from mpc.terminal import TerminalIngredients, scaled_system, synthesize
+from mpc.terminal import TerminalIngredients, synthesize
 
 TERMINAL_SETS = ("exact", "polytope", "none")
 
@@ -63,6 +65,34 @@ _F24 = np.vstack([
     np.array([[1, a, b, c] for a in (1, -1) for b in (1, -1) for c in (1, -1)], dtype=float),
 ])
 _H24 = np.concatenate([np.full(4, 1 / math.sqrt(2)), np.full(8, math.sqrt(2))])
+
+
+class Schedule(NamedTuple):
+    """The scheduling parameters over the horizon (eqs. 22-23), entries j = 0..N: the reference
+    speed v_r (m/s) and curvature kappa (1/m) at s_j, rho1 = v_r and rho2."""
+
+    v_r: NDArray
+    kappa: NDArray
+    rho1: NDArray
+    rho2: NDArray
+
+
+class TerminalAt(NamedTuple):
+    """The terminal ingredients at rho_N: cost P (eq. 21), set matrix Pset and Y = Pset^-1
+    (None without a certificate)."""
+
+    P: NDArray | None
+    Pset: NDArray | None
+    Y: NDArray | None
+
+
+class Plan(NamedTuple):
+    """What a step keeps of its QP to read the solution: the condensed predictions, z_ref,0..N
+    and the terminal set's matrix (None: no terminal set)."""
+
+    prediction: Condensed
+    z_ref: NDArray
+    Pset: NDArray | None
 
 
 class LPVMPC:
@@ -113,7 +143,7 @@ class LPVMPC:
         self._soft = bool(params.soft_error_box)
         self._ns = NX if self._soft else 0  # slacks of the error box, one per error component
         self._nv = self._n + self._ns
-        (self._a0, self._a1, self._a2), self._bz = scaled_system(params)
+        self._model = PredictionModel(params)
         self._sc = Scaling(params.scaling)
         self._q = np.asarray(params.q)
         self._R = np.asarray(params.r)
@@ -188,37 +218,35 @@ class LPVMPC:
         self._s_hint = fp.s_m
         x0 = np.array([fp.e_y_m, fp.e_psi_rad, state.v_mps, state.delta_rad])
         z0 = self._sc.to_scaled(x0)
-        _s_j, v_r, kap = self._horizon(fp.s_m)
-        rho1 = v_r
-        rho2 = kap * math.cos(fp.e_psi_rad) / (1.0 - kap * fp.e_y_m)
+        sched = self._schedule(fp.s_m, fp.e_y_m, fp.e_psi_rad)
         try:
-            sol, qp, zref, solve_s, iters = self._solve_once(z0, rho1, rho2, v_r, kap)
+            sol, plan = self._solve_once(z0, sched)
         except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
             # A solver or linear-algebra error is a failed step, counted, never raised.
             return self._fallback(t0, Status.FAILED, 0.0, 0, fp.s_m, fp.e_y_m, fp.e_psi_rad,
-                                  float(v_r[0]), f"{type(exc).__name__}: {exc}")
+                                  float(sched.v_r[0]), f"{type(exc).__name__}: {exc}")
+        solve_s, iters = sol.solve_time_s, sol.iterations
         if self.reschedule and sol.status.usable:
-            z_pred = self._predict(qp, z0, sol.x)
-            xp = self._sc.to_physical(z_pred)
-            _s2, v2, k2 = self._horizon(fp.s_m, speeds=xp[:, 2])
-            rho2b = k2 * np.cos(xp[:, 1]) / (1.0 - k2 * xp[:, 0])
+            # Step 3's second pass: rho from the predicted speeds and errors of the first plan.
+            xp = self._sc.to_physical(plan.prediction.states(z0, sol.x[: self._n]))
+            sched2 = self._schedule(fp.s_m, xp[:, 0], xp[:, 1], speeds=xp[:, 2])
             try:
-                sol2, qp2, zref2, t2, it2 = self._solve_once(z0, v2, rho2b, v2, k2, x_warm=sol.x)
+                sol2, plan2 = self._solve_once(z0, sched2, x_warm=sol.x)
             except (ValueError, RuntimeError, np.linalg.LinAlgError):
                 sol2 = None  # keep the first solution
             if sol2 is not None:
-                solve_s += t2
-                iters += it2
+                solve_s += sol2.solve_time_s
+                iters += sol2.iterations
                 if sol2.status.usable:
-                    sol, qp, zref, v_r = sol2, qp2, zref2, v2
+                    sol, plan, sched = sol2, plan2, sched2
         if not sol.status.usable:
             return self._fallback(t0, sol.status, solve_s * 1e3, iters, fp.s_m, fp.e_y_m,
-                                  fp.e_psi_rad, float(v_r[0]), sol.message)
+                                  fp.e_psi_rad, float(sched.v_r[0]), sol.message)
         U = sol.x[: self._n]
         u0 = self._fb.accept(U.reshape(-1, NU))
-        z_pred = self._predict(qp, z0, U)
-        e_n = z_pred[-1] - zref[-1]
-        term = float(e_n @ qp["Pset"] @ e_n) if qp["Pset"] is not None else math.nan
+        z_pred = plan.prediction.states(z0, U)
+        e_n = z_pred[-1] - plan.z_ref[-1]
+        term = float(e_n @ plan.Pset @ e_n) if plan.Pset is not None else math.nan
         cmd = Command(float(u0[0] / p.ts), float(u0[1] / p.ts))
         res = StepResult(
             status=sol.status,
@@ -229,7 +257,7 @@ class LPVMPC:
             s_m=fp.s_m,
             e_y_m=fp.e_y_m,
             e_psi_rad=fp.e_psi_rad,
-            v_ref_mps=float(v_r[0]),
+            v_ref_mps=float(sched.v_r[0]),
             predicted_states=self._sc.to_physical(z_pred),
             predicted_inputs=U.reshape(-1, NU) / p.ts,
             terminal_value=term,
@@ -255,44 +283,49 @@ class LPVMPC:
             k[:-1][moving] = dpsi[moving] / ds[moving]  # path_horizon's arrays are fresh
         return s, v, k
 
-    def _solve_once(self, z0, rho1, rho2, v_r, kap, x_warm=None):
-        qp = self._build(z0, rho1, rho2, v_r, kap)
+    def _schedule(self, s0: float, e_y: float | NDArray, e_psi: float | NDArray,
+                  speeds: NDArray | None = None) -> Schedule:
+        """Eqs. (22)-(23) over the horizon from s0 (step 3): rho1_j = v_r(s_j) and rho2_j from
+        the curvature there, with the errors frozen at the measurement (scalars) or, when
+        rescheduling, the first plan's predicted errors (arrays, one per j)."""
+        _s, v_r, kap = self._horizon(s0, speeds)
+        return Schedule(v_r=v_r, kappa=kap, rho1=v_r, rho2=scheduling_rho2(kap, e_y, e_psi))
+
+    def _solve_once(self, z0: NDArray, sched: Schedule, x_warm: NDArray | None = None
+                    ) -> tuple[QPSolution, Plan]:
+        """Build this step's QP (eqs. 17-21) and solve it, warm started from the shifted
+        previous plan (or ``x_warm``)."""
+        qp, plan = self._build(z0, sched)
         if x_warm is None and self._plan is not None:
             x_warm = np.concatenate([self._plan[NU:], self._plan[-NU:], np.zeros(self._ns)])
-        sol = self._qp.solve(qp["H"], qp["f"], self._lb, self._ub, qp["C"], qp["lo"], qp["up"],
-                             qp["ell"], x_warm)
-        sol = check_point(sol, self._lb, self._ub, qp["C"], qp["lo"], qp["up"])
-        return sol, qp, qp["zref"], sol.solve_time_s, sol.iterations
+        return self._qp.solve(qp, x_warm), plan
 
-    def _build(self, z0, rho1, rho2, v_r, kap) -> dict:
-        """Condensed QP matrices for this step (step 4)."""
+    def _build(self, z0: NDArray, sched: Schedule) -> tuple[QPProblem, Plan]:
+        """The condensed QP of one step (step 4), piece by piece."""
+        n_h = self.params.horizon
+        A, B = self._model.at(sched.rho1[:n_h], sched.rho2[:n_h])  # eqs. (11), (13)-(14)
+        pred = condense(A, B, z0)
+        z_ref = self._reference(sched)
+        c = pred.free - z_ref[1:].reshape(-1)  # e_1..e_N with U = 0 (eq. 16)
+        term = self._terminal_at(np.array([sched.rho1[n_h], sched.rho2[n_h]]))
+        H, f = self._cost(pred, c, term.P)
+        C, lo, up, ell = self._constraints(pred, c, term)
+        plan = Plan(pred, z_ref, term.Pset if self.terminal_set != "none" else None)
+        return QPProblem(H, f, self._lb, self._ub, C, lo, up, ell), plan
+
+    def _reference(self, sched: Schedule) -> NDArray:
+        """z_ref,0..N = S^-1 (0, 0, v_r, L kappa) (eq. 15), the states the errors of eq. (16)
+        are taken from; L kappa is the LPV model's steady-state steering."""
         p = self.params
-        n_h = p.horizon
-        L = p.wheelbase_m
-        # A_z(rho_j) for j = 0..N-1 (eq. 11, scaled by eq. 13).
-        if p.discretisation == "zoh":
-            A, Bs = lpv_zoh(rho1[:n_h], rho2[:n_h], p.ts, L)
-            A, Bs = self._sc.A(A), self._sc.B_stack(Bs)
-        else:
-            A = np.broadcast_to(self._a0, (n_h, NX, NX)).copy()
-            A += rho1[:n_h, None, None] * self._a1 + rho2[:n_h, None, None] * self._a2
-            Bs = np.broadcast_to(self._bz, (n_h, NX, NU))
-        Phi = np.empty((n_h, NX, NX))
-        Gam = np.zeros((n_h, NX, n_h * NU))  # block row j: z_{j+1} = Phi_j z0 + Gam_j U
-        Phi[0] = A[0]
-        Gam[0, :, :NU] = Bs[0]
-        for j in range(1, n_h):
-            Phi[j] = A[j] @ Phi[j - 1]
-            Gam[j, :, : j * NU] = A[j] @ Gam[j - 1, :, : j * NU]
-            Gam[j, :, j * NU : (j + 1) * NU] = Bs[j]
-        G = Gam.reshape(n_h * NX, n_h * NU)
-        free = (Phi @ z0).reshape(-1)  # z_1..z_N with U = 0
-        zref = np.zeros((n_h + 1, NX))
-        zref[:, 2] = v_r / p.scaling[2]
-        zref[:, 3] = L * kap / p.scaling[3]
-        c = free - zref[1:].reshape(-1)  # e_1..e_N with U = 0
-        # Terminal ingredients at the predicted terminal parameter rho_N.
-        rho_n = np.array([rho1[n_h], rho2[n_h]])
+        z_ref = np.zeros((p.horizon + 1, NX))
+        z_ref[:, 2] = sched.v_r / p.scaling[2]
+        z_ref[:, 3] = p.wheelbase_m * sched.kappa / p.scaling[3]
+        return z_ref
+
+    def _terminal_at(self, rho_n: NDArray) -> TerminalAt:
+        """The terminal cost P(rho_N) of eq. (21) and the terminal set's matrix Pset(rho_N)
+        (:mod:`mpc.terminal`) at the predicted terminal parameter."""
+        Y = Pset = P = None
         if self.terminal is not None:
             # Clipped into the certified box: below v_min (a rest phase) the certificate does
             # not hold, and the set of the box's edge is used (docs/lpv_mpc.md).
@@ -300,10 +333,16 @@ class LPVMPC:
             Y = self.terminal.Y_at(rho_n)
             Pset = np.linalg.inv(Y)
             P = self.terminal.gamma * Pset
-        else:
-            Y = Pset = None
         if self._terminal_P is not None:
             P = self._terminal_P
+        return TerminalAt(P=P, Pset=Pset, Y=Y)
+
+    def _cost(self, pred: Condensed, c: NDArray, P: NDArray) -> tuple[NDArray, NDArray]:
+        """Eqs. (18)-(21) in U (and the error box's slacks): J = sum_j<N (e_j' Q e_j +
+        u_j' R u_j) + e_N' P e_N with e = c + G U, plus the input-change weight r_du and the
+        slacks' weights, as 0.5 x' H x + f' x (the constant dropped)."""
+        n = self._n
+        G = pred.G
         Gs, Gn = G[: -NX], G[-NX:]
         cs, cn = c[: -NX], c[-NX:]
         qs = self._qs_t
@@ -315,21 +354,28 @@ class LPVMPC:
             fu[:NU] -= 2.0 * self._r_du0 * self._u_prev
         Hu = 2.0 * Hu
         Hu = 0.5 * (Hu + Hu.T)
-        if self._soft:
-            H = np.zeros((self._nv, self._nv))
-            H[: self._n, : self._n] = Hu
-            H[self._n :, self._n :] = np.diag(self._slack_h)
-            f = np.concatenate([fu, self._slack_f])
-        else:
-            H, f = Hu, fu
-        # Constraint rows: Delta-u (constant, set in __init__), error box, (polytope).
+        if not self._soft:
+            return Hu, fu
+        H = np.zeros((self._nv, self._nv))
+        H[:n, :n] = Hu
+        H[n:, n:] = np.diag(self._slack_h)
+        return H, np.concatenate([fu, self._slack_f])
+
+    def _constraints(self, pred: Condensed, c: NDArray, term: TerminalAt
+                     ) -> tuple[NDArray, NDArray, NDArray, Ellipsoid | None]:
+        """Eq. (17)'s constraints beyond the input box (eq. 15's scaled bounds): the input
+        change |u_j - u_j-1| <= du_max from the last applied input, the error box |e_j| <=
+        e_max (soft: up to its slack), and the terminal set, as the ellipsoid or the 24-cell
+        inside it. Rows lo <= C x <= up, and the ellipsoid."""
+        n_h = self.params.horizon
+        G = pred.G
         emax = self._emax_t
         du = self._du_t
         du_lo, du_hi = -du, du.copy()
         du_lo[:NU] += self._u_prev
         du_hi[:NU] += self._u_prev
         n = self._n
-        C = self._C
+        C = self._C  # the Delta-u rows and the slacks' columns are constant (set in __init__)
         ne = NX * n_h
         if self._soft:
             # e <= emax + eps and -e <= emax + eps, as one-sided rows
@@ -345,25 +391,17 @@ class LPVMPC:
             up = [du_hi, emax - c]
             row = n + ne
         ell = None
-        Tn = Gn if not self._soft else np.hstack([Gn, np.zeros((NX, self._ns))])
+        Gn, cn = G[-NX:], c[-NX:]
         if self.terminal_set == "polytope":
-            cy = np.linalg.cholesky(Y)
+            cy = np.linalg.cholesky(term.Y)
             F = _F24 @ np.linalg.inv(cy)
             C[row:, :n] = F @ Gn
             lo.append(-_H24 - F @ cn)
             up.append(_H24 - F @ cn)
         elif self.terminal_set == "exact":
-            ell = (Tn, cn, Pset)
-        return {
-            "H": H, "f": f, "C": C, "lo": np.concatenate(lo),
-            "up": np.concatenate(up), "ell": ell, "zref": zref, "Phi": Phi, "G": G,
-            "Pset": Pset if self.terminal_set != "none" else None,
-        }
-
-    def _predict(self, qp: dict, z0: NDArray, x: NDArray) -> NDArray:
-        """Predicted scaled states z_0..z_N (x: the QP's solution, inputs first)."""
-        z = (qp["Phi"] @ z0).reshape(-1) + qp["G"] @ x[: self._n]
-        return np.vstack([z0, z.reshape(-1, NX)])
+            Tn = Gn if not self._soft else np.hstack([Gn, np.zeros((NX, self._ns))])
+            ell = Ellipsoid(Tn, cn, term.Pset)
+        return C, np.concatenate(lo), np.concatenate(up), ell
 
     def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):
         """Shifted previous plan, then a gentle stop (never raises); eq. (11) units / T_s."""

@@ -101,23 +101,9 @@ def scheduling_rho2(kappa: ArrayLike, e_y: float, e_psi: float) -> NDArray:
     return k * np.cos(e_psi) / (1.0 - k * e_y)
 
 
-def lpv_A(rho1: ArrayLike, rho2: ArrayLike, ts: float, wheelbase: float) -> NDArray:
-    """Eq. (11): A(rho) = A0 + A1 rho1 + A2 rho2 (Euler discretisation of eq. 10), vectorised.
-
-    Returns shape (..., 4, 4) for array-valued rho.
-    """
-    r1 = np.asarray(rho1, dtype=float)
-    r2 = np.asarray(rho2, dtype=float)
-    shape = np.broadcast(r1, r2).shape
-    a = np.broadcast_to(np.eye(NX), (*shape, NX, NX)).copy()
-    a[..., 0, 1] = ts * r1
-    a[..., 1, 3] = ts * r1 / wheelbase
-    a[..., 1, 2] = -ts * r2
-    return a
-
-
 def lpv_affine_terms(ts: float, wheelbase: float) -> tuple[NDArray, NDArray, NDArray]:
-    """A0, A1, A2 of eq. (11)."""
+    """A0, A1, A2 of eq. (11), A(rho) = A0 + A1 rho1 + A2 rho2 (the Euler discretisation of
+    eq. 10); mpc.prediction scales them and is the one place that evaluates A(rho)."""
     a0 = np.eye(NX)
     a1 = np.zeros((NX, NX))
     a1[0, 1] = ts

@@ -38,7 +38,7 @@ from mpc.horizon import path_horizon
 from mpc.models import kinematic_casadi
 from mpc.nmpc import NXC, physical_weights, rk4_casadi
 from mpc.params import TABLE1, MPCParams
-from mpc.qp import check_point, make_backend
+from mpc.qp import QPProblem, make_backend
 from mpc.reference import FrenetError, Trajectory
 
 
@@ -179,8 +179,7 @@ class NMPCRTI:
             lo = np.concatenate([lo_du, -emax - e0f])
             up = np.concatenate([up_du, emax - e0f])
         try:
-            sol = self._qp.solve(H, f, lb, ub, C, lo, up, None, None)
-            sol = check_point(sol, lb, ub, C, lo, up)
+            sol = self._qp.solve(QPProblem(H, f, lb, ub, C, lo, up))
         except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
             return self._fallback(t0, Status.FAILED, 0.0, fp.s_m, fp.e_y_m, fp.e_psi_rad,
                                   float(v[0]), f"{type(exc).__name__}: {exc}")

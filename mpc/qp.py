@@ -18,8 +18,11 @@ How each backend takes the ellipsoid:
 - **OSQP** cannot take a cone. The MPC gives it a polytope inside the ellipsoid instead, as
   extra rows of C, and reports that it did.
 
-Every backend is set up once with a fixed sparsity and then only updated. Each returns a status
-mapped to :class:`mpc.controller.Status`, its iteration count and the solver's wall time.
+A problem is a :class:`QPProblem` record. As osqp-python presents it, every backend is set up
+once with a fixed sparsity (at its first :meth:`QPBackend.solve`), then only updated with the
+numbers of the next problem, warm started where the solver takes it, and solved. Each returns a
+status mapped to :class:`mpc.controller.Status`, its iteration count and the solver's wall
+time; the base class refuses a returned point that breaks a constraint (:func:`check_point`).
 """
 
 from __future__ import annotations
@@ -37,6 +40,31 @@ BACKENDS = ("daqp", "osqp", "clarabel")
 DAQP_INF = 1e30
 ELLIPSOID_TOL = 1e-6  # accepted e' M e - 1 for the cutting planes (solver accuracy)
 MAX_CUTS = 8
+
+
+@dataclass(frozen=True)
+class Ellipsoid:
+    """The terminal constraint (c + T U)' M (c + T U) <= 1."""
+
+    T: NDArray
+    c: NDArray
+    M: NDArray
+
+
+@dataclass(frozen=True)
+class QPProblem:
+    """The numbers of one QP (module docstring): cost 0.5 U' H U + f' U, input box lb..ub,
+    rows lo <= C U <= up, the terminal ellipsoid ``ell`` (None: none). Sizes are fixed by the
+    backend; infinite bounds must stay infinite from one problem to the next (structure)."""
+
+    H: NDArray
+    f: NDArray
+    lb: NDArray
+    ub: NDArray
+    C: NDArray
+    lo: NDArray
+    up: NDArray
+    ell: Ellipsoid | None = None
 
 
 @dataclass
@@ -67,7 +95,9 @@ def to_csc(M: NDArray, pattern: tuple[NDArray, NDArray]) -> sparse.csc_matrix:
 
 
 class QPBackend:
-    """Base: sizes fixed at construction; :meth:`solve` takes the numbers of one problem."""
+    """Base: sizes fixed at construction; :meth:`solve` takes the numbers of one problem.
+
+    A backend implements :meth:`_solve` (set up on its first call, update afterwards)."""
 
     name = ""
     exact_ellipsoid = False
@@ -75,18 +105,12 @@ class QPBackend:
     def __init__(self, n: int, m: int, ellipsoid: bool) -> None:
         self.n, self.m, self.ellipsoid = n, m, ellipsoid
 
-    def solve(
-        self,
-        H: NDArray,
-        f: NDArray,
-        lb: NDArray,
-        ub: NDArray,
-        C: NDArray,
-        lo: NDArray,
-        up: NDArray,
-        ell: tuple[NDArray, NDArray, NDArray] | None,
-        x_warm: NDArray | None,
-    ) -> QPSolution:
+    def solve(self, qp: QPProblem, x_warm: NDArray | None = None) -> QPSolution:
+        """Solve ``qp``, warm started from ``x_warm`` where the solver takes it; a returned
+        point that breaks a constraint is refused (status FAILED, :func:`check_point`)."""
+        return check_point(self._solve(qp, x_warm), qp)
+
+    def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
         raise NotImplementedError
 
 
@@ -111,7 +135,8 @@ class DaqpBackend(QPBackend):
         self._set_up = False
         self._sense = np.zeros(n + rows, dtype=np.int32)
 
-    def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
+    def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
+        H, f, lb, ub, C, lo, up, ell = qp.H, qp.f, qp.lb, qp.ub, qp.C, qp.lo, qp.up, qp.ell
         n, m = self.n, self.m
         A, bu, bl = self._A, self._bu, self._bl
         A[:m] = C
@@ -138,7 +163,7 @@ class DaqpBackend(QPBackend):
         cuts = 0
         status = _daqp_status(flag)
         if status.usable and ell is not None:
-            T, c, M = ell
+            T, c, M = ell.T, ell.c, ell.M
             for _ in range(self._cuts):
                 e = c + T @ x
                 val = float(e @ M @ e)
@@ -200,7 +225,8 @@ class OsqpBackend(QPBackend):
         # machine cannot change their result.
         self._time_limit = None if time_limit_s is None else float(time_limit_s)
 
-    def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
+    def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
+        H, f, lb, ub, C, lo, up = qp.H, qp.f, qp.lb, qp.ub, qp.C, qp.lo, qp.up
         n = self.n
         A = np.vstack([np.eye(n), C])
         lo_all = np.concatenate([lb, lo])
@@ -255,7 +281,8 @@ class ClarabelBackend(QPBackend):
         self._solver = None
         self._p_pat = csc_pattern((n, n), upper=True)
 
-    def solve(self, H, f, lb, ub, C, lo, up, ell, x_warm):
+    def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
+        H, f, lb, ub, C, lo, up = qp.H, qp.f, qp.lb, qp.ub, qp.C, qp.lo, qp.up
         n = self.n
         eye = np.eye(n)
         # Infinite bounds are structural (the same every step): keep only the finite rows.
@@ -266,7 +293,7 @@ class ClarabelBackend(QPBackend):
         b = [ub[k_ub], -lb[k_lb], up[k_up], -lo[k_lo]]
         cones = [self._cl.NonnegativeConeT(int(sum(int(k.sum()) for k in self._rows)))]
         if self.ellipsoid:
-            T, c, M = ell
+            T, c, M = qp.ell.T, qp.ell.c, qp.ell.M
             L = np.linalg.cholesky(M)
             blocks.append(np.vstack([np.zeros((1, n)), -L.T @ T]))
             b.append(np.concatenate([[1.0], L.T @ c]))
@@ -312,16 +339,15 @@ class ClarabelBackend(QPBackend):
 FEASIBILITY_TOL = 1e-4
 
 
-def check_point(
-    sol: QPSolution, lb: NDArray, ub: NDArray, C: NDArray, lo: NDArray, up: NDArray
-) -> QPSolution:
-    """Refuse (status FAILED, with the violation) a usable solution that breaks a constraint."""
+def check_point(sol: QPSolution, qp: QPProblem) -> QPSolution:
+    """Refuse (status FAILED, with the violation) a usable solution that breaks a constraint
+    (the terminal ellipsoid aside: each backend holds it to its own accuracy)."""
     if sol.x is None:
         return sol
-    cu = C @ sol.x
+    cu = qp.C @ sol.x
     viol = max(
-        float(np.max(lb - sol.x, initial=0.0)), float(np.max(sol.x - ub, initial=0.0)),
-        float(np.max(lo - cu, initial=0.0)), float(np.max(cu - up, initial=0.0)),
+        float(np.max(qp.lb - sol.x, initial=0.0)), float(np.max(sol.x - qp.ub, initial=0.0)),
+        float(np.max(qp.lo - cu, initial=0.0)), float(np.max(cu - qp.up, initial=0.0)),
     )
     if viol > FEASIBILITY_TOL:
         return QPSolution(None, Status.FAILED, sol.iterations, sol.solve_time_s, sol.cuts,

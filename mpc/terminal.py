@@ -4,7 +4,8 @@ Error dynamics in scaled coordinates (eqs. 13-16), with the input deviation u~ =
 
     e+ = A_z(rho) e + B_z(rho) u~
 
-with (A_z, B_z) the model the MPC predicts with (:func:`prediction_model`): eq. (11) as printed
+with (A_z, B_z) the model the MPC predicts with (:mod:`mpc.prediction`, the one place that
+chooses the discretisation for the controller and for this synthesis): eq. (11) as printed
 (``"euler"``: A_z = S^-1 (A0 + A1 rho1 + A2 rho2) S, B_z = S^-1 B), or the exact discretisation
 of eq. (10) with rho frozen over the period (``"zoh"``, :func:`mpc.models.lpv_zoh`).
 
@@ -71,12 +72,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mpc.envelope import OperatingEnvelope, ParameterBox, envelope_for
-from mpc.models import B_EQ11, NX, Scaling, lpv_affine_terms, lpv_zoh
+from mpc.models import B_EQ11, NX, Scaling
 from mpc.params import MPCParams
+from mpc.prediction import prediction_model, scaled_system
 
 __all__ = ["MARGIN", "CertificateError", "ParameterBox", "TerminalIngredients",
-           "TerminalSynthesisError", "certificate_key", "prediction_model", "scaled_system",
-           "synthesize", "verify"]
+           "TerminalSynthesisError", "certificate_key", "synthesize", "verify"]
 
 # Bump when the synthesis or the check changes what a certificate means (keys change with it).
 SYNTHESIS_VERSION = 2
@@ -94,23 +95,6 @@ class TerminalSynthesisError(RuntimeError):
 
 class CertificateError(ValueError):
     """A certificate (a JSON dict) that is malformed: wrong keys, shapes, types or values."""
-
-
-def prediction_model(params: MPCParams, rho1: float, rho2: float) -> tuple[NDArray, NDArray]:
-    """A_z(rho), B_z(rho) of the model the MPC predicts with (``params.discretisation``)."""
-    sc = Scaling(params.scaling)
-    if params.discretisation == "zoh":
-        a, b = lpv_zoh(rho1, rho2, params.ts, params.wheelbase_m)
-        return sc.A(a), sc.B(b)
-    (a0, a1, a2), bz = scaled_system(params)
-    return a0 + rho1 * a1 + rho2 * a2, bz
-
-
-def scaled_system(params: MPCParams) -> tuple[tuple[NDArray, NDArray, NDArray], NDArray]:
-    """(A0_z, A1_z, A2_z) and B_z of the scaled error dynamics (eqs. 11, 13-14)."""
-    sc = Scaling(params.scaling)
-    a0, a1, a2 = lpv_affine_terms(params.ts, params.wheelbase_m)
-    return (sc.A(a0), sc.A(a1), sc.A(a2)), sc.B(B_EQ11)
 
 
 def _model_description(params: MPCParams) -> dict:

@@ -14,13 +14,13 @@ import pytest
 from mpc.envelope import envelope_for
 from mpc.feasibility import DEFAULT_ENVELOPE, check_feasibility
 from mpc.params import PRESETS, TABLE1, TUNED
+from mpc.prediction import prediction_model
 from mpc.reference import Trajectory
 from mpc.terminal import (
     MARGIN,
     CertificateError,
     TerminalIngredients,
     certificate_key,
-    prediction_model,
     verify,
 )
 from testbed.terminal_cache import load_certificate, read_certificate, shipped_path

@@ -15,14 +15,13 @@ from mpc.models import (
     kinematic_casadi,
     kinematic_rhs,
     kinematic_rk4,
-    lpv_A,
     lpv_B,
 )
 from mpc.params import TABLE1, InconsistentParametersError
+from mpc.prediction import PredictionModel, condense, scaled_system
 from mpc.terminal import (
     ParameterBox,
     TerminalSynthesisError,
-    scaled_system,
     synthesize,
     verify,
 )
@@ -79,11 +78,40 @@ def test_frenet_model_agrees_with_the_cartesian_model():
 
 
 def test_lpv_form_matches_eq_11():
-    a = lpv_A(1.5, 0.4, 0.1, L)
-    assert a[0, 1] == pytest.approx(0.15)
-    assert a[1, 3] == pytest.approx(0.15 / L)
-    assert a[1, 2] == pytest.approx(-0.04)
+    """The model the controller predicts with (mpc.prediction, Euler as in Table 1), taken
+    back to physical units (eq. 13: A = S A_z S^-1, B = S B_z), is eq. (11) as printed."""
+    model = PredictionModel(TABLE1)
+    mpc = LPVMPC(from_segments([Segment.straight(30.0, 1.0)]), TABLE1, terminal=None,
+                 terminal_P=np.eye(4), terminal_set="none")
+    assert mpc._model.discretisation == "euler"  # the controller's own model is this one
+    a_z, b_z = model.at(1.5, 0.4)
+    S = np.diag(TABLE1.scaling)
+    a = S @ a_z @ np.linalg.inv(S)
+    expected = np.eye(4)
+    expected[0, 1], expected[1, 3], expected[1, 2] = 0.15, 0.15 / L, -0.04
+    np.testing.assert_allclose(a, expected, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(S @ b_z, [[0, 0], [0, 0], [1, 0], [0, 1]], atol=1e-15)
     np.testing.assert_array_equal(lpv_B(0.1), 0.1 * np.array([[0, 0], [0, 0], [1, 0], [0, 1]]))
+    # vectorised over the horizon, each entry the scalar model
+    A, B = model.at(np.array([0.5, 1.5]), np.array([0.0, 0.4]))
+    np.testing.assert_array_equal(A[1], a_z)
+    np.testing.assert_array_equal(B[1], b_z)
+
+
+@pytest.mark.parametrize("discretisation", ["euler", "zoh"])
+def test_condensing_is_the_recursion(discretisation):
+    """Eq. (14) stacked: Phi z0 + G U is z_j+1 = A_j z_j + B_j u_j applied N times
+    (tolerance: round-off of ten 4x4 products)."""
+    rng = np.random.default_rng(1)
+    n_h = TABLE1.horizon
+    model = PredictionModel(TABLE1.with_(discretisation=discretisation))
+    A, B = model.at(rng.uniform(0.5, 2.0, n_h), rng.uniform(-1.0, 1.0, n_h))
+    z0, U = rng.normal(size=4), rng.normal(size=2 * n_h)
+    z = [z0]
+    for j in range(n_h):
+        z.append(A[j] @ z[-1] + B[j] @ U[2 * j : 2 * j + 2])
+    np.testing.assert_allclose(condense(A, B, z0).states(z0, U), np.array(z), rtol=1e-12,
+                               atol=1e-12)
 
 
 def test_rk4_is_fourth_order():
