@@ -67,6 +67,7 @@ from collections import deque
 from dataclasses import replace
 
 from mpc.controller import Command, Controller, MeasuredState, State, StepResult
+from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference import Trajectory
 from mpc.vehicle import SAV, VehicleParams
 
@@ -434,6 +435,13 @@ class DelayUndersteerCompensator:
         self.inner = inner
         self.name = inner.name
         self.traj = traj
+        # The predicted pose's tracker is the inner controller's own (mpc.frenet): projected
+        # here for the understeer terms, the inner controller reads the same point. A plug-in
+        # controller without one gets its own.
+        self.tracker = getattr(inner, "tracker", None) or FrenetTracker(traj)
+        # The measured pose, for the reference's time now; the runner shares it when the
+        # controller sees the true pose (testbed.runner).
+        self.measured_tracker = FrenetTracker(traj)
         self.ts = ts
         self.delay_s = float(delay_s)
         self.understeer = understeer
@@ -472,9 +480,9 @@ class DelayUndersteerCompensator:
         # (time sent, steering set point then, rate sent): the servo input's history.
         self._hist: deque[tuple[float, float, float]] = deque(maxlen=self._n_hist)
         self._sp: float | None = None if state is None else float(state.delta_rad)
-        self._s_hint: float | None = None
+        self.tracker.reset()
         self._drive_ready = False
-        self._s_hint_now: float | None = None
+        self.measured_tracker.reset()
         self.estimator.reset()
         self._theta = 1.0
         self._delay_ready = False
@@ -632,7 +640,7 @@ class DelayUndersteerCompensator:
             # The inner controller's reference starts where the predicted pose projects (s);
             # the set point must meet the reference ``delay + lag`` after now.
             lead = dr.delay_s + dr.tau_s
-            s_now = self._s_hint_now if self._s_hint_now is not None else s
+            s_now = self.measured_tracker.s_m if self.measured_tracker.s_m is not None else s
             t0 = float(self.traj.time_at(s_now))
             v_lead = self.traj.speed_curvature(float(self.traj.s_at_time(t0 + lead)))[0]
             v_seen += self.traj.speed_curvature(s)[0] - v_lead
@@ -663,17 +671,15 @@ class DelayUndersteerCompensator:
                 self._drive_ready = True
             self.drive.advance(t_s)
             try:  # where the car is now, for the reference's speed the set point must lead
-                self._s_hint_now = self.traj.project(state.x_m, state.y_m, state.psi_rad,
-                                                     self._s_hint_now).s_m
-            except ValueError:
-                pass
+                self.measured_tracker.track(state.x_m, state.y_m, state.psi_rad)
+            except FrenetError:
+                pass  # the last arc length found stands
         pred = self._predict(t_s, state, horizon)
         s = None
         if self.understeer:
             try:
-                s = self.traj.project(pred.x_m, pred.y_m, pred.psi_rad, self._s_hint).s_m
-                self._s_hint = s
-            except ValueError:
+                s = self.tracker.track(pred.x_m, pred.y_m, pred.psi_rad).s_m
+            except FrenetError:
                 s = None
         off = self._offset(s) if s is not None else 0.0
         # The inner controller sees a kinematic car: steering without the understeer offset.

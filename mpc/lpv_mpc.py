@@ -48,12 +48,13 @@ from mpc.controller import (
     fallback_step,
 )
 from mpc.feasibility import check_consistency
+from mpc.frenet import FrenetError, FrenetTracker
 from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling, scheduling_rho2
 from mpc.params import TABLE1, MPCParams
 from mpc.prediction import Condensed, PredictionModel, condense
 from mpc.qp import BACKENDS, Ellipsoid, QPProblem, QPSolution, make_backend
-from mpc.reference import FrenetError, Trajectory
+from mpc.reference import Trajectory
 from mpc.terminal import TerminalIngredients, synthesize
 
 TERMINAL_SETS = ("exact", "polytope", "none")
@@ -126,6 +127,7 @@ class LPVMPC:
         if terminal_set == "exact" and backend == "osqp":
             raise ValueError("OSQP cannot take the terminal ellipsoid; use terminal_set='polytope'")
         self.traj = traj
+        self.tracker = FrenetTracker(traj)  # the compensator may share it (mpc.frenet)
         self.params = params
         self.feasibility = check_consistency(traj, params)
         # The terminal certificate covers the parameters' whole operating envelope
@@ -188,8 +190,8 @@ class LPVMPC:
 
     # --------------------------------------------------------------------- state
     def reset(self, state: MeasuredState | None = None) -> None:
-        """Forget the warm start and the previous plan."""
-        self._s_hint: float | None = None
+        """Forget the warm start, the previous plan and where the car was."""
+        self.tracker.reset()
         self._fb = PlanFallback(self._umax, self._dumax)  # eq. (11) units
 
     @property
@@ -211,11 +213,10 @@ class LPVMPC:
         t0 = time.perf_counter()
         p = self.params
         try:
-            fp = self.traj.project(state.x_m, state.y_m, state.psi_rad, self._s_hint)
+            fp = self.tracker.track(state.x_m, state.y_m, state.psi_rad)
         except FrenetError as exc:
             return self._fallback(t0, Status.FAILED, 0.0, 0, math.nan, math.nan, math.nan,
                                   math.nan, str(exc))
-        self._s_hint = fp.s_m
         x0 = np.array([fp.e_y_m, fp.e_psi_rad, state.v_mps, state.delta_rad])
         z0 = self._sc.to_scaled(x0)
         sched = self._schedule(fp.s_m, fp.e_y_m, fp.e_psi_rad)

@@ -46,10 +46,11 @@ from mpc.controller import (
     fallback_step,
 )
 from mpc.feasibility import check_consistency
+from mpc.frenet import FrenetError, FrenetTracker
 from mpc.horizon import path_horizon
 from mpc.models import kinematic_casadi
 from mpc.params import TABLE1, MPCParams
-from mpc.reference import FrenetError, Trajectory
+from mpc.reference import Trajectory
 
 NXC = 5  # x, y, psi, v, delta
 
@@ -96,6 +97,7 @@ class NMPC:
         import casadi as ca
 
         self.traj = traj
+        self.tracker = FrenetTracker(traj)  # the compensator may share it (mpc.frenet)
         self.params = params
         check_consistency(traj, params)
         self.name = name or ("nmpc" if expand else "nmpc-noexpand")
@@ -194,7 +196,7 @@ class NMPC:
         self.reset()
 
     def reset(self, state: MeasuredState | None = None) -> None:
-        self._s_hint: float | None = None
+        self.tracker.reset()
         self._w: NDArray | None = None
         self._lam_x: NDArray | None = None
         self._lam_g: NDArray | None = None
@@ -211,11 +213,10 @@ class NMPC:
         t0 = time.perf_counter()
         n = self._n
         try:
-            fp = self.traj.project(state.x_m, state.y_m, state.psi_rad, self._s_hint)
+            fp = self.tracker.track(state.x_m, state.y_m, state.psi_rad)
         except FrenetError as exc:
             return self._fallback(t0, Status.FAILED, 0.0, 0, math.nan, math.nan, math.nan,
                                   math.nan, str(exc))
-        self._s_hint = fp.s_m
         ref, v_r = self._reference(fp.s_m)
         # psi unwrapped against the reference heading, so e_psi is small and continuous.
         psi = float(ref[2, 0]) + fp.e_psi_rad

@@ -34,12 +34,13 @@ from mpc.controller import (
     fallback_step,
 )
 from mpc.feasibility import check_consistency
+from mpc.frenet import FrenetError, FrenetTracker
 from mpc.horizon import path_horizon
 from mpc.models import kinematic_casadi
 from mpc.nmpc import NXC, physical_weights, rk4_casadi
 from mpc.params import TABLE1, MPCParams
 from mpc.qp import QPProblem, make_backend
-from mpc.reference import FrenetError, Trajectory
+from mpc.reference import Trajectory
 
 
 class NMPCRTI:
@@ -52,6 +53,7 @@ class NMPCRTI:
         import casadi as ca
 
         self.traj = traj
+        self.tracker = FrenetTracker(traj)  # the compensator may share it (mpc.frenet)
         self.params = params
         check_consistency(traj, params)
         self.name = name
@@ -84,7 +86,7 @@ class NMPCRTI:
         self.reset()
 
     def reset(self, state: MeasuredState | None = None) -> None:
-        self._s_hint: float | None = None
+        self.tracker.reset()
         self._X: NDArray | None = None  # (N+1, 5)
         self._U: NDArray | None = None  # (N, 2)
         self._fb = PlanFallback(self._umax, self._du)
@@ -94,11 +96,10 @@ class NMPCRTI:
         n = self._n
         p = self.params
         try:
-            fp = self.traj.project(state.x_m, state.y_m, state.psi_rad, self._s_hint)
+            fp = self.tracker.track(state.x_m, state.y_m, state.psi_rad)
         except FrenetError as exc:
             return self._fallback(t0, Status.FAILED, 0.0, math.nan, math.nan, math.nan,
                                   math.nan, str(exc))
-        self._s_hint = fp.s_m
         s, v, k = path_horizon(self.traj, fp.s_m, n, p.ts)
         r = self.traj.sample(s)
         ref = np.column_stack([r.x_m, r.y_m, r.psi_rad, v, np.arctan(p.wheelbase_m * k)])

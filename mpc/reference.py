@@ -151,7 +151,6 @@ it is continuous in s). Build with the ``from_*`` class methods.
         # Plain-float copies for the scalar evaluators on the control step's hot path.
         object.__setattr__(self, "_length", float(self.ds_m * (len(self.x) - 1)))
         object.__setattr__(self, "_n", len(self.x) - 1)
-        object.__setattr__(self, "_last_projection", [None, None])  # [arguments, FrenetPoint]
         # The Hermite slopes of x and y, computed once: per call they cost O(table), about
         # 0.3 ms on a 100 m reference at 5 mm, for 11 points of an MPC horizon.
         object.__setattr__(self, "_cos_psi", np.cos(self.psi))
@@ -311,20 +310,9 @@ it is continuous in s). Build with the ``from_*`` class methods.
         candidate is refined by Newton's method on (p - r(s)) . t(s) = 0, whose derivative is
         -(1 - kappa e_y). Raises :class:`FrenetError` where 1 - kappa e_y <= 0 (Assumption 2).
 
-        The last result is kept: the compensator (mpc.compensation) and the controller it wraps
-        project the same predicted pose from the same hint each step, and the second asks for
-        work already done. The result is a pure function of the arguments, so this changes no
-        value.
+        A pure function of its arguments; a control loop follows a car with
+        :class:`mpc.frenet.FrenetTracker`, which keeps the hint.
         """
-        key = (x, y, psi, s_hint, window_m)
-        if self._last_projection[0] == key:
-            return self._last_projection[1]
-        fp = self._project(x, y, psi, s_hint, window_m)
-        self._last_projection[:] = [key, fp]
-        return fp
-
-    def _project(self, x: float, y: float, psi: float, s_hint: float | None,
-                 window_m: float) -> FrenetPoint:
         p = np.array([x, y], dtype=float)
         s0 = None
         if s_hint is not None:

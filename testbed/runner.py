@@ -34,7 +34,8 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from mpc.controller import Command, Controller, StepResult
-from mpc.reference import FrenetError, Trajectory
+from mpc.frenet import FrenetError, FrenetTracker
+from mpc.reference import Trajectory
 from testbed.perturb import add_noise
 from testbed.smoothness import command_smoothness
 from testbed.stats import error_stats, time_stats
@@ -130,7 +131,7 @@ class ControllerRun:
     deadline_misses: int = 0
     constraint_violations: int = 0
     estimates: dict = field(default_factory=dict)  # what the controller estimated, at the end
-    _s_hint: float | None = None
+    tracker: FrenetTracker | None = None  # the plant's true pose, for the log (mpc.frenet)
     _pending: list[tuple[float, Command]] = field(default_factory=list)
     _held: Command = field(default_factory=lambda: Command(0.0, 0.0))
 
@@ -157,8 +158,14 @@ class Runner:
         self.controllers = controllers
         self.config = config
         self.plants = {name: plant_factory() for name in controllers}
-        self.runs = {name: ControllerRun(name) for name in controllers}
+        self.runs = {name: ControllerRun(name, tracker=FrenetTracker(traj))
+                     for name in controllers}
         for name, ctrl in controllers.items():
+            shared = getattr(ctrl, "measured_tracker", None)  # mpc.compensation
+            if shared is not None and config.noise == 0.0:
+                # The controller sees the true pose: one tracker answers the log's question
+                # and the controller's, and the pose is projected once (mpc.frenet).
+                self.runs[name].tracker = shared
             error = getattr(ctrl, "build_error", None)  # testbed.controllers.UnbuiltController
             if error:
                 self.runs[name].status, self.runs[name].error = RunStatus.FAILED, error
@@ -254,11 +261,10 @@ class Runner:
         plant = self.plants[run.name]
         ctrl = self.controllers[run.name]
         try:
-            fp = self.traj.project(st.x_m, st.y_m, st.psi_rad, run._s_hint)
+            fp = run.tracker.track(st.x_m, st.y_m, st.psi_rad)
         except FrenetError as exc:
             run.status, run.error = RunStatus.LOST, f"t = {t:.1f} s: {exc}"
             return st
-        run._s_hint = fp.s_m
         v_ref = float(self.traj.speed_curvature(fp.s_m)[0])
         seen = add_noise(st, cfg.noise, self._rng[run.name]) if cfg.noise > 0 else st
         try:

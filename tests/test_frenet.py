@@ -1,0 +1,79 @@
+"""mpc.frenet.FrenetTracker: following a car along the reference, one projection per pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc.frenet import FrenetError, FrenetTracker
+from mpc.generators import Segment, from_segments
+from mpc.reference import Trajectory
+from testbed.scenarios import scenario
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """The number of projections computed (Trajectory.project calls)."""
+    calls = [0]
+    real = Trajectory.project
+
+    def project(self, *a, **k):
+        calls[0] += 1
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Trajectory, "project", project)
+    return calls
+
+
+def test_the_same_pose_is_projected_once(counted):
+    traj = from_segments([Segment.straight(10.0, 1.0)])
+    tr = FrenetTracker(traj)
+    a = tr.track(2.0, 0.1, 0.05)
+    b = tr.track(2.0, 0.1, 0.05)
+    assert b is a and counted[0] == 1
+    c = tr.track(2.1, 0.1, 0.05)
+    assert counted[0] == 2 and c.s_m == pytest.approx(2.1, abs=1e-12)
+    tr.reset()
+    tr.track(2.1, 0.1, 0.05)
+    assert counted[0] == 3 and tr.s_m == pytest.approx(2.1, abs=1e-12)
+
+
+def test_the_tracker_stays_on_its_pass_where_a_path_crosses_itself():
+    """The figure eight crosses itself at its centre: a global search could jump to the
+    other branch there, the hint keeps the car on its own (s increases steadily)."""
+    traj = scenario("lemniscate").trajectory()
+    tr = FrenetTracker(traj)
+    s = np.linspace(0.0, traj.length_m, 400)
+    r = traj.sample(s)
+    found = [tr.track(float(x), float(y), float(p)).s_m for x, y, p in
+             zip(r.x_m, r.y_m, r.psi_rad, strict=True)]
+    np.testing.assert_allclose(found, s, atol=1e-6)
+
+
+def test_a_pose_with_no_projection_keeps_the_hint():
+    traj = from_segments([Segment.arc(3.0, np.pi / 2, 1.0)])  # radius 1.91 m
+    tr = FrenetTracker(traj)
+    tr.track(0.5, 0.0, 0.0)
+    s = tr.s_m
+    centre = traj.sample(s)
+    k = centre.kappa_1pm
+    n = np.array([-np.sin(centre.psi_rad), np.cos(centre.psi_rad)])
+    beyond = np.array([centre.x_m, centre.y_m]) + 1.5 / k * n  # past the centre of curvature
+    with pytest.raises(FrenetError):
+        tr.track(float(beyond[0]), float(beyond[1]), 0.0)
+    assert tr.s_m == s
+
+
+def test_a_compensated_period_projects_each_pose_once(counted):
+    """Runner, compensator and inner controller: the car's pose and the predicted pose, one
+    projection each per period (the runner shares the compensator's tracker of the measured
+    pose; the compensator shares its inner controller's tracker of the predicted pose)."""
+    from testbed.experiment import Experiment, prepare
+
+    setup = prepare(Experiment(scenario="lane-change", controllers=("lpv",), plant="sav",
+                               duration_s=2.0))
+    runner = setup.runner()
+    counted[0] = 0
+    runs = runner.run()
+    steps = len(runs["lpv"].rows)
+    assert steps == 20 and counted[0] == 2 * steps
