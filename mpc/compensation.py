@@ -69,7 +69,7 @@ from dataclasses import replace
 from mpc.controller import Command, Controller, MeasuredState, State, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference import Trajectory
-from mpc.vehicle import SAV, VehicleParams
+from mpc.vehicle import SAV, SAV_ACTUATORS, VehicleParams
 
 # Below this speed the linear tyre model is far outside its identified range (its stiffness
 # polynomials turn negative at about 0.3 m/s) and its slip angles blow up: the prediction uses
@@ -100,7 +100,8 @@ class DriveModel:
     yet sent cannot act before ``delay_s``.
     """
 
-    def __init__(self, ts: float, delay_s: float = 0.134, tau_s: float = 0.19) -> None:
+    def __init__(self, ts: float, delay_s: float = SAV_ACTUATORS.drive_delay_s,
+                 tau_s: float = SAV_ACTUATORS.drive_tau_s) -> None:
         if delay_s < 0.0 or tau_s <= 0.0:
             raise ValueError("the drive's delay must be >= 0 and its lag > 0")
         self.ts, self.delay_s, self.tau_s = float(ts), float(delay_s), float(tau_s)
@@ -420,11 +421,11 @@ class DelayUndersteerCompensator:
         vehicle: VehicleParams = SAV,
         delta_max_rad: float = 0.7,
         w_max_radps: float = 3.0,
-        steer_delay_s: float = 0.184,
-        servo_tau_s: float = 0.065,
+        steer_delay_s: float = SAV_ACTUATORS.steer_delay_s,
+        servo_tau_s: float = SAV_ACTUATORS.servo_tau_s,
         tyre_lag: bool = True,
         drive_delay_s: float | None = None,
-        drive_tau_s: float = 0.19,
+        drive_tau_s: float = SAV_ACTUATORS.drive_tau_s,
         estimate_understeer: bool = False,
         estimator_mode: str = "steady",
         estimate_in_prediction: bool = True,

@@ -43,6 +43,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc.vehicle import SAV
+
 
 class InconsistentParametersError(ValueError):
     """The parameters cannot hold this reference (eqs. 24-25)."""
@@ -63,7 +65,7 @@ class MPCParams:
     du_max: tuple[float, float] = (0.05, 0.3)  # eq. (11) units per period
     v_limits_mps: tuple[float, float] = (0.0, 2.4)
     delta_max_rad: float = 0.7
-    wheelbase_m: float = 0.174
+    wheelbase_m: float = SAV.wheelbase_m
     gamma: float = 1000.0  # terminal cost P = gamma Y^-1 (see mpc.terminal)
     # Soft error box: |e_j,i| <= e_max,i + eps_i with eps >= 0 costing w1 sum eps + w2 sum eps^2
     # (scaled units). With w1 above the constraints' multipliers the soft problem has the hard

@@ -113,5 +113,28 @@ class ActuatorLimits:
     headroom: float = 0.85
 
 
+@dataclass(frozen=True)
+class ActuatorModel:
+    """What the controllers' compensation (mpc.compensation) knows of the actuators' dynamics
+    (VEHICLE.md, "Actuators"; the plant's own figures are in the MJCF, and tests/test_plant.py
+    pins these to them).
+
+    - ``steer_delay_s``: the steering servo's input delay (MJCF ``servo_delay_s``);
+    - ``servo_tau_s``: the servo's lag as one time constant: the slow pole of its second-order
+      response, 1 / (w_n (zeta - sqrt(zeta^2 - 1))) = 0.0647 s for the MJCF's w_n = 49.06
+      rad/s and zeta = 1.744, rounded to 65 ms;
+    - ``drive_delay_s``: the drive's input delay (MJCF ``drive_delay_s``);
+    - ``drive_tau_s``: the ESC speed loop's lag as one time constant, fitted to open-loop
+      acceleration steps on the `sav` plant (scripts/tuning_scan.py --actuators; the MJCF has
+      the loop's gains, not this figure).
+    """
+
+    steer_delay_s: float = 0.184
+    servo_tau_s: float = 0.065
+    drive_delay_s: float = 0.134
+    drive_tau_s: float = 0.19
+
+
 SAV = VehicleParams()
 SAV_LIMITS = ActuatorLimits()
+SAV_ACTUATORS = ActuatorModel()

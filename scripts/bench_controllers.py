@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 
@@ -27,6 +26,7 @@ from mpc.controller import State
 from mpc.lpv_mpc import LPVMPC
 from mpc.models import kinematic_rk4
 from mpc.params import TABLE1
+from testbed.atomic import write_json
 from testbed.bench import DEFAULT_CONTROLLERS, WARMUP, time_on_states
 from testbed.controllers import build_controllers
 from testbed.scenarios import scenario
@@ -94,11 +94,10 @@ def main() -> int:
               f"{s['median'] / base_solve:7.1f} {t['median']:9.4f} {t['p95']:7.4f} "
               f"{t['max']:7.3f} {t['median'] / base:7.1f} {v['failures']:5d}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"scenario": args.scenario, "states": len(states),
-                       "repeats": args.repeats, "controllers": out,
-                       "environment": {"python": sys.version.split()[0],
-                                       "machine": platform.machine()}}, f, indent=1)
+        write_json(args.json, {"scenario": args.scenario, "states": len(states),
+                               "repeats": args.repeats, "controllers": out,
+                               "environment": {"python": sys.version.split()[0],
+                                               "machine": platform.machine()}})
     return 0
 
 

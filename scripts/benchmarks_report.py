@@ -41,6 +41,7 @@ def main() -> int:
                        help="rewrite BENCHMARKS.md (keeping the blocks other scripts own)")
     where.add_argument("--out", type=Path, metavar="FILE", help="write the report to FILE")
     args = ap.parse_args()
+    from testbed.atomic import write_text
     from testbed.bench import DEFAULT_CONTROLLERS, bench
     from testbed.cli import main as cli
     from testbed.docblocks import blocks
@@ -112,7 +113,7 @@ def main() -> int:
     # Sections other scripts own (between "<!-- begin: scripts/X -->" and its end mark) are
     # kept as they are: this script does not measure them.
     old = target.read_text() if target.exists() else ""
-    target.write_text("\n".join(lines) + "\n" + "\n\n".join(blocks(old)) + "\n")
+    write_text(target, "\n".join(lines) + "\n" + "\n\n".join(blocks(old)) + "\n")
     print(f"wrote {target}", file=sys.stderr)
     return 0
 

@@ -16,6 +16,7 @@ import argparse
 import json
 import time
 
+from testbed.atomic import write_text
 from testbed.regression import BASELINE_FILE, make_baselines
 
 
@@ -50,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = make_baselines()
     if args.write:
         BASELINE_FILE.parent.mkdir(parents=True, exist_ok=True)
-        BASELINE_FILE.write_text(json.dumps(doc, indent=1) + "\n")
+        write_text(BASELINE_FILE, json.dumps(doc, indent=1) + "\n")
     for name, entry in doc["scenarios"].items():
         for c, e in entry.items():
             b = e["baseline"]

@@ -84,7 +84,7 @@ def actuators() -> None:
     """The drive's lag and the course's effective delay, fitted to open-loop steps on `sav`."""
     import math
 
-    from mpc.vehicle import SAV
+    from mpc.vehicle import SAV, SAV_ACTUATORS
     from testbed.plant import Plant
 
     print("| speed (m/s) | drive lag after 0.134 s (s) | fit RMS (mm/s) | course delay (s) | "
@@ -102,7 +102,7 @@ def actuators() -> None:
                     v.append(p.state().v_mps)
         t, v = np.array(t), np.array(v)
         tt = np.arange(0.0, 4.0, 1e-3)
-        u = v0 + 0.5 * np.clip(tt - 0.5 - 0.134, 0.0, 0.5)
+        u = v0 + 0.5 * np.clip(tt - 0.5 - SAV_ACTUATORS.drive_delay_s, 0.0, 0.5)
         best = (math.inf, 0.0)
         for tau in np.arange(0.05, 0.40, 0.01):
             y = np.empty_like(tt)

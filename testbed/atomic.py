@@ -64,8 +64,19 @@ def write_text(path: Path, text: str) -> Path:
     return Path(path)
 
 
-def write_json(path: Path, data: Any, default: Callable | None = None) -> Path:
-    text = json.dumps(data, indent=1, allow_nan=False, default=default)
+def _jsonable(x: Any) -> Any:
+    """numpy scalars as the Python numbers they hold (a summary's statistics are numpy's)."""
+    item = getattr(x, "item", None)
+    if callable(item) and getattr(x, "shape", None) == ():
+        return item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def write_json(path: Path, data: Any, default: Callable | None = _jsonable,
+               allow_nan: bool = False) -> Path:
+    """JSON with one-space indents; NaN refused unless ``allow_nan`` (strict JSON readers
+    reject it)."""
+    text = json.dumps(data, indent=1, allow_nan=allow_nan, default=default)
     return write_text(path, text)
 
 

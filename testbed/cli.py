@@ -423,9 +423,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_summarize(args: argparse.Namespace) -> int:
+    from testbed.atomic import write_json
     from testbed.outdir import in_use
     from testbed.report import print_run_table
-    from testbed.results import rebuild_summary, write_json_atomic
+    from testbed.results import rebuild_summary
 
     if not (args.dir / "summary.json").exists():
         raise InputError(f"{args.dir}: not a result folder (no summary.json)")
@@ -433,7 +434,7 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
     if owner:
         raise InputError(f"{args.dir}: a run is still writing it (process {owner})")
     summary, changed = rebuild_summary(args.dir)
-    write_json_atomic(args.dir / "summary.json", summary)
+    write_json(args.dir / "summary.json", summary)
     print_run_table(summary)
     what = f" ({', '.join(changed)} marked interrupted)" if changed else ""
     print(f"rebuilt {args.dir / 'summary.json'} from the CSVs{what}")
@@ -441,10 +442,11 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    from testbed.atomic import write_json
     from testbed.bench import DEFAULT_CONTROLLERS, bench, table
     from testbed.controllers import parse_controllers
     from testbed.outdir import check_output_file
-    from testbed.results import environment, write_json_atomic
+    from testbed.results import environment
 
     names = parse_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
     if args.json is not None:
@@ -457,7 +459,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
           f"first steps of each pass excluded; times in ms")
     print(table(results))
     if args.json is not None:
-        write_json_atomic(args.json, {"scenario": args.scenario, "states": n,
+        write_json(args.json, {"scenario": args.scenario, "states": n,
                                       "repeats": args.repeats, "controllers": results,
                                       "environment": environment()})
         print(f"wrote {args.json}")

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from mpc.params import TABLE1, InconsistentParametersError, MPCParams
+from mpc.vehicle import SAV_ACTUATORS
 
 if TYPE_CHECKING:
     from mpc.controller import Controller
@@ -105,11 +106,12 @@ def parse_controllers(text: str) -> list[str]:
 
 
 # What each plant preset gets around every controller (mpc.compensation): the `sav` car has the
-# actuator delays (0.184 s steering + the servo's 65 ms lag), the identified tyres' understeer
-# and their lateral lag; `ideal` has none of them. The base delay was chosen by measurement
-# (docs/tuning.md).
+# actuator delays (mpc.vehicle.SAV_ACTUATORS: 0.184 s steering + the servo's 65 ms lag, the
+# drive's), the identified tyres' understeer and their lateral lag; `ideal` has none of them.
+# The base delay was chosen by measurement (docs/tuning.md).
 COMPENSATION = {"sav": {"delay_s": 0.28, "understeer": True, "tyre_lag": True,
-                        "drive_delay_s": 0.134, "drive_tau_s": 0.19,
+                        "drive_delay_s": SAV_ACTUATORS.drive_delay_s,
+                        "drive_tau_s": SAV_ACTUATORS.drive_tau_s,
                         "estimate_understeer": True, "estimate_delay": True}, "ideal": None}
 
 

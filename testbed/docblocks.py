@@ -10,6 +10,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from testbed.atomic import write_text
+
 BLOCK = re.compile(r"<!-- begin: (\S+) -->.*?<!-- end: \1 -->", re.S)
 
 
@@ -44,7 +46,7 @@ def replace_block(path: Path, owner: str, body: str, append: bool = True) -> Non
         doc = doc.rstrip() + "\n\n" + new + "\n"
     else:
         raise ValueError(f"{path}: no block {begin}")
-    path.write_text(doc, encoding="utf-8")
+    write_text(path, doc)
 
 
 def blocks(text: str) -> list[str]:

@@ -15,7 +15,7 @@ from matplotlib.ticker import MaxNLocator
 
 from mpc.feasibility import FeasibilityReport, demand
 from mpc.reference import Trajectory
-from mpc.vehicle import SAV_LIMITS, ActuatorLimits
+from mpc.vehicle import SAV, SAV_LIMITS, ActuatorLimits
 from testbed.atomic import save_figure
 
 
@@ -162,7 +162,7 @@ def plot_run(
     runs: dict[str, list[tuple]],
     out_dir: str | Path,
     title: str = "",
-    wheelbase_m: float = 0.174,
+    wheelbase_m: float = SAV.wheelbase_m,
     limits: ActuatorLimits = SAV_LIMITS,
     bounds: dict[str, float] | None = None,
     statuses: dict[str, tuple[str, str]] | None = None,

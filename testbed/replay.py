@@ -29,16 +29,19 @@ from pathlib import Path
 
 import numpy as np
 
+from mpc.vehicle import SAV
 from testbed.csvio import InputError, numeric_columns, read_json, read_rows
 
 ASSETS = Path(__file__).with_name("replay_assets")
 # matplotlib's default cycle (tab10), so that a car has the same colour in the figures.
 CAR_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
                "#7f7f7f", "#bcbd22", "#17becf"]
-# The SAV's geometry (VEHICLE.md), in metres.
-GEOMETRY = {"wheelbase_m": 0.174, "track_m": 0.087, "wheel_radius_m": 0.03182,
-            "wheel_width_m": 0.024, "body_length_m": 0.25, "body_width_m": 0.09,
-            "body_height_m": 0.04, "body_z_m": 0.045}
+# The SAV's geometry in metres: the identified figures from mpc.vehicle; the body's, for
+# drawing only, about the MJCF's chassis box (0.25 m by 0.09 m).
+GEOMETRY = {"wheelbase_m": SAV.wheelbase_m, "track_m": SAV.track_m,
+            "wheel_radius_m": SAV.wheel_radius_m, "wheel_width_m": 0.024,
+            "body_length_m": 0.25, "body_width_m": 0.09, "body_height_m": 0.04,
+            "body_z_m": 0.045}
 Z_STEP_M = 0.006  # each car drawn this much higher than the one before it
 WIDTH_STEP = 0.15  # and this much narrower
 LOG_COLUMNS = ("t_s", "x_m", "y_m", "psi_rad", "delta_rad", "v_mps", "e_y_m", "e_psi_rad")

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from mpc.reference import Trajectory
-from testbed.atomic import WriteError, write_csv, write_json
+from testbed.atomic import WriteError, write_csv
 from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
 from testbed.smoothness import reference_demand
 
@@ -58,16 +58,6 @@ def environment() -> dict:
             pk[p] = None
     return {"python": platform.python_version(), "packages": pk, "cpu": _cpu(),
             "cores": os.cpu_count(), "git_commit": _git_commit()}
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    write_json(path, data, default=_jsonable)
-
-
-def _jsonable(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def build_summary(
@@ -261,7 +251,6 @@ __all__ = [
     "export_reference",
     "rebuild_summary",
     "write_figures_and_replay",
-    "write_json_atomic",
     "write_logs",
     "write_reference",
 ]

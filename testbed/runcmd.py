@@ -111,11 +111,11 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def _run_in(out: Path, args, exp, reference, source: bytes | None) -> int:
-    from testbed.atomic import atomic_open
+    from testbed.atomic import atomic_open, write_json
     from testbed.experiment import prepare
     from testbed.livelog import LiveLog
     from testbed.report import progress_bar
-    from testbed.results import write_json_atomic, write_reference
+    from testbed.results import write_reference
     from testbed.runner import CSV_COLUMNS, Clock, RunStatus
     from testbed.signals import STOP
 
@@ -128,7 +128,7 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None) -> int:
     first = setup.summary(runner.runs, clock.elapsed_s)
     for c in first["controllers"].values():
         c["status"], c["error"] = str(RunStatus.INTERRUPTED), NOT_FINISHED
-    write_json_atomic(out / "summary.json", first)
+    write_json(out / "summary.json", first)
     write_reference(out, traj)
     if source is not None:
         with atomic_open(out / INPUT_COPY, "wb") as f:
@@ -175,13 +175,14 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None) -> int:
 
 def _write_folder(out: Path, args, runs, setup, summary: dict, clock) -> int:
     """The results, most precious first; every file is attempted."""
+    from testbed.atomic import write_json
     from testbed.report import print_run_table
-    from testbed.results import write_figures_and_replay, write_json_atomic, write_logs
+    from testbed.results import write_figures_and_replay, write_logs
     from testbed.signals import STOP
 
     problems: list[str] = []
     try:
-        write_json_atomic(out / "summary.json", summary)
+        write_json(out / "summary.json", summary)
     except WriteError as exc:
         problems.append(str(exc))
     problems += write_logs(out, runs)

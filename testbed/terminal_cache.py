@@ -109,15 +109,18 @@ def write_certificate(path: Path, ing: TerminalIngredients,
                       warn: Callable[[str], None] | None = _stderr) -> bool:
     """Write ``ing`` to ``path`` atomically; a failure (read-only home, full disk) is reported
     and returns False: the cache is an optimisation, the certificate in memory stands."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    from testbed.atomic import WriteError, describe, write_text
+
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(ing.to_dict(), indent=1))
-        os.replace(tmp, path)
-        return True
     except OSError as exc:
         if warn is not None:
-            warn(f"warning: cannot write the terminal certificate {path} ({exc.strerror})")
+            warn(f"warning: cannot write the terminal certificate {path} ({describe(exc)})")
         return False
-    finally:
-        tmp.unlink(missing_ok=True)
+    try:
+        write_text(path, json.dumps(ing.to_dict(), indent=1))
+        return True
+    except WriteError as exc:
+        if warn is not None:
+            warn(f"warning: terminal certificate: {exc}")
+        return False

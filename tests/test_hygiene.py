@@ -49,3 +49,33 @@ def test_no_assertion_reads_a_clock():
 
 def test_hypothesis_has_no_deadline():
     assert hypothesis.settings.default.deadline is None
+
+
+# The car's identified figures (mpc.vehicle: VehicleParams and ActuatorModel), each typed once.
+# A number token equal to one of them elsewhere in the code is a second source that can drift
+# (strings and comments may quote them).
+VEHICLE_FIGURES = {"0.174", "0.0691", "0.1049", "0.087", "0.03182", "0.184", "0.065", "0.134",
+                   "0.19"}
+
+
+def test_the_cars_figures_are_typed_once():
+    import tokenize
+
+    repo = Path(__file__).resolve().parents[1]
+    bad = []
+    for folder in ("mpc", "testbed", "scripts"):
+        for p in sorted((repo / folder).rglob("*.py")):
+            if p == repo / "mpc" / "vehicle.py":
+                continue
+            with open(p, "rb") as f:
+                for tok in tokenize.tokenize(f.readline):
+                    if tok.type == tokenize.NUMBER and tok.string in VEHICLE_FIGURES:
+                        bad.append(f"{p.relative_to(repo)}:{tok.start[0]} {tok.string}")
+    assert not bad, bad
+    # and the one source is what the parameters and the replay use
+    from mpc.params import PRESETS
+    from mpc.vehicle import SAV
+    from testbed.replay import GEOMETRY
+
+    assert all(p.wheelbase_m == SAV.wheelbase_m for p in PRESETS.values())
+    assert GEOMETRY["wheelbase_m"] == SAV.wheelbase_m

@@ -91,6 +91,49 @@ def test_geometry_and_limits_match_the_controllers(sav):
     assert m.jnt_range[steer][1] > inner
 
 
+def test_the_compensations_actuator_model_matches_the_mjcf(sav):
+    """mpc.vehicle.SAV_ACTUATORS (what the compensation knows) against the plant's MJCF: the
+    delays exactly; the servo's lag within 1 ms of its second-order response's slow pole
+    (the record rounds 64.7 ms to 65 ms); the drive's lag, fitted on this plant, within the
+    fit's 0.01 s grid of a step response measured here."""
+    import math
+
+    from mpc.vehicle import SAV_ACTUATORS as act
+
+    m = sav.model
+
+    def num(name):
+        return float(m.numeric(name).data[0])
+
+    assert act.steer_delay_s == num("servo_delay_s")
+    assert act.drive_delay_s == num("drive_delay_s")
+    wn, zeta = num("servo_wn_radps"), num("servo_zeta")
+    assert act.servo_tau_s == pytest.approx(1.0 / (wn * (zeta - math.sqrt(zeta**2 - 1))),
+                                            abs=1e-3)
+    # The drive: 1 m/s^2 over one period from 1 m/s, sampled every physics step. The 63 %
+    # point of the speed's rise against that of the record's model (the delay, then a
+    # first-order lag of the set point's ramp): within 20 ms, since the ESC is a PI loop and
+    # not a first-order lag (measured: 9 ms later than the model), while 40 ms more or less
+    # lag moves the model's point by about 40 ms.
+    sav.reset(0.0, 0.0, 0.0, 1.0, 0.0)
+    t0 = sav.data.time
+    t, v = [], []
+    for k in range(20):
+        sav.apply(1.0 if k == 0 else 0.0, 0.0)
+        for _ in range(sav.substeps):
+            sav._substep()
+            t.append(sav.data.time - t0)
+            v.append(sav.state().v_mps)
+    measured = np.array(t)[np.argmax(np.array(v) >= 1.0 + 0.63 * 0.1)]
+    dt = 1e-4
+    tt = np.arange(0.0, 2.0, dt)
+    u = np.clip((tt - act.drive_delay_s) / 0.1, 0.0, 1.0) * 0.1
+    y = np.zeros_like(tt)
+    for i in range(1, len(tt)):
+        y[i] = y[i - 1] + dt * (u[i - 1] - y[i - 1]) / act.drive_tau_s
+    assert measured == pytest.approx(tt[np.argmax(y >= 0.063)], abs=0.02)
+
+
 def test_mjcf_parameters_match_derived_joint_values(sav):
     """Armature and damping of the rear wheels are gear^2 times the motor's J and b."""
     m = sav.model
