@@ -14,7 +14,7 @@
   jitter of cylinder contacts. The front wheels have a steering hinge (z) and a spin hinge (y);
   the rear wheels a spin hinge driven by one motor each. In the `sav` preset the wheel contacts
   are made frictionless (condim 1) at load time and the identified tyre forces are applied by
-  testbed/tyres.py; in `ideal` MuJoCo's contact friction (condim 3) drives the car.
+  testbed/plant/tyres.py; in `ideal` MuJoCo's contact friction (condim 3) drives the car.
 
   Timestep 2 ms: the contact time constant (solref 0.02 s) is ten timesteps (MuJoCo asks for at
   least two); the fastest vehicle mode (front wheel spin slip, with the armature below) has a
@@ -28,7 +28,7 @@
   </option>
 
   <custom>
-    <!-- Parameters of the plant outside MuJoCo's own physics, read by testbed/plant.py. -->
+    <!-- Parameters of the plant outside MuJoCo's own physics, read by testbed/plant/car.py. -->
     <numeric name="wheelbase_m" data="0.174"/>
     <numeric name="track_m" data="0.087"/>
     <numeric name="wheel_radius_m" data="0.03182"/>
@@ -139,7 +139,7 @@
   <actuator>
     <!-- Steering: stiff position loops make each front wheel follow its Ackermann angle, and
          velocity loops fed with the angle's rate damp them without the ramp-following lag of a
-         damped position loop (the servo's own dynamics and delay are in testbed/lowlevel.py).
+         damped position loop (the servo's own dynamics and delay are in testbed/plant/lowlevel.py).
          implicitfast integrates the velocity gain implicitly. Natural frequency
          sqrt(kp / I) = 216 rad/s, damping ratio kv / (2 sqrt(kp I)) = 0.65. -->
     <position name="steer_fl" joint="steer_fl" kp="5.0" ctrlrange="-0.85 0.85"/>

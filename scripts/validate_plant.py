@@ -20,9 +20,9 @@ import numpy as np
 
 from mpc.vehicle import SAV
 from testbed.docblocks import output_options
-from testbed.lowlevel import SteeringServo
 from testbed.plant import Plant
-from testbed.validation import kinematic_model, run_openloop, steering_step
+from testbed.plant.lowlevel import SteeringServo
+from testbed.plant.validation import kinematic_model, run_openloop, steering_step
 
 
 def ideal_vs_kinematic(out: Path) -> None:

@@ -306,8 +306,8 @@ def _cmd_trajectory(args: argparse.Namespace) -> int:
 
 
 def _cmd_openloop(args: argparse.Namespace) -> int:
-    from testbed.openloop import PlantDiverged, run_openloop_file
     from testbed.outdir import check_output_file
+    from testbed.plant.openloop import PlantDiverged, run_openloop_file
 
     check_output_file(args.out, "--out", args.overwrite, (".csv",))
     try:

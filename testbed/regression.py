@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import asdict
 from pathlib import Path
 
@@ -61,7 +62,8 @@ def inputs_hash() -> str:
     h.update(json.dumps(asdict(TUNED), sort_keys=True).encode())
     h.update(json.dumps(COMPENSATION, sort_keys=True).encode())
     h.update(json.dumps(CASES, sort_keys=True).encode())
-    h.update(default_mjcf().read_bytes())
+    # The MJCF without its comments: a comment cannot change the physics.
+    h.update(re.sub(rb"<!--.*?-->", b"", default_mjcf().read_bytes(), flags=re.S))
     for name in SCENARIOS:
         t = scenario(name).trajectory()
         for arr in (t.x, t.y, t.kappa, t.v):

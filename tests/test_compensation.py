@@ -272,12 +272,12 @@ def test_smoothness_measures():
 
 @pytest.mark.parametrize("extra", [0.0, 0.03, 0.08])
 def test_the_delay_estimate_finds_an_extra_latency(extra):
-    """The plant's own servo (testbed.lowlevel: delay, second order, limits) driven by random set
-    points within its rate limit: the estimate reads its delay within 2 ms (the candidates are
-    10 ms apart and a parabola through the least-error three refines them; the error curve is
-    not quite a parabola)."""
+    """The plant's own servo (testbed.plant.lowlevel: delay, second order, limits) driven by
+    random set points within its rate limit: the estimate reads its delay within 2 ms (the
+    candidates are 10 ms apart and a parabola through the least-error three refines them; the
+    error curve is not quite a parabola)."""
     from mpc.compensation import DelayEstimator
-    from testbed.lowlevel import ServoParams, SteeringServo
+    from testbed.plant.lowlevel import ServoParams, SteeringServo
 
     servo = SteeringServo(ServoParams(49.06, 1.744, 0.184, 0.7, 3.0), 0.002,
                           extra_delay_s=extra)

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from mpc.vehicle import SAV, SAV_LIMITS
-from testbed.lowlevel import (
+from testbed.plant import Plant, PlantDiverged, PlantError
+from testbed.plant.lowlevel import (
     DriveESC,
     ServoParams,
     SteeringServo,
     ackermann,
     bicycle_angle,
 )
-from testbed.plant import Plant, PlantDiverged, PlantError
-from testbed.validation import kinematic_model, run_openloop, steering_step
+from testbed.plant.validation import kinematic_model, run_openloop, steering_step
 
 
 @pytest.fixture(scope="module")
@@ -183,9 +183,9 @@ def test_ideal_matches_the_kinematic_model(ideal):
 
 @pytest.mark.parametrize("speed", [0.75, 1.0, 1.5])
 def test_sav_matches_the_identified_dynamic_bicycle(speed):
-    """`sav` against VEHICLE.md's dynamic bicycle (testbed.validation, which shares no code with
-    the plant), fed the plant's measured steering, speed and rear wheel spins: yaw rate and
-    lateral velocity within 10 % from the end of the servo delay (the issue's figure; the
+    """`sav` against VEHICLE.md's dynamic bicycle (testbed.plant.validation, which shares no
+    code with the plant), fed the plant's measured steering, speed and rear wheel spins: yaw
+    rate and lateral velocity within 10 % from the end of the servo delay (the issue's figure; the
     model's inputs are sampled at 10 Hz, which costs about 6 % during the rise) and within 2 %
     once settled (measured 0.4 % at most)."""
     sr = steering_step(speed)

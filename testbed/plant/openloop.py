@@ -15,7 +15,7 @@ import numpy as np
 
 from testbed.atomic import write_csv
 from testbed.csvio import InputError, numeric_columns, read_rows
-from testbed.plant import Plant, PlantDiverged, VehicleState
+from testbed.plant.car import Plant, PlantDiverged, VehicleState
 
 INPUT_COLUMNS = ("t_s", "a_mps2", "w_delta_radps")
 OUTPUT_COLUMNS = (

@@ -6,8 +6,8 @@ Presets (``Plant(preset=...)``):
 preset   tyres                                        actuators
 =======  ===========================================  ====================================
 sav      identified speed-scheduled tyre forces        servo dynamics, 0.184 s steering and
-         (testbed/tyres.py) applied at each contact     0.134 s drive delays, limits
-         patch; MuJoCo contact is frictionless
+         (testbed/plant/tyres.py) applied at each       0.134 s drive delays, limits
+         contact patch; MuJoCo contact is frictionless
 ideal    MuJoCo contact friction (mu = 1) alone:       no delays, no servo dynamics; same
          behaves close to the kinematic model (eq. 2)   limits and motor model
 =======  ===========================================  ====================================
@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from mpc.vehicle import SAV
-from testbed.lowlevel import (
+from testbed.plant.lowlevel import (
     DriveESC,
     DriveParams,
     ServoParams,
@@ -44,7 +44,7 @@ from testbed.lowlevel import (
     ackermann,
     bicycle_angle,
 )
-from testbed.tyres import TyreParams, wheel_force
+from testbed.plant.tyres import TyreParams, wheel_force
 
 PRESETS = ("sav", "ideal")
 WHEELS = ("fl", "fr", "rl", "rr")
@@ -373,7 +373,7 @@ class Plant:
         mujoco.mj_step2(m, d)
 
     def _apply_tyres(self) -> None:
-        """Identified tyre forces at the contact patches (testbed/tyres.py), as xfrc_applied.
+        """Identified tyre forces at the contact patches (testbed/plant/tyres.py), as xfrc_applied.
 
         The hot path of the ``sav`` plant: MuJoCo's arrays are read once as lists and the four
         wheels computed in plain floats (numpy on 4 x 3 arrays costs several times more).

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 from mpc.vehicle import SAV, VehicleParams
-from testbed.plant import Plant, VehicleState
+from testbed.plant.car import Plant, VehicleState
 
 
 @dataclass(frozen=True)

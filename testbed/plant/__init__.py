@@ -1,0 +1,23 @@
+"""The car's world behind one door: the MuJoCo plant and what it is made of.
+
+- ``car``: :class:`Plant`, the GIPSA-lab scaled car of ``mjcf/gipsa_car.xml``, its presets and
+  state (the nonlinear plant every controller drives);
+- ``lowlevel``: the steering servo and the ESC's speed loop between a command and the wheels;
+- ``tyres``: the identified, speed-scheduled tyre forces applied at each contact patch;
+- ``validation``: open-loop traces and the reference models (kinematic, bicycle) the plant is
+  checked against;
+- ``openloop``: `testbed openloop`, a command file through the plant.
+
+``from testbed.plant import Plant`` is the door the rest of the testbed uses.
+"""
+
+from testbed.plant.car import (
+    PRESETS,
+    Plant,
+    PlantDiverged,
+    PlantError,
+    VehicleState,
+    default_mjcf,
+)
+
+__all__ = ["PRESETS", "Plant", "PlantDiverged", "PlantError", "VehicleState", "default_mjcf"]
