@@ -1,11 +1,25 @@
 """Integrated longitudinal/lateral LPV MPC for trajectory tracking (and its NMPC benchmark).
 
 Pure numerics: this package never imports ``mujoco``, ``testbed`` or matplotlib and does no
-file I/O. Modules:
+file I/O (tests/test_hygiene.py imports it with them blocked). Modules, one line each:
 
-- :mod:`mpc.vehicle`: identified parameters and actuator limits of the GIPSA-lab scaled car.
-- :mod:`mpc.reference`: reference trajectories (eq. 1), arc length, C2 curvature, time law,
-  Frenet projection (eqs. 3-4).
-- :mod:`mpc.feasibility`: checks a reference against the car's limits (Assumption 1) and lowers
-  its speed profile to make it feasible.
+- :mod:`mpc.vehicle`: the car's identified parameters, actuator limits and actuator model.
+- :mod:`mpc.models`: kinematic (eq. 2), Frenet (eq. 5) and LPV (eqs. 8-11) models, scaling.
+- :mod:`mpc.params`: controller parameters: Table 1 and the tuned preset, with their checks.
+- :mod:`mpc.reference`: a reference's tables (eq. 1 along arc length) and the Frenet projection.
+- :mod:`mpc.path_fit`: path points (and time stamps) to a reference's tables.
+- :mod:`mpc.smoothing`: the penalised quintic smoothing spline of path points.
+- :mod:`mpc.generators`: analytic references from straights, arcs and clothoid blends.
+- :mod:`mpc.frenet`: the Frenet tracker a control loop follows a car with.
+- :mod:`mpc.horizon`: the reference over a prediction horizon (LPV MPC and NMPC).
+- :mod:`mpc.envelope`: the car's operating envelope and the scheduling parameters' box.
+- :mod:`mpc.feasibility`: a reference against the envelope (Assumption 1), speed profiles.
+- :mod:`mpc.controller`: the interface every controller follows, its typed results, fallbacks.
+- :mod:`mpc.prediction`: the LPV prediction model (Euler or ZOH) and its condensing (eqs. 11-14).
+- :mod:`mpc.terminal`: terminal cost and set from LMIs, checked (section 4).
+- :mod:`mpc.qp`: the QP record and its backends (DAQP, OSQP, Clarabel).
+- :mod:`mpc.lpv_mpc`: the LPV MPC step (eqs. 15-23).
+- :mod:`mpc.nmpc`: the NMPC benchmark, CasADi + IPOPT (section 5).
+- :mod:`mpc.nmpc_rti`: a real-time-iteration NMPC, one SQP step per period.
+- :mod:`mpc.compensation`: delay and understeer compensation around any controller.
 """

@@ -79,3 +79,86 @@ def test_the_cars_figures_are_typed_once():
 
     assert all(p.wheelbase_m == SAV.wheelbase_m for p in PRESETS.values())
     assert GEOMETRY["wheelbase_m"] == SAV.wheelbase_m
+
+
+PACKAGES = ("mpc", "testbed", "testbed.plant")
+
+
+def _modules(package: str) -> list[str]:
+    repo = Path(__file__).resolve().parents[1]
+    folder = repo.joinpath(*package.split("."))
+    names = [f"{package}.{p.stem}" for p in folder.glob("*.py") if p.stem != "__init__"]
+    names += [f"{package}.{p.name}" for p in folder.iterdir()
+              if (p / "__init__.py").is_file()]
+    return sorted(names)
+
+
+def test_each_package_docstring_lists_every_module():
+    import importlib
+
+    for package in PACKAGES:
+        doc = importlib.import_module(package).__doc__ or ""
+        missing = [m for m in _modules(package) if f"`{m.rsplit('.', 1)[-1]}`" not in doc
+                   and f":mod:`{m}`" not in doc]
+        assert not missing, f"{package}'s docstring does not list {missing}"
+
+
+def test_mpc_imports_with_mujoco_and_matplotlib_blocked():
+    """mpc is pure numerics: every module imports in a fresh interpreter where mujoco,
+    matplotlib and testbed cannot be imported at all."""
+    import subprocess
+    import sys
+
+    from tests.conftest import HANG_GUARD_S
+
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('mujoco', 'matplotlib', 'testbed'):\n"
+        "            raise ImportError(f'{name} is blocked')\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import importlib\n"
+        f"for m in {_modules('mpc')!r}:\n"
+        "    importlib.import_module(m)\n"
+        "print('ok')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=HANG_GUARD_S)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_no_import_runs_back_up_and_none_loops():
+    """The layers: mpc imports nothing of testbed or scripts, testbed nothing of scripts;
+    and the module-level imports within the project form no cycle."""
+    repo = Path(__file__).resolve().parents[1]
+    graph: dict[str, set[str]] = {}
+    for package in PACKAGES:
+        for m in _modules(package):
+            path = repo.joinpath(*m.split("."))
+            path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+            deps = set()
+            for node in ast.parse(path.read_text()).body:  # module level only
+                if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                    deps.add(node.module)
+                elif isinstance(node, ast.Import):
+                    deps.update(a.name for a in node.names)
+            graph[m] = {d for d in deps if d.split(".")[0] in ("mpc", "testbed", "scripts")}
+    for m, deps in graph.items():
+        if m.startswith("mpc."):
+            assert all(d.startswith("mpc") for d in deps), (m, deps)
+        assert not any(d.startswith("scripts") for d in deps), (m, deps)
+    # A package's __init__ may re-export its modules; a cycle through it is still a cycle.
+    state: dict[str, int] = {}
+
+    def visit(m: str, trail: list[str]) -> None:
+        state[m] = 1
+        for d in graph.get(m, ()):
+            if state.get(d) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*trail, m, d]))
+            if d in graph and not state.get(d):
+                visit(d, [*trail, m])
+        state[m] = 2
+
+    for m in graph:
+        if not state.get(m):
+            visit(m, [])
