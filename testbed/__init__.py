@@ -25,6 +25,9 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 - :mod:`testbed.report`: what the commands print (the run table, the progress bar).
 - :mod:`testbed.bench`: ``testbed bench``, controllers timed on the same states.
 - :mod:`testbed.regression`: the tracking and smoothness baselines the tests hold.
+- :mod:`testbed.campaign`: a campaign file (TOML) and the cells it expands to.
+- :mod:`testbed.sweep`: ``testbed sweep``, a campaign's cells run on Dask, resumable.
+- :mod:`testbed.sweep_report`: a campaign's results.csv and report, from its records.
 - :mod:`testbed.docblocks`: generated blocks in Markdown documents.
 - :mod:`testbed.signals`: how SIGINT, SIGTERM and SIGHUP stop a run.
 - :mod:`testbed.argtypes`: argparse types with one-line errors.

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from testbed.argtypes import (
+    bounded,
     latency,
     non_negative_float,
     non_negative_int,
@@ -208,6 +209,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=positive_float, default=None, metavar="S")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
+
+    p = sub.add_parser(
+        "sweep",
+        help="run a campaign (TOML) of experiments on Dask; `sweep report DIR` rebuilds its report",
+        description="Run every cell of a campaign file (docs/sweep.md) on Dask: a local cluster "
+                    "of one single-threaded worker process per core, or a running cluster. "
+                    "Each finished run is recorded at once; the same command on the same "
+                    "--out resumes. `testbed sweep report DIR` rebuilds results.csv and "
+                    "report.md from the records.",
+    )
+    p.add_argument("campaign", type=Path, metavar="CAMPAIGN.toml|report",
+                   help="the campaign file, or `report` followed by a campaign folder")
+    p.add_argument("dir", type=Path, nargs="?", metavar="DIR",
+                   help="with `report`: the campaign folder")
+    p.add_argument("--out", type=Path, metavar="DIR", help="the campaign folder (required)")
+    place = p.add_mutually_exclusive_group()
+    place.add_argument("--workers", type=bounded(positive_int, 1, 1024, "workers"),
+                       metavar="N", help="local worker processes (default: one per core)")
+    place.add_argument("--scheduler", metavar="ADDRESS|FILE",
+                       help="a running Dask scheduler: tcp://HOST:PORT or a scheduler file")
+    p.add_argument("--keep-runs", action="store_true",
+                   help="keep each run's folder (summary.json and CSVs) under DIR/runs/")
+    p.add_argument("--retries", type=bounded(non_negative_int, 0, 100, "retries"),
+                   default=2, metavar="N",
+                   help="times a run is retried when its worker dies (default 2)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start the campaign again in a folder that holds it")
     return parser
 
 
@@ -466,8 +494,36 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    if str(args.campaign) == "report":
+        from testbed.sweep_report import rebuild_command
+
+        if args.dir is None:
+            raise InputError("sweep report: give the campaign folder (testbed sweep report DIR)")
+        if args.out is not None or args.overwrite or args.keep_runs:
+            raise InputError("sweep report: takes the folder only")
+        return rebuild_command(args.dir)
+    if args.dir is not None:
+        raise InputError(f"sweep: unexpected {args.dir} (the folder goes after --out)")
+    if args.out is None:
+        raise InputError("sweep: --out DIR is required (the campaign folder)")
+    from testbed.campaign import load_campaign
+    from testbed.outdir import claim_sweep
+    from testbed.sweep import prepare_folder, print_outcome, run_sweep
+
+    campaign = load_campaign(args.campaign)  # every mistake is found before anything runs
+    with claim_sweep(args.out, args.overwrite):
+        prepare_folder(args.out, campaign, args.overwrite)
+        ran, failed, interrupted = run_sweep(
+            campaign, args.out, workers=args.workers, scheduler=args.scheduler,
+            keep_runs=args.keep_runs, retries=args.retries)
+    print_outcome(args.out, ran, failed, interrupted)
+    return EXIT_LOST if interrupted else EXIT_OK
+
+
 COMMANDS = {
     "run": _cmd_run,
+    "sweep": _cmd_sweep,
     "replay": _cmd_replay,
     "bench": _cmd_bench,
     "summarize": _cmd_summarize,

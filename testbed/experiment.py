@@ -139,6 +139,42 @@ class Setup:
         return s
 
 
+def command_line(exp: Experiment) -> str:
+    """The `testbed run` command that runs ``exp`` alone (parameter and compensation changes,
+    which the command line has no options for, are said in a trailing comment)."""
+    import shlex
+
+    argv = ["testbed", "run"]
+    if exp.trajectory is not None:
+        argv += ["--trajectory", exp.trajectory]
+        for k, v in exp.reference_options.items():
+            opt = "--" + k.replace("_", "-")
+            if isinstance(v, bool):
+                argv += [opt] if v else []
+            else:
+                argv += [opt, f"{v:g}" if isinstance(v, float) else str(v)]
+    else:
+        argv += ["--scenario", exp.scenario or "paper"]
+    argv += ["--controllers", ",".join(exp.controllers), "--plant", exp.plant,
+             "--params", exp.params]
+    if not exp.compensation:
+        argv.append("--no-compensation")
+    if exp.perturb:
+        argv += ["--perturb", ",".join(f"{k}={v:.12g}" if isinstance(v, float) else f"{k}={v}"
+                                       for k, v in exp.perturb.items())]
+    if exp.latency != "none":
+        argv += ["--latency", exp.latency if isinstance(exp.latency, str)
+                 else f"{exp.latency:g}"]
+    if exp.duration_s is not None:
+        argv += ["--duration", f"{exp.duration_s:g}"]
+    if exp.seed:
+        argv += ["--seed", str(exp.seed)]
+    text = shlex.join(argv)
+    if exp.params_changes or exp.compensation_changes:
+        text += f"  # with {exp.params_changes or ''} {exp.compensation_changes or ''}".rstrip()
+    return text
+
+
 def params_changes(params: MPCParams) -> dict[str, Any]:
     """How ``params`` differs from the preset it is named after (for an Experiment)."""
     from mpc.params import PRESETS
@@ -226,5 +262,6 @@ def run_experiment(exp: Experiment, progress: Callable[[int, int], None] | None 
     return setup, setup.runner().run(progress=progress)
 
 
-__all__ = ["REFERENCE_OPTIONS", "Experiment", "Setup", "build_reference", "params_changes",
+__all__ = ["REFERENCE_OPTIONS", "Experiment", "Setup", "build_reference", "command_line",
+           "params_changes",
            "prepare", "run_experiment"]

@@ -139,16 +139,16 @@ def _probe(path: Path, what: str) -> None:
         raise InputError(f"{what} {path}: cannot write there ({describe(exc)})") from None
 
 
-def _lock(path: Path, what: str) -> Path:
-    lock = path / LOCK_NAME
+def _lock(path: Path, what: str, name: str = LOCK_NAME, owner: str = "run") -> Path:
+    lock = path / name
     for _ in range(2):
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
             alive, pid = _owner_alive(lock)
             if alive:
-                raise InputError(f"{what} {path}: in use by another run (process {pid}; if it "
-                                 f"is gone, remove {lock})") from None
+                raise InputError(f"{what} {path}: in use by another {owner} (process {pid}; if "
+                                 f"it is gone, remove {lock})") from None
             with contextlib.suppress(OSError):
                 lock.unlink()  # its owner died: take the folder over
             continue
@@ -157,7 +157,7 @@ def _lock(path: Path, what: str) -> Path:
         with os.fdopen(fd, "w") as f:
             f.write(f"{os.getpid()}\n")
         return lock
-    raise InputError(f"{what} {path}: in use by another run")
+    raise InputError(f"{what} {path}: in use by another {owner}")
 
 
 def _clear_previous_run(path: Path, what: str) -> None:
@@ -208,6 +208,37 @@ def check_output_file(path: Path, option: str, overwrite: bool,
         with contextlib.suppress(OSError):
             probe.unlink()
     return path
+
+
+SWEEP_LOCK = ".testbed-sweep.lock"
+SWEEP_FILES = ("campaign.toml", "cells.json", "results.csv", "report.md", "sessions.json")
+SWEEP_DIRS = ("runs", "figures")
+
+
+def claim_sweep(out: Path, overwrite: bool) -> OutputFolder:
+    """Claim a campaign's folder: made if missing, locked (one sweep at a time), probed. An
+    existing folder must be empty or a campaign's (whose records a resumed sweep keeps);
+    ``overwrite`` removes a campaign's files first."""
+    what = "--out"
+    _kind(out, what)
+    _mkdir(out, what, exist_ok=True)
+    lock = _lock(out, what, SWEEP_LOCK, "sweep")
+    folder = OutputFolder(out, lock)
+    try:
+        _probe(out, what)
+        others = [p.name for p in out.iterdir() if p.name != SWEEP_LOCK]
+        if others and not (out / "campaign.toml").is_file():
+            raise InputError(f"{what} {out}: is not empty and not a campaign's folder")
+        if overwrite and others:
+            for name in SWEEP_FILES:
+                with contextlib.suppress(FileNotFoundError):
+                    (out / name).unlink()
+            for name in SWEEP_DIRS:
+                shutil.rmtree(out / name, ignore_errors=True)
+    except BaseException:
+        folder.release()
+        raise
+    return folder
 
 
 def _default_name(stem: str) -> str:

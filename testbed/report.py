@@ -108,4 +108,32 @@ def progress_bar(total_s: float, names: list[str], ts: float):
     return _Bar(total_s, ",".join(names), ts)
 
 
-__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar"]
+class _SweepBar:
+    """Runs of a campaign: done, failed, running and the time left, on stderr (off on a pipe)."""
+
+    def __init__(self, total: int, running: int) -> None:
+        from tqdm import tqdm
+
+        self._running = running
+        self._t = tqdm(total=total, desc="runs", unit="run", file=sys.stderr, disable=None,
+                       mininterval=0.5, smoothing=0.1,
+                       bar_format="{desc}: {n}/{total} done |{bar}| {postfix} "
+                                  "[{elapsed}<{remaining}, {rate_fmt}]")
+        self.update(0, 0)
+
+    def update(self, n: int, failed: int) -> None:
+        self._t.update(n)
+        left = self._t.total - self._t.n
+        self._t.set_postfix_str(f"{failed} failed, {min(left, self._running)} running",
+                                refresh=False)
+
+    def close(self) -> None:
+        self._t.close()
+
+
+def sweep_progress(total: int, running: int):
+    """The progress bar of `testbed sweep` over ``total`` runs on ``running`` workers."""
+    return _SweepBar(total, running)
+
+
+__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar", "sweep_progress"]

@@ -197,11 +197,13 @@ def _rows_without_timing(path: Path) -> list[list[str]]:
 
 
 def compare_runs(a: Path, b: Path) -> list[str]:
-    """The differences between two result folders' CSVs, timing columns aside (empty if they
-    are the same run: scripts/compare_runs.py, tests/test_experiment.py)."""
+    """The differences between two result folders' controller CSVs, timing columns aside
+    (empty if they are the same run: scripts/compare_runs.py, tests/test_experiment.py). The
+    reference's table and the input file's copy are not a controller's log."""
     problems = []
-    names_a = sorted(p.name for p in a.glob("*.csv"))
-    names_b = sorted(p.name for p in b.glob("*.csv"))
+    skip = ("reference.csv", "input.csv")
+    names_a = sorted(p.name for p in a.glob("*.csv") if p.name not in skip)
+    names_b = sorted(p.name for p in b.glob("*.csv") if p.name not in skip)
     if names_a != names_b:
         return [f"{a} has {names_a}, {b} has {names_b}"]
     for name in names_a:

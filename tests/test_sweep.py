@@ -1,0 +1,331 @@
+"""`testbed sweep` on a real Dask LocalCluster (and an external scheduler): campaigns complete,
+match single runs, resume, survive a killed worker, and refuse bad campaign files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from testbed.campaign import load_campaign
+from testbed.csvio import InputError
+from tests.conftest import HANG_GUARD_S, run_cli
+
+REPO = Path(__file__).resolve().parents[1]
+psutil = pytest.importorskip("psutil")  # distributed depends on it
+
+
+def campaign(tmp_path: Path, text: str, name: str = "c.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+SMALL = """
+name = "small"
+scenarios = ["lane-change", "circle"]
+controllers = ["lpv", "nmpc"]
+plant = "ideal"
+duration_s = 2.0
+seeds = [0, 3]
+[perturb]
+noise = [0.0, 1.0]
+"""
+
+# Cells of about a second each on the sav plant, for the stop and kill tests.
+LONGER = """
+scenarios = ["circle"]
+controllers = ["lpv", "nmpc"]
+duration_s = 12.0
+repeats = {n}
+[perturb]
+noise = 0.5
+"""
+
+
+def results(out: Path) -> list[dict]:
+    with open(out / "results.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def records(out: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+
+
+def sweep_process(*argv: str, cwd: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "testbed.entry", "sweep", *argv], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def wait_for_records(out: Path, n: int, proc: subprocess.Popen) -> None:
+    """Until ``out`` holds ``n`` records (by the files themselves, not a clock)."""
+    while not ((out / "runs").is_dir() and len(list((out / "runs").glob("*.json"))) >= n):
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.1)
+
+
+# ------------------------------------------------------------------------- campaigns
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sweep")
+    out = tmp / "out"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("LPV_TESTBED_CACHE", str(tmp / "cache"))
+        from testbed.cli import main
+
+        assert main(["sweep", str(campaign(tmp, SMALL)), "--out", str(out), "--workers",
+                     "2"]) == 0
+    return out
+
+
+def test_a_small_campaign_completes_with_a_row_per_run(small):
+    rows = results(small)
+    assert len(rows) == 8 * 2  # 2 scenarios x 2 seeds x 2 noise levels, 2 controllers each
+    assert len({(r["hash"], r["controller"]) for r in rows}) == len(rows)
+    assert all(r["status"] == "completed" for r in rows)
+    assert {r["reference"] for r in rows} == {"lane-change", "circle"}
+    report = (small / "report.md").read_text()
+    assert "| lpv | 8 (100 %)" in report and "figures/by_noise.png" in report
+    assert (small / "figures" / "by_noise.png").stat().st_size > 10_000
+    sessions = json.loads((small / "sessions.json").read_text())
+    assert sessions[-1]["workers"] == 2 and sessions[-1]["ran"] == 8
+
+
+def test_each_row_is_the_single_run_of_its_cell(small):
+    """Seeded, so a cell gives the same figures on any worker as alone in this process: the
+    records' summaries equal run_experiment's to the last bit (JSON keeps every digit)."""
+    from testbed.experiment import Experiment, run_experiment
+
+    for rec in records(small)[:3]:
+        exp = Experiment.from_dict(rec["experiment"])
+        setup, runs = run_experiment(exp)
+        alone = setup.summary(runs, 0.0)["controllers"]
+        for name, c in rec["controllers"].items():
+            for key in ("lateral_error_m", "heading_error_rad", "speed_error_mps",
+                        "command_smoothness", "steps", "status"):
+                assert c[key] == alone[name][key], (name, key)
+
+
+def test_the_rows_command_repeats_the_cell(small, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    row = next(r for r in results(small) if float(r["noise"]) == 1.0 and r["seed"] == "3"
+               and r["controller"] == "lpv")
+    argv = row["command"].split()[1:] + ["--out", str(tmp_path / "alone"), "--no-plots",
+                                         "--no-replay"]
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 0, err
+    alone = json.loads((tmp_path / "alone" / "summary.json").read_text())["controllers"]["lpv"]
+    # results.csv keeps 9 significant digits (testbed.atomic.write_csv)
+    assert float(row["e_y_max_m"]) == pytest.approx(alone["lateral_error_m"]["max"], rel=1e-8)
+    assert "--seed 3" in row["command"] and "noise=1" in row["command"]
+
+
+def test_a_rerun_skips_what_is_recorded(small, capsys):
+    stamps = {p.name: p.stat().st_mtime_ns for p in (small / "runs").glob("*.json")}
+    from testbed.cli import main
+
+    assert main(["sweep", str(small / "campaign.toml"), "--out", str(small)]) == 0
+    out = capsys.readouterr().out
+    assert "8 already recorded, 0 to run" in out
+    assert {p.name: p.stat().st_mtime_ns for p in (small / "runs").glob("*.json")} == stamps
+    assert len(results(small)) == 16
+
+
+def test_another_campaign_in_the_same_folder_is_refused(small, tmp_path, capsys):
+    other = campaign(tmp_path, SMALL.replace("seeds = [0, 3]", "seeds = [0]"))
+    code, _, err = run_cli(capsys, "sweep", str(other), "--out", str(small))
+    assert code == 2 and "another campaign" in err and len(err.strip().splitlines()) == 1
+
+
+def test_report_is_rebuilt_from_the_records(small, capsys):
+    (small / "results.csv").unlink()
+    (small / "report.md").unlink()
+    code, out, _ = run_cli(capsys, "sweep", "report", str(small))
+    assert code == 0 and "rebuilt" in out
+    assert len(results(small)) == 16 and (small / "report.md").is_file()
+
+
+# ------------------------------------------------------------------------- reliability
+def test_a_stopped_campaign_keeps_its_runs_and_a_rerun_completes_it(tmp_path):
+    c = campaign(tmp_path, LONGER.format(n=10))
+    out = tmp_path / "out"
+    proc = sweep_process(str(c), "--out", str(out), "--workers", "1", cwd=tmp_path)
+    wait_for_records(out, 2, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 1 and "interrupted" in err, err
+    kept = len(records(out))
+    assert 2 <= kept < 10
+    rows = results(out)
+    assert len(rows) == 2 * kept  # the table holds the finished runs, whole
+    proc = sweep_process(str(c), "--out", str(out), "--workers", "2", cwd=tmp_path)
+    stdout, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 0, err
+    assert f"{kept} already recorded, {10 - kept} to run" in stdout
+    rows = results(out)
+    assert len(rows) == 20 and len({(r["hash"], r["controller"]) for r in rows}) == 20
+
+
+def _worker_processes(pid: int) -> list:
+    return [p for p in psutil.Process(pid).children(recursive=True)
+            if "spawn_main" in " ".join(p.cmdline())]
+
+
+@pytest.mark.parametrize("retries", [2, 0])
+def test_a_killed_worker_costs_a_retry_not_the_campaign(tmp_path, retries):
+    c = campaign(tmp_path, LONGER.format(n=8))
+    out = tmp_path / "out"
+    proc = sweep_process(str(c), "--out", str(out), "--workers", "2", "--retries",
+                         str(retries), cwd=tmp_path)
+    wait_for_records(out, 1, proc)
+    workers = _worker_processes(proc.pid)
+    assert len(workers) == 2
+    victim = workers[0].pid
+    os.kill(victim, signal.SIGKILL)  # in the middle of a run: both workers are busy
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 0, err
+    rows = results(out)
+    assert len(rows) == 16 and len({(r["hash"], r["controller"]) for r in rows}) == 16
+    recs = records(out)
+    died = [r for r in recs if "died" in r.get("error", "")]
+    if retries:
+        assert not died and all(r["status"] == "completed" for r in rows)
+    else:  # no retry allowed: the killed run is recorded failed, with the reason
+        assert died and all(r["status"] == "failed" for r in rows
+                            if r["hash"] in {d["hash"] for d in died})
+
+
+def test_an_external_scheduler_on_loopback(tmp_path):
+    """`dask scheduler` and `dask worker` started here, on 127.0.0.1, stopped here."""
+    dask_cli = Path(sys.executable).with_name("dask")
+    if not dask_cli.exists():
+        pytest.skip("the dask command is not installed beside this Python")
+    sched_file = tmp_path / "scheduler.json"
+    common = ["--no-dashboard"]
+    sched = subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                              "--scheduler-file", str(sched_file), *common],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        while not sched_file.exists():
+            assert sched.poll() is None, "dask scheduler exited"
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        worker = subprocess.Popen([str(dask_cli), "worker", "--scheduler-file", str(sched_file),
+                                   "--nworkers", "1", "--nthreads", "1", "--host", "127.0.0.1",
+                                   *common], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        c = campaign(tmp_path, SMALL.replace("seeds = [0, 3]", "seeds = [0]"))
+        out = tmp_path / "out"
+        res = subprocess.run([sys.executable, "-m", "testbed.entry", "sweep", str(c), "--out",
+                              str(out), "--scheduler", address], capture_output=True, text=True,
+                             timeout=HANG_GUARD_S)
+        assert res.returncode == 0, res.stderr
+        assert f"scheduler {address}" in res.stdout
+        rows = results(out)
+        assert len(rows) == 8 and all(r["status"] == "completed" for r in rows)
+    finally:
+        for p in (worker, sched):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=HANG_GUARD_S)
+
+
+# ------------------------------------------------------------------------- bad campaigns
+BAD = [
+    ("syntax", 'scenarios = ["paper"\n', "not valid TOML"),
+    ("unknown key", 'scenarios = ["paper"]\ncolour = "red"\n', ":2: colour: unknown key"),
+    ("unknown scenario", 'scenarios = ["paper", "moon"]\n', ":1: scenarios: unknown scenario"),
+    ("no reference", 'controllers = ["lpv"]\n', "scenarios: give scenarios"),
+    ("unknown controller", 'scenarios = ["paper"]\ncontrollers = ["lpv", "pid"]\n',
+     ":2: controllers:"),
+    ("bad plant", 'scenarios = ["paper"]\nplant = ["sav", "real"]\n', ":2: plant: choose"),
+    ("negative duration", 'scenarios = ["paper"]\nduration_s = -1\n', ":2: duration_s: must be"),
+    ("fault out of range", 'scenarios = ["paper"]\n[perturb]\nmass = [1.0, 50.0]\n',
+     ":3: perturb.mass: 50.0 is outside"),
+    ("unknown fault", 'scenarios = ["paper"]\n[perturb]\ngravity = [1.0]\n',
+     ":3: perturb.gravity: unknown fault"),
+    ("wrong type", 'scenarios = ["paper"]\n[perturb]\nmass = ["heavy"]\n',
+     ":3: perturb.mass: 'heavy' is not"),
+    ("bad distribution", 'scenarios = ["paper"]\n[sample]\nn = 5\nmass = {gamma = [1, 2]}\n',
+     ":4: sample.mass: give {uniform"),
+    ("uniform out of range", 'scenarios = ["paper"]\n[sample]\nn = 5\nmass = {uniform = [0, 2]}\n',
+     ":4: sample.mass: uniform needs"),
+    ("seeds and repeats", 'scenarios = ["paper"]\nseeds = [1]\nrepeats = 3\n',
+     ":3: repeats: give seeds or repeats"),
+    ("empty list", 'scenarios = []\n', ":1: scenarios: an empty list"),
+    ("repeated value", 'scenarios = ["paper"]\n[perturb]\nnoise = [0.5, 0.5]\n',
+     ":3: perturb.noise: a value is given twice"),
+    ("missing file", '[[trajectories]]\nfile = "nowhere.csv"\nspeed = 1.0\n',
+     ":2: trajectories.file:"),
+    ("bad file option", '[[trajectories]]\nfile = "t.csv"\nspeed = -1.0\n',
+     ":3: trajectories.speed: -1.0 is outside"),
+    ("undrivable file", '[[trajectories]]\nfile = "t.csv"\n', ":2: trajectories.file:"),
+    ("too many cells", 'scenarios = ["paper"]\nrepeats = 10000\n[sample]\nn = 10000\n'
+     'mass = {uniform = [0.9, 1.1]}\n', "at most 100000"),
+]
+
+
+@pytest.mark.parametrize("kind, text, words", BAD, ids=[b[0] for b in BAD])
+def test_a_bad_campaign_is_one_line_before_any_run(tmp_path, capsys, kind, text, words):
+    (tmp_path / "t.csv").write_text("x_m,y_m\n" + "\n".join(f"{0.5 * k},0" for k in range(12)))
+    c = campaign(tmp_path, text)
+    with pytest.raises(InputError) as info:
+        load_campaign(c)
+    msg = str(info.value)
+    assert words in msg and str(c) in msg and "\n" not in msg, msg
+    code, _, err = run_cli(capsys, "sweep", str(c), "--out", str(tmp_path / "out"))
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()  # refused before the folder is made
+
+
+def test_sampled_faults_are_seeded_and_clipped(tmp_path):
+    text = ('scenarios = ["paper"]\n[sample]\nn = 50\nseed = 7\nmass = {normal = [1.0, 5.0]}\n')
+    a = load_campaign(campaign(tmp_path, text))
+    b = load_campaign(campaign(tmp_path, text, "d.toml"))
+    ma = [c.experiment.perturb.get("mass", 1.0) for c in a.cells]
+    assert ma == [c.experiment.perturb.get("mass", 1.0) for c in b.cells]
+    assert len(a.cells) == 50 and min(ma) >= 0.1 and max(ma) <= 10.0  # the --perturb range
+    assert len({c.hash for c in a.cells}) == 50
+
+
+def test_a_line_number_is_found_in_an_array_of_tables(tmp_path):
+    text = ('[[trajectories]]\nfile = "t.csv"\nspeed = 1.0\n\n[[trajectories]]\n'
+            'file = "t.csv"\nlaps = 0\n')
+    (tmp_path / "t.csv").write_text("x_m,y_m\n" + "\n".join(f"{0.5 * k},0" for k in range(12)))
+    with pytest.raises(InputError, match=re.escape(":7: trajectories.laps: 0 is outside")):
+        load_campaign(campaign(tmp_path, text))
+
+
+def test_kept_runs_repeat_with_from_and_carry_their_reference(tmp_path, capsys, monkeypatch):
+    """A reference file travels with its task (no shared file system needed), and a kept
+    run's folder repeats with `testbed run --from` to the last bit (timing columns aside)."""
+    from testbed.results import compare_runs
+
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "hairpin.csv").write_bytes((REPO / "examples" / "hairpin.csv").read_bytes())
+    c = campaign(tmp_path, 'controllers = ["lpv"]\nplant = "ideal"\nduration_s = 2.0\n'
+                           '[[trajectories]]\nfile = "hairpin.csv"\nspeed = 1.0\n'
+                           '[perturb]\nnoise = [0.5]\n')
+    out = tmp_path / "out"
+    code, _, err = run_cli(capsys, "sweep", str(c), "--out", str(out), "--workers", "1",
+                           "--keep-runs")
+    assert code == 0, err
+    (rec,) = records(out)
+    kept = out / "runs" / rec["hash"]
+    assert (kept / "input.csv").read_bytes() == (tmp_path / "hairpin.csv").read_bytes()
+    (tmp_path / "hairpin.csv").unlink()
+    code, _, err = run_cli(capsys, "run", "--from", str(kept), "--out", str(tmp_path / "again"),
+                           "--no-plots", "--no-replay")
+    assert code == 0, err
+    assert compare_runs(kept, tmp_path / "again") == []
