@@ -166,6 +166,9 @@ class NMPC:
         opts = {
             "expand": expand,
             "print_time": False,
+            # Without it casadi (3.8) leaves t_wall_total out of the stats, and the solve time
+            # would be the whole step's: with it, the solve time is IPOPT's own.
+            "record_time": True,
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "ipopt.max_iter": max_iter,

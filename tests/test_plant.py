@@ -322,3 +322,44 @@ def test_divergence_is_reported(sav):
         sav.step(0.0, 0.0)
     sav.reset(v=1.0)  # and the plant is usable again after a reset
     assert math.isfinite(sav.step(0.0, 0.0).x_m)
+
+
+@pytest.mark.parametrize("preset", ["sav", "ideal"])
+def test_the_compiled_kernels_are_the_python_reference(preset):
+    """testbed.plant.tyres_compiled and lowlevel_compiled against the readable _apply_tyres,
+    SteeringServo and DriveESC (Plant(compiled=False)): the tyre forces on one MuJoCo state to
+    round-off (1e-12 relative), and 20 s of open loop (10,000 physics steps, from rest, through
+    a low-friction patch, perturbed tyres and an extra delay, the steering into its limits) to
+    1e-9 m and rad: measured 1e-14, the two orders of floating-point operations."""
+    from testbed.perturb import Perturbation
+
+    pert = Perturbation(tyre_stiffness=0.8, friction=0.9, delay_s=0.03)
+    plants = [Plant(preset, perturbation=pert, compiled=c) for c in (True, False)]
+    for p in plants:
+        p.set_patch(3.0, 0.0, 1.0, 0.0, 1.0, 0.5)
+        p.reset(v=0.0)
+    traj = [[], []]
+    for k in range(200):
+        a = 0.8 if k < 30 else (-0.6 if 120 <= k < 150 else 0.1 * math.sin(0.2 * k))
+        w = 2.5 * math.cos(0.5 * k * 0.1)  # up to the rate limit and the angle's
+        for i, p in enumerate(plants):
+            s = p.step(a, w)
+            traj[i].append([s.x_m, s.y_m, s.psi_rad, s.v_mps, s.delta_rad])
+        if k == 60 and preset == "sav":  # the forces on one state, its kinematics current
+            from testbed.plant.tyres_compiled import apply_tyres
+
+            p0 = plants[0]
+            m, d = p0.model, p0.data
+            mujoco.mj_forward(m, d)
+            apply_tyres(d.qvel, d.xpos, d.xmat, d.xipos, d.sensordata[p0._touch], p0._chassis,
+                        p0._k_bodies, p0._k_spins, p0._k_poly, p0._k_lims, p0._k_patch,
+                        d.xfrc_applied)
+            compiled = d.xfrc_applied[p0._wheel_body].copy()
+            p0._apply_tyres()
+            ref = p0.data.xfrc_applied[p0._wheel_body]
+            assert np.abs(ref).max() > 0.01
+            np.testing.assert_allclose(compiled, ref, rtol=1e-12, atol=1e-15)
+    a, b = np.array(traj[0]), np.array(traj[1])
+    assert np.abs(a - b).max() < 1e-9
+    assert a[:, 3].max() > 1.0 and a[0, 3] < 0.1  # it started from rest and drove
+    assert np.abs(a[:, 4]).max() > 0.69  # and the steering reached its 0.7 rad limit

@@ -44,7 +44,11 @@ from testbed.plant.lowlevel import (
     ackermann,
     bicycle_angle,
 )
+from testbed.plant.lowlevel_compiled import lowlevel_step
+from testbed.plant.lowlevel_compiled import warm as warm_lowlevel
 from testbed.plant.tyres import TyreParams, wheel_force
+from testbed.plant.tyres_compiled import apply_tyres
+from testbed.plant.tyres_compiled import warm as warm_tyres
 
 PRESETS = ("sav", "ideal")
 WHEELS = ("fl", "fr", "rl", "rr")
@@ -110,7 +114,7 @@ class Plant:
 
     def __init__(
         self, preset: str = "sav", mjcf: str | Path | None = None, seed: int = 0,
-        perturbation=None,
+        perturbation=None, compiled: bool = True,
     ) -> None:
         if preset not in PRESETS:
             raise PlantError(f"unknown plant preset {preset!r}; choose one of {', '.join(PRESETS)}")
@@ -202,6 +206,16 @@ class Plant:
             # Frictionless wheel contact: the tyre model supplies the horizontal forces.
             for g in (*self._wheel_geom, self._floor):
                 m.geom_condim[g] = 1
+        # The compiled tyre kernel's numbers (testbed.plant.tyres_compiled), from the same
+        # TyreParams the Python reference reads.
+        t = self.tyres
+        self._k_bodies = np.asarray(self._wheel_body_list, dtype=np.int64)
+        self._k_spins = np.asarray(self._spin_dof_list, dtype=np.int64)
+        self._k_poly = np.array([t.c_front, t.c_rear, t.c_slip], dtype=float)
+        self._k_lims = np.array([*t.v_identified_mps, t.v_blend_mps, t.mu * t.friction_scale,
+                                 t.stiffness_scale, t.wheel_radius_m])
+        self._k_patch = np.array([0.0, 0.0, 1.0, 0.0, -1.0, 1.0])  # half width < 0: none
+        self.compiled = compiled
         self.servo = SteeringServo(
             ServoParams(
                 wn_radps=_scalar(m, "servo_wn_radps"),
@@ -234,6 +248,17 @@ class Plant:
             delay=sav,
             extra_delay_s=extra,
         )
+        # The compiled low level's numbers (testbed.plant.lowlevel_compiled): it advances the
+        # servo's and the drive's own state arrays.
+        self._k_sp = self.servo.kernel_params()
+        self._k_dp = self.drive.kernel_params()
+        self._k_geom = np.array([self.wheelbase_m, self.track_m, self.dt])
+        self._k_act = np.array([*self._act_steer, *self._act_steer_rate, *self._act_drive],
+                               dtype=np.int64)
+        self._spin_lr = (int(self._spin_dof[2]), int(self._spin_dof[3]))
+        if compiled:  # compiled (or loaded from the disk cache) now, never in the loop
+            warm_tyres()
+            warm_lowlevel()
         self._sav = sav
         self._rest = self._settle()
         self._cmd = (0.0, 0.0)
@@ -245,6 +270,7 @@ class Plant:
         friction is scaled by ``scale`` (sav preset: the tyre model sees it per wheel)."""
         n = math.hypot(tx, ty)
         self._patch = (cx, cy, tx / n, ty / n, half_width_m, scale)
+        self._k_patch[:] = self._patch
 
     # ------------------------------------------------------------------ reset
     def _settle(self) -> tuple[float, np.ndarray]:
@@ -316,7 +342,8 @@ class Plant:
 
     # ------------------------------------------------------------------- step
     def _warning_count(self) -> int:
-        return int(sum(w.number for w in self.data.warning))
+        # The counters as one array: iterating the MjWarningStat objects took 85 us a period.
+        return int(self.data.warning.number.sum())
 
     def apply(self, a_mps2: float, w_delta_radps: float) -> None:
         """Set the command held until the next call: acceleration and steering rate."""
@@ -355,6 +382,19 @@ class Plant:
         m, d = self.model, self.data
         a_cmd, w_cmd = self._cmd
         mujoco.mj_step1(m, d)
+        if self.compiled:
+            if self._sav:
+                apply_tyres(
+                    d.qvel, d.xpos, d.xmat, d.xipos, d.sensordata[self._touch], self._chassis,
+                    self._k_bodies, self._k_spins, self._k_poly, self._k_lims, self._k_patch,
+                    d.xfrc_applied)
+            sv, dr, qv = self.servo, self.drive, d.qvel
+            lowlevel_step(a_cmd, w_cmd, qv[self._spin_lr[0]], qv[self._spin_lr[1]], sv.x,
+                          sv._delay.buf, sv._delay.index, self._k_sp, dr.x, dr._delay.buf,
+                          dr._delay.index, self._k_dp, self._k_geom, d.ctrl, self._k_act)
+            mujoco.mj_step2(m, d)
+            return
+        # The readable reference of the two kernels (compiled=False).
         if self._sav:
             self._apply_tyres()
         delta = self.servo.step(w_cmd)
@@ -373,7 +413,8 @@ class Plant:
         mujoco.mj_step2(m, d)
 
     def _apply_tyres(self) -> None:
-        """Identified tyre forces at the contact patches (testbed/plant/tyres.py), as xfrc_applied.
+        """Identified tyre forces at the contact patches (testbed/plant/tyres.py), as xfrc_applied:
+        the readable reference of the compiled kernel (``compiled=False``).
 
         The hot path of the ``sav`` plant: MuJoCo's arrays are read once as lists and the four
         wheels computed in plain floats (numpy on 4 x 3 arrays costs several times more).

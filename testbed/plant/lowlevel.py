@@ -29,24 +29,28 @@ from scipy.linalg import expm
 
 
 class DelayLine:
-    """A pure delay of ``n`` samples (a ring buffer); ``n = 0`` passes values through."""
+    """A pure delay of ``n`` samples (a ring buffer); ``n = 0`` passes values through.
+
+    The buffer and its index are numpy arrays, updated in place, so that the compiled low
+    level (testbed.plant.lowlevel_compiled) advances the same state as this reference."""
 
     def __init__(self, n: int, value: float = 0.0) -> None:
         self.n = int(n)
-        self._buf = [float(value)] * max(self.n, 1)
-        self._i = 0
+        self.buf = np.full(max(self.n, 1), float(value))
+        self.index = np.zeros(1, dtype=np.int64)
 
     def reset(self, value: float) -> None:
-        self._buf = [float(value)] * max(self.n, 1)
-        self._i = 0
+        self.buf[:] = float(value)
+        self.index[0] = 0
 
     def push(self, value: float) -> float:
         """Store ``value`` and return the one stored ``n`` samples ago."""
         if self.n == 0:
             return value
-        out = self._buf[self._i]
-        self._buf[self._i] = value
-        self._i = (self._i + 1) % self.n
+        i = int(self.index[0])
+        out = float(self.buf[i])
+        self.buf[i] = value
+        self.index[0] = (i + 1) % self.n
         return out
 
 
@@ -98,36 +102,50 @@ class SteeringServo:
         self._bd = e[:2, 2].tolist()
         delay = (p.delay_s if dynamics else 0.0) + extra_delay_s
         self._delay = DelayLine(round(delay / dt))
+        self.x = np.zeros(3)  # set point, angle (rad), rate (rad/s): one array, shared
         self.reset(0.0)
 
+    # The state lives in ``x`` (and the delay line) so that the compiled kernel advances it.
+    setpoint = property(lambda self: float(self.x[0]))
+    delta = property(lambda self: float(self.x[1]))
+    rate = property(lambda self: float(self.x[2]))
+
     def reset(self, delta: float) -> None:
-        self.setpoint = float(delta)
-        self.delta = float(delta)
-        self.rate = 0.0
+        self.x[:] = (float(delta), float(delta), 0.0)
         self._delay.reset(delta)
+
+    def kernel_params(self) -> np.ndarray:
+        """The numbers the compiled kernel needs (testbed.plant.lowlevel_compiled)."""
+        (a00, a01), (a10, a11) = self._ad
+        b0, b1 = self._bd
+        p = self.p
+        return np.array([p.w_max_radps, p.delta_max_rad, a00, a01, a10, a11, b0, b1,
+                         1.0 if self.dynamics else 0.0, self.dt, float(self._delay.n)])
 
     def step(self, w_cmd: float) -> float:
         """Advance one physics step with the commanded rate (rad/s); return delta (rad)."""
-        p, dt = self.p, self.dt
+        p, dt, x = self.p, self.dt, self.x
         w = min(max(w_cmd, -p.w_max_radps), p.w_max_radps)
-        self.setpoint = min(max(self.setpoint + w * dt, -p.delta_max_rad), p.delta_max_rad)
-        u = self._delay.push(self.setpoint)
+        setpoint = min(max(float(x[0]) + w * dt, -p.delta_max_rad), p.delta_max_rad)
+        x[0] = setpoint
+        u = self._delay.push(setpoint)
+        delta, rate = float(x[1]), float(x[2])
         if not self.dynamics:
-            self.rate = (u - self.delta) / dt
-            self.delta = u
+            x[2] = (u - delta) / dt
+            x[1] = u
             return u
         (a00, a01), (a10, a11) = self._ad
         b0, b1 = self._bd
-        d_new = a00 * self.delta + a01 * self.rate + b0 * u
-        r_new = a10 * self.delta + a11 * self.rate + b1 * u
+        d_new = a00 * delta + a01 * rate + b0 * u
+        r_new = a10 * delta + a11 * rate + b1 * u
         # Rate and angle limits of the servo's output.
         step_max = p.w_max_radps * dt
-        d_new = min(max(d_new, self.delta - step_max), self.delta + step_max)
+        d_new = min(max(d_new, delta - step_max), delta + step_max)
         r_new = min(max(r_new, -p.w_max_radps), p.w_max_radps)
         if abs(d_new) >= p.delta_max_rad:
             d_new = math.copysign(p.delta_max_rad, d_new)
             r_new = 0.0
-        self.delta, self.rate = d_new, r_new
+        x[1], x[2] = d_new, r_new
         return d_new
 
 
@@ -171,31 +189,41 @@ class DriveESC:
         self._ff = self._gk + p.wheel_viscous_nms * p.motor_R_ohm / self._gk
         self._v_top = p.top_speed_mps
         self._delay = DelayLine(round(((p.delay_s if delay else 0.0) + extra_delay_s) / dt))
+        self.x = np.zeros(3)  # set point (m/s), the two PI integrators (V): one array, shared
         self.reset(0.0)
 
+    setpoint = property(lambda self: float(self.x[0]))
+
     def reset(self, v: float) -> None:
-        self.setpoint = float(v)
-        self._int = [0.0, 0.0]
+        self.x[:] = (float(v), 0.0, 0.0)
         self._delay.reset(v)
+
+    def kernel_params(self) -> np.ndarray:
+        """The numbers the compiled kernel needs (testbed.plant.lowlevel_compiled)."""
+        p = self.p
+        return np.array([p.a_max_mps2, self._v_top, p.wheelbase_m, p.track_m, p.wheel_radius_m,
+                         self._ff, p.kp_vs, p.ki_v, p.supply_V, self._gk, p.motor_R_ohm,
+                         self.dt, float(self._delay.n)])
 
     def step(
         self, a_cmd: float, omega_l: float, omega_r: float, delta: float
     ) -> tuple[float, float]:
         """Advance one physics step; return the rear wheel torques (N m), left and right."""
-        p, dt = self.p, self.dt
+        p, dt, x = self.p, self.dt, self.x
         a = min(max(a_cmd, -p.a_max_mps2), p.a_max_mps2)
-        self.setpoint = min(max(self.setpoint + a * dt, 0.0), self._v_top)
-        v_sp = self._delay.push(self.setpoint)
+        setpoint = min(max(float(x[0]) + a * dt, 0.0), self._v_top)
+        x[0] = setpoint
+        v_sp = self._delay.push(setpoint)
         k = math.tan(delta) / p.wheelbase_m
         half = 0.5 * p.track_m * k
         w0 = v_sp / p.wheel_radius_m
         out = []
         for j, (w_sp, w) in enumerate(((w0 * (1.0 - half), omega_l), (w0 * (1.0 + half), omega_r))):
             err = w_sp - w
-            v_unsat = self._ff * w_sp + p.kp_vs * err + self._int[j]
+            v_unsat = self._ff * w_sp + p.kp_vs * err + float(x[1 + j])
             volt = min(max(v_unsat, -p.supply_V), p.supply_V)
             if volt == v_unsat:  # anti-windup: integrate only while the voltage is not clipped
-                self._int[j] += p.ki_v * err * dt
+                x[1 + j] += p.ki_v * err * dt
             if w <= 0.0:  # no reverse: a stopped wheel gets no negative current
                 volt = max(volt, self._gk * w)
             out.append(self._gk * (volt - self._gk * w) / p.motor_R_ohm)
