@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc import horizon_compiled, qp_build
 from mpc.controller import (
     Command,
     Fallback,
@@ -117,6 +118,7 @@ class LPVMPC:
         terminal_P: NDArray | None = None,
         name: str | None = None,
         backend_options: dict | None = None,
+        compiled: bool = True,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown QP backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -145,7 +147,7 @@ class LPVMPC:
         self._soft = bool(params.soft_error_box)
         self._ns = NX if self._soft else 0  # slacks of the error box, one per error component
         self._nv = self._n + self._ns
-        self._model = PredictionModel(params)
+        self._model = PredictionModel(params, compiled=compiled)
         self._sc = Scaling(params.scaling)
         self._q = np.asarray(params.q)
         self._R = np.asarray(params.r)
@@ -186,6 +188,17 @@ class LPVMPC:
         if self._soft:
             self._C[self._n : self._n + NX * n_h, self._n :] = -self._E
             self._C[self._n + NX * n_h : self._n + 2 * NX * n_h, self._n :] = -self._E
+        # The compiled build (mpc.qp_build) writes into these, allocated once; compiled=False
+        # keeps the readable numpy pieces (prediction.condense, _cost) as the reference.
+        self.compiled = compiled
+        nx_h = NX * n_h
+        self._k = {"Phi": np.empty((n_h, NX, NX)), "G": np.empty((nx_h, self._n)),
+                   "c": np.empty(nx_h), "Hu": np.empty((self._n, self._n)),
+                   "fu": np.empty(self._n),
+                   "HDu": self._HDu if self._HDu is not None else np.zeros((self._n, self._n))}
+        if compiled:  # compiled (or loaded from the disk cache) now, not in the loop
+            qp_build.warm(n_h)
+            horizon_compiled.warm()
         self.reset()
 
     # --------------------------------------------------------------------- state
@@ -276,6 +289,15 @@ class LPVMPC:
         the path's turn; kappa(s_j) alone lags it by half a period where the curvature changes.
         Entry N, for the terminal parameter, stays kappa(s_N).
         """
+        if self.compiled and speeds is None:  # mpc.horizon_compiled: the same, in one call
+            t = self.traj
+            n1 = self.params.horizon + 1
+            s, v, k = np.empty(n1), np.empty(n1), np.empty(n1)
+            horizon_compiled.lpv_horizon(
+                float(s0), self.params.horizon, self.params.ts, t.t, t.v, t.dv, t.kappa,
+                t.dkappa, t.psi, t._cell_acc, t.ds_m, t.length_m, t.closed,
+                self.params.curvature == "mean", s, v, k)
+            return s, v, k
         s, v, k = path_horizon(self.traj, s0, self.params.horizon, self.params.ts, speeds)
         if self.params.curvature == "mean":
             ds = np.diff(s)
@@ -305,11 +327,14 @@ class LPVMPC:
         """The condensed QP of one step (step 4), piece by piece."""
         n_h = self.params.horizon
         A, B = self._model.at(sched.rho1[:n_h], sched.rho2[:n_h])  # eqs. (11), (13)-(14)
-        pred = condense(A, B, z0)
         z_ref = self._reference(sched)
-        c = pred.free - z_ref[1:].reshape(-1)  # e_1..e_N with U = 0 (eq. 16)
         term = self._terminal_at(np.array([sched.rho1[n_h], sched.rho2[n_h]]))
-        H, f = self._cost(pred, c, term.P)
+        if self.compiled:
+            pred, c, H, f = self._condensed_cost_compiled(A, B, z0, z_ref, term.P)
+        else:
+            pred = condense(A, B, z0)
+            c = pred.free - z_ref[1:].reshape(-1)  # e_1..e_N with U = 0 (eq. 16)
+            H, f = self._cost(pred, c, term.P)
         C, lo, up, ell = self._constraints(pred, c, term)
         plan = Plan(pred, z_ref, term.Pset if self.terminal_set != "none" else None)
         return QPProblem(H, f, self._lb, self._ub, C, lo, up, ell), plan
@@ -337,6 +362,24 @@ class LPVMPC:
         if self._terminal_P is not None:
             P = self._terminal_P
         return TerminalAt(P=P, Pset=Pset, Y=Y)
+
+    def _condensed_cost_compiled(self, A, B, z0, z_ref, P):
+        """prediction.condense and _cost in one compiled kernel (mpc.qp_build)."""
+        k = self._k
+        qp_build.condensed_qp(np.ascontiguousarray(A), np.ascontiguousarray(B), z0, z_ref,
+                              self._qs_t, np.ascontiguousarray(P), self._Rbar, k["HDu"],
+                              self._r_du0, self._u_prev, k["Phi"], k["G"], k["c"], k["Hu"],
+                              k["fu"])
+        c = k["c"].copy()
+        # Copies: a rescheduled step builds a second QP while the first plan is still read.
+        pred = Condensed(k["Phi"].copy(), k["G"].copy(), c + z_ref[1:].reshape(-1))
+        if not self._soft:
+            return pred, c, k["Hu"].copy(), k["fu"].copy()
+        n = self._n
+        H = np.zeros((self._nv, self._nv))
+        H[:n, :n] = k["Hu"]
+        H[n:, n:] = np.diag(self._slack_h)
+        return pred, c, H, np.concatenate([k["fu"], self._slack_f])
 
     def _cost(self, pred: Condensed, c: NDArray, P: NDArray) -> tuple[NDArray, NDArray]:
         """Eqs. (18)-(21) in U (and the error box's slacks): J = sum_j<N (e_j' Q e_j +

@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.models import B_EQ11, NU, NX, Scaling, lpv_affine_terms, lpv_zoh
@@ -37,18 +38,30 @@ def scaled_system(params: MPCParams) -> tuple[tuple[NDArray, NDArray, NDArray], 
 
 class PredictionModel:
     """A_z(rho), B_z(rho) of the model the MPC predicts with (module docstring), with the
-    numbers that do not depend on rho computed once (the controller calls it every step)."""
+    numbers that do not depend on rho computed once (the controller calls it every step).
 
-    def __init__(self, params: MPCParams) -> None:
+    With ``compiled``, :meth:`at` on a horizon's 1-D rho runs :func:`_zoh_scaled` (numba)
+    for the ZOH model: the same formula as :func:`mpc.models.lpv_zoh` and the scaling, in plain
+    loops (tests/test_lpv_mpc.py holds it to 1e-12 against this numpy reference)."""
+
+    def __init__(self, params: MPCParams, compiled: bool = False) -> None:
         self.discretisation = params.discretisation
         self._ts, self._wheelbase = params.ts, params.wheelbase_m
         self._sc = Scaling(params.scaling)
+        self._s = np.asarray(params.scaling, dtype=float)
         (self._a0, self._a1, self._a2), self._bz = scaled_system(params)
+        self.compiled = compiled
+        if compiled and self.discretisation == "zoh":
+            _zoh_scaled(np.zeros(1), np.zeros(1), 0.1, 1.0, np.ones(4))  # warm, not in a loop
 
     def at(self, rho1: ArrayLike, rho2: ArrayLike) -> tuple[NDArray, NDArray]:
         """A_z(rho) and B_z(rho), vectorised over rho: shapes (..., 4, 4) and (..., 4, 2)."""
         r1 = np.asarray(rho1, dtype=float)
         r2 = np.asarray(rho2, dtype=float)
+        if (self.compiled and self.discretisation == "zoh" and r1.ndim == 1
+                and r1.shape == r2.shape):
+            return _zoh_scaled(np.ascontiguousarray(r1), np.ascontiguousarray(r2), self._ts,
+                               self._wheelbase, self._s)
         if self.discretisation == "zoh":
             a, b = lpv_zoh(r1, r2, self._ts, self._wheelbase)
             return self._sc.A(a), self._sc.B(b)
@@ -57,6 +70,31 @@ class PredictionModel:
         a += r1[..., None, None] * self._a1
         a += r2[..., None, None] * self._a2
         return a, np.broadcast_to(self._bz, (*shape, NX, NU))
+
+
+@njit(cache=True)
+def _zoh_scaled(r1, r2, ts, wheelbase, sc):
+    """lpv_zoh's A and B over a horizon, then S^-1 A S and S^-1 B (eqs. 10, 13-14)."""
+    n = r1.shape[0]
+    A = np.empty((n, NX, NX))
+    B = np.empty((n, NX, NU))
+    ac = np.zeros((NX, NX))
+    for j in range(n):
+        ac[0, 1] = r1[j]
+        ac[1, 2] = -r2[j]
+        ac[1, 3] = r1[j] / wheelbase
+        for r in range(NX):
+            for q in range(NX):
+                acc = 0.0
+                for m in range(NX):
+                    acc += ac[r, m] * ac[m, q]
+                eye = 1.0 if r == q else 0.0
+                a = eye + ts * ac[r, q] + 0.5 * ts**2 * acc
+                A[j, r, q] = a * sc[q] / sc[r]
+                if q >= 2:  # (I + T/2 Ac + T^2/6 Ac^2) B_EQ11: B_EQ11 picks columns 2 and 3
+                    bb = eye + 0.5 * ts * ac[r, q] + ts**2 / 6.0 * acc
+                    B[j, r, q - 2] = bb / sc[r]
+    return A, B
 
 
 def prediction_model(params: MPCParams, rho1: ArrayLike, rho2: ArrayLike

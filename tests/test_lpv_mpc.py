@@ -372,3 +372,64 @@ def test_osqp_cap_is_half_the_control_period(paper, ingredients):
     free = LPVMPC(paper, TABLE1, ingredients, backend="osqp",
                   backend_options={"time_limit_s": None})
     assert free._qp._time_limit is None
+
+
+@pytest.mark.parametrize("params", ["table1", "tuned-like"])
+def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params):
+    """mpc.qp_build against prediction.condense and LPVMPC._cost (compiled=False): every
+    number of the QP to 1e-12 relative (the sums run in another order than BLAS's), and the
+    commands to 1e-9, over 40 steps from perturbed poses along `paper`; for Table 1 (Euler)
+    and for the tuned set's ZOH discretisation, mean curvature and input-change weight."""
+    import mpc.qp as qp_mod
+
+    p = TABLE1 if params == "table1" else TABLE1.with_(discretisation="zoh", curvature="mean",
+                                                         r_du=(0.0, 50.0))
+    ctrls = [LPVMPC(paper, p, terminal=ingredients, compiled=c) for c in (True, False)]
+    seen: list[list] = [[], []]
+    for i, ctrl in enumerate(ctrls):
+        real = ctrl._qp.solve
+
+        def spy(qp, x_warm=None, real=real, i=i):
+            seen[i].append(qp)
+            return real(qp, x_warm)
+        ctrl._qp.solve = spy
+    rng = np.random.default_rng(5)
+    for k in range(40):
+        st = pose_at(paper, 2.0 + 2.3 * k, e_y=rng.uniform(-0.03, 0.03),
+                     e_psi=rng.uniform(-0.05, 0.05), dv=rng.uniform(-0.05, 0.05))
+        # The same inputs to both builds: the last applied input and the previous plan.
+        fb_a, fb_b = ctrls[0]._fb, ctrls[1]._fb
+        fb_b.u_prev = fb_a.u_prev.copy()
+        fb_b._plan = None if fb_a.plan is None else fb_a.plan.copy()
+        fb_b._age = fb_a._age
+        (ca, ra), (cb, rb) = (c.step(0.1 * k, st) for c in ctrls)
+        assert ra.status == rb.status
+        assert ca.a_mps2 == pytest.approx(cb.a_mps2, abs=1e-9)
+        assert ca.w_delta_radps == pytest.approx(cb.w_delta_radps, abs=1e-9)
+    assert len(seen[0]) == len(seen[1]) >= 40
+    for qa, qb in zip(*seen, strict=True):
+        for name in ("H", "f", "C", "lo", "up"):
+            a, b = getattr(qa, name), getattr(qb, name)
+            scale = np.max(np.abs(b[np.isfinite(b)]), initial=1.0)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale, err_msg=name)
+    assert isinstance(seen[0][0], qp_mod.QPProblem)
+
+
+@pytest.mark.parametrize("name", ["circle", "hairpin", "stop-and-go", "lane-change"])
+@pytest.mark.parametrize("curvature", ["point", "mean"])
+def test_the_compiled_horizon_is_the_python_reference(name, curvature):
+    """mpc.horizon_compiled against path_horizon and the mean curvature (compiled=False), on
+    a closed path over its laps, a braked open one, one that starts and stops at rest, and
+    from before the start to past the end: to 1e-12 (the same operations, in plain floats)."""
+    from mpc.reference import Trajectory
+    from testbed.circuits import stop_and_go
+
+    traj = (Trajectory.from_timed_path(*stop_and_go()) if name == "stop-and-go"
+            else scenario(name).trajectory())
+    p = TABLE1.with_(curvature=curvature)
+    fast = LPVMPC(traj, p, terminal=None, terminal_P=np.eye(4), terminal_set="none")
+    ref = LPVMPC(traj, p, terminal=None, terminal_P=np.eye(4), terminal_set="none",
+                 compiled=False)
+    for s0 in np.linspace(-0.5, traj.total_length_m + 2.0, 157):
+        for a, b in zip(fast._horizon(float(s0)), ref._horizon(float(s0)), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

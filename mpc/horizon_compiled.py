@@ -1,0 +1,135 @@
+"""The reference over the LPV MPC's horizon, compiled (numba): :func:`mpc.horizon.path_horizon`
+and the mean curvature of ``LPVMPC._horizon`` in one call.
+
+The same arithmetic as :meth:`mpc.reference.Trajectory.time_at` (through ``sample``),
+:meth:`~mpc.reference.Trajectory.s_at_time`, :meth:`~mpc.reference.Trajectory.speed_curvature`
+and :meth:`~mpc.reference.Trajectory.heading` on the trajectory's own tables (the readable
+reference, which tests/test_lpv_mpc.py compares this with), without numpy's per-call cost on
+eleven points. Compiled with ``cache=True`` and warmed when the controller is built.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _cell(s, ds, n):
+    """Grid cell and fraction of s >= 0 (int() truncates: the floor, for s >= 0)."""
+    q = s / ds
+    i = min(int(q), n - 1)
+    return i, q - i
+
+
+@njit(cache=True)
+def _time_at(s, t_tab, v, dv, cell_acc, ds, length, closed):
+    """Trajectory.time_at(s) for one s (sample's t_s)."""
+    n = len(v) - 1
+    if closed:
+        sw = s % length
+        beyond = 0.0
+    else:
+        sw = min(max(s, 0.0), length)
+        beyond = s - sw
+    i, tau = _cell(sw, ds, n)
+    x = tau * ds
+    vi = v[i]
+    root = math.sqrt(max(vi * vi + 2.0 * cell_acc[i] * x, 0.0))
+    den = vi + root
+    t = t_tab[i] + (2.0 * x / den if den > 0.0 else 0.0)
+    if closed:
+        t = t + math.floor(s / length) * t_tab[-1]
+    elif beyond != 0.0:
+        t2 = tau * tau
+        t3 = t2 * tau
+        vh = ((2 * t3 - 3 * t2 + 1) * v[i] + (t3 - 2 * t2 + tau) * ds * dv[i]
+              + (-2 * t3 + 3 * t2) * v[i + 1] + (t3 - t2) * ds * dv[i + 1])
+        if vh > 0.0:
+            t = t + beyond / vh
+    return t
+
+
+@njit(cache=True)
+def _s_at_time(t, t_tab, v, cell_acc, ds, length, closed):
+    """Trajectory.s_at_time(t) for one t."""
+    t = max(t, 0.0)
+    lap_t = t_tab[-1]
+    if closed:
+        lap = math.floor(t / lap_t)
+        tl = t - lap * lap_t
+    else:
+        lap = 0.0
+        tl = min(t, lap_t)
+    j = np.searchsorted(t_tab, tl, side="right") - 1
+    j = min(max(j, 0), len(t_tab) - 2)
+    dt = tl - t_tab[j]
+    x = v[j] * dt + 0.5 * cell_acc[j] * dt * dt
+    s_loc = j * ds + min(max(x, 0.0), ds)
+    if not closed:
+        s_loc = s_loc + v[-1] * max(t - lap_t, 0.0)
+    return s_loc + lap * length
+
+
+@njit(cache=True)
+def lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
+                mean, s, v_out, k_out):
+    """s_0..s_N, v_r and kappa there (path_horizon), with the mean curvature over each
+    period when ``mean`` (LPVMPC._horizon); written into ``s``, ``v_out``, ``k_out``."""
+    n = len(v) - 1
+    t0 = _time_at(s0, t_tab, v, dv, cell_acc, ds, length, closed)
+    for j in range(n_h + 1):
+        s[j] = _s_at_time(t0 + ts * j, t_tab, v, cell_acc, ds, length, closed)
+    s[0] = s0
+    for j in range(1, n_h + 1):
+        s[j] = max(s[j], s[j - 1])
+    turn = psi[-1] - psi[0]
+    prev_psi = 0.0
+    for j in range(n_h + 1):
+        sj = s[j]
+        if closed:
+            sw = sj % length
+        elif sj > length or sj < 0.0:
+            v_out[j] = v[-1] if sj > 0 else v[0]
+            k_out[j] = 0.0
+            sw = -1.0
+        else:
+            sw = sj
+        if sw >= 0.0:
+            i, tau = _cell(sw, ds, n)
+            t2 = tau * tau
+            t3 = t2 * tau
+            h00, h10 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + tau) * ds
+            h01, h11 = -2 * t3 + 3 * t2, (t3 - t2) * ds
+            v_out[j] = h00 * v[i] + h10 * dv[i] + h01 * v[i + 1] + h11 * dv[i + 1]
+            k_out[j] = h00 * kappa[i] + h10 * dkappa[i] + h01 * kappa[i + 1] + h11 * dkappa[i + 1]
+        if mean:
+            # heading(s_j): psi continuous over laps, the end tangent's beyond an open end
+            sh = sj % length if closed else min(max(sj, 0.0), length)
+            i, tau = _cell(sh, ds, n)
+            t2 = tau * tau
+            t3 = t2 * tau
+            p = ((2 * t3 - 3 * t2 + 1) * psi[i] + (t3 - 2 * t2 + tau) * ds * kappa[i]
+                 + (-2 * t3 + 3 * t2) * psi[i + 1] + (t3 - t2) * ds * kappa[i + 1])
+            if closed:
+                p = p + math.floor(sj / length) * turn
+            if j > 0:
+                dsj = sj - s[j - 1]
+                if dsj > 1e-9:
+                    k_out[j - 1] = (p - prev_psi) / dsj
+            prev_psi = p
+
+
+def warm() -> None:
+    """Compile (or load from the disk cache) before any control loop runs."""
+    g = np.linspace(0.0, 1.0, 5)
+    out = np.zeros(3)
+    for closed in (False, True):
+        lpv_horizon(0.2, 2, 0.1, g, np.ones(5), np.zeros(5), np.zeros(5), np.zeros(5),
+                    np.zeros(5), np.zeros(5), 0.25, 1.0, closed, True, out, out.copy(),
+                    out.copy())
+
+
+__all__ = ["lpv_horizon", "warm"]
