@@ -66,6 +66,10 @@ from bisect import bisect_right
 from collections import deque
 from dataclasses import replace
 
+import numpy as np
+from numba import njit
+
+from mpc import horizon_compiled
 from mpc.controller import Command, Controller, MeasuredState, State, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference import Trajectory
@@ -84,6 +88,54 @@ ESTIMATE_STEPS = 4
 DRIVE_DELAY_ROOM_S = 0.15
 # Step of the drive model's exact lag integration (s): its input is linear over each step.
 DRIVE_STEP_S = 0.005
+
+
+@njit(cache=True)
+def _rhs(u, p, vx, vy_, rr, dd, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra,
+         rb, rc, vmin):
+    """DelayUndersteerCompensator._predict's f (its docstring), with acc = 0."""
+    dd_dot = (u - dd) / tau_s if tau_s > 0.0 else 0.0
+    c, sn = math.cos(p), math.sin(p)
+    if not dynamic:
+        rr = vx * math.tan(dd) / L
+        return vx * c, vx * sn, rr, 0.0, 0.0, 0.0, dd_dot
+    vxc = max(vx, vmin)
+    vc = min(max(vxc, v_lo), v_hi)
+    fyf = ((fa * vc + fb) * vc + fc) * (dd - math.atan2(vy_ + lf * rr, vxc))
+    fyr = -((ra * vc + rb) * vc + rc) * math.atan2(vy_ - lr * rr, vxc)
+    vry = vy_ - lr * rr
+    cd = math.cos(dd)
+    return (vx * c - vry * sn, vx * sn + vry * c, rr, 0.0, (fyr + fyf * cd) / m - rr * vx,
+            (lf * fyf * cd - lr * fyr) / iz, dd_dot)
+
+
+@njit(cache=True)
+def _rk4_compiled(s, us, vs, n, h, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
+                  ra, rb, rc, vmin):
+    """The RK4 loop of DelayUndersteerCompensator._predict (the readable reference beside it),
+    on its 7 states (x, y, psi, v, v_y, r, delta)."""
+    s = s.copy()
+    hh = 0.5 * h
+    for j in range(n):
+        i = 2 * j
+        p0, y0, r0, d0 = s[2], s[4], s[5], s[6]
+        k1 = _rhs(us[i], p0, vs[i], y0, r0, d0, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi,
+                  fa, fb, fc, ra, rb, rc, vmin)
+        k2 = _rhs(us[i + 1], p0 + hh * k1[2], vs[i + 1], y0 + hh * k1[4], r0 + hh * k1[5],
+                  d0 + hh * k1[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
+                  ra, rb, rc, vmin)
+        k3 = _rhs(us[i + 1], p0 + hh * k2[2], vs[i + 1], y0 + hh * k2[4], r0 + hh * k2[5],
+                  d0 + hh * k2[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
+                  ra, rb, rc, vmin)
+        k4 = _rhs(us[i + 2], p0 + h * k3[2], vs[i + 2], y0 + h * k3[4], r0 + h * k3[5],
+                  d0 + h * k3[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
+                  ra, rb, rc, vmin)
+        for q in range(7):
+            s[q] = s[q] + h / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
+        s[3] = vs[i + 2]
+        if tau_s <= 0.0:  # no servo lag: the wheel is at its input
+            s[6] = us[i + 2]
+    return s
 
 
 class DriveModel:
@@ -430,6 +482,7 @@ class DelayUndersteerCompensator:
         estimator_mode: str = "steady",
         estimate_in_prediction: bool = True,
         estimate_delay: bool = False,
+        compiled: bool = True,
     ) -> None:
         if min(delay_s, steer_delay_s, servo_tau_s) < 0.0:
             raise ValueError("delays and time constants must be >= 0")
@@ -474,6 +527,14 @@ class DelayUndersteerCompensator:
         # Set points sent: enough periods to cover the steering delay.
         # (enough for the longest delay the estimator may find)
         self._n_hist = math.ceil(max(self.delay_estimator.candidates) / ts) + 2
+        # The prediction's RK4 loop compiled (_rk4_compiled), warmed now, never in a loop;
+        # compiled=False runs the readable loop in _predict.
+        self.compiled = compiled
+        if compiled:
+            z = np.zeros(7)
+            _rk4_compiled(z, np.zeros(3), np.ones(3), 1, 0.01, 0.065, True, 0.2, 0.1, 0.1, 1.0,
+                          0.01, 0.5, 2.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.2)
+            horizon_compiled.warm()
         self.reset()
 
     def reset(self, state: MeasuredState | None = None) -> None:
@@ -594,6 +655,12 @@ class DelayUndersteerCompensator:
         # The speed is known exactly at every stage (piecewise linear): RK4 would smear the
         # accelerations' steps that fall inside its steps.
         vs = [speed(g) for g in grid]
+        if self.compiled:  # the loop below, compiled (_rk4_compiled; tests hold them equal)
+            out = _rk4_compiled(np.array(s), np.array(us), np.array(vs), n, h, tau_s, dynamic,
+                                L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra, rb, rc,
+                                V_DYNAMIC_MIN_MPS)
+            s = tuple(float(z) for z in out)
+            n = 0  # done
         # RK4, written out: the stages need only (psi, v_x, v_y, r, delta), not the position.
         for j in range(n):
             i = 2 * j
@@ -642,8 +709,9 @@ class DelayUndersteerCompensator:
             # the set point must meet the reference ``delay + lag`` after now.
             lead = dr.delay_s + dr.tau_s
             s_now = self.measured_tracker.s_m if self.measured_tracker.s_m is not None else s
-            t0 = float(self.traj.time_at(s_now))
-            v_lead = self.traj.speed_curvature(float(self.traj.s_at_time(t0 + lead)))[0]
+            t0 = horizon_compiled.time_at(self.traj, s_now)  # Trajectory.time_at, compiled
+            v_lead = self.traj.speed_curvature(
+                horizon_compiled.s_at_time(self.traj, t0 + lead))[0]
             v_seen += self.traj.speed_curvature(s)[0] - v_lead
         return max(v_seen, 0.0)
 

@@ -122,14 +122,28 @@ def lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, len
             prev_psi = p
 
 
+def time_at(traj, s: float) -> float:
+    """Trajectory.time_at for one arc length (m), in one compiled call (the compensator's)."""
+    return _time_at(float(s), traj.t, traj.v, traj.dv, traj._cell_acc, traj.ds_m,
+                    traj.length_m, traj.closed)
+
+
+def s_at_time(traj, t: float) -> float:
+    """Trajectory.s_at_time for one time (s), in one compiled call."""
+    return _s_at_time(float(t), traj.t, traj.v, traj._cell_acc, traj.ds_m, traj.length_m,
+                      traj.closed)
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) before any control loop runs."""
     g = np.linspace(0.0, 1.0, 5)
     out = np.zeros(3)
     for closed in (False, True):
+        _time_at(0.5, g, np.ones(5), np.zeros(5), np.zeros(5), 0.25, 1.0, closed)
+        _s_at_time(0.5, g, np.ones(5), np.zeros(5), 0.25, 1.0, closed)
         lpv_horizon(0.2, 2, 0.1, g, np.ones(5), np.zeros(5), np.zeros(5), np.zeros(5),
                     np.zeros(5), np.zeros(5), 0.25, 1.0, closed, True, out, out.copy(),
                     out.copy())
 
 
-__all__ = ["lpv_horizon", "warm"]
+__all__ = ["lpv_horizon", "s_at_time", "time_at", "warm"]

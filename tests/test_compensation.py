@@ -294,3 +294,36 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
         sp = min(max(sp + w * 0.1, -0.7), 0.7)
         est.update(0.1 * (k + 1), servo.delta, 0.7)
     assert est.delay_s == pytest.approx(0.184 + extra, abs=2e-3)
+
+
+@pytest.mark.parametrize("options", [
+    {"understeer": True, "tyre_lag": True, "drive_delay_s": 0.134},  # the sav plant's
+    {"understeer": False, "servo_tau_s": 0.0},  # kinematic, no servo lag
+])
+def test_the_compiled_prediction_is_the_python_loop(arc, options, monkeypatch):
+    """_rk4_compiled against _predict's readable RK4 loop (compiled=False): the state the inner
+    controller sees, over 30 periods of varying commands, dynamic and kinematic, to 1e-12
+    (the same operations in the same order; measured exact)."""
+    import mpc.compensation as comp_mod
+
+    calls = []
+    real = comp_mod._rk4_compiled
+    monkeypatch.setattr(comp_mod, "_rk4_compiled", lambda *a: calls.append(1) or real(*a))
+    spies = [Spy(), Spy()]
+    comps = [DelayUndersteerCompensator(sp, arc, delay_s=0.28, compiled=c, **options)
+             for sp, c in zip(spies, (True, False), strict=True)]
+    calls.clear()  # the warm-up at construction
+    for k in range(30):
+        for sp in spies:
+            sp.cmd = Command(0.3 * np.sin(0.4 * k), 1.5 * np.cos(0.3 * k))
+        st = State(0.1 * k, 0.02 * np.sin(k), 0.05 * np.cos(k), 1.0 + 0.02 * k,
+                           0.1 * np.sin(0.5 * k), yaw_rate_radps=0.3 * np.sin(0.2 * k),
+                           v_y_mps=0.01 * np.cos(k))
+        for c in comps:
+            c.step(0.1 * k, st)
+    for a, b in zip(spies[0].seen, spies[1].seen, strict=True):
+        np.testing.assert_allclose([a.x_m, a.y_m, a.psi_rad, a.v_mps, a.delta_rad],
+                                   [b.x_m, b.y_m, b.psi_rad, b.v_mps, b.delta_rad],
+                                   rtol=1e-12, atol=1e-12)
+    assert len(spies[0].seen) == 30 and spies[0].seen[-1].x_m != 0.1 * 29  # it predicted
+    assert len(calls) == 30  # the compiled loop ran, once a period, for the first only
