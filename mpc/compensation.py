@@ -532,7 +532,7 @@ class DelayUndersteerCompensator:
         self.compiled = compiled
         if compiled:
             z = np.zeros(7)
-            _rk4_compiled(z, np.zeros(3), np.ones(3), 1, 0.01, 0.065, True, 0.2, 0.1, 0.1, 1.0,
+            _rk4_compiled(z, np.zeros(3), np.ones(3), 1, 0.01, 0.05, True, 0.2, 0.1, 0.1, 1.0,
                           0.01, 0.5, 2.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.2)
             horizon_compiled.warm()
         self.reset()
