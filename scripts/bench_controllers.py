@@ -79,9 +79,9 @@ def main() -> int:
     if args.compare_blas_threads:
         compare_blas_threads(traj, ing, states, args.repeats)
     # Table 1 on eq. 2: every controller as the command line builds it, without compensation.
-    out = {name: time_on_states(
-        lambda n=name: build_controllers([n], traj, TABLE1)[n], states, args.repeats, TABLE1.ts)
-        for name in DEFAULT_CONTROLLERS}
+    out = time_on_states(
+        {n: (lambda n=n: build_controllers([n], traj, TABLE1)[n]) for n in DEFAULT_CONTROLLERS},
+        states, args.repeats, TABLE1.ts)
     base = out["lpv"]["step_time_ms"]["median"]
     base_solve = out["lpv"]["solve_time_ms"]["median"]
     print(f"{args.scenario}: {len(states)} states x {args.repeats} passes, warm-up {WARMUP} "

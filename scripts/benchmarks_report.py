@@ -92,10 +92,12 @@ def main() -> int:
                     f"{fmt(sm['w_change_rms_max_radps'])} |")
             res, n_states = bench(sc, list(DEFAULT_CONTROLLERS), "sav", args.repeats,
                                   default_duration_s(t))
+            res.pop("load")
             fs = min(v["solve_time_ms"]["median"] for v in res.values())
             ft = min(v["step_time_ms"]["median"] for v in res.values())
             lines += ["", f"`testbed bench --scenario {sc}`: {n_states} states x {args.repeats} "
-                      "passes, first 10 steps of each excluded.", "",
+                      "passes, controllers interleaved in blocks of 50 states, first 10 steps of "
+                      "each pass excluded.", "",
                       "| controller | solve median | p95 | max | x fastest | step median | p95 | "
                       "max | x fastest | failures |", "|---|---|---|---|---|---|---|---|---|---|"]
             for n, v in res.items():

@@ -2,10 +2,16 @@
 
 1. Runs the scenario once with ``lpv`` on the chosen plant and records the measured states.
 2. Replays those states, in order, through each controller. Each controller keeps its own warm
-   start, as it would in a loop.
-3. Repeats this ``repeats`` times; the first ``WARMUP`` steps of each pass are left out.
-4. Reports the median, p95 and max of the solve time and of the step time, and each median's
-   ratio to the fastest. Everything is measured in one run on one machine.
+   start, as it would in a loop. The controllers are interleaved in blocks of
+   :data:`BLOCK` states (each controller steps through a block, then the next controller
+   through the same block, in an order that rotates every pass), so that a change of the
+   machine's load touches them all alike.
+3. Repeats this ``repeats`` times with freshly built controllers; the first ``WARMUP`` steps of
+   each pass are left out, and the very first step after a build is reported on its own
+   (``first_step_ms``: compiled code is warmed when a controller is built, never in its loop).
+4. Reports the median, p95 and max of the solve time and of the step's wall and CPU time (the
+   process's CPU time around the call: a busy machine's waits are in the wall time only), and
+   each median's ratio to the fastest; the machine's load average before and after.
 """
 
 from __future__ import annotations
@@ -32,30 +38,52 @@ def record_states(scenario: str, plant: str, duration_s: float) -> list[State]:
     return [State(r.x_m, r.y_m, r.psi_rad, r.v_mps, r.delta_rad) for r in runs["lpv"].rows]
 
 
+BLOCK = 50  # states per block of the interleaving
+
+
 def time_on_states(
-    make: Callable[[], Controller], states: list[State], repeats: int, ts: float,
-) -> dict:
-    """Replay ``states`` in order through a fresh controller from ``make``, ``repeats`` times:
-    the solve and step time statistics (the first WARMUP steps of each pass left out) and the
-    count of unusable solves."""
-    solve, step, fails = [], [], 0
-    for _ in range(repeats):
-        ctrl = make()
-        for k, st in enumerate(states):
-            _, res = ctrl.step(k * ts, st)
-            fails += not res.status.usable
-            if k >= WARMUP:
-                solve.append(res.solve_time_ms)
-                step.append(res.step_time_ms)
-    return {"solve_time_ms": time_stats(solve), "step_time_ms": time_stats(step),
-            "failures": fails}
+    makers: dict[str, Callable[[], Controller]], states: list[State], repeats: int, ts: float,
+) -> dict[str, dict]:
+    """Replay ``states`` through fresh controllers from ``makers``, interleaved in blocks,
+    ``repeats`` times (module docstring): per controller the solve, step (wall) and step CPU
+    time statistics (the first WARMUP steps of each pass left out), the first step's time after
+    a build, and the count of unusable solves."""
+    import time
+
+    names = list(makers)
+    acc = {n: {"solve": [], "step": [], "cpu": [], "first": [], "fails": 0} for n in names}
+    for rep in range(repeats):
+        ctrls = {n: makers[n]() for n in names}
+        order = names[rep % len(names):] + names[:rep % len(names)]
+        for b0 in range(0, len(states), BLOCK):
+            for n in order:
+                ctrl, a = ctrls[n], acc[n]
+                for k in range(b0, min(b0 + BLOCK, len(states))):
+                    c0 = time.process_time()
+                    _, res = ctrl.step(k * ts, states[k])
+                    cpu = time.process_time() - c0
+                    a["fails"] += not res.status.usable
+                    if k == 0:
+                        a["first"].append(res.step_time_ms)
+                    if k >= WARMUP:
+                        a["solve"].append(res.solve_time_ms)
+                        a["step"].append(res.step_time_ms)
+                        a["cpu"].append(1e3 * cpu)
+    return {n: {"solve_time_ms": time_stats(a["solve"]), "step_time_ms": time_stats(a["step"]),
+                "step_cpu_ms": time_stats(a["cpu"]),
+                "first_step_ms": time_stats(a["first"]), "failures": a["fails"]}
+            for n, a in acc.items()}
 
 
 def bench(
     scenario: str, names: list[str], plant: str, repeats: int, duration_s: float,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[dict, int]:
-    """Time each named controller on the recorded states; returns (results, state count)."""
+    """Time the named controllers on the recorded states; returns (results, state count).
+    ``results`` has one entry per controller and ``"load"``: the load averages (1, 5, 15
+    minutes) before and after."""
+    import os
+
     from testbed.scenarios import scenario as get_scenario
 
     traj = get_scenario(scenario).trajectory()
@@ -67,24 +95,32 @@ def bench(
             f"--duration {duration_s:g}: {len(states)} states recorded; the bench needs at least "
             f"{WARMUP + MIN_TIMED} ({WARMUP} warm-up steps and {MIN_TIMED} timed ones, "
             f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
-    out = {}
-    for name in names:
-        if progress:
-            progress(name)
-        out[name] = time_on_states(
-            lambda n=name: build_controllers([n], traj, TUNED, plant=plant)[n], states,
-            repeats, TUNED.ts)
+    if progress:
+        progress(", ".join(names) + f", interleaved in blocks of {BLOCK} states")
+    load_before = list(os.getloadavg())
+    out = time_on_states(
+        {n: (lambda n=n: build_controllers([n], traj, TUNED, plant=plant)[n]) for n in names},
+        states, repeats, TUNED.ts)
+    out["load"] = {"before": load_before, "after": list(os.getloadavg())}
     return out, len(states)
 
 
 def table(results: dict) -> str:
-    fs = min(v["solve_time_ms"]["median"] for v in results.values())
-    ft = min(v["step_time_ms"]["median"] for v in results.values())
+    res = {n: v for n, v in results.items() if n != "load"}
+    fs = min(v["solve_time_ms"]["median"] for v in res.values())
+    ft = min(v["step_time_ms"]["median"] for v in res.values())
     lines = [f"{'controller':18s} {'solve med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} "
-             f"{'step med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} {'fails':>5s}"]
-    for n, v in results.items():
+             f"{'step med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} {'cpu med':>8s} "
+             f"{'1st step':>8s} {'fails':>5s}"]
+    for n, v in res.items():
         s, t = v["solve_time_ms"], v["step_time_ms"]
         lines.append(f"{n:18s} {s['median']:9.4f} {s['p95']:8.4f} {s['max']:8.3f} "
                      f"{s['median'] / fs:9.1f} {t['median']:9.4f} {t['p95']:8.4f} "
-                     f"{t['max']:8.3f} {t['median'] / ft:9.1f} {v['failures']:5d}")
+                     f"{t['max']:8.3f} {t['median'] / ft:9.1f} "
+                     f"{v['step_cpu_ms']['median']:8.4f} {v['first_step_ms']['median']:8.3f} "
+                     f"{v['failures']:5d}")
+    if "load" in results:
+        lb, la = results["load"]["before"], results["load"]["after"]
+        lines.append(f"load average (1 min) {lb[0]:.2f} before, {la[0]:.2f} after; "
+                     f"cpu: the process's CPU time of a step; 1st step: the first after a build")
     return "\n".join(lines)

@@ -482,14 +482,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     traj = scenario(args.scenario).trajectory()
     duration = args.duration if args.duration is not None else traj.duration_s
     results, n = bench(args.scenario, names, args.plant, args.repeats, duration,
-                       progress=lambda name: print(f"timing {name} ...", file=sys.stderr))
+                       progress=lambda what: print(f"timing {what} ...", file=sys.stderr))
     print(f"{args.scenario} on the {args.plant} plant: {n} states x {args.repeats} passes, "
-          f"first steps of each pass excluded; times in ms")
+          f"controllers interleaved in blocks, first steps of each pass excluded; times in ms")
     print(table(results))
     if args.json is not None:
+        load = results.pop("load")
         write_json(args.json, {"scenario": args.scenario, "states": n,
-                                      "repeats": args.repeats, "controllers": results,
-                                      "environment": environment()})
+                               "repeats": args.repeats, "controllers": results, "load": load,
+                               "environment": environment()})
         print(f"wrote {args.json}")
     return EXIT_OK
 

@@ -84,8 +84,11 @@ def test_bench_json(capsys, tmp_path, monkeypatch):
                         "--json", str(out))
     assert code == 0 and "lpv-osqp" in text
     d = json.loads(out.read_text())
-    assert set(d) >= {"scenario", "states", "repeats", "controllers", "environment"}
-    assert set(d["controllers"]["lpv"]) == {"solve_time_ms", "step_time_ms", "failures"}
+    assert set(d) >= {"scenario", "states", "repeats", "controllers", "environment", "load"}
+    assert set(d["controllers"]) == {"lpv", "lpv-osqp"}
+    assert set(d["controllers"]["lpv"]) == {"solve_time_ms", "step_time_ms", "step_cpu_ms",
+                                            "first_step_ms", "failures"}
+    assert len(d["load"]["before"]) == 3
     assert d["states"] == 30
 
 
