@@ -370,11 +370,13 @@ class LPVMPC:
                               self._qs_t, np.ascontiguousarray(P), self._Rbar, k["HDu"],
                               self._r_du0, self._u_prev, k["Phi"], k["G"], k["c"], k["Hu"],
                               k["fu"])
-        c = k["c"].copy()
-        # Copies: a rescheduled step builds a second QP while the first plan is still read.
-        pred = Condensed(k["Phi"].copy(), k["G"].copy(), c + z_ref[1:].reshape(-1))
+        c = k["c"]
+        # A rescheduled step builds a second QP while its first plan is still read: the plan
+        # then gets its own copies. Otherwise the step reads them before the next build.
+        Phi, G = (k["Phi"].copy(), k["G"].copy()) if self.reschedule else (k["Phi"], k["G"])
+        pred = Condensed(Phi, G, c + z_ref[1:].reshape(-1))
         if not self._soft:
-            return pred, c, k["Hu"].copy(), k["fu"].copy()
+            return pred, c, k["Hu"], k["fu"]
         n = self._n
         H = np.zeros((self._nv, self._nv))
         H[:n, :n] = k["Hu"]

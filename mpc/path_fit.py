@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import cumulative_simpson
 from scipy.interpolate import make_smoothing_spline, splev
 
-from mpc.reference import DEFAULT_DS_M, Trajectory, TrajectoryError
+from mpc.reference import Trajectory, TrajectoryError
 from mpc.smoothing import SmoothingError, smooth_path
 
 # The ends of a path coincide (it is a loop) when they are this close, m: a repeated first point,
@@ -213,17 +213,10 @@ def _deviation(tck: tuple, u: NDArray, x: NDArray, y: NDArray) -> float:
     return float(np.max(np.hypot(sx - x, sy - y)))
 
 
-def path_trajectory(
-    x: ArrayLike,
-    y: ArrayLike,
-    v: ArrayLike | float | None,
-    *,
-    closed: bool | None = None,
-    smoothing_m: float = 0.005,
-    source: str = "path",
-    ds_m: float = DEFAULT_DS_M,
-) -> Trajectory:
-    """:meth:`mpc.reference.Trajectory.from_path` (its docstring)."""
+def path_trajectory(x: ArrayLike, y: ArrayLike, v: ArrayLike | float | None, *,
+                    closed: bool | None, smoothing_m: float, source: str, ds_m: float
+                    ) -> Trajectory:
+    """:meth:`mpc.reference.Trajectory.from_path` (its docstring and defaults)."""
     if v is None:
         raise TrajectoryError("a speed is needed: give v (constant or per point)")
     fit = fit_path(x, y, v, closed, smoothing_m)
@@ -237,16 +230,9 @@ def path_trajectory(
     return out.with_speed_profile(v_grid)
 
 
-def timed_path_trajectory(
-    t: ArrayLike,
-    x: ArrayLike,
-    y: ArrayLike,
-    *,
-    smoothing_m: float = 0.005,
-    source: str = "timed path",
-    ds_m: float = DEFAULT_DS_M,
-) -> Trajectory:
-    """:meth:`mpc.reference.Trajectory.from_timed_path` (its docstring)."""
+def timed_path_trajectory(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: float,
+                          source: str, ds_m: float) -> Trajectory:
+    """:meth:`mpc.reference.Trajectory.from_timed_path` (its docstring and defaults)."""
     t_arr = np.asarray(t, dtype=float).ravel()
     xa = np.asarray(x, dtype=float).ravel()
     ya = np.asarray(y, dtype=float).ravel()

@@ -65,16 +65,18 @@ def serial(folder: Path, n: int) -> dict:
 
 
 def swept(folder: Path, n: int, workers: int, tag: str = "cmp") -> dict:
-    from testbed.outdir import claim_sweep
-    from testbed.sweep import prepare_folder, run_sweep
+    """`testbed sweep` of the n-run campaign on ``workers`` local workers, as a user runs it."""
+    from testbed.cli import main as testbed
 
-    c = _campaign(folder, n)
+    path = folder / f"bench{n}.toml"
+    path.write_text(CAMPAIGN.format(n=n))
     out = folder / f"out-{tag}-{n}-{workers}"  # a fresh folder: nothing to resume
     t0 = time.perf_counter()
-    with contextlib.redirect_stdout(io.StringIO()), claim_sweep(out, False):
-        prepare_folder(out, c, False)
-        run_sweep(c, out, workers=workers, progress=False)
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = testbed(["sweep", str(path), "--out", str(out), "--workers", str(workers)])
     total = time.perf_counter() - t0
+    if code != 0:
+        raise SystemExit(f"sweep_bench: testbed sweep exited {code}")
     s = json.loads((out / "sessions.json").read_text())[-1]
     return {"total_s": total, "run_s": s["wall_s"] - s["startup_s"], "startup_s": s["startup_s"],
             "rss_mb": s.get("worker_rss_mb", [])}

@@ -35,3 +35,14 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 - :mod:`testbed.cli`: the command line, the only reader of argv.
 - :mod:`testbed.entry`: the console script.
 """
+
+
+def version() -> str:
+    """The installed project's version (the command line's --version, a campaign cell's hash)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as _installed
+
+    try:
+        return _installed("lpv-mpc-testbed")
+    except PackageNotFoundError:  # run from a checkout that is not installed
+        return "unknown (not installed)"

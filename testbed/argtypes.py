@@ -46,25 +46,23 @@ def fraction(text: str) -> float:
     return v
 
 
-def positive_int(text: str) -> int:
+def _whole(text: str, low: int, what: str) -> int:
     try:
         v = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
+    if v < low:
+        raise argparse.ArgumentTypeError(f"must be {what}: {text!r}")
     return v
+
+
+def positive_int(text: str) -> int:
+    return _whole(text, 1, "at least 1")
 
 
 def non_negative_int(text: str) -> int:
     """A whole number, zero or more (a seed)."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be zero or more: {text!r}")
-    return v
+    return _whole(text, 0, "zero or more")
 
 
 def bounded(kind, low: float, high: float, what: str):

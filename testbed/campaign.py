@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from testbed import version as project_version
 from testbed.csvio import MAX_FILE_BYTES, InputError, read_bounded
 
 MAX_CELLS = 100_000
@@ -59,15 +60,6 @@ OPTION_RANGES = {"speed": (0.0, 1e3), "scale": (1e-6, 1e6), "laps": (1, 1000),
                  "smoothing": (0.0, 1e3), "safety": (0.0, 1.0)}
 TRAJECTORY_KEYS = {"file", "speed", "speed_profile", "scale", "laps", "smoothing", "safety",
                    "closed", "rest", "lower_speed"}
-
-
-def project_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("lpv-mpc-testbed")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 @dataclass(frozen=True)
@@ -177,12 +169,13 @@ def load_campaign(path: Path) -> Campaign:
     if not isinstance(name, str):
         raise where.error("name", "must be a string")
     # ---------------------------------------------------------------- references
-    references: list[tuple[dict, bytes | None, dict]] = []  # (experiment fields, bytes, factors)
+    # (experiment fields, the file's bytes, factors, the [[trajectories]] table's index)
+    references: list[tuple[dict, bytes | None, dict, int]] = []
     if "scenarios" in doc:
         for sc in _typed(where, "scenarios", _as_list(doc["scenarios"]), (str,),
                          check=lambda s: None if s in SCENARIOS else
                          f"unknown scenario {s!r}; choose from {', '.join(SCENARIOS)}"):
-            references.append(({"scenario": sc}, None, {"reference": sc}))
+            references.append(({"scenario": sc}, None, {"reference": sc}, 0))
     trajs = doc.get("trajectories", [])
     if "trajectories" in doc and not (isinstance(trajs, list)
                                       and all(isinstance(t, dict) for t in trajs) and trajs):
@@ -215,7 +208,7 @@ def load_campaign(path: Path) -> Campaign:
         if "rest" in opts and opts["rest"] not in ("start", "end", "both"):
             raise where.error("rest", "must be start, end or both", "trajectories", i)
         references.append(({"trajectory": str(f), "reference_options": opts}, content,
-                           {"reference": f.stem}))
+                           {"reference": f.stem}, i))
     if not references:
         raise where.error("scenarios", "give scenarios = [...] and/or [[trajectories]]")
     # ---------------------------------------------------------------- other factors
@@ -290,16 +283,14 @@ def load_campaign(path: Path) -> Campaign:
         raise InputError(f"{path}: the campaign has {total} runs; at most {MAX_CELLS} are "
                          "accepted (split it)")
     # The references are checked once each, before anything runs.
-    for fields_, content, fac in references:
+    for fields_, content, _fac, idx in references:
         probe = Experiment(controllers=controllers, **fields_)
         try:
             build_reference(probe)
         except InputError as exc:
-            key = "file" if content is not None else "scenarios"
-            table = "trajectories" if content is not None else ""
-            idx = [r[2]["reference"] for r in references if r[1] is not None].index(
-                fac["reference"]) if content is not None else 0
-            raise where.error(key, str(exc), table, idx) from None
+            if content is None:
+                raise where.error("scenarios", str(exc)) from None
+            raise where.error("file", str(exc), "trajectories", idx) from None
     rng = np.random.default_rng(draw_seed)
     sampled = [{k: _draw(rng, d, _LIMITS[k]) for k, d in draws.items()} for _ in range(n_draws)]
     version = project_version()
@@ -307,7 +298,7 @@ def load_campaign(path: Path) -> Campaign:
                                 "compensation", "seed", "sample"], sizes[:8], strict=True)
              if n > 1] + [k for k, v in grid.items() if len(v) > 1] + sorted(draws)
     cells = []
-    for (fields_, content, fac), plant, par, lat, dur, comp, seed, (j, drawn), *vals in \
+    for (fields_, content, fac, _idx), plant, par, lat, dur, comp, seed, (j, drawn), *vals in \
             itertools.product(references, plants, params, latencies, durations, comps, seeds,
                               enumerate(sampled), *grid.values()):
         faults = {**dict(zip(grid, vals, strict=True)), **drawn}
@@ -374,4 +365,4 @@ def _draw(rng: np.random.Generator, d: tuple[str, float, float], limits: tuple) 
     return float(min(max(x, limits[0]), limits[1]))
 
 
-__all__ = ["Campaign", "Cell", "cell_hash", "load_campaign", "project_version"]
+__all__ = ["Campaign", "Cell", "cell_hash", "load_campaign"]

@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from testbed import version
 from testbed.argtypes import (
     bounded,
     latency,
@@ -43,22 +44,13 @@ class _Parser(argparse.ArgumentParser):
     """argparse prints the usage line and one error line, and exits 2: as the contract says."""
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("lpv-mpc-testbed")
-    except PackageNotFoundError:  # run from a checkout that is not installed
-        return "unknown (not installed)"
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="testbed",
         description="LPV MPC vs NMPC trajectory tracking on a MuJoCo model of the GIPSA-lab "
                     "scaled car.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.add_parser("scenarios", help="list the built-in scenarios",
                    description="List the built-in scenarios: name, length, duration, description.")

@@ -21,16 +21,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from testbed.csvio import InputError
+from testbed.reference_options import FILE_OPTIONS
 
 if TYPE_CHECKING:
     from mpc.params import MPCParams
     from mpc.reference import Trajectory
     from testbed.runner import ControllerRun, RunConfig
 
-# The options that shape a trajectory file (testbed.reference_options), with their defaults.
-REFERENCE_OPTIONS = {"scale": 1.0, "speed": None, "laps": 1, "lower_speed": False,
-                     "smoothing": 0.005, "speed_profile": False, "rest": None, "closed": False,
-                     "safety": 0.97}
+# The options that shape a trajectory file, with their defaults: the command line's own.
+REFERENCE_OPTIONS = FILE_OPTIONS
 FILE_BOUNDS = (0.5, 1.0)  # lost-track bounds (m, rad) of a reference file (the scenarios' own)
 
 

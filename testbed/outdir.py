@@ -212,7 +212,8 @@ def check_output_file(path: Path, option: str, overwrite: bool,
 
 SWEEP_LOCK = ".testbed-sweep.lock"
 SWEEP_FILES = ("campaign.toml", "cells.json", "results.csv", "report.md", "sessions.json")
-SWEEP_DIRS = ("runs", "figures")
+SWEEP_RECORDS = "runs"  # a campaign's records, one per cell (testbed.sweep)
+SWEEP_DIRS = (SWEEP_RECORDS, "figures")
 
 
 def claim_sweep(out: Path, overwrite: bool) -> OutputFolder:

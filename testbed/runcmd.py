@@ -55,22 +55,24 @@ def experiment_from_args(args: argparse.Namespace):
         seed=args.seed)
 
 
-# Options that shape the run, with their defaults: --from repeats a recorded run, so none of
-# them may be given with it (--out, --overwrite, --no-plots and --no-replay may).
-SHAPING = {"scenario": None, "trajectory": None, "perturb": None, "duration": None,
-           "no_compensation": False, "controllers": "lpv,nmpc", "plant": "sav",
-           "params": "tuned", "latency": "none", "seed": 0}
+# Options that shape the run: --from repeats a recorded run, so none of them may be given with
+# it (--out, --overwrite, --no-plots and --no-replay may).
+SHAPING = ("scenario", "trajectory", "perturb", "duration", "no_compensation", "controllers",
+           "plant", "params", "latency", "seed")
 
 
 def experiment_from_folder(args: argparse.Namespace):
     """The Experiment recorded in a result folder's summary.json, its reference file taken
     from the folder's own copy."""
+    from testbed.cli import build_parser
     from testbed.csvio import InputError, read_json
     from testbed.experiment import REFERENCE_OPTIONS, Experiment
 
-    defaults = {**SHAPING, **REFERENCE_OPTIONS}
-    given = ["--" + k.replace("_", "-") for k, d in defaults.items()
-             if getattr(args, k, d) != d]
+    # The command line's own defaults, so that the two cannot drift apart.
+    run_defaults = vars(build_parser().parse_args(["run"]))
+    shaping = (*SHAPING, *REFERENCE_OPTIONS)
+    given = ["--" + k.replace("_", "-") for k in shaping
+             if getattr(args, k, run_defaults[k]) != run_defaults[k]]
     if given:
         raise InputError(f"--from repeats a run as it was: {', '.join(given)} cannot be given "
                          "with it")

@@ -35,8 +35,8 @@ from typing import Any
 
 from testbed.atomic import write_json, write_text
 from testbed.csvio import InputError
+from testbed.outdir import SWEEP_RECORDS as RUNS
 
-RUNS = "runs"
 RECORD_VERSION = 1
 DEFAULT_RETRIES = 2
 REBUILD_EVERY_S = 10.0  # results.csv is rebuilt this often while the campaign runs
@@ -52,9 +52,8 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
     from testbed.experiment import Experiment, prepare
 
     t0 = time.perf_counter()
-    record: dict[str, Any] = {"hash": payload["hash"], "version": RECORD_VERSION,
-                              "worker": f"{socket.gethostname()}:{os.getpid()}",
-                              "experiment": payload["experiment"]}
+    record = _record(payload["hash"], payload["experiment"],
+                     f"{socket.gethostname()}:{os.getpid()}")
     exp = Experiment.from_dict(payload["experiment"])
     with tempfile.TemporaryDirectory(prefix="testbed-cell-") as tmp:
         if payload.get("reference_bytes") is not None:
@@ -67,11 +66,9 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
             runs = setup.runner().run()
             summary = setup.summary(runs, time.perf_counter() - t0)
         except Exception as exc:  # a refused reference, a plant that cannot be built...
-            record.update(status="failed", error=f"{type(exc).__name__}: {exc}",
-                          controllers={}, wall_s=time.perf_counter() - t0)
+            record.update(error=f"{type(exc).__name__}: {exc}", wall_s=time.perf_counter() - t0)
             return record
-    record["status"] = "done"
-    record["controllers"] = summary["controllers"]
+    record["status"], record["controllers"] = "done", summary["controllers"]
     record["wall_s"] = time.perf_counter() - t0
     if keep_logs:
         from testbed.runner import CSV_COLUMNS
@@ -141,10 +138,15 @@ def recorded(out: Path) -> set[str]:
     return {p.stem for p in (out / RUNS).glob("*.json")}
 
 
+def _record(cell_hash: str, experiment: dict, worker: str) -> dict[str, Any]:
+    """A cell's record, as it stands before its run ends: failed, with no controller."""
+    return {"hash": cell_hash, "version": RECORD_VERSION, "worker": worker,
+            "experiment": experiment, "status": "failed", "error": "", "controllers": {},
+            "wall_s": 0.0}
+
+
 def _failed_record(cell, reason: str) -> dict:
-    return {"hash": cell.hash, "version": RECORD_VERSION, "worker": "",
-            "experiment": cell.experiment.to_dict(), "status": "failed", "error": reason,
-            "controllers": {}, "wall_s": 0.0}
+    return {**_record(cell.hash, cell.experiment.to_dict(), ""), "error": reason}
 
 
 def _store(out: Path, cell, record: dict, keep_runs: bool) -> None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from testbed.atomic import write_csv, write_text
 from testbed.csvio import InputError, read_json
+from testbed.outdir import SWEEP_RECORDS as RUNS
 
 METRICS = (  # results.csv column (its unit in its name), the path in a run's summary
     ("e_y_rms_m", ("lateral_error_m", "rms")), ("e_y_max_m", ("lateral_error_m", "max")),
@@ -53,7 +54,7 @@ def load(out: Path) -> tuple[dict, list[dict], list[dict]]:
         raise InputError(f"{out}: not a campaign folder (no cells.json)")
     cells = read_json(cells_path)
     records = []
-    for p in sorted((out / "runs").glob("*.json")):
+    for p in sorted((out / RUNS).glob("*.json")):
         try:
             records.append(json.loads(p.read_text()))
         except (OSError, ValueError):
@@ -72,12 +73,12 @@ def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
     from testbed.experiment import Experiment, command_line
 
     by_hash = {c["hash"]: c for c in cells["cells"]}
+    order = {h: k for k, h in enumerate(by_hash)}  # the campaign's own order of the cells
     factor_cols = list(cells["cells"][0]["factors"]) if cells["cells"] else []
     header = ["hash", *factor_cols, "controller", "status", *(m for m, _ in METRICS), "wall_s",
               "worker", "error", "command"]
     out = []
-    for rec in sorted(records, key=lambda r: list(by_hash).index(r["hash"])
-                      if r["hash"] in by_hash else 1 << 30):
+    for rec in sorted(records, key=lambda r: order.get(r["hash"], len(order))):
         cell = by_hash.get(rec["hash"])
         if cell is None:
             continue  # a record of a cell the campaign no longer has
@@ -246,7 +247,7 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
 def rebuild_command(out: Path) -> int:
     """`testbed sweep report DIR`."""
     path = rebuild(out)
-    print(f"testbed sweep: {path} and {out / 'results.csv'} rebuilt from {out / 'runs'}")
+    print(f"testbed sweep: {path} and {out / 'results.csv'} rebuilt from {out / RUNS}")
     return 0
 
 

@@ -210,3 +210,15 @@ def test_help_imports_no_numerics():
     res = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          timeout=HANG_GUARD_S, check=True)
     assert res.stdout.strip().splitlines()[-1] == "[]", res.stdout
+
+
+def test_the_file_options_defaults_are_the_parsers():
+    """testbed.reference_options.FILE_OPTIONS (the Experiment's defaults too) are the defaults
+    every command that reads a reference file gives its options."""
+    from testbed.cli import build_parser
+    from testbed.reference_options import FILE_OPTIONS
+
+    parser = build_parser()
+    for argv in (["run"], ["trajectory", "x.csv"], ["certify"]):
+        got = vars(parser.parse_args(argv))
+        assert {k: got[k] for k in FILE_OPTIONS} == FILE_OPTIONS, argv

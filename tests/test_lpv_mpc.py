@@ -374,27 +374,35 @@ def test_osqp_cap_is_half_the_control_period(paper, ingredients):
     assert free._qp._time_limit is None
 
 
-@pytest.mark.parametrize("params", ["table1", "tuned-like"])
-def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params):
+@pytest.mark.parametrize("params, reschedule", [("table1", False), ("tuned-like", False),
+                                                ("table1", True)])
+def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params, reschedule):
     """mpc.qp_build against prediction.condense and LPVMPC._cost (compiled=False): every
     number of the QP to 1e-12 relative (the sums run in another order than BLAS's), and the
     commands to 1e-9, over 40 steps from perturbed poses along `paper`; for Table 1 (Euler)
-    and for the tuned set's ZOH discretisation, mean curvature and input-change weight."""
+    and for the tuned set's ZOH discretisation, mean curvature and input-change weight; and
+    rescheduled (two QPs a step: the first plan must survive the second build)."""
     import mpc.qp as qp_mod
 
     p = TABLE1 if params == "table1" else TABLE1.with_(discretisation="zoh", curvature="mean",
                                                          r_du=(0.0, 50.0))
-    ctrls = [LPVMPC(paper, p, terminal=ingredients, compiled=c) for c in (True, False)]
-    seen: list[list] = [[], []]
+    ctrls = [LPVMPC(paper, p, terminal=ingredients, compiled=c, reschedule=reschedule)
+             for c in (True, False)]
+    seen: list[list] = [[], []]  # per controller: (step, the QP's arrays as they were)
+    step = [0]
+    names = ("H", "f", "C", "lo", "up")
     for i, ctrl in enumerate(ctrls):
         real = ctrl._qp.solve
 
         def spy(qp, x_warm=None, real=real, i=i):
-            seen[i].append(qp)
+            assert isinstance(qp, qp_mod.QPProblem)
+            # copies: the controller fills the same arrays again at its next build
+            seen[i].append((step[0], {n: getattr(qp, n).copy() for n in names}))
             return real(qp, x_warm)
         ctrl._qp.solve = spy
     rng = np.random.default_rng(5)
     for k in range(40):
+        step[0] = k
         st = pose_at(paper, 2.0 + 2.3 * k, e_y=rng.uniform(-0.03, 0.03),
                      e_psi=rng.uniform(-0.05, 0.05), dv=rng.uniform(-0.05, 0.05))
         # The same inputs to both builds: the last applied input and the previous plan.
@@ -406,13 +414,17 @@ def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params
         assert ra.status == rb.status
         assert ca.a_mps2 == pytest.approx(cb.a_mps2, abs=1e-9)
         assert ca.w_delta_radps == pytest.approx(cb.w_delta_radps, abs=1e-9)
-    assert len(seen[0]) == len(seen[1]) >= 40
-    for qa, qb in zip(*seen, strict=True):
-        for name in ("H", "f", "C", "lo", "up"):
-            a, b = getattr(qa, name), getattr(qb, name)
+    assert len(seen[0]) == len(seen[1]) >= 40 * (2 if reschedule else 1)
+    prev = -1
+    for (ka, qa), (kb, qb) in zip(*seen, strict=True):
+        assert ka == kb
+        if ka == prev:
+            continue  # a rescheduled QP: built from the first solve's plan, not the same input
+        prev = ka
+        for name in names:
+            a, b = qa[name], qb[name]
             scale = np.max(np.abs(b[np.isfinite(b)]), initial=1.0)
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale, err_msg=name)
-    assert isinstance(seen[0][0], qp_mod.QPProblem)
 
 
 @pytest.mark.parametrize("name", ["circle", "hairpin", "stop-and-go", "lane-change"])

@@ -95,7 +95,13 @@ def test_a_small_campaign_completes_with_a_row_per_run(small):
     assert {r["reference"] for r in rows} == {"lane-change", "circle"}
     report = (small / "report.md").read_text()
     assert "| lpv | 8 (100 %)" in report and "figures/by_noise.png" in report
-    assert (small / "figures" / "by_noise.png").stat().st_size > 10_000
+    # the figure is drawn: its bars and boxes cover more than 5 % of it in colour (a blank
+    # canvas with only the axes has 0 %; measured 13 %)
+    import matplotlib.image
+
+    img = matplotlib.image.imread(small / "figures" / "by_noise.png")[..., :3]
+    coloured = (img.max(axis=2) - img.min(axis=2)) > 0.2
+    assert coloured.mean() > 0.05
     sessions = json.loads((small / "sessions.json").read_text())
     assert sessions[-1]["workers"] == 2 and sessions[-1]["ran"] == 8
 
@@ -329,3 +335,14 @@ def test_kept_runs_repeat_with_from_and_carry_their_reference(tmp_path, capsys, 
                            "--no-plots", "--no-replay")
     assert code == 0, err
     assert compare_runs(kept, tmp_path / "again") == []
+
+
+def test_an_undrivable_file_is_named_by_its_own_table(tmp_path):
+    """Two reference files with one name, in two folders: the error names the second's line."""
+    for d, text in (("a", "x_m,y_m,v_mps\n" + "\n".join(f"{0.5 * k},0,1.0" for k in range(12))),
+                    ("b", "x_m,y_m\n" + "\n".join(f"{0.5 * k},0" for k in range(12)))):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "t.csv").write_text(text)  # b has no speed: it cannot be driven
+    text = ('[[trajectories]]\nfile = "a/t.csv"\n\n[[trajectories]]\nfile = "b/t.csv"\n')
+    with pytest.raises(InputError, match=re.escape(":5: trajectories.file:")):
+        load_campaign(campaign(tmp_path, text))
