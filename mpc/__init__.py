@@ -19,9 +19,13 @@ file I/O (tests/test_hygiene.py imports it with them blocked). Modules, one line
 - :mod:`mpc.terminal`: terminal cost and set from LMIs, checked (section 4).
 - :mod:`mpc.qp`: the QP record and its backends (DAQP, OSQP, Clarabel).
 - :mod:`mpc.qp_build`: the condensed QP and its cost, compiled (numba).
+- :mod:`mpc.project_compiled`: the projection onto the reference, compiled (numba).
+- :mod:`mpc.qp_kernels`: the QP backends' bookkeeping loops (DAQP's rows, cuts, checks),
+  compiled (numba).
 - :mod:`mpc.horizon_compiled`: the reference over the LPV MPC's horizon, compiled (numba).
 - :mod:`mpc.lpv_mpc`: the LPV MPC step (eqs. 15-23).
 - :mod:`mpc.nmpc`: the NMPC benchmark, CasADi + IPOPT (section 5).
 - :mod:`mpc.nmpc_rti`: a real-time-iteration NMPC, one SQP step per period.
 - :mod:`mpc.compensation`: delay and understeer compensation around any controller.
+- :mod:`mpc.compensation_compiled`: its prediction's lookups and RK4 loop, compiled (numba).
 """

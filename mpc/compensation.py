@@ -67,9 +67,9 @@ from collections import deque
 from dataclasses import replace
 
 import numpy as np
-from numba import njit
+from numpy.typing import NDArray
 
-from mpc import horizon_compiled
+from mpc import compensation_compiled, horizon_compiled
 from mpc.controller import Command, Controller, MeasuredState, State, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference import Trajectory
@@ -88,54 +88,7 @@ ESTIMATE_STEPS = 4
 DRIVE_DELAY_ROOM_S = 0.15
 # Step of the drive model's exact lag integration (s): its input is linear over each step.
 DRIVE_STEP_S = 0.005
-
-
-@njit(cache=True)
-def _rhs(u, p, vx, vy_, rr, dd, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra,
-         rb, rc, vmin):
-    """DelayUndersteerCompensator._predict's f (its docstring), with acc = 0."""
-    dd_dot = (u - dd) / tau_s if tau_s > 0.0 else 0.0
-    c, sn = math.cos(p), math.sin(p)
-    if not dynamic:
-        rr = vx * math.tan(dd) / L
-        return vx * c, vx * sn, rr, 0.0, 0.0, 0.0, dd_dot
-    vxc = max(vx, vmin)
-    vc = min(max(vxc, v_lo), v_hi)
-    fyf = ((fa * vc + fb) * vc + fc) * (dd - math.atan2(vy_ + lf * rr, vxc))
-    fyr = -((ra * vc + rb) * vc + rc) * math.atan2(vy_ - lr * rr, vxc)
-    vry = vy_ - lr * rr
-    cd = math.cos(dd)
-    return (vx * c - vry * sn, vx * sn + vry * c, rr, 0.0, (fyr + fyf * cd) / m - rr * vx,
-            (lf * fyf * cd - lr * fyr) / iz, dd_dot)
-
-
-@njit(cache=True)
-def _rk4_compiled(s, us, vs, n, h, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
-                  ra, rb, rc, vmin):
-    """The RK4 loop of DelayUndersteerCompensator._predict (the readable reference beside it),
-    on its 7 states (x, y, psi, v, v_y, r, delta)."""
-    s = s.copy()
-    hh = 0.5 * h
-    for j in range(n):
-        i = 2 * j
-        p0, y0, r0, d0 = s[2], s[4], s[5], s[6]
-        k1 = _rhs(us[i], p0, vs[i], y0, r0, d0, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi,
-                  fa, fb, fc, ra, rb, rc, vmin)
-        k2 = _rhs(us[i + 1], p0 + hh * k1[2], vs[i + 1], y0 + hh * k1[4], r0 + hh * k1[5],
-                  d0 + hh * k1[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
-                  ra, rb, rc, vmin)
-        k3 = _rhs(us[i + 1], p0 + hh * k2[2], vs[i + 1], y0 + hh * k2[4], r0 + hh * k2[5],
-                  d0 + hh * k2[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
-                  ra, rb, rc, vmin)
-        k4 = _rhs(us[i + 2], p0 + h * k3[2], vs[i + 2], y0 + h * k3[4], r0 + h * k3[5],
-                  d0 + h * k3[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
-                  ra, rb, rc, vmin)
-        for q in range(7):
-            s[q] = s[q] + h / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
-        s[3] = vs[i + 2]
-        if tau_s <= 0.0:  # no servo lag: the wheel is at its input
-            s[6] = us[i + 2]
-    return s
+_NO_OUT = np.empty(0)  # drive_run without its (time, speed) record
 
 
 class DriveModel:
@@ -153,10 +106,15 @@ class DriveModel:
     """
 
     def __init__(self, ts: float, delay_s: float = SAV_ACTUATORS.drive_delay_s,
-                 tau_s: float = SAV_ACTUATORS.drive_tau_s) -> None:
+                 tau_s: float = SAV_ACTUATORS.drive_tau_s, compiled: bool = True) -> None:
         if delay_s < 0.0 or tau_s <= 0.0:
             raise ValueError("the drive's delay must be >= 0 and its lag > 0")
         self.ts, self.delay_s, self.tau_s = float(ts), float(delay_s), float(tau_s)
+        # advance() and the compensator's prediction through mpc.compensation_compiled;
+        # compiled=False runs _run, the readable reference.
+        self.compiled = compiled
+        if compiled:
+            compensation_compiled.warm()
         self._decay = math.exp(-DRIVE_STEP_S / self.tau_s)
         self.reset(0.0, 0.0)
 
@@ -198,10 +156,20 @@ class DriveModel:
                 out.append((t, y))
         return y
 
+    def sent(self) -> NDArray:
+        """The set points sent, as rows (time sent, set point then, acceleration), oldest
+        first: the compiled kernels' form of the history."""
+        return np.array(self._sent, dtype=float)
+
     def advance(self, t_s: float) -> None:
         """Bring the model's speed to ``t_s``."""
         if t_s > self._t:
-            self.speed = self._run(self.speed, self._t, t_s)
+            if self.compiled:
+                self.speed = compensation_compiled.drive_run(
+                    self.speed, self._t, t_s, self.sent(), self.delay_s, self.ts, self.tau_s,
+                    DRIVE_STEP_S, _NO_OUT, _NO_OUT)[0]
+            else:
+                self.speed = self._run(self.speed, self._t, t_s)
             self._t = t_s
 
     def predict(self, t_s: float, horizon_s: float):
@@ -413,14 +381,15 @@ class DelayEstimator:
             ok = j + 1 < n_hist
             np.add.at(w, j[ok], h[ok] * (1.0 - f[ok]))
             np.add.at(w, j[ok] + 1, h[ok] * f[ok])
-            self._w.append((w / w.sum()).tolist())
+            self._w.append(w / w.sum())
+        self._w = np.array(self._w)  # (candidates, n_hist): W(D) sp for every D at once
         self._n = n_hist
         self.reset(0.0)
 
     def reset(self, delta: float) -> None:
         self.delay_s = self.nominal
         self._sp: deque[float] = deque([delta] * self._n, maxlen=self._n)  # newest first
-        self._err = [0.0] * len(self.candidates)
+        self._err = np.zeros(len(self.candidates))
         self._next = delta  # the set point at the next period's start
         self.samples = 0
 
@@ -436,18 +405,18 @@ class DelayEstimator:
         sp = self._sp
         sp.appendleft(min(max(self._next, -lim), lim))
         moving = abs(sp[0] - sp[1]) > 1e-6
-        for c, w in enumerate(self._w):
-            d = sum(wi * si for wi, si in zip(w, sp, strict=False))
-            self._err[c] = self.forget * self._err[c] + (delta_meas - d) ** 2
+        d = self._w @ np.fromiter(sp, dtype=float, count=self._n)  # each candidate's angle
+        self._err *= self.forget
+        self._err += (delta_meas - d) ** 2
         if not moving:
             return
         self.samples += 1
         if self.samples < self.min_samples:
             return
-        k = min(range(len(self._err)), key=self._err.__getitem__)
+        k = int(np.argmin(self._err))
         est = self.candidates[k]
         if 0 < k < len(self._err) - 1:
-            e0, e1, e2 = self._err[k - 1], self._err[k], self._err[k + 1]
+            e0, e1, e2 = (float(e) for e in self._err[k - 1 : k + 2])
             den = e0 - 2.0 * e1 + e2
             if den > 0.0:
                 est += 0.5 * self.step * (e0 - e2) / den
@@ -511,7 +480,8 @@ class DelayUndersteerCompensator:
         self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay)
         # The drive's own model (set point, delay, lag), or with ``drive_delay_s=None`` the
         # older prediction in which each acceleration acts ``horizon`` after it was sent.
-        self.drive = None if drive_delay_s is None else DriveModel(ts, drive_delay_s, drive_tau_s)
+        self.drive = None if drive_delay_s is None else DriveModel(ts, drive_delay_s, drive_tau_s,
+                                                                 compiled=compiled)
         self._drive_delay = drive_delay_s
         # Commands sent within the longest horizon act in the prediction. D(v) is longest at
         # the low end of the identified range (the tyre lag m v / (C_f + C_r) falls with v),
@@ -527,13 +497,11 @@ class DelayUndersteerCompensator:
         # Set points sent: enough periods to cover the steering delay.
         # (enough for the longest delay the estimator may find)
         self._n_hist = math.ceil(max(self.delay_estimator.candidates) / ts) + 2
-        # The prediction's RK4 loop compiled (_rk4_compiled), warmed now, never in a loop;
-        # compiled=False runs the readable loop in _predict.
+        # The prediction's lookups and RK4 loop compiled (mpc.compensation_compiled), warmed
+        # now, never in a loop; compiled=False runs the readable loops in _predict.
         self.compiled = compiled
         if compiled:
-            z = np.zeros(7)
-            _rk4_compiled(z, np.zeros(3), np.ones(3), 1, 0.01, 0.05, True, 0.2, 0.1, 0.1, 1.0,
-                          0.01, 0.5, 2.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.2)
+            compensation_compiled.warm()
             horizon_compiled.warm()
         self.reset()
 
@@ -604,7 +572,8 @@ class DelayUndersteerCompensator:
             # The drive model's speed over the horizon, from the set points already sent, plus
             # the measured speed's offset from the model (its disturbance estimate).
             d_hat = v - self.drive.speed
-            drive_speeds = self.drive.predict(t, horizon)
+            if not self.compiled:
+                drive_speeds = self.drive.predict(t, horizon)
         else:
             # Each command acts ``horizon`` after it was sent, for one period.
             cmds = list(self._pipe)
@@ -649,18 +618,34 @@ class DelayUndersteerCompensator:
         s = (x, y, psi, v, vy, r, d)
         n = max(math.ceil(horizon / DT_PREDICT_S - 1e-9), 0)
         h = horizon / n if n else 0.0
-        # Inputs on RK4's half-step grid, looked up once: t + i h / 2, i = 0..2n.
-        grid = [t + 0.5 * h * i for i in range(2 * n + 1)]
-        us = [self._servo_input(g) for g in grid]
-        # The speed is known exactly at every stage (piecewise linear): RK4 would smear the
-        # accelerations' steps that fall inside its steps.
-        vs = [speed(g) for g in grid]
-        if self.compiled:  # the loop below, compiled (_rk4_compiled; tests hold them equal)
-            out = _rk4_compiled(np.array(s), np.array(us), np.array(vs), n, h, tau_s, dynamic,
-                                L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra, rb, rc,
-                                V_DYNAMIC_MIN_MPS)
+        if self.compiled:
+            # The lookups and the loop below, compiled (mpc.compensation_compiled; tests hold
+            # them equal to 1e-12).
+            n_grid = 2 * n + 1
+            us_a, vs_a = np.empty(n_grid), np.empty(n_grid)
+            compensation_compiled.ramp_inputs(
+                t, h, n_grid, np.array(self._hist, dtype=float).reshape(-1, 3),
+                self.delay_estimator.delay_s, self.ts, -self.delta_max, self.delta_max,
+                float(self._sp or 0.0), us_a)
+            if self.drive is not None:
+                dr = self.drive
+                compensation_compiled.drive_speeds(
+                    dr.speed, t, horizon, dr.sent(), dr.delay_s, dr.ts, dr.tau_s,
+                    DRIVE_STEP_S, d_hat, t, h, n_grid, vs_a)
+            else:
+                vs_a[:] = [speed(t + 0.5 * h * i) for i in range(n_grid)]
+            out = compensation_compiled.rk4(np.array(s), us_a, vs_a, n, h, tau_s, dynamic, L,
+                                            lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra, rb, rc,
+                                            V_DYNAMIC_MIN_MPS)
             s = tuple(float(z) for z in out)
             n = 0  # done
+        else:
+            # Inputs on RK4's half-step grid, looked up once: t + i h / 2, i = 0..2n.
+            grid = [t + 0.5 * h * i for i in range(2 * n + 1)]
+            us = [self._servo_input(g) for g in grid]
+            # The speed is known exactly at every stage (piecewise linear): RK4 would smear
+            # the accelerations' steps that fall inside its steps.
+            vs = [speed(g) for g in grid]
         # RK4, written out: the stages need only (psi, v_x, v_y, r, delta), not the position.
         for j in range(n):
             i = 2 * j

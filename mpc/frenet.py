@@ -23,6 +23,7 @@ predicted one.
 
 from __future__ import annotations
 
+from mpc import project_compiled
 from mpc.reference import FrenetError, FrenetPoint, Trajectory
 
 WINDOW_M = 1.0  # the hint's search window (m): Trajectory.project's default
@@ -31,9 +32,15 @@ WINDOW_M = 1.0  # the hint's search window (m): Trajectory.project's default
 class FrenetTracker:
     """The Frenet coordinates of one car on ``traj``, period after period (module docstring)."""
 
-    def __init__(self, traj: Trajectory, window_m: float = WINDOW_M) -> None:
+    def __init__(self, traj: Trajectory, window_m: float = WINDOW_M, compiled: bool = True
+                 ) -> None:
         self.traj = traj
         self.window_m = float(window_m)
+        # Through mpc.project_compiled (warmed now); compiled=False calls Trajectory.project,
+        # the readable reference.
+        self.compiled = compiled
+        if compiled:
+            project_compiled.warm()
         self.reset()
 
     def reset(self) -> None:
@@ -55,7 +62,11 @@ class FrenetTracker:
         if pose == self._pose:
             return self._point  # type: ignore[return-value]
         self._pose = self._point = None
-        fp = self.traj.project(x_m, y_m, psi_rad, self._s_hint, self.window_m)
+        if self.compiled:
+            fp = project_compiled.project_pose(self.traj, x_m, y_m, psi_rad, self._s_hint,
+                                               self.window_m)
+        else:
+            fp = self.traj.project(x_m, y_m, psi_rad, self._s_hint, self.window_m)
         self._s_hint, self._pose, self._point = fp.s_m, pose, fp
         return fp
 

@@ -157,6 +157,8 @@ class LPVMPC:
         n_err = NX * n_h * (2 if self._soft else 1)  # soft: upper and lower rows apart
         m = self._n + n_err + (len(_H24) if terminal_set == "polytope" else 0)
         self._m = m
+        # The error box's rows are rarely active: DAQP leaves them out until one is violated.
+        self._lazy = slice(self._n, self._n + n_err)
         opts = dict(backend_options or {})
         if backend == "osqp":
             # OSQP's wall-clock cap: half the control period, unless the caller sets it (None:
@@ -195,7 +197,17 @@ class LPVMPC:
         self._k = {"Phi": np.empty((n_h, NX, NX)), "G": np.empty((nx_h, self._n)),
                    "c": np.empty(nx_h), "Hu": np.empty((self._n, self._n)),
                    "fu": np.empty(self._n),
-                   "HDu": self._HDu if self._HDu is not None else np.zeros((self._n, self._n))}
+                   "HDu": self._HDu if self._HDu is not None else np.zeros((self._n, self._n)),
+                   "zref": np.empty((n_h + 1, NX)), "Y": np.empty((NX, NX)),
+                   "Pset": np.empty((NX, NX)), "P": np.empty((NX, NX)),
+                   "lo": np.empty(m), "up": np.empty(m), "T": np.zeros((NX, self._nv)),
+                   "H": np.zeros((self._nv, self._nv)),
+                   "f": np.concatenate([np.zeros(self._n), self._slack_f])}
+        self._k["H"][self._n:, self._n:] = np.diag(self._slack_h)
+        if self.terminal is not None:
+            self._Ys = np.ascontiguousarray(np.asarray(self.terminal.Y, dtype=float))
+            self._rho_box = (np.asarray(self.terminal.box.rho_min, dtype=float),
+                             np.asarray(self.terminal.box.rho_max, dtype=float))
         if compiled:  # compiled (or loaded from the disk cache) now, not in the loop
             qp_build.warm(n_h)
             horizon_compiled.warm()
@@ -327,17 +339,16 @@ class LPVMPC:
         """The condensed QP of one step (step 4), piece by piece."""
         n_h = self.params.horizon
         A, B = self._model.at(sched.rho1[:n_h], sched.rho2[:n_h])  # eqs. (11), (13)-(14)
+        if self.compiled:
+            return self._build_compiled(A, B, z0, sched)
         z_ref = self._reference(sched)
         term = self._terminal_at(np.array([sched.rho1[n_h], sched.rho2[n_h]]))
-        if self.compiled:
-            pred, c, H, f = self._condensed_cost_compiled(A, B, z0, z_ref, term.P)
-        else:
-            pred = condense(A, B, z0)
-            c = pred.free - z_ref[1:].reshape(-1)  # e_1..e_N with U = 0 (eq. 16)
-            H, f = self._cost(pred, c, term.P)
+        pred = condense(A, B, z0)
+        c = pred.free - z_ref[1:].reshape(-1)  # e_1..e_N with U = 0 (eq. 16)
+        H, f = self._cost(pred, c, term.P)
         C, lo, up, ell = self._constraints(pred, c, term)
         plan = Plan(pred, z_ref, term.Pset if self.terminal_set != "none" else None)
-        return QPProblem(H, f, self._lb, self._ub, C, lo, up, ell), plan
+        return QPProblem(H, f, self._lb, self._ub, C, lo, up, ell, self._lazy), plan
 
     def _reference(self, sched: Schedule) -> NDArray:
         """z_ref,0..N = S^-1 (0, 0, v_r, L kappa) (eq. 15), the states the errors of eq. (16)
@@ -363,25 +374,51 @@ class LPVMPC:
             P = self._terminal_P
         return TerminalAt(P=P, Pset=Pset, Y=Y)
 
-    def _condensed_cost_compiled(self, A, B, z0, z_ref, P):
-        """prediction.condense and _cost in one compiled kernel (mpc.qp_build)."""
-        k = self._k
+    def _build_compiled(self, A: NDArray, B: NDArray, z0: NDArray, sched: Schedule
+                        ) -> tuple[QPProblem, Plan]:
+        """``_build``'s reference, terminal ingredients, condensing, cost and rows in the
+        compiled kernels of :mod:`mpc.qp_build`, written into arrays allocated once."""
+        k, p, n, n_h = self._k, self.params, self._n, self.params.horizon
+        z_ref = k["zref"]
+        qp_build.reference_states(sched.v_r, sched.kappa, p.wheelbase_m, p.scaling[2],
+                                  p.scaling[3], z_ref)
+        Pset = Y = None
+        if self._terminal_P is not None:
+            P = self._terminal_P
+        elif self.terminal is not None:
+            Y, Pset, P = k["Y"], k["Pset"], k["P"]
+            qp_build.terminal_at(self._Ys, self.terminal.gamma, *self._rho_box,
+                                 float(sched.rho1[n_h]), float(sched.rho2[n_h]), Y, Pset, P)
+        else:
+            P = None
         qp_build.condensed_qp(np.ascontiguousarray(A), np.ascontiguousarray(B), z0, z_ref,
                               self._qs_t, np.ascontiguousarray(P), self._Rbar, k["HDu"],
                               self._r_du0, self._u_prev, k["Phi"], k["G"], k["c"], k["Hu"],
                               k["fu"])
-        c = k["c"]
+        c, G = k["c"], k["G"]
+        C, lo, up = self._C, k["lo"], k["up"]
+        qp_build.qp_rows(G, c, self._emax_t, self._du_t, self._u_prev, self._soft, n, C, lo, up)
+        H, f = k["H"], k["f"]
+        H[:n, :n] = k["Hu"]
+        f[:n] = k["fu"]
+        ell = None
+        term = TerminalAt(P=P, Pset=Pset, Y=Y)
+        if self.terminal_set == "polytope":
+            row = n + NX * n_h * (2 if self._soft else 1)
+            lo[row:], up[row:] = self._polytope_rows(G, c, term, C, row)
+        elif self.terminal_set == "exact":
+            T = k["T"]
+            T[:, :n] = G[-NX:]
+            ell = Ellipsoid(T, c[-NX:], Pset)
         # A rescheduled step builds a second QP while its first plan is still read: the plan
         # then gets its own copies. Otherwise the step reads them before the next build.
-        Phi, G = (k["Phi"].copy(), k["G"].copy()) if self.reschedule else (k["Phi"], k["G"])
+        Phi = k["Phi"]
+        if self.reschedule:
+            Phi, G, z_ref = Phi.copy(), G.copy(), z_ref.copy()
+            Pset = None if Pset is None else Pset.copy()
         pred = Condensed(Phi, G, c + z_ref[1:].reshape(-1))
-        if not self._soft:
-            return pred, c, k["Hu"], k["fu"]
-        n = self._n
-        H = np.zeros((self._nv, self._nv))
-        H[:n, :n] = k["Hu"]
-        H[n:, n:] = np.diag(self._slack_h)
-        return pred, c, H, np.concatenate([k["fu"], self._slack_f])
+        plan = Plan(pred, z_ref, Pset if self.terminal_set != "none" else None)
+        return QPProblem(H, f, self._lb, self._ub, C, lo, up, ell, self._lazy), plan
 
     def _cost(self, pred: Condensed, c: NDArray, P: NDArray) -> tuple[NDArray, NDArray]:
         """Eqs. (18)-(21) in U (and the error box's slacks): J = sum_j<N (e_j' Q e_j +
@@ -439,15 +476,24 @@ class LPVMPC:
         ell = None
         Gn, cn = G[-NX:], c[-NX:]
         if self.terminal_set == "polytope":
-            cy = np.linalg.cholesky(term.Y)
-            F = _F24 @ np.linalg.inv(cy)
-            C[row:, :n] = F @ Gn
-            lo.append(-_H24 - F @ cn)
-            up.append(_H24 - F @ cn)
+            plo, pup = self._polytope_rows(G, c, term, C, row)
+            lo.append(plo)
+            up.append(pup)
         elif self.terminal_set == "exact":
             Tn = Gn if not self._soft else np.hstack([Gn, np.zeros((NX, self._ns))])
             ell = Ellipsoid(Tn, cn, term.Pset)
         return C, np.concatenate(lo), np.concatenate(up), ell
+
+    def _polytope_rows(self, G: NDArray, c: NDArray, term: TerminalAt, C: NDArray, row: int
+                       ) -> tuple[NDArray, NDArray]:
+        """The 24-cell inside the terminal ellipsoid as rows of C from ``row`` on (written),
+        with their bounds (returned): F e_N within +-h, F = F24 chol(Y)^-1."""
+        n = self._n
+        cy = np.linalg.cholesky(term.Y)
+        F = _F24 @ np.linalg.inv(cy)
+        C[row:, :n] = F @ G[-NX:]
+        Fc = F @ c[-NX:]
+        return -_H24 - Fc, _H24 - Fc
 
     def _fallback(self, t0, status, solve_ms, iters, s, e_y, e_psi, v_ref, message):
         """Shifted previous plan, then a gentle stop (never raises); eq. (11) units / T_s."""

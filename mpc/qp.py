@@ -15,6 +15,13 @@ How each backend takes the ellipsoid:
   e_b' M e <= 1. That cut contains the ellipsoid, so no feasible point is lost. Re-solve, warm
   started, until e' M e <= 1 + 1e-6. Each cut is the tangent of a convex constraint, so this
   is Kelley's method, and it converges to the QP with the ellipsoid.
+  DAQP also leaves out the problem's *lazy* rows (``QPProblem.lazy``: the error box's, which
+  are rarely active): it solves without them, adds any the point violates by more than
+  DAQP's primal tolerance (1e-6) to a pre-allocated slot and re-solves, so its result is
+  the whole QP's optimum. The
+  lazy rows active at one solve start in their slots at the next; more violated rows than
+  the slots left and the most violated go in first; a violated row with every slot (16)
+  taken and the whole problem is solved in a second workspace (``overflows`` counts it).
 - **OSQP** cannot take a cone. The MPC gives it a polytope inside the ellipsoid instead, as
   extra rows of C, and reports that it did.
 
@@ -34,12 +41,21 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 
+from mpc import qp_kernels
 from mpc.controller import Status
 
 BACKENDS = ("daqp", "osqp", "clarabel")
 DAQP_INF = 1e30
 ELLIPSOID_TOL = 1e-6  # accepted e' M e - 1 for the cutting planes (solver accuracy)
 MAX_CUTS = 8
+# Lazy rows (QPProblem.lazy: the error box's, rarely active) are left out of DAQP's
+# workspace and added back when the point violates one by more than LAZY_TOL: DAQP's own
+# primal tolerance (its default primal_tol), so a row is held as well as DAQP holds the rows
+# it is given, and the result is the whole QP's optimum to the solver's accuracy (far below
+# the 1e-4 that check_point refuses). LAZY_SLOTS of them fit before the whole problem is
+# solved instead.
+LAZY_TOL = 1e-6
+LAZY_SLOTS = 16
 
 
 @dataclass(frozen=True)
@@ -65,6 +81,9 @@ class QPProblem:
     lo: NDArray
     up: NDArray
     ell: Ellipsoid | None = None
+    # Rows of C that are rarely active (the same every problem); a backend may leave them out
+    # and add back the violated ones (DAQP does, module docstring), the others take them all.
+    lazy: slice | None = None
 
 
 @dataclass
@@ -115,77 +134,165 @@ class QPBackend:
 
 
 class DaqpBackend(QPBackend):
-    """DAQP, dense dual active-set; one workspace reused, cuts in pre-allocated rows."""
+    """DAQP, dense dual active-set; one workspace reused, lazy rows and cuts in pre-allocated
+    rows (module docstring)."""
 
     name = "daqp"
     exact_ellipsoid = True
 
-    def __init__(self, n: int, m: int, ellipsoid: bool, max_iter: int | None = None) -> None:
+    def __init__(self, n: int, m: int, ellipsoid: bool, max_iter: int | None = None,
+                 lazy_slots: int = LAZY_SLOTS) -> None:
         super().__init__(n, m, ellipsoid)
         import daqp
 
         self._daqp = daqp
         self._cuts = MAX_CUTS if ellipsoid else 0
-        rows = m + self._cuts
-        self._A = np.zeros((rows, n))
-        self._bu = np.full(n + rows, DAQP_INF)
-        self._bl = np.full(n + rows, -DAQP_INF)
-        self._model = daqp.Model()
         self._max_iter = max_iter
-        self._set_up = False
-        self._sense = np.zeros(n + rows, dtype=np.int32)
+        self._slots = int(lazy_slots)
+        self._ws: _DaqpWorkspace | None = None  # set up at the first solve, from its rows
+        self._full: _DaqpWorkspace | None = None  # every row: for a lazy-row overflow
+        self.overflows = 0  # solves that needed more lazy rows than the slots (then all rows)
+        qp_kernels.warm()
 
     def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
-        H, f, lb, ub, C, lo, up, ell = qp.H, qp.f, qp.lb, qp.ub, qp.C, qp.lo, qp.up, qp.ell
-        n, m = self.n, self.m
-        A, bu, bl = self._A, self._bu, self._bl
-        A[:m] = C
-        A[m:] = 0.0
-        bu[:n], bl[:n] = np.minimum(ub, DAQP_INF), np.maximum(lb, -DAQP_INF)
-        bu[n : n + m] = np.minimum(up, DAQP_INF)
-        bl[n : n + m] = np.maximum(lo, -DAQP_INF)
-        bu[n + m :], bl[n + m :] = DAQP_INF, -DAQP_INF
         t0 = time.perf_counter()
-        if not self._set_up:
+        if self._ws is None:
+            lazy = qp.lazy if qp.lazy is not None else slice(0, 0)
+            self._ws = _DaqpWorkspace(self._daqp, self.n, self.m, lazy, self._slots,
+                                      self._cuts, self._max_iter)
+        sol = self._ws.solve(qp, t0)
+        if sol is None:  # more violated lazy rows than slots: the whole problem, exactly
+            self.overflows += 1
+            if self._full is None:
+                self._full = _DaqpWorkspace(self._daqp, self.n, self.m, slice(0, 0), 0,
+                                            self._cuts, self._max_iter)
+            sol = self._full.solve(qp, t0)
+            sol.message = (sol.message + "; " if sol.message else "") + "lazy rows overflowed"
+        return sol
+
+
+class _DaqpWorkspace:
+    """One DAQP model and its rows: the problem's eager rows (all but ``lazy``, a range of
+    row indices), ``slots`` rows for violated lazy rows, ``cuts`` rows for ellipsoid cuts."""
+
+    def __init__(self, daqp, n: int, m: int, lazy: slice, slots: int, cuts: int,
+                 max_iter: int | None) -> None:
+        self.n, self.cuts, self.max_iter = n, cuts, max_iter
+        self.lazy = (int(lazy.start or 0), int(lazy.stop or 0))
+        n_lazy = max(self.lazy[1] - self.lazy[0], 0)
+        self.slots = min(slots, n_lazy)
+        rows = m - n_lazy + self.slots + cuts
+        self.model = daqp.Model()
+        self.set_up = False
+        self.A = np.zeros((rows, n))
+        self.bu = np.full(n + rows, DAQP_INF)
+        self.bl = np.full(n + rows, -DAQP_INF)
+        self.sense = np.zeros(n + rows, dtype=np.int32)
+        self.in_slots = np.zeros(0, dtype=np.int64)  # lazy rows active at the last solve
+        self._found = np.zeros(max(n_lazy, 1), dtype=np.int64)
+        self._amount = np.zeros(max(n_lazy, 1))
+
+    def solve(self, qp: QPProblem, t0: float) -> QPSolution | None:
+        """The eager rows, then any violated lazy row added to a slot and any ellipsoid cut,
+        re-solved until none is violated. None when the violated lazy rows overflow."""
+        ell, n = qp.ell, self.n
+        A, bu, bl, model = self.A, self.bu, self.bl, self.model
+        lo_l, hi_l = self.lazy
+        me = qp_kernels.fill_daqp(qp.C, qp.lo, qp.up, qp.lb, qp.ub, lo_l, hi_l, DAQP_INF,
+                                  A, bl, bu)
+        # The lazy rows active at the last solve start in their slots (the next QP is close).
+        slotted = self.in_slots
+        k = len(slotted)
+        if k:
+            qp_kernels.put_rows(qp.C, qp.lo, qp.up, slotted, me, DAQP_INF, A, bl, bu)
+        if not self.set_up:
             # DAQP's presolve can refuse a problem at setup (an infeasible one, say); the
             # workspace is then not set up, so the next call sets it up again.
-            flag = int(self._model.setup(H, f, A, bu, bl, self._sense)[0])
+            flag = int(model.setup(qp.H, qp.f, A, bu, bl, self.sense)[0])
             if flag < 0:
                 return QPSolution(None, _daqp_status(flag), 0, time.perf_counter() - t0,
                                   message=f"DAQP setup exit flag {flag}")
-            self._set_up = True
-            if self._max_iter is not None:
-                self._model.settings = {"iter_limit": int(self._max_iter)}
+            self.set_up = True
+            if self.max_iter is not None:
+                model.settings = {"iter_limit": int(self.max_iter)}
         else:
-            self._model.update(H=H, f=f, A=A, bupper=bu, blower=bl)
-        x, _, flag, info = self._model.solve()
+            model.update(H=qp.H, f=qp.f, A=A, bupper=bu, blower=bl)
+        x, _, flag, info = model.solve()
         iters = int(info["iterations"])
-        cuts = 0
         status = _daqp_status(flag)
-        if status.usable and ell is not None:
-            T, c, M = ell.T, ell.c, ell.M
-            for _ in range(self._cuts):
-                e = c + T @ x
-                val = float(e @ M @ e)
-                if val <= 1.0 + ELLIPSOID_TOL:
+        cuts = 0
+        cut_row = me + self.slots
+        while status.usable:
+            added = False
+            if hi_l > lo_l:
+                nv = qp_kernels.violated_rows(qp.C, qp.lo, qp.up, x, lo_l, hi_l, LAZY_TOL,
+                                              self._found, self._amount)
+                new = self._found[:nv]
+                if nv and k:
+                    # A slotted row still violated is one DAQP cannot meet (a row U does not
+                    # reach, say): adding it again would not help; check_point judges x.
+                    fresh = ~np.isin(new, slotted)
+                    new, amount = new[fresh], self._amount[:nv][fresh]
+                else:
+                    amount = self._amount[:nv]
+                nv = len(new)
+                if nv and not np.all(np.any(qp.C[new] != 0.0, axis=1)):
+                    # A violated row that no input reaches (all zeros): no point meets it.
+                    status = Status.INFEASIBLE
                     break
-                eb = e / np.sqrt(val)  # radial projection onto the boundary
-                g = eb @ M
-                A[m + cuts] = g @ T
-                bu[n + m + cuts] = 1.0 - g @ c
-                cuts += 1
-                self._model.update(A=A, bupper=bu, blower=bl)
-                x, _, flag, info = self._model.solve()
-                iters += int(info["iterations"])
-                status = _daqp_status(flag)
-                if not status.usable:
-                    break
-            else:
-                e = c + T @ x
-                if float(e @ M @ e) > 1.0 + ELLIPSOID_TOL and status.usable:
-                    status = Status.INACCURATE
+                if nv:
+                    new = new.copy()
+                    if k + nv > self.slots:
+                        # Free the slots of the rows not binding at x (the optimum so far
+                        # does not change; each round raises the cost, so this ends), then
+                        # the most violated first into the slots left.
+                        order = np.argsort(-amount)
+                        slotted = self._keep_binding(qp, x, slotted, me)
+                        k = len(slotted)
+                        if k == self.slots:
+                            self.in_slots = np.zeros(0, dtype=np.int64)
+                            return None
+                        new = new[order[: self.slots - k]]
+                    qp_kernels.put_rows(qp.C, qp.lo, qp.up, new, me + k, DAQP_INF, A, bl, bu)
+                    slotted = np.concatenate([slotted, new])
+                    k += len(new)
+                    added = True
+            if ell is not None and not added:
+                # Kelley's cut (module docstring) into the next cut row, if one is left.
+                row = cut_row + cuts if cuts < self.cuts else -1
+                val = qp_kernels.ellipsoid_cut(ell.T, ell.c, ell.M, x, ELLIPSOID_TOL, A, bu,
+                                               row, n)
+                if val > 1.0 + ELLIPSOID_TOL:
+                    if row < 0:
+                        status = Status.INACCURATE  # the cut budget is spent
+                        break
+                    cuts += 1
+                    added = True
+            if not added:
+                break
+            model.update(A=A, bupper=bu, blower=bl)
+            x, _, flag, info = model.solve()
+            iters += int(info["iterations"])
+            status = _daqp_status(flag)
+        if status.usable and k:
+            na = qp_kernels.active_rows(qp.C, qp.lo, qp.up, x, slotted, LAZY_TOL, self._found)
+            self.in_slots = self._found[:na].copy()
+        else:
+            self.in_slots = np.zeros(0, dtype=np.int64)
         dt = time.perf_counter() - t0
         return QPSolution(np.array(x) if status.usable else None, status, iters, dt, cuts)
+
+    def _keep_binding(self, qp: QPProblem, x, slotted: NDArray, me: int) -> NDArray:
+        """Keep in the slots only the lazy rows binding at x (moved to the first slots), the
+        others emptied; returns those kept."""
+        na = qp_kernels.active_rows(qp.C, qp.lo, qp.up, x, slotted, LAZY_TOL, self._found)
+        kept = self._found[:na].copy()
+        qp_kernels.put_rows(qp.C, qp.lo, qp.up, kept, me, DAQP_INF, self.A, self.bl, self.bu)
+        free = slice(me + na, me + self.slots)
+        self.A[free] = 0.0
+        self.bu[self.n + free.start : self.n + free.stop] = DAQP_INF
+        self.bl[self.n + free.start : self.n + free.stop] = -DAQP_INF
+        return kept
 
 
 def _daqp_status(flag: int) -> Status:
@@ -341,14 +448,12 @@ FEASIBILITY_TOL = 1e-4
 
 def check_point(sol: QPSolution, qp: QPProblem) -> QPSolution:
     """Refuse (status FAILED, with the violation) a usable solution that breaks a constraint
-    (the terminal ellipsoid aside: each backend holds it to its own accuracy)."""
+    (the terminal ellipsoid aside: each backend holds it to its own accuracy), or that is not
+    finite."""
     if sol.x is None:
         return sol
-    cu = qp.C @ sol.x
-    viol = max(
-        float(np.max(qp.lb - sol.x, initial=0.0)), float(np.max(sol.x - qp.ub, initial=0.0)),
-        float(np.max(qp.lo - cu, initial=0.0)), float(np.max(cu - qp.up, initial=0.0)),
-    )
+    viol = qp_kernels.max_violation(qp.lb, qp.ub, qp.C, qp.lo, qp.up,
+                                    np.asarray(sol.x, dtype=float))
     if viol > FEASIBILITY_TOL:
         return QPSolution(None, Status.FAILED, sol.iterations, sol.solve_time_s, sol.cuts,
                           f"the solver's point violates a constraint by {viol:.3g}")

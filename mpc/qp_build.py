@@ -6,7 +6,10 @@ run in another order than BLAS's), written into arrays the controller allocates 
 
 - ``Phi`` (N, 4, 4), ``G`` (4N, 2N) and ``c`` = Phi z_0 - z_ref,1..N (the errors with U = 0);
 - ``Hu`` = 2 (Gs' diag(q) Gs + Gn' P Gn + diag(R) + D' diag(r_du) D), symmetric, and
-  ``fu`` = 2 (Gs' (q c_s) + Gn' P c_N) - 2 r_du u_prev on the first move.
+  ``fu`` = 2 (Gs' (q c_s) + Gn' P c_N) - 2 r_du u_prev on the first move;
+- :func:`terminal_at`, :func:`reference_states` and :func:`qp_rows`: ``LPVMPC._terminal_at``,
+  ``_reference`` and ``_constraints``' rows (the same to 1e-12 relative; P through a 4x4
+  inverse of a matrix whose condition number is about 3e4, so to 1e-10 there).
 
 Compiled with ``cache=True`` and warmed when the controller is built (:func:`warm`), so no
 compilation happens in a control loop.
@@ -89,14 +92,81 @@ def condensed_qp(A, B, z0, zref, qs, P, Rbar, HDu, r_du0, u_prev, Phi, G, c, Hu,
         fu[q] -= 2.0 * r_du0[q] * u_prev[q]
 
 
+@njit(cache=True)
+def terminal_at(Ys, gamma, rho_lo, rho_hi, rho1, rho2, Y, Pset, P):
+    """``LPVMPC._terminal_at``: rho_N clipped into the certified box, Y = Y0 + rho1 Y1 + rho2
+    Y2, Pset = Y^-1 (eq. 17's set) and P = gamma Pset (eq. 21), written into Y, Pset, P."""
+    r1 = min(max(rho1, rho_lo[0]), rho_hi[0])
+    r2 = min(max(rho2, rho_lo[1]), rho_hi[1])
+    nx = Y.shape[0]
+    for a in range(nx):
+        for b in range(nx):
+            Y[a, b] = Ys[0, a, b] + r1 * Ys[1, a, b] + r2 * Ys[2, a, b]
+    inv = np.linalg.inv(Y)
+    for a in range(nx):
+        for b in range(nx):
+            Pset[a, b] = inv[a, b]
+            P[a, b] = gamma * inv[a, b]
+
+
+@njit(cache=True)
+def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
+    """``LPVMPC._reference``: z_ref,j = S^-1 (0, 0, v_r, L kappa) (eq. 15) into zref."""
+    for j in range(zref.shape[0]):
+        zref[j, 0] = 0.0
+        zref[j, 1] = 0.0
+        zref[j, 2] = v_r[j] / s_v
+        zref[j, 3] = wheelbase * kappa[j] / s_d
+
+
+@njit(cache=True)
+def qp_rows(G, c, emax_t, du_t, u_prev, soft, n, C, lo, up):
+    """``LPVMPC._constraints``' rows (the terminal set's aside), into C (whose Delta-u rows
+    and slack columns are constant), lo and up: first the input-change rows |u_j - u_j-1| <=
+    du_max around the last input, then the error box, as e <= e_max (+ slack) and -e <= e_max
+    (+ slack) when soft, as -e_max <= e <= e_max otherwise."""
+    ne = c.shape[0]
+    nu = u_prev.shape[0]
+    for i in range(n):
+        lo[i] = -du_t[i]
+        up[i] = du_t[i]
+    for i in range(nu):
+        lo[i] += u_prev[i]
+        up[i] += u_prev[i]
+    for r in range(ne):
+        for q in range(n):
+            C[n + r, q] = G[r, q]
+    if soft:
+        for r in range(ne):
+            for q in range(n):
+                C[n + ne + r, q] = -G[r, q]
+            lo[n + r] = -np.inf
+            up[n + r] = emax_t[r] - c[r]
+            lo[n + ne + r] = -np.inf
+            up[n + ne + r] = emax_t[r] + c[r]
+    else:
+        for r in range(ne):
+            lo[n + r] = -emax_t[r] - c[r]
+            up[n + r] = emax_t[r] - c[r]
+
+
 def warm(n_h: int = 2) -> None:
     """Compile (or load from the disk cache) before any control loop runs."""
     nx, nu = 4, 2
+    n, ne = nu * n_h, nx * n_h
     condensed_qp(np.zeros((n_h, nx, nx)), np.zeros((n_h, nx, nu)), np.zeros(nx),
                  np.zeros((n_h + 1, nx)), np.zeros(nx * (n_h - 1)), np.eye(nx),
-                 np.zeros(nu * n_h), np.zeros((nu * n_h, nu * n_h)), np.zeros(nu),
-                 np.zeros(nu), np.zeros((n_h, nx, nx)), np.zeros((nx * n_h, nu * n_h)),
-                 np.zeros(nx * n_h), np.zeros((nu * n_h, nu * n_h)), np.zeros(nu * n_h))
+                 np.zeros(n), np.zeros((n, n)), np.zeros(nu),
+                 np.zeros(nu), np.zeros((n_h, nx, nx)), np.zeros((ne, n)),
+                 np.zeros(ne), np.zeros((n, n)), np.zeros(n))
+    terminal_at(np.stack([np.eye(nx)] * 3), 1.0, np.zeros(2), np.ones(2), 0.5, 0.5,
+                np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx)))
+    reference_states(np.zeros(n_h + 1), np.zeros(n_h + 1), 1.0, 1.0, 1.0,
+                     np.empty((n_h + 1, nx)))
+    for soft in (True, False):
+        m = n + ne * (2 if soft else 1)
+        qp_rows(np.zeros((ne, n)), np.zeros(ne), np.ones(ne), np.ones(n), np.zeros(nu), soft,
+                n, np.zeros((m, n + nx)), np.empty(m), np.empty(m))
 
 
-__all__ = ["condensed_qp", "warm"]
+__all__ = ["condensed_qp", "qp_rows", "reference_states", "terminal_at", "warm"]

@@ -301,14 +301,16 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
     {"understeer": False, "servo_tau_s": 0.0},  # kinematic, no servo lag
 ])
 def test_the_compiled_prediction_is_the_python_loop(arc, options, monkeypatch):
-    """_rk4_compiled against _predict's readable RK4 loop (compiled=False): the state the inner
-    controller sees, over 30 periods of varying commands, dynamic and kinematic, to 1e-12
-    (the same operations in the same order; measured exact)."""
-    import mpc.compensation as comp_mod
+    """mpc.compensation_compiled (the servo's input and the drive model's speed on RK4's grid,
+    the RK4 loop, the drive model's advance) against _predict's and DriveModel's readable
+    loops (compiled=False): the state the inner controller sees, over 30 periods of varying
+    commands, dynamic and kinematic, to 1e-12 (the same operations in the same order; the
+    lag's exp is LLVM's, not libm's)."""
+    import mpc.compensation_compiled as cc
 
     calls = []
-    real = comp_mod._rk4_compiled
-    monkeypatch.setattr(comp_mod, "_rk4_compiled", lambda *a: calls.append(1) or real(*a))
+    real = cc.rk4
+    monkeypatch.setattr(cc, "rk4", lambda *a: calls.append(1) or real(*a))
     spies = [Spy(), Spy()]
     comps = [DelayUndersteerCompensator(sp, arc, delay_s=0.28, compiled=c, **options)
              for sp, c in zip(spies, (True, False), strict=True)]

@@ -374,20 +374,26 @@ def test_osqp_cap_is_half_the_control_period(paper, ingredients):
     assert free._qp._time_limit is None
 
 
-@pytest.mark.parametrize("params, reschedule", [("table1", False), ("tuned-like", False),
-                                                ("table1", True)])
-def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params, reschedule):
-    """mpc.qp_build against prediction.condense and LPVMPC._cost (compiled=False): every
-    number of the QP to 1e-12 relative (the sums run in another order than BLAS's), and the
-    commands to 1e-9, over 40 steps from perturbed poses along `paper`; for Table 1 (Euler)
-    and for the tuned set's ZOH discretisation, mean curvature and input-change weight; and
+@pytest.mark.parametrize("params, reschedule, tset", [
+    ("table1", False, "exact"), ("tuned-like", False, "exact"), ("table1", True, "exact"),
+    ("table1", False, "polytope"), ("hard-box", False, "exact")])
+def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params, reschedule,
+                                                      tset):
+    """mpc.qp_build against prediction.condense and LPVMPC._cost, _terminal_at and
+    _constraints (compiled=False): every number of the QP, the terminal ellipsoid's too, to
+    1e-12 relative (the sums run in another order than BLAS's) and the ellipsoid's matrix
+    Y^-1 to 1e-10 (a 4x4 inverse of condition number about 3e4, LAPACK's getri against
+    numpy's gesv), and the commands to 1e-9, over 40 steps from perturbed poses along
+    `paper`; for Table 1 (Euler), for the tuned set's ZOH discretisation, mean curvature and
+    input-change weight, with the 24-cell terminal set, with a hard error box; and
     rescheduled (two QPs a step: the first plan must survive the second build)."""
     import mpc.qp as qp_mod
 
-    p = TABLE1 if params == "table1" else TABLE1.with_(discretisation="zoh", curvature="mean",
-                                                         r_du=(0.0, 50.0))
-    ctrls = [LPVMPC(paper, p, terminal=ingredients, compiled=c, reschedule=reschedule)
-             for c in (True, False)]
+    p = {"table1": TABLE1, "hard-box": TABLE1.with_(soft_error_box=False),
+         "tuned-like": TABLE1.with_(discretisation="zoh", curvature="mean",
+                                    r_du=(0.0, 50.0))}[params]
+    ctrls = [LPVMPC(paper, p, terminal=ingredients, compiled=c, reschedule=reschedule,
+                    terminal_set=tset) for c in (True, False)]
     seen: list[list] = [[], []]  # per controller: (step, the QP's arrays as they were)
     step = [0]
     names = ("H", "f", "C", "lo", "up")
@@ -397,7 +403,11 @@ def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params
         def spy(qp, x_warm=None, real=real, i=i):
             assert isinstance(qp, qp_mod.QPProblem)
             # copies: the controller fills the same arrays again at its next build
-            seen[i].append((step[0], {n: getattr(qp, n).copy() for n in names}))
+            arrays = {n: getattr(qp, n).copy() for n in names}
+            assert (qp.ell is not None) == (tset == "exact")
+            if qp.ell is not None:
+                arrays.update({f"ell.{n}": getattr(qp.ell, n).copy() for n in "TcM"})
+            seen[i].append((step[0], arrays))
             return real(qp, x_warm)
         ctrl._qp.solve = spy
     rng = np.random.default_rng(5)
@@ -421,10 +431,12 @@ def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params
         if ka == prev:
             continue  # a rescheduled QP: built from the first solve's plan, not the same input
         prev = ka
-        for name in names:
+        assert qa.keys() == qb.keys()
+        for name in qa:
             a, b = qa[name], qb[name]
             scale = np.max(np.abs(b[np.isfinite(b)]), initial=1.0)
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale, err_msg=name)
+            tol = 1e-10 if name == "ell.M" else 1e-12
+            np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale, err_msg=name)
 
 
 @pytest.mark.parametrize("name", ["circle", "hairpin", "stop-and-go", "lane-change"])
@@ -445,3 +457,63 @@ def test_the_compiled_horizon_is_the_python_reference(name, curvature):
     for s0 in np.linspace(-0.5, traj.total_length_m + 2.0, 157):
         for a, b in zip(fast._horizon(float(s0)), ref._horizon(float(s0)), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def _box_qp(seed: int, lazy: bool):
+    """A strictly convex QP whose lazy rows (a box on 20 random combinations of the 6
+    variables) cut off the unconstrained optimum: rows 0-1 eager, 2-21 lazy."""
+    from mpc.qp import QPProblem
+
+    rng = np.random.default_rng(seed)
+    n = 6
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + n * np.eye(n)
+    f = rng.normal(scale=20.0, size=n)
+    C = rng.normal(size=(22, n))
+    lo = np.concatenate([[-np.inf, -5.0], np.full(20, -1.0)])
+    up = np.concatenate([[3.0, np.inf], np.full(20, 1.0)])
+    return QPProblem(H, f, np.full(n, -10.0), np.full(n, 10.0), C, lo, up, None,
+                     slice(2, 22) if lazy else None)
+
+
+@pytest.mark.parametrize("slots", [16, 1])
+def test_daqp_lazy_rows_give_the_whole_problems_optimum(slots):
+    """DAQP without the lazy rows, adding back the violated ones, returns the optimum of the
+    whole QP: the same point as DAQP given every row and as Clarabel (an interior-point
+    solver, to its 1e-8 tolerances: 1e-6 on the point), on 20 random QPs whose lazy rows are
+    active at the optimum; with one slot the violated rows overflow and the whole problem is
+    solved instead (counted)."""
+    from mpc.controller import Status
+    from mpc.qp import ClarabelBackend, DaqpBackend
+
+    lazy_b = DaqpBackend(6, 22, False, lazy_slots=slots)
+    full_b = DaqpBackend(6, 22, False)
+    active_lazy = 0
+    for seed in range(20):
+        qp = _box_qp(seed, lazy=True)
+        a = lazy_b.solve(qp)
+        b = full_b.solve(_box_qp(seed, lazy=False))
+        c = ClarabelBackend(6, 22, False).solve(qp)
+        assert a.status is b.status is c.status is Status.OPTIMAL
+        np.testing.assert_allclose(a.x, b.x, atol=1e-9)  # active-set: the same active set
+        np.testing.assert_allclose(a.x, c.x, atol=1e-6)
+        v = qp.C[2:] @ a.x
+        active_lazy += int(np.sum(np.isclose(np.abs(v), 1.0, atol=1e-9)))
+    assert active_lazy >= 20  # the lazy rows mattered (measured: 2-5 active per QP)
+    if slots == 1:
+        assert lazy_b.overflows > 0
+    else:
+        assert lazy_b.overflows == 0
+
+
+def test_check_point_refuses_a_point_that_is_not_finite():
+    """A backend's NaN or infinite point is refused, not passed on as optimal."""
+    from mpc.controller import Status
+    from mpc.qp import QPSolution, check_point
+
+    qp = _box_qp(0, lazy=False)
+    for bad in (np.nan, np.inf):
+        x = np.zeros(6)
+        x[3] = bad
+        out = check_point(QPSolution(x, Status.OPTIMAL, 1, 0.0), qp)
+        assert out.status is Status.FAILED and out.x is None
