@@ -519,11 +519,17 @@ class DelayUndersteerCompensator:
         self.inner.reset(state)
 
     # ------------------------------------------------------------------ reference terms
+    def _speed_curvature(self, s: float) -> tuple[float, float, float]:
+        """Trajectory.speed_curvature, through mpc.horizon_compiled when compiled."""
+        if self.compiled:
+            return horizon_compiled.speed_curvature(self.traj, s)
+        return self.traj.speed_curvature(s)
+
     def _offset(self, s: float) -> float:
         """d_us at arc length s: identified steady-state steering minus atan(L kappa)."""
         if not self.understeer:
             return 0.0
-        v, k, _ = self.traj.speed_curvature(s)
+        v, k, _ = self._speed_curvature(s)
         return self.vehicle.understeer_gradient_at(v) / self._theta * v * v * k
 
 
@@ -695,9 +701,9 @@ class DelayUndersteerCompensator:
             lead = dr.delay_s + dr.tau_s
             s_now = self.measured_tracker.s_m if self.measured_tracker.s_m is not None else s
             t0 = horizon_compiled.time_at(self.traj, s_now)  # Trajectory.time_at, compiled
-            v_lead = self.traj.speed_curvature(
+            v_lead = self._speed_curvature(
                 horizon_compiled.s_at_time(self.traj, t0 + lead))[0]
-            v_seen += self.traj.speed_curvature(s)[0] - v_lead
+            v_seen += self._speed_curvature(s)[0] - v_lead
         return max(v_seen, 0.0)
 
     # ------------------------------------------------------------------ step
@@ -737,13 +743,12 @@ class DelayUndersteerCompensator:
                 s = None
         off = self._offset(s) if s is not None else 0.0
         # The inner controller sees a kinematic car: steering without the understeer offset.
-        seen = replace(pred, delta_rad=pred.delta_rad - off)
-        if self.drive is not None:
-            seen = replace(seen, v_mps=self._speed_seen(t_s, state, horizon, s))
+        v_seen = pred.v_mps if self.drive is None else self._speed_seen(t_s, state, horizon, s)
+        seen = State(pred.x_m, pred.y_m, pred.psi_rad, v_seen, pred.delta_rad - off)
         cmd, res = self.inner.step(t_s + horizon, seen)
         w = cmd.w_delta_radps
         if s is not None:
-            v_r = self.traj.speed_curvature(s)[0]
+            v_r = self._speed_curvature(s)[0]
             w += (self._offset(s + v_r * self.ts) - off) / self.ts
         # The feed-forward must not push the command past the steering-rate limit.
         out = Command(cmd.a_mps2, min(max(w, -self.w_max), self.w_max))

@@ -122,6 +122,33 @@ def lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, len
             prev_psi = p
 
 
+@njit(cache=True)
+def _speed_curvature(s, v, dv, kappa, dkappa, ds, length, closed):
+    """Trajectory.speed_curvature: v_r, kappa and dkappa/ds at one arc length."""
+    n = len(v) - 1
+    if closed:
+        sw = s % length
+    else:
+        if s > length or s < 0.0:
+            return (v[-1] if s > 0 else v[0]), 0.0, 0.0
+        sw = s
+    i, tau = _cell(sw, ds, n)
+    t2 = tau * tau
+    t3 = t2 * tau
+    h00, h10 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + tau) * ds
+    h01, h11 = -2 * t3 + 3 * t2, (t3 - t2) * ds
+    vv = h00 * v[i] + h10 * dv[i] + h01 * v[i + 1] + h11 * dv[i + 1]
+    dk0, dk1 = dkappa[i], dkappa[i + 1]
+    k = h00 * kappa[i] + h10 * dk0 + h01 * kappa[i + 1] + h11 * dk1
+    return vv, k, (1.0 - tau) * dk0 + tau * dk1
+
+
+def speed_curvature(traj, s: float) -> tuple[float, float, float]:
+    """Trajectory.speed_curvature for one arc length (m), in one compiled call."""
+    return _speed_curvature(float(s), traj.v, traj.dv, traj.kappa, traj.dkappa, traj.ds_m,
+                            traj.length_m, traj.closed)
+
+
 def time_at(traj, s: float) -> float:
     """Trajectory.time_at for one arc length (m), in one compiled call (the compensator's)."""
     return _time_at(float(s), traj.t, traj.v, traj.dv, traj._cell_acc, traj.ds_m,
@@ -141,9 +168,11 @@ def warm() -> None:
     for closed in (False, True):
         _time_at(0.5, g, np.ones(5), np.zeros(5), np.zeros(5), 0.25, 1.0, closed)
         _s_at_time(0.5, g, np.ones(5), np.zeros(5), 0.25, 1.0, closed)
+        _speed_curvature(0.5, np.ones(5), np.zeros(5), np.zeros(5), np.zeros(5), 0.25, 1.0,
+                         closed)
         lpv_horizon(0.2, 2, 0.1, g, np.ones(5), np.zeros(5), np.zeros(5), np.zeros(5),
                     np.zeros(5), np.zeros(5), 0.25, 1.0, closed, True, out, out.copy(),
                     out.copy())
 
 
-__all__ = ["lpv_horizon", "s_at_time", "time_at", "warm"]
+__all__ = ["lpv_horizon", "s_at_time", "speed_curvature", "time_at", "warm"]

@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import sparse
 
 from mpc import qp_kernels
 from mpc.controller import Status
@@ -108,7 +107,11 @@ def csc_pattern(shape: tuple[int, int], upper: bool = False) -> tuple[NDArray, N
     return rows[order], cols[order]
 
 
-def to_csc(M: NDArray, pattern: tuple[NDArray, NDArray]) -> sparse.csc_matrix:
+def to_csc(M: NDArray, pattern: tuple[NDArray, NDArray]):
+    """``M``'s entries at ``pattern`` as a scipy csc matrix (OSQP's and Clarabel's input;
+    scipy.sparse is imported here, so a DAQP-only run does not pay for it at start-up)."""
+    from scipy import sparse
+
     rows, cols = pattern
     return sparse.csc_matrix((M[rows, cols], (rows, cols)), shape=M.shape)
 

@@ -37,7 +37,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.integrate import cumulative_simpson
 
 DEFAULT_DS_M = 0.005  # table step: Hermite error ~ ds^4 * |kappa|^3, far below a micrometre
 # 1 - kappa e_y at or below this is the Frenet singularity (Assumption 2); the margin above 0
@@ -99,6 +98,32 @@ def _hermite(f: NDArray, df: NDArray, h: float, i: NDArray, tau: NDArray) -> NDA
         + (-2 * t3 + 3 * t2) * f[i + 1]
         + (t3 - t2) * h * df[i + 1]
     )
+
+
+def cumulative_simpson(f: NDArray, dx: float, initial: float = 0.0) -> NDArray:
+    """The cumulative integral of samples ``f`` (at least 3, spacing ``dx``) by Simpson's rule
+    on each interval: the quadratic through the interval's two ends and its next neighbour
+    (the previous one for the last interval), ``initial`` first. The arithmetic of
+    ``scipy.integrate.cumulative_simpson`` for equal intervals, in the same order (tests
+    compare them bit for bit): here so that building a reference does not import
+    scipy.integrate (0.6 s of a run's start-up)."""
+    f = np.asarray(f, dtype=float)
+    if f.shape[-1] < 3 or f.ndim != 1:
+        raise ValueError("cumulative_simpson needs a 1-D array of at least 3 samples")
+    d = np.broadcast_to(np.asarray(dx, dtype=float), (f.shape[0] - 1,))
+
+    def halves(y: NDArray, dd: NDArray) -> NDArray:
+        return dd[:-1] / 3 * (5 * y[:-2] / 4 + 2 * y[1:-1] - y[2:] / 4)
+
+    h1 = halves(f, d)
+    h2 = np.flip(halves(np.flip(f), np.flip(d)))
+    sub = np.empty(f.shape[0] - 1)
+    sub[:-1:2] = h1[::2]
+    sub[1::2] = h2[::2]
+    sub[-1] = h2[-1]
+    res = np.cumsum(sub)
+    res += float(initial)
+    return np.concatenate(([float(initial)], res))
 
 
 def _hermite_cell(s: float, h: float, n: int) -> tuple[int, float, float, float, float, float]:

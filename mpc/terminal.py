@@ -386,6 +386,99 @@ def verify(ing: TerminalIngredients, grid: int = CHECK_GRID) -> dict:
     p = ing.params
     box = ing.box
     emax2 = p.e_max_scaled**2
+    failed: list[str] = []
+    pts = np.array(list(product(box.axis_points(0, grid), box.axis_points(1, grid))),
+                   dtype=float)
+    succ = np.array([box.successors(rho) for rho in pts])  # (points, 4 corners, 2)
+    worst = {"decrease": -np.inf, "input": 0.0, "state": 0.0, "du": np.zeros(2),
+             "min_eig_Y": np.inf, "cond_P": 0.0}
+    n_pairs = 0
+    try:
+        # Every rho once: the points and their successors share many values.
+        uniq, idx = np.unique(np.concatenate([pts, succ.reshape(-1, 2)]), axis=0,
+                              return_inverse=True)
+        idx = idx.reshape(-1)
+        i_pt, i_sc = idx[: len(pts)], idx[len(pts) :].reshape(succ.shape[:2])
+        Y0, Y1, Y2 = (np.asarray(y) for y in ing.Y)
+        W0, W1, W2 = (np.asarray(w) for w in ing.W)
+        r1, r2 = uniq[:, 0, None, None], uniq[:, 1, None, None]
+        Yu = Y0 + r1 * Y1 + r2 * Y2
+        ev = np.linalg.eigvalsh(0.5 * (Yu + np.swapaxes(Yu, 1, 2)))
+        ok = (ev[:, 0] > 0) & np.all(np.isfinite(ev), axis=1)
+        Pu = np.full_like(Yu, np.nan)
+        Ku = np.full((len(uniq), W0.shape[0], NX), np.nan)
+        Pu[ok] = ing.gamma * np.linalg.inv(Yu[ok])
+        Wu = W0 + r1 * W1 + r2 * W2
+        Ku[ok] = np.swapaxes(np.linalg.solve(ing.G.T[None], np.swapaxes(Wu[ok], 1, 2)), 1, 2)
+        worst["min_eig_Y"] = float(np.min(ev[i_pt, 0]))
+        for j in np.flatnonzero(~ok[i_pt]):
+            failed.append(f"Y not positive definite at rho={pts[j].tolist()}")
+        good = ok[i_pt]
+        for j, c in zip(*np.nonzero(good[:, None] & ~ok[i_sc]), strict=True):
+            failed.append(f"Y not positive definite at rho+={succ[j, c].tolist()}")
+        g_pt = i_pt[good]
+        yr, pr, k = Yu[g_pt], Pu[g_pt], Ku[g_pt]
+        if len(g_pt):
+            worst["cond_P"] = float(np.max(np.linalg.cond(pr)))
+            a_r, b_r = prediction_model(p, pts[good, 0], pts[good, 1])
+            acl = a_r + b_r @ k
+            stage = p.Q + np.swapaxes(k, 1, 2) @ p.R @ k
+            kyk = np.einsum("pjn,pnm,pjm->pj", k, yr, k)
+            worst["input"] = float(np.max(np.sqrt(kyk) / np.asarray(ing.u_tilde_max)))
+            worst["state"] = float(np.max(np.diagonal(yr, axis1=1, axis2=2) / emax2))
+            scale = np.linalg.norm(p.alpha * pr, 2, axis=(1, 2))
+            sc_ok = ok[i_sc[good]]  # (points, 4)
+            jp, jc = np.nonzero(sc_ok)
+            if len(jp):
+                pp, kp = Pu[i_sc[good][jp, jc]], Ku[i_sc[good][jp, jc]]
+                aj = acl[jp]
+                mdec = np.swapaxes(aj, 1, 2) @ pp @ aj - p.alpha * pr[jp] + stage[jp]
+                lam = np.linalg.eigvalsh(0.5 * (mdec + np.swapaxes(mdec, 1, 2)))[:, -1]
+                worst["decrease"] = float(np.max(lam / scale[jp]))
+                mdu = kp @ aj - k[jp]
+                du = np.sqrt(np.einsum("pjn,pnm,pjm->pj", mdu, yr[jp], mdu))
+                worst["du"] = np.max(du, axis=0)
+                n_pairs = len(jp)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        failed.append(f"the ingredients cannot be evaluated: {exc}")
+    return _verdict(p, worst, failed, n_pairs, len(pts))
+
+
+def _verdict(p: MPCParams, worst: dict, failed: list[str], n_pairs: int, n_points: int
+             ) -> dict:
+    """The checks' record from the worst values found (:func:`verify`)."""
+    if not math.isfinite(worst["decrease"]) or worst["decrease"] > CHECK_TOL:
+        failed.append(f"decrease condition violated (largest eigenvalue {worst['decrease']:.2e} "
+                      f"of ||alpha P||)")
+    if not worst["input"] <= 1.0 + CHECK_TOL:
+        failed.append(f"terminal law exceeds u~max by a factor {worst['input']:.6f}")
+    if not worst["state"] <= 1.0 + CHECK_TOL:
+        failed.append(f"terminal set leaves the error box by a factor {worst['state']:.6f}")
+    du_ok = bool(np.all(worst["du"] <= np.asarray(p.du_max) * (1 + CHECK_TOL)))
+    if not du_ok:
+        failed.append(f"terminal law's Delta-u {worst['du'].tolist()} exceeds {list(p.du_max)}")
+    return {
+        "grid_points": n_pairs,
+        "rho_points": n_points,
+        "max_decrease_eig": float(worst["decrease"]),
+        "max_input_ratio": float(worst["input"]),
+        "max_state_ratio": float(worst["state"]),
+        "min_eig_Y": float(worst["min_eig_Y"]),
+        "max_cond_P": float(worst["cond_P"]),
+        "terminal_du_max": worst["du"].tolist(),
+        "du_max": list(p.du_max),
+        "du_within_limits": du_ok,
+        "passed": not failed,
+        "failed": "; ".join(dict.fromkeys(failed)),
+    }
+
+
+def _verify_loop(ing: TerminalIngredients, grid: int = CHECK_GRID) -> dict:
+    """:func:`verify` one point and one pair at a time: the readable reference that
+    tests/test_envelope.py holds the batched version to."""
+    p = ing.params
+    box = ing.box
+    emax2 = p.e_max_scaled**2
     worst = {"decrease": -np.inf, "input": 0.0, "state": 0.0, "du": np.zeros(2),
              "min_eig_Y": np.inf, "cond_P": 0.0}
     failed: list[str] = []
@@ -434,27 +527,4 @@ def verify(ing: TerminalIngredients, grid: int = CHECK_GRID) -> dict:
                 n_pairs += 1
     except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
         failed.append(f"the ingredients cannot be evaluated: {exc}")
-    if not math.isfinite(worst["decrease"]) or worst["decrease"] > CHECK_TOL:
-        failed.append(f"decrease condition violated (largest eigenvalue {worst['decrease']:.2e} "
-                      f"of ||alpha P||)")
-    if not worst["input"] <= 1.0 + CHECK_TOL:
-        failed.append(f"terminal law exceeds u~max by a factor {worst['input']:.6f}")
-    if not worst["state"] <= 1.0 + CHECK_TOL:
-        failed.append(f"terminal set leaves the error box by a factor {worst['state']:.6f}")
-    du_ok = bool(np.all(worst["du"] <= np.asarray(p.du_max) * (1 + CHECK_TOL)))
-    if not du_ok:
-        failed.append(f"terminal law's Delta-u {worst['du'].tolist()} exceeds {list(p.du_max)}")
-    return {
-        "grid_points": n_pairs,
-        "rho_points": len(pts),
-        "max_decrease_eig": float(worst["decrease"]),
-        "max_input_ratio": float(worst["input"]),
-        "max_state_ratio": float(worst["state"]),
-        "min_eig_Y": float(worst["min_eig_Y"]),
-        "max_cond_P": float(worst["cond_P"]),
-        "terminal_du_max": worst["du"].tolist(),
-        "du_max": list(p.du_max),
-        "du_within_limits": du_ok,
-        "passed": not failed,
-        "failed": "; ".join(dict.fromkeys(failed)),
-    }
+    return _verdict(p, worst, failed, n_pairs, len(pts))

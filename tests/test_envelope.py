@@ -176,3 +176,39 @@ def test_a_reference_outside_the_envelope_is_refused_before_any_run(capsys, tmp_
     code, _, err = run_cli(capsys, "run", "--trajectory", str(f), "--out", str(tmp_path / "o"))
     assert code == 2 and "acceleration change" in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("damage", ["none", "Y scaled", "Y not PD somewhere", "W x100"])
+@pytest.mark.parametrize("name", ["table1", "tuned"])
+def test_the_batched_check_is_the_one_point_at_a_time_check(certificates, name, damage):
+    """mpc.terminal.verify (batched numpy) against _verify_loop (its readable reference, one
+    rho and one pair at a time), on both shipped certificates, whole and damaged: the same
+    verdict, the same failure messages (their numbers aside), every reported number to 1e-12
+    relative (LAPACK the same per matrix; only the products' summation order differs)."""
+    from mpc.terminal import _verify_loop
+
+    ing, _ = certificates[name]
+    Y = [np.array(y) for y in ing.Y]
+    W = [np.array(w) for w in ing.W]
+    if damage == "Y scaled":
+        Y[0] = 3.0 * Y[0]
+    elif damage == "Y not PD somewhere":
+        Y[1] = Y[1] - 2.0 * np.eye(4) * np.min(np.linalg.eigvalsh(Y[0]))
+    elif damage == "W x100":
+        W = [100.0 * w for w in W]
+    bad = type(ing)(**{**ing.__dict__, "Y": tuple(Y), "W": tuple(W)})
+    a, b = verify(bad, grid=9), _verify_loop(bad, grid=9)
+    assert a["passed"] == b["passed"] == (damage == "none")
+    import re
+
+    def kinds(failed: str) -> set[str]:  # the messages without their numbers
+        return {re.sub(r"-?\d[\d.e+-]*", "#", m) for m in failed.split("; ")}
+
+    assert kinds(a["failed"]) == kinds(b["failed"])
+    for key, va in a.items():
+        if key == "failed":
+            continue  # compared above
+        if key in ("passed", "du_within_limits"):
+            assert va == b[key], key
+        else:
+            np.testing.assert_allclose(va, b[key], rtol=1e-12, err_msg=key)

@@ -363,3 +363,23 @@ def test_the_compiled_kernels_are_the_python_reference(preset):
     assert np.abs(a - b).max() < 1e-9
     assert a[:, 3].max() > 1.0 and a[0, 3] < 0.1  # it started from rest and drove
     assert np.abs(a[:, 4]).max() > 0.69  # and the steering reached its 0.7 rad limit
+
+
+@pytest.mark.parametrize("dt", [1e-4, 2e-3, 0.01, 0.1])
+def test_the_servos_matrix_exponential_is_scipys(dt):
+    """testbed.plant.lowlevel.expm_small (so that the plant does not import scipy.linalg)
+    against scipy.linalg.expm on the servo's zero-order-hold matrix, for the identified servo
+    and two others, from the physics step to a control period: 1e-13 relative (measured
+    4e-15 at 2 ms, 6e-14 at 0.1 s, where the squarings add up)."""
+    from scipy.linalg import expm
+
+    from testbed.plant.lowlevel import expm_small
+
+    for wn, zeta in ((49.06, 1.744), (30.0, 0.7), (80.0, 2.5)):
+        a = np.array([[0.0, 1.0], [-wn**2, -2.0 * zeta * wn]])
+        b = np.array([[0.0], [wn**2]])
+        m = np.zeros((3, 3))
+        m[:2, :2], m[:2, 2:] = a * dt, b * dt
+        ref = expm(m)
+        np.testing.assert_allclose(expm_small(m), ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+    assert np.array_equal(expm_small(np.zeros((2, 2))), np.eye(2))

@@ -300,3 +300,21 @@ def test_time_law_from_rest_is_finite_and_exact():
     np.testing.assert_allclose(t.time_at(s), np.sqrt(2 * s / a), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(t.s_at_time(np.sqrt(2 * s / a)), s, atol=1e-9)
     assert float(t.sample(0.0).a_mps2) == pytest.approx(a, rel=1e-6)
+
+
+def test_cumulative_simpson_is_scipys_bit_for_bit():
+    """mpc.reference.cumulative_simpson (here so that a reference does not import
+    scipy.integrate) against scipy.integrate.cumulative_simpson for equal intervals: the
+    same arithmetic in the same order, so the same bits, odd and even lengths from 3 on."""
+    from scipy.integrate import cumulative_simpson as scipy_cs
+
+    from mpc.reference import cumulative_simpson
+
+    rng = np.random.default_rng(2)
+    for n in (3, 4, 5, 6, 11, 1000, 20001):
+        f = rng.normal(size=n)
+        dx = float(rng.uniform(1e-3, 1.0))
+        np.testing.assert_array_equal(cumulative_simpson(f, dx, 0.25),
+                                      scipy_cs(f, dx=dx, initial=0.25))
+    with pytest.raises(ValueError):
+        cumulative_simpson(np.ones(2), 0.1)
