@@ -53,7 +53,7 @@ from mpc.frenet import FrenetError, FrenetTracker
 from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling, scheduling_rho2
 from mpc.params import TABLE1, MPCParams
-from mpc.prediction import Condensed, PredictionModel, condense
+from mpc.prediction import Condensed, PredictionModel, condense, scaled_system
 from mpc.qp import BACKENDS, Ellipsoid, QPProblem, QPSolution, make_backend
 from mpc.reference import Trajectory
 from mpc.terminal import TerminalIngredients, synthesize
@@ -67,6 +67,9 @@ _F24 = np.vstack([
     np.array([[1, a, b, c] for a in (1, -1) for b in (1, -1) for c in (1, -1)], dtype=float),
 ])
 _H24 = np.concatenate([np.full(4, 1 / math.sqrt(2)), np.full(8, math.sqrt(2))])
+# Placeholders for the one-call build's unused arguments (numba wants arrays of the types).
+_NO_Y = np.zeros((3, NX, NX))
+_NO_BOX = np.zeros(2)
 
 
 class Schedule(NamedTuple):
@@ -204,6 +207,12 @@ class LPVMPC:
                    "H": np.zeros((self._nv, self._nv)),
                    "f": np.concatenate([np.zeros(self._n), self._slack_f])}
         self._k["H"][self._n:, self._n:] = np.diag(self._slack_h)
+        # The numbers the one-call build (qp_build.lpv_step_qp) takes, contiguous, once.
+        self._scale = np.ascontiguousarray(params.scaling, dtype=float)
+        (a0, a1, a2), bz = scaled_system(params)
+        self._a_terms = tuple(np.ascontiguousarray(x, dtype=float) for x in (a0, a1, a2, bz))
+        self._P_fixed = (np.ascontiguousarray(terminal_P, dtype=float) if terminal_P is not None
+                         else _NO_Y[0])
         if self.terminal is not None:
             self._Ys = np.ascontiguousarray(np.asarray(self.terminal.Y, dtype=float))
             self._rho_box = (np.asarray(self.terminal.box.rho_min, dtype=float),
@@ -244,9 +253,13 @@ class LPVMPC:
                                   math.nan, str(exc))
         x0 = np.array([fp.e_y_m, fp.e_psi_rad, state.v_mps, state.delta_rad])
         z0 = self._sc.to_scaled(x0)
-        sched = self._schedule(fp.s_m, fp.e_y_m, fp.e_psi_rad)
+        built = None
+        if self.compiled:  # _schedule and _build in one compiled call
+            sched, built = self._schedule_build_compiled(fp.s_m, fp.e_y_m, fp.e_psi_rad, z0)
+        else:
+            sched = self._schedule(fp.s_m, fp.e_y_m, fp.e_psi_rad)
         try:
-            sol, plan = self._solve_once(z0, sched)
+            sol, plan = self._solve_once(z0, sched, built=built)
         except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
             # A solver or linear-algebra error is a failed step, counted, never raised.
             return self._fallback(t0, Status.FAILED, 0.0, 0, fp.s_m, fp.e_y_m, fp.e_psi_rad,
@@ -270,9 +283,17 @@ class LPVMPC:
                                   fp.e_psi_rad, float(sched.v_r[0]), sol.message)
         U = sol.x[: self._n]
         u0 = self._fb.accept(U.reshape(-1, NU))
-        z_pred = plan.prediction.states(z0, U)
-        e_n = z_pred[-1] - plan.z_ref[-1]
-        term = float(e_n @ plan.Pset @ e_n) if plan.Pset is not None else math.nan
+        if self.compiled:
+            x_pred = np.empty((p.horizon + 1, NX))
+            pr = plan.prediction
+            term = qp_build.plan_states(pr.Phi, pr.G, z0, np.ascontiguousarray(U), plan.z_ref,
+                                        plan.Pset if plan.Pset is not None else self._k["P"],
+                                        plan.Pset is not None, self._scale, x_pred)
+        else:
+            z_pred = plan.prediction.states(z0, U)
+            e_n = z_pred[-1] - plan.z_ref[-1]
+            term = float(e_n @ plan.Pset @ e_n) if plan.Pset is not None else math.nan
+            x_pred = self._sc.to_physical(z_pred)
         cmd = Command(float(u0[0] / p.ts), float(u0[1] / p.ts))
         res = StepResult(
             status=sol.status,
@@ -284,7 +305,7 @@ class LPVMPC:
             e_y_m=fp.e_y_m,
             e_psi_rad=fp.e_psi_rad,
             v_ref_mps=float(sched.v_r[0]),
-            predicted_states=self._sc.to_physical(z_pred),
+            predicted_states=x_pred,
             predicted_inputs=U.reshape(-1, NU) / p.ts,
             terminal_value=term,
             message=sol.message,
@@ -326,11 +347,11 @@ class LPVMPC:
         _s, v_r, kap = self._horizon(s0, speeds)
         return Schedule(v_r=v_r, kappa=kap, rho1=v_r, rho2=scheduling_rho2(kap, e_y, e_psi))
 
-    def _solve_once(self, z0: NDArray, sched: Schedule, x_warm: NDArray | None = None
-                    ) -> tuple[QPSolution, Plan]:
-        """Build this step's QP (eqs. 17-21) and solve it, warm started from the shifted
-        previous plan (or ``x_warm``)."""
-        qp, plan = self._build(z0, sched)
+    def _solve_once(self, z0: NDArray, sched: Schedule, x_warm: NDArray | None = None,
+                    built: tuple[QPProblem, Plan] | None = None) -> tuple[QPSolution, Plan]:
+        """Build this step's QP (eqs. 17-21), unless ``built``, and solve it, warm started
+        from the shifted previous plan (or ``x_warm``)."""
+        qp, plan = built if built is not None else self._build(z0, sched)
         if x_warm is None and self._plan is not None:
             x_warm = np.concatenate([self._plan[NU:], self._plan[-NU:], np.zeros(self._ns)])
         return self._qp.solve(qp, x_warm), plan
@@ -373,6 +394,46 @@ class LPVMPC:
         if self._terminal_P is not None:
             P = self._terminal_P
         return TerminalAt(P=P, Pset=Pset, Y=Y)
+
+    def _schedule_build_compiled(self, s0: float, e_y: float, e_psi: float, z0: NDArray
+                                 ) -> tuple[Schedule, tuple[QPProblem, Plan]]:
+        """``_schedule`` and ``_build`` (errors frozen at the measurement) in one compiled
+        call (:func:`mpc.qp_build.lpv_step_qp`), into the arrays allocated once."""
+        k, p, t, m = self._k, self.params, self.traj, self._model
+        n1 = p.horizon + 1
+        s_h, v_h, k_h, rho2 = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
+        has_term = self._terminal_P is None
+        Ys, gamma, (lo_r, hi_r) = ((self._Ys, self.terminal.gamma, self._rho_box) if has_term
+                                   else (_NO_Y, 0.0, (_NO_BOX, _NO_BOX)))
+        qp_build.lpv_step_qp(
+            float(s0), float(e_y), float(e_psi), z0, self._u_prev, p.horizon, p.ts, t.t, t.v,
+            t.dv, t.kappa, t.dkappa, t.psi, t._cell_acc, t.ds_m, t.length_m, t.closed,
+            p.curvature == "mean", m.discretisation == "zoh", p.wheelbase_m, self._scale,
+            self._a_terms[0], self._a_terms[1], self._a_terms[2], self._a_terms[3], has_term,
+            Ys, gamma, lo_r, hi_r, self._P_fixed, self._qs_t, self._Rbar, k["HDu"],
+            self._r_du0, self._emax_t, self._du_t, self._soft, s_h, v_h, k_h, rho2, k["zref"],
+            k["Y"], k["Pset"], k["P"], k["Phi"], k["G"], k["c"], k["Hu"], k["fu"], k["H"],
+            k["f"], self._C, k["lo"], k["up"], k["T"])
+        sched = Schedule(v_r=v_h, kappa=k_h, rho1=v_h, rho2=rho2)
+        c, G, n = k["c"], k["G"], self._n
+        lo, up = k["lo"], k["up"]
+        Pset = k["Pset"] if has_term else None
+        ell = None
+        if self.terminal_set == "polytope":
+            row = n + NX * p.horizon * (2 if self._soft else 1)
+            lo[row:], up[row:] = self._polytope_rows(
+                G, c, TerminalAt(P=k["P"], Pset=Pset, Y=k["Y"] if has_term else None),
+                self._C, row)
+        elif self.terminal_set == "exact":
+            ell = Ellipsoid(k["T"], c[-NX:], Pset)
+        Phi, z_ref = k["Phi"], k["zref"]
+        if self.reschedule:  # the first plan survives the second build (as _build_compiled)
+            Phi, G, z_ref = Phi.copy(), G.copy(), z_ref.copy()
+            Pset = None if Pset is None else Pset.copy()
+        plan = Plan(Condensed(Phi, G, c + z_ref[1:].reshape(-1)), z_ref,
+                    Pset if self.terminal_set != "none" else None)
+        qp = QPProblem(k["H"], k["f"], self._lb, self._ub, self._C, lo, up, ell, self._lazy)
+        return sched, (qp, plan)
 
     def _build_compiled(self, A: NDArray, B: NDArray, z0: NDArray, sched: Schedule
                         ) -> tuple[QPProblem, Plan]:

@@ -9,7 +9,9 @@ run in another order than BLAS's), written into arrays the controller allocates 
   ``fu`` = 2 (Gs' (q c_s) + Gn' P c_N) - 2 r_du u_prev on the first move;
 - :func:`terminal_at`, :func:`reference_states` and :func:`qp_rows`: ``LPVMPC._terminal_at``,
   ``_reference`` and ``_constraints``' rows (the same to 1e-12 relative; P through a 4x4
-  inverse of a matrix whose condition number is about 3e4, so to 1e-10 there).
+  inverse of a matrix whose condition number is about 3e4, so to 1e-10 there);
+- :func:`lpv_step_qp`: all of one step's QP (horizon, rho, model, the above) in one call, and
+  :func:`plan_states`: the plan's states and terminal value from the solution.
 
 Compiled with ``cache=True`` and warmed when the controller is built (:func:`warm`), so no
 compilation happens in a control loop.
@@ -17,8 +19,13 @@ compilation happens in a control loop.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
+
+from mpc.horizon_compiled import lpv_horizon
+from mpc.prediction import _zoh_scaled
 
 
 @njit(cache=True)
@@ -150,6 +157,86 @@ def qp_rows(G, c, emax_t, du_t, u_prev, soft, n, C, lo, up):
             up[n + r] = emax_t[r] - c[r]
 
 
+@njit(cache=True)
+def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
+                n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
+                mean, zoh, wheelbase, sc, a0, a1, a2, bz,
+                has_term, Ys, gamma, rho_lo, rho_hi, P_fixed,
+                qs, Rbar, HDu, r_du0, emax_t, du_t, soft,
+                s_out, v_out, k_out, rho2, zref, Y, Pset, P, Phi, G, c, Hu, fu, H, f, C, lo,
+                up, T):
+    """One step's whole QP (``LPVMPC._schedule`` then ``_build``) in one call: the horizon
+    and rho (eqs. 22-23, errors frozen), A_z, B_z (eqs. 11, 13-14; Euler from the affine
+    terms, or ZOH), z_ref (eq. 15), the terminal ingredients at rho_N (or the fixed P when
+    ``has_term`` is False), the condensed cost (eqs. 18-21) into H and f's first n entries, the
+    rows into C, lo, up and the terminal error's rows of G into T. The pieces are the
+    functions above and :func:`mpc.horizon_compiled.lpv_horizon`, each tested against its
+    numpy reference."""
+    lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
+                mean, s_out, v_out, k_out)
+    ce = math.cos(e_psi)
+    for j in range(n_h + 1):
+        rho2[j] = k_out[j] * ce / (1.0 - k_out[j] * e_y)
+    nx = a0.shape[0]
+    if zoh:
+        A, B = _zoh_scaled(v_out[:n_h].copy(), rho2[:n_h].copy(), ts, wheelbase, sc)
+    else:
+        A = np.empty((n_h, nx, nx))
+        B = np.empty((n_h, nx, bz.shape[1]))
+        for j in range(n_h):
+            for r in range(nx):
+                for q in range(nx):
+                    A[j, r, q] = a0[r, q] + v_out[j] * a1[r, q] + rho2[j] * a2[r, q]
+                for q in range(bz.shape[1]):
+                    B[j, r, q] = bz[r, q]
+    reference_states(v_out, k_out, wheelbase, sc[2], sc[3], zref)
+    if has_term:
+        terminal_at(Ys, gamma, rho_lo, rho_hi, v_out[n_h], rho2[n_h], Y, Pset, P)
+    else:
+        for r in range(nx):
+            for q in range(nx):
+                P[r, q] = P_fixed[r, q]
+    condensed_qp(A, B, z0, zref, qs, P, Rbar, HDu, r_du0, u_prev, Phi, G, c, Hu, fu)
+    n = Hu.shape[0]
+    qp_rows(G, c, emax_t, du_t, u_prev, soft, n, C, lo, up)
+    for a in range(n):
+        f[a] = fu[a]
+        for b in range(n):
+            H[a, b] = Hu[a, b]
+    ne = c.shape[0]
+    for r in range(nx):
+        for q in range(n):
+            T[r, q] = G[ne - nx + r, q]
+
+
+@njit(cache=True)
+def plan_states(Phi, G, z0, U, zref, Pset, has_set, sc, z_phys):
+    """The plan's states z_0..z_N = (z0, Phi_j z0 + G_j U) in physical units S z into
+    ``z_phys`` (N + 1, 4), and e_N' Pset e_N with e_N = z_N - z_ref,N (``has_set``; NaN
+    otherwise): ``Condensed.states`` and ``Scaling.to_physical`` of the step's result."""
+    n_h, nx = Phi.shape[0], Phi.shape[1]
+    zN = np.empty(nx)
+    for r in range(nx):
+        z_phys[0, r] = z0[r] * sc[r]
+    for j in range(n_h):
+        for r in range(nx):
+            acc = 0.0
+            for m in range(nx):
+                acc += Phi[j, r, m] * z0[m]
+            for q in range(U.shape[0]):
+                acc += G[j * nx + r, q] * U[q]
+            z_phys[j + 1, r] = acc * sc[r]
+            if j == n_h - 1:
+                zN[r] = acc - zref[n_h, r]
+    if not has_set:
+        return np.nan
+    val = 0.0
+    for r in range(nx):
+        for q in range(nx):
+            val += zN[r] * Pset[r, q] * zN[q]
+    return val
+
+
 def warm(n_h: int = 2) -> None:
     """Compile (or load from the disk cache) before any control loop runs."""
     nx, nu = 4, 2
@@ -167,6 +254,25 @@ def warm(n_h: int = 2) -> None:
         m = n + ne * (2 if soft else 1)
         qp_rows(np.zeros((ne, n)), np.zeros(ne), np.ones(ne), np.ones(n), np.zeros(nu), soft,
                 n, np.zeros((m, n + nx)), np.empty(m), np.empty(m))
+    g = np.linspace(0.0, 1.0, 5)
+    one, z5 = np.ones(5), np.zeros(5)
+    m, nv = n + 2 * ne, n + nx
+    e4, nh1 = np.eye(nx), n_h + 1
+    for zoh in (True, False):
+        for has_term in (True, False):
+            lpv_step_qp(0.2, 0.0, 0.0, np.zeros(nx), np.zeros(nu), n_h, 0.1, g, one, z5, z5,
+                        z5, z5, z5, 0.25, 1.0, False, True, zoh, 0.2, np.ones(nx), e4, e4, e4,
+                        np.zeros((nx, nu)), has_term, np.stack([e4] * 3), 1.0, np.zeros(2),
+                        np.ones(2), e4, np.ones(nx * (n_h - 1)), np.ones(n), np.zeros((n, n)),
+                        np.zeros(nu), np.ones(ne), np.ones(n), True, np.empty(nh1),
+                        np.empty(nh1), np.empty(nh1), np.empty(nh1), np.empty((nh1, nx)),
+                        np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx)),
+                        np.empty((n_h, nx, nx)), np.empty((ne, n)), np.empty(ne),
+                        np.empty((n, n)), np.empty(n), np.zeros((nv, nv)), np.zeros(nv),
+                        np.zeros((m, nv)), np.empty(m), np.empty(m), np.zeros((nx, nv)))
+    plan_states(np.zeros((n_h, nx, nx)), np.zeros((ne, n)), np.zeros(nx), np.zeros(n),
+                np.zeros((nh1, nx)), e4, True, np.ones(nx), np.empty((nh1, nx)))
 
 
-__all__ = ["condensed_qp", "qp_rows", "reference_states", "terminal_at", "warm"]
+__all__ = ["condensed_qp", "lpv_step_qp", "plan_states", "qp_rows", "reference_states",
+           "terminal_at", "warm"]

@@ -9,6 +9,8 @@
 3. Repeats this ``repeats`` times with freshly built controllers; the first ``WARMUP`` steps of
    each pass are left out, and the very first step after a build is reported on its own
    (``first_step_ms``: compiled code is warmed when a controller is built, never in its loop).
+   With the delay compensator around a controller, its inner controller's own step is timed
+   too (``inner_step_ms``).
 4. Reports the median, p95 and max of the solve time and of the step's wall and CPU time (the
    process's CPU time around the call: a busy machine's waits are in the wall time only), and
    each median's ratio to the fastest; the machine's load average before and after.
@@ -51,14 +53,31 @@ def time_on_states(
     import time
 
     names = list(makers)
-    acc = {n: {"solve": [], "step": [], "cpu": [], "first": [], "fails": 0} for n in names}
+    acc = {n: {"solve": [], "step": [], "cpu": [], "first": [], "inner": [], "fails": 0}
+           for n in names}
+    timing = [False]  # the inner steps are recorded only for the timed states
+
+    def clocked(inner_step, out: list):
+        def step(t_s, state):
+            t0 = time.perf_counter()
+            r = inner_step(t_s, state)
+            if timing[0]:
+                out.append(1e3 * (time.perf_counter() - t0))
+            return r
+        return step
+
     for rep in range(repeats):
         ctrls = {n: makers[n]() for n in names}
+        for n, ctrl in ctrls.items():
+            inner = getattr(ctrl, "inner", None)  # a compensator's own controller
+            if inner is not None:
+                inner.step = clocked(inner.step, acc[n]["inner"])
         order = names[rep % len(names):] + names[:rep % len(names)]
         for b0 in range(0, len(states), BLOCK):
             for n in order:
                 ctrl, a = ctrls[n], acc[n]
                 for k in range(b0, min(b0 + BLOCK, len(states))):
+                    timing[0] = k >= WARMUP
                     c0 = time.process_time()
                     _, res = ctrl.step(k * ts, states[k])
                     cpu = time.process_time() - c0
@@ -71,7 +90,9 @@ def time_on_states(
                         a["cpu"].append(1e3 * cpu)
     return {n: {"solve_time_ms": time_stats(a["solve"]), "step_time_ms": time_stats(a["step"]),
                 "step_cpu_ms": time_stats(a["cpu"]),
-                "first_step_ms": time_stats(a["first"]), "failures": a["fails"]}
+                "first_step_ms": time_stats(a["first"]),
+                "inner_step_ms": time_stats(a["inner"]) if a["inner"] else None,
+                "failures": a["fails"]}
             for n, a in acc.items()}
 
 
@@ -111,16 +132,21 @@ def table(results: dict) -> str:
     ft = min(v["step_time_ms"]["median"] for v in res.values())
     lines = [f"{'controller':18s} {'solve med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} "
              f"{'step med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} {'cpu med':>8s} "
-             f"{'1st step':>8s} {'fails':>5s}"]
+             f"{'inner med':>9s} {'x fastest':>9s} {'1st step':>8s} {'fails':>5s}"]
+    inner = [v["inner_step_ms"]["median"] for v in res.values() if v.get("inner_step_ms")]
+    fi = min(inner) if inner else None
     for n, v in res.items():
         s, t = v["solve_time_ms"], v["step_time_ms"]
+        im = v["inner_step_ms"]["median"] if v.get("inner_step_ms") else None
+        inner_cols = (f"{im:9.4f} {im / fi:9.1f}" if im is not None else f"{'-':>9s} {'-':>9s}")
         lines.append(f"{n:18s} {s['median']:9.4f} {s['p95']:8.4f} {s['max']:8.3f} "
                      f"{s['median'] / fs:9.1f} {t['median']:9.4f} {t['p95']:8.4f} "
                      f"{t['max']:8.3f} {t['median'] / ft:9.1f} "
-                     f"{v['step_cpu_ms']['median']:8.4f} {v['first_step_ms']['median']:8.3f} "
-                     f"{v['failures']:5d}")
+                     f"{v['step_cpu_ms']['median']:8.4f} {inner_cols} "
+                     f"{v['first_step_ms']['median']:8.3f} {v['failures']:5d}")
     if "load" in results:
         lb, la = results["load"]["before"], results["load"]["after"]
         lines.append(f"load average (1 min) {lb[0]:.2f} before, {la[0]:.2f} after; "
-                     f"cpu: the process's CPU time of a step; 1st step: the first after a build")
+                     f"cpu: the process's CPU time of a step; inner: the step of the controller "
+                     f"inside the delay compensator; 1st step: the first after a build")
     return "\n".join(lines)

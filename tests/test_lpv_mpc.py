@@ -379,11 +379,13 @@ def test_osqp_cap_is_half_the_control_period(paper, ingredients):
     ("table1", False, "polytope"), ("hard-box", False, "exact")])
 def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params, reschedule,
                                                       tset):
-    """mpc.qp_build against prediction.condense and LPVMPC._cost, _terminal_at and
-    _constraints (compiled=False): every number of the QP, the terminal ellipsoid's too, to
+    """mpc.qp_build (the one-call build, and the pieces a rescheduled step uses) against
+    prediction.condense and LPVMPC._cost, _terminal_at and _constraints (compiled=False):
+    every number of the QP, the terminal ellipsoid's too, to
     1e-12 relative (the sums run in another order than BLAS's) and the ellipsoid's matrix
     Y^-1 to 1e-10 (a 4x4 inverse of condition number about 3e4, LAPACK's getri against
-    numpy's gesv), and the commands to 1e-9, over 40 steps from perturbed poses along
+    numpy's gesv), and the commands, the predicted states and the terminal value to 1e-9
+    (DAQP's solutions of the two QPs), over 40 steps from perturbed poses along
     `paper`; for Table 1 (Euler), for the tuned set's ZOH discretisation, mean curvature and
     input-change weight, with the 24-cell terminal set, with a hard error box; and
     rescheduled (two QPs a step: the first plan must survive the second build)."""
@@ -424,6 +426,10 @@ def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params
         assert ra.status == rb.status
         assert ca.a_mps2 == pytest.approx(cb.a_mps2, abs=1e-9)
         assert ca.w_delta_radps == pytest.approx(cb.w_delta_radps, abs=1e-9)
+        # the plan read from the solution (qp_build.plan_states against Condensed.states)
+        np.testing.assert_allclose(ra.predicted_states, rb.predicted_states, atol=1e-9)
+        assert ra.terminal_value == pytest.approx(rb.terminal_value, abs=1e-9)
+        assert ra.v_ref_mps == pytest.approx(rb.v_ref_mps, abs=1e-12)
     assert len(seen[0]) == len(seen[1]) >= 40 * (2 if reschedule else 1)
     prev = -1
     for (ka, qa), (kb, qb) in zip(*seen, strict=True):

@@ -76,18 +76,26 @@ def test_bad_run_input_exits_2_with_one_line(capsys, argv, what):
     assert what in err.strip().splitlines()[-1], err
 
 
-def test_bench_json(capsys, tmp_path, monkeypatch):
+@pytest.mark.parametrize("plant", ["ideal", "sav"])
+def test_bench_json(capsys, tmp_path, monkeypatch, plant):
+    """The bench's JSON (the contract's fields); on the sav plant the controllers run inside
+    the delay compensator, whose inner step is timed on its own (and is part of the step)."""
     monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "bench.json"
     code, text, _ = run(capsys, "bench", "--scenario", "lane-change", "--controllers",
-                        "lpv,lpv-osqp", "--plant", "ideal", "--repeats", "1", "--duration", "3",
+                        "lpv,lpv-osqp", "--plant", plant, "--repeats", "1", "--duration", "3",
                         "--json", str(out))
     assert code == 0 and "lpv-osqp" in text
     d = json.loads(out.read_text())
     assert set(d) >= {"scenario", "states", "repeats", "controllers", "environment", "load"}
     assert set(d["controllers"]) == {"lpv", "lpv-osqp"}
-    assert set(d["controllers"]["lpv"]) == {"solve_time_ms", "step_time_ms", "step_cpu_ms",
-                                            "first_step_ms", "failures"}
+    lpv = d["controllers"]["lpv"]
+    assert set(lpv) == {"solve_time_ms", "step_time_ms", "step_cpu_ms", "first_step_ms",
+                        "inner_step_ms", "failures"}
+    if plant == "ideal":
+        assert lpv["inner_step_ms"] is None
+    else:
+        assert 0.0 < lpv["inner_step_ms"]["median"] < lpv["step_time_ms"]["median"]
     assert len(d["load"]["before"]) == 3
     assert d["states"] == 30
 
