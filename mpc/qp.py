@@ -158,18 +158,18 @@ class DaqpBackend(QPBackend):
         qp_kernels.warm()
 
     def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
-        t0 = time.perf_counter()
         if self._ws is None:
             lazy = qp.lazy if qp.lazy is not None else slice(0, 0)
             self._ws = _DaqpWorkspace(self._daqp, self.n, self.m, lazy, self._slots,
                                       self._cuts, self._max_iter)
-        sol = self._ws.solve(qp, t0)
+        sol, spent = self._ws.solve(qp)
         if sol is None:  # more violated lazy rows than slots: the whole problem, exactly
             self.overflows += 1
             if self._full is None:
                 self._full = _DaqpWorkspace(self._daqp, self.n, self.m, slice(0, 0), 0,
                                             self._cuts, self._max_iter)
-            sol = self._full.solve(qp, t0)
+            sol, _ = self._full.solve(qp)
+            sol.solve_time_s += spent  # both attempts are the solve
             sol.message = (sol.message + "; " if sol.message else "") + "lazy rows overflowed"
         return sol
 
@@ -195,9 +195,11 @@ class _DaqpWorkspace:
         self._found = np.zeros(max(n_lazy, 1), dtype=np.int64)
         self._amount = np.zeros(max(n_lazy, 1))
 
-    def solve(self, qp: QPProblem, t0: float) -> QPSolution | None:
+    def solve(self, qp: QPProblem) -> tuple[QPSolution | None, float]:
         """The eager rows, then any violated lazy row added to a slot and any ellipsoid cut,
-        re-solved until none is violated. None when the violated lazy rows overflow."""
+        re-solved until none is violated; and the time spent (s), from the solver's set-up or
+        update on (filling the workspace left out, as before the lazy rows). The solution is
+        None when the violated lazy rows overflow."""
         ell, n = qp.ell, self.n
         A, bu, bl, model = self.A, self.bu, self.bl, self.model
         lo_l, hi_l = self.lazy
@@ -208,13 +210,15 @@ class _DaqpWorkspace:
         k = len(slotted)
         if k:
             qp_kernels.put_rows(qp.C, qp.lo, qp.up, slotted, me, DAQP_INF, A, bl, bu)
+        t0 = time.perf_counter()
         if not self.set_up:
             # DAQP's presolve can refuse a problem at setup (an infeasible one, say); the
             # workspace is then not set up, so the next call sets it up again.
             flag = int(model.setup(qp.H, qp.f, A, bu, bl, self.sense)[0])
             if flag < 0:
-                return QPSolution(None, _daqp_status(flag), 0, time.perf_counter() - t0,
-                                  message=f"DAQP setup exit flag {flag}")
+                dt = time.perf_counter() - t0
+                return QPSolution(None, _daqp_status(flag), 0, dt,
+                                  message=f"DAQP setup exit flag {flag}"), dt
             self.set_up = True
             if self.max_iter is not None:
                 model.settings = {"iter_limit": int(self.max_iter)}
@@ -254,7 +258,7 @@ class _DaqpWorkspace:
                         k = len(slotted)
                         if k == self.slots:
                             self.in_slots = np.zeros(0, dtype=np.int64)
-                            return None
+                            return None, time.perf_counter() - t0
                         new = new[order[: self.slots - k]]
                     qp_kernels.put_rows(qp.C, qp.lo, qp.up, new, me + k, DAQP_INF, A, bl, bu)
                     slotted = np.concatenate([slotted, new])
@@ -283,7 +287,8 @@ class _DaqpWorkspace:
         else:
             self.in_slots = np.zeros(0, dtype=np.int64)
         dt = time.perf_counter() - t0
-        return QPSolution(np.array(x) if status.usable else None, status, iters, dt, cuts)
+        sol = QPSolution(np.array(x) if status.usable else None, status, iters, dt, cuts)
+        return sol, dt
 
     def _keep_binding(self, qp: QPProblem, x, slotted: NDArray, me: int) -> NDArray:
         """Keep in the slots only the lazy rows binding at x (moved to the first slots), the
