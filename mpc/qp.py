@@ -21,7 +21,9 @@ How each backend takes the ellipsoid:
   the whole QP's optimum. The
   lazy rows active at one solve start in their slots at the next; more violated rows than
   the slots left and the most violated go in first; a violated row with every slot (16)
-  taken and the whole problem is solved in a second workspace (``overflows`` counts it).
+  taken and the whole problem is solved in a second workspace (``overflows`` counts it). Where
+  the rows are often active, adding them back costs more than it saves: once more than a
+  quarter of the last 20 solves had to, DAQP gets every row from then on (``lazy_rows``).
 - **OSQP** cannot take a cone. The MPC gives it a polytope inside the ellipsoid instead, as
   extra rows of C, and reports that it did.
 
@@ -35,6 +37,7 @@ time; the base class refuses a returned point that breaks a constraint (:func:`c
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +58,8 @@ MAX_CUTS = 8
 # solved instead.
 LAZY_TOL = 1e-6
 LAZY_SLOTS = 16
+LAZY_WINDOW = 20
+LAZY_GIVE_UP = 0.25
 
 
 @dataclass(frozen=True)
@@ -155,6 +160,11 @@ class DaqpBackend(QPBackend):
         self._ws: _DaqpWorkspace | None = None  # set up at the first solve, from its rows
         self._full: _DaqpWorkspace | None = None  # every row: for a lazy-row overflow
         self.overflows = 0  # solves that needed more lazy rows than the slots (then all rows)
+        # Whether the lazy rows pay: once more than LAZY_GIVE_UP of the last LAZY_WINDOW
+        # solves had to add rows back (each addition costs DAQP an update and a re-solve),
+        # every row goes to DAQP from then on. Counted in solves, never timed.
+        self._added: deque[bool] = deque(maxlen=LAZY_WINDOW)
+        self.lazy_rows = True
         qp_kernels.warm()
 
     def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
@@ -162,16 +172,27 @@ class DaqpBackend(QPBackend):
             lazy = qp.lazy if qp.lazy is not None else slice(0, 0)
             self._ws = _DaqpWorkspace(self._daqp, self.n, self.m, lazy, self._slots,
                                       self._cuts, self._max_iter)
+            self.lazy_rows = self._ws.slots > 0
+        if not self.lazy_rows:
+            return self._whole().solve(qp)[0]
         sol, spent = self._ws.solve(qp)
+        self._added.append(sol is None or self._ws.added > 0)
+        if (len(self._added) == LAZY_WINDOW
+                and sum(self._added) > LAZY_GIVE_UP * LAZY_WINDOW):
+            self.lazy_rows = False
         if sol is None:  # more violated lazy rows than slots: the whole problem, exactly
             self.overflows += 1
-            if self._full is None:
-                self._full = _DaqpWorkspace(self._daqp, self.n, self.m, slice(0, 0), 0,
-                                            self._cuts, self._max_iter)
-            sol, _ = self._full.solve(qp)
+            sol, _ = self._whole().solve(qp)
             sol.solve_time_s += spent  # both attempts are the solve
             sol.message = (sol.message + "; " if sol.message else "") + "lazy rows overflowed"
         return sol
+
+    def _whole(self) -> _DaqpWorkspace:
+        """The workspace with every row (set up when first needed)."""
+        if self._full is None:
+            self._full = _DaqpWorkspace(self._daqp, self.n, self.m, slice(0, 0), 0,
+                                        self._cuts, self._max_iter)
+        return self._full
 
 
 class _DaqpWorkspace:
@@ -192,6 +213,7 @@ class _DaqpWorkspace:
         self.bl = np.full(n + rows, -DAQP_INF)
         self.sense = np.zeros(n + rows, dtype=np.int32)
         self.in_slots = np.zeros(0, dtype=np.int64)  # lazy rows active at the last solve
+        self.added = 0
         self._found = np.zeros(max(n_lazy, 1), dtype=np.int64)
         self._amount = np.zeros(max(n_lazy, 1))
 
@@ -228,6 +250,7 @@ class _DaqpWorkspace:
         iters = int(info["iterations"])
         status = _daqp_status(flag)
         cuts = 0
+        self.added = 0  # lazy rows added back in this solve
         cut_row = me + self.slots
         while status.usable:
             added = False
@@ -263,6 +286,7 @@ class _DaqpWorkspace:
                     qp_kernels.put_rows(qp.C, qp.lo, qp.up, new, me + k, DAQP_INF, A, bl, bu)
                     slotted = np.concatenate([slotted, new])
                     k += len(new)
+                    self.added += len(new)
                     added = True
             if ell is not None and not added:
                 # Kelley's cut (module docstring) into the next cut row, if one is left.

@@ -488,7 +488,8 @@ def test_daqp_lazy_rows_give_the_whole_problems_optimum(slots):
     whole QP: the same point as DAQP given every row and as Clarabel (an interior-point
     solver, to its 1e-8 tolerances: 1e-6 on the point), on 20 random QPs whose lazy rows are
     active at the optimum; with one slot the violated rows overflow and the whole problem is
-    solved instead (counted)."""
+    solved instead (counted); rows added back in most solves and the backend stops leaving
+    them out."""
     from mpc.controller import Status
     from mpc.qp import ClarabelBackend, DaqpBackend
 
@@ -510,6 +511,22 @@ def test_daqp_lazy_rows_give_the_whole_problems_optimum(slots):
         assert lazy_b.overflows > 0
     else:
         assert lazy_b.overflows == 0
+    # Every one of these QPs had to add rows back: after 20 of them DAQP gets every row.
+    assert lazy_b.lazy_rows is False and full_b.lazy_rows is False
+    qp = _box_qp(99, lazy=True)
+    np.testing.assert_allclose(lazy_b.solve(qp).x, full_b.solve(_box_qp(99, lazy=False)).x,
+                               atol=1e-9)
+
+
+def test_daqp_keeps_the_lazy_rows_where_they_are_rarely_needed(paper, ingredients):
+    """On `paper`'s states the error box is rarely active: after 60 steps the LPV MPC's DAQP
+    still leaves its rows out (none added back in the last 20 solves)."""
+    ctrl = LPVMPC(paper, TABLE1, ingredients)
+    rng = np.random.default_rng(8)
+    for k in range(60):
+        st = pose_at(paper, 1.0 + 0.1 * k, e_y=rng.uniform(-0.005, 0.005))
+        ctrl.step(0.1 * k, st)
+    assert ctrl._qp.lazy_rows is True and ctrl._qp.overflows == 0
 
 
 def test_check_point_refuses_a_point_that_is_not_finite():
