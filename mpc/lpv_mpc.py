@@ -70,6 +70,7 @@ _H24 = np.concatenate([np.full(4, 1 / math.sqrt(2)), np.full(8, math.sqrt(2))])
 # Placeholders for the one-call build's unused arguments (numba wants arrays of the types).
 _NO_Y = np.zeros((3, NX, NX))
 _NO_BOX = np.zeros(2)
+_NOT_PD = "the terminal set's Y(rho_N) is not positive definite"
 
 
 class Schedule(NamedTuple):
@@ -253,17 +254,19 @@ class LPVMPC:
                                   math.nan, str(exc))
         x0 = np.array([fp.e_y_m, fp.e_psi_rad, state.v_mps, state.delta_rad])
         z0 = self._sc.to_scaled(x0)
-        built = None
-        if self.compiled:  # _schedule and _build in one compiled call
-            sched, built = self._schedule_build_compiled(fp.s_m, fp.e_y_m, fp.e_psi_rad, z0)
-        else:
-            sched = self._schedule(fp.s_m, fp.e_y_m, fp.e_psi_rad)
+        built = sched = None
         try:
+            if self.compiled:  # _schedule and _build in one compiled call
+                sched, built = self._schedule_build_compiled(fp.s_m, fp.e_y_m, fp.e_psi_rad,
+                                                             z0)
+            else:
+                sched = self._schedule(fp.s_m, fp.e_y_m, fp.e_psi_rad)
             sol, plan = self._solve_once(z0, sched, built=built)
         except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
             # A solver or linear-algebra error is a failed step, counted, never raised.
+            v_ref = float(sched.v_r[0]) if sched is not None else math.nan
             return self._fallback(t0, Status.FAILED, 0.0, 0, fp.s_m, fp.e_y_m, fp.e_psi_rad,
-                                  float(sched.v_r[0]), f"{type(exc).__name__}: {exc}")
+                                  v_ref, f"{type(exc).__name__}: {exc}")
         solve_s, iters = sol.solve_time_s, sol.iterations
         if self.reschedule and sol.status.usable:
             # Step 3's second pass: rho from the predicted speeds and errors of the first plan.
@@ -389,6 +392,8 @@ class LPVMPC:
             # not hold, and the set of the box's edge is used (docs/lpv_mpc.md).
             rho_n = self.terminal.box.clip(rho_n)
             Y = self.terminal.Y_at(rho_n)
+            if np.any(np.linalg.eigvalsh(Y) <= 0.0):  # the compiled path's check, the same
+                raise np.linalg.LinAlgError(_NOT_PD)
             Pset = np.linalg.inv(Y)
             P = self.terminal.gamma * Pset
         if self._terminal_P is not None:
@@ -405,7 +410,7 @@ class LPVMPC:
         has_term = self._terminal_P is None
         Ys, gamma, (lo_r, hi_r) = ((self._Ys, self.terminal.gamma, self._rho_box) if has_term
                                    else (_NO_Y, 0.0, (_NO_BOX, _NO_BOX)))
-        qp_build.lpv_step_qp(
+        ok = qp_build.lpv_step_qp(
             float(s0), float(e_y), float(e_psi), z0, self._u_prev, p.horizon, p.ts, t.t, t.v,
             t.dv, t.kappa, t.dkappa, t.psi, t._cell_acc, t.ds_m, t.length_m, t.closed,
             p.curvature == "mean", m.discretisation == "zoh", p.wheelbase_m, self._scale,
@@ -415,6 +420,8 @@ class LPVMPC:
             k["Y"], k["Pset"], k["P"], k["Phi"], k["G"], k["c"], k["Hu"], k["fu"], k["H"],
             k["f"], self._C, k["lo"], k["up"], k["T"])
         sched = Schedule(v_r=v_h, kappa=k_h, rho1=v_h, rho2=rho2)
+        if not ok:
+            raise np.linalg.LinAlgError(_NOT_PD)
         c, G, n = k["c"], k["G"], self._n
         lo, up = k["lo"], k["up"]
         Pset = k["Pset"] if has_term else None
@@ -448,8 +455,10 @@ class LPVMPC:
             P = self._terminal_P
         elif self.terminal is not None:
             Y, Pset, P = k["Y"], k["Pset"], k["P"]
-            qp_build.terminal_at(self._Ys, self.terminal.gamma, *self._rho_box,
-                                 float(sched.rho1[n_h]), float(sched.rho2[n_h]), Y, Pset, P)
+            if not qp_build.terminal_at(self._Ys, self.terminal.gamma, *self._rho_box,
+                                        float(sched.rho1[n_h]), float(sched.rho2[n_h]), Y,
+                                        Pset, P):
+                raise np.linalg.LinAlgError(_NOT_PD)
         else:
             P = None
         qp_build.condensed_qp(np.ascontiguousarray(A), np.ascontiguousarray(B), z0, z_ref,

@@ -100,20 +100,59 @@ def condensed_qp(A, B, z0, zref, qs, P, Rbar, HDu, r_du0, u_prev, Phi, G, c, Hu,
 
 
 @njit(cache=True)
+def spd_inverse(Y, out):
+    """Y^-1 of a symmetric positive definite Y into ``out``, through Y = L L' (Cholesky) and
+    L^-1 (plain loops: numba's np.linalg would import scipy.linalg, 0.2 s of start-up).
+    Returns False, ``out`` untouched, when a pivot is not positive (Y not positive definite)."""
+    n = Y.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = Y[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            acc = Y[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / L[j, j]
+    Li = np.zeros((n, n))  # L^-1, lower triangular
+    for j in range(n):
+        Li[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            acc = 0.0
+            for k in range(j, i):
+                acc -= L[i, k] * Li[k, j]
+            Li[i, j] = acc / L[i, i]
+    for a in range(n):  # Y^-1 = L^-T L^-1
+        for b in range(a, n):
+            acc = 0.0
+            for k in range(b, n):
+                acc += Li[k, a] * Li[k, b]
+            out[a, b] = acc
+            out[b, a] = acc
+    return True
+
+
+@njit(cache=True)
 def terminal_at(Ys, gamma, rho_lo, rho_hi, rho1, rho2, Y, Pset, P):
     """``LPVMPC._terminal_at``: rho_N clipped into the certified box, Y = Y0 + rho1 Y1 + rho2
-    Y2, Pset = Y^-1 (eq. 17's set) and P = gamma Pset (eq. 21), written into Y, Pset, P."""
+    Y2, Pset = Y^-1 (eq. 17's set) and P = gamma Pset (eq. 21), written into Y, Pset, P.
+    Returns False when Y is not positive definite (then Pset and P are not written)."""
     r1 = min(max(rho1, rho_lo[0]), rho_hi[0])
     r2 = min(max(rho2, rho_lo[1]), rho_hi[1])
     nx = Y.shape[0]
     for a in range(nx):
         for b in range(nx):
             Y[a, b] = Ys[0, a, b] + r1 * Ys[1, a, b] + r2 * Ys[2, a, b]
-    inv = np.linalg.inv(Y)
+    if not spd_inverse(Y, Pset):
+        return False
     for a in range(nx):
         for b in range(nx):
-            Pset[a, b] = inv[a, b]
-            P[a, b] = gamma * inv[a, b]
+            P[a, b] = gamma * Pset[a, b]
+    return True
 
 
 @njit(cache=True)
@@ -171,7 +210,8 @@ def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
     ``has_term`` is False), the condensed cost (eqs. 18-21) into H and f's first n entries, the
     rows into C, lo, up and the terminal error's rows of G into T. The pieces are the
     functions above and :func:`mpc.horizon_compiled.lpv_horizon`, each tested against its
-    numpy reference."""
+    numpy reference. Returns False when the terminal set's Y(rho_N) is not positive
+    definite."""
     lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
                 mean, s_out, v_out, k_out)
     ce = math.cos(e_psi)
@@ -191,7 +231,8 @@ def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
                     B[j, r, q] = bz[r, q]
     reference_states(v_out, k_out, wheelbase, sc[2], sc[3], zref)
     if has_term:
-        terminal_at(Ys, gamma, rho_lo, rho_hi, v_out[n_h], rho2[n_h], Y, Pset, P)
+        if not terminal_at(Ys, gamma, rho_lo, rho_hi, v_out[n_h], rho2[n_h], Y, Pset, P):
+            return False
     else:
         for r in range(nx):
             for q in range(nx):
@@ -207,6 +248,7 @@ def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
     for r in range(nx):
         for q in range(n):
             T[r, q] = G[ne - nx + r, q]
+    return True
 
 
 @njit(cache=True)
@@ -246,6 +288,7 @@ def warm(n_h: int = 2) -> None:
                  np.zeros(n), np.zeros((n, n)), np.zeros(nu),
                  np.zeros(nu), np.zeros((n_h, nx, nx)), np.zeros((ne, n)),
                  np.zeros(ne), np.zeros((n, n)), np.zeros(n))
+    spd_inverse(np.eye(nx), np.empty((nx, nx)))
     terminal_at(np.stack([np.eye(nx)] * 3), 1.0, np.zeros(2), np.ones(2), 0.5, 0.5,
                 np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx)))
     reference_states(np.zeros(n_h + 1), np.zeros(n_h + 1), 1.0, 1.0, 1.0,
@@ -275,4 +318,4 @@ def warm(n_h: int = 2) -> None:
 
 
 __all__ = ["condensed_qp", "lpv_step_qp", "plan_states", "qp_rows", "reference_states",
-           "terminal_at", "warm"]
+           "spd_inverse", "terminal_at", "warm"]

@@ -540,3 +540,29 @@ def test_check_point_refuses_a_point_that_is_not_finite():
         x[3] = bad
         out = check_point(QPSolution(x, Status.OPTIMAL, 1, 0.0), qp)
         assert out.status is Status.FAILED and out.x is None
+
+
+def test_the_compiled_spd_inverse_and_a_terminal_set_that_is_not_positive_definite(
+        paper, ingredients):
+    """qp_build.spd_inverse against numpy's inverse on the certificate's Y over its box (1e-10
+    relative: condition numbers up to about 3e4), and refusing a matrix that is not positive
+    definite; a controller whose Y(rho_N) is not positive definite (a tampered certificate)
+    gets a failed step with the reason, compiled or not, never an exception."""
+    from mpc.qp_build import spd_inverse
+
+    box = ingredients.box
+    for r1 in np.linspace(box.rho_min[0], box.rho_max[0], 5):
+        for r2 in np.linspace(box.rho_min[1], box.rho_max[1], 5):
+            Y = ingredients.Y_at(np.array([r1, r2]))
+            out = np.empty((4, 4))
+            assert spd_inverse(np.ascontiguousarray(Y), out)
+            ref = np.linalg.inv(Y)
+            np.testing.assert_allclose(out, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    assert not spd_inverse(-np.eye(4), np.empty((4, 4)))
+    bad = type(ingredients)(**{**ingredients.__dict__,
+                               "Y": (-ingredients.Y[0], *ingredients.Y[1:])})
+    for compiled in (True, False):
+        ctrl = LPVMPC(paper, TABLE1, bad, compiled=compiled)
+        _, res = ctrl.step(0.0, pose_at(paper, 5.0))
+        assert res.status is Status.FAILED and res.fallback is not Fallback.NONE
+        assert "not positive definite" in res.message, res.message
