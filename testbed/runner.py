@@ -270,6 +270,7 @@ class Runner:
         try:
             cmd, res = ctrl.step(t, seen)
         except Exception as exc:  # a controller must not raise; if it does, it failed
+            _reraise_interrupt(exc)
             run.status = RunStatus.FAILED
             run.error = f"t = {t:.1f} s: controller raised {exc!r}"
             return st
@@ -313,8 +314,24 @@ class Runner:
                 st = plant.step(new.a_mps2, new.w_delta_radps, delay_s=offset)
                 run._held = new
         except Exception as exc:
+            _reraise_interrupt(exc)
             run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: plant: {exc}"
         return st
+
+
+def _reraise_interrupt(exc: BaseException) -> None:
+    """A stop that a library turned into another exception is still a stop: a signal's
+    KeyboardInterrupt raised inside a Python function that C code called (casadi's
+    ``DM.__array__``, say) comes back as the SystemError "returned a result with an
+    exception set", caused by it. Re-raise it, so that the run ends ``interrupted``, not with
+    the controller ``failed``."""
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            raise KeyboardInterrupt from exc
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
 
 
 # ---------------------------------------------------------------------- metrics

@@ -141,6 +141,36 @@ def test_interrupt_keeps_the_rows(straight_ref):
     assert summarize(runs["a"])["status"] == "interrupted"
 
 
+class InterruptedInsideC(Straight):
+    """Raises what a signal's KeyboardInterrupt becomes when it lands in a Python function
+    that C code called (measured: casadi's DM.__array__ inside IPOPT's step, 1 in 40 random
+    SIGINT/SIGTERM/SIGHUP during a paper run): a SystemError caused by it."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def step(self, t, state):
+        if self.k + 1 == self.at:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as ki:
+                raise SystemError("<function DM.__array__> returned a result with an "
+                                  "exception set") from ki
+        return super().step(t, state)
+
+
+def test_a_stop_that_a_library_turned_into_another_exception_is_still_a_stop(straight_ref):
+    """The run ends interrupted with the rows so far, not with the controller failed; an
+    exception without a KeyboardInterrupt behind it is still a failure."""
+    runs = Runner(straight_ref, {"a": InterruptedInsideC(at=5), "b": Straight()}, FakePlant,
+                  RunConfig(duration_s=5.0)).run()
+    assert runs["a"].status == "interrupted" and runs["b"].status == "interrupted"
+    assert len(runs["a"].rows) == 4
+    _, runs = run(straight_ref, {"a": Straight(raise_at=3)})
+    assert runs["a"].status == "failed" and "boom" in runs["a"].error
+
+
 class SteadyPlant(FakePlant):
     """A FakePlant that knows the kinematic steady turn and records how it was reset."""
 
