@@ -422,25 +422,31 @@ class LPVMPC:
         sched = Schedule(v_r=v_h, kappa=k_h, rho1=v_h, rho2=rho2)
         if not ok:
             raise np.linalg.LinAlgError(_NOT_PD)
-        c, G, n = k["c"], k["G"], self._n
-        lo, up = k["lo"], k["up"]
-        Pset = k["Pset"] if has_term else None
+        term = (TerminalAt(P=k["P"], Pset=k["Pset"], Y=k["Y"]) if has_term
+                else TerminalAt(P=k["P"], Pset=None, Y=None))
+        return sched, self._compiled_records(term)
+
+    def _compiled_records(self, term: TerminalAt) -> tuple[QPProblem, Plan]:
+        """The QP and plan records over the arrays the compiled build has just filled, with
+        the 24-cell's rows when that is the terminal set (both compiled builds end here)."""
+        k, n = self._k, self._n
+        c, G, lo, up, Pset = k["c"], k["G"], k["lo"], k["up"], term.Pset
         ell = None
         if self.terminal_set == "polytope":
-            row = n + NX * p.horizon * (2 if self._soft else 1)
-            lo[row:], up[row:] = self._polytope_rows(
-                G, c, TerminalAt(P=k["P"], Pset=Pset, Y=k["Y"] if has_term else None),
-                self._C, row)
+            row = n + NX * self.params.horizon * (2 if self._soft else 1)
+            lo[row:], up[row:] = self._polytope_rows(G, c, term, self._C, row)
         elif self.terminal_set == "exact":
             ell = Ellipsoid(k["T"], c[-NX:], Pset)
+        # A rescheduled step builds a second QP while its first plan is still read: the plan
+        # then gets its own copies. Otherwise the step reads them before the next build.
         Phi, z_ref = k["Phi"], k["zref"]
-        if self.reschedule:  # the first plan survives the second build (as _build_compiled)
+        if self.reschedule:
             Phi, G, z_ref = Phi.copy(), G.copy(), z_ref.copy()
             Pset = None if Pset is None else Pset.copy()
         plan = Plan(Condensed(Phi, G, c + z_ref[1:].reshape(-1)), z_ref,
                     Pset if self.terminal_set != "none" else None)
         qp = QPProblem(k["H"], k["f"], self._lb, self._ub, self._C, lo, up, ell, self._lazy)
-        return sched, (qp, plan)
+        return qp, plan
 
     def _build_compiled(self, A: NDArray, B: NDArray, z0: NDArray, sched: Schedule
                         ) -> tuple[QPProblem, Plan]:
@@ -468,27 +474,10 @@ class LPVMPC:
         c, G = k["c"], k["G"]
         C, lo, up = self._C, k["lo"], k["up"]
         qp_build.qp_rows(G, c, self._emax_t, self._du_t, self._u_prev, self._soft, n, C, lo, up)
-        H, f = k["H"], k["f"]
-        H[:n, :n] = k["Hu"]
-        f[:n] = k["fu"]
-        ell = None
-        term = TerminalAt(P=P, Pset=Pset, Y=Y)
-        if self.terminal_set == "polytope":
-            row = n + NX * n_h * (2 if self._soft else 1)
-            lo[row:], up[row:] = self._polytope_rows(G, c, term, C, row)
-        elif self.terminal_set == "exact":
-            T = k["T"]
-            T[:, :n] = G[-NX:]
-            ell = Ellipsoid(T, c[-NX:], Pset)
-        # A rescheduled step builds a second QP while its first plan is still read: the plan
-        # then gets its own copies. Otherwise the step reads them before the next build.
-        Phi = k["Phi"]
-        if self.reschedule:
-            Phi, G, z_ref = Phi.copy(), G.copy(), z_ref.copy()
-            Pset = None if Pset is None else Pset.copy()
-        pred = Condensed(Phi, G, c + z_ref[1:].reshape(-1))
-        plan = Plan(pred, z_ref, Pset if self.terminal_set != "none" else None)
-        return QPProblem(H, f, self._lb, self._ub, C, lo, up, ell, self._lazy), plan
+        k["H"][:n, :n] = k["Hu"]
+        k["f"][:n] = k["fu"]
+        k["T"][:, :n] = G[-NX:]
+        return self._compiled_records(TerminalAt(P=P, Pset=Pset, Y=Y))
 
     def _cost(self, pred: Condensed, c: NDArray, P: NDArray) -> tuple[NDArray, NDArray]:
         """Eqs. (18)-(21) in U (and the error box's slacks): J = sum_j<N (e_j' Q e_j +

@@ -72,9 +72,7 @@ print(json.dumps({"rtf": n * p.control_period_s / (time.perf_counter() - t0)}))
 
 
 def _env(tree: Path, cache: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), LPV_TESTBED_CACHE=str(cache),
-               PYTHONDONTWRITEBYTECODE="")
-    return env
+    return dict(os.environ, PYTHONPATH=str(tree), LPV_TESTBED_CACHE=str(cache))
 
 
 def _python(tree: Path, cache: Path, code: str, cwd: Path) -> dict:
@@ -164,7 +162,7 @@ def summary(d: dict[str, list]) -> dict[str, float | None]:
     return med
 
 
-def table(meds: dict[str, dict], runs: int) -> str:
+def table(meds: dict[str, dict]) -> str:
     names = list(meds)
     head = "| quantity | goal | " + " | ".join(f"`{n}`" for n in names) + " | goal met |"
     lines = [head, "|" + "---|" * (len(names) + 3)]
@@ -203,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Made by `python scripts/speed_report.py --baseline DIR --write` on "
         f"{_cpu()}: each quantity measured in fresh processes, alternating between the "
         f"checkouts, medians over {args.runs} runs (`testbed bench`: {args.repeats} passes).",
-        "", table(meds, args.runs)])
+        "", table(meds)])
     print(body)
     if args.write:
         from testbed.docblocks import replace_block
