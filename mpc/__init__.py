@@ -28,4 +28,6 @@ file I/O (tests/test_hygiene.py imports it with them blocked). Modules, one line
 - :mod:`mpc.nmpc_rti`: a real-time-iteration NMPC, one SQP step per period.
 - :mod:`mpc.compensation`: delay and understeer compensation around any controller.
 - :mod:`mpc.compensation_compiled`: its prediction's lookups and RK4 loop, compiled (numba).
+- :mod:`mpc.baselines`: the classic trackers beside the MPCs: pure pursuit, Stanley, an LQR on
+  the LPV model.
 """

@@ -2,10 +2,12 @@
 
     python scripts/make_baselines.py --write    (regenerate, write, print the table)
     python scripts/make_baselines.py            (regenerate and print, write nothing)
-    python scripts/make_baselines.py --table    (print the stored baselines' table only)
+    python scripts/make_baselines.py --table    (print the stored baselines' tables only)
+    python scripts/make_baselines.py --docs     (the comparison block of docs/baselines.md)
 
 Runs every built-in scenario on the `sav` plant with `lpv`, `lpv-clarabel`, `nmpc` and
-`nmpc-noexpand`, and stores, for `lpv` and `nmpc`, each metric with its band. A band is three
+`nmpc-noexpand` and the baselines (pure-pursuit, stanley, lqr), and stores, for `lpv`, `nmpc`
+and each baseline, each metric with its band. A band is three
 times the spread across the variants that solve the same problem, with floors. Run it after
 an intended change of the parameters, the plant or the scenarios, and say why in the commit.
 """
@@ -17,7 +19,10 @@ import json
 import time
 
 from testbed.atomic import write_text
-from testbed.regression import BASELINE_FILE, make_baselines
+from testbed.docblocks import replace_block
+from testbed.regression import BASELINE_FILE, CONTROLLERS, make_baselines
+
+DOCS = BASELINE_FILE.parents[2] / "docs" / "baselines.md"
 
 
 def table(doc: dict) -> str:
@@ -37,15 +42,53 @@ def table(doc: dict) -> str:
     return "\n".join(rows)
 
 
+def baselines_table(doc: dict) -> str:
+    """Max |e_y| of every held controller per case (docs/baselines.md): the classic baselines
+    against the LPV MPC, with the ratio to its figure."""
+    names = [c for c in CONTROLLERS if c not in ("lpv",)]
+    rows = ["| case | `lpv` max e_y (cm) | " + " | ".join(f"`{c}`" for c in names) + " |",
+            "|---|---|" + "---|" * len(names)]
+    for case, entry in doc["scenarios"].items():
+        lpv = entry["lpv"]["baseline"]
+        cells = []
+        for c in names:
+            b = entry[c]["baseline"]
+            if b["status"] != "completed":
+                cells.append(f"**{b['status']}**")
+            else:
+                ratio = (f" ({b['e_y_max'] / lpv['e_y_max']:.2f}×)"
+                         if lpv["status"] == "completed" else "")
+                cells.append(f"{100 * b['e_y_max']:.2f}{ratio}")
+        first = (f"{100 * lpv['e_y_max']:.2f}" if lpv["status"] == "completed"
+                 else f"**{lpv['status']}**")
+        rows.append(f"| {case} | {first} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", action="store_true",
                     help="print the stored baselines' table and exit (runs nothing)")
     ap.add_argument("--write", action="store_true",
                     help="write the regenerated baselines into tests/baselines/tracking.json")
+    ap.add_argument("--docs", action="store_true",
+                    help="write the stored baselines' comparison of every controller into "
+                         "docs/baselines.md and exit (runs nothing)")
     args = ap.parse_args(argv)
     if args.table:
         print(table(json.loads(BASELINE_FILE.read_text())))
+        print()
+        print(baselines_table(json.loads(BASELINE_FILE.read_text())))
+        return 0
+    if args.docs:
+        doc = json.loads(BASELINE_FILE.read_text())
+        body = (f"Max |e_y| in cm on the `sav` plant, the tuned parameters and the plant's "
+                f"compensation around every controller; in brackets the ratio to `lpv`'s. "
+                f"From tests/baselines/tracking.json ({doc['date']}), which the regression "
+                f"tests hold; written by `python scripts/make_baselines.py --docs`.\n\n"
+                + baselines_table(doc))
+        replace_block(DOCS, "scripts/make_baselines.py", body, append=False)
+        print(f"wrote {DOCS}")
         return 0
     t0 = time.perf_counter()
     doc = make_baselines()
@@ -55,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, entry in doc["scenarios"].items():
         for c, e in entry.items():
             b = e["baseline"]
-            print(f"{name:24s} {c:5s} {b['status']:9s} e_y rms {100 * b['e_y_rms']:.2f} "
+            print(f"{name:24s} {c:12s} {b['status']:9s} e_y rms {100 * b['e_y_rms']:.2f} "
                   f"+-{100 * e['band']['e_y_rms']:.2f} cm, max {100 * b['e_y_max']:.2f} cm; "
                   f"e_psi max {b['e_psi_max']:.3f} +-{e['band']['e_psi_max']:.3f} rad; "
                   f"dw {b['dw_2s']:.2f} +-{e['band']['dw_2s']:.2f} rad/s")

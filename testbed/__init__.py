@@ -33,6 +33,8 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 - :mod:`testbed.argtypes`: argparse types with one-line errors.
 - :mod:`testbed.runcmd`: ``testbed run`` and its result folder.
 - :mod:`testbed.cli`: the command line, the only reader of argv.
+- :mod:`testbed.gym_env`: the Gymnasium environment ``testbed/SAVTracking-v0`` (the ``gym``
+  extra).
 - :mod:`testbed.entry`: the console script.
 """
 

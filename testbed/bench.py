@@ -22,14 +22,14 @@ from collections.abc import Callable
 
 from mpc.controller import Controller, State
 from mpc.params import TUNED
-from testbed.controllers import build_controllers
+from testbed.controllers import BASELINES, build_controllers
 from testbed.experiment import Experiment, run_experiment
 from testbed.stats import time_stats
 
 WARMUP = 10
 MIN_TIMED = 10  # fewer timed steps per pass make no statistics
 DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "lpv-resched",
-                       "nmpc", "nmpc-noexpand", "nmpc-rti")
+                       "nmpc", "nmpc-noexpand", "nmpc-rti", *BASELINES)
 
 
 def record_states(scenario: str, plant: str, duration_s: float) -> list[State]:

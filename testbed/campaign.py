@@ -53,7 +53,8 @@ from testbed.csvio import MAX_FILE_BYTES, InputError, read_bounded
 MAX_CELLS = 100_000
 MAX_SAMPLES = 10_000
 TOP_KEYS = {"name", "scenarios", "trajectories", "controllers", "plant", "params", "latency",
-            "duration_s", "compensation", "seeds", "repeats", "perturb", "sample"}
+            "duration_s", "compensation", "seeds", "repeats", "perturb", "sample",
+            "compensate_plugins"}
 # The file options' ranges (testbed.reference_options bounds the same options on the command
 # line); speed, smoothing and safety must be above the lower end.
 OPTION_RANGES = {"speed": (0.0, 1e3), "scale": (1e-6, 1e6), "laps": (1, 1000),
@@ -229,6 +230,9 @@ def load_campaign(path: Path) -> Campaign:
         durations = _typed(where, "duration_s", _as_list(doc["duration_s"]), (int, float),
                            check=lambda d: None if 0 < d <= 3600 else "must be in (0, 3600] s")
     comps = _typed(where, "compensation", _as_list(doc.get("compensation", True)), (bool,))
+    wrap_plugins = doc.get("compensate_plugins", False)  # docs/controllers.md; not a factor
+    if not isinstance(wrap_plugins, bool):
+        raise where.error("compensate_plugins", "must be true or false")
     if "seeds" in doc and "repeats" in doc:
         raise where.error("repeats", "give seeds or repeats, not both")
     if "repeats" in doc:
@@ -306,7 +310,8 @@ def load_campaign(path: Path) -> Campaign:
                          compensation=comp, latency=lat,
                          duration_s=None if dur == "default" else float(dur),
                          perturb={k: v for k, v in faults.items()
-                                  if v != getattr(Perturbation(), k)}, seed=seed)
+                                  if v != getattr(Perturbation(), k)}, seed=seed,
+                         compensate_plugins=wrap_plugins)
         factors = {**fac, "plant": plant, "params": par, "latency": lat,
                    "duration_s": "" if dur == "default" else float(dur), "compensation": comp,
                    "seed": seed, "sample": j if draws else "",

@@ -108,9 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, metavar="FILE", help="write the ingredients as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
-    from testbed.controllers import CONTROLLERS
+    from testbed.controllers import CONTROLLERS, plugin_entry_points
 
     ctrl_help = "; ".join(f"{n}: {d[0]}" for n, d in CONTROLLERS.items())
+    eps = plugin_entry_points()
+    if eps:
+        ctrl_help += "; installed plug-ins: " + "; ".join(f"{n}: {ep.value}"
+                                                          for n, ep in eps.items())
+    ctrl_help += ("; or a plug-in as module:callable, a factory(reference, params) "
+                  "(docs/controllers.md)")
     p = sub.add_parser(
         "run",
         help="run controllers in lockstep against identical MuJoCo plants",
@@ -157,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compensation", action="store_true",
                    help="do not wrap the controllers in the plant's delay and understeer "
                         "compensation")
+    p.add_argument("--compensate-plugins", action="store_true",
+                   help="wrap plug-in controllers in the same compensation as the built-in ones "
+                        "(docs/controllers.md)")
     p.add_argument("--no-replay", action="store_true", help="skip replay.html")
     p.add_argument("--no-plots", action="store_true", help="skip figures/")
 

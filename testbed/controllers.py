@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -49,6 +50,15 @@ def _rti() -> _Factory:
     return make
 
 
+def _baseline(cls: str) -> _Factory:
+    def make(t, p, ing, max_iter):
+        from mpc import baselines
+
+        return getattr(baselines, cls)(t, p)
+
+    return make
+
+
 CONTROLLERS: dict[str, tuple[str, bool, _Factory]] = {
     "lpv": ("LPV MPC, DAQP, exact terminal ellipsoid (default)", True, _lpv()),
     "lpv-daqp-polytope": ("LPV MPC, DAQP, terminal polytope", True,
@@ -61,13 +71,25 @@ CONTROLLERS: dict[str, tuple[str, bool, _Factory]] = {
     "nmpc": ("NMPC, CasADi + IPOPT, expand=True", False, _nmpc()),
     "nmpc-noexpand": ("NMPC, CasADi + IPOPT, expand=False", False, _nmpc(expand=False)),
     "nmpc-rti": ("NMPC, real-time iteration (Gauss-Newton SQP, DAQP)", False, _rti()),
+    "pure-pursuit": ("baseline: pure pursuit, look-ahead scheduled on speed, PI speed loop",
+                     False, _baseline("PurePursuit")),
+    "stanley": ("baseline: Stanley (front axle), PI speed loop", False, _baseline("Stanley")),
+    "lqr": ("baseline: LQR on the LPV error model at each period's rho, unconstrained",
+            False, _baseline("LQRTracker")),
 }
+# The classic trackers (mpc.baselines), in every benchmark table beside the MPCs.
+BASELINES = ("pure-pursuit", "stanley", "lqr")
 
 
 def describe(name: str) -> str:
-    """A controller's one-line description (its name if it has none)."""
+    """A controller's one-line description: the built-in's, a plug-in's origin."""
     entry = CONTROLLERS.get(name)
-    return entry[0] if entry else name
+    if entry:
+        return entry[0]
+    ep = plugin_entry_points().get(name)
+    if ep is not None:
+        return f"plug-in {ep.value} (entry point of {_dist_name(ep)})"
+    return f"plug-in {name}" if ":" in name else name
 
 
 class UnbuiltController:
@@ -87,19 +109,207 @@ class UnbuiltController:
 
 
 class UnknownControllerError(KeyError):
+    """A name or plug-in that cannot be used: exit 2 with this one line."""
+
     def __str__(self) -> str:
         return str(self.args[0])
 
 
+# ------------------------------------------------------------------ plug-ins (docs/controllers.md)
+ENTRY_POINT_GROUP = "testbed.controllers"
+_entry_points: dict | None = None
+_resolved: dict[str, Callable] = {}
+
+
+def _dist_name(ep) -> str:
+    dist = getattr(ep, "dist", None)
+    return dist.name if dist is not None else "an installed package"
+
+
+def plugin_entry_points() -> dict:
+    """The installed packages' controllers (entry-point group ``testbed.controllers``) by
+    name; a name a built-in controller has is not theirs to take and is left out."""
+    global _entry_points
+    if _entry_points is None:
+        from importlib.metadata import entry_points
+
+        eps = {}
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            if ep.name not in CONTROLLERS and ep.name not in eps:
+                eps[ep.name] = ep
+        _entry_points = eps
+    return _entry_points
+
+
+def is_plugin(name: str) -> bool:
+    return name not in CONTROLLERS
+
+
+def _load_path(spec: str) -> object:
+    """``module:callable`` (the attribute may be dotted) imported, with the current folder
+    importable as a script's own folder is, so a file beside the user's command works."""
+    import importlib
+    import os
+    import sys
+
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise UnknownControllerError(f"--controllers: {spec!r} is not module:callable")
+    here = os.getcwd()
+    if here not in sys.path:
+        sys.path.append(here)  # last: an installed package of the same name still wins
+    try:
+        obj = importlib.import_module(module)
+    except Exception as exc:  # any error of the user's module is theirs, said in one line
+        raise UnknownControllerError(
+            f"--controllers: cannot import {module!r} for {spec!r}: "
+            f"{type(exc).__name__}: {exc}") from None
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise UnknownControllerError(
+                f"--controllers: {module!r} has no {attr!r} (from {spec!r})") from None
+    return obj
+
+
+def plugin_factory(name: str) -> Callable:
+    """The factory of a plug-in controller (an import path or an entry point's name), checked:
+    callable as ``factory(reference, params)``. UnknownControllerError (exit 2) otherwise."""
+    import inspect
+
+    if name in _resolved:
+        return _resolved[name]
+    if ":" in name:
+        factory = _load_path(name)
+        where = name
+    else:
+        ep = plugin_entry_points().get(name)
+        if ep is None:
+            known = [*CONTROLLERS, *plugin_entry_points()]
+            raise UnknownControllerError(
+                f"--controllers: unknown controller {name!r}; choose from {', '.join(known)}, "
+                f"or give a plug-in as module:callable")
+        try:
+            factory = ep.load()
+        except Exception as exc:
+            raise UnknownControllerError(
+                f"--controllers: the entry point {name!r} ({ep.value}, from {_dist_name(ep)}) "
+                f"cannot be loaded: {type(exc).__name__}: {exc}") from None
+        where = f"{name} ({ep.value})"
+    if not callable(factory):
+        raise UnknownControllerError(
+            f"--controllers: {where} is a {type(factory).__name__}, not a callable factory")
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        sig = None  # a builtin without a signature: its call will tell
+    if sig is not None:
+        try:
+            sig.bind(object(), object())
+        except TypeError as exc:
+            raise UnknownControllerError(
+                f"--controllers: {where} must take (reference, params), but its signature "
+                f"{sig} does not ({exc})") from None
+    _resolved[name] = factory
+    return factory
+
+
+class ContractError(RuntimeError):
+    """A plug-in controller broke the interface (docs/controllers.md)."""
+
+
+class CheckedController:
+    """A plug-in controller with its every return checked against the interface: a
+    ``(Command, StepResult)`` with finite numbers. A broken return raises ContractError, which
+    the runner turns into the ``failed`` status with that reason. The built-in controllers are
+    not wrapped (their returns are tested)."""
+
+    def __init__(self, inner, name: str) -> None:
+        self.inner = inner
+        self.name = name
+        # mpc.compensation shares the inner controller's tracker when it has one.
+        tracker = getattr(inner, "tracker", None)
+        if tracker is not None:
+            self.tracker = tracker
+        est = getattr(inner, "estimates", None)
+        if callable(est):
+            self.estimates = est
+
+    def reset(self, state=None) -> None:
+        self.inner.reset(state)
+
+    def step(self, t_s, state):
+        from mpc.controller import Command, StepResult
+
+        out = self.inner.step(t_s, state)
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise ContractError(f"step returned {type(out).__name__} {_short(out)}, "
+                                f"not (Command, StepResult)")
+        cmd, res = out
+        if not isinstance(cmd, Command):
+            raise ContractError(f"step returned {type(cmd).__name__} {_short(cmd)} as its "
+                                f"command, not a Command")
+        if not isinstance(res, StepResult):
+            raise ContractError(f"step returned {type(res).__name__} {_short(res)} as its "
+                                f"result, not a StepResult")
+        try:
+            a, w = float(cmd.a_mps2), float(cmd.w_delta_radps)
+        except (TypeError, ValueError):
+            raise ContractError(f"step returned a command that is not numbers: {cmd}") from None
+        if not (math.isfinite(a) and math.isfinite(w)):
+            raise ContractError(f"step returned a non-finite command a={a}, w_delta={w}")
+        try:
+            float(res.solve_time_ms), float(res.step_time_ms)
+            res.status.usable  # noqa: B018 - a Status, or the check fails here
+        except (TypeError, ValueError, AttributeError):
+            raise ContractError(f"step returned a malformed StepResult: status {res.status!r}, "
+                                f"solve_time_ms {res.solve_time_ms!r}") from None
+        if type(cmd.a_mps2) is not float or type(cmd.w_delta_radps) is not float:
+            cmd = Command(a, w)  # numpy scalars or ints: the log and the plant get floats
+        return cmd, res
+
+
+def _short(x: object) -> str:
+    text = repr(x)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def build_plugin(name: str, traj: Trajectory, params: MPCParams):
+    """Build a plug-in controller and check it has the interface's methods; UnbuiltController
+    (``failed`` before the first period) when its factory raises or returns something else."""
+    try:
+        ctrl = plugin_factory(name)(traj, params)
+    except UnknownControllerError as exc:
+        return UnbuiltController(name, str(exc))
+    except InconsistentParametersError:
+        raise
+    except Exception as exc:
+        return UnbuiltController(name, f"could not be built: {type(exc).__name__}: {exc}")
+    missing = [m for m in ("reset", "step") if not callable(getattr(ctrl, m, None))]
+    if missing:
+        return UnbuiltController(
+            name, f"could not be built: its factory returned {type(ctrl).__name__} "
+                  f"{_short(ctrl)}, which has no {' or '.join(missing)} method")
+    return CheckedController(ctrl, name)
+
+
 def parse_controllers(text: str) -> list[str]:
+    """The names of ``--controllers``: built-ins, entry points' names, ``module:callable``
+    paths (each plug-in imported and its factory checked now, so that a bad one is exit 2
+    before any work)."""
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise UnknownControllerError("--controllers: give at least one controller")
+    from testbed.outdir import CONTROLLER_NAME
+
     for n in names:
         if n not in CONTROLLERS:
-            raise UnknownControllerError(
-                f"--controllers: unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}"
-            )
+            if not CONTROLLER_NAME.match(n):
+                raise UnknownControllerError(
+                    f"--controllers: {n!r} cannot name a controller's files (letters, digits "
+                    f"and _+-.: only, at most 128)")
+            plugin_factory(n)
     if len(set(names)) != len(names):
         raise UnknownControllerError(f"--controllers: a controller is named twice in {text!r}")
     return names
@@ -118,19 +328,20 @@ COMPENSATION = {"sav": {"delay_s": 0.28, "understeer": True, "tyre_lag": True,
 def build_controllers(
     names: list[str], traj: Trajectory, params: MPCParams = TABLE1, plant: str | None = None,
     solver_max_iter: int | None = None, compensation: dict | None = None,
+    compensate_plugins: bool = False,
 ) -> dict[str, Controller]:
     """Build the named controllers; terminal ingredients are computed once (or cached).
 
-    With ``plant`` ("sav" or "ideal"), each controller is wrapped in the compensation that
-    plant calls for (:data:`COMPENSATION`), identically for every controller.
+    With ``plant`` ("sav" or "ideal"), each built-in controller is wrapped in the compensation
+    that plant calls for (:data:`COMPENSATION`), identically for every controller, and so is
+    each plug-in when ``compensate_plugins`` (the user's choice: docs/controllers.md).
     ``compensation`` overrides some of those settings (a scan's delay, say).
     """
-    from mpc.compensation import DelayUndersteerCompensator
     from mpc.terminal import TerminalSynthesisError
     from testbed.terminal_cache import load_certificate
 
     ing, no_certificate = None, ""
-    if any(CONTROLLERS[n][1] for n in names):
+    if any(n in CONTROLLERS and CONTROLLERS[n][1] for n in names):
         try:
             ing, _ = load_certificate(params)
         except TerminalSynthesisError as exc:
@@ -140,6 +351,12 @@ def build_controllers(
         comp = {**comp, **compensation}
     out: dict[str, Controller] = {}
     for n in names:
+        if n not in CONTROLLERS:
+            ctrl = build_plugin(n, traj, params)
+            if comp and compensate_plugins and not isinstance(ctrl, UnbuiltController):
+                ctrl = wrap(ctrl, traj, params, comp)
+            out[n] = ctrl
+            continue
         if CONTROLLERS[n][1] and no_certificate:
             out[n] = UnbuiltController(n, no_certificate)
             continue
@@ -151,9 +368,15 @@ def build_controllers(
             out[n] = UnbuiltController(n, f"could not be built: {type(exc).__name__}: {exc}")
             continue
         ctrl.name = n
-        if comp:
-            ctrl = DelayUndersteerCompensator(
-                ctrl, traj, ts=params.ts, delta_max_rad=params.delta_max_rad,
-                w_max_radps=params.w_max_radps, **comp)
-        out[n] = ctrl
+        out[n] = wrap(ctrl, traj, params, comp) if comp else ctrl
     return out
+
+
+def wrap(ctrl, traj: Trajectory, params: MPCParams, comp: dict):
+    """``ctrl`` inside the delay and understeer compensation ``comp`` (:data:`COMPENSATION`'s
+    settings), as every built-in controller on the ``sav`` plant is."""
+    from mpc.compensation import DelayUndersteerCompensator
+
+    return DelayUndersteerCompensator(ctrl, traj, ts=params.ts,
+                                      delta_max_rad=params.delta_max_rad,
+                                      w_max_radps=params.w_max_radps, **comp)

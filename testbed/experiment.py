@@ -50,6 +50,7 @@ class Experiment:
     plant: str = "sav"
     compensation: bool = True
     compensation_changes: dict[str, Any] = field(default_factory=dict)
+    compensate_plugins: bool = False  # plug-in controllers inside the compensation too
     perturb: dict[str, Any] = field(default_factory=dict)
     latency: str | float = "none"
     duration_s: float | None = None
@@ -129,8 +130,11 @@ class Setup:
         s = build_summary(self.name, self.trajectory, self.source, runs, self.config, exp.plant,
                           self.physics_timestep_s, self.control_period_s, wall_s, exp.seed,
                           soft_error_box=self.params.e_max[:3])
+        from mpc.compensation import DelayUndersteerCompensator
+
         for n, c in s["controllers"].items():
             c["description"] = describe(n)
+            c["compensated"] = isinstance(self.controllers.get(n), DelayUndersteerCompensator)
         s["params"] = exp.params
         s["perturb"] = Perturbation(**exp.perturb).changes()
         s["compensation"] = exp.plant if exp.compensation else None
@@ -203,9 +207,10 @@ def build_reference(exp: Experiment) -> tuple[Trajectory, str, str, tuple[float,
     return sc.trajectory(), sc.name, sc.name, (sc.lost_e_y_m, sc.lost_e_psi_rad)
 
 
-def prepare(exp: Experiment, reference: tuple | None = None) -> Setup:
+def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True) -> Setup:
     """Build everything the run needs; ``reference`` (build_reference's result) if already
-    built. An InputError if the experiment cannot be run as given."""
+    built; ``build=False`` leaves the controllers out (the Gymnasium environment's agent
+    is the controller). An InputError if the experiment cannot be run as given."""
     import numpy as np
 
     from mpc.params import PRESETS, InconsistentParametersError
@@ -215,7 +220,7 @@ def prepare(exp: Experiment, reference: tuple | None = None) -> Setup:
     from testbed.runner import RunConfig, default_duration_s
 
     traj, name, source, (lost_y, lost_psi) = reference or build_reference(exp)
-    names = parse_controllers(",".join(exp.controllers))
+    names = parse_controllers(",".join(exp.controllers)) if build else []
     if exp.params not in PRESETS:
         raise InputError(f"experiment: unknown parameter set {exp.params!r}; choose from "
                          f"{', '.join(PRESETS)}")
@@ -228,10 +233,11 @@ def prepare(exp: Experiment, reference: tuple | None = None) -> Setup:
         raise InputError(f"experiment: the controllers' period {params.ts} s is not the "
                          f"plant's {probe.control_period_s} s")
     try:
-        controllers = build_controllers(
+        controllers = {} if not build else build_controllers(
             names, traj, params, plant=exp.plant if exp.compensation else None,
             solver_max_iter=pert.solver_max_iter,
-            compensation=exp.compensation_changes or None)
+            compensation=exp.compensation_changes or None,
+            compensate_plugins=exp.compensate_plugins)
     except InconsistentParametersError as exc:
         raise InputError(f"{source}: {exc}") from None
     duration = exp.duration_s if exp.duration_s is not None else default_duration_s(traj)

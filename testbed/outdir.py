@@ -38,14 +38,16 @@ RUN_DIRS = ("figures", "screenshots")
 
 # A controller's name in a result folder names its CSV: letters, digits, '_', '+' and '-'
 # only, so that it can never leave the folder (no '/', no '..').
-CONTROLLER_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_+-]{0,63}$")
+# A built-in name, an entry point's, or a plug-in's import path (module:callable): no path
+# separator, and not starting with a dot, so that <name>.csv stays in the folder.
+CONTROLLER_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_+.:-]{0,127}$")
 
 
 def controller_csv(folder: Path, name: object, where: Path) -> Path:
     """``folder/<name>.csv`` for a controller named in ``where`` (a summary.json); an
     InputError if the name could reach outside the folder."""
     if not isinstance(name, str) or not CONTROLLER_NAME.match(name):
-        raise InputError(f"{where}: {name!r} is not a controller name (letters, digits, _+-)")
+        raise InputError(f"{where}: {name!r} is not a controller name (letters, digits, _+-.:)")
     path = folder / f"{name}.csv"
     if path.resolve().parent != folder.resolve():
         raise InputError(f"{where}: {name!r}'s log is outside the result folder")

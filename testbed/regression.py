@@ -1,7 +1,8 @@
 """Tracking-error regression: what the tests compare against the stored baselines.
 
-For each built-in scenario and each of ``lpv`` and ``nmpc``, on the MuJoCo ``sav`` plant with
-the testbed's defaults (the tuned parameters and the plant's compensation), one run gives:
+For each built-in scenario and each of ``lpv``, ``nmpc`` and the baselines, on the MuJoCo
+``sav`` plant with the testbed's defaults (the tuned parameters and the plant's compensation),
+one run gives:
 - the end status;
 - the RMS and max of e_y, e_psi and the speed error.
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from mpc.feasibility import demand
 from mpc.params import TUNED, MPCParams
-from testbed.controllers import COMPENSATION
+from testbed.controllers import BASELINES, COMPENSATION
 from testbed.experiment import Experiment, params_changes, run_experiment
 from testbed.plant import default_mjcf
 from testbed.runner import ControllerRun, summarize
@@ -35,22 +36,32 @@ from testbed.scenarios import SCENARIOS, scenario
 
 BASELINE_FILE = Path(__file__).resolve().parent.parent / "tests" / "baselines" / "tracking.json"
 PLANT = "sav"
-CONTROLLERS = ("lpv", "nmpc")
+MPCS = ("lpv", "nmpc")
+# The classic baselines (mpc.baselines) are held too: a change to the plant or the compensation
+# shows in them as well.
+CONTROLLERS = (*MPCS, *BASELINES)
 # Variants that solve the same problem: the LPV MPC with both exact-ellipsoid QP backends (OSQP
-# takes a polytope instead, a different QP), the NMPC with and without expand.
-VARIANTS = {"lpv": ("lpv", "lpv-clarabel"), "nmpc": ("nmpc", "nmpc-noexpand")}
+# takes a polytope instead, a different QP), the NMPC with and without expand. A baseline's law
+# has no variant: its bands are the floors.
+VARIANTS = {"lpv": ("lpv", "lpv-clarabel"), "nmpc": ("nmpc", "nmpc-noexpand"),
+            **{b: (b,) for b in BASELINES}}
 METRICS = ("e_y_rms", "e_y_max", "e_psi_rms", "e_psi_max", "v_rms", "v_max", "da_2s", "dw_2s")
 # Absolute floors of the bands: 1 mm, 5 mrad and 2 mm/s, about what the plant's own sensors
 # and a 10 Hz sampling resolve; for the commands' smoothness (testbed.smoothness), a tenth of
 # the chatter goals (0.15 m/s^2 and 0.5 rad/s per period, issue 13).
 FLOORS = {"e_y_rms": 1e-3, "e_y_max": 1e-3, "e_psi_rms": 5e-3, "e_psi_max": 5e-3,
           "v_rms": 2e-3, "v_max": 2e-3, "da_2s": 0.015, "dw_2s": 0.05}
-# Every built-in scenario as it is, and runs of the car the controllers do not know: softer
-# tyres and a heavier chassis (testbed.perturb), which the compensation's estimate must absorb.
+# Every built-in scenario as it is, runs of the car the controllers do not know (softer tyres
+# and a heavier chassis, testbed.perturb), which the compensation's estimate must absorb, and a
+# start off the path.
 CASES: dict[str, tuple[str, dict]] = {
     **{name: (name, {}) for name in SCENARIOS},
     "paper+tyre_stiffness=0.8": ("paper", {"tyre_stiffness": 0.8}),
     "chicane+mass=1.3": ("chicane", {"mass": 1.3}),
+    # A start 30 cm off the path: the constraints bind (steering angle and rate, the soft
+    # heading box), and the unconstrained LQR on the MPC's own model, clipped afterwards, is
+    # lost where the LPV MPC recovers (docs/baselines.md).
+    "paper+offset_m=0.3": ("paper", {"offset_m": 0.3}),
 }
 RELATIVE_FLOOR = 0.05
 SPREAD_FACTOR = 3.0

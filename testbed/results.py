@@ -161,9 +161,10 @@ def rebuild_summary(folder: Path) -> tuple[dict, list[str]]:
                                                 if r[-1].split("+")[0] not in USABLE),
                             deadline_misses=sum(1 for r in parsed if r[13] > 1e3 * ts))
         summ = summarize(run, ts)
-        summ = {**summ, **{k: v for k, v in c.items() if k in ("description", "estimates")}}
+        summ = {**summ, **{k: v for k, v in c.items() if k in ("description", "estimates",
+                                                               "compensated")}}
         # Counters the rows cannot tell are kept from the old summary when it had them.
-        for k in ("solver_failures", "constraint_violations"):
+        for k in ("solver_failures", "constraint_violations", "saturated_steps"):
             if k in c and status == c.get("status"):
                 summ[k] = c[k]
         new["controllers"][name] = summ

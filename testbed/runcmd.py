@@ -52,13 +52,13 @@ def experiment_from_args(args: argparse.Namespace):
         reference_options=ref_opts, controllers=tuple(parse_controllers(args.controllers)),
         params=args.params, plant=args.plant, compensation=not args.no_compensation,
         perturb=pert.changes(), latency=args.latency, duration_s=args.duration,
-        seed=args.seed)
+        seed=args.seed, compensate_plugins=args.compensate_plugins)
 
 
 # Options that shape the run: --from repeats a recorded run, so none of them may be given with
 # it (--out, --overwrite, --no-plots and --no-replay may).
 SHAPING = ("scenario", "trajectory", "perturb", "duration", "no_compensation", "controllers",
-           "plant", "params", "latency", "seed")
+           "plant", "params", "latency", "seed", "compensate_plugins")
 
 
 def experiment_from_folder(args: argparse.Namespace):

@@ -36,6 +36,7 @@ import numpy as np
 from mpc.controller import Command, Controller, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference import Trajectory
+from testbed.controllers import ContractError
 from testbed.perturb import add_noise
 from testbed.smoothness import command_smoothness
 from testbed.stats import error_stats, time_stats
@@ -130,6 +131,7 @@ class ControllerRun:
     solver_failures: int = 0
     deadline_misses: int = 0
     constraint_violations: int = 0
+    saturated_steps: int = 0  # commands at an actuator limit (a or w_delta), within 1e-6
     estimates: dict = field(default_factory=dict)  # what the controller estimated, at the end
     tracker: FrenetTracker | None = None  # the plant's true pose, for the log (mpc.frenet)
     _pending: list[tuple[float, Command]] = field(default_factory=list)
@@ -195,26 +197,12 @@ class Runner:
         A KeyboardInterrupt stops the run, marks the controllers still running ``interrupted``
         and returns what was logged, so the caller can still write it.
         """
-        x0 = self.start_state()
-        states = {}
-        # One seeded noise stream per controller, so that each run repeats bit for bit.
-        self._rng = {name: np.random.default_rng([self.config.seed, i])
-                     for i, name in enumerate(self.plants)}
-        # A yaw rate only comes from a plant that knows steady turns; others get none.
-        turn = {"yaw_rate": x0[5]} if x0[5] else {}
-        for name, plant in self.plants.items():
-            states[name] = plant.reset(*x0[:5], **turn)
-            if self.runs[name].status is RunStatus.RUNNING:
-                self.controllers[name].reset(states[name])
-        n = math.ceil(self.config.duration_s / self.ts - 1e-9)
+        self.start()
+        n = self.periods()
         try:
             for k in range(n):
-                t = k * self.ts
-                active = [r for r in self.runs.values() if r.status is RunStatus.RUNNING]
-                if not active:
+                if not self.advance(k, n):
                     break
-                for run in active:
-                    states[run.name] = self._tick(run, t, states[run.name], k == n - 1)
                 if progress is not None:
                     progress(k + 1, n)
         except KeyboardInterrupt:
@@ -236,6 +224,35 @@ class Runner:
                                  f"{self.config.duration_s:.1f} s (s = {s:.2f} of "
                                  f"{self.traj.total_length_m:.2f} m)")
         return self.runs
+
+    def start(self) -> None:
+        """Reset every plant to the start state and every controller still running to it."""
+        x0 = self.start_state()
+        self.states = {}
+        # One seeded noise stream per controller, so that each run repeats bit for bit.
+        self._rng = {name: np.random.default_rng([self.config.seed, i])
+                     for i, name in enumerate(self.plants)}
+        # A yaw rate only comes from a plant that knows steady turns; others get none.
+        turn = {"yaw_rate": x0[5]} if x0[5] else {}
+        for name, plant in self.plants.items():
+            self.states[name] = plant.reset(*x0[:5], **turn)
+            if self.runs[name].status is RunStatus.RUNNING:
+                self.controllers[name].reset(self.states[name])
+
+    def periods(self) -> int:
+        """How many control periods the run's duration holds."""
+        return math.ceil(self.config.duration_s / self.ts - 1e-9)
+
+    def advance(self, k: int, n: int) -> bool:
+        """Control period ``k`` of ``n`` (after :meth:`start`) for every controller still
+        running: False, and nothing done, when none is."""
+        t = k * self.ts
+        active = [r for r in self.runs.values() if r.status is RunStatus.RUNNING]
+        if not active:
+            return False
+        for run in active:
+            self.states[run.name] = self._tick(run, t, self.states[run.name], k == n - 1)
+        return True
 
     def _collect_estimates(self) -> None:
         """Controllers that estimate the car (mpc.compensation) say what they found."""
@@ -269,6 +286,9 @@ class Runner:
         seen = add_noise(st, cfg.noise, self._rng[run.name]) if cfg.noise > 0 else st
         try:
             cmd, res = ctrl.step(t, seen)
+        except ContractError as exc:  # a plug-in's malformed return (testbed.controllers)
+            run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: controller {exc}"
+            return st
         except Exception as exc:  # a controller must not raise; if it does, it failed
             _reraise_interrupt(exc)
             run.status = RunStatus.FAILED
@@ -278,9 +298,11 @@ class Runner:
             run.solver_failures += 1
         if res.step_time_ms > 1e3 * self.ts:
             run.deadline_misses += 1
-        if (abs(cmd.a_mps2) > cfg.a_max_mps2 * (1 + 1e-6)
-                or abs(cmd.w_delta_radps) > cfg.w_max_radps * (1 + 1e-6)):
+        a_abs, w_abs = abs(cmd.a_mps2), abs(cmd.w_delta_radps)
+        if a_abs > cfg.a_max_mps2 * (1 + 1e-6) or w_abs > cfg.w_max_radps * (1 + 1e-6):
             run.constraint_violations += 1
+        if a_abs >= cfg.a_max_mps2 * (1 - 1e-6) or w_abs >= cfg.w_max_radps * (1 - 1e-6):
+            run.saturated_steps += 1
         run.rows.append(LogRow(
             t, st.x_m, st.y_m, st.psi_rad, st.v_mps, st.delta_rad, fp.s_m, fp.e_y_m,
             fp.e_psi_rad, v_ref, cmd.a_mps2, cmd.w_delta_radps, res.solve_time_ms,
@@ -352,6 +374,7 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
         "solver_failures": run.solver_failures,
         "deadline_misses": run.deadline_misses,
         "constraint_violations": run.constraint_violations,
+        "saturated_steps": run.saturated_steps,
         "command_smoothness": command_smoothness(col["a_mps2"], col["w_delta_radps"], ts),
     }
     if run.estimates:

@@ -96,3 +96,23 @@ def test_example_runs_as_printed(cmd, workdir, tmp_path_factory):
     res = subprocess.run(exe, cwd=workdir, env=env, capture_output=True, text=True,
                          timeout=HANG_GUARD_S, check=False)
     assert res.returncode == 0, f"{cmd}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}"
+
+
+def test_bring_your_own_controller_runs_as_printed(tmp_path):
+    """The README's "Bring your own controller" block, line by line in bash, in a folder that
+    holds a copy of examples/ (what it writes stays out of the checkout)."""
+    shutil.copytree(REPO / "examples", tmp_path / "examples",
+                    ignore=shutil.ignore_patterns("__pycache__", "results"))
+    env = {**os.environ, "LPV_TESTBED_CACHE": str(tmp_path / "cache")}
+    exe = os.path.dirname(_executable()[0]) if shutil.which("testbed") else None
+    if exe:
+        env["PATH"] = exe + os.pathsep + env["PATH"]
+    cmds = _commands(_block_after("Bring your own controller"))
+    assert len(cmds) == 2 and all("testbed run" in c for c in cmds)
+    for cmd in cmds:
+        res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True,
+                             text=True, timeout=HANG_GUARD_S, check=False)
+        assert res.returncode == 0, f"{cmd}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}"
+        assert "completed" in res.stdout
+    made = list((tmp_path / "examples" / "controller_plugin" / "results").glob("*/summary.json"))
+    assert len(made) == 1 and "sav_plugin_example.controller:make" in made[0].read_text()

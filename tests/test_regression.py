@@ -1,6 +1,7 @@
 """Tracking-error regression on the MuJoCo `sav` plant (issue 7), against stored baselines.
 
-Each built-in scenario runs in full with `lpv` and `nmpc` in lockstep, and so do two runs of a
+Each built-in scenario runs in full with `lpv`, `nmpc` and the baselines (pure pursuit,
+Stanley, LQR) in lockstep, and so do two runs of a
 car the controllers do not know (testbed.regression.CASES): about 40 s in all. Each metric,
 the tracking errors and the commands' smoothness (testbed.smoothness), must stay within its
 band around the baseline (tests/baselines/tracking.json). A band is
@@ -20,6 +21,7 @@ from testbed.regression import (
     CASES,
     CONTROLLERS,
     METRICS,
+    MPCS,
     heading_limit_rad,
     inputs_hash,
     load_baselines,
@@ -53,7 +55,8 @@ def test_tracking_within_bands(name):
             if abs(got[c][k] - base[k]) > band[k]:
                 problems.append(f"{c}: {k} = {got[c][k]:.4g}, baseline {base[k]:.4g} +- "
                                 f"{band[k]:.2g}")
-        if got[c]["status"] == "completed" and name in SCENARIOS:  # the nominal car's floor
+        # The paper's heading bound is the MPCs' (a baseline's e_psi is held by its band).
+        if got[c]["status"] == "completed" and name in SCENARIOS and c in MPCS:
             limit = heading_limit_rad(name)
             if got[c]["e_psi_max"] >= limit:
                 problems.append(f"{c}: |e_psi| reached {got[c]['e_psi_max']:.3f} rad, over the "

@@ -1,0 +1,1 @@
+"""An example plug-in controller for the testbed (docs/controllers.md)."""

@@ -1,0 +1,119 @@
+"""The Gymnasium environment (testbed.gym_env): Gymnasium's own checker, seeded resets,
+and the LPV MPC driving it exactly as `testbed run` drives the plant."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import testbed.gym_env  # noqa: F401 - registers the environment
+from testbed.controllers import build_controllers
+from testbed.experiment import Experiment, run_experiment
+
+SCENARIO = "lane-change"  # the shortest built-in reference (12.8 s)
+
+
+def make(**kw):
+    return gym.make("testbed/SAVTracking-v0", scenario=SCENARIO, **kw).unwrapped
+
+
+def test_passes_gymnasiums_checker():
+    env = make()
+    with warnings.catch_warnings():
+        # Advisory only: a physical (unnormalised) action box and an unbounded observation.
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
+        warnings.filterwarnings("ignore", message=".*infinity.*")
+        check_env(env, skip_render_check=True)
+
+
+def test_sizes_and_units():
+    env = make(preview=7)
+    assert env.observation_space.shape == (6 + 2 * 7,)
+    np.testing.assert_array_equal(env.action_space.high, [1.0, 3.0])  # the car's limits
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (20,) and obs.dtype == np.float64
+    # On the reference at its speed: zero errors, v - v_r = 0 to the plant's settling.
+    assert abs(obs[0]) < 1e-9 and abs(obs[1]) < 1e-9
+    assert obs[2] == pytest.approx(info["state"].v_mps)
+    assert abs(obs[3]) < 1e-6
+    np.testing.assert_allclose(obs[13:], 1.5, atol=1e-9)  # lane-change: v_r = 1.5 m/s
+
+
+def rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, r, te, tr, _ = env.step(a)
+        out.append(np.append(obs, r))
+        if te or tr:
+            break
+    return out
+
+
+def test_seeded_reset_is_bit_identical():
+    env = make(perturb={"noise": 1.0, "mass": 1.2}, random_offset_m=0.1)
+    acts = np.random.default_rng(1).uniform(-1, 1, (30, 2)) * [0.5, 1.0]
+    a, b = rollout(env, 7, acts), rollout(env, 7, acts)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    c = rollout(env, 8, acts)  # another seed: another offset and noise
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_lpv_actions_track_as_testbed_run():
+    """The LPV MPC, wrapped as `testbed run` wraps it, fed the environment's states: the same
+    rows, bit for bit, as `testbed run --controllers lpv` (same plant, same runner)."""
+    _, runs = run_experiment(Experiment(scenario=SCENARIO, controllers=("lpv",)))
+    env = make()
+    ctrl = build_controllers(["lpv"], env.traj, env.params, plant="sav")["lpv"]
+    _, info = env.reset(seed=0)
+    ctrl.reset(info["state"])
+    total, steps = 0.0, 0
+    while True:
+        cmd, _ = ctrl.step(info["t_s"], info["state"])
+        _, r, te, tr, info = env.step(np.array([cmd.a_mps2, cmd.w_delta_radps]))
+        total += r
+        steps += 1
+        if te or tr:
+            break
+    assert te and not tr and info["status"] == "completed"
+    got, ref = env._runner.runs["agent"].rows, runs["lpv"].rows
+    assert len(got) == len(ref)
+    for g, e in zip(got, ref, strict=True):
+        assert g[:12] == e[:12]  # state, errors and command (not the timing and status)
+    assert steps == len(ref) and np.isfinite(total) and total < 0.0
+
+
+def test_clipping_and_ended_episode():
+    env = make()
+    env.reset(seed=0)
+    _, _, _, _, info = env.step([5.0, 0.0])
+    assert info["clipped"]
+    assert env._runner.runs["agent"].rows[-1].a_mps2 == 1.0
+    with pytest.raises(ValueError, match="not finite"):
+        env.step([np.nan, 0.0])
+    # Full steering to one side loses the car: terminated, and stepping on is refused.
+    for _ in range(200):
+        _, _, te, tr, info = env.step([0.0, 3.0])
+        if te or tr:
+            break
+    assert te and info["status"] == "lost"
+    with pytest.raises(RuntimeError, match="ended"):
+        env.step([0.0, 0.0])
+
+
+def test_html_render_writes_a_replay(tmp_path):
+    env = make(render_mode="html", render_dir=str(tmp_path / "ep"))
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step([0.0, 0.0])
+    page = env.render()
+    assert page.endswith("replay.html")
+    text = (tmp_path / "ep" / "replay.html").read_text()
+    assert "agent" in text and len(text) > 10_000
+    assert (tmp_path / "ep" / "agent.csv").read_text().count("\n") == 6  # header + 5 rows

@@ -1,0 +1,239 @@
+"""Plug-in controllers (docs/controllers.md): `module:callable` and entry points, the checks
+before the run (exit 2, one line) and during it (the ``failed`` status with the reason), the
+compensation by the user's choice, and the example package run as its README says."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from testbed import controllers as C
+from tests.conftest import HANG_GUARD_S, run_cli
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "examples" / "controller_plugin"
+
+GOOD = '''
+from mpc.controller import Command, Fallback, Status, StepResult
+
+class Hold:
+    def __init__(self, reference, params):
+        self.k = 0
+    def reset(self, state):
+        self.k = 0
+    def step(self, t_s, state):
+        self.k += 1
+        return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
+                                             0.0, 0.0, 0.0, 1.0)
+
+def make(reference, params):
+    return Hold(reference, params)
+
+def make_kw(reference, params, gain=1.0):
+    return Hold(reference, params)
+
+def no_args():
+    return None
+
+def three(reference, params, extra):
+    return None
+
+not_callable = 42
+
+def raises(reference, params):
+    raise RuntimeError("no licence for the solver")
+
+def no_step(reference, params):
+    return object()
+
+class Bad(Hold):
+    RETURNS = None
+    def step(self, t_s, state):
+        if self.k < 2:  # two good periods (Hold.step counts them), then the bad return
+            return super().step(t_s, state)
+        return type(self).RETURNS
+
+def bad(reference, params):
+    return Bad(reference, params)
+'''
+
+
+@pytest.fixture
+def plug(tmp_path, monkeypatch):
+    """A plug-in module `myplug` importable from the current folder, as for a user's file."""
+    (tmp_path / "myplug.py").write_text(textwrap.dedent(GOOD))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", list(sys.path))  # the current folder is added to it
+    monkeypatch.delitem(sys.modules, "myplug", raising=False)
+    C._resolved.clear()
+    yield tmp_path
+    C._resolved.clear()
+    sys.modules.pop("myplug", None)
+
+
+@pytest.mark.parametrize(("spec", "what"), [
+    ("nosuchmodule_xyz:make", "cannot import 'nosuchmodule_xyz'"),
+    ("myplug:nothing", "has no 'nothing'"),
+    ("myplug:not_callable", "not a callable factory"),
+    ("myplug:no_args", "must take (reference, params)"),
+    ("myplug:three", "must take (reference, params)"),
+    ("myplug:", "is not module:callable"),
+    ("no-such-name", "unknown controller 'no-such-name'"),
+    ("my/plug:make", "cannot name a controller's files"),
+])
+def test_a_bad_plugin_is_exit_2_with_one_line_before_the_run(plug, capsys, spec, what):
+    out = plug / "out"
+    code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                           f"lpv,{spec}", "--out", str(out))
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and what in lines[0] and "Traceback" not in err, err
+    assert not out.exists()  # refused before the folder was made
+
+
+def test_a_module_that_fails_on_import_is_one_line(plug, capsys):
+    (plug / "broken.py").write_text("import math\nraise ValueError('bad config')\n")
+    code, _, err = run_cli(capsys, "run", "--controllers", "broken:make", "--out",
+                           str(plug / "o"))
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "ValueError: bad config" in err
+
+
+def test_signature_check_accepts_defaults():
+    # A factory with extra defaulted parameters fits factory(reference, params).
+    def f(reference, params, gain=1.0):
+        return None
+
+    C._resolved["x:f"] = f  # (resolution itself is tested above)
+    try:
+        assert C.plugin_factory("x:f") is f
+    finally:
+        C._resolved.clear()
+
+
+@pytest.mark.parametrize(("returns", "what"), [
+    (None, "returned NoneType None, not (Command, StepResult)"),
+    ("(1.0, 2.0)", "as its command, not a Command"),
+    ("(Command(0.0, 0.0), 'ok')", "as its result, not a StepResult"),
+    ("(Command(float('nan'), 0.0), RES)", "non-finite command a=nan"),
+    ("(Command('fast', 0.0), RES)", "not numbers"),
+])
+def test_a_malformed_return_fails_the_run_with_the_reason(plug, capsys, returns, what):
+    src = (plug / "myplug.py").read_text()
+    setup = ("\nRES = StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0, 0.0, 0.0, 0.0, "
+             f"1.0)\nBad.RETURNS = {returns}\n")
+    (plug / "myplug.py").write_text(src + setup)
+    out = plug / "out"
+    code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                           "myplug:make,myplug:bad", "--out", str(out), "--no-plots",
+                           "--no-replay", "--duration", "3")
+    assert code == 1 and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())["controllers"]
+    assert s["myplug:make"]["status"] == "completed"  # the others go on
+    bad = s["myplug:bad"]
+    assert bad["status"] == "failed" and bad["steps"] == 2
+    assert bad["error"].startswith("t = 0.2 s: controller step returned"), bad["error"]
+    assert what in bad["error"], bad["error"]
+
+
+def test_build_failures_are_failed_before_the_first_period(plug, capsys):
+    out = plug / "out"
+    code, _, _ = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                         "myplug:raises,myplug:no_step,myplug:make", "--out", str(out),
+                         "--no-plots", "--no-replay", "--duration", "3")
+    assert code == 1
+    s = json.loads((out / "summary.json").read_text())["controllers"]
+    assert s["myplug:raises"]["status"] == "failed" and s["myplug:raises"]["steps"] == 0
+    assert "RuntimeError: no licence for the solver" in s["myplug:raises"]["error"]
+    assert "has no reset or step method" in s["myplug:no_step"]["error"]
+    assert s["myplug:make"]["status"] == "completed"
+
+
+def test_compensation_is_the_users_choice(plug, capsys):
+    for flag, expected in (([], False), (["--compensate-plugins"], True)):
+        out = plug / f"out{len(flag)}"
+        code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                             "lpv,myplug:make", "--out", str(out), "--no-plots",
+                             "--no-replay", "--duration", "3", *flag)
+        assert code == 0, err
+        s = json.loads((out / "summary.json").read_text())
+        assert s["controllers"]["lpv"]["compensated"] is True
+        assert s["controllers"]["myplug:make"]["compensated"] is expected
+        assert s["experiment"]["compensate_plugins"] is expected
+
+
+def _example_env(tmp_path: Path) -> dict:
+    """The example package installed as pip would install it: importable, with its
+    distribution's metadata (and so its entry point) on the path."""
+    dist = tmp_path / "site" / "sav_plugin_example-0.1.0.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: sav-plugin-example\n"
+                                   "Version: 0.1.0\n")
+    project = tomllib.loads((EXAMPLE / "pyproject.toml").read_text())["project"]
+    eps = project["entry-points"]["testbed.controllers"]
+    (dist / "entry_points.txt").write_text(
+        "[testbed.controllers]\n" + "".join(f"{k} = {v}\n" for k, v in eps.items()))
+    path = os.pathsep.join([str(tmp_path / "site"), str(EXAMPLE)])
+    return {**os.environ, "PYTHONPATH": path, "LPV_TESTBED_CACHE": str(tmp_path / "cache")}
+
+
+def test_the_example_runs_in_lockstep_with_lpv_as_documented(tmp_path, capsys, monkeypatch):
+    """examples/controller_plugin/README.md: from its folder, by import path."""
+    monkeypatch.chdir(EXAMPLE)
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    C._resolved.clear()
+    out = tmp_path / "out"
+    code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                           "lpv,sav_plugin_example.controller:make", "--compensate-plugins",
+                           "--out", str(out))
+    assert code == 0, err
+    s = json.loads((out / "summary.json").read_text())["controllers"]
+    ex = s["sav_plugin_example.controller:make"]
+    assert ex["status"] == "completed" and s["lpv"]["status"] == "completed"
+    # Looser than the MPC on this reference but tracking it: within the soft error box of
+    # Table 1 (0.1 m), which the example's gains were chosen to keep (its README).
+    assert ex["lateral_error_m"]["max"] < 0.1
+    assert (out / "sav_plugin_example.controller:make.csv").exists()
+    assert (out / "figures" / "paths.png").exists()
+    assert "sav_plugin_example.controller:make" in (out / "replay.html").read_text()
+    code, _, err = run_cli(capsys, "summarize", str(out))  # the name is a file name too
+    assert code == 0, err
+
+
+def test_an_installed_entry_point_is_listed_and_runs(tmp_path):
+    env = _example_env(tmp_path)
+    exe = [sys.executable, "-m", "testbed.entry"]
+    helptext = subprocess.run([*exe, "run", "--help"], capture_output=True, text=True,
+                              env=env, timeout=HANG_GUARD_S, check=True).stdout
+    assert "example-feedback" in "".join(helptext.split())  # argparse wraps at hyphens
+    out = tmp_path / "out"
+    r = subprocess.run([*exe, "run", "--scenario", "lane-change", "--controllers",
+                        "lpv,example-feedback", "--compensate-plugins", "--out", str(out),
+                        "--no-plots", "--no-replay"], capture_output=True, text=True,
+                       env=env, timeout=HANG_GUARD_S, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())["controllers"]
+    assert s["example-feedback"]["status"] == "completed"
+    assert "entry point of sav-plugin-example" in s["example-feedback"]["description"]
+
+
+def test_an_entry_point_cannot_take_a_builtin_name(monkeypatch):
+    import importlib.metadata as md
+
+    class EP:
+        name, value, dist = "lpv", "evil:make", None
+
+    class Other(EP):
+        name = "mine"
+
+    monkeypatch.setattr(md, "entry_points", lambda group: [EP(), Other()])
+    monkeypatch.setattr(C, "_entry_points", None)
+    assert list(C.plugin_entry_points()) == ["mine"]
