@@ -143,6 +143,24 @@ def test_a_malformed_return_fails_the_run_with_the_reason(plug, capsys, returns,
     assert what in bad["error"], bad["error"]
 
 
+def test_numpy_numbers_in_a_command_become_floats():
+    import numpy as np
+
+    from mpc.controller import Command, Fallback, Status, StepResult
+
+    class NumpyCommand:
+        def reset(self, state):
+            pass
+
+        def step(self, t_s, state):
+            return (Command(np.float64(0.5), np.int64(1)),
+                    StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0, 0.0, 0.0, 0.0, 1.0))
+
+    cmd, _ = C.CheckedController(NumpyCommand(), "np").step(0.0, None)
+    assert type(cmd.a_mps2) is float and type(cmd.w_delta_radps) is float
+    assert (cmd.a_mps2, cmd.w_delta_radps) == (0.5, 1.0)
+
+
 def test_build_failures_are_failed_before_the_first_period(plug, capsys):
     out = plug / "out"
     code, _, _ = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",

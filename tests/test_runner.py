@@ -103,6 +103,27 @@ def test_failures_deadlines_and_violations_are_counted(straight_ref):
     assert runs["a"].rows[-1][-1] == "infeasible"
 
 
+def test_steps_at_a_limit_are_counted_as_saturated(straight_ref):
+    """A command at the limit (to 1e-6) is saturated, not a violation; beyond it, both."""
+
+    class AtLimit(Straight):
+        def __init__(self, w):
+            super().__init__()
+            self.w = w
+
+        def step(self, t, state):
+            return Command(0.0, self.w), _result()
+
+    # A small steering-rate limit, so that none of the cars leaves the path in the second.
+    _, runs = run(straight_ref, {"at": AtLimit(0.01), "in": AtLimit(0.0099),
+                                 "over": AtLimit(0.0101)},
+                  duration_s=1.0, fixed_duration=True, w_max_radps=0.01)
+    at, inside, over = (summarize(runs[n]) for n in ("at", "in", "over"))
+    assert at["saturated_steps"] == at["steps"] == 10 and at["constraint_violations"] == 0
+    assert inside["saturated_steps"] == 0
+    assert over["saturated_steps"] == over["constraint_violations"] == over["steps"]
+
+
 def test_a_stalled_car_does_not_complete(straight_ref):
     class Brake(Straight):
         def step(self, t, state):
