@@ -162,6 +162,8 @@ def command_line(exp: Experiment) -> str:
              "--params", exp.params]
     if not exp.compensation:
         argv.append("--no-compensation")
+    if exp.compensate_plugins:
+        argv.append("--compensate-plugins")
     if exp.perturb:
         argv += ["--perturb", ",".join(f"{k}={v:.12g}" if isinstance(v, float) else f"{k}={v}"
                                        for k, v in exp.perturb.items())]

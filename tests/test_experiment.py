@@ -110,3 +110,25 @@ def test_the_comparison_sees_a_different_run(recorded, tmp_path, capsys, monkeyp
     assert code == 0, err
     diffs = compare_runs(recorded, other)
     assert len(diffs) == 1 and diffs[0].startswith("lpv.csv: line 2 differs")
+
+
+@pytest.mark.parametrize("exp", [
+    Experiment(),
+    Experiment(scenario="hairpin", controllers=("lpv", "pure-pursuit"), plant="ideal",
+               params="table1", compensation=False, perturb={"mass": 1.2, "noise": 0.5},
+               latency="measured", duration_s=7.5, seed=3),
+    Experiment(scenario="chicane", controllers=("stanley",), compensate_plugins=True,
+               latency=12.0),
+], ids=["default", "everything", "plugins-compensated"])
+def test_command_line_repeats_the_experiment(exp):
+    """The `testbed run` line a campaign's results.csv gives for a cell, parsed back by the
+    command line, is the same experiment."""
+    import shlex
+
+    from testbed.cli import build_parser
+    from testbed.experiment import command_line
+    from testbed.runcmd import experiment_from_args
+
+    argv = shlex.split(command_line(exp))
+    assert argv[:2] == ["testbed", "run"]
+    assert experiment_from_args(build_parser().parse_args(argv[1:])) == exp
