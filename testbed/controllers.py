@@ -160,7 +160,7 @@ def _load_path(spec: str) -> object:
         sys.path.append(here)  # last: an installed package of the same name still wins
     try:
         obj = importlib.import_module(module)
-    except Exception as exc:  # any error of the user's module is theirs, said in one line
+    except (Exception, SystemExit) as exc:  # the user's module's error, said in one line
         raise UnknownControllerError(
             f"--controllers: cannot import {module!r} for {spec!r}: "
             f"{type(exc).__name__}: {exc}") from None
@@ -192,7 +192,7 @@ def plugin_factory(name: str) -> Callable:
                 f"or give a plug-in as module:callable")
         try:
             factory = ep.load()
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:
             raise UnknownControllerError(
                 f"--controllers: the entry point {name!r} ({ep.value}, from {_dist_name(ep)}) "
                 f"cannot be loaded: {type(exc).__name__}: {exc}") from None
@@ -237,12 +237,18 @@ class CheckedController:
             self.estimates = est
 
     def reset(self, state=None) -> None:
-        self.inner.reset(state)
+        try:
+            self.inner.reset(state)
+        except SystemExit as exc:  # a plug-in must not end the run for everyone
+            raise ContractError(f"reset called sys.exit({exc.code!r})") from None
 
     def step(self, t_s, state):
         from mpc.controller import Command, StepResult
 
-        out = self.inner.step(t_s, state)
+        try:
+            out = self.inner.step(t_s, state)
+        except SystemExit as exc:
+            raise ContractError(f"step called sys.exit({exc.code!r})") from None
         if not (isinstance(out, tuple) and len(out) == 2):
             raise ContractError(f"step returned {type(out).__name__} {_short(out)}, "
                                 f"not (Command, StepResult)")
@@ -284,7 +290,7 @@ def build_plugin(name: str, traj: Trajectory, params: MPCParams):
         return UnbuiltController(name, str(exc))
     except InconsistentParametersError:
         raise
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:
         return UnbuiltController(name, f"could not be built: {type(exc).__name__}: {exc}")
     missing = [m for m in ("reset", "step") if not callable(getattr(ctrl, m, None))]
     if missing:

@@ -236,8 +236,15 @@ class Runner:
         turn = {"yaw_rate": x0[5]} if x0[5] else {}
         for name, plant in self.plants.items():
             self.states[name] = plant.reset(*x0[:5], **turn)
-            if self.runs[name].status is RunStatus.RUNNING:
-                self.controllers[name].reset(self.states[name])
+            run = self.runs[name]
+            if run.status is RunStatus.RUNNING:
+                try:
+                    self.controllers[name].reset(self.states[name])
+                except ContractError as exc:
+                    run.status, run.error = RunStatus.FAILED, f"controller {exc}"
+                except Exception as exc:  # that controller failed; the others run
+                    _reraise_interrupt(exc)
+                    run.status, run.error = RunStatus.FAILED, f"reset raised {exc!r}"
 
     def periods(self) -> int:
         """How many control periods the run's duration holds."""

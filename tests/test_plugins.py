@@ -62,6 +62,25 @@ class Bad(Hold):
 
 def bad(reference, params):
     return Bad(reference, params)
+
+class BadReset(Hold):
+    def reset(self, state):
+        raise ValueError("no map loaded")
+
+def bad_reset(reference, params):
+    return BadReset(reference, params)
+
+class Quits(Hold):
+    def step(self, t_s, state):
+        import sys
+        sys.exit(3)
+
+def quits(reference, params):
+    return Quits(reference, params)
+
+def quits_early(reference, params):
+    import sys
+    sys.exit("licence server unreachable")
 '''
 
 
@@ -172,6 +191,29 @@ def test_build_failures_are_failed_before_the_first_period(plug, capsys):
     assert "RuntimeError: no licence for the solver" in s["myplug:raises"]["error"]
     assert "has no reset or step method" in s["myplug:no_step"]["error"]
     assert s["myplug:make"]["status"] == "completed"
+
+
+def test_reset_raising_or_exiting_fails_that_controller_only(plug, capsys):
+    """A plug-in that raises in reset, or calls sys.exit in its factory or step, is failed with
+    the reason; the run goes on for the others and writes its folder."""
+    out = plug / "out"
+    code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                           "lpv,myplug:bad_reset,myplug:quits,myplug:quits_early", "--out",
+                           str(out), "--no-plots", "--no-replay", "--duration", "2")
+    assert code == 1 and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())["controllers"]
+    assert s["lpv"]["status"] == "completed"
+    assert s["myplug:bad_reset"]["error"] == "reset raised ValueError('no map loaded')"
+    assert s["myplug:quits"]["error"] == "t = 0.0 s: controller step called sys.exit(3)"
+    assert "SystemExit: licence server unreachable" in s["myplug:quits_early"]["error"]
+    assert all(s[n]["status"] == "failed" for n in s if n != "lpv")
+
+
+def test_a_module_that_exits_on_import_is_one_line(plug, capsys):
+    (plug / "exits.py").write_text("import sys\nsys.exit(0)\n")
+    code, _, err = run_cli(capsys, "run", "--controllers", "exits:make", "--out",
+                           str(plug / "o"))
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "SystemExit" in err
 
 
 def test_compensation_is_the_users_choice(plug, capsys):
