@@ -3,10 +3,15 @@ one line and exit 1, like Ctrl-C at any other time (never a KeyboardInterrupt tr
 
 from __future__ import annotations
 
+import os
 import sys
 
 
 def main() -> int:
+    # The testbed never renders through MuJoCo (its replays are meshcat's): without an OpenGL
+    # backend `import mujoco` skips loading GLFW, 50 ms of every command's start measured. A
+    # user's own MUJOCO_GL is kept.
+    os.environ.setdefault("MUJOCO_GL", "disable")
     try:
         from testbed.cli import main as cli_main
 

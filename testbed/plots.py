@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import LineCollection
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import LogFormatter, MaxNLocator
 
 from mpc.feasibility import FeasibilityReport, demand
 from mpc.reference import Trajectory
@@ -155,6 +155,20 @@ def _mark_ends(ax, data, statuses, y_key=None, scale=1.0):
                         xycoords=("data", "axes fraction"), xytext=(-3, 0),
                         textcoords="offset points", fontsize=7.5, ha="right",
                         color=_colour(i))
+
+
+class _PlainLogFormatter(LogFormatter):
+    """matplotlib's choice of which log ticks to label, written as plain numbers (0.01, 0.5,
+    10) instead of its default mathtext (10^-2), whose parser took about 0.2 s of a run's
+    1.4-1.9 s of figures."""
+
+    def _num_to_string(self, x, vmin, vmax):
+        return f"{x:g}"
+
+
+def _plain_log(axis) -> None:
+    axis.set_major_formatter(_PlainLogFormatter())
+    axis.set_minor_formatter(_PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
 
 
 def plot_run(
@@ -342,6 +356,7 @@ def plot_run(
     for i, (n, d) in enumerate(data.items()):
         ax.plot(d["t_s"], d["solve_time_ms"], color=_colour(i), lw=0.8, label=n)
     ax.set_yscale("log")
+    _plain_log(ax.yaxis)
     ax.set_ylabel("solve time (ms, log)")
     ax.set_xlabel("t (s)")
     ax.axhline(1e3 * 0.1, color="k", ls=":", lw=0.8, label="control period 100 ms")
@@ -361,6 +376,7 @@ def plot_run(
                 ax.hist(p, bins=bins, color=_colour(i), alpha=0.6,
                         label=f"{n} (median {np.median(p):.3g} ms)")
     ax.set_xscale("log")
+    _plain_log(ax.xaxis)
     ax.set_xlabel("solve time (ms, log)")
     ax.set_ylabel("steps")
     ax.legend(fontsize=8)
