@@ -161,9 +161,13 @@ def _load_path(spec: str) -> object:
     try:
         obj = importlib.import_module(module)
     except (Exception, SystemExit) as exc:  # the user's module's error, said in one line
+        hint = ""
+        if module.endswith(".py") or "/" in module:
+            hint = (" (give the module's name, not its file: mytracker:make for mytracker.py "
+                    "in the current folder)")
         raise UnknownControllerError(
             f"--controllers: cannot import {module!r} for {spec!r}: "
-            f"{type(exc).__name__}: {exc}") from None
+            f"{type(exc).__name__}: {exc}{hint}") from None
     for part in attr.split("."):
         try:
             obj = getattr(obj, part)

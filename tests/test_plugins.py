@@ -106,6 +106,7 @@ def plug(tmp_path, monkeypatch):
     ("myplug:", "is not module:callable"),
     ("no-such-name", "unknown controller 'no-such-name'"),
     ("my/plug:make", "cannot name a controller's files"),
+    ("myplug.py:make", "give the module's name, not its file"),
 ])
 def test_a_bad_plugin_is_exit_2_with_one_line_before_the_run(plug, capsys, spec, what):
     out = plug / "out"
