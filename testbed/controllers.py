@@ -6,6 +6,7 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from mpc.controller import Command, Status, StepResult
 from mpc.params import TABLE1, InconsistentParametersError, MPCParams
 from mpc.vehicle import SAV_ACTUATORS
 
@@ -247,8 +248,6 @@ class CheckedController:
             raise ContractError(f"reset called sys.exit({exc.code!r})") from None
 
     def step(self, t_s, state):
-        from mpc.controller import Command, StepResult
-
         try:
             out = self.inner.step(t_s, state)
         except SystemExit as exc:
@@ -271,10 +270,12 @@ class CheckedController:
             raise ContractError(f"step returned a non-finite command a={a}, w_delta={w}")
         try:
             float(res.solve_time_ms), float(res.step_time_ms)
-            res.status.usable  # noqa: B018 - a Status, or the check fails here
-        except (TypeError, ValueError, AttributeError):
+            ok = isinstance(res.status, Status)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
             raise ContractError(f"step returned a malformed StepResult: status {res.status!r}, "
-                                f"solve_time_ms {res.solve_time_ms!r}") from None
+                                f"solve_time_ms {res.solve_time_ms!r}")
         if type(cmd.a_mps2) is not float or type(cmd.w_delta_radps) is not float:
             cmd = Command(a, w)  # numpy scalars or ints: the log and the plant get floats
         return cmd, res

@@ -67,6 +67,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mpc.controller import Command, Fallback, Status, StepResult
+from mpc.frenet import FrenetError
 from mpc.horizon import path_horizon
 from testbed.experiment import Experiment, build_reference, prepare
 from testbed.perturb import Perturbation, add_noise
@@ -215,7 +216,7 @@ class SAVTrackingEnv(gym.Env):
             fp = run.tracker.track(state.x_m, state.y_m, state.psi_rad)
             fs = (fp if seen is state else
                   _project(self.traj, seen, fp.s_m))
-        except Exception:  # no projection: the runner ends the episode at its next period
+        except FrenetError:  # no projection: the runner ends the episode at its next period
             obs[2], obs[4], obs[5] = seen.v_mps, seen.delta_rad, seen.yaw_rate_radps
             return obs, x_err
         v_r, kappa, _ = self.traj.speed_curvature(fp.s_m)
