@@ -365,6 +365,28 @@ def test_the_compiled_kernels_are_the_python_reference(preset):
     assert np.abs(a[:, 4]).max() > 0.69  # and the steering reached its 0.7 rad limit
 
 
+@pytest.mark.parametrize("preset", ["sav", "ideal"])
+def test_the_compiled_period_loop_is_the_step_by_step_one(preset):
+    """testbed.plant.period_compiled (a period's physics steps in one compiled loop, MuJoCo's
+    half-steps through its C library) against Plant._substep one step at a time, the same
+    kernels in the same order: bit-identical over 40 s (20,000 physics steps) of commands that
+    change every period, two thirds of them taking effect 30 ms into it (latency), through a
+    low-friction patch."""
+    plants = [Plant(preset), Plant(preset)]
+    assert plants[0].period_loop == "compiled"  # the library ships with mujoco's wheels
+    plants[1]._steps = None  # the reference: one physics step at a time from Python
+    for p in plants:
+        p.set_patch(5.0, 0.0, 1.0, 0.0, 1.0, 0.5)
+        p.reset(v=1.0)
+    for k in range(400):
+        a, w = 0.2 * math.sin(0.3 * k), 0.6 * math.cos(0.08 * k)
+        states = [p.step(a, w, delay_s=0.03 if k % 3 else 0.0) for p in plants]
+        assert states[0] == states[1], k
+    for field in ("qpos", "qvel", "ctrl", "xfrc_applied"):
+        np.testing.assert_array_equal(getattr(plants[0].data, field),
+                                      getattr(plants[1].data, field))
+
+
 @pytest.mark.parametrize("dt", [1e-4, 2e-3, 0.01, 0.1])
 def test_the_servos_matrix_exponential_is_scipys(dt):
     """testbed.plant.lowlevel.expm_small (so that the plant does not import scipy.linalg)

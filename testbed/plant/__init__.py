@@ -6,6 +6,8 @@
 - ``tyres``: the identified, speed-scheduled tyre forces applied at each contact patch;
 - ``tyres_compiled``: the same forces for the four wheels, compiled (numba), the hot path;
 - ``lowlevel_compiled``: the servo, Ackermann and ESC step, compiled (numba), the hot path;
+- ``period_compiled``: a control period's physics steps in one compiled loop, MuJoCo's
+  half-steps called through its C library;
 - ``validation``: open-loop traces and the reference models (kinematic, bicycle) the plant is
   checked against;
 - ``openloop``: `testbed openloop`, a command file through the plant.

@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 
 from mpc.vehicle import SAV
+from testbed.plant import period_compiled
 from testbed.plant.lowlevel import (
     DriveESC,
     DriveParams,
@@ -260,6 +261,21 @@ class Plant:
             warm_tyres()
             warm_lowlevel()
         self._sav = sav
+        # A period's physics steps in one compiled loop (testbed.plant.period_compiled), over
+        # MuJoCo's arrays and the low level's state arrays, all updated in place; None: one
+        # step at a time from Python (_substep, its reference).
+        self._steps = period_compiled.mujoco_steps() if compiled else None
+        self.period_loop = "compiled" if self._steps is not None else "per step"
+        if self._steps is not None:
+            d, sv, dr = self.data, self.servo, self.drive
+            self._ptrs = (int(m._address), int(d._address))
+            self._k_args = (
+                d.qvel, d.xpos, d.xmat, d.xipos, d.sensordata, int(self._touch.start),
+                int(self._chassis), self._k_bodies, self._k_spins, self._k_poly, self._k_lims,
+                self._k_patch, d.xfrc_applied, self._spin_lr[0], self._spin_lr[1], sv.x,
+                sv._delay.buf, sv._delay.index, self._k_sp, dr.x, dr._delay.buf,
+                dr._delay.index, self._k_dp, self._k_geom, d.ctrl, self._k_act)
+            period_compiled.warm(self._steps, *self._ptrs, self._k_args)
         self._rest = self._settle()
         self._cmd = (0.0, 0.0)
         self.reset()
@@ -365,18 +381,26 @@ class Plant:
         """
         n_old = min(max(round(delay_s / self.dt), 0), self.substeps)
         if n_old:
-            for _ in range(n_old):
-                self._substep()
+            self._advance(n_old)
         if a_mps2 is not None or w_delta_radps is not None:
             a_old, w_old = self._cmd
             self.apply(a_old if a_mps2 is None else a_mps2,
                        w_old if w_delta_radps is None else w_delta_radps)
-        for _ in range(self.substeps - n_old):
-            self._substep()
+        self._advance(self.substeps - n_old)
         # Sensors were last evaluated before the final integration: bring them up to date.
         mujoco.mj_forward(self.model, self.data)
         self._check()
         return self.state()
+
+    def _advance(self, n: int) -> None:
+        """``n`` physics steps with the held command: in one compiled loop, or one by one."""
+        if self._steps is not None:
+            a_cmd, w_cmd = self._cmd
+            period_compiled.run_period(n, self._steps[0], self._steps[1], self._ptrs[0],
+                                       self._ptrs[1], self._sav, a_cmd, w_cmd, *self._k_args)
+            return
+        for _ in range(n):
+            self._substep()
 
     def _substep(self) -> None:
         m, d = self.model, self.data
