@@ -221,6 +221,7 @@ class LPVMPC:
         if compiled:  # compiled (or loaded from the disk cache) now, not in the loop
             qp_build.warm(n_h)
             horizon_compiled.warm()
+            self._one_call = self._one_call_setup()
         self.reset()
 
     # --------------------------------------------------------------------- state
@@ -400,31 +401,56 @@ class LPVMPC:
             P = self._terminal_P
         return TerminalAt(P=P, Pset=Pset, Y=Y)
 
-    def _schedule_build_compiled(self, s0: float, e_y: float, e_psi: float, z0: NDArray
-                                 ) -> tuple[Schedule, tuple[QPProblem, Plan]]:
-        """``_schedule`` and ``_build`` (errors frozen at the measurement) in one compiled
-        call (:func:`mpc.qp_build.lpv_step_qp`), into the arrays allocated once."""
+    def _one_call_setup(self) -> tuple:
+        """What every step's :func:`mpc.qp_build.lpv_step_qp` call shares, made once: its
+        arguments after (s0, e_y, e_psi, z0, u_prev), which are the reference's tables, the
+        parameters and the arrays it fills (the horizon's among them), and the Schedule,
+        TerminalAt and, unless the step reschedules, the QP and plan records over those arrays
+        (their numbers change, the records do not). Gathering the 52 arguments took about
+        3 us of each step."""
         k, p, t, m = self._k, self.params, self.traj, self._model
         n1 = p.horizon + 1
         s_h, v_h, k_h, rho2 = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
         has_term = self._terminal_P is None
         Ys, gamma, (lo_r, hi_r) = ((self._Ys, self.terminal.gamma, self._rho_box) if has_term
                                    else (_NO_Y, 0.0, (_NO_BOX, _NO_BOX)))
-        ok = qp_build.lpv_step_qp(
-            float(s0), float(e_y), float(e_psi), z0, self._u_prev, p.horizon, p.ts, t.t, t.v,
-            t.dv, t.kappa, t.dkappa, t.psi, t._cell_acc, t.ds_m, t.length_m, t.closed,
-            p.curvature == "mean", m.discretisation == "zoh", p.wheelbase_m, self._scale,
-            self._a_terms[0], self._a_terms[1], self._a_terms[2], self._a_terms[3], has_term,
-            Ys, gamma, lo_r, hi_r, self._P_fixed, self._qs_t, self._Rbar, k["HDu"],
-            self._r_du0, self._emax_t, self._du_t, self._soft, s_h, v_h, k_h, rho2, k["zref"],
-            k["Y"], k["Pset"], k["P"], k["Phi"], k["G"], k["c"], k["Hu"], k["fu"], k["H"],
-            k["f"], self._C, k["lo"], k["up"], k["T"])
+        args = (p.horizon, p.ts, t.t, t.v, t.dv, t.kappa, t.dkappa, t.psi, t._cell_acc, t.ds_m,
+                t.length_m, t.closed, p.curvature == "mean", m.discretisation == "zoh",
+                p.wheelbase_m, self._scale, self._a_terms[0], self._a_terms[1],
+                self._a_terms[2], self._a_terms[3], has_term, Ys, gamma, lo_r, hi_r,
+                self._P_fixed, self._qs_t, self._Rbar, k["HDu"], self._r_du0, self._emax_t,
+                self._du_t, self._soft, s_h, v_h, k_h, rho2, k["zref"], k["Y"], k["Pset"],
+                k["P"], k["Phi"], k["G"], k["c"], k["Hu"], k["fu"], k["H"], k["f"], self._C,
+                k["lo"], k["up"], k["T"])
         sched = Schedule(v_r=v_h, kappa=k_h, rho1=v_h, rho2=rho2)
-        if not ok:
-            raise np.linalg.LinAlgError(_NOT_PD)
         term = (TerminalAt(P=k["P"], Pset=k["Pset"], Y=k["Y"]) if has_term
                 else TerminalAt(P=k["P"], Pset=None, Y=None))
-        return sched, self._compiled_records(term)
+        records = None
+        if not self.reschedule:
+            # Plan.prediction.free = c + z_ref (stacked), written in place each step.
+            free = np.empty(NX * p.horizon)
+            pset = term.Pset if self.terminal_set != "none" else None
+            ell = (Ellipsoid(k["T"], k["c"][-NX:], term.Pset) if self.terminal_set == "exact"
+                   else None)
+            records = (QPProblem(k["H"], k["f"], self._lb, self._ub, self._C, k["lo"], k["up"],
+                                 ell, self._lazy),
+                       Plan(Condensed(k["Phi"], k["G"], free), k["zref"], pset),
+                       free, k["zref"][1:].reshape(-1))
+        return args, sched, term, records
+
+    def _schedule_build_compiled(self, s0: float, e_y: float, e_psi: float, z0: NDArray
+                                 ) -> tuple[Schedule, tuple[QPProblem, Plan]]:
+        """``_schedule`` and ``_build`` (errors frozen at the measurement) in one compiled
+        call (:func:`mpc.qp_build.lpv_step_qp`), into the arrays allocated once."""
+        args, sched, term, records = self._one_call
+        ok = qp_build.lpv_step_qp(float(s0), float(e_y), float(e_psi), z0, self._u_prev, *args)
+        if not ok:
+            raise np.linalg.LinAlgError(_NOT_PD)
+        if records is None or self.terminal_set == "polytope":
+            return sched, self._compiled_records(term)
+        qp, plan, free, z_ref_stacked = records
+        np.add(self._k["c"], z_ref_stacked, out=free)
+        return sched, (qp, plan)
 
     def _compiled_records(self, term: TerminalAt) -> tuple[QPProblem, Plan]:
         """The QP and plan records over the arrays the compiled build has just filled, with
