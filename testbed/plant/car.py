@@ -36,7 +36,6 @@ import mujoco
 import numpy as np
 
 from mpc.vehicle import SAV
-from testbed.plant import period_compiled
 from testbed.plant.lowlevel import (
     DriveESC,
     DriveParams,
@@ -47,6 +46,8 @@ from testbed.plant.lowlevel import (
 )
 from testbed.plant.lowlevel_compiled import lowlevel_step
 from testbed.plant.lowlevel_compiled import warm as warm_lowlevel
+from testbed.plant.period_compiled import mujoco_steps, run_period
+from testbed.plant.period_compiled import warm as warm_period
 from testbed.plant.tyres import TyreParams, wheel_force
 from testbed.plant.tyres_compiled import apply_tyres
 from testbed.plant.tyres_compiled import warm as warm_tyres
@@ -264,7 +265,7 @@ class Plant:
         # A period's physics steps in one compiled loop (testbed.plant.period_compiled), over
         # MuJoCo's arrays and the low level's state arrays, all updated in place; None: one
         # step at a time from Python (_substep, its reference).
-        self._steps = period_compiled.mujoco_steps() if compiled else None
+        self._steps = mujoco_steps() if compiled else None
         self.period_loop = "compiled" if self._steps is not None else "per step"
         if self._steps is not None:
             d, sv, dr = self.data, self.servo, self.drive
@@ -275,7 +276,7 @@ class Plant:
                 self._k_patch, d.xfrc_applied, self._spin_lr[0], self._spin_lr[1], sv.x,
                 sv._delay.buf, sv._delay.index, self._k_sp, dr.x, dr._delay.buf,
                 dr._delay.index, self._k_dp, self._k_geom, d.ctrl, self._k_act)
-            period_compiled.warm(self._steps, *self._ptrs, self._k_args)
+            warm_period(self._steps, *self._ptrs, self._k_args)
         self._rest = self._settle()
         self._cmd = (0.0, 0.0)
         self.reset()
@@ -396,8 +397,8 @@ class Plant:
         """``n`` physics steps with the held command: in one compiled loop, or one by one."""
         if self._steps is not None:
             a_cmd, w_cmd = self._cmd
-            period_compiled.run_period(n, self._steps[0], self._steps[1], self._ptrs[0],
-                                       self._ptrs[1], self._sav, a_cmd, w_cmd, *self._k_args)
+            run_period(n, self._steps[0], self._steps[1], self._ptrs[0], self._ptrs[1],
+                       self._sav, a_cmd, w_cmd, *self._k_args)
             return
         for _ in range(n):
             self._substep()
