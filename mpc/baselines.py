@@ -96,13 +96,18 @@ class _Baseline:
         v_ahead = self.traj.speed_curvature(s + max(v, 0.0) * ts)[0]
         e_v = v_r - v
         a = (v_ahead - v_r) / ts + g.k_p * e_v + g.k_i * (self._integral + e_v * ts)
-        a_prev = float(self._fb.u_prev[0])
-        lo = max(-self.a_max, a_prev - self.da_max)
-        hi = min(self.a_max, a_prev + self.da_max)
-        clipped = not lo <= a <= hi
+        a, clipped = self._clip(a, 0)
         if not clipped:  # anti-windup: the integral moves only while the loop is not clipped
             self._integral += e_v * ts
-        return min(max(a, lo), hi), clipped
+        return a, clipped
+
+    def _clip(self, u: float, i: int) -> tuple[float, bool]:
+        """Input ``i`` (0: a, 1: w_delta) into its box and within its per-period change of the
+        last applied one; (the value, whether it was clipped)."""
+        u_max, du_max = (self.a_max, self.da_max) if i == 0 else (self.w_max, self.dw_max)
+        prev = float(self._fb.u_prev[i])
+        lo, hi = max(-u_max, prev - du_max), min(u_max, prev + du_max)
+        return min(max(u, lo), hi), not lo <= u <= hi
 
     def _rate(self, delta_star: float, delta: float) -> tuple[float, list[str]]:
         """The steering rate reaching delta* in one period, clipped; what was clipped."""
@@ -110,13 +115,10 @@ class _Baseline:
         if abs(delta_star) > self.delta_max:
             sat.append("delta")
             delta_star = math.copysign(self.delta_max, delta_star)
-        w = (delta_star - delta) / self.ts
-        w_prev = float(self._fb.u_prev[1])
-        lo = max(-self.w_max, w_prev - self.dw_max)
-        hi = min(self.w_max, w_prev + self.dw_max)
-        if not lo <= w <= hi:
+        w, clipped = self._clip((delta_star - delta) / self.ts, 1)
+        if clipped:
             sat.append("w_delta")
-        return min(max(w, lo), hi), sat
+        return w, sat
 
     def _law(self, state: MeasuredState, fp: FrenetPoint, v_r: float
              ) -> tuple[float, float, list[str]]:
@@ -261,17 +263,8 @@ class LQRTracker(_Baseline):
         a, w = float(u[0]) / ts, float(u[1]) / ts
         if not (math.isfinite(a) and math.isfinite(w)):
             raise ArithmeticError(f"non-finite LQR command at rho = ({rho1:.3g}, {rho2:.3g})")
-        a_prev, w_prev = (float(x) for x in self._fb.u_prev)
-        sat = []
-        lo, hi = max(-self.a_max, a_prev - self.da_max), min(self.a_max, a_prev + self.da_max)
-        if not lo <= a <= hi:
-            sat.append("a")
-            a = min(max(a, lo), hi)
-        lo, hi = max(-self.w_max, w_prev - self.dw_max), min(self.w_max, w_prev + self.dw_max)
-        if not lo <= w <= hi:
-            sat.append("w_delta")
-            w = min(max(w, lo), hi)
-        return a, w, sat
+        (a, a_sat), (w, w_sat) = self._clip(a, 0), self._clip(w, 1)
+        return a, w, [n for n, c in (("a", a_sat), ("w_delta", w_sat)) if c]
 
 
 __all__ = ["LQRTracker", "PurePursuit", "SpeedGains", "Stanley"]

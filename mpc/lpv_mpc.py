@@ -426,16 +426,14 @@ class LPVMPC:
         term = (TerminalAt(P=k["P"], Pset=k["Pset"], Y=k["Y"]) if has_term
                 else TerminalAt(P=k["P"], Pset=None, Y=None))
         records = None
-        if not self.reschedule:
-            # Plan.prediction.free = c + z_ref (stacked), written in place each step.
-            free = np.empty(NX * p.horizon)
-            pset = term.Pset if self.terminal_set != "none" else None
-            ell = (Ellipsoid(k["T"], k["c"][-NX:], term.Pset) if self.terminal_set == "exact"
-                   else None)
-            records = (QPProblem(k["H"], k["f"], self._lb, self._ub, self._C, k["lo"], k["up"],
-                                 ell, self._lazy),
-                       Plan(Condensed(k["Phi"], k["G"], free), k["zref"], pset),
-                       free, k["zref"][1:].reshape(-1))
+        if not self.reschedule and self.terminal_set != "polytope":
+            # _compiled_records' QP and plan, made once; each step writes the plan's free
+            # response c + z_ref (stacked) in place (the polytope's rows and the rescheduled
+            # plan's copies need _compiled_records every step).
+            k["c"].fill(0.0)  # read once here, before any step has written them
+            k["zref"].fill(0.0)
+            qp, plan = self._compiled_records(term)
+            records = (qp, plan, plan.prediction.free, k["zref"][1:].reshape(-1))
         return args, sched, term, records
 
     def _schedule_build_compiled(self, s0: float, e_y: float, e_psi: float, z0: NDArray
@@ -446,7 +444,7 @@ class LPVMPC:
         ok = qp_build.lpv_step_qp(float(s0), float(e_y), float(e_psi), z0, self._u_prev, *args)
         if not ok:
             raise np.linalg.LinAlgError(_NOT_PD)
-        if records is None or self.terminal_set == "polytope":
+        if records is None:
             return sched, self._compiled_records(term)
         qp, plan, free, z_ref_stacked = records
         np.add(self._k["c"], z_ref_stacked, out=free)

@@ -142,10 +142,6 @@ def plugin_entry_points() -> dict:
     return _entry_points
 
 
-def is_plugin(name: str) -> bool:
-    return name not in CONTROLLERS
-
-
 def _load_path(spec: str) -> object:
     """``module:callable`` (the attribute may be dotted) imported, with the current folder
     importable as a script's own folder is, so a file beside the user's command works."""

@@ -214,8 +214,9 @@ class SAVTrackingEnv(gym.Env):
         try:
             # The runner's own tracker: its next period projects this same pose (cached).
             fp = run.tracker.track(state.x_m, state.y_m, state.psi_rad)
+            # The noisy pose's own point, searched near the true one's.
             fs = (fp if seen is state else
-                  _project(self.traj, seen, fp.s_m))
+                  self.traj.project(seen.x_m, seen.y_m, seen.psi_rad, s_hint=fp.s_m))
         except FrenetError:  # no projection: the runner ends the episode at its next period
             obs[2], obs[4], obs[5] = seen.v_mps, seen.delta_rad, seen.yaw_rate_radps
             return obs, x_err
@@ -235,11 +236,6 @@ class SAVTrackingEnv(gym.Env):
         return {"t_s": self._k * self._runner.ts, "state": state, "status": str(run.status),
                 "error": run.error, "s_m": run.rows[-1].s_m if run.rows else 0.0,
                 "clipped": clipped}
-
-
-def _project(traj, state, s_hint: float):
-    """The noisy pose's Frenet point, near the true one's."""
-    return traj.project(state.x_m, state.y_m, state.psi_rad, s_hint=s_hint)
 
 
 def register() -> None:

@@ -62,6 +62,7 @@ def test_stanley_law_on_a_straight_line():
     st = Stanley(traj, TUNED, k_1ps=2.0, v_soft_mps=0.3)
     cmd, _ = st.step(0.0, on_reference(traj, 5.0, 1.0, offset_m=0.05))
     expected = -math.atan(2.0 * 0.05 / 1.3)
+    # 1e-6 rad: the front axle's projection on the table's Hermite interpolation (~1e-7 m)
     assert cmd.w_delta_radps * TUNED.ts == pytest.approx(expected, abs=1e-6)
 
 
@@ -118,7 +119,9 @@ def test_lqr_holds_a_steady_turn():
     lqr = LQRTracker(traj, TUNED)
     cmd, res = lqr.step(0.0, on_reference(traj, 3.0, 1.0, delta=L / 1.5))
     assert res.status is Status.OPTIMAL
-    assert abs(cmd.a_mps2) < 1e-4 and abs(cmd.w_delta_radps) < 1e-3
+    # On the circle's constant-curvature part u_ff and the error are zero to round-off
+    # (measured: 0 and 2e-16); 1e-9 leaves room for the table's interpolation of kappa.
+    assert abs(cmd.a_mps2) < 1e-9 and abs(cmd.w_delta_radps) < 1e-9
 
 
 def test_no_projection_is_a_counted_failure_with_the_stop():

@@ -115,5 +115,5 @@ def test_html_render_writes_a_replay(tmp_path):
     page = env.render()
     assert page.endswith("replay.html")
     text = (tmp_path / "ep" / "replay.html").read_text()
-    assert "agent" in text and len(text) > 10_000
+    assert "agent" in text and "testbed replay" in text  # the run's own standalone replay
     assert (tmp_path / "ep" / "agent.csv").read_text().count("\n") == 6  # header + 5 rows

@@ -126,16 +126,9 @@ def test_a_module_that_fails_on_import_is_one_line(plug, capsys):
     assert "ValueError: bad config" in err
 
 
-def test_signature_check_accepts_defaults():
+def test_signature_check_accepts_defaults(plug):
     # A factory with extra defaulted parameters fits factory(reference, params).
-    def f(reference, params, gain=1.0):
-        return None
-
-    C._resolved["x:f"] = f  # (resolution itself is tested above)
-    try:
-        assert C.plugin_factory("x:f") is f
-    finally:
-        C._resolved.clear()
+    assert C.parse_controllers("myplug:make_kw") == ["myplug:make_kw"]
 
 
 @pytest.mark.parametrize(("returns", "what"), [
