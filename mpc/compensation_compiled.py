@@ -17,10 +17,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from mpc.native import MPC_KERNELS
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel()
 def _rhs(u, p, vx, vy_, rr, dd, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra,
          rb, rc, vmin):
     """DelayUndersteerCompensator._predict's f (its docstring), with acc = 0."""
@@ -39,7 +40,9 @@ def _rhs(u, p, vx, vy_, rr, dd, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa
             (lf * fyf * cd - lr * fyr) / iz, dd_dot)
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "f8[::1](f8[::1], f8[::1], f8[::1], i8, f8, f8, b1, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, "
+    "f8, f8, f8, f8)")
 def rk4(s, us, vs, n, h, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra, rb, rc,
         vmin):
     """The RK4 loop of DelayUndersteerCompensator._predict (the readable reference beside it),
@@ -68,7 +71,7 @@ def rk4(s, us, vs, n, h, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, f
     return s
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel()
 def _ramp(sent, tq, ts, lo, hi, default):
     """``mpc.compensation._ramp_input`` on rows (time sent, value then, rate), oldest first."""
     for k in range(sent.shape[0] - 1, -1, -1):
@@ -80,7 +83,7 @@ def _ramp(sent, tq, ts, lo, hi, default):
     return default
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("none(f8, f8, i8, f8[:, ::1], f8, f8, f8, f8, f8, f8[::1])")
 def ramp_inputs(t0, h, n_grid, sent, delay, ts, lo, hi, default, out):
     """The servo's input at t0 + 0.5 h i, i = 0..n_grid-1: the set point sent ``delay``
     before, into ``out``."""
@@ -88,14 +91,14 @@ def ramp_inputs(t0, h, n_grid, sent, delay, ts, lo, hi, default, out):
         out[i] = _ramp(sent, t0 + 0.5 * h * i - delay, ts, lo, hi, default)
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel()
 def _drive_input(sent, tau, delay, ts):
     """``DriveModel._input``: the set point the wheels' loop receives at ``tau`` (>= 0)."""
     v = _ramp(sent, tau - delay, ts, -np.inf, np.inf, 0.0)
     return max(v, 0.0) if tau - delay >= sent[0, 0] - 1e-12 else v
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("Tuple((f8, i8))(f8, f8, f8, f8[:, ::1], f8, f8, f8, f8, f8[::1], f8[::1])")
 def drive_run(y, t0, t1, sent, delay, ts, tau, h, out_t, out_y):
     """``DriveModel._run``: the lag's output from y at t0 to t1, each step's (time, speed)
     into out_t, out_y after the start (when they are long enough). Returns (y, count)."""
@@ -116,7 +119,7 @@ def drive_run(y, t0, t1, sent, delay, ts, tau, h, out_t, out_y):
     return y, k
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("none(f8, f8, f8, f8[:, ::1], f8, f8, f8, f8, f8, f8, f8, i8, f8[::1])")
 def drive_speeds(y, t0, horizon, sent, delay, ts, tau, h, d_hat, g0, gh, n_grid, out):
     """``DriveModel.predict``'s speeds (linear between its steps) at the grid times g0 + 0.5
     gh i, plus ``d_hat``, into ``out``."""

@@ -13,10 +13,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from mpc.native import MPC_KERNELS
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel()
 def _cell(s, ds, n):
     """Grid cell and fraction of s >= 0 (int() truncates: the floor, for s >= 0)."""
     q = s / ds
@@ -24,7 +25,7 @@ def _cell(s, ds, n):
     return i, q - i
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("f8(f8, f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, b1)")
 def _time_at(s, t_tab, v, dv, cell_acc, ds, length, closed):
     """Trajectory.time_at(s) for one s (sample's t_s)."""
     n = len(v) - 1
@@ -52,7 +53,7 @@ def _time_at(s, t_tab, v, dv, cell_acc, ds, length, closed):
     return t
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("f8(f8, f8[::1], f8[::1], f8[::1], f8, f8, b1)")
 def _s_at_time(t, t_tab, v, cell_acc, ds, length, closed):
     """Trajectory.s_at_time(t) for one t."""
     t = max(t, 0.0)
@@ -73,7 +74,9 @@ def _s_at_time(t, t_tab, v, cell_acc, ds, length, closed):
     return s_loc + lap * length
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "none(f8, i8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, "
+    "b1, b1, f8[::1], f8[::1], f8[::1])")
 def lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
                 mean, s, v_out, k_out):
     """s_0..s_N, v_r and kappa there (path_horizon), with the mean curvature over each
@@ -122,7 +125,7 @@ def lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, len
             prev_psi = p
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("UniTuple(f8, 3)(f8, f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, b1)")
 def _speed_curvature(s, v, dv, kappa, dkappa, ds, length, closed):
     """Trajectory.speed_curvature: v_r, kappa and dkappa/ds at one arc length."""
     n = len(v) - 1

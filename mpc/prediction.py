@@ -22,10 +22,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.models import B_EQ11, NU, NX, Scaling, lpv_affine_terms, lpv_zoh
+from mpc.native import MPC_KERNELS
 from mpc.params import MPCParams
 
 
@@ -72,7 +72,7 @@ class PredictionModel:
         return a, np.broadcast_to(self._bz, (*shape, NX, NU))
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("UniTuple(f8[:, :, ::1], 2)(f8[::1], f8[::1], f8, f8, f8[::1])")
 def _zoh_scaled(r1, r2, ts, wheelbase, sc):
     """lpv_zoh's A and B over a horizon, then S^-1 A S and S^-1 B (eqs. 10, 13-14)."""
     n = r1.shape[0]

@@ -13,12 +13,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from mpc.native import MPC_KERNELS
 from mpc.reference import FRENET_MIN_DENOM, FrenetError, FrenetPoint, Trajectory
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel()
 def _point_at(s, X, Y, PSI, K, DK, ds, length, closed):
     """Trajectory._eval_scalar: x, y, psi, kappa at one arc length."""
     n = X.shape[0] - 1
@@ -50,7 +50,7 @@ def _point_at(s, X, Y, PSI, K, DK, ds, length, closed):
     return x, y, psi, kappa
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel()
 def _window(px, py, s_hint, window_m, X, Y, ds, closed):
     """Trajectory._window_search: the closest grid point near the hint, or -1.0 (none)."""
     n = X.shape[0] - 1
@@ -76,7 +76,9 @@ def _window(px, py, s_hint, window_m, X, Y, ds, closed):
     return best_j * ds, True
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "Tuple((b1, f8, f8, f8, f8))(f8, f8, f8, b1, f8, f8, f8[::1], f8[::1], f8[::1], f8[::1], "
+    "f8[::1], f8, f8, b1, f8)")
 def project(x, y, psi, has_hint, s_hint, window_m, X, Y, PSI, K, DK, ds, length, closed,
             min_denom):
     """Trajectory.project: (ok, s, e_y, e_psi, kappa); ok False where 1 - kappa e_y <=

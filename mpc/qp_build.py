@@ -22,13 +22,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from mpc.horizon_compiled import lpv_horizon
+from mpc.native import MPC_KERNELS
 from mpc.prediction import _zoh_scaled
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "none(f8[:, :, ::1], f8[:, :, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], "
+    "f8[:, ::1], f8[::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1])")
 def condensed_qp(A, B, z0, zref, qs, P, Rbar, HDu, r_du0, u_prev, Phi, G, c, Hu, fu):
     n_h = A.shape[0]
     nx = A.shape[1]
@@ -99,7 +101,7 @@ def condensed_qp(A, B, z0, zref, qs, P, Rbar, HDu, r_du0, u_prev, Phi, G, c, Hu,
         fu[q] -= 2.0 * r_du0[q] * u_prev[q]
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("b1(f8[:, ::1], f8[:, ::1])")
 def spd_inverse(Y, out):
     """Y^-1 of a symmetric positive definite Y into ``out``, through Y = L L' (Cholesky) and
     L^-1 (plain loops: numba's np.linalg would import scipy.linalg, 0.2 s of start-up).
@@ -136,7 +138,8 @@ def spd_inverse(Y, out):
     return True
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "b1(f8[:, :, ::1], f8, f8[::1], f8[::1], f8, f8, f8[:, ::1], f8[:, ::1], f8[:, ::1])")
 def terminal_at(Ys, gamma, rho_lo, rho_hi, rho1, rho2, Y, Pset, P):
     """``LPVMPC._terminal_at``: rho_N clipped into the certified box, Y = Y0 + rho1 Y1 + rho2
     Y2, Pset = Y^-1 (eq. 17's set) and P = gamma Pset (eq. 21), written into Y, Pset, P.
@@ -155,7 +158,7 @@ def terminal_at(Ys, gamma, rho_lo, rho_hi, rho1, rho2, Y, Pset, P):
     return True
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("none(f8[::1], f8[::1], f8, f8, f8, f8[:, ::1])")
 def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
     """``LPVMPC._reference``: z_ref,j = S^-1 (0, 0, v_r, L kappa) (eq. 15) into zref."""
     for j in range(zref.shape[0]):
@@ -165,7 +168,8 @@ def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
         zref[j, 3] = wheelbase * kappa[j] / s_d
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "none(f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], b1, i8, f8[:, ::1], f8[::1], f8[::1])")
 def qp_rows(G, c, emax_t, du_t, u_prev, soft, n, C, lo, up):
     """``LPVMPC._constraints``' rows (the terminal set's aside), into C (whose Delta-u rows
     and slack columns are constant), lo and up: first the input-change rows |u_j - u_j-1| <=
@@ -196,7 +200,13 @@ def qp_rows(G, c, emax_t, du_t, u_prev, soft, n, C, lo, up):
             up[n + r] = emax_t[r] - c[r]
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "b1(f8, f8, f8, f8[::1], f8[::1], i8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+    "f8[::1], f8[::1], f8, f8, b1, b1, b1, f8, f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], "
+    "f8[:, ::1], b1, f8[:, :, ::1], f8, f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], "
+    "f8[:, ::1], f8[::1], f8[::1], f8[::1], b1, f8[::1], f8[::1], f8[::1], f8[::1], "
+    "f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8[::1], "
+    "f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1])")
 def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
                 n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
                 mean, zoh, wheelbase, sc, a0, a1, a2, bz,
@@ -251,7 +261,9 @@ def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
     return True
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "f8(f8[:, :, ::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], b1, f8[::1], "
+    "f8[:, ::1])")
 def plan_states(Phi, G, z0, U, zref, Pset, has_set, sc, z_phys):
     """The plan's states z_0..z_N = (z0, Phi_j z0 + G_j U) in physical units S z into
     ``z_phys`` (N + 1, 4), and e_N' Pset e_N with e_N = z_N - z_ref,N (``has_set``; NaN

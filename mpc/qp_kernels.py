@@ -11,10 +11,13 @@ same as numpy's: copies, clips and sums of at most 24 products.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from mpc.native import MPC_KERNELS
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "i8(f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], i8, i8, f8, f8[:, ::1], f8[::1], "
+    "f8[::1])")
 def fill_daqp(C, lo, up, lb, ub, lazy_start, lazy_stop, inf, A, bl, bu):
     """The eager rows of C (every row outside [lazy_start, lazy_stop)) into A's first rows,
     their bounds and the input box into bl and bu (clipped to +-inf, DAQP's infinity); the
@@ -40,7 +43,8 @@ def fill_daqp(C, lo, up, lb, ub, lazy_start, lazy_stop, inf, A, bl, bu):
     return k
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel(
+    "none(f8[:, ::1], f8[::1], f8[::1], i8[::1], i8, f8, f8[:, ::1], f8[::1], f8[::1])")
 def put_rows(C, lo, up, rows, first, inf, A, bl, bu):
     """Rows ``rows`` of C with their bounds into A's rows from ``first`` on."""
     n = C.shape[1]
@@ -52,7 +56,7 @@ def put_rows(C, lo, up, rows, first, inf, A, bl, bu):
         bu[n + first + j] = min(up[r], inf)
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("i8(f8[:, ::1], f8[::1], f8[::1], f8[::1], i8, i8, f8, i8[::1], f8[::1])")
 def violated_rows(C, lo, up, x, start, stop, tol, out, amount):
     """The rows r in [start, stop) with C[r] x above up[r] + tol or below lo[r] - tol, into
     ``out``, by how much into ``amount``; returns how many."""
@@ -69,7 +73,7 @@ def violated_rows(C, lo, up, x, start, stop, tol, out, amount):
     return k
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("i8(f8[:, ::1], f8[::1], f8[::1], f8[::1], i8[::1], f8, i8[::1])")
 def active_rows(C, lo, up, x, rows, tol, out):
     """Those of ``rows`` that hold with equality at x (to tol), into ``out``; how many."""
     k = 0
@@ -84,7 +88,7 @@ def active_rows(C, lo, up, x, rows, tol, out):
     return k
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("f8(f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1])")
 def max_violation(lb, ub, C, lo, up, x):
     """The largest violation of lb <= x <= ub and lo <= C x <= up (0 when none; infinite for
     a point that is not finite)."""
@@ -101,7 +105,7 @@ def max_violation(lb, ub, C, lo, up, x):
     return worst
 
 
-@njit(cache=True)
+@MPC_KERNELS.kernel("f8(f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8, f8[:, ::1], f8[::1], i8, i8)")
 def ellipsoid_cut(T, c, M, x, tol, A, bu, row, n):
     """(c + T x)' M (c + T x), and when it exceeds 1 + tol the supporting hyperplane at the
     radial projection e_b of e = c + T x onto the boundary, g' (c + T x) <= 1 with g = M e_b,

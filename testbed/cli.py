@@ -600,6 +600,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
+    from mpc.native import KernelError, mode
+
+    try:
+        mode()  # a bad $LPV_TESTBED_KERNELS is the user's input: said before anything runs
+    except KernelError as exc:
+        print(f"testbed {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         return COMMANDS[args.command](args)
     except KeyboardInterrupt:

@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+# The compiled kernels check every call's arguments against their declared signatures in the
+# tests (mpc/native.py: the extension module's own wrappers do not), unless told otherwise.
+os.environ.setdefault("LPV_TESTBED_KERNELS", "checked")
+
 from testbed.cli import main
 
 # A subprocess that has not ended by then has hung: a guard against a test that never returns,

@@ -216,37 +216,3 @@ def test_a_run_that_starts_in_a_curve_starts_in_its_steady_turn():
     assert yaw == pytest.approx(v * kappa)
     r = Runner(circle, {"a": Straight()}, FakePlant, RunConfig(duration_s=0.2))
     assert r.start_state()[4:] == (0.0, 0.0)
-
-
-def test_no_kernel_compiles_inside_the_control_loop():
-    """Every compiled kernel (numba) has its signatures by the time the controllers and the
-    plants are built: a compile inside the loop would cost its first step a second. Counted
-    by the dispatchers' signatures before and after a run of both controllers on the sav
-    plant, on a closed path with braking (the circuits' kernels: projection, drive model,
-    lazy QP rows)."""
-    import importlib
-
-    from numba.core.registry import CPUDispatcher
-
-    from testbed.experiment import Experiment, prepare
-
-    names = ["mpc.qp_kernels", "mpc.qp_build", "mpc.compensation_compiled",
-             "mpc.project_compiled", "mpc.horizon_compiled", "mpc.prediction",
-             "testbed.plant.tyres_compiled", "testbed.plant.lowlevel_compiled"]
-    mods = [importlib.import_module(n) for n in names]
-
-    def signatures() -> dict[str, int]:
-        return {f"{m.__name__}.{k}": len(v.signatures) for m in mods
-                for k, v in vars(m).items() if isinstance(v, CPUDispatcher)}
-
-    for scen in ("paper", "hairpin"):
-        setup = prepare(Experiment(scenario=scen, controllers=("lpv", "nmpc"), plant="sav",
-                                   duration_s=4.0))
-        before = signatures()
-        # The kernels called from Python (not the helpers inlined into them) are compiled.
-        public = [k for k in before if not k.rsplit(".", 1)[1].startswith("_")]
-        assert len(public) >= 15 and all(before[k] for k in public), before
-        setup.runner().run()
-        after = signatures()
-        assert after == before, {k: (before[k], after[k]) for k in after if
-                                 after[k] != before[k]}

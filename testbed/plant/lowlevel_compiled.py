@@ -13,10 +13,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from testbed.plant.kernels import PLANT_KERNELS
 
 
-@njit(cache=True)
+@PLANT_KERNELS.kernel()
 def _push(buf, index, n, value):
     if n == 0:
         return value
@@ -27,7 +28,9 @@ def _push(buf, index, n, value):
     return out
 
 
-@njit(cache=True)
+@PLANT_KERNELS.kernel(
+    "f8(f8, f8, f8, f8, f8[::1], f8[::1], i8[::1], f8[::1], f8[::1], f8[::1], i8[::1], f8[::1], "
+    "f8[::1], f8[::1], i8[::1])")
 def lowlevel_step(a_cmd, w_cmd, omega_l, omega_r, sx, sbuf, sidx, sp, dx, dbuf, didx, dp,
                   geom, ctrl, act):
     """One physics step of the low level; writes the steering angles, their rates and the

@@ -16,15 +16,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from testbed.plant.kernels import PLANT_KERNELS
 
 
-@njit(cache=True)
+@PLANT_KERNELS.kernel()
 def _poly(c0: float, c1: float, c2: float, v: float) -> float:
     return (c0 * v + c1) * v + c2
 
 
-@njit(cache=True)
+@PLANT_KERNELS.kernel(
+    "none(f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], i8, i8[::1], i8[::1], "
+    "f8[:, ::1], f8[::1], f8[::1], f8[:, ::1])")
 def apply_tyres(qv, xpos, xmat, xipos, f_z, chassis, bodies, spins, poly, lims, patch, out):
     """Write the four wheels' tyre forces into ``out`` (xfrc_applied, rows ``bodies``).
 

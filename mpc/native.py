@@ -1,0 +1,414 @@
+"""The compiled kernels, loaded without numba at run time.
+
+The project's hot loops (the LPV MPC's QP build and horizon, the QP backends' bookkeeping, the
+compensator's prediction, the projection, the plant's tyres, low level and period loop) are
+written as plain Python functions in numba's subset, each decorated with
+:meth:`KernelLibrary.kernel` and its **explicit signature** (numba's syntax: ``f8`` float64,
+``i8`` int64, ``u8`` uint64, ``b1`` bool, ``f8[::1]`` a C-contiguous 1-D float64 array,
+``f8[:, ::1]`` 2-D, ...). A kernel without a signature is internal: it is compiled into the
+kernels that call it and is not called from Python.
+
+How a kernel runs is the ``LPV_TESTBED_KERNELS`` environment variable's choice:
+
+==========  ==================================================================================
+native      (the default) a CPython extension module compiled ahead of time by numba's
+            ``pycc`` from these very functions, once per source, numpy, Python and CPU, and
+            kept in ``$LPV_TESTBED_KERNEL_DIR`` (default ``~/.cache/lpv-testbed/kernels``).
+            Importing it takes a millisecond and does not import numba, whose import and
+            first cache load cost about half a second of every command's start-up
+            (issue 18). The first use builds it, in a subprocess (about 15 s, said on
+            stderr); should that fail (no C compiler, numba without pycc), the kernels run
+            ``jit`` instead and a :class:`NativeKernelsWarning` says why.
+jit         numba's just-in-time dispatchers with ``cache=True``, compiled for the declared
+            signature only (as strict as the extension module).
+checked     ``native`` with every call's arguments checked against the declared signature
+            (dtype, dimensions, C order): the extension's wrappers convert without checking,
+            so an argument of the wrong type would be read as raw memory. The test suite runs
+            in this mode (tests/conftest.py); it costs a few microseconds a call.
+==========  ==================================================================================
+
+Either way the machine code comes from the same numba compiler on the same functions, and
+tests/test_native.py holds the two to the same bits.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.machinery
+import importlib.util
+import os
+import subprocess
+import sys
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+MODE_ENV = "LPV_TESTBED_KERNELS"
+DIR_ENV = "LPV_TESTBED_KERNEL_DIR"
+MODES = ("native", "jit", "checked")
+
+
+class NativeKernelsWarning(UserWarning):
+    """The ahead-of-time kernels could not be built or loaded; numba's JIT runs them."""
+
+
+class KernelError(RuntimeError):
+    """A kernel called wrongly (checked mode), or a kernel library that cannot be set up."""
+
+
+def mode() -> str:
+    """The kernels' mode from ``$LPV_TESTBED_KERNELS`` (module docstring)."""
+    m = os.environ.get(MODE_ENV, "native") or "native"
+    if m not in MODES:
+        raise KernelError(f"${MODE_ENV}={m!r}: choose one of {', '.join(MODES)}")
+    return m
+
+
+def kernel_dir() -> Path:
+    """Where the extension modules are kept: ``$LPV_TESTBED_KERNEL_DIR`` or the user's cache."""
+    env = os.environ.get(DIR_ENV)
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "lpv-testbed" / "kernels"
+
+
+def _cpu_tag() -> str:
+    """What the host-tuned machine code depends on: the CPU's feature flags where Linux says
+    them (a cache shared between machines must not run one CPU's code on another)."""
+    import platform
+
+    tag = platform.machine() + platform.processor()
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith(("flags", "Features")):
+                    tag += line
+                    break
+    except OSError:
+        pass
+    return tag
+
+
+def _split_top(text: str) -> list[str]:
+    """``text`` split at the commas outside brackets."""
+    out, depth, cur = [], 0, ""
+    for ch in text:
+        if ch in "([":
+            depth += 1
+        elif ch in ")]":
+            depth -= 1
+        if ch == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+        else:
+            cur += ch
+    if cur.strip():
+        out.append(cur.strip())
+    return out
+
+
+def signature_args(signature: str) -> list[str]:
+    """The argument types of a numba signature string ``ret(arg, ...)``, as written."""
+    s = signature.strip()
+    if not s.endswith(")"):
+        raise KernelError(f"signature {signature!r}: expected 'return(arg, ...)'")
+    depth = 0
+    for i in range(len(s) - 1, -1, -1):  # the argument list is the last bracketed group
+        if s[i] == ")":
+            depth += 1
+        elif s[i] == "(":
+            depth -= 1
+            if depth == 0:
+                return _split_top(s[i + 1:-1])
+    raise KernelError(f"signature {signature!r}: unbalanced brackets")
+
+
+_SCALARS = {"f8": "float64", "i8": "int64", "u8": "uint64", "b1": "bool"}
+
+
+def _checker(spec: str) -> Callable[[Any], str | None]:
+    """A check of one argument against its declared type: None if it fits, else why not."""
+    import numpy as np
+
+    base, _, dims = spec.partition("[")
+    if base not in _SCALARS:
+        raise KernelError(f"argument type {spec!r}: only {', '.join(_SCALARS)} and their "
+                          f"C-contiguous arrays are supported")
+    if not dims:
+        if base == "f8":
+            return lambda v: None if isinstance(v, (float, int, np.floating, np.integer)) \
+                and not isinstance(v, (bool, np.bool_)) else f"{type(v).__name__}, not float"
+        if base == "b1":
+            return lambda v: None if isinstance(v, (bool, np.bool_)) \
+                else f"{type(v).__name__}, not bool"
+        return lambda v: None if isinstance(v, (int, np.integer)) \
+            and not isinstance(v, (bool, np.bool_)) else f"{type(v).__name__}, not an integer"
+    ndim = dims.count(",") + 1
+    if not dims.replace(" ", "").endswith("::1]"):
+        raise KernelError(f"argument type {spec!r}: declare arrays C-contiguous ('::1' last)")
+    dtype = np.dtype(_SCALARS[base])
+
+    def check(v):
+        if not isinstance(v, np.ndarray):
+            return f"{type(v).__name__}, not an array"
+        if v.dtype != dtype or v.ndim != ndim:
+            return f"{v.dtype} array of {v.ndim} dimensions, not {dtype} of {ndim}"
+        if not v.flags.c_contiguous or not v.flags.aligned:
+            return "an array that is not C-contiguous"
+        return None
+
+    return check
+
+
+class Kernel:
+    """One compiled function: call it as the Python function it is written as."""
+
+    __slots__ = ("_impl", "dispatcher", "library", "name", "py_func", "signature")
+
+    def __init__(self, library: KernelLibrary, py_func: Callable, signature: str | None):
+        self.library = library
+        self.py_func = py_func
+        self.name = py_func.__name__
+        self.signature = signature
+        self._impl: Callable = self._first_call
+        self.dispatcher = None  # the numba dispatcher, where this process made one
+
+    @property
+    def exported_name(self) -> str:
+        """The name in the extension module: the defining module's last part and the name."""
+        return f"{self.py_func.__module__.rsplit('.', 1)[-1]}__{self.name}"
+
+    def __call__(self, *args):
+        return self._impl(*args)
+
+    def _first_call(self, *args):
+        self.library.load()
+        return self._impl(*args)
+
+    def __repr__(self) -> str:
+        return f"<kernel {self.py_func.__module__}.{self.name} {self.signature or '(internal)'}>"
+
+
+class CallStub:
+    """A numba intrinsic's stand-in in a kernel's globals (the intrinsic is defined by
+    :mod:`mpc.native_build` when the kernels are compiled); called from Python, ``py``."""
+
+    def __init__(self, name: str, py: Callable):
+        self.name = name
+        self.py = py
+
+    def __call__(self, *args):
+        return self.py(*args)
+
+
+def _py_call_void2(address: int, a: int, b: int) -> None:
+    import ctypes
+
+    ctypes.CFUNCTYPE(None, ctypes.c_uint64, ctypes.c_uint64)(address)(a, b)
+
+
+#: ``call_void2(address, a, b)``: calls the C function ``void f(uint64, uint64)`` at ``address``
+#: (MuJoCo's ``mj_step1``/``mj_step2`` with the model's and data's pointers); compiled, an
+#: indirect call that holds no address, so the machine code can be kept on disk.
+call_void2 = CallStub("call_void2", _py_call_void2)
+
+
+_LIBRARIES: list[KernelLibrary] = []
+
+
+class KernelLibrary:
+    """The kernels of a set of modules, compiled together into one extension module."""
+
+    def __init__(self, name: str, modules: tuple[str, ...], spec: str) -> None:
+        self.name = name
+        self.modules = modules
+        self.spec = spec  # "module:attribute" naming this object, for the build subprocess
+        self.kernels: list[Kernel] = []
+        self.loaded_mode: str | None = None
+        self.path: Path | None = None
+        self.fallback_reason: str | None = None
+        _LIBRARIES.append(self)
+
+    def kernel(self, signature: str | Callable | None = None) -> Callable:
+        """Decorator: ``@LIB.kernel("f8(f8[::1], i8)")``, or ``@LIB.kernel()`` for an internal
+        kernel called only by other kernels."""
+        if callable(signature):  # used bare
+            return self.kernel(None)(signature)
+
+        def wrap(fn: Callable) -> Kernel:
+            if signature is not None:
+                signature_args(signature)  # a malformed one fails at import, not at build
+            k = Kernel(self, fn, signature)
+            self.kernels.append(k)
+            return k
+
+        return wrap
+
+    # -- what identifies one build -------------------------------------------------------
+    def key(self) -> str:
+        """Hash of the kernels' sources, this machinery's, numpy's version, Python's ABI and the
+        CPU: a change to any of them makes a new extension module."""
+        import numpy
+
+        h = hashlib.sha256()
+        files = [importlib.util.find_spec(m).origin for m in self.modules]
+        files += [__file__, str(Path(__file__).with_name("native_build.py"))]
+        for f in files:
+            h.update(Path(f).read_bytes())
+        h.update(numpy.__version__.encode())
+        h.update(sys.version.encode())
+        h.update(_cpu_tag().encode())
+        return h.hexdigest()[:16]
+
+    def module_name(self) -> str:
+        return f"_{self.name}_{self.key()}"
+
+    def module_path(self) -> Path:
+        suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+        return kernel_dir() / f"{self.module_name()}{suffix}"
+
+    # -- loading -------------------------------------------------------------------------
+    def _import_all(self) -> None:
+        for m in self.modules:
+            importlib.import_module(m)
+
+    def load(self, force_mode: str | None = None) -> str:
+        """Bind every kernel to its compiled code (the mode's; module docstring); the mode
+        that is in use. Called by the first kernel call (each module's ``warm`` makes that
+        happen when a controller or plant is built, so never inside a control loop)."""
+        if self.loaded_mode is not None and force_mode is None:
+            return self.loaded_mode
+        self._import_all()
+        want = force_mode or mode()
+        if want == "jit":
+            self._bind_jit()
+            return self.loaded_mode
+        try:
+            module = self._native_module()
+        except KernelError as exc:
+            self.fallback_reason = str(exc)
+            warnings.warn(f"testbed kernels ({self.name}): {exc}; running them with numba's "
+                          f"JIT instead (slower start-up)", NativeKernelsWarning, stacklevel=2)
+            self._bind_jit()
+            return self.loaded_mode
+        for k in self.kernels:
+            if k.signature is None:
+                k._impl = _internal(k)
+                continue
+            f = getattr(module, k.exported_name)
+            k._impl = _checked(k, f) if want == "checked" else f
+        self.loaded_mode = want
+        return want
+
+    def _bind_jit(self) -> None:
+        from mpc.native_build import jit_dispatchers
+
+        for k, d in zip(self.kernels, jit_dispatchers(self), strict=True):
+            k._impl = d if k.signature is not None else _internal(k)
+        self.loaded_mode = "jit"
+
+    def _native_module(self):
+        path = self.module_path()
+        if not path.exists():
+            self._build(path)
+        spec = importlib.util.spec_from_file_location(self.module_name(), path)
+        try:
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+        except ImportError as exc:
+            raise KernelError(f"{path}: cannot be loaded ({exc}); delete it to rebuild") from None
+        self.path = path
+        return module
+
+    def _build(self, path: Path) -> None:
+        """Build the extension module into ``path`` in a subprocess (numba and the C compiler
+        stay out of this process), one process at a time per folder."""
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise KernelError(f"{path.parent}: cannot be created ({exc.strerror})") from None
+        with _lock(path.with_suffix(".lock")):
+            if path.exists():  # another process built it meanwhile
+                return
+            print(f"testbed: compiling the {self.name} kernels once (about 15 s) into "
+                  f"{path.parent}", file=sys.stderr, flush=True)
+            env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+            proc = subprocess.run(
+                [sys.executable, "-c", "import sys; from mpc.native_build import main; "
+                 "sys.exit(main(sys.argv[1:]))", self.spec, str(path)],
+                capture_output=True, text=True, env=env, check=False)
+            if proc.returncode != 0 or not path.exists():
+                lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
+                raise KernelError("the ahead-of-time build failed: "
+                                  + (lines[-1] if lines else f"exit {proc.returncode}"))
+
+
+def _internal(k: Kernel) -> Callable:
+    def refuse(*args):
+        raise KernelError(f"{k.py_func.__module__}.{k.name} is an internal kernel (no "
+                          f"signature): it runs inside the kernels that call it; call "
+                          f"{k.name}.py_func for its Python reference")
+    return refuse
+
+
+def _checked(k: Kernel, f: Callable) -> Callable:
+    specs = signature_args(k.signature)
+    checks = [_checker(s) for s in specs]
+    where = f"{k.py_func.__module__}.{k.name}"
+    names = k.py_func.__code__.co_varnames[:len(specs)]
+
+    def call(*args):
+        if len(args) != len(checks):
+            raise KernelError(f"{where}: {len(args)} arguments, the signature has "
+                              f"{len(checks)}")
+        for i, (c, v) in enumerate(zip(checks, args, strict=True)):
+            why = c(v)
+            if why is not None:
+                raise KernelError(f"{where}: argument {i} ({names[i]}) is {why} "
+                                  f"(declared {specs[i]})")
+        return f(*args)
+
+    return call
+
+
+class _lock:
+    """An exclusive lock on a file (POSIX ``flock``; elsewhere none, the rename is atomic)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.fh = None
+
+    def __enter__(self):
+        try:
+            import fcntl
+        except ImportError:
+            return self
+        self.fh = open(self.path, "w")
+        fcntl.flock(self.fh, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fh is not None:
+            self.fh.close()
+
+
+#: The MPC side's kernels (mpc/ never imports testbed/).
+MPC_KERNELS = KernelLibrary(
+    "mpc",
+    ("mpc.prediction", "mpc.horizon_compiled", "mpc.qp_build", "mpc.qp_kernels",
+     "mpc.compensation_compiled", "mpc.project_compiled"),
+    "mpc.native:MPC_KERNELS")
+
+
+def status() -> dict[str, dict]:
+    """Each loaded library's mode, file and fallback reason (for the bench's JSON)."""
+    return {lib.name: {"mode": lib.loaded_mode, "path": str(lib.path) if lib.path else None,
+                       "fallback": lib.fallback_reason} for lib in _LIBRARIES}
+
+
+__all__ = ["DIR_ENV", "MODES", "MODE_ENV", "MPC_KERNELS", "CallStub", "Kernel", "KernelError",
+           "KernelLibrary", "NativeKernelsWarning", "call_void2", "kernel_dir", "mode",
+           "signature_args", "status"]

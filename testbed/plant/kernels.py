@@ -1,0 +1,12 @@
+"""The plant's compiled kernels as one library (:mod:`mpc.native`): the tyre forces, the low
+level and the period loop, compiled ahead of time into one extension module."""
+
+from mpc.native import KernelLibrary
+
+PLANT_KERNELS = KernelLibrary(
+    "plant",
+    ("testbed.plant.tyres_compiled", "testbed.plant.lowlevel_compiled",
+     "testbed.plant.period_compiled"),
+    "testbed.plant.kernels:PLANT_KERNELS")
+
+__all__ = ["PLANT_KERNELS"]

@@ -1,0 +1,242 @@
+"""The compiled kernels' machinery (mpc/native.py, mpc/native_build.py): the ahead-of-time
+extension module and numba's JIT give the same bits, a run with the module does not import
+numba, a build that cannot be made falls back to the JIT and says so, concurrent builds build
+once, and checked mode names a wrongly typed argument."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpc import native
+from tests.conftest import HANG_GUARD_S
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# A small library of its own: an internal kernel, a kernel calling it, one calling a C function
+# through its address (call_void2, as the plant calls MuJoCo), one returning a tuple.
+DEMO = '''
+import numpy as np
+from mpc.native import KernelLibrary, call_void2
+
+LIB = KernelLibrary("demo{tag}", ("{mod}",), "{mod}:LIB")
+
+
+@LIB.kernel()
+def _twice(x):
+    return 2.0 * x
+
+
+@LIB.kernel("f8(f8[::1], i8)")
+def total(a, n):
+    acc = 0.0
+    for i in range(n):
+        acc += _twice(a[i]) / 3.0
+    return acc
+
+
+@LIB.kernel("UniTuple(f8, 2)(f8[:, ::1])")
+def corners(m):
+    return m[0, 0], m[-1, -1]
+
+
+@LIB.kernel("none(u8, u8, u8)")
+def call(address, a, b):
+    call_void2(address, a, b)
+'''
+
+
+def _demo(tmp_path: Path, tag: str) -> tuple[str, Path]:
+    mod = f"knative_demo_{tag}"
+    (tmp_path / f"{mod}.py").write_text(DEMO.format(tag=tag, mod=mod))
+    return mod, tmp_path
+
+
+def _env(kernel_dir: Path, mode: str, extra_path: Path | None = None) -> dict:
+    path = os.pathsep.join(p for p in (str(extra_path or ""), str(ROOT),
+                                       os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "PYTHONPATH": path, native.DIR_ENV: str(kernel_dir),
+            native.MODE_ENV: mode}
+
+
+PROBE = '''
+import ctypes, json, sys, warnings
+import numpy as np
+import {mod} as d
+seen = []
+cb = ctypes.CFUNCTYPE(None, ctypes.c_uint64, ctypes.c_uint64)(lambda a, b: seen.append((a, b)))
+a = np.linspace(0.1, 1.7, 7)
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    t = d.total(a, 7)
+c = d.corners(np.arange(6.0).reshape(2, 3))
+d.call(ctypes.cast(cb, ctypes.c_void_p).value, 3, 2 ** 63 + 5)
+print(json.dumps({{"total": t.hex(), "corners": list(c), "seen": seen,
+                  "mode": d.LIB.loaded_mode, "numba": "numba" in sys.modules,
+                  "warnings": [str(x.message) for x in w]}}))
+'''
+
+
+def _probe(mod: str, env: dict) -> dict:
+    proc = subprocess.run([sys.executable, "-c", PROBE.format(mod=mod)], env=env,
+                          capture_output=True, text=True, timeout=HANG_GUARD_S, check=False)
+    assert proc.returncode == 0, proc.stderr
+    return {**json.loads(proc.stdout.splitlines()[-1]), "stderr": proc.stderr}
+
+
+def test_the_extension_module_is_the_jit_and_needs_no_numba(tmp_path):
+    """The same kernels ahead of time and just in time: the same bits (a float's hex), a
+    tuple return, a C function called through its address with two 64-bit arguments (one
+    above 2^63, so unsigned); the extension module's process never imports numba, and the
+    second process loads what the first built (said once on stderr)."""
+    mod, path = _demo(tmp_path, "a")
+    kdir = tmp_path / "kernels"
+    first = _probe(mod, _env(kdir, "native", path))
+    again = _probe(mod, _env(kdir, "native", path))
+    jit = _probe(mod, _env(kdir, "jit", path))
+    expected = sum(2.0 * x / 3.0 for x in np.linspace(0.1, 1.7, 7))
+    for r in (first, again, jit):
+        assert r["total"] == expected.hex()  # the same operations in the same order
+        assert r["corners"] == [0.0, 5.0]
+        assert r["seen"] == [[3, 2 ** 63 + 5]]
+        assert r["warnings"] == []
+    assert (first["mode"], again["mode"], jit["mode"]) == ("native", "native", "jit")
+    assert not first["numba"] and not again["numba"] and jit["numba"]
+    assert "compiling the demoa kernels once" in first["stderr"]
+    assert "compiling" not in again["stderr"]
+    assert len([p for p in kdir.iterdir() if not p.name.endswith(".lock")]) == 1
+
+
+def test_concurrent_first_uses_build_once(tmp_path):
+    """Two processes that need a library not yet built: one builds it (under the folder's
+    lock), the other waits and loads it; both get its numbers."""
+    mod, path = _demo(tmp_path, "b")
+    env = _env(tmp_path / "kernels", "native", path)
+    procs = [subprocess.Popen([sys.executable, "-c", PROBE.format(mod=mod)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=HANG_GUARD_S) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    said = sum("compiling the demob kernels once" in err for _, err in outs)
+    assert said == 1
+    assert all(json.loads(o.splitlines()[-1])["mode"] == "native" for o, _ in outs)
+
+
+def test_a_build_that_cannot_be_made_falls_back_to_the_jit_and_says_why(tmp_path):
+    """A kernel folder that cannot be created (a file stands where it should be): the
+    kernels run on numba's JIT, with the same numbers, and a NativeKernelsWarning names the
+    folder. A library whose build subprocess fails: its last line is the reason."""
+    mod, path = _demo(tmp_path, "c")
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    r = _probe(mod, _env(blocker / "kernels", "native", path))
+    assert r["mode"] == "jit" and r["numba"]
+    assert r["total"] == _probe(mod, _env(tmp_path / "k2", "jit", path))["total"]
+    assert len(r["warnings"]) == 1 and "cannot be created" in r["warnings"][0]
+    assert "not-a-folder" in r["warnings"][0] and "JIT" in r["warnings"][0]
+
+    lib = native.KernelLibrary("broken", (), "no_such_module_here:LIB")
+    with pytest.raises(native.KernelError, match=r"build failed: .*no_such_module_here"):
+        lib._build(tmp_path / "k3" / "x.so")
+    native._LIBRARIES.remove(lib)
+
+
+def test_checked_mode_names_the_argument_and_its_declared_type():
+    """The extension's wrappers read an argument as its declared type without checking;
+    checked mode (the suite's) refuses anything else, naming the kernel, the argument and
+    the declaration; the internal kernels are not callable from Python."""
+    from mpc import qp_build
+
+    if qp_build.spd_inverse.library.load() != "checked":
+        pytest.skip("the suite runs the kernels checked unless told otherwise")
+    good = np.eye(3)
+    assert qp_build.spd_inverse(good, np.zeros((3, 3)))
+    cases = [
+        ((np.eye(3).astype(np.float32), np.zeros((3, 3))), "float32 array"),
+        ((np.eye(3)[:, ::-1], np.zeros((3, 3))), "not C-contiguous"),
+        ((np.eye(3).ravel(), np.zeros((3, 3))), "of 1 dimensions, not float64 of 2"),
+        ((good,), "1 arguments, the signature has 2"),
+        (([[1.0]], np.zeros((3, 3))), "list, not an array"),
+    ]
+    for args, why in cases:
+        with pytest.raises(native.KernelError, match=why) as exc:
+            qp_build.spd_inverse(*args)
+        assert "mpc.qp_build.spd_inverse" in str(exc.value)
+    from mpc import horizon_compiled
+
+    with pytest.raises(native.KernelError, match="internal kernel"):
+        horizon_compiled._cell(0.1, 0.1, 3)
+    checks = {spec: native._checker(spec) for spec in ("f8", "i8", "b1", "u8")}
+    assert checks["f8"](1) is None and checks["f8"](True) is not None
+    assert checks["i8"](np.int64(3)) is None and checks["i8"](3.0) is not None
+    assert checks["b1"](np.bool_(True)) is None and checks["b1"](1) is not None
+    with pytest.raises(native.KernelError, match="C-contiguous"):
+        native._checker("f8[:]")
+
+
+def test_signature_parsing():
+    assert native.signature_args("UniTuple(f8, 2)(f8[:, ::1], i8)") == ["f8[:, ::1]", "i8"]
+    assert native.signature_args("none()") == []
+    assert native.signature_args("Tuple((f8, i8))(f8, b1)") == ["f8", "b1"]
+    with pytest.raises(native.KernelError):
+        native.signature_args("f8")
+
+
+def test_the_key_follows_the_source(tmp_path, monkeypatch):
+    """Editing a kernel's module makes a new extension module (the old one is not loaded)."""
+    mod, path = _demo(tmp_path, "d")
+    monkeypatch.syspath_prepend(str(path))
+    lib = native.KernelLibrary("keyed", (mod,), f"{mod}:LIB")
+    k1 = lib.key()
+    src = path / f"{mod}.py"
+    src.write_text(src.read_text() + "\n# edited\n")
+    assert lib.key() != k1
+    native._LIBRARIES.remove(lib)
+
+
+def test_a_bad_mode_is_one_line_and_exit_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "testbed.entry", "scenarios"],
+                          env={**os.environ, native.MODE_ENV: "fast"}, capture_output=True,
+                          text=True, timeout=HANG_GUARD_S, check=False)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "testbed scenarios: error: $LPV_TESTBED_KERNELS='fast': choose one of native, jit, checked"]
+
+
+def test_a_run_needs_no_numba_and_no_compile_in_its_loop(tmp_path):
+    """Both libraries are bound when the controllers and the plants are built, before the
+    loop (a compile there would cost its first step seconds), and a run of both MPCs on the
+    sav plant, on a closed path with braking too (the circuits' kernels), never imports numba,
+    so nothing can compile at all (in a fresh interpreter: this one may have imported it)."""
+    code = textwrap.dedent('''
+        import json, sys
+        from mpc.native import MPC_KERNELS
+        from testbed.plant.kernels import PLANT_KERNELS
+        from testbed.experiment import Experiment, prepare
+        out = {}
+        for scen in ("paper", "hairpin"):
+            setup = prepare(Experiment(scenario=scen, controllers=("lpv", "nmpc"),
+                                       plant="sav", duration_s=4.0))
+            setup.plant_factory()
+            out[scen] = [MPC_KERNELS.loaded_mode, PLANT_KERNELS.loaded_mode]
+            runs = setup.runner().run()
+            out[scen].append(sorted(r.status for r in runs.values()))
+        out["numba"] = "numba" in sys.modules
+        print(json.dumps(out))
+    ''')
+    env = {**os.environ, native.MODE_ENV: "native",
+           "LPV_TESTBED_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=HANG_GUARD_S, check=False)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.splitlines()[-1])
+    for scen in ("paper", "hairpin"):
+        assert r[scen] == ["native", "native", ["completed", "completed"]]
+    assert r["numba"] is False
