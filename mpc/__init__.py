@@ -1,7 +1,8 @@
 """Integrated longitudinal/lateral LPV MPC for trajectory tracking (and its NMPC benchmark).
 
-Pure numerics: this package never imports ``mujoco``, ``testbed`` or matplotlib and does no
-file I/O (tests/test_hygiene.py imports it with them blocked). Modules, one line each:
+Pure numerics: this package never imports ``mujoco``, ``testbed`` or matplotlib (tests/
+test_hygiene.py imports it with them blocked) and does no file I/O but the compiled kernels'
+cache (:mod:`mpc.native`). Modules, one line each:
 
 - :mod:`mpc.vehicle`: the car's identified parameters, actuator limits and actuator model.
 - :mod:`mpc.models`: kinematic (eq. 2), Frenet (eq. 5) and LPV (eqs. 8-11) models, scaling.
@@ -18,16 +19,19 @@ file I/O (tests/test_hygiene.py imports it with them blocked). Modules, one line
 - :mod:`mpc.prediction`: the LPV prediction model (Euler or ZOH) and its condensing (eqs. 11-14).
 - :mod:`mpc.terminal`: terminal cost and set from LMIs, checked (section 4).
 - :mod:`mpc.qp`: the QP record and its backends (DAQP, OSQP, Clarabel).
-- :mod:`mpc.qp_build`: the condensed QP and its cost, compiled (numba).
-- :mod:`mpc.project_compiled`: the projection onto the reference, compiled (numba).
+- :mod:`mpc.qp_build`: the condensed QP and its cost, compiled (mpc.native).
+- :mod:`mpc.project_compiled`: the projection onto the reference, compiled (mpc.native).
 - :mod:`mpc.qp_kernels`: the QP backends' bookkeeping loops (DAQP's rows, cuts, checks),
-  compiled (numba).
-- :mod:`mpc.horizon_compiled`: the reference over the LPV MPC's horizon, compiled (numba).
+  compiled (mpc.native).
+- :mod:`mpc.horizon_compiled`: the reference over the LPV MPC's horizon, compiled (mpc.native).
 - :mod:`mpc.lpv_mpc`: the LPV MPC step (eqs. 15-23).
 - :mod:`mpc.nmpc`: the NMPC benchmark, CasADi + IPOPT (section 5).
 - :mod:`mpc.nmpc_rti`: a real-time-iteration NMPC, one SQP step per period.
 - :mod:`mpc.compensation`: delay and understeer compensation around any controller.
-- :mod:`mpc.compensation_compiled`: its prediction's lookups and RK4 loop, compiled (numba).
+- :mod:`mpc.compensation_compiled`: its prediction's lookups and RK4 loop, compiled (mpc.native).
+- :mod:`mpc.native`: the compiled kernels: declared signatures, loaded from an extension module
+  built ahead of time (no numba at run time), or numba's JIT.
+- :mod:`mpc.native_build`: the kernels compiled with numba (pycc ahead of time, or JIT).
 - :mod:`mpc.baselines`: the classic trackers beside the MPCs: pure pursuit, Stanley, an LQR on
   the LPV model.
 """

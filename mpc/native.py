@@ -312,8 +312,18 @@ class KernelLibrary:
 
     def _native_module(self):
         path = self.module_path()
+        failed = path.with_suffix(".failed")
+        if failed.exists():  # this very build failed before: not tried again at every run
+            raise KernelError(f"{failed.read_text().strip()} (delete {failed} to try again)")
         if not path.exists():
-            self._build(path)
+            try:
+                self._build(path)
+            except KernelError as exc:
+                try:
+                    failed.write_text(str(exc) + "\n")
+                except OSError:
+                    pass
+                raise
         spec = importlib.util.spec_from_file_location(self.module_name(), path)
         try:
             module = importlib.util.module_from_spec(spec)

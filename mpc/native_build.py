@@ -89,6 +89,7 @@ def build(lib: native.KernelLibrary, target: Path) -> None:
     name = target.name.split(".", 1)[0]
     tmp = Path(tempfile.mkdtemp(prefix=name + "-", dir=target.parent))
     try:
+        _probe_compiler(tmp)  # before pycc's machine code, which takes most of the time
         cc = CC(name)
         cc.output_dir = str(tmp)
         cc.target_cpu = "host"
@@ -104,6 +105,26 @@ def build(lib: native.KernelLibrary, target: Path) -> None:
         os.replace(built[0], target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _probe_compiler(folder: Path) -> None:
+    """Compile an empty C file with the compiler pycc will use; a clear error if there is none."""
+    from setuptools._distutils.ccompiler import new_compiler
+    from setuptools._distutils.sysconfig import customize_compiler
+
+    src = folder / "probe.c"
+    src.write_text("int lpv_testbed_probe(void) { return 0; }\n")
+    compiler = new_compiler()
+    customize_compiler(compiler)
+    try:
+        compiler.compile([str(src)], output_dir=str(folder))
+    except Exception as exc:  # distutils' errors come from either of its two copies
+        raise SystemExit(f"no working C compiler ({one_line(exc)})") from None
+
+
+def one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__
 
 
 def main(argv: list[str]) -> int:

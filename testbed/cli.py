@@ -586,6 +586,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # error that the checks give: the checks speak, the warnings do not.
         with warnings.catch_warnings(), handling():
             warnings.simplefilter("ignore", RuntimeWarning)
+            warnings.showwarning = _show_warning
             return _dispatch(args)
     finally:
         sys.stdout = out._s
@@ -597,6 +598,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 os.dup2(devnull, sys.stdout.fileno())
             except (OSError, ValueError):
                 pass
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line on stderr, ``testbed: warning: ...`` (no source line)."""
+    print(f"testbed: warning: {message}", file=sys.stderr)
 
 
 def _dispatch(args: argparse.Namespace) -> int:
