@@ -9,7 +9,8 @@ reference that tests/test_compensation.py compares these with, to 1e-12).
 - :func:`drive_run` is ``DriveModel._run`` (the lag's exact response to an input linear over
   each 5 ms step) and :func:`drive_speeds` ``DriveModel.predict`` read at the grid times.
 
-Compiled with ``cache=True`` and warmed when the compensator is built (:func:`warm`).
+Compiled as :mod:`mpc.native` kernels
+and warmed when the compensator is built (:func:`warm`).
 """
 
 from __future__ import annotations
@@ -148,7 +149,7 @@ def drive_speeds(y, t0, horizon, sent, delay, ts, tau, h, d_hat, g0, gh, n_grid,
 
 
 def warm() -> None:
-    """Compile (or load from the disk cache) before any control loop runs."""
+    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
     rk4(np.zeros(7), np.zeros(3), np.ones(3), 1, 0.01, 0.05, True, 0.2, 0.1, 0.1, 1.0, 0.01,
         0.5, 2.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.2)
     sent = np.array([[0.0, 1.0, 0.1]])

@@ -5,7 +5,8 @@ The same arithmetic as :meth:`mpc.reference.Trajectory.time_at` (through ``sampl
 :meth:`~mpc.reference.Trajectory.s_at_time`, :meth:`~mpc.reference.Trajectory.speed_curvature`
 and :meth:`~mpc.reference.Trajectory.heading` on the trajectory's own tables (the readable
 reference, which tests/test_lpv_mpc.py compares this with), without numpy's per-call cost on
-eleven points. Compiled with ``cache=True`` and warmed when the controller is built.
+eleven points. Compiled as :mod:`mpc.native` kernels
+and warmed when the controller is built.
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ def s_at_time(traj, t: float) -> float:
 
 
 def warm() -> None:
-    """Compile (or load from the disk cache) before any control loop runs."""
+    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
     g = np.linspace(0.0, 1.0, 5)
     out = np.zeros(3)
     for closed in (False, True):

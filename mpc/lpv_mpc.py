@@ -67,7 +67,7 @@ _F24 = np.vstack([
     np.array([[1, a, b, c] for a in (1, -1) for b in (1, -1) for c in (1, -1)], dtype=float),
 ])
 _H24 = np.concatenate([np.full(4, 1 / math.sqrt(2)), np.full(8, math.sqrt(2))])
-# Placeholders for the one-call build's unused arguments (numba wants arrays of the types).
+# Placeholders for the one-call build's unused arguments (the kernel's signature wants arrays).
 _NO_Y = np.zeros((3, NX, NX))
 _NO_BOX = np.zeros(2)
 _NOT_PD = "the terminal set's Y(rho_N) is not positive definite"
@@ -218,7 +218,7 @@ class LPVMPC:
             self._Ys = np.ascontiguousarray(np.asarray(self.terminal.Y, dtype=float))
             self._rho_box = (np.asarray(self.terminal.box.rho_min, dtype=float),
                              np.asarray(self.terminal.box.rho_max, dtype=float))
-        if compiled:  # compiled (or loaded from the disk cache) now, not in the loop
+        if compiled:  # the compiled kernels loaded now, not in the loop
             qp_build.warm(n_h)
             horizon_compiled.warm()
             self._one_call = self._one_call_setup()

@@ -48,6 +48,7 @@ from typing import Any
 MODE_ENV = "LPV_TESTBED_KERNELS"
 DIR_ENV = "LPV_TESTBED_KERNEL_DIR"
 MODES = ("native", "jit", "checked")
+KEEP_BUILDS = 4  # extension modules kept per library in the kernel folder
 
 
 class NativeKernelsWarning(UserWarning):
@@ -354,6 +355,20 @@ class KernelLibrary:
                 lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
                 raise KernelError("the ahead-of-time build failed: "
                                   + (lines[-1] if lines else f"exit {proc.returncode}"))
+            self._prune(path)
+
+    def _prune(self, keep: Path, n: int = KEEP_BUILDS) -> None:
+        """Delete this library's older builds beyond the ``n`` newest (each source edit makes
+        one; another checkout's build is rebuilt if it was among them)."""
+        suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+        old = sorted((p for p in keep.parent.glob(f"_{self.name}_*{suffix}") if p != keep),
+                     key=lambda p: p.stat().st_mtime, reverse=True)[n - 1:]
+        for p in old:
+            for q in (p, p.with_suffix(".lock"), p.with_suffix(".failed")):
+                try:
+                    q.unlink()
+                except OSError:
+                    pass
 
 
 def _internal(k: Kernel) -> Callable:

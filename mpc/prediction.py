@@ -40,7 +40,7 @@ class PredictionModel:
     """A_z(rho), B_z(rho) of the model the MPC predicts with (module docstring), with the
     numbers that do not depend on rho computed once (the controller calls it every step).
 
-    With ``compiled``, :meth:`at` on a horizon's 1-D rho runs :func:`_zoh_scaled` (numba)
+    With ``compiled``, :meth:`at` on a horizon's 1-D rho runs :func:`_zoh_scaled` (compiled)
     for the ZOH model: the same formula as :func:`mpc.models.lpv_zoh` and the scaling, in plain
     loops (tests/test_lpv_mpc.py holds it to 1e-12 against this numpy reference)."""
 

@@ -5,7 +5,8 @@ which tests/test_frenet.py compares this with): the closest table point within t
 window (a 2 cm stride; the whole path when the minimum falls on the window's edge), then
 Newton's method on (p - r(s)) . t(s) = 0 over the trajectory's cubic Hermite tables. Every
 period projects the car's pose and the predicted one, and at about 40 numpy calls each the
-Python took 20-35 us. Compiled with ``cache=True`` and warmed when a tracker is built.
+Python took 20-35 us. Compiled as :mod:`mpc.native` kernels
+and warmed when a tracker is built.
 """
 
 from __future__ import annotations
@@ -137,7 +138,7 @@ def project_pose(traj: Trajectory, x: float, y: float, psi: float, s_hint: float
 
 
 def warm() -> None:
-    """Compile (or load from the disk cache) before any control loop runs."""
+    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
     t = np.linspace(0.0, 1.0, 11)
     z = np.zeros(11)
     for closed in (True, False):

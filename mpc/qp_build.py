@@ -13,7 +13,8 @@ run in another order than BLAS's), written into arrays the controller allocates 
 - :func:`lpv_step_qp`: all of one step's QP (horizon, rho, model, the above) in one call, and
   :func:`plan_states`: the plan's states and terminal value from the solution.
 
-Compiled with ``cache=True`` and warmed when the controller is built (:func:`warm`), so no
+Compiled as :mod:`mpc.native` kernels
+and warmed when the controller is built (:func:`warm`), so no
 compilation happens in a control loop.
 """
 
@@ -292,7 +293,7 @@ def plan_states(Phi, G, z0, U, zref, Pset, has_set, sc, z_phys):
 
 
 def warm(n_h: int = 2) -> None:
-    """Compile (or load from the disk cache) before any control loop runs."""
+    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
     nx, nu = 4, 2
     n, ne = nu * n_h, nx * n_h
     condensed_qp(np.zeros((n_h, nx, nx)), np.zeros((n_h, nx, nu)), np.zeros(nx),

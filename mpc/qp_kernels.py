@@ -141,7 +141,7 @@ def ellipsoid_cut(T, c, M, x, tol, A, bu, row, n):
 
 
 def warm() -> None:
-    """Compile (or load from the disk cache) before any control loop runs."""
+    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
     C, v, x = np.zeros((3, 2)), np.zeros(3), np.zeros(2)
     A, b = np.zeros((4, 2)), np.zeros(6)
     fill_daqp(C, v, v, x, x, 1, 2, 1e30, A, b, b.copy())

@@ -56,8 +56,13 @@ def environment() -> dict:
             pk[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             pk[p] = None
+    from mpc.native import status
+
+    # How the compiled kernels ran (docs/native.md): "native", or "jit" with the reason.
+    kernels = {name: k["mode"] if not k["fallback"] else f"{k['mode']} ({k['fallback']})"
+               for name, k in status().items() if k["mode"] is not None}
     return {"python": platform.python_version(), "packages": pk, "cpu": _cpu(),
-            "cores": os.cpu_count(), "git_commit": _git_commit()}
+            "cores": os.cpu_count(), "git_commit": _git_commit(), "kernels": kernels}
 
 
 def build_summary(

@@ -240,3 +240,21 @@ def test_a_run_needs_no_numba_and_no_compile_in_its_loop(tmp_path):
     for scen in ("paper", "hairpin"):
         assert r[scen] == ["native", "native", ["completed", "completed"]]
     assert r["numba"] is False
+
+
+def test_old_builds_are_pruned(tmp_path):
+    """A build keeps the library's KEEP_BUILDS newest modules (each source edit makes one)."""
+    import importlib.machinery
+
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    lib = native.KernelLibrary("prunable", (), "x:LIB")
+    files = [tmp_path / f"_prunable_{i:016x}{suffix}" for i in range(7)]
+    for i, f in enumerate(files):
+        f.write_bytes(b"")
+        os.utime(f, (1000 + i, 1000 + i))
+    other = tmp_path / f"_otherlib_0000000000000000{suffix}"
+    other.write_bytes(b"")
+    lib._prune(files[-1])
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted([f.name for f in files[-native.KEEP_BUILDS:]] + [other.name])
+    native._LIBRARIES.remove(lib)

@@ -39,7 +39,11 @@ def test_result_folder_matches_the_contract(result_dir):
     assert s["scenario"] == "lane-change" and s["control_period_s"] == 0.1
     assert s["physics_timestep_s"] == 0.002
     assert set(s["trajectory"]) >= {"source", "length_m", "duration_s"}
-    assert set(s["environment"]) >= {"python", "packages", "cpu", "git_commit"}
+    assert set(s["environment"]) >= {"python", "packages", "cpu", "git_commit", "kernels"}
+    from mpc.native import mode
+
+    # How the kernels ran: the suite's mode (tests/conftest.py), both libraries.
+    assert s["environment"]["kernels"] == {"mpc": mode(), "plant": mode()}
     assert set(s["controllers"]) == {"lpv", "nmpc-rti"}
     for name, c in s["controllers"].items():
         assert SUMMARY_KEYS <= set(c), name

@@ -258,7 +258,7 @@ class Plant:
         self._k_act = np.array([*self._act_steer, *self._act_steer_rate, *self._act_drive],
                                dtype=np.int64)
         self._spin_lr = (int(self._spin_dof[2]), int(self._spin_dof[3]))
-        if compiled:  # compiled (or loaded from the disk cache) now, never in the loop
+        if compiled:  # the compiled kernels loaded now, never in the loop
             warm_tyres()
             warm_lowlevel()
         self._sav = sav

@@ -4,8 +4,8 @@ The same arithmetic, in the same order, as :class:`testbed.plant.lowlevel.Steeri
 :func:`~testbed.plant.lowlevel.ackermann` and :class:`~testbed.plant.lowlevel.DriveESC` (the
 readable reference, which tests/test_plant.py compares this with), advancing *their* state
 arrays in place (``x`` and the delay lines' buffers and indices), so that either path can run
-at any step and resets stay the Python objects' own. Compiled with ``cache=True`` and warmed
-when a plant is built (:func:`warm`): no compilation happens inside a control loop.
+at any step and resets stay the Python objects' own. Compiled as :mod:`mpc.native` kernels and
+warmed when a plant is built (:func:`warm`): no compilation happens inside a control loop.
 """
 
 from __future__ import annotations
@@ -94,8 +94,8 @@ def lowlevel_step(a_cmd, w_cmd, omega_l, omega_r, sx, sbuf, sidx, sp, dx, dbuf, 
 
 
 def warm() -> None:
-    """Compile (or load from the disk cache) before any control loop runs (any numbers of the
-    right types will do)."""
+    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs (any numbers
+    of the declared types will do)."""
     lowlevel_step(0.0, 0.0, 0.0, 0.0, np.zeros(3), np.zeros(1), np.zeros(1, np.int64),
                   np.array([3.0, 0.7, 1, 0, 0, 1, 0, 0, 1.0, 0.002, 0.0]), np.zeros(3),
                   np.zeros(1), np.zeros(1, np.int64),

@@ -73,7 +73,7 @@ def run_period(n, step1, step2, m_ptr, d_ptr, sav, a_cmd, w_cmd, qv, xpos, xmat,
 
 
 def warm(steps: tuple, m_ptr: int, d_ptr: int, args: tuple) -> None:
-    """Compile (or load from the disk cache) with a plant's own argument types: zero steps."""
+    """Load the compiled kernels (:mod:`mpc.native`) with a plant's own arguments: zero steps."""
     run_period(0, steps[0], steps[1], m_ptr, d_ptr, True, 0.0, 0.0, *args)
 
 

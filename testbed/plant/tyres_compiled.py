@@ -3,8 +3,8 @@
 The same formulas as :func:`testbed.plant.tyres.wheel_force` and the plant's
 ``_apply_tyres`` (the readable reference, which tests/test_plant.py compares this with), for
 the four wheels at once, reading MuJoCo's arrays in place and writing ``xfrc_applied``. It is
-compiled with ``cache=True`` (the machine code is kept on disk beside this file, in
-``__pycache__``) and warmed when a plant is built (:func:`warm`), so that no compilation ever
+an :mod:`mpc.native` kernel (compiled ahead of time into an extension module kept in the
+user's cache) and warmed when a plant is built (:func:`warm`), so that no compilation ever
 happens inside the control loop.
 
 Measured (scripts/plant_speed.py): see BENCHMARKS.md; the forces agree with the reference to
@@ -86,7 +86,7 @@ def apply_tyres(qv, xpos, xmat, xipos, f_z, chassis, bodies, spins, poly, lims, 
 
 
 def warm() -> None:
-    """Compile (or load from the disk cache) before any control loop runs."""
+    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
     z3 = np.zeros((3, 3))
     z9 = np.zeros((3, 9))
     apply_tyres(np.zeros(12), z3, z9, z3, np.zeros(4), 0, np.array([1, 1, 1, 1]),
