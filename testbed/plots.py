@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Collection
 from pathlib import Path
 
 import matplotlib
@@ -171,6 +172,10 @@ def _plain_log(axis) -> None:
     axis.set_minor_formatter(_PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
 
 
+#: The run's figures, each ``figures/<name>.png``, in the order plot_run draws them.
+FIGURES = ("paths", "inputs", "speed_steering", "errors", "solve_time", "solve_time_hist")
+
+
 def plot_run(
     traj: Trajectory,
     runs: dict[str, list[tuple]],
@@ -180,8 +185,10 @@ def plot_run(
     limits: ActuatorLimits = SAV_LIMITS,
     bounds: dict[str, float] | None = None,
     statuses: dict[str, tuple[str, str]] | None = None,
+    only: Collection[str] | None = None,
 ) -> list[Path]:
     """The paper's figures 3 to 5 for a run, plus a solve-time histogram; returns the files.
+    ``only``: the names in :data:`FIGURES` to draw (default all of them).
 
     ``runs`` maps each controller's name to its log rows (testbed.runner.CSV_COLUMNS);
     ``bounds`` holds the lost-track bounds and the soft error box (summary.json's ``bounds``);
@@ -205,181 +212,196 @@ def plot_run(
             plt.close(fig)
         files.append(p)
 
-    # Fig. 5A: paths over the reference, with zooms at the largest errors (at the track's
-    # scale the lines of controllers a centimetre apart cover each other).
-    s = np.linspace(0, traj.total_length_m, max(int(traj.total_length_m / 0.02), 200))
-    r = traj.sample(s)
-    peaks = _peaks(data, 2, apart_m=0.1 * traj.total_length_m) if data else []
-    # A second zoom only where the error is comparable with the largest one.
-    peaks = [p for p in peaks if p[2] >= 0.25 * peaks[0][2] and p[2] > 0]
-    span = np.ptp(r.x_m), np.ptp(r.y_m)
-    fig = plt.figure(figsize=(12, 7), constrained_layout=True)
-    if span[0] > 2.2 * max(span[1], 1e-9):  # a long, flat track: the zooms go below it
-        gs = fig.add_gridspec(2, 2, height_ratios=[1.0, 1.3])
-        ax = fig.add_subplot(gs[0, :])
-        zooms = ([fig.add_subplot(gs[1, :])] if len(peaks) == 1 else
-                 [fig.add_subplot(gs[1, k]) for k in range(len(peaks))])
-    else:
-        gs = fig.add_gridspec(2, 2, width_ratios=[1.7, 1.0])
-        ax = fig.add_subplot(gs[:, 0])
-        zooms = ([fig.add_subplot(gs[:, 1])] if len(peaks) == 1 else
-                 [fig.add_subplot(gs[k, 1]) for k in range(len(peaks))])
-
-    def draw(a, lw_ref, lw, zoom=False):
-        if zoom:  # a thin line: the offsets are what the zoom is for
-            a.plot(r.x_m, r.y_m, color="k", lw=1.0, ls="--", label="reference")
+    def fig_paths() -> None:
+        # Fig. 5A: paths over the reference, with zooms at the largest errors (at the track's
+        # scale the lines of controllers a centimetre apart cover each other).
+        s = np.linspace(0, traj.total_length_m, max(int(traj.total_length_m / 0.02), 200))
+        r = traj.sample(s)
+        peaks = _peaks(data, 2, apart_m=0.1 * traj.total_length_m) if data else []
+        # A second zoom only where the error is comparable with the largest one.
+        peaks = [p for p in peaks if p[2] >= 0.25 * peaks[0][2] and p[2] > 0]
+        span = np.ptp(r.x_m), np.ptp(r.y_m)
+        fig = plt.figure(figsize=(12, 7), constrained_layout=True)
+        if span[0] > 2.2 * max(span[1], 1e-9):  # a long, flat track: the zooms go below it
+            gs = fig.add_gridspec(2, 2, height_ratios=[1.0, 1.3])
+            ax = fig.add_subplot(gs[0, :])
+            zooms = ([fig.add_subplot(gs[1, :])] if len(peaks) == 1 else
+                     [fig.add_subplot(gs[1, k]) for k in range(len(peaks))])
         else:
-            a.plot(r.x_m, r.y_m, color="0.55", lw=lw_ref, alpha=0.5, solid_capstyle="butt",
-                   label="reference")
+            gs = fig.add_gridspec(2, 2, width_ratios=[1.7, 1.0])
+            ax = fig.add_subplot(gs[:, 0])
+            zooms = ([fig.add_subplot(gs[:, 1])] if len(peaks) == 1 else
+                     [fig.add_subplot(gs[k, 1]) for k in range(len(peaks))])
+
+        def draw(a, lw_ref, lw, zoom=False):
+            if zoom:  # a thin line: the offsets are what the zoom is for
+                a.plot(r.x_m, r.y_m, color="k", lw=1.0, ls="--", label="reference")
+            else:
+                a.plot(r.x_m, r.y_m, color="0.55", lw=lw_ref, alpha=0.5, solid_capstyle="butt",
+                       label="reference")
+            for i, (n, d) in enumerate(data.items()):
+                a.plot(d["x_m"], d["y_m"], color=_colour(i), lw=lw, label=n)
+                st = statuses.get(n, ("completed", ""))[0]
+                if len(d["x_m"]):
+                    if st in ENDED_BADLY:
+                        a.plot(d["x_m"][-1], d["y_m"][-1], "X", color="#b00020", ms=11, mec="white",
+                               zorder=6, label=f"{n} {st} here")
+                    else:
+                        a.plot(d["x_m"][-1], d["y_m"][-1], "s", color=_colour(i), ms=5,
+                               mec="k", mew=0.5, zorder=5)
+            a.set_aspect("equal")
+
+        draw(ax, 4, 1.2)
+        ax.plot(r.x_m[0], r.y_m[0], ">", color="k", ms=9, zorder=6, label="start")
+        ax.plot(r.x_m[-1], r.y_m[-1], "o", mfc="white", mec="k", ms=8, zorder=6,
+                label="end of the reference")
+        ax.plot([], [], "s", color="0.5", mec="k", mew=0.5, ms=5, label="where each car ended")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title("paths over the reference (paper fig. 5A)" + suffix, fontsize=10)
+        for k, za in enumerate(zooms):
+            x, y, e = peaks[k]
+            half = max(0.02, 2.5 * e)  # the error is a fifth of the window or more
+            draw(za, 10, 1.5, zoom=True)
+            za.set_xlim(x - half, x + half)
+            za.set_ylim(y - half, y + half)
+            label = "AB"[k]
+            what = "the largest" if k == 0 else "the next largest"
+            za.set_title(f"{label}: {what} |e_y|, {100 * e:.2f} cm ({200 * half:.0f} cm window)",
+                         fontsize=9)
+            za.tick_params(labelsize=7)
+            za.xaxis.set_major_locator(MaxNLocator(4))
+            za.yaxis.set_major_locator(MaxNLocator(5))
+            za.grid(alpha=0.3)
+            # The window is too small to see at the track's scale: circle it and letter it.
+            ax.plot(x, y, "o", mfc="none", mec="k", ms=14, mew=1.2, zorder=7)
+            ax.annotate(label, (x, y), xytext=(9, 7), textcoords="offset points", fontsize=10,
+                        fontweight="bold")
+        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=5, fontsize=8)
+        save(fig, "paths.png")
+
+    def fig_inputs() -> None:
+        # Fig. 3A-B: inputs
+        fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
         for i, (n, d) in enumerate(data.items()):
-            a.plot(d["x_m"], d["y_m"], color=_colour(i), lw=lw, label=n)
-            st = statuses.get(n, ("completed", ""))[0]
-            if len(d["x_m"]):
-                if st in ENDED_BADLY:
-                    a.plot(d["x_m"][-1], d["y_m"][-1], "X", color="#b00020", ms=11, mec="white",
-                           zorder=6, label=f"{n} {st} here")
-                else:
-                    a.plot(d["x_m"][-1], d["y_m"][-1], "s", color=_colour(i), ms=5,
-                           mec="k", mew=0.5, zorder=5)
-        a.set_aspect("equal")
+            ax[0].step(d["t_s"], d["a_mps2"], where="post", color=_colour(i), lw=1, label=n)
+            ax[1].step(d["t_s"], d["w_delta_radps"], where="post", color=_colour(i), lw=1, label=n)
+        for a, lim in ((ax[0], limits.a_max_mps2), (ax[1], limits.w_delta_max_radps)):
+            a.axhline(lim, color="k", ls=":", lw=0.8)
+            a.axhline(-lim, color="k", ls=":", lw=0.8)
+            a.grid(alpha=0.3)
+            _mark_ends(a, data, statuses)
+        ax[0].set_ylabel("acceleration a (m/s²)")
+        ax[1].set_ylabel("steering rate w_δ (rad/s)")
+        ax[1].set_xlabel("t (s)")
+        ax[0].set_title("inputs (paper fig. 3A-B); dotted: limits" + suffix)
+        ax[0].legend(fontsize=8, loc="upper right")
+        save(fig, "inputs.png")
 
-    draw(ax, 4, 1.2)
-    ax.plot(r.x_m[0], r.y_m[0], ">", color="k", ms=9, zorder=6, label="start")
-    ax.plot(r.x_m[-1], r.y_m[-1], "o", mfc="white", mec="k", ms=8, zorder=6,
-            label="end of the reference")
-    ax.plot([], [], "s", color="0.5", mec="k", mew=0.5, ms=5, label="where each car ended")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title("paths over the reference (paper fig. 5A)" + suffix, fontsize=10)
-    for k, za in enumerate(zooms):
-        x, y, e = peaks[k]
-        half = max(0.02, 2.5 * e)  # the error is a fifth of the window or more
-        draw(za, 10, 1.5, zoom=True)
-        za.set_xlim(x - half, x + half)
-        za.set_ylim(y - half, y + half)
-        label = "AB"[k]
-        what = "the largest" if k == 0 else "the next largest"
-        za.set_title(f"{label}: {what} |e_y|, {100 * e:.2f} cm ({200 * half:.0f} cm window)",
-                     fontsize=9)
-        za.tick_params(labelsize=7)
-        za.xaxis.set_major_locator(MaxNLocator(4))
-        za.yaxis.set_major_locator(MaxNLocator(5))
-        za.grid(alpha=0.3)
-        # The window is too small to see at the track's scale: circle it and letter it.
-        ax.plot(x, y, "o", mfc="none", mec="k", ms=14, mew=1.2, zorder=7)
-        ax.annotate(label, (x, y), xytext=(9, 7), textcoords="offset points", fontsize=10,
-                    fontweight="bold")
-    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=5, fontsize=8)
-    save(fig, "paths.png")
+    def fig_speed_steering() -> None:
+        # Fig. 3C-D: speed and steering against their references and limits
+        fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
+        for i, (n, d) in enumerate(data.items()):
+            ax[0].plot(d["t_s"], d["v_mps"], color=_colour(i), lw=1, label=n)
+            ax[1].plot(d["t_s"], d["delta_rad"], color=_colour(i), lw=1, label=n)
+        if data:
+            d0 = next(iter(data.values()))
+            ax[0].plot(d0["t_s"], d0["v_ref_mps"], "k--", lw=1, label="reference v_r")
+            kappa = traj.curvature(d0["s_m"])
+            ax[1].plot(d0["t_s"], np.arctan(wheelbase_m * kappa), "k--", lw=1,
+                       label="reference atan(Lκ) (kinematic, eq. 2)")
+            ax[1].plot(d0["t_s"], SAV.steady_state_steering(kappa, d0["v_ref_mps"]), "k:", lw=1.2,
+                       label="atan(Lκ) + K_us v² κ (the identified car's understeer)")
+        ax[0].axhspan(limits.v_min_mps, limits.v_max_mps, color="tab:green", alpha=0.07,
+                      label=f"identified speed range {limits.v_min_mps:g}-{limits.v_max_mps:g} m/s")
+        lim = limits.delta_max_rad
+        ax[1].axhline(lim, color="tab:red", ls="-", lw=0.9, label=f"steering limit ±{lim:g} rad")
+        ax[1].axhline(-lim, color="tab:red", ls="-", lw=0.9)
+        top = max([0.05] + [float(np.abs(d["delta_rad"]).max()) for d in data.values()])
+        ax[1].set_ylim(-max(1.15 * top, 1.05 * lim if lim < 2.5 * top else 0),
+                       max(1.15 * top, 1.05 * lim if lim < 2.5 * top else 0))
+        ax[1].text(0.01, 0.03, "δ sits beyond atan(Lκ) in turns: the compensator steers for "
+                   "the identified understeer (dotted), as the real car needs",
+                   transform=ax[1].transAxes, fontsize=7.5, color="0.25",
+                   bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
+        ax[0].set_ylabel("speed v (m/s)")
+        ax[1].set_ylabel("steering angle δ (rad)")
+        ax[1].set_xlabel("t (s)")
+        for a in ax:
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7.5, loc="upper right")
+            _mark_ends(a, data, statuses)
+        ax[0].set_title("speed and steering (paper fig. 3C-D)" + suffix)
+        save(fig, "speed_steering.png")
 
-    # Fig. 3A-B: inputs
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
-    for i, (n, d) in enumerate(data.items()):
-        ax[0].step(d["t_s"], d["a_mps2"], where="post", color=_colour(i), lw=1, label=n)
-        ax[1].step(d["t_s"], d["w_delta_radps"], where="post", color=_colour(i), lw=1, label=n)
-    for a, lim in ((ax[0], limits.a_max_mps2), (ax[1], limits.w_delta_max_radps)):
-        a.axhline(lim, color="k", ls=":", lw=0.8)
-        a.axhline(-lim, color="k", ls=":", lw=0.8)
-        a.grid(alpha=0.3)
-        _mark_ends(a, data, statuses)
-    ax[0].set_ylabel("acceleration a (m/s²)")
-    ax[1].set_ylabel("steering rate w_δ (rad/s)")
-    ax[1].set_xlabel("t (s)")
-    ax[0].set_title("inputs (paper fig. 3A-B); dotted: limits" + suffix)
-    ax[0].legend(fontsize=8, loc="upper right")
-    save(fig, "inputs.png")
+    def fig_errors() -> None:
+        # Fig. 4: errors, with the soft error box and the lost-track bounds
+        fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True, constrained_layout=True)
+        for i, (n, d) in enumerate(data.items()):
+            ax[0].plot(d["t_s"], 100 * d["e_y_m"], color=_colour(i), lw=1, label=n)
+            ax[1].plot(d["t_s"], d["e_psi_rad"], color=_colour(i), lw=1, label=n)
+            ax[2].plot(d["t_s"], d["v_mps"] - d["v_ref_mps"], color=_colour(i), lw=1, label=n)
 
-    # Fig. 3C-D: speed and steering against their references and limits
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
-    for i, (n, d) in enumerate(data.items()):
-        ax[0].plot(d["t_s"], d["v_mps"], color=_colour(i), lw=1, label=n)
-        ax[1].plot(d["t_s"], d["delta_rad"], color=_colour(i), lw=1, label=n)
-    if data:
-        d0 = next(iter(data.values()))
-        ax[0].plot(d0["t_s"], d0["v_ref_mps"], "k--", lw=1, label="reference v_r")
-        kappa = traj.curvature(d0["s_m"])
-        ax[1].plot(d0["t_s"], np.arctan(wheelbase_m * kappa), "k--", lw=1,
-                   label="reference atan(Lκ) (kinematic, eq. 2)")
-        ax[1].plot(d0["t_s"], SAV.steady_state_steering(kappa, d0["v_ref_mps"]), "k:", lw=1.2,
-                   label="atan(Lκ) + K_us v² κ (the identified car's understeer)")
-    ax[0].axhspan(limits.v_min_mps, limits.v_max_mps, color="tab:green", alpha=0.07,
-                  label=f"identified speed range {limits.v_min_mps:g}-{limits.v_max_mps:g} m/s")
-    lim = limits.delta_max_rad
-    ax[1].axhline(lim, color="tab:red", ls="-", lw=0.9, label=f"steering limit ±{lim:g} rad")
-    ax[1].axhline(-lim, color="tab:red", ls="-", lw=0.9)
-    top = max([0.05] + [float(np.abs(d["delta_rad"]).max()) for d in data.values()])
-    ax[1].set_ylim(-max(1.15 * top, 1.05 * lim if lim < 2.5 * top else 0),
-                   max(1.15 * top, 1.05 * lim if lim < 2.5 * top else 0))
-    ax[1].text(0.01, 0.03, "δ sits beyond atan(Lκ) in turns: the compensator steers for the "
-               "identified understeer (dotted), as the real car needs", transform=ax[1].transAxes,
-               fontsize=7.5, color="0.25", bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
-    ax[0].set_ylabel("speed v (m/s)")
-    ax[1].set_ylabel("steering angle δ (rad)")
-    ax[1].set_xlabel("t (s)")
-    for a in ax:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7.5, loc="upper right")
-        _mark_ends(a, data, statuses)
-    ax[0].set_title("speed and steering (paper fig. 3C-D)" + suffix)
-    save(fig, "speed_steering.png")
+        def peak(key, f=lambda d, k: d[k]):
+            return max([0.0] + [float(np.abs(f(d, key)).max()) for d in data.values()
+                                if len(d[key])])
 
-    # Fig. 4: errors, with the soft error box and the lost-track bounds
-    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True, constrained_layout=True)
-    for i, (n, d) in enumerate(data.items()):
-        ax[0].plot(d["t_s"], 100 * d["e_y_m"], color=_colour(i), lw=1, label=n)
-        ax[1].plot(d["t_s"], d["e_psi_rad"], color=_colour(i), lw=1, label=n)
-        ax[2].plot(d["t_s"], d["v_mps"] - d["v_ref_mps"], color=_colour(i), lw=1, label=n)
+        _bounds(ax[0], peak("e_y_m"), [(b["soft_e_y_m"], "soft error box", ":"),
+                                       (b["lost_e_y_m"], "lost beyond", "--")], "cm", scale=100)
+        _bounds(ax[1], peak("e_psi_rad"), [(0.1, "the paper's bound", "-."),
+                                           (b["soft_e_psi_rad"], "soft error box", ":"),
+                                           (b["lost_e_psi_rad"], "lost beyond", "--")], "rad")
+        _bounds(ax[2], peak("v_mps", lambda d, k: d[k] - d["v_ref_mps"]),
+                [(b["soft_v_mps"], "soft error box", ":")], "m/s")
+        ax[0].set_ylabel("lateral error e_y (cm)")
+        ax[1].set_ylabel("heading error e_ψ (rad)")
+        ax[2].set_ylabel("speed error v − v_r (m/s)")
+        ax[2].set_xlabel("t (s)")
+        for a in ax:
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7.5, loc="upper right")
+            _mark_ends(a, data, statuses)
+        ax[0].set_title("tracking errors (paper fig. 4)" + suffix)
+        save(fig, "errors.png")
 
-    def peak(key, f=lambda d, k: d[k]):
-        return max([0.0] + [float(np.abs(f(d, key)).max()) for d in data.values() if len(d[key])])
+    def fig_solve_time() -> None:
+        # Fig. 5B: solve time per step, and its histogram
+        fig, ax = plt.subplots(figsize=(10, 4), constrained_layout=True)
+        for i, (n, d) in enumerate(data.items()):
+            ax.plot(d["t_s"], d["solve_time_ms"], color=_colour(i), lw=0.8, label=n)
+        ax.set_yscale("log")
+        _plain_log(ax.yaxis)
+        ax.set_ylabel("solve time (ms, log)")
+        ax.set_xlabel("t (s)")
+        ax.axhline(1e3 * 0.1, color="k", ls=":", lw=0.8, label="control period 100 ms")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="upper right")
+        ax.set_title("optimisation time per step (paper fig. 5B)" + suffix)
+        save(fig, "solve_time.png")
 
-    _bounds(ax[0], peak("e_y_m"), [(b["soft_e_y_m"], "soft error box", ":"),
-                                   (b["lost_e_y_m"], "lost beyond", "--")], "cm", scale=100)
-    _bounds(ax[1], peak("e_psi_rad"), [(0.1, "the paper's bound", "-."),
-                                       (b["soft_e_psi_rad"], "soft error box", ":"),
-                                       (b["lost_e_psi_rad"], "lost beyond", "--")], "rad")
-    _bounds(ax[2], peak("v_mps", lambda d, k: d[k] - d["v_ref_mps"]),
-            [(b["soft_v_mps"], "soft error box", ":")], "m/s")
-    ax[0].set_ylabel("lateral error e_y (cm)")
-    ax[1].set_ylabel("heading error e_ψ (rad)")
-    ax[2].set_ylabel("speed error v − v_r (m/s)")
-    ax[2].set_xlabel("t (s)")
-    for a in ax:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7.5, loc="upper right")
-        _mark_ends(a, data, statuses)
-    ax[0].set_title("tracking errors (paper fig. 4)" + suffix)
-    save(fig, "errors.png")
+    def fig_solve_time_hist() -> None:
+        fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+        pos = [d["solve_time_ms"][d["solve_time_ms"] > 0] for d in data.values()]
+        if any(p.size for p in pos):
+            lo = min(p.min() for p in pos if p.size)
+            hi = max(p.max() for p in pos if p.size)
+            bins = np.geomspace(lo * 0.9, hi * 1.1, 60)
+            for i, (n, p) in enumerate(zip(data, pos, strict=True)):
+                if p.size:
+                    ax.hist(p, bins=bins, color=_colour(i), alpha=0.6,
+                            label=f"{n} (median {np.median(p):.3g} ms)")
+        ax.set_xscale("log")
+        _plain_log(ax.xaxis)
+        ax.set_xlabel("solve time (ms, log)")
+        ax.set_ylabel("steps")
+        ax.legend(fontsize=8)
+        ax.set_title("solve-time histogram" + suffix)
+        save(fig, "solve_time_hist.png")
 
-    # Fig. 5B: solve time per step, and its histogram
-    fig, ax = plt.subplots(figsize=(10, 4), constrained_layout=True)
-    for i, (n, d) in enumerate(data.items()):
-        ax.plot(d["t_s"], d["solve_time_ms"], color=_colour(i), lw=0.8, label=n)
-    ax.set_yscale("log")
-    _plain_log(ax.yaxis)
-    ax.set_ylabel("solve time (ms, log)")
-    ax.set_xlabel("t (s)")
-    ax.axhline(1e3 * 0.1, color="k", ls=":", lw=0.8, label="control period 100 ms")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="upper right")
-    ax.set_title("optimisation time per step (paper fig. 5B)" + suffix)
-    save(fig, "solve_time.png")
-
-    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
-    pos = [d["solve_time_ms"][d["solve_time_ms"] > 0] for d in data.values()]
-    if any(p.size for p in pos):
-        lo = min(p.min() for p in pos if p.size)
-        hi = max(p.max() for p in pos if p.size)
-        bins = np.geomspace(lo * 0.9, hi * 1.1, 60)
-        for i, (n, p) in enumerate(zip(data, pos, strict=True)):
-            if p.size:
-                ax.hist(p, bins=bins, color=_colour(i), alpha=0.6,
-                        label=f"{n} (median {np.median(p):.3g} ms)")
-    ax.set_xscale("log")
-    _plain_log(ax.xaxis)
-    ax.set_xlabel("solve time (ms, log)")
-    ax.set_ylabel("steps")
-    ax.legend(fontsize=8)
-    ax.set_title("solve-time histogram" + suffix)
-    save(fig, "solve_time_hist.png")
+    makers = {"paths": fig_paths, "inputs": fig_inputs, "speed_steering": fig_speed_steering,
+              "errors": fig_errors, "solve_time": fig_solve_time,
+              "solve_time_hist": fig_solve_time_hist}
+    for name in FIGURES:
+        if only is None or name in only:
+            makers[name]()
     return files

@@ -18,6 +18,7 @@ import platform
 import subprocess
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from mpc.reference import Trajectory
 from testbed.atomic import WriteError, write_csv
 from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
 from testbed.smoothness import reference_demand
+
+if TYPE_CHECKING:
+    from testbed.figure_workers import FigureWorkers
 
 PACKAGES = ("numpy", "scipy", "mujoco", "casadi", "osqp", "clarabel", "daqp", "cvxpy",
             "meshcat", "matplotlib")
@@ -230,27 +234,37 @@ def compare_runs(a: Path, b: Path) -> list[str]:
 def write_figures_and_replay(
     out: Path, traj: Trajectory, runs: dict[str, ControllerRun], title: str,
     plots: bool = True, replay: bool = True, bounds: dict[str, float] | None = None,
+    workers: FigureWorkers | None = None,
 ) -> list[str]:
     """Figures and replay; returns what could not be made (never raises for them).
-    ``bounds`` is summary.json's (lost-track bounds, soft error box)."""
+    ``bounds`` is summary.json's (lost-track bounds, soft error box); ``workers``, helper
+    processes that draw the figures while this one writes the replay
+    (:mod:`testbed.figure_workers`)."""
     problems = []
     rows = {n: r.rows for n, r in runs.items()}
-    if plots:
+    statuses = {n: (r.status, r.error) for n, r in runs.items()}
+    if plots and workers is not None:
+        workers.submit(traj, rows, out / "figures", title=title, bounds=bounds,
+                       statuses=statuses)
+    elif plots:
         try:
             from testbed.plots import plot_run
 
             plot_run(traj, rows, out / "figures", title=title, bounds=bounds,
-                     statuses={n: (r.status, r.error) for n, r in runs.items()})
+                     statuses=statuses)
         except Exception as exc:  # a figure must never cost the run's data
             problems.append(f"figures: {exc}")
+    replay_problems = []
     if replay:
         try:
             from testbed.replay import load_run, write_html
 
             write_html(out / "replay.html", load_run(out))
         except Exception as exc:
-            problems.append(f"replay: {exc}")
-    return problems
+            replay_problems.append(f"replay: {exc}")
+    if plots and workers is not None:
+        problems += workers.collect()
+    return problems + replay_problems
 
 
 __all__ = [

@@ -109,10 +109,16 @@ def run_command(args: argparse.Namespace) -> int:
     # now, since --overwrite of the folder it came from would remove it.
     source = read_bounded(Path(exp.trajectory), MAX_FILE_BYTES) if exp.trajectory else None
     with claim(args.out, reference[1], args.overwrite) as folder:
-        return _run_in(folder.path, args, exp, reference, source)
+        if args.no_plots:
+            return _run_in(folder.path, args, exp, reference, source, None)
+        from testbed.figure_workers import FigureWorkers
+
+        # Started now, so that their matplotlib import overlaps the run (figure_workers).
+        with FigureWorkers() as workers:
+            return _run_in(folder.path, args, exp, reference, source, workers)
 
 
-def _run_in(out: Path, args, exp, reference, source: bytes | None) -> int:
+def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> int:
     from testbed.atomic import atomic_open, write_json
     from testbed.experiment import prepare
     from testbed.livelog import LiveLog
@@ -172,10 +178,11 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None) -> int:
         if bar:
             bar.close()
         live.close()
-    return _write_folder(out, args, runs, setup, setup.summary(runs, clock.elapsed_s), clock)
+    return _write_folder(out, args, runs, setup, setup.summary(runs, clock.elapsed_s), clock,
+                         workers)
 
 
-def _write_folder(out: Path, args, runs, setup, summary: dict, clock) -> int:
+def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=None) -> int:
     """The results, most precious first; every file is attempted."""
     from testbed.atomic import write_json
     from testbed.report import print_run_table
@@ -195,7 +202,7 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock) -> int:
                                              title=f"{setup.name}, {setup.experiment.plant} plant",
                                              plots=not args.no_plots,
                                              replay=not args.no_replay,
-                                             bounds=summary["bounds"])
+                                             bounds=summary["bounds"], workers=workers)
     else:
         problems.append("figures and replay skipped: the results could not all be written")
     print_run_table(summary)
