@@ -126,6 +126,11 @@ def serve() -> None:
     except Exception as exc:
         answer = ("error", str(exc))
     answer_to.write(pickle.dumps(answer))
+    answer_to.flush()
+    sys.stderr.flush()
+    # The run waits for this process's end: skip the interpreter's teardown (matplotlib's
+    # modules, about 0.1 s); everything it wrote is closed and flushed.
+    os._exit(0)
 
 
 __all__ = ["SHARES", "FigureWorkers", "serve"]
