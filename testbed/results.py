@@ -13,6 +13,7 @@ removed if writing fails, so a crash or a full disk never leaves a half-written 
 from __future__ import annotations
 
 import csv
+import functools
 import os
 import platform
 import subprocess
@@ -53,20 +54,28 @@ def _git_commit() -> str:
         return ""
 
 
-def environment() -> dict:
+@functools.cache
+def _static_environment() -> tuple:
+    """What does not change within a process (read once: the package metadata and git cost
+    tens of milliseconds, and a run writes its summary twice)."""
     pk = {}
     for p in PACKAGES:
         try:
             pk[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             pk[p] = None
+    return tuple(pk.items()), _cpu(), _git_commit()
+
+
+def environment() -> dict:
+    packages, cpu, commit = _static_environment()
     from mpc.native import status
 
     # How the compiled kernels ran (docs/native.md): "native", or "jit" with the reason.
     kernels = {name: k["mode"] if not k["fallback"] else f"{k['mode']} ({k['fallback']})"
                for name, k in status().items() if k["mode"] is not None}
-    return {"python": platform.python_version(), "packages": pk, "cpu": _cpu(),
-            "cores": os.cpu_count(), "git_commit": _git_commit(), "kernels": kernels}
+    return {"python": platform.python_version(), "packages": dict(packages), "cpu": cpu,
+            "cores": os.cpu_count(), "git_commit": commit, "kernels": kernels}
 
 
 def build_summary(
