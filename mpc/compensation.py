@@ -64,7 +64,6 @@ import math
 import time
 from bisect import bisect_right
 from collections import deque
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -359,10 +358,13 @@ class DelayEstimator:
 
     def __init__(self, ts: float, nominal_s: float, wn: float = 49.06, zeta: float = 1.744,
                  enabled: bool = True, step: float = 0.01, forget: float = 0.98,
-                 min_samples: int = 10, memory_s: float = 0.6) -> None:
+                 min_samples: int = 10, memory_s: float = 0.6, compiled: bool = True) -> None:
         import numpy as np  # only here: the weights are computed once
 
         self.ts, self.nominal, self.enabled = ts, nominal_s, enabled
+        # compiled: the set points in an array and update's arithmetic in one compiled call
+        # (mpc.compensation_compiled.delay_update); False: the deque and numpy, its reference.
+        self.compiled = compiled
         self.forget, self.min_samples, self.step = forget, min_samples, step
         n_lo = min(4, int(nominal_s / step))
         self.candidates = [nominal_s + step * k for k in range(-n_lo, 13)]
@@ -389,6 +391,7 @@ class DelayEstimator:
     def reset(self, delta: float) -> None:
         self.delay_s = self.nominal
         self._sp: deque[float] = deque([delta] * self._n, maxlen=self._n)  # newest first
+        self._sp_a = np.full(self._n, float(delta))  # the same, for the compiled update
         self._err = np.zeros(len(self.candidates))
         self._next = delta  # the set point at the next period's start
         self.samples = 0
@@ -402,12 +405,17 @@ class DelayEstimator:
         """At a period's start: the set point has reached ``_next`` (clipped to +-lim)."""
         if not self.enabled:
             return
-        sp = self._sp
-        sp.appendleft(min(max(self._next, -lim), lim))
-        moving = abs(sp[0] - sp[1]) > 1e-6
-        d = self._w @ np.fromiter(sp, dtype=float, count=self._n)  # each candidate's angle
-        self._err *= self.forget
-        self._err += (delta_meas - d) ** 2
+        new = min(max(self._next, -lim), lim)
+        if self.compiled:
+            moving = compensation_compiled.delay_update(self._sp_a, new, self._w, self._err,
+                                                        self.forget, float(delta_meas))
+        else:
+            sp = self._sp
+            sp.appendleft(new)
+            moving = abs(sp[0] - sp[1]) > 1e-6
+            d = self._w @ np.fromiter(sp, dtype=float, count=self._n)  # each candidate's angle
+            self._err *= self.forget
+            self._err += (delta_meas - d) ** 2
         if not moving:
             return
         self.samples += 1
@@ -477,7 +485,8 @@ class DelayUndersteerCompensator:
         self.estimator = UndersteerEstimator(vehicle, ts, mode=estimator_mode,
                                              enabled=estimate_understeer and understeer)
         self.estimate_in_prediction = estimate_in_prediction
-        self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay)
+        self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay,
+                                              compiled=compiled)
         # The drive's own model (set point, delay, lag), or with ``drive_delay_s=None`` the
         # older prediction in which each acceleration acts ``horizon`` after it was sent.
         self.drive = None if drive_delay_s is None else DriveModel(ts, drive_delay_s, drive_tau_s,
@@ -761,6 +770,6 @@ class DelayUndersteerCompensator:
         self._sp = min(max(self._sp + out.w_delta_radps * self.ts, -self.delta_max),
                        self.delta_max)
         # The step time covers the whole wrapped step; the solve time stays the inner one's.
-        res = replace(res, step_time_ms=1e3 * (time.perf_counter() - t0))
+        res = res.with_step_time(1e3 * (time.perf_counter() - t0))
         return out, res
 

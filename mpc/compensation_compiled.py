@@ -148,6 +148,24 @@ def drive_speeds(y, t0, horizon, sent, delay, ts, tau, h, d_hat, g0, gh, n_grid,
         out[i] = speeds[j] + min(max(f, 0.0), 1.0) * (speeds[j + 1] - speeds[j]) + d_hat
 
 
+@MPC_KERNELS.kernel("b1(f8[::1], f8, f8[:, ::1], f8[::1], f8, f8)")
+def delay_update(sp, new, w, err, forget, delta_meas):
+    """DelayEstimator.update's arithmetic: ``new`` pushed into the set points ``sp`` (newest
+    first, the oldest dropped), each candidate's model angle ``w[k] . sp``, its squared error
+    to ``delta_meas`` added to ``err`` after forgetting; True if the set point moved."""
+    n = sp.shape[0]
+    for i in range(n - 1, 0, -1):
+        sp[i] = sp[i - 1]
+    sp[0] = new
+    for k in range(w.shape[0]):
+        acc = 0.0
+        for j in range(n):
+            acc += w[k, j] * sp[j]
+        e = delta_meas - acc
+        err[k] = err[k] * forget + e * e
+    return abs(sp[0] - sp[1]) > 1e-6
+
+
 def warm() -> None:
     """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
     rk4(np.zeros(7), np.zeros(3), np.ones(3), 1, 0.01, 0.05, True, 0.2, 0.1, 0.1, 1.0, 0.01,
@@ -156,6 +174,7 @@ def warm() -> None:
     out = np.empty(3)
     ramp_inputs(0.0, 0.01, 3, sent, 0.1, 0.1, -1.0, 1.0, 0.0, out)
     drive_run(1.0, 0.0, 0.1, sent, 0.1, 0.1, 0.2, 0.005, np.empty(30), np.empty(30))
+    delay_update(np.zeros(3), 0.1, np.ones((2, 3)), np.zeros(2), 0.98, 0.0)
     drive_speeds(1.0, 0.0, 0.1, sent, 0.1, 0.1, 0.2, 0.005, 0.0, 0.0, 0.01, 3, out)
 
 

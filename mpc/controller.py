@@ -95,6 +95,14 @@ class StepResult:
     terminal_value: float = float("nan")  # e_N' Pset e_N (<= 1 inside the terminal set)
     message: str = ""
 
+    def with_step_time(self, step_time_ms: float) -> StepResult:
+        """This result with another ``step_time_ms`` (a wrapper's whole step): what
+        ``dataclasses.replace`` gives, at a fifth of its cost on the hot path (no __init__)."""
+        new = object.__new__(StepResult)
+        new.__dict__.update(self.__dict__)
+        new.__dict__["step_time_ms"] = step_time_ms
+        return new
+
     @property
     def csv_status(self) -> str:
         """The CSV status column: the solver status, with the fallback taken if any."""

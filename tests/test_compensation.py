@@ -329,3 +329,42 @@ def test_the_compiled_prediction_is_the_python_loop(arc, options, monkeypatch):
                                    rtol=1e-12, atol=1e-12)
     assert len(spies[0].seen) == 30 and spies[0].seen[-1].x_m != 0.1 * 29  # it predicted
     assert len(calls) == 30  # the compiled loop ran, once a period, for the first only
+
+
+def test_with_step_time_is_dataclasses_replace():
+    """StepResult.with_step_time (the compensator's fast path) gives what dataclasses.replace
+    gives, field for field, a new frozen object, the original unchanged."""
+    import dataclasses
+
+    from mpc.controller import Fallback, Status, StepResult
+
+    r = StepResult(Status.INACCURATE, Fallback.SHIFTED, 0.1, 0.2, 3, 1.0, 0.01, 0.02, 1.5,
+                   predicted_states=np.arange(8.0).reshape(2, 4), terminal_value=0.5,
+                   message="m")
+    a, b = r.with_step_time(7.0), dataclasses.replace(r, step_time_ms=7.0)
+    assert type(a) is StepResult and a is not r and r.step_time_ms == 0.2
+    for f in dataclasses.fields(StepResult):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        assert np.array_equal(va, vb) if isinstance(vb, np.ndarray) else va == vb, f.name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.step_time_ms = 1.0
+
+
+def test_the_compiled_delay_update_is_the_numpy_one():
+    """DelayEstimator.update compiled (mpc.compensation_compiled.delay_update) against its
+    deque-and-numpy reference, fed the same set points and angles for 200 periods: the errors
+    to 1e-12 relative (numpy's matrix-vector product may sum in another order; 11 terms of
+    weights that sum to 1), the estimate to 1e-12 s, and it moved off the nominal."""
+    from mpc.compensation import DelayEstimator
+
+    ests = [DelayEstimator(0.1, 0.184, compiled=c) for c in (True, False)]
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        rate, angle = 0.8 * np.sin(0.3 * k), 0.25 * np.sin(0.3 * (k - 2.4)) + 0.001 * rng.normal()
+        for e in ests:
+            e.update(0.1 * k, angle, 0.35)
+            e.record(0.1 * k, 0.25 * np.sin(0.3 * k), rate)
+        np.testing.assert_allclose(ests[0]._err, ests[1]._err, rtol=1e-12, atol=1e-15)
+        assert ests[0].delay_s == pytest.approx(ests[1].delay_s, abs=1e-12)
+    assert ests[0].samples == ests[1].samples > 10
+    assert abs(ests[0].delay_s - 0.184) > 0.005  # the data's delay is not the nominal
