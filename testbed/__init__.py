@@ -20,6 +20,7 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 - :mod:`testbed.atomic`: every file written whole or not at all.
 - :mod:`testbed.csvio`: reading CSV and JSON files, with errors naming the file and line.
 - :mod:`testbed.plots`: the figures.
+- :mod:`testbed.figure_workers`: a run's figures drawn by two helper processes started with it.
 - :mod:`testbed.replay`: meshcat replays, standalone HTML or served on loopback.
 - :mod:`testbed.screenshot`: headless Chromium screenshots of a replay.
 - :mod:`testbed.report`: what the commands print (the run table, the progress bar).
