@@ -3,18 +3,20 @@ import (about 0.4 s) happens while the car drives and the six figures are drawn 
 
 :class:`FigureWorkers` starts the helpers (``python -c "... serve()"``, the run's own
 interpreter and ``sys.path``); each imports :mod:`testbed.plots` and waits on its stdin. After
-the loop, :meth:`FigureWorkers.submit` sends each its share of the figures (a pickled job: the
-reference, the rows, the folder, the title and bounds) and :meth:`FigureWorkers.collect`
-waits for their answers: the files written, or the exception's text (as an in-process
-figure failure reads). A helper that cannot be started or dies leaves its figures to this
-process, which draws them itself and says so on stderr; the figures are the same either way
-(the same code on the same data: tests/test_figure_workers.py compares the bytes).
+the loop, :meth:`FigureWorkers.submit` sends each its share of the figures as one line of
+JSON (plain data only, no pickle: the experiment, from which the helper builds the same
+reference with the same code, the rows, the folder, the title, bounds and statuses) and
+:meth:`FigureWorkers.collect` waits for their one-line answers: the files written, or the
+exception's text (as an in-process figure failure reads). A helper that cannot be started or
+dies leaves its figures to this process, which draws them itself and says so on stderr; the
+figures are the same either way (tests/test_figure_workers.py compares the bytes). JSON
+carries every float exactly (``repr``), NaN included.
 """
 
 from __future__ import annotations
 
+import json
 import os
-import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -50,15 +52,20 @@ class FigureWorkers:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def submit(self, *plot_args, **plot_kwargs) -> None:
-        """Send each helper its share of ``plot_run(*plot_args, **plot_kwargs)``."""
+    def submit(self, experiment: dict, rows: dict[str, list], out_dir: Path, title: str,
+               bounds: dict | None, statuses: dict[str, tuple[str, str]]) -> None:
+        """Send each helper its share of the figures of ``rows`` (each controller's log rows)
+        on the reference ``experiment`` (``Experiment.to_dict()``) builds."""
         for proc, share in zip(self.procs, SHARES, strict=True):
-            job = (plot_args, {**plot_kwargs, "only": share})
+            job = {"experiment": experiment, "rows": rows, "out_dir": str(out_dir),
+                   "title": title, "bounds": bounds,
+                   "statuses": {n: [str(st), err] for n, (st, err) in statuses.items()},
+                   "only": list(share)}
             self.submitted.append((proc, job))
             if proc is None:
                 continue
             try:
-                proc.stdin.write(pickle.dumps(job))
+                proc.stdin.write(json.dumps(job).encode() + b"\n")
                 proc.stdin.close()
             except OSError:  # it died: collect() draws its share here
                 pass
@@ -68,13 +75,13 @@ class FigureWorkers:
         """Wait for the helpers; the figure problems (as write_figures_and_replay says them).
         A helper's share it did not answer for is drawn in this process."""
         problems = []
-        for proc, (args, kwargs) in self.submitted:
+        for proc, job in self.submitted:
             answer = None
             if proc is not None:
                 out, err = proc.communicate()
                 try:
-                    answer = pickle.loads(out) if proc.returncode == 0 and out else None
-                except Exception:
+                    answer = json.loads(out) if proc.returncode == 0 and out else None
+                except ValueError:  # a torn answer is a dead helper
                     answer = None
                 if answer is None:
                     lines = [ln for ln in err.decode(errors="replace").splitlines() if ln.strip()]
@@ -82,13 +89,7 @@ class FigureWorkers:
                                       + (lines[-1] if lines else f"exit {proc.returncode}")
                                       + "); its figures were drawn in this process")
             if answer is None:
-                try:
-                    from testbed.plots import plot_run
-
-                    plot_run(*args, **kwargs)
-                    answer = ("ok", None)
-                except Exception as exc:  # a figure must never cost the run's data
-                    answer = ("error", str(exc))
+                answer = _draw(job)
             if answer[0] == "error" and f"figures: {answer[1]}" not in problems:
                 problems.append(f"figures: {answer[1]}")  # each helper meets the same one
         self.submitted = []
@@ -107,25 +108,37 @@ class FigureWorkers:
         self.procs = []
 
 
+def _draw(job: dict) -> list:
+    """Draw a job's figures; ["ok", files] or ["error", the exception's text]."""
+    from testbed.experiment import Experiment, build_reference
+    from testbed.plots import plot_run
+
+    try:
+        traj = build_reference(Experiment.from_dict(job["experiment"]))[0]
+        files = plot_run(traj, job["rows"], Path(job["out_dir"]), title=job["title"],
+                         bounds=job["bounds"],
+                         statuses={n: tuple(v) for n, v in job["statuses"].items()},
+                         only=job["only"])
+        return ["ok", [str(f) for f in files]]
+    except Exception as exc:  # a figure must never cost the run's data
+        return ["error", str(exc)]
+
+
 def serve() -> None:
     """A helper's life: import the figures' code, read one job, draw it, answer, exit."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the run's to handle
-    from testbed.plots import plot_run  # the import the helper exists to do early
+    import testbed.experiment
+    import testbed.plots  # noqa: F401
 
-    data = sys.stdin.buffer.read()
-    if not data:  # the run ended without figures
+    line = sys.stdin.buffer.readline()
+    if not line.strip():  # the run ended without figures
         return
-    args, kwargs = pickle.loads(data)
+    job = json.loads(line)
     answer_to = sys.stdout.buffer
     sys.stdout = sys.stderr  # anything printed while drawing must not tear the answer
-    try:
-        files = plot_run(*args, **kwargs)
-        answer = ("ok", [str(Path(f)) for f in files])
-    except Exception as exc:
-        answer = ("error", str(exc))
-    answer_to.write(pickle.dumps(answer))
+    answer_to.write(json.dumps(_draw(job)).encode() + b"\n")
     answer_to.flush()
     sys.stderr.flush()
     # The run waits for this process's end: skip the interpreter's teardown (matplotlib's

@@ -182,6 +182,16 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> i
                          workers)
 
 
+def _helper_experiment(out: Path, setup) -> dict:
+    """The run's experiment for the figure helpers, its reference file the copy in the run's
+    folder: the bytes this run's reference was built from (the original may have been edited
+    or removed since)."""
+    exp = setup.experiment
+    if exp.trajectory is not None:
+        exp = exp.with_(trajectory=str(out / INPUT_COPY))
+    return exp.to_dict()
+
+
 def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=None) -> int:
     """The results, most precious first; every file is attempted."""
     from testbed.atomic import write_json
@@ -202,7 +212,8 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
                                              title=f"{setup.name}, {setup.experiment.plant} plant",
                                              plots=not args.no_plots,
                                              replay=not args.no_replay,
-                                             bounds=summary["bounds"], workers=workers)
+                                             bounds=summary["bounds"], workers=workers,
+                                             experiment=_helper_experiment(out, setup))
     else:
         problems.append("figures and replay skipped: the results could not all be written")
     print_run_table(summary)

@@ -12,14 +12,20 @@ from testbed.plots import FIGURES, plot_run
 
 @pytest.fixture(scope="module")
 def rows():
-    """A short lockstep run's rows (two controllers, so every figure has two lines)."""
+    """A short lockstep run's experiment, reference, rows and statuses (two controllers, so
+    every figure has two lines)."""
     from testbed.experiment import Experiment, prepare
 
-    setup = prepare(Experiment(scenario="lane-change", controllers=("lpv", "pure-pursuit"),
-                               duration_s=3.0))
+    exp = Experiment(scenario="lane-change", controllers=("lpv", "pure-pursuit"),
+                     duration_s=3.0)
+    setup = prepare(exp)
     runs = setup.runner().run()
-    return setup.trajectory, {n: r.rows for n, r in runs.items()}, \
-        {n: (r.status, r.error) for n, r in runs.items()}
+    return (exp.to_dict(), setup.trajectory, {n: r.rows for n, r in runs.items()},
+            {n: (r.status, r.error) for n, r in runs.items()})
+
+
+def _lists(data):
+    return {n: [list(r) for r in rs] for n, rs in data.items()}
 
 
 def test_the_shares_are_the_figures():
@@ -27,10 +33,12 @@ def test_the_shares_are_the_figures():
 
 
 def test_helpers_draw_the_same_bytes(rows, tmp_path):
-    traj, data, statuses = rows
+    """The helpers build the reference from the experiment and get the rows through JSON:
+    every figure's bytes are this process's."""
+    exp, traj, data, statuses = rows
     plot_run(traj, data, tmp_path / "here", title="t", statuses=statuses)
     with FigureWorkers() as w:
-        w.submit(traj, data, tmp_path / "there", title="t", statuses=statuses)
+        w.submit(exp, _lists(data), tmp_path / "there", "t", None, statuses)
         assert w.collect() == []
     for name in FIGURES:
         here = (tmp_path / "here" / f"{name}.png").read_bytes()
@@ -38,11 +46,11 @@ def test_helpers_draw_the_same_bytes(rows, tmp_path):
 
 
 def test_a_helper_that_dies_leaves_its_figures_here(rows, tmp_path, capsys):
-    traj, data, statuses = rows
+    exp, _, data, statuses = rows
     with FigureWorkers() as w:
         w.procs[0].kill()
         w.procs[0].wait()
-        w.submit(traj, data, tmp_path / "figs", title="t", statuses=statuses)
+        w.submit(exp, _lists(data), tmp_path / "figs", "t", None, statuses)
         assert w.collect() == []
     assert sorted(p.stem for p in (tmp_path / "figs").iterdir()) == sorted(FIGURES)
     err = capsys.readouterr().err
@@ -52,13 +60,13 @@ def test_a_helper_that_dies_leaves_its_figures_here(rows, tmp_path, capsys):
 def test_a_figure_that_cannot_be_written_is_the_same_problem(rows, tmp_path):
     """The figures' folder is a file: plot_run's own error, from each helper, as in-process
     drawing would give it (write_figures_and_replay's 'figures: ...')."""
-    traj, data, statuses = rows
+    exp, traj, data, statuses = rows
     blocked = tmp_path / "figures"
     blocked.write_text("a file where the folder should be")
     with pytest.raises(Exception) as here:
         plot_run(traj, data, blocked, title="t", statuses=statuses)
     with FigureWorkers() as w:
-        w.submit(traj, data, blocked, title="t", statuses=statuses)
+        w.submit(exp, _lists(data), blocked, "t", None, statuses)
         problems = w.collect()
     assert problems == [f"figures: {here.value}"]  # said once, as in-process drawing says it
 
@@ -69,3 +77,35 @@ def test_helpers_do_not_outlive_the_run():
     with FigureWorkers() as w:
         procs = list(w.procs)
     assert all(p.poll() is not None for p in procs)
+
+
+def test_a_file_reference_run_draws_from_the_folder_copy(tmp_path, capfd, monkeypatch):
+    """A run from a reference file, and the same run again with --from over its own folder:
+    the helpers build the reference from the copy in the run's folder (the bytes the run used,
+    whatever became of the original since) and draw every figure (no note that this process
+    had to)."""
+    from pathlib import Path
+
+    from testbed.cli import main
+
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    hairpin = tmp_path / "hairpin.csv"
+    hairpin.write_bytes((Path(__file__).resolve().parents[1] / "examples" / "hairpin.csv")
+                        .read_bytes())
+    out = tmp_path / "run"
+    seen = []
+    import testbed.figure_workers as fw
+
+    real = fw.FigureWorkers.submit
+    monkeypatch.setattr(fw.FigureWorkers, "submit",
+                        lambda self, exp, *a: seen.append(exp["trajectory"]) or
+                        real(self, exp, *a))
+    assert main(["run", "--trajectory", str(hairpin), "--speed", "1.0",
+                 "--controllers", "pure-pursuit", "--duration", "2", "--no-replay",
+                 "--out", str(out)]) == 0
+    assert main(["run", "--from", str(out), "--out", str(out), "--overwrite",
+                 "--no-replay"]) == 0
+    assert seen == [str(out / "input.csv")] * 2
+    err = capfd.readouterr().err
+    assert "figure helper" not in err and "figures:" not in err, err
+    assert sorted(p.stem for p in (out / "figures").iterdir()) == sorted(FIGURES)
