@@ -54,20 +54,25 @@ print(json.dumps({k: 1e3 * statistics.median(v) for k, v in acc.items()}))
 """
 
 PLANT_PROBE = """
-import json, time
+import json, statistics, time
 import numpy as np
 from testbed.plant import Plant
 p = Plant("sav")
-n = 200
+# 1000 periods (100 s simulated) timed in blocks of 50, the median block's real-time factor:
+# one 200-period timing swung from 106 to 291 between runs of the same code on this machine.
+n, block = 1000, 50
 w = 0.6 * np.cos(0.08 * np.arange(n))
 p.reset(v=1.0)
 for k in range(10):
     p.step(0.0, float(w[k]))
 p.reset(v=1.0)
-t0 = time.perf_counter()
-for k in range(n):
-    p.step(0.0, float(w[k]))
-print(json.dumps({"rtf": n * p.control_period_s / (time.perf_counter() - t0)}))
+times = []
+for b in range(n // block):
+    t0 = time.perf_counter()
+    for k in range(b * block, (b + 1) * block):
+        p.step(0.0, float(w[k]))
+    times.append(time.perf_counter() - t0)
+print(json.dumps({"rtf": block * p.control_period_s / statistics.median(times)}))
 """
 
 
