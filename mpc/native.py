@@ -40,6 +40,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+import threading
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -218,6 +219,7 @@ call_void2 = CallStub("call_void2", _py_call_void2)
 
 
 _LIBRARIES: list[KernelLibrary] = []
+_LOAD_LOCK = threading.RLock()
 
 
 class KernelLibrary:
@@ -276,14 +278,18 @@ class KernelLibrary:
         for m in self.modules:
             importlib.import_module(m)
 
-    def load(self, force_mode: str | None = None) -> str:
+    def load(self) -> str:
         """Bind every kernel to its compiled code (the mode's; module docstring); the mode
         that is in use. Called by the first kernel call (each module's ``warm`` makes that
         happen when a controller or plant is built, so never inside a control loop)."""
-        if self.loaded_mode is not None and force_mode is None:
-            return self.loaded_mode
+        with _LOAD_LOCK:  # two threads' first calls: one loads, the other finds it loaded
+            if self.loaded_mode is not None:
+                return self.loaded_mode
+            return self._load()
+
+    def _load(self) -> str:
         self._import_all()
-        want = force_mode or mode()
+        want = mode()
         if want == "jit":
             self._bind_jit()
             return self.loaded_mode
