@@ -61,11 +61,20 @@ class FigureWorkers:
                    "title": title, "bounds": bounds,
                    "statuses": {n: [str(st), err] for n, (st, err) in statuses.items()},
                    "only": list(share)}
+            if proc is not None:
+                try:
+                    payload = json.dumps(job, default=_plain).encode() + b"\n"
+                except (TypeError, ValueError) as exc:  # a value JSON cannot carry
+                    self.notes.append(f"a figure job could not be sent ({exc}); its figures "
+                                      f"were drawn in this process")
+                    proc.kill()
+                    proc.communicate()
+                    proc = None
             self.submitted.append((proc, job))
             if proc is None:
                 continue
             try:
-                proc.stdin.write(json.dumps(job).encode() + b"\n")
+                proc.stdin.write(payload)
                 proc.stdin.close()
             except OSError:  # it died: collect() draws its share here
                 pass
@@ -106,6 +115,13 @@ class FigureWorkers:
                 proc.kill()
                 proc.communicate()
         self.procs = []
+
+
+def _plain(value):
+    """numpy's scalars as Python's (a plug-in's iteration count may be an int64)."""
+    if hasattr(value, "item") and getattr(value, "ndim", None) == 0:
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not plain data")
 
 
 def _draw(job: dict) -> list:

@@ -109,3 +109,26 @@ def test_a_file_reference_run_draws_from_the_folder_copy(tmp_path, capfd, monkey
     err = capfd.readouterr().err
     assert "figure helper" not in err and "figures:" not in err, err
     assert sorted(p.stem for p in (out / "figures").iterdir()) == sorted(FIGURES)
+
+
+def test_numpy_numbers_and_unsendable_values(rows, tmp_path, capsys):
+    """Rows holding numpy scalars (a plug-in's int64 iteration count) go to the helpers as
+    plain numbers; a value JSON cannot carry leaves the figures to this process, said once
+    per share, and they are still drawn."""
+    import numpy as np
+
+    exp, _, data, statuses = rows
+    lists = _lists(data)
+    name = next(iter(lists))
+    lists[name][0][-2] = np.int64(lists[name][0][-2])
+    with FigureWorkers() as w:
+        w.submit(exp, lists, tmp_path / "a", "t", None, statuses)
+        assert w.collect() == []
+    assert "figure" not in capsys.readouterr().err
+    lists[name][0][-2] = object()
+    with FigureWorkers() as w:
+        w.submit(exp, lists, tmp_path / "b", "t", None, statuses)
+        problems = w.collect()
+    err = capsys.readouterr().err
+    assert err.count("a figure job could not be sent") == len(SHARES)
+    assert len(problems) == 1 and problems[0].startswith("figures: ")  # as in-process says
