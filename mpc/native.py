@@ -323,22 +323,57 @@ class KernelLibrary:
         if failed.exists():  # this very build failed before: not tried again at every run
             raise KernelError(f"{failed.read_text().strip()} (delete {failed} to try again)")
         if not path.exists():
-            try:
-                self._build(path)
-            except KernelError as exc:
+            self._build_recorded(path)
+        module, why = self._import(path)
+        if module is None:
+            # Unreadable or incomplete (a torn copy, a disk error): built again, once.
+            print(f"testbed: the {self.name} kernels at {path} cannot be loaded ({why}); "
+                  f"building them again", file=sys.stderr, flush=True)
+            for p in (path, checksum_path(path)):
                 try:
-                    failed.write_text(str(exc) + "\n")
+                    p.unlink()
                 except OSError:
                     pass
-                raise
+            self._build_recorded(path)
+            module, why = self._import(path)
+            if module is None:
+                raise KernelError(f"{path}: built, but cannot be loaded ({why})")
+        self.path = path
+        return module
+
+    def _import(self, path: Path):
+        """(the extension module at ``path``, None), or (None, why it cannot be used). Its
+        SHA-256 is checked against the one its build wrote first: loading a torn or altered
+        file could crash the process (a cut ELF file is a SIGBUS, not an ImportError)."""
+        try:
+            want = checksum_path(path).read_text().strip()
+            got = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError as exc:
+            return None, f"its checksum cannot be read ({exc.strerror})"
+        if got != want:
+            return None, "its checksum does not match its build's"
         spec = importlib.util.spec_from_file_location(self.module_name(), path)
         try:
             module = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(module)
         except ImportError as exc:
-            raise KernelError(f"{path}: cannot be loaded ({exc}); delete it to rebuild") from None
-        self.path = path
-        return module
+            return None, str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        missing = [k.exported_name for k in self.kernels
+                   if k.signature is not None and not hasattr(module, k.exported_name)]
+        if missing:
+            return None, f"it has no {', '.join(missing[:3])}"
+        return module, None
+
+    def _build_recorded(self, path: Path) -> None:
+        """:meth:`_build`, a failure recorded beside ``path`` (not retried at every run)."""
+        try:
+            self._build(path)
+        except KernelError as exc:
+            try:
+                path.with_suffix(".failed").write_text(str(exc) + "\n")
+            except OSError:
+                pass
+            raise
 
     def _build(self, path: Path) -> None:
         """Build the extension module into ``path`` in a subprocess (numba and the C compiler
@@ -370,11 +405,16 @@ class KernelLibrary:
         old = sorted((p for p in keep.parent.glob(f"_{self.name}_*{suffix}") if p != keep),
                      key=lambda p: p.stat().st_mtime, reverse=True)[n - 1:]
         for p in old:
-            for q in (p, p.with_suffix(".lock"), p.with_suffix(".failed")):
+            for q in (p, p.with_suffix(".lock"), p.with_suffix(".failed"), checksum_path(p)):
                 try:
                     q.unlink()
                 except OSError:
                     pass
+
+
+def checksum_path(module: Path) -> Path:
+    """Where a built module's SHA-256 is kept (written before the module is put in place)."""
+    return module.with_suffix(".sha256")
 
 
 def _internal(k: Kernel) -> Callable:

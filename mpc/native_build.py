@@ -10,6 +10,7 @@ globals is typed as its dispatcher (so kernels call kernels as compiled function
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import os
 import shutil
@@ -102,6 +103,10 @@ def build(lib: native.KernelLibrary, target: Path) -> None:
         if len(built) != 1:
             raise RuntimeError(f"pycc wrote {[p.name for p in tmp.iterdir()]}, expected one "
                                f"{name}.* module")
+        # The checksum first, then the module: a reader that finds the module finds its sum.
+        digest = tmp / "sha256"
+        digest.write_text(hashlib.sha256(built[0].read_bytes()).hexdigest() + "\n")
+        os.replace(digest, native.checksum_path(target))
         os.replace(built[0], target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -111,7 +111,9 @@ def test_the_extension_module_is_the_jit_and_needs_no_numba(tmp_path):
     assert not first["numba"] and not again["numba"] and jit["numba"]
     assert "compiling the demoa kernels once" in first["stderr"]
     assert "compiling" not in again["stderr"]
-    assert len([p for p in kdir.iterdir() if not p.name.endswith(".lock")]) == 1
+    assert len([p for p in kdir.iterdir() if p.name.endswith(".so")
+                or p.name.endswith(".pyd")]) == 1
+    assert len(list(kdir.glob("_demoa_*.sha256"))) == 1  # its checksum, written with it
 
 
 def test_concurrent_first_uses_build_once(tmp_path):
@@ -258,3 +260,26 @@ def test_old_builds_are_pruned(tmp_path):
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left == sorted([f.name for f in files[-native.KEEP_BUILDS:]] + [other.name])
     native._LIBRARIES.remove(lib)
+
+
+def test_a_torn_module_is_built_again(tmp_path):
+    """A module in the kernel folder that does not match its checksum (here cut to its first
+    kilobyte, as a disk error or a copy killed midway would leave it; loading it would be a
+    SIGBUS): said on stderr, built again, and used. A module with no checksum (an older
+    build's) is built again too."""
+    mod, path = _demo(tmp_path, "e")
+    kdir = tmp_path / "kernels"
+    _probe(mod, _env(kdir, "native", path))
+    import importlib.machinery
+
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    built = next(kdir.glob(f"_demoe_*{suffix}"))
+    built.write_bytes(built.read_bytes()[:1024])
+    r = _probe(mod, _env(kdir, "native", path))
+    assert r["mode"] == "native" and not r["numba"] and r["warnings"] == []
+    assert "cannot be loaded" in r["stderr"] and "building them again" in r["stderr"]
+    assert built.stat().st_size > 1024
+    assert r["total"] == _probe(mod, _env(kdir, "jit", path))["total"]
+    next(kdir.glob("_demoe_*.sha256")).unlink()
+    r = _probe(mod, _env(kdir, "native", path))
+    assert r["mode"] == "native" and "checksum cannot be read" in r["stderr"]
