@@ -275,8 +275,12 @@ def plot_run(
             za.grid(alpha=0.3)
             # The window is too small to see at the track's scale: circle it and letter it.
             ax.plot(x, y, "o", mfc="none", mec="k", ms=14, mew=1.2, zorder=7)
-            ax.annotate(label, (x, y), xytext=(9, 7), textcoords="offset points", fontsize=10,
-                        fontweight="bold")
+            # The letter beside the circle, on the side away from the nearer edge in y (above
+            # a point at the top of a flat track, it sat on the axes' title).
+            low, high = float(np.min(r.y_m)), float(np.max(r.y_m))
+            up = y < 0.5 * (low + high)
+            ax.annotate(label, (x, y), xytext=(9, 7 if up else -7), textcoords="offset points",
+                        fontsize=10, fontweight="bold", va="bottom" if up else "top")
         fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=5, fontsize=8)
         save(fig, "paths.png")
 
