@@ -71,6 +71,7 @@ from numpy.typing import NDArray
 from mpc import compensation_compiled, horizon_compiled
 from mpc.controller import Command, Controller, MeasuredState, State, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
+from mpc.native import MPC_KERNELS
 from mpc.reference import Trajectory
 from mpc.vehicle import SAV, SAV_ACTUATORS, VehicleParams
 
@@ -113,7 +114,7 @@ class DriveModel:
         # compiled=False runs _run, the readable reference.
         self.compiled = compiled
         if compiled:
-            compensation_compiled.warm()
+            MPC_KERNELS.load()
         self._decay = math.exp(-DRIVE_STEP_S / self.tau_s)
         self.reset(0.0, 0.0)
 
@@ -390,8 +391,9 @@ class DelayEstimator:
 
     def reset(self, delta: float) -> None:
         self.delay_s = self.nominal
-        self._sp: deque[float] = deque([delta] * self._n, maxlen=self._n)  # newest first
-        self._sp_a = np.full(self._n, float(delta))  # the same, for the compiled update
+        # The set points, newest first: an array for the compiled update, a deque for numpy.
+        self._sp = (np.full(self._n, float(delta)) if self.compiled else
+                    deque([delta] * self._n, maxlen=self._n))
         self._err = np.zeros(len(self.candidates))
         self._next = delta  # the set point at the next period's start
         self.samples = 0
@@ -407,7 +409,7 @@ class DelayEstimator:
             return
         new = min(max(self._next, -lim), lim)
         if self.compiled:
-            moving = compensation_compiled.delay_update(self._sp_a, new, self._w, self._err,
+            moving = compensation_compiled.delay_update(self._sp, new, self._w, self._err,
                                                         self.forget, float(delta_meas))
         else:
             sp = self._sp
@@ -506,12 +508,11 @@ class DelayUndersteerCompensator:
         # Set points sent: enough periods to cover the steering delay.
         # (enough for the longest delay the estimator may find)
         self._n_hist = math.ceil(max(self.delay_estimator.candidates) / ts) + 2
-        # The prediction's lookups and RK4 loop compiled (mpc.compensation_compiled), warmed
+        # The prediction's lookups and RK4 loop compiled (mpc.compensation_compiled), loaded
         # now, never in a loop; compiled=False runs the readable loops in _predict.
         self.compiled = compiled
         if compiled:
-            compensation_compiled.warm()
-            horizon_compiled.warm()
+            MPC_KERNELS.load()
         self.reset()
 
     def reset(self, state: MeasuredState | None = None) -> None:

@@ -10,7 +10,7 @@ reference that tests/test_compensation.py compares these with, to 1e-12).
   each 5 ms step) and :func:`drive_speeds` ``DriveModel.predict`` read at the grid times.
 
 Compiled as :mod:`mpc.native` kernels
-and warmed when the compensator is built (:func:`warm`).
+and loaded when the compensator is built.
 """
 
 from __future__ import annotations
@@ -166,16 +166,5 @@ def delay_update(sp, new, w, err, forget, delta_meas):
     return abs(sp[0] - sp[1]) > 1e-6
 
 
-def warm() -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
-    rk4(np.zeros(7), np.zeros(3), np.ones(3), 1, 0.01, 0.05, True, 0.2, 0.1, 0.1, 1.0, 0.01,
-        0.5, 2.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.2)
-    sent = np.array([[0.0, 1.0, 0.1]])
-    out = np.empty(3)
-    ramp_inputs(0.0, 0.01, 3, sent, 0.1, 0.1, -1.0, 1.0, 0.0, out)
-    drive_run(1.0, 0.0, 0.1, sent, 0.1, 0.1, 0.2, 0.005, np.empty(30), np.empty(30))
-    delay_update(np.zeros(3), 0.1, np.ones((2, 3)), np.zeros(2), 0.98, 0.0)
-    drive_speeds(1.0, 0.0, 0.1, sent, 0.1, 0.1, 0.2, 0.005, 0.0, 0.0, 0.01, 3, out)
 
-
-__all__ = ["drive_run", "drive_speeds", "ramp_inputs", "rk4", "warm"]
+__all__ = ["delay_update", "drive_run", "drive_speeds", "ramp_inputs", "rk4"]

@@ -24,6 +24,7 @@ predicted one.
 from __future__ import annotations
 
 from mpc import project_compiled
+from mpc.native import MPC_KERNELS
 from mpc.reference import FrenetError, FrenetPoint, Trajectory
 
 WINDOW_M = 1.0  # the hint's search window (m): Trajectory.project's default
@@ -36,11 +37,11 @@ class FrenetTracker:
                  ) -> None:
         self.traj = traj
         self.window_m = float(window_m)
-        # Through mpc.project_compiled (warmed now); compiled=False calls Trajectory.project,
-        # the readable reference.
+        # Through mpc.project_compiled (its library loaded now); compiled=False calls
+        # Trajectory.project, the readable reference.
         self.compiled = compiled
         if compiled:
-            project_compiled.warm()
+            MPC_KERNELS.load()
         self.reset()
 
     def reset(self) -> None:

@@ -6,7 +6,7 @@ The same arithmetic as :meth:`mpc.reference.Trajectory.time_at` (through ``sampl
 and :meth:`~mpc.reference.Trajectory.heading` on the trajectory's own tables (the readable
 reference, which tests/test_lpv_mpc.py compares this with), without numpy's per-call cost on
 eleven points. Compiled as :mod:`mpc.native` kernels
-and warmed when the controller is built.
+and loaded when the controller is built.
 """
 
 from __future__ import annotations
@@ -165,18 +165,5 @@ def s_at_time(traj, t: float) -> float:
                       traj.closed)
 
 
-def warm() -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
-    g = np.linspace(0.0, 1.0, 5)
-    out = np.zeros(3)
-    for closed in (False, True):
-        _time_at(0.5, g, np.ones(5), np.zeros(5), np.zeros(5), 0.25, 1.0, closed)
-        _s_at_time(0.5, g, np.ones(5), np.zeros(5), 0.25, 1.0, closed)
-        _speed_curvature(0.5, np.ones(5), np.zeros(5), np.zeros(5), np.zeros(5), 0.25, 1.0,
-                         closed)
-        lpv_horizon(0.2, 2, 0.1, g, np.ones(5), np.zeros(5), np.zeros(5), np.zeros(5),
-                    np.zeros(5), np.zeros(5), 0.25, 1.0, closed, True, out, out.copy(),
-                    out.copy())
 
-
-__all__ = ["lpv_horizon", "s_at_time", "speed_curvature", "time_at", "warm"]
+__all__ = ["lpv_horizon", "s_at_time", "speed_curvature", "time_at"]

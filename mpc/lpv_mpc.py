@@ -52,6 +52,7 @@ from mpc.feasibility import check_consistency
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling, scheduling_rho2
+from mpc.native import MPC_KERNELS
 from mpc.params import TABLE1, MPCParams
 from mpc.prediction import Condensed, PredictionModel, condense, scaled_system
 from mpc.qp import BACKENDS, Ellipsoid, QPProblem, QPSolution, make_backend
@@ -219,8 +220,7 @@ class LPVMPC:
             self._rho_box = (np.asarray(self.terminal.box.rho_min, dtype=float),
                              np.asarray(self.terminal.box.rho_max, dtype=float))
         if compiled:  # the compiled kernels loaded now, not in the loop
-            qp_build.warm(n_h)
-            horizon_compiled.warm()
+            MPC_KERNELS.load()
             self._one_call = self._one_call_setup()
         self.reset()
 

@@ -235,11 +235,9 @@ class KernelLibrary:
         self.fallback_reason: str | None = None
         _LIBRARIES.append(self)
 
-    def kernel(self, signature: str | Callable | None = None) -> Callable:
+    def kernel(self, signature: str | None = None) -> Callable:
         """Decorator: ``@LIB.kernel("f8(f8[::1], i8)")``, or ``@LIB.kernel()`` for an internal
         kernel called only by other kernels."""
-        if callable(signature):  # used bare
-            return self.kernel(None)(signature)
 
         def wrap(fn: Callable) -> Kernel:
             if signature is not None:

@@ -52,7 +52,7 @@ class PredictionModel:
         (self._a0, self._a1, self._a2), self._bz = scaled_system(params)
         self.compiled = compiled
         if compiled and self.discretisation == "zoh":
-            _zoh_scaled(np.zeros(1), np.zeros(1), 0.1, 1.0, np.ones(4))  # warm, not in a loop
+            MPC_KERNELS.load()  # now, not in a loop
 
     def at(self, rho1: ArrayLike, rho2: ArrayLike) -> tuple[NDArray, NDArray]:
         """A_z(rho) and B_z(rho), vectorised over rho: shapes (..., 4, 4) and (..., 4, 2)."""

@@ -6,7 +6,7 @@ window (a 2 cm stride; the whole path when the minimum falls on the window's edg
 Newton's method on (p - r(s)) . t(s) = 0 over the trajectory's cubic Hermite tables. Every
 period projects the car's pose and the predicted one, and at about 40 numpy calls each the
 Python took 20-35 us. Compiled as :mod:`mpc.native` kernels
-and warmed when a tracker is built.
+and loaded when a tracker is built.
 """
 
 from __future__ import annotations
@@ -137,12 +137,5 @@ def project_pose(traj: Trajectory, x: float, y: float, psi: float, s_hint: float
     return FrenetPoint(float(s), float(e_y), float(e_psi), float(rk))
 
 
-def warm() -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
-    t = np.linspace(0.0, 1.0, 11)
-    z = np.zeros(11)
-    for closed in (True, False):
-        project(0.5, 0.1, 0.0, True, 0.5, 1.0, t, z, z, z, z, 0.1, 1.0, closed, 1e-6)
 
-
-__all__ = ["project", "project_pose", "warm"]
+__all__ = ["project", "project_pose"]

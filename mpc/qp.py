@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 
 from mpc import qp_kernels
 from mpc.controller import Status
+from mpc.native import MPC_KERNELS
 
 BACKENDS = ("daqp", "osqp", "clarabel")
 DAQP_INF = 1e30
@@ -165,7 +166,7 @@ class DaqpBackend(QPBackend):
         # every row goes to DAQP from then on. Counted in solves, never timed.
         self._added: deque[bool] = deque(maxlen=LAZY_WINDOW)
         self.lazy_rows = True
-        qp_kernels.warm()
+        MPC_KERNELS.load()  # the bookkeeping kernels (mpc.qp_kernels), now, not in a loop
 
     def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
         if self._ws is None:

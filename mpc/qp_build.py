@@ -14,7 +14,7 @@ run in another order than BLAS's), written into arrays the controller allocates 
   :func:`plan_states`: the plan's states and terminal value from the solution.
 
 Compiled as :mod:`mpc.native` kernels
-and warmed when the controller is built (:func:`warm`), so no
+and loaded when the controller is built, so no
 compilation happens in a control loop.
 """
 
@@ -292,43 +292,6 @@ def plan_states(Phi, G, z0, U, zref, Pset, has_set, sc, z_phys):
     return val
 
 
-def warm(n_h: int = 2) -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
-    nx, nu = 4, 2
-    n, ne = nu * n_h, nx * n_h
-    condensed_qp(np.zeros((n_h, nx, nx)), np.zeros((n_h, nx, nu)), np.zeros(nx),
-                 np.zeros((n_h + 1, nx)), np.zeros(nx * (n_h - 1)), np.eye(nx),
-                 np.zeros(n), np.zeros((n, n)), np.zeros(nu),
-                 np.zeros(nu), np.zeros((n_h, nx, nx)), np.zeros((ne, n)),
-                 np.zeros(ne), np.zeros((n, n)), np.zeros(n))
-    spd_inverse(np.eye(nx), np.empty((nx, nx)))
-    terminal_at(np.stack([np.eye(nx)] * 3), 1.0, np.zeros(2), np.ones(2), 0.5, 0.5,
-                np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx)))
-    reference_states(np.zeros(n_h + 1), np.zeros(n_h + 1), 1.0, 1.0, 1.0,
-                     np.empty((n_h + 1, nx)))
-    for soft in (True, False):
-        m = n + ne * (2 if soft else 1)
-        qp_rows(np.zeros((ne, n)), np.zeros(ne), np.ones(ne), np.ones(n), np.zeros(nu), soft,
-                n, np.zeros((m, n + nx)), np.empty(m), np.empty(m))
-    g = np.linspace(0.0, 1.0, 5)
-    one, z5 = np.ones(5), np.zeros(5)
-    m, nv = n + 2 * ne, n + nx
-    e4, nh1 = np.eye(nx), n_h + 1
-    for zoh in (True, False):
-        for has_term in (True, False):
-            lpv_step_qp(0.2, 0.0, 0.0, np.zeros(nx), np.zeros(nu), n_h, 0.1, g, one, z5, z5,
-                        z5, z5, z5, 0.25, 1.0, False, True, zoh, 0.2, np.ones(nx), e4, e4, e4,
-                        np.zeros((nx, nu)), has_term, np.stack([e4] * 3), 1.0, np.zeros(2),
-                        np.ones(2), e4, np.ones(nx * (n_h - 1)), np.ones(n), np.zeros((n, n)),
-                        np.zeros(nu), np.ones(ne), np.ones(n), True, np.empty(nh1),
-                        np.empty(nh1), np.empty(nh1), np.empty(nh1), np.empty((nh1, nx)),
-                        np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx)),
-                        np.empty((n_h, nx, nx)), np.empty((ne, n)), np.empty(ne),
-                        np.empty((n, n)), np.empty(n), np.zeros((nv, nv)), np.zeros(nv),
-                        np.zeros((m, nv)), np.empty(m), np.empty(m), np.zeros((nx, nv)))
-    plan_states(np.zeros((n_h, nx, nx)), np.zeros((ne, n)), np.zeros(nx), np.zeros(n),
-                np.zeros((nh1, nx)), e4, True, np.ones(nx), np.empty((nh1, nx)))
-
 
 __all__ = ["condensed_qp", "lpv_step_qp", "plan_states", "qp_rows", "reference_states",
-           "spd_inverse", "terminal_at", "warm"]
+           "spd_inverse", "terminal_at"]

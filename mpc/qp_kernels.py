@@ -4,7 +4,7 @@ plane, and a point's worst violation.
 
 Each is a few lines of numpy in principle (``mpc.qp`` says what); at this size (about 100
 rows of 24) numpy's per-call overhead is most of the time, so they are plain loops, compiled
-with ``cache=True`` and warmed when a backend is built (:func:`warm`). The numbers are the
+as :mod:`mpc.native` kernels, loaded when a backend is built. The numbers are the
 same as numpy's: copies, clips and sums of at most 24 products.
 """
 
@@ -140,18 +140,6 @@ def ellipsoid_cut(T, c, M, x, tol, A, bu, row, n):
     return val
 
 
-def warm() -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
-    C, v, x = np.zeros((3, 2)), np.zeros(3), np.zeros(2)
-    A, b = np.zeros((4, 2)), np.zeros(6)
-    fill_daqp(C, v, v, x, x, 1, 2, 1e30, A, b, b.copy())
-    rows, out = np.zeros(1, dtype=np.int64), np.zeros(3, dtype=np.int64)
-    put_rows(C, v, v, rows, 2, 1e30, A, b, b.copy())
-    violated_rows(C, v, v, x, 0, 3, 1e-9, out, np.zeros(3))
-    active_rows(C, v, v, x, rows, 1e-9, out)
-    max_violation(x, x, C, v, v, x)
-    ellipsoid_cut(np.ones((4, 2)), np.ones(4), np.eye(4), x, 1e-6, A, b, 0, 2)
-
 
 __all__ = ["active_rows", "ellipsoid_cut", "fill_daqp", "max_violation", "put_rows",
-           "violated_rows", "warm"]
+           "violated_rows"]

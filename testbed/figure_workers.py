@@ -32,7 +32,10 @@ class FigureWorkers:
     """The helpers of one run (module docstring). Use as a context manager: they are stopped
     on leaving it, whatever happened."""
 
-    def __init__(self) -> None:
+    def __init__(self, experiment: dict) -> None:
+        """``experiment``: the run's ``Experiment.to_dict()``, whose reference the helpers
+        build and draw on."""
+        self.experiment = experiment
         self.procs: list[subprocess.Popen | None] = []
         self.notes: list[str] = []
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
@@ -52,12 +55,12 @@ class FigureWorkers:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def submit(self, experiment: dict, rows: dict[str, list], out_dir: Path, title: str,
-               bounds: dict | None, statuses: dict[str, tuple[str, str]]) -> None:
-        """Send each helper its share of the figures of ``rows`` (each controller's log rows)
-        on the reference ``experiment`` (``Experiment.to_dict()``) builds."""
+    def submit(self, rows: dict[str, list], out_dir: Path, title: str, bounds: dict | None,
+               statuses: dict[str, tuple[str, str]]) -> None:
+        """Send each helper its share of the figures of ``rows`` (each controller's log
+        rows)."""
         for proc, share in zip(self.procs, SHARES, strict=True):
-            job = {"experiment": experiment, "rows": rows, "out_dir": str(out_dir),
+            job = {"experiment": self.experiment, "rows": rows, "out_dir": str(out_dir),
                    "title": title, "bounds": bounds,
                    "statuses": {n: [str(st), err] for n, (st, err) in statuses.items()},
                    "only": list(share)}

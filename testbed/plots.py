@@ -172,6 +172,19 @@ def _plain_log(axis) -> None:
     axis.set_minor_formatter(_PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
 
 
+def _finish_stack(ax, ylabels: tuple[str, ...], title: str, data: dict, statuses: dict) -> None:
+    """A stack of time plots sharing t: each axis's label, grid, legend and end marks, the
+    time axis at the bottom and the title on top."""
+    for a, label in zip(ax, ylabels, strict=True):
+        a.set_ylabel(label)
+    ax[-1].set_xlabel("t (s)")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7.5, loc="upper right")
+        _mark_ends(a, data, statuses)
+    ax[0].set_title(title)
+
+
 #: The run's figures, each ``figures/<name>.png``, in the order plot_run draws them.
 FIGURES = ("paths", "inputs", "speed_steering", "errors", "solve_time", "solve_time_hist")
 
@@ -328,14 +341,8 @@ def plot_run(
                    "the identified understeer (dotted), as the real car needs",
                    transform=ax[1].transAxes, fontsize=7.5, color="0.25",
                    bbox={"fc": "white", "ec": "0.8", "alpha": 0.85})
-        ax[0].set_ylabel("speed v (m/s)")
-        ax[1].set_ylabel("steering angle δ (rad)")
-        ax[1].set_xlabel("t (s)")
-        for a in ax:
-            a.grid(alpha=0.3)
-            a.legend(fontsize=7.5, loc="upper right")
-            _mark_ends(a, data, statuses)
-        ax[0].set_title("speed and steering (paper fig. 3C-D)" + suffix)
+        _finish_stack(ax, ("speed v (m/s)", "steering angle δ (rad)"),
+                      "speed and steering (paper fig. 3C-D)" + suffix, data, statuses)
         save(fig, "speed_steering.png")
 
     def fig_errors() -> None:
@@ -357,15 +364,9 @@ def plot_run(
                                            (b["lost_e_psi_rad"], "lost beyond", "--")], "rad")
         _bounds(ax[2], peak("v_mps", lambda d, k: d[k] - d["v_ref_mps"]),
                 [(b["soft_v_mps"], "soft error box", ":")], "m/s")
-        ax[0].set_ylabel("lateral error e_y (cm)")
-        ax[1].set_ylabel("heading error e_ψ (rad)")
-        ax[2].set_ylabel("speed error v − v_r (m/s)")
-        ax[2].set_xlabel("t (s)")
-        for a in ax:
-            a.grid(alpha=0.3)
-            a.legend(fontsize=7.5, loc="upper right")
-            _mark_ends(a, data, statuses)
-        ax[0].set_title("tracking errors (paper fig. 4)" + suffix)
+        _finish_stack(ax, ("lateral error e_y (cm)", "heading error e_ψ (rad)",
+                           "speed error v − v_r (m/s)"),
+                      "tracking errors (paper fig. 4)" + suffix, data, statuses)
         save(fig, "errors.png")
 
     def fig_solve_time() -> None:

@@ -243,20 +243,19 @@ def compare_runs(a: Path, b: Path) -> list[str]:
 def write_figures_and_replay(
     out: Path, traj: Trajectory, runs: dict[str, ControllerRun], title: str,
     plots: bool = True, replay: bool = True, bounds: dict[str, float] | None = None,
-    workers: FigureWorkers | None = None, experiment: dict | None = None,
+    workers: FigureWorkers | None = None,
 ) -> list[str]:
     """Figures and replay; returns what could not be made (never raises for them).
     ``bounds`` is summary.json's (lost-track bounds, soft error box); ``workers``, helper
     processes that draw the figures while this one writes the replay
-    (:mod:`testbed.figure_workers`), given the ``experiment`` (``Experiment.to_dict()``) whose
-    reference ``traj`` is."""
+    (:mod:`testbed.figure_workers`), started on the experiment whose reference ``traj`` is."""
     problems = []
     rows = {n: r.rows for n, r in runs.items()}
     statuses = {n: (r.status, r.error) for n, r in runs.items()}
-    helped = plots and workers is not None and experiment is not None
+    helped = plots and workers is not None
     if helped:
-        workers.submit(experiment, {n: [list(r) for r in rs] for n, rs in rows.items()},
-                       out / "figures", title, bounds, statuses)
+        workers.submit({n: [list(r) for r in rs] for n, rs in rows.items()}, out / "figures",
+                       title, bounds, statuses)
     elif plots:
         try:
             from testbed.plots import plot_run

@@ -114,7 +114,7 @@ def run_command(args: argparse.Namespace) -> int:
         from testbed.figure_workers import FigureWorkers
 
         # Started now, so that their matplotlib import overlaps the run (figure_workers).
-        with FigureWorkers() as workers:
+        with FigureWorkers(_helper_experiment(folder.path, exp)) as workers:
             return _run_in(folder.path, args, exp, reference, source, workers)
 
 
@@ -182,11 +182,10 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> i
                          workers)
 
 
-def _helper_experiment(out: Path, setup) -> dict:
+def _helper_experiment(out: Path, exp) -> dict:
     """The run's experiment for the figure helpers, its reference file the copy in the run's
     folder: the bytes this run's reference was built from (the original may have been edited
     or removed since)."""
-    exp = setup.experiment
     if exp.trajectory is not None:
         exp = exp.with_(trajectory=str(out / INPUT_COPY))
     return exp.to_dict()
@@ -212,8 +211,7 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
                                              title=f"{setup.name}, {setup.experiment.plant} plant",
                                              plots=not args.no_plots,
                                              replay=not args.no_replay,
-                                             bounds=summary["bounds"], workers=workers,
-                                             experiment=_helper_experiment(out, setup))
+                                             bounds=summary["bounds"], workers=workers)
     else:
         problems.append("figures and replay skipped: the results could not all be written")
     print_run_table(summary)

@@ -37,8 +37,8 @@ def test_helpers_draw_the_same_bytes(rows, tmp_path):
     every figure's bytes are this process's."""
     exp, traj, data, statuses = rows
     plot_run(traj, data, tmp_path / "here", title="t", statuses=statuses)
-    with FigureWorkers() as w:
-        w.submit(exp, _lists(data), tmp_path / "there", "t", None, statuses)
+    with FigureWorkers(exp) as w:
+        w.submit(_lists(data), tmp_path / "there", "t", None, statuses)
         assert w.collect() == []
     for name in FIGURES:
         here = (tmp_path / "here" / f"{name}.png").read_bytes()
@@ -47,10 +47,10 @@ def test_helpers_draw_the_same_bytes(rows, tmp_path):
 
 def test_a_helper_that_dies_leaves_its_figures_here(rows, tmp_path, capsys):
     exp, _, data, statuses = rows
-    with FigureWorkers() as w:
+    with FigureWorkers(exp) as w:
         w.procs[0].kill()
         w.procs[0].wait()
-        w.submit(exp, _lists(data), tmp_path / "figs", "t", None, statuses)
+        w.submit(_lists(data), tmp_path / "figs", "t", None, statuses)
         assert w.collect() == []
     assert sorted(p.stem for p in (tmp_path / "figs").iterdir()) == sorted(FIGURES)
     err = capsys.readouterr().err
@@ -65,8 +65,8 @@ def test_a_figure_that_cannot_be_written_is_the_same_problem(rows, tmp_path):
     blocked.write_text("a file where the folder should be")
     with pytest.raises(Exception) as here:
         plot_run(traj, data, blocked, title="t", statuses=statuses)
-    with FigureWorkers() as w:
-        w.submit(exp, _lists(data), blocked, "t", None, statuses)
+    with FigureWorkers(exp) as w:
+        w.submit(_lists(data), blocked, "t", None, statuses)
         problems = w.collect()
     assert problems == [f"figures: {here.value}"]  # said once, as in-process drawing says it
 
@@ -74,7 +74,7 @@ def test_a_figure_that_cannot_be_written_is_the_same_problem(rows, tmp_path):
 def test_helpers_do_not_outlive_the_run():
     """A run that ends before its figures (lost, interrupted, a write failure) never sends
     work: leaving the context stops the helpers."""
-    with FigureWorkers() as w:
+    with FigureWorkers({}) as w:
         procs = list(w.procs)
     assert all(p.poll() is not None for p in procs)
 
@@ -98,8 +98,8 @@ def test_a_file_reference_run_draws_from_the_folder_copy(tmp_path, capfd, monkey
 
     real = fw.FigureWorkers.submit
     monkeypatch.setattr(fw.FigureWorkers, "submit",
-                        lambda self, exp, *a: seen.append(exp["trajectory"]) or
-                        real(self, exp, *a))
+                        lambda self, *a: seen.append(self.experiment["trajectory"]) or
+                        real(self, *a))
     assert main(["run", "--trajectory", str(hairpin), "--speed", "1.0",
                  "--controllers", "pure-pursuit", "--duration", "2", "--no-replay",
                  "--out", str(out)]) == 0
@@ -121,13 +121,13 @@ def test_numpy_numbers_and_unsendable_values(rows, tmp_path, capsys):
     lists = _lists(data)
     name = next(iter(lists))
     lists[name][0][-2] = np.int64(lists[name][0][-2])
-    with FigureWorkers() as w:
-        w.submit(exp, lists, tmp_path / "a", "t", None, statuses)
+    with FigureWorkers(exp) as w:
+        w.submit(lists, tmp_path / "a", "t", None, statuses)
         assert w.collect() == []
     assert "figure" not in capsys.readouterr().err
     lists[name][0][-2] = object()
-    with FigureWorkers() as w:
-        w.submit(exp, lists, tmp_path / "b", "t", None, statuses)
+    with FigureWorkers(exp) as w:
+        w.submit(lists, tmp_path / "b", "t", None, statuses)
         problems = w.collect()
     err = capsys.readouterr().err
     assert err.count("a figure job could not be sent") == len(SHARES)

@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 
 from mpc.vehicle import SAV
+from testbed.plant.kernels import PLANT_KERNELS
 from testbed.plant.lowlevel import (
     DriveESC,
     DriveParams,
@@ -45,12 +46,9 @@ from testbed.plant.lowlevel import (
     bicycle_angle,
 )
 from testbed.plant.lowlevel_compiled import lowlevel_step
-from testbed.plant.lowlevel_compiled import warm as warm_lowlevel
 from testbed.plant.period_compiled import mujoco_steps, run_period
-from testbed.plant.period_compiled import warm as warm_period
 from testbed.plant.tyres import TyreParams, wheel_force
 from testbed.plant.tyres_compiled import apply_tyres
-from testbed.plant.tyres_compiled import warm as warm_tyres
 
 PRESETS = ("sav", "ideal")
 WHEELS = ("fl", "fr", "rl", "rr")
@@ -259,8 +257,7 @@ class Plant:
                                dtype=np.int64)
         self._spin_lr = (int(self._spin_dof[2]), int(self._spin_dof[3]))
         if compiled:  # the compiled kernels loaded now, never in the loop
-            warm_tyres()
-            warm_lowlevel()
+            PLANT_KERNELS.load()
         self._sav = sav
         # A period's physics steps in one compiled loop (testbed.plant.period_compiled), over
         # MuJoCo's arrays and the low level's state arrays, all updated in place; None: one
@@ -276,7 +273,6 @@ class Plant:
                 self._k_patch, d.xfrc_applied, self._spin_lr[0], self._spin_lr[1], sv.x,
                 sv._delay.buf, sv._delay.index, self._k_sp, dr.x, dr._delay.buf,
                 dr._delay.index, self._k_dp, self._k_geom, d.ctrl, self._k_act)
-            warm_period(self._steps, *self._ptrs, self._k_args)
         self._rest = self._settle()
         self._cmd = (0.0, 0.0)
         self.reset()

@@ -5,14 +5,12 @@ The same arithmetic, in the same order, as :class:`testbed.plant.lowlevel.Steeri
 readable reference, which tests/test_plant.py compares this with), advancing *their* state
 arrays in place (``x`` and the delay lines' buffers and indices), so that either path can run
 at any step and resets stay the Python objects' own. Compiled as :mod:`mpc.native` kernels and
-warmed when a plant is built (:func:`warm`): no compilation happens inside a control loop.
+loaded when a plant is built: no compilation happens inside a control loop.
 """
 
 from __future__ import annotations
 
 import math
-
-import numpy as np
 
 from testbed.plant.kernels import PLANT_KERNELS
 
@@ -93,15 +91,5 @@ def lowlevel_step(a_cmd, w_cmd, omega_l, omega_r, sx, sbuf, sidx, sp, dx, dbuf, 
     return d_new
 
 
-def warm() -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs (any numbers
-    of the declared types will do)."""
-    lowlevel_step(0.0, 0.0, 0.0, 0.0, np.zeros(3), np.zeros(1), np.zeros(1, np.int64),
-                  np.array([3.0, 0.7, 1, 0, 0, 1, 0, 0, 1.0, 0.002, 0.0]), np.zeros(3),
-                  np.zeros(1), np.zeros(1, np.int64),
-                  np.array([1.0, 2.5, 0.17, 0.09, 0.03, 0.05, 1.0, 10.0, 7.4, 0.05, 3.0,
-                            0.002, 0.0]), np.array([0.2, 0.1, 0.002]), np.zeros(6),
-                  np.arange(6, dtype=np.int64))
 
-
-__all__ = ["lowlevel_step", "warm"]
+__all__ = ["lowlevel_step"]

@@ -72,9 +72,5 @@ def run_period(n, step1, step2, m_ptr, d_ptr, sav, a_cmd, w_cmd, qv, xpos, xmat,
         call_void2(step2, m_ptr, d_ptr)
 
 
-def warm(steps: tuple, m_ptr: int, d_ptr: int, args: tuple) -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) with a plant's own arguments: zero steps."""
-    run_period(0, steps[0], steps[1], m_ptr, d_ptr, True, 0.0, 0.0, *args)
 
-
-__all__ = ["mujoco_steps", "run_period", "warm"]
+__all__ = ["mujoco_steps", "run_period"]

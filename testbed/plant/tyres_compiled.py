@@ -4,7 +4,7 @@ The same formulas as :func:`testbed.plant.tyres.wheel_force` and the plant's
 ``_apply_tyres`` (the readable reference, which tests/test_plant.py compares this with), for
 the four wheels at once, reading MuJoCo's arrays in place and writing ``xfrc_applied``. It is
 an :mod:`mpc.native` kernel (compiled ahead of time into an extension module kept in the
-user's cache) and warmed when a plant is built (:func:`warm`), so that no compilation ever
+user's cache) and loaded when a plant is built, so that no compilation ever
 happens inside the control loop.
 
 Measured (scripts/plant_speed.py): see BENCHMARKS.md; the forces agree with the reference to
@@ -14,8 +14,6 @@ round-off (1e-12 N relative, tests/test_plant.py).
 from __future__ import annotations
 
 import math
-
-import numpy as np
 
 from testbed.plant.kernels import PLANT_KERNELS
 
@@ -85,13 +83,5 @@ def apply_tyres(qv, xpos, xmat, xipos, f_z, chassis, bodies, spins, poly, lims, 
         out[b, 5] = tx * fwy - ty * fwx
 
 
-def warm() -> None:
-    """Load the compiled kernels (:mod:`mpc.native`) before any control loop runs."""
-    z3 = np.zeros((3, 3))
-    z9 = np.zeros((3, 9))
-    apply_tyres(np.zeros(12), z3, z9, z3, np.zeros(4), 0, np.array([1, 1, 1, 1]),
-                np.array([6, 6, 6, 6]), np.zeros((3, 3)), np.ones(6),
-                np.array([0.0, 0.0, 1.0, 0.0, -1.0, 1.0]), np.zeros((3, 6)))
 
-
-__all__ = ["apply_tyres", "warm"]
+__all__ = ["apply_tyres"]
