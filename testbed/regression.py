@@ -11,18 +11,24 @@ comes from measured spread: three times the spread of the same metric across var
 solve the same problem, with floors of 5 % of the value and of FLOORS. For ``lpv`` the variants
 are its two exact-ellipsoid QP backends (DAQP, Clarabel); for ``nmpc`` it is with and without
 ``expand``. Runs repeat
-bit-identically, so repeated runs add no spread. The baselines also keep a hash of every input
-(parameters, compensation, MJCF, the scenarios' tables), the package versions and the date. A
-changed input makes them stale, and the test says which script regenerates them.
+bit-identically, so repeated runs add no spread. The baselines also keep a hash of each part
+of what they are made from (:func:`inputs`: the parameters, the car's figures, the compensation,
+the cases, the MJCF's text, the shipped certificate, each scenario's definition), the package
+versions and the date. A changed part makes them stale, and the test names it and the script
+that regenerates them. The hashes are taken over source, never over computed numbers: another
+CPU or a library's patch release moves the numbers (the bands judge that), not the hashes.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import inspect
 import json
-import re
+import textwrap
 from dataclasses import asdict
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 
@@ -67,19 +73,83 @@ RELATIVE_FLOOR = 0.05
 SPREAD_FACTOR = 3.0
 
 
-def inputs_hash() -> str:
-    """A hash of everything the tracking depends on, apart from the code itself."""
-    h = hashlib.sha256()
-    h.update(json.dumps(asdict(TUNED), sort_keys=True).encode())
-    h.update(json.dumps(COMPENSATION, sort_keys=True).encode())
-    h.update(json.dumps(CASES, sort_keys=True).encode())
-    # The MJCF without its comments: a comment cannot change the physics.
-    h.update(re.sub(rb"<!--.*?-->", b"", default_mjcf().read_bytes(), flags=re.S))
-    for name in SCENARIOS:
-        t = scenario(name).trajectory()
-        for arr in (t.x, t.y, t.kappa, t.v):
-            h.update(np.ascontiguousarray(arr).tobytes())
-    return h.hexdigest()[:20]
+def _digest(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:20]
+
+
+def _json(value) -> bytes:
+    # Floats print as their shortest repr, the same on every machine: these are values typed
+    # into the source, not computed.
+    return json.dumps(value, sort_keys=True).encode()
+
+
+def _body(fn) -> list[ast.stmt]:
+    """A function's body as Python reads it, without its docstring: comments and layout are
+    not in the syntax tree either, and none of the three changes what the function does."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(fn))).body[0].body
+    first = body[0] if body else None
+    if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
+            and isinstance(first.value.value, str):
+        body = body[1:]
+    return body
+
+
+def _canonical(node) -> str:
+    """A syntax tree as text that every Python version writes alike: ``ast.dump`` is not (3.13
+    leaves out empty fields, 3.12 added fields to some nodes), so fields that are None or empty
+    are left out here, and constants are written by their repr."""
+    if isinstance(node, ast.AST):
+        fields = ((k, getattr(node, k, None)) for k in node._fields)
+        inner = ",".join(f"{k}={_canonical(v)}" for k, v in fields if v not in (None, []))
+        return f"{type(node).__name__}({inner})"
+    if isinstance(node, list):
+        return "[" + ",".join(_canonical(v) for v in node) + "]"
+    return repr(node)
+
+
+def _scenario_definition(s) -> bytes:
+    """A built-in scenario as it is written: its builder's body (:func:`_body`), its loss
+    bounds, and the bytes of every data file (testbed/data) the builder names."""
+    from testbed.scenarios import _data_path
+
+    body = _body(s.builder)
+    parts = [_canonical(body).encode(),
+             _json([s.lost_e_y_m, s.lost_e_psi_rad])]
+    for node in (n for stmt in body for n in ast.walk(stmt)):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                and node.value.endswith(".csv") and _data_path(node.value).is_file():
+            parts.append(node.value.encode() + b"\0" + _data_path(node.value).read_bytes())
+    return b"\0".join(parts)
+
+
+def inputs() -> dict[str, str]:
+    """What the baselines are made from, part by part, each as a hash of its source: the
+    parameter preset, the car's nominal figures, the compensation's settings, the regression
+    cases, the MJCF as canonical XML, the shipped terminal certificate and each built-in
+    scenario's definition (:func:`_scenario_definition`). No part is a number computed by a
+    library: a patch release of numpy or another CPU leaves every hash as it is, and the bands
+    alone say whether the numbers moved."""
+    from mpc.vehicle import SAV, SAV_ACTUATORS, SAV_LIMITS
+    from testbed.terminal_cache import shipped_path
+
+    parts = {
+        "parameters": _json(asdict(TUNED)),
+        "vehicle": _json([asdict(SAV), asdict(SAV_LIMITS), asdict(SAV_ACTUATORS)]),
+        "compensation": _json(COMPENSATION),
+        "cases": _json(CASES),
+        # Canonical XML (C14N 2.0): no comments, no layout, attributes in one order.
+        "mjcf": ElementTree.canonicalize(from_file=default_mjcf(), strip_text=True).encode(),
+        "certificate": shipped_path(TUNED).read_bytes(),
+        **{f"scenario {name}": _scenario_definition(s) for name, s in SCENARIOS.items()},
+    }
+    return {k: _digest(v) for k, v in parts.items()}
+
+
+def stale_inputs(doc: dict) -> list[str]:
+    """The parts of :func:`inputs` that differ from those the baselines ``doc`` were made
+    from (those it lacks or has in excess included); empty when they are current."""
+    now, then = inputs(), doc.get("inputs", {})
+    return sorted(k for k in now.keys() | then.keys() if now.get(k) != then.get(k))
 
 
 def metrics(summary: dict) -> dict:
@@ -160,7 +230,7 @@ def make_baselines() -> dict:
             versions[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             versions[p] = None
-    return {"inputs_hash": inputs_hash(), "plant": PLANT, "params": TUNED.name,
+    return {"inputs": inputs(), "plant": PLANT, "params": TUNED.name,
             "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
             "versions": versions,
             "band_rule": f"{SPREAD_FACTOR} x spread across {VARIANTS}, at least "

@@ -23,9 +23,9 @@ from testbed.regression import (
     METRICS,
     MPCS,
     heading_limit_rad,
-    inputs_hash,
     load_baselines,
     run_scenario,
+    stale_inputs,
 )
 from testbed.scenarios import SCENARIOS
 
@@ -33,10 +33,10 @@ BASE = load_baselines()
 
 
 def test_baselines_are_not_stale():
-    assert BASE["inputs_hash"] == inputs_hash(), (
-        "the baselines' inputs changed (parameters, compensation, MJCF or scenarios): "
-        "regenerate them with `python scripts/make_baselines.py --write` and say why in the commit"
-    )
+    stale = stale_inputs(BASE)
+    assert not stale, (
+        f"the baselines were made from other inputs ({', '.join(stale)} changed): regenerate "
+        "them with `python scripts/make_baselines.py --write` and say why in the commit")
     assert set(BASE["scenarios"]) == set(CASES) and set(SCENARIOS) <= set(CASES)
 
 
