@@ -95,7 +95,38 @@ def test_example_runs_as_printed(cmd, workdir, tmp_path_factory):
         return
     res = subprocess.run(exe, cwd=workdir, env=env, capture_output=True, text=True,
                          timeout=HANG_GUARD_S, check=False)
-    assert res.returncode == 0, f"{cmd}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}"
+    said = f"{cmd}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}"
+    if "measured" in _option(argv, "--latency"):
+        _check_measured_latency_run(res.returncode, workdir / _option(argv, "--out"), said)
+        return
+    assert res.returncode == 0, said
+
+
+def _option(argv: list[str], name: str) -> str:
+    return argv[argv.index(name) + 1] if name in argv else ""
+
+
+def _check_measured_latency_run(code: int, out: Path, said: str) -> None:
+    """With ``--latency measured`` each controller's own step time delays its commands, so
+    whether a slow one keeps the track depends on the machine's speed and load (a busy
+    machine loses the NMPC: issue 26). What does not depend on it is checked: the run ends as a
+    finished run (0, or 1 when a controller is lost or failed), every controller ends in one
+    of the statuses of a finished run, and the folder holds its summary, one CSV per
+    controller, the figures and the replay."""
+    import json
+
+    from testbed.runner import RunStatus
+
+    assert code in (0, 1), said
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["latency"] == "measured"
+    finished = {RunStatus.COMPLETED, RunStatus.LOST, RunStatus.FAILED}
+    for name, c in summary["controllers"].items():
+        assert c["status"] in finished, f"{name}: {c['status']}\n{said}"
+        assert (out / f"{name}.csv").is_file(), said
+    assert (code == 0) == all(c["status"] == RunStatus.COMPLETED
+                              for c in summary["controllers"].values()), said
+    assert (out / "replay.html").is_file() and list(out.glob("figures/*.png")), said
 
 
 def test_bring_your_own_controller_runs_as_printed(tmp_path):
