@@ -41,19 +41,22 @@ def main() -> int:
                        help="rewrite BENCHMARKS.md (keeping the blocks other scripts own)")
     where.add_argument("--out", type=Path, metavar="FILE", help="write the report to FILE")
     args = ap.parse_args()
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        from testbed.provenance import require_pinned
+
+        require_pinned("scripts/benchmarks_report.py --write")
     from testbed.atomic import write_text
     from testbed.bench import DEFAULT_CONTROLLERS, bench
     from testbed.cli import main as cli
     from testbed.docblocks import blocks
-    from testbed.results import environment
+    from testbed.provenance import environment, made_on
     from testbed.runner import default_duration_s
     from testbed.scenarios import SCENARIOS, scenario
 
     env = environment()
     lines = ["# Benchmarks", "",
              "Made by `python scripts/benchmarks_report.py --write` in one run on "
-             f"{env['cpu']} ({env['cores']} cores), Python {env['python']}, "
-             + ", ".join(f"{k} {v}" for k, v in env["packages"].items() if v) + ".",
+             f"{made_on(env)}.",
              "All runs: `sav` plant, tuned parameters, the plant's delay and understeer "
              "compensation around every controller (docs/tuning.md). Times in ms, measured "
              "in-process with `time.perf_counter`; compare ratios, not absolute figures.", "",

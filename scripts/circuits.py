@@ -27,6 +27,7 @@ from mpc.feasibility import demand
 from testbed import circuits
 from testbed.cli import main as testbed
 from testbed.docblocks import replace_block
+from testbed.provenance import made_on, require_pinned
 from testbed.reference_file import load_reference
 
 CIRCUIT_OPTIONS = ["--speed-profile", "--speed", "1.8", "--safety", "0.7"]
@@ -99,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated names (circuits, stop-and-go, hairpin)")
     ap.add_argument("--write", action="store_true", help="put the table into BENCHMARKS.md")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/circuits.py --write")
     names = [*circuits.circuit_names(), *EXTRA]
     if args.only:
         wanted = [n.strip() for n in args.only.split(",") if n.strip()]
@@ -117,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     text = table(rows)
     text += ("\n\nEach row is `testbed run --trajectory FILE [options] --controllers lpv,nmpc` on "
              "the `sav` plant; circuits and the hairpin with `" + " ".join(CIRCUIT_OPTIONS)
-             + "`, the stop-and-go law as time stamps. Made by `python scripts/circuits.py`.")
+             + "`, the stop-and-go law as time stamps. Made by `python scripts/circuits.py` on "
+             + made_on() + ".")
     print(text)
     if args.write:
         write_benchmarks(text)

@@ -16,6 +16,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from testbed.provenance import made_on, require_pinned
+
 REPO = Path(__file__).resolve().parents[1]
 OWNER = "scripts/fault_matrix.py"
 FAULTS = ["none", "mass=1.5", "inertia=2", "tyre_stiffness=0.5", "friction=0.3", "patch=0.2",
@@ -28,6 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", action="store_true",
                     help="put the table into docs/robustness.md (its fault-matrix block)")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/fault_matrix.py --write")
     from testbed.cli import main as cli
     from testbed.docblocks import replace_block
 
@@ -58,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                 cells.append(cell)
             label = "all of the above" if i == len(faults) - 1 else f"`{f}`"
             lines.append(f"| {label} | {cells[0]} | {cells[1]} |")
+    lines += ["", f"Made by `python scripts/fault_matrix.py --write` on {made_on()}."]
     text = "\n".join(lines)
     print(text)
     if args.write:

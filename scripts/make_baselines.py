@@ -16,13 +16,63 @@ from __future__ import annotations
 
 import argparse
 import json
+import textwrap
 import time
 
 from testbed.atomic import write_text
 from testbed.docblocks import replace_block
+from testbed.provenance import made_on, require_pinned
 from testbed.regression import BASELINE_FILE, CONTROLLERS, make_baselines
 
-DOCS = BASELINE_FILE.parents[2] / "docs" / "baselines.md"
+REPO = BASELINE_FILE.parents[2]
+OWNER = "scripts/make_baselines.py"
+
+
+def provenance(doc: dict) -> str:
+    """Where the tables come from: the baselines' file, its date and what it was made on."""
+    return (f"From tests/baselines/tracking.json ({doc['date']}, made on "
+            f"{made_on(doc['environment'])}), which the regression tests hold; written by "
+            f"`python {OWNER} --docs`.")
+
+
+def paper_table(doc: dict) -> str:
+    """README's table: the LPV MPC and the NMPC on `paper`, and the ratio of their max e_y
+    there and over the built-in scenarios."""
+    from testbed.scenarios import SCENARIOS
+
+    cases = doc["scenarios"]
+    lb, nb = cases["paper"]["lpv"]["baseline"], cases["paper"]["nmpc"]["baseline"]
+    ratios = {n: cases[n]["lpv"]["baseline"]["e_y_max"] / cases[n]["nmpc"]["baseline"]["e_y_max"]
+              for n in SCENARIOS}
+    low = min(ratios, key=ratios.get)
+    return "\n".join([
+        "| | LPV MPC (`lpv`) | NMPC (`nmpc`) |", "|---|---|---|",
+        f"| status | {lb['status']} | {nb['status']} |",
+        f"| e_y RMS / max | {100 * lb['e_y_rms']:.2f} / {100 * lb['e_y_max']:.2f} cm | "
+        f"{100 * nb['e_y_rms']:.2f} / {100 * nb['e_y_max']:.2f} cm |",
+        f"| max \\|e_ψ\\| | {lb['e_psi_max']:.3f} rad | {nb['e_psi_max']:.3f} rad |",
+        f"| Δa, Δw_δ (2 s RMS of the per-period change) | {lb['da_2s']:.3f} m/s², "
+        f"{lb['dw_2s']:.2f} rad/s | {nb['da_2s']:.3f} m/s², {nb['dw_2s']:.2f} rad/s |",
+        "",
+        textwrap.fill(
+            f"The LPV MPC's max |e_y| is {ratios['paper']:.2f} times the NMPC's here; on every "
+            f"built-in scenario it is at most {max(ratios.values()):.2f} times the NMPC's, and "
+            f"{ratios[low]:.2f} times on `{low}`.", 100),
+        # One line: a machine's name and its versions must not be split.
+        provenance(doc)])
+
+
+def write_docs(doc: dict) -> None:
+    """The stored baselines' tables into README.md, docs/tuning.md and docs/baselines.md."""
+    body = (f"Max |e_y| in cm on the `sav` plant, the tuned parameters and the plant's "
+            f"compensation around every controller; in brackets the ratio to `lpv`'s. "
+            f"{provenance(doc)}\n\n" + baselines_table(doc))
+    for path, text in ((REPO / "docs" / "baselines.md", body),
+                       (REPO / "docs" / "tuning.md",
+                        table(doc) + "\n\n" + provenance(doc)),
+                       (REPO / "README.md", paper_table(doc))):
+        replace_block(path, OWNER, text, append=False)
+        print(f"wrote {path}")
 
 
 def table(doc: dict) -> str:
@@ -75,20 +125,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="write the stored baselines' comparison of every controller into "
                          "docs/baselines.md and exit (runs nothing)")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/make_baselines.py --write")
     if args.table:
         print(table(json.loads(BASELINE_FILE.read_text())))
         print()
         print(baselines_table(json.loads(BASELINE_FILE.read_text())))
         return 0
     if args.docs:
-        doc = json.loads(BASELINE_FILE.read_text())
-        body = (f"Max |e_y| in cm on the `sav` plant, the tuned parameters and the plant's "
-                f"compensation around every controller; in brackets the ratio to `lpv`'s. "
-                f"From tests/baselines/tracking.json ({doc['date']}), which the regression "
-                f"tests hold; written by `python scripts/make_baselines.py --docs`.\n\n"
-                + baselines_table(doc))
-        replace_block(DOCS, "scripts/make_baselines.py", body, append=False)
-        print(f"wrote {DOCS}")
+        write_docs(json.loads(BASELINE_FILE.read_text()))
         return 0
     t0 = time.perf_counter()
     doc = make_baselines()

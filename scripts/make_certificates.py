@@ -27,6 +27,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", action="store_true",
                     help="solve the LMIs again and overwrite the shipped certificates")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        from testbed.provenance import require_pinned
+
+        require_pinned("scripts/make_certificates.py --write")
     stale = 0
     for name, params in PRESETS.items():
         env = envelope_for(params)

@@ -29,9 +29,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     output_options(ap, "docs/figures/paper and the table in README.md")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        from testbed.provenance import require_pinned
+
+        require_pinned("scripts/paper_figures.py --write")
     from testbed.cli import main as cli
     from testbed.docblocks import replace_block
-    from testbed.results import environment
+    from testbed.provenance import environment, made_on
 
     out = REPO / "docs" / "figures" / "paper" if args.write else args.out
     with tempfile.TemporaryDirectory() as tmp:
@@ -66,8 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         ("solver failures, LPV MPC / NMPC", "not given",
          f"{lpv['solver_failures']} / {nm['solver_failures']}"),
     ]
-    lines = [f"Made by `python scripts/paper_figures.py --write` on {env['cpu']} "
-             f"({env['cores']} cores); the figures are in `docs/figures/paper/`.", "",
+    lines = [f"Made by `python scripts/paper_figures.py --write` on {made_on(env)}; the "
+             "figures are in `docs/figures/paper/`.", "",
              "| quantity | paper (section 5) | this testbed (`paper` scenario, `sav` plant) |",
              "|---|---|---|", *(f"| {r[0]} | {r[1]} | {r[2]} |" for r in rows)]
     text = "\n".join(lines)

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from testbed.provenance import made_on, require_pinned
+
 REPO = Path(__file__).resolve().parents[1]
 OWNER = "scripts/peers.py"
 
@@ -151,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=90.0, help="seconds of `paper` (90)")
     ap.add_argument("--write", action="store_true", help="write the block into BENCHMARKS.md")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/peers.py --write")
     if not args.acados_python.is_file():
         print(f"peers: --acados-python {args.acados_python}: no such file", file=sys.stderr)
         return 2
@@ -166,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         peers = dict(np.load(dst))
     body = "\n".join([
-        f"Made by `python scripts/peers.py --acados-python ACV/bin/python --write`: the "
+        f"Made by `python scripts/peers.py --acados-python ACV/bin/python --write` on "
+        f"{made_on()}: the "
         f"{len(problems['P'])} problems `nmpc` met on `paper` (sav plant, inside its delay "
         "compensator), solved again by acados in its own virtual environment; the first 10 "
         "left out.", "", table(problems, ipopt, peers)])

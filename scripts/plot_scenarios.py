@@ -21,6 +21,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     output_options(ap, "docs/figures/scenario-*.png")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        from testbed.provenance import require_pinned
+
+        require_pinned("scripts/plot_scenarios.py --write")
     from mpc.feasibility import check_feasibility
     from testbed.plots import plot_reference
     from testbed.scenarios import SCENARIOS

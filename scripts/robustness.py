@@ -30,6 +30,7 @@ from pathlib import Path
 
 from testbed.cli import main as testbed
 from testbed.docblocks import replace_block
+from testbed.provenance import made_on, require_pinned
 
 SCENARIOS = ("paper", "gipsa-track", "chicane")
 MINOR = {"tyre_stiffness=0.8": "tyre ×0.8", "tyre_stiffness=1.2": "tyre ×1.2",
@@ -96,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", action="store_true",
                     help="put the tables into BENCHMARKS.md and docs/robustness.md")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/robustness.py --write")
     faults = {**MINOR, **MAJOR}
     lines = ["Max e_y (cm), LPV / NMPC, their ratio, and the LPV MPC's final stiffness estimate "
              "θ̂ (1 is the identified tyres; the nominal car reads about 1.1, the differential's "
@@ -141,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(lines)
     print(text)
     if args.write:
-        body = (f"## A car the controllers do not know\n\nMade by `python {MARK}`; every cell "
+        body = (f"## A car the controllers do not know\n\nMade by `python {MARK}` on "
+                f"{made_on()}; every cell "
                 f"is `testbed run --scenario S --perturb FAULT --controllers lpv,nmpc` on the "
                 f"`sav` plant.\n\n{text}")
         for doc in (REPO / "BENCHMARKS.md", REPO / "docs" / "robustness.md"):

@@ -22,6 +22,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from testbed.provenance import made_on, require_pinned
+
 REPO = Path(__file__).resolve().parents[1]
 CAMPAIGN = REPO / "examples" / "robustness.toml"
 MARK = "scripts/robustness_sweep.py"
@@ -56,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     output_options(ap, "docs/figures/sweep-tyre-stiffness.png and README.md's block")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/robustness_sweep.py --write")
     from testbed.cli import main as testbed
     from testbed.docblocks import replace_block
 
@@ -70,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         session = json.loads((out / "sessions.json").read_text())[-1]
         cells = session["cells"]
         head = (f"{cells} cells, {facts['rows']} runs, {session['wall_s']:.0f} s with "
-                f"{session['workers']} workers on this machine (start-up included); "
+                f"{session['workers']} workers on {made_on()} (start-up included); "
                 f"{facts['completed']} of {facts['rows']} runs completed. The report's main "
                 "figure, `figures/by_tyre_stiffness.png`:")
         body = "\n".join([

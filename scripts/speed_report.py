@@ -33,6 +33,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from testbed.provenance import made_on, require_pinned
+
 REPO = Path(__file__).resolve().parents[1]
 OWNER = "scripts/speed_report.py"
 
@@ -192,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="testbed bench passes (3)")
     ap.add_argument("--write", action="store_true", help="write the block into BENCHMARKS.md")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/speed_report.py --write")
     if args.baseline is not None and not (args.baseline / "testbed" / "entry.py").is_file():
         print(f"speed_report: --baseline {args.baseline}: not a checkout of this project",
               file=sys.stderr)
@@ -204,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     meds = {n: summary(d) for n, d in raw.items()}
     body = "\n".join([
         f"Made by `python scripts/speed_report.py --baseline DIR --write` on "
-        f"{_cpu()}: each quantity measured in fresh processes, alternating between the "
+        f"{made_on()}: each quantity measured in fresh processes, alternating between the "
         f"checkouts, medians over {args.runs} runs (`testbed bench`: {args.repeats} passes).",
         "", table(meds)])
     print(body)
@@ -219,16 +223,6 @@ def _commit(tree: Path) -> str:
     out = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
                          capture_output=True, text=True)
     return out.stdout.strip() or tree.name
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores"
 
 
 if __name__ == "__main__":

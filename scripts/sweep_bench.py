@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from testbed.docblocks import replace_block
+from testbed.provenance import made_on, require_pinned
 
 MARK = "scripts/sweep_bench.py"
 REPO = Path(__file__).resolve().parents[1]
@@ -88,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=40, help="runs of the comparison (default 40)")
     ap.add_argument("--no-scaling", action="store_true", help="skip the 10/40/160 series")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/sweep_bench.py --write")
     n = args.runs
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -132,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"- Per run from {ks[0]} to {ks[-1]} runs: "
                      f"{scale[ks[0]]['run_s'] / ks[0]:.3f} to {scale[ks[-1]]['run_s'] / ks[-1]:.3f}"
                      " s: the wall time grows linearly with the runs, plus the start-up.")
+    lines += ["", f"Made by `python scripts/sweep_bench.py --write` on {made_on()}."]
     text = "\n".join(lines)
     print(text)
     if args.write:

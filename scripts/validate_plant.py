@@ -170,6 +170,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     output_options(ap, "docs/figures/plant-*.png")
     args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        from testbed.provenance import require_pinned
+
+        require_pinned("scripts/validate_plant.py --write")
     out = Path(__file__).resolve().parents[1] / "docs" / "figures" if args.write else args.out
     out.mkdir(parents=True, exist_ok=True)
     timestep_convergence()

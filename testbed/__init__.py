@@ -15,6 +15,7 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 - :mod:`testbed.smoothness`: how smooth the commands are.
 - :mod:`testbed.stats`: the statistics every report uses.
 - :mod:`testbed.results`: the result folder's summary, logs, figures and replay.
+- :mod:`testbed.provenance`: what a result was made with (machine, versions, the pinned set).
 - :mod:`testbed.outdir`: claiming a result folder before the run.
 - :mod:`testbed.livelog`: the CSVs written as the run goes.
 - :mod:`testbed.atomic`: every file written whole or not at all.

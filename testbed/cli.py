@@ -475,7 +475,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.bench import DEFAULT_CONTROLLERS, bench, table
     from testbed.controllers import parse_controllers
     from testbed.outdir import check_output_file
-    from testbed.results import environment
+    from testbed.provenance import environment
 
     names = parse_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
     if args.json is not None:

@@ -208,7 +208,8 @@ def band(values: list[float], base: float, key: str) -> float:
 def make_baselines() -> dict:
     """Run every scenario with every variant and build the baseline document."""
     import datetime
-    from importlib import metadata
+
+    from testbed.provenance import environment
 
     out = {}
     for name in CASES:
@@ -224,15 +225,10 @@ def make_baselines() -> dict:
             entry[c] = {"baseline": base, "band": bands,
                         "variants": {v: res[v] for v in VARIANTS[c]}}
         out[name] = entry
-    versions = {}
-    for p in ("numpy", "scipy", "mujoco", "casadi", "daqp", "osqp", "clarabel", "cvxpy"):
-        try:
-            versions[p] = metadata.version(p)
-        except metadata.PackageNotFoundError:
-            versions[p] = None
     return {"inputs": inputs(), "plant": PLANT, "params": TUNED.name,
             "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
-            "versions": versions,
+            "environment": {k: v for k, v in environment().items()
+                            if k in ("python", "packages", "cpu", "cores")},
             "band_rule": f"{SPREAD_FACTOR} x spread across {VARIANTS}, at least "
                          f"{RELATIVE_FLOOR:.0%} of the value and {FLOORS}",
             "heading_floor_rad": {name: heading_floor_rad(name) for name in SCENARIOS},

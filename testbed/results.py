@@ -13,11 +13,6 @@ removed if writing fails, so a crash or a full disk never leaves a half-written 
 from __future__ import annotations
 
 import csv
-import functools
-import os
-import platform
-import subprocess
-from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -25,58 +20,12 @@ import numpy as np
 
 from mpc.reference import Trajectory
 from testbed.atomic import WriteError, write_csv
+from testbed.provenance import environment
 from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
 from testbed.smoothness import reference_demand
 
 if TYPE_CHECKING:
     from testbed.figure_workers import FigureWorkers
-
-PACKAGES = ("numpy", "scipy", "mujoco", "casadi", "osqp", "clarabel", "daqp", "cvxpy",
-            "meshcat", "matplotlib")
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _git_commit() -> str:
-    try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                           timeout=5, cwd=Path(__file__).resolve().parent)
-        return r.stdout.strip() if r.returncode == 0 else ""
-    except (OSError, subprocess.SubprocessError):
-        return ""
-
-
-@functools.cache
-def _static_environment() -> tuple:
-    """What does not change within a process (read once: the package metadata and git cost
-    tens of milliseconds, and a run writes its summary twice)."""
-    pk = {}
-    for p in PACKAGES:
-        try:
-            pk[p] = metadata.version(p)
-        except metadata.PackageNotFoundError:
-            pk[p] = None
-    return tuple(pk.items()), _cpu(), _git_commit()
-
-
-def environment() -> dict:
-    packages, cpu, commit = _static_environment()
-    from mpc.native import status
-
-    # How the compiled kernels ran (docs/native.md): "native", or "jit" with the reason.
-    kernels = {name: k["mode"] if not k["fallback"] else f"{k['mode']} ({k['fallback']})"
-               for name, k in status().items() if k["mode"] is not None}
-    return {"python": platform.python_version(), "packages": dict(packages), "cpu": cpu,
-            "cores": os.cpu_count(), "git_commit": commit, "kernels": kernels}
-
 
 def build_summary(
     scenario: str, traj: Trajectory, source: str, runs: dict[str, ControllerRun],

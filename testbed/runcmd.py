@@ -67,6 +67,7 @@ def experiment_from_folder(args: argparse.Namespace):
     from testbed.cli import build_parser
     from testbed.csvio import InputError, read_json
     from testbed.experiment import REFERENCE_OPTIONS, Experiment
+    from testbed.provenance import version_changes
 
     # The command line's own defaults, so that the two cannot drift apart.
     run_defaults = vars(build_parser().parse_args(["run"]))
@@ -83,6 +84,10 @@ def experiment_from_folder(args: argparse.Namespace):
     if not isinstance(summary, dict) or "experiment" not in summary:
         raise InputError(f"{path}: records no experiment (a run before issue 16?)")
     exp = Experiment.from_dict(summary["experiment"], str(path))
+    changes = version_changes(summary.get("environment"))
+    if changes:
+        _warn(f"{args.from_dir} was made with other versions ({'; '.join(changes)}): this run's "
+              "numbers may differ from the folder's")
     if exp.trajectory is not None:
         copy = args.from_dir / INPUT_COPY
         if not copy.is_file():

@@ -54,6 +54,15 @@ def test_quickstart_is_two_commands_in_a_virtual_environment():
     assert cmds[0].endswith("&& testbed run") and cmds[1].endswith("&& pytest")
 
 
+def test_the_pinned_set_is_the_quickstart_test_command_with_its_constraints():
+    """CI (.ci/run) runs both; they differ only in the virtual environment and the pins."""
+    test = _commands(_block_after("Quickstart"))[1]
+    pinned = _commands(_block_after("The pinned set"))
+    assert pinned == [test.replace(".venv", ".venv-pinned").replace(
+        'pip install -e ".[dev]"', 'pip install -e ".[dev]" -c constraints.txt')]
+    assert (REPO / "constraints.txt").is_file()
+
+
 def test_examples_name_only_shipped_files():
     for cmd in EXAMPLES:
         for word in shlex.split(cmd):
