@@ -28,10 +28,13 @@ cache (:mod:`mpc.native`). Modules, one line each:
 - :mod:`mpc.nmpc`: the NMPC benchmark, CasADi + IPOPT (section 5).
 - :mod:`mpc.nmpc_rti`: a real-time-iteration NMPC, one SQP step per period.
 - :mod:`mpc.compensation`: delay and understeer compensation around any controller.
-- :mod:`mpc.compensation_compiled`: its prediction's lookups and RK4 loop, compiled (mpc.native).
+- :mod:`mpc.single_track`: the identified single-track model it predicts and estimates with
+  (tyres per axle, the rear differential), compiled (mpc.native).
+- :mod:`mpc.compensation_compiled`: its inputs' and estimators' arithmetic, compiled
+  (mpc.native).
 - :mod:`mpc.native`: the compiled kernels: declared signatures, loaded from an extension module
   built ahead of time (no numba at run time), or numba's JIT.
 - :mod:`mpc.native_build`: the kernels compiled with numba (pycc ahead of time, or JIT).
 - :mod:`mpc.baselines`: the classic trackers beside the MPCs: pure pursuit, Stanley, an LQR on
-  the LPV model.
+  the LPV model and the MPC's cost (its unconstrained core).
 """

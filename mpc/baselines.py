@@ -215,18 +215,22 @@ class Stanley(_Baseline):
 
 
 class LQRTracker(_Baseline):
-    """An infinite-horizon LQR on the LPV MPC's own error model, rescheduled every period.
+    """An infinite-horizon LQR on the LPV MPC's own error model and cost, rescheduled every
+    period: the MPC's unconstrained core.
 
     At each period's rho = (v_r(s), rho_2(kappa(s), e_y, e_psi)) (eqs. 9, 22-23) it takes the
     exact zero-order hold of eq. (10) (mpc.models.lpv_zoh), scaled as the MPC is (eqs. 12-15),
-    and the MPC's stage weights Q and R (Table 1 or the tuned set), solves the discrete
-    algebraic Riccati equation and applies u = u_ff - K (z - z_ref) in eq. (11) units, with
-    z_ref = S^-1 (0, 0, v_r, L kappa) and u_ff the reference's own change of v_r and L kappa
-    over the period. It has the MPC's model and weights, but no constraints (its command is
-    clipped afterwards), no preview beyond one period and no terminal ingredients: what the MPC
-    adds to it is what those buy. The scheduled speed is kept at or above ``v_floor_mps``
-    (0.1 m/s): at rest the lateral errors are not controllable and the Riccati equation has no
-    stabilising solution.
+    and the MPC's stage cost: the weights Q and R (Table 1 or the tuned set) and its weight
+    R_du on the input's change per period (``r_du``), which makes the state the scaled error z
+    and the last input's deviation u~_prev, x_a = (z - z_ref, u~_prev), with the cost
+    x_a' diag(Q, R_du) x_a + u~' (R + R_du) u~ - 2 u~' R_du u~_prev. It solves that discrete
+    algebraic Riccati equation (with its cross term) and applies u = u_ff + u~, u~ = -K x_a, in
+    eq. (11) units, with z_ref = S^-1 (0, 0, v_r, L kappa) and u_ff the reference's own change
+    of v_r and L kappa over the period. With R_du = 0 it is the plain LQR on Q and R. It has
+    the MPC's model and cost, but no constraints (its command is clipped afterwards), no
+    preview beyond one period and no terminal ingredients: what the MPC adds to it is what
+    those buy. The scheduled speed is kept at or above ``v_floor_mps`` (0.1 m/s): at rest the
+    lateral errors are not controllable and the Riccati equation has no stabilising solution.
     """
 
     name = "lqr"
@@ -237,16 +241,24 @@ class LQRTracker(_Baseline):
         self._dare = solve_discrete_are
         self.v_floor_mps = v_floor_mps
         self._sc = Scaling(params.scaling)
-        self._Q = np.diag(params.q)
-        self._R = np.diag(params.r)
+        r, r_du = np.diag(params.r), np.diag(params.r_du)
+        self._Qa = np.block([[np.diag(params.q), np.zeros((4, 2))], [np.zeros((2, 4)), r_du]])
+        self._Ra = r + r_du
+        self._Sa = np.vstack([np.zeros((4, 2)), -r_du])
         super().__init__(traj, params)
 
+    def _extra_reset(self) -> None:
+        self._u_dev = np.zeros(2)  # the last input's deviation from its feed-forward, eq. 11
+
     def gain(self, rho1: float, rho2: float) -> NDArray:
-        """K (2 x 4, scaled states to eq. 11 inputs) of the LQR at rho."""
+        """K (2 x 6, from the scaled errors and the last input's deviation to eq. 11 inputs) of
+        the LQR at rho."""
         a, b = lpv_zoh(rho1, rho2, self.ts, self.params.wheelbase_m)
         A, B = self._sc.A(a), self._sc.B(b)
-        P = self._dare(A, B, self._Q, self._R)
-        return np.linalg.solve(self._R + B.T @ P @ B, B.T @ P @ A)
+        Aa = np.block([[A, np.zeros((4, 2))], [np.zeros((2, 6))]])
+        Ba = np.vstack([B, np.eye(2)])
+        P = self._dare(Aa, Ba, self._Qa, self._Ra, s=self._Sa)
+        return np.linalg.solve(self._Ra + Ba.T @ P @ Ba, Ba.T @ P @ Aa + self._Sa.T)
 
     def _law(self, state, fp, v_r):
         p, ts = self.params, self.ts
@@ -259,11 +271,12 @@ class LQRTracker(_Baseline):
         x = np.array([fp.e_y_m, fp.e_psi_rad, state.v_mps, state.delta_rad])
         x_ref = np.array([0.0, 0.0, v_r, L * fp.kappa_1pm])
         u_ff = np.array([v_next - v_r, L * (k_next - fp.kappa_1pm)])  # eq. (11) units
-        u = u_ff - K @ self._sc.to_scaled(x - x_ref)
+        u = u_ff - K @ np.concatenate([self._sc.to_scaled(x - x_ref), self._u_dev])
         a, w = float(u[0]) / ts, float(u[1]) / ts
         if not (math.isfinite(a) and math.isfinite(w)):
             raise ArithmeticError(f"non-finite LQR command at rho = ({rho1:.3g}, {rho2:.3g})")
         (a, a_sat), (w, w_sat) = self._clip(a, 0), self._clip(w, 1)
+        self._u_dev = np.array([a * ts, w * ts]) - u_ff  # what was applied, clipped
         return a, w, [n for n, c in (("a", a_sat), ("w_delta", w_sat)) if c]
 
 

@@ -1,16 +1,19 @@
-"""The compensator's prediction compiled (numba): its RK4 loop, the servo's input and the
-drive model's speed on RK4's grid (``mpc.compensation``; the readable Python there is the
-reference that tests/test_compensation.py compares these with, to 1e-12).
+"""The compensator's bookkeeping compiled (numba): the inputs it knows the car will receive,
+and its estimators' arithmetic (mpc.compensation; the model itself is mpc.single_track).
 
-- :func:`rk4` is ``DelayUndersteerCompensator._predict``'s RK4 loop on its 7 states (x, y,
-  psi, v, v_y, r, delta), with the speed given at every stage;
-- :func:`ramp_inputs` is ``_ramp_input`` at each grid time (the set point the servo receives,
-  ramping at the rate sent over each period, clipped to the angle limit);
-- :func:`drive_run` is ``DriveModel._run`` (the lag's exact response to an input linear over
-  each 5 ms step) and :func:`drive_speeds` ``DriveModel.predict`` read at the grid times.
+- :func:`ramp_inputs`: the set point the steering servo receives at each time of RK4's grid
+  (sent ``delay`` before, ramping at the rate sent over each period, clipped to the angle
+  limit);
+- :func:`drive_run`: the drive's lag, the exact response to an input linear over each 5 ms
+  step, and :func:`drive_speeds` its speeds read at the grid times (DriveModel);
+- :func:`delay_update`: each candidate delay's squared error to the measured wheel angle
+  (DelayEstimator);
+- :func:`stiffness_update`: recursive least squares on the two tyre scales
+  (StiffnessEstimator).
 
-Compiled as :mod:`mpc.native` kernels
-and loaded when the compensator is built.
+These are the code that runs; their readable twins are the tests' oracles
+(tests/reference_models.py). Compiled as :mod:`mpc.native` kernels, loaded when the compensator
+is built.
 """
 
 from __future__ import annotations
@@ -20,56 +23,7 @@ import math
 import numpy as np
 
 from mpc.native import MPC_KERNELS
-
-
-@MPC_KERNELS.kernel()
-def _rhs(u, p, vx, vy_, rr, dd, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra,
-         rb, rc, vmin):
-    """DelayUndersteerCompensator._predict's f (its docstring), with acc = 0."""
-    dd_dot = (u - dd) / tau_s if tau_s > 0.0 else 0.0
-    c, sn = math.cos(p), math.sin(p)
-    if not dynamic:
-        rr = vx * math.tan(dd) / L
-        return vx * c, vx * sn, rr, 0.0, 0.0, 0.0, dd_dot
-    vxc = max(vx, vmin)
-    vc = min(max(vxc, v_lo), v_hi)
-    fyf = ((fa * vc + fb) * vc + fc) * (dd - math.atan2(vy_ + lf * rr, vxc))
-    fyr = -((ra * vc + rb) * vc + rc) * math.atan2(vy_ - lr * rr, vxc)
-    vry = vy_ - lr * rr
-    cd = math.cos(dd)
-    return (vx * c - vry * sn, vx * sn + vry * c, rr, 0.0, (fyr + fyf * cd) / m - rr * vx,
-            (lf * fyf * cd - lr * fyr) / iz, dd_dot)
-
-
-@MPC_KERNELS.kernel(
-    "f8[::1](f8[::1], f8[::1], f8[::1], i8, f8, f8, b1, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, "
-    "f8, f8, f8, f8)")
-def rk4(s, us, vs, n, h, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc, ra, rb, rc,
-        vmin):
-    """The RK4 loop of DelayUndersteerCompensator._predict (the readable reference beside it),
-    on its 7 states (x, y, psi, v, v_y, r, delta)."""
-    s = s.copy()
-    hh = 0.5 * h
-    for j in range(n):
-        i = 2 * j
-        p0, y0, r0, d0 = s[2], s[4], s[5], s[6]
-        k1 = _rhs(us[i], p0, vs[i], y0, r0, d0, tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi,
-                  fa, fb, fc, ra, rb, rc, vmin)
-        k2 = _rhs(us[i + 1], p0 + hh * k1[2], vs[i + 1], y0 + hh * k1[4], r0 + hh * k1[5],
-                  d0 + hh * k1[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
-                  ra, rb, rc, vmin)
-        k3 = _rhs(us[i + 1], p0 + hh * k2[2], vs[i + 1], y0 + hh * k2[4], r0 + hh * k2[5],
-                  d0 + hh * k2[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
-                  ra, rb, rc, vmin)
-        k4 = _rhs(us[i + 2], p0 + h * k3[2], vs[i + 2], y0 + h * k3[4], r0 + h * k3[5],
-                  d0 + h * k3[6], tau_s, dynamic, L, lf, lr, m, iz, v_lo, v_hi, fa, fb, fc,
-                  ra, rb, rc, vmin)
-        for q in range(7):
-            s[q] = s[q] + h / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
-        s[3] = vs[i + 2]
-        if tau_s <= 0.0:  # no servo lag: the wheel is at its input
-            s[6] = us[i + 2]
-    return s
+from mpc.single_track import one_period
 
 
 @MPC_KERNELS.kernel()
@@ -167,4 +121,65 @@ def delay_update(sp, new, w, err, forget, delta_meas):
 
 
 
-__all__ = ["delay_update", "drive_run", "drive_speeds", "ramp_inputs", "rk4"]
+@MPC_KERNELS.kernel(
+    "b1(f8, f8, f8, f8, f8, f8, f8, f8, f8, i8, f8[::1], f8[:, ::1], f8, f8, f8, f8, f8, f8, "
+    "f8[::1])")
+def stiffness_update(vy0, r0, v0, d0, vy, r, v, d, ts, n, th, cov, forget, noise2, vy_weight,
+                     prior_var, lo, hi, P):
+    """StiffnessEstimator.update's arithmetic (mpc.compensation): recursive least squares with
+    forgetting on (theta_f, theta_r) from one period's measurements. The model is run from the
+    last measurement (vy0, r0) over the period (mpc.single_track.one_period); its residuals
+    in r and vy_weight v_y, each of variance noise2, against the measured (vy, r) are linear in
+    the two scales through their finite-difference sensitivities. ``th`` and ``cov`` are
+    updated in place: th clipped to [lo, hi], the covariance's eigenvalues to prior_var (which
+    bounds how fast a straight, which carries no information, may let it grow). False if the
+    update was singular (nothing changed)."""
+    thf, thr = th[0], th[1]
+    p_vy, p_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf, thr, P)
+    eps = 1e-3
+    f_vy, f_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf * (1.0 + eps), thr, P)
+    b_vy, b_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf, thr * (1.0 + eps), P)
+    g11, g12 = (f_r - p_r) / (thf * eps), (b_r - p_r) / (thr * eps)
+    g21 = vy_weight * (f_vy - p_vy) / (thf * eps)
+    g22 = vy_weight * (b_vy - p_vy) / (thr * eps)
+    e1, e2 = r - p_r, vy_weight * (vy - p_vy)
+    p11, p12, p22 = cov[0, 0] / forget, cov[0, 1] / forget, cov[1, 1] / forget
+    # PG' and S = noise2 I + G P G'
+    q11, q12 = p11 * g11 + p12 * g12, p11 * g21 + p12 * g22
+    q21, q22 = p12 * g11 + p22 * g12, p12 * g21 + p22 * g22
+    s11 = noise2 + g11 * q11 + g12 * q21
+    s12 = g11 * q12 + g12 * q22
+    s22 = noise2 + g21 * q12 + g22 * q22
+    det = s11 * s22 - s12 * s12
+    if not det > 0.0:
+        return False
+    i11, i12, i22 = s22 / det, -s12 / det, s11 / det
+    k11, k12 = q11 * i11 + q12 * i12, q11 * i12 + q12 * i22
+    k21, k22 = q21 * i11 + q22 * i12, q21 * i12 + q22 * i22
+    th[0] = min(max(thf + k11 * e1 + k12 * e2, lo), hi)
+    th[1] = min(max(thr + k21 * e1 + k22 * e2, lo), hi)
+    # P - K G P, symmetrised
+    n11 = p11 - (k11 * (g11 * p11 + g12 * p12) + k12 * (g21 * p11 + g22 * p12))
+    n22 = p22 - (k21 * (g11 * p12 + g12 * p22) + k22 * (g21 * p12 + g22 * p22))
+    n12a = p12 - (k11 * (g11 * p12 + g12 * p22) + k12 * (g21 * p12 + g22 * p22))
+    n12b = p12 - (k21 * (g11 * p11 + g12 * p12) + k22 * (g21 * p11 + g22 * p12))
+    n12 = 0.5 * (n12a + n12b)
+    # Eigenvalues clipped to prior_var (a 2 x 2 symmetric matrix, in closed form).
+    half, diff = 0.5 * (n11 + n22), 0.5 * (n11 - n22)
+    rad = math.sqrt(diff * diff + n12 * n12)
+    l1, l2 = half + rad, half - rad
+    if l1 > prior_var:
+        if rad > 0.0:
+            c = math.sqrt(0.5 * (1.0 + diff / rad))  # the first eigenvector (c, s)
+            sn = math.copysign(math.sqrt(max(0.5 * (1.0 - diff / rad), 0.0)), n12)
+        else:
+            c, sn = 1.0, 0.0
+        l1, l2 = prior_var, min(l2, prior_var)
+        n11 = l1 * c * c + l2 * sn * sn
+        n22 = l1 * sn * sn + l2 * c * c
+        n12 = (l1 - l2) * c * sn
+    cov[0, 0], cov[0, 1], cov[1, 0], cov[1, 1] = n11, n12, n12, n22
+    return True
+
+
+__all__ = ["delay_update", "drive_run", "drive_speeds", "ramp_inputs", "stiffness_update"]

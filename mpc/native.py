@@ -468,7 +468,7 @@ class _lock:
 MPC_KERNELS = KernelLibrary(
     "mpc",
     ("mpc.prediction", "mpc.horizon_compiled", "mpc.qp_build", "mpc.qp_kernels",
-     "mpc.compensation_compiled", "mpc.project_compiled"),
+     "mpc.single_track", "mpc.compensation_compiled", "mpc.project_compiled"),
     "mpc.native:MPC_KERNELS")
 
 

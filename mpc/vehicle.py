@@ -120,6 +120,8 @@ class ActuatorModel:
     pins these to them).
 
     - ``steer_delay_s``: the steering servo's input delay (MJCF ``servo_delay_s``);
+    - ``servo_wn_radps``, ``servo_zeta``: the servo's second-order model (VEHICLE.md, MJCF
+      ``servo_wn_radps``, ``servo_zeta``);
     - ``servo_tau_s``: the servo's lag as one time constant: the slow pole of its second-order
       response, 1 / (w_n (zeta - sqrt(zeta^2 - 1))) = 0.0647 s for the MJCF's w_n = 49.06
       rad/s and zeta = 1.744, rounded to 65 ms;
@@ -130,9 +132,23 @@ class ActuatorModel:
     """
 
     steer_delay_s: float = 0.184
+    servo_wn_radps: float = 49.06
+    servo_zeta: float = 1.744
     servo_tau_s: float = 0.065
     drive_delay_s: float = 0.134
     drive_tau_s: float = 0.19
+
+    @property
+    def servo_ramp_lag_s(self) -> float:
+        """How far the servo's output trails a ramping set point once settled: 2 zeta / w_n
+        (0.0711 s), the first moment of its second-order response."""
+        return 2.0 * self.servo_zeta / self.servo_wn_radps
+
+    @property
+    def steer_lag_s(self) -> float:
+        """From a steering command to the wheel, for a ramp: the input delay and the servo's
+        ramp lag (0.255 s), the actuators' part of the compensator's horizon."""
+        return self.steer_delay_s + self.servo_ramp_lag_s
 
 
 SAV = VehicleParams()

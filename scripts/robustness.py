@@ -1,22 +1,35 @@
-"""A car the controllers do not know: model errors against issue 13's goals, both controllers.
+"""A car the controllers do not know: the model-error campaign against issue 27's goals.
 
-    python scripts/robustness.py --out results/robustness            (the tables)
-    python scripts/robustness.py --out DIR --write                   (also into the docs)
+    python scripts/robustness.py --out results/model-error            (run it; the tables)
+    python scripts/robustness.py --out results/model-error --write    (also the docs)
 
-Every cell is one `testbed run --scenario S --perturb FAULT --controllers lpv,nmpc` on the `sav`
-plant: `--perturb` changes the plant alone, so each cell measures what a wrong model costs. The
-controllers know only the nominal identified model and the sensors; the compensation estimates
-the tyres' stiffness online (mpc.compensation). Each cell is held to the goals:
-- faults of about 20 % (tyre stiffness 0.8 and 1.2, mass and yaw inertia 1.3, 30 ms of extra
-  actuator delay, friction 0.7): max e_y at most 1.5 times the nominal run's, or within 0.5 cm
-  of it, whichever is larger;
-- tyre stiffness 0.6 and 1.4: completed, max e_y at most 3 times the nominal run's;
-- the LPV MPC's max e_y at most 1.1 times the NMPC's;
-- the commands' smoothness (testbed.smoothness) within the chatter goals: the per-period change
-  of w_delta at most 0.5 rad/s and of a at most 0.15 m/s^2 (2 s windowed RMS), or where the
-  reference itself demands more, at most 1.5 times the same controller's value on `ideal`.
-A noise study follows: the stiffness estimate's final value and spread over seeds at each noise
-level, on `paper`.
+It runs ``testbed sweep examples/model_error.toml --out DIR`` (which resumes, so a second call
+only reads the records): every built-in scenario and six full laps of real circuits at 1:15,
+each on the nominal car and on nine cars that differ from the controllers' model one way at a
+time, with lpv, nmpc, lqr and pure pursuit in lockstep on `sav`. ``--perturb`` changes the
+plant alone: the controllers know the nominal identified model and the sensors, and the
+compensation estimates the tyres and the steering delay online (mpc.compensation). Each
+perturbed cell is held, controller by controller, to its goal against the same controller's
+nominal run on the same reference (its max e_y):
+
+- tyre x0.8 and x1.2, mass x1.3 and x0.7: at most max(1.5 x nominal, nominal + 0.5 cm);
+- tyre x0.6 and x1.4: completed, at most 2.5 x nominal;
+- extra delay 0.3 s: completed, at most 3 x nominal; 0.15 s: the windowed change of w_delta at
+  most 0.5 rad/s;
+- (a ratio goal and the comparisons below hold above a floor of 1 mm, the regression's: a
+  nominal error of 0.1 mm makes any ratio meaningless);
+- friction x0.5: completed (every reference here asks less than 70 % of that grip);
+- the LPV MPC's max e_y at most 1.1 x the LQR's and 1.1 x the NMPC's in every cell (or within
+  1 mm of them);
+- in every perturbed cell that completes, the chatter goals: the per-period change of w_delta
+  at most 0.5 rad/s and of a at most 0.15 m/s^2 (2 s windowed RMS), or, where the reference
+  itself asks more, 1.5 x the same controller's on the `ideal` plant (run here for those).
+
+A miss is put down to the steering limit when the car came within 3 % of its 0.7 rad (the
+summary's ``steering_max_rad``), to the friction circle when the reference asks more than 80 %
+of the plant's grip (``grip``), and a chatter miss to the reference when the nominal run misses
+the same goal; the others are listed as they are. A noise study follows: the
+estimates and max e_y on `paper` at noise 1, 2 and 4, three seeds each.
 """
 
 from __future__ import annotations
@@ -32,106 +45,248 @@ from testbed.cli import main as testbed
 from testbed.docblocks import replace_block
 from testbed.provenance import made_on, require_pinned
 
-SCENARIOS = ("paper", "gipsa-track", "chicane")
-MINOR = {"tyre_stiffness=0.8": "tyre ×0.8", "tyre_stiffness=1.2": "tyre ×1.2",
-         "mass=1.3": "mass ×1.3", "inertia=1.3": "inertia ×1.3", "delay_s=0.03": "delay +30 ms",
-         "friction=0.7": "friction ×0.7"}
-MAJOR = {"tyre_stiffness=0.6": "tyre ×0.6", "tyre_stiffness=1.4": "tyre ×1.4"}
-NOISE = (1.0, 2.0, 4.0)
-SEEDS = (0, 1, 2)
-CHATTER_W, CHATTER_A = 0.5, 0.15
-MARK = "scripts/robustness.py"
 REPO = Path(__file__).resolve().parents[1]
+CAMPAIGN = REPO / "examples" / "model_error.toml"
+MARK = "scripts/robustness.py"
+FIGURE = REPO / "docs" / "figures" / "model-error.png"
+CONTROLLERS = ("lpv", "nmpc", "lqr", "pure-pursuit")
+CHATTER_W, CHATTER_A = 0.5, 0.15
+# The car reached its steering limit (0.7 rad) within 3 %: out of steering, whatever the
+# controller.
+STEERING_LIMIT = 0.97 * 0.7
+# Errors are compared above the regression's floor of 1 mm (testbed.regression.FLOORS: about
+# what the plant's sensors and 10 Hz resolve): on a reference where a controller's nominal max
+# e_y is 0.1 mm (IMS), a ratio says nothing.
+FLOOR_M = 0.001
+NOISE, SEEDS = (1.0, 2.0, 4.0), (0, 1, 2)
+# Each perturbation: its label and goal (the ratio to nominal it may reach, whether it must
+# complete, whether the chatter goal of 0.15 s applies).
+GOALS = {
+    "tyre_stiffness=0.8": ("tyre ×0.8", "minor"), "tyre_stiffness=1.2": ("tyre ×1.2", "minor"),
+    "mass=1.3": ("mass ×1.3", "minor"), "mass=0.7": ("mass ×0.7", "minor"),
+    "tyre_stiffness=0.6": ("tyre ×0.6", 2.5), "tyre_stiffness=1.4": ("tyre ×1.4", 2.5),
+    "delay_s=0.15": ("delay +0.15 s", None), "delay_s=0.3": ("delay +0.3 s", 3.0),
+    "friction=0.5": ("friction ×0.5", None),
+}
 
 
-def run(out: Path, scenario: str, perturb: str | None, plant: str = "sav",
-        seed: int = 0) -> dict:
-    folder = out / f"{scenario}-{plant}-{perturb or 'nominal'}-{seed}".replace("=", "")
-    argv = ["run", "--scenario", scenario, "--controllers", "lpv,nmpc", "--plant", plant,
-            "--out", str(folder), "--overwrite", "--no-plots", "--no-replay", "--seed", str(seed)]
-    if perturb:
-        argv += ["--perturb", perturb]
-    with contextlib.redirect_stdout(io.StringIO()):
-        testbed(argv)
-    return json.loads((folder / "summary.json").read_text())
+def limit_m(goal, nominal_m: float) -> float:
+    if goal == "minor":
+        return max(1.5 * nominal_m, nominal_m + 0.005)
+    return float("inf") if goal is None else max(goal * nominal_m, nominal_m + FLOOR_M)
+
+
+def goal_text(goal) -> str:
+    if goal == "minor":
+        return "≤ max(1.5×, +0.5 cm)"
+    return "completes" if goal is None else f"completes, ≤ {goal:g}×"
+
+
+def load(out: Path) -> dict:
+    """{(reference, perturbation): {"controllers": {name: summary}, "experiment": ...}}."""
+    from testbed.sweep_report import load as load_campaign
+
+    cells, records, _ = load_campaign(out)
+    by_hash = {c["hash"]: c for c in cells["cells"]}
+    res = {}
+    for rec in records:
+        cell = by_hash.get(rec.get("hash"))
+        if cell is None or rec.get("status") != "done":
+            continue
+        f = cell["factors"]
+        res[(f["reference"], f["perturbation"])] = {"controllers": rec["controllers"],
+                                                    "experiment": cell["experiment"]}
+    return res
 
 
 def ey(c: dict) -> float:
-    return c["lateral_error_m"]["max"] or float("nan")
+    v = c["lateral_error_m"]["max"]
+    return float("nan") if v is None else float(v)
 
 
-def chatter_goal(ideal: dict, name: str) -> tuple[float, float]:
-    sm = ideal["controllers"][name]["command_smoothness"]
-    return (max(CHATTER_A, 1.5 * sm["a_change_rms_max_mps2"]),
-            max(CHATTER_W, 1.5 * sm["w_change_rms_max_radps"]))
+def grip_share(exp: dict) -> float:
+    from testbed.experiment import Experiment, prepare
+
+    return prepare(Experiment.from_dict(exp), build=False).grip["share"]
 
 
-def cell(summary: dict, nominal: dict, ideal: dict, major: bool) -> tuple[str, list[str]]:
-    """The cell's text and what misses a goal."""
-    cs = summary["controllers"]
-    misses = []
-    parts = []
-    for name in ("lpv", "nmpc"):
-        c, n = cs[name], nominal["controllers"][name]
-        limit = 3.0 * ey(n) if major else max(1.5 * ey(n), ey(n) + 0.005)
-        sm = c["command_smoothness"]
-        ga, gw = chatter_goal(ideal, name)
-        if c["status"] != "completed":
-            misses.append(f"{name} {c['status']}")
-        if ey(c) > limit:
-            misses.append(f"{name} e_y {100 * ey(c):.2f} > {100 * limit:.2f} cm")
-        if (sm["w_change_rms_max_radps"] or 0) > gw or (sm["a_change_rms_max_mps2"] or 0) > ga:
-            misses.append(f"{name} chatter")
-        parts.append(f"{100 * ey(c):.2f}")
-    ratio = ey(cs["lpv"]) / ey(cs["nmpc"])
-    if ratio > 1.1:
-        misses.append(f"LPV/NMPC {ratio:.2f}")
-    th = cs["lpv"].get("estimates", {}).get("stiffness_scale")
-    text = " / ".join(parts) + f" ({ratio:.2f})" + (f", θ̂ {th:.2f}" if th else "")
-    return text + (" ✗" if misses else " ✓"), misses
+class IdealChatter:
+    """The chatter goal where a reference asks more: 1.5 x the controller's own on `ideal`
+    (its nominal run there, made on demand and kept)."""
+
+    def __init__(self) -> None:
+        self.cache: dict[str, dict] = {}
+
+    def limits(self, exp: dict, name: str) -> tuple[float, float]:
+        from testbed.experiment import Experiment, run_experiment
+        from testbed.runner import summarize
+
+        key = json.dumps({k: exp[k] for k in ("scenario", "trajectory", "reference_options")},
+                         sort_keys=True)
+        if key not in self.cache:
+            e = Experiment.from_dict({**exp, "plant": "ideal", "perturb": {}})
+            _, runs = run_experiment(e)
+            self.cache[key] = {n: summarize(r)["command_smoothness"] for n, r in runs.items()}
+        sm = self.cache[key][name]
+        return (max(CHATTER_A, 1.5 * (sm["a_change_rms_max_mps2"] or 0.0)),
+                max(CHATTER_W, 1.5 * (sm["w_change_rms_max_radps"] or 0.0)))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, required=True, help="folder for the runs")
-    ap.add_argument("--write", action="store_true",
-                    help="put the tables into BENCHMARKS.md and docs/robustness.md")
-    args = ap.parse_args(argv)
-    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
-        require_pinned("scripts/robustness.py --write")
-    faults = {**MINOR, **MAJOR}
-    lines = ["Max e_y (cm), LPV / NMPC, their ratio, and the LPV MPC's final stiffness estimate "
-             "θ̂ (1 is the identified tyres; the nominal car reads about 1.1, the differential's "
-             "yaw moment); ✓ every goal met, ✗ see the notes.", "",
-             "| fault | " + " | ".join(SCENARIOS) + " |", "|---|" + "---|" * len(SCENARIOS)]
-    notes = []
-    nominal = {s: run(args.out, s, None) for s in SCENARIOS}
-    ideal = {s: run(args.out, s, None, plant="ideal") for s in SCENARIOS}
-    row = ["nominal"]
-    for s in SCENARIOS:
-        text, misses = cell(nominal[s], nominal[s], ideal[s], False)
-        row.append(text)
-        notes += [f"nominal, {s}: {m}" for m in misses]
-    lines.append("| " + " | ".join(row) + " |")
-    for key, label in faults.items():
-        row = [label]
-        for s in SCENARIOS:
-            summary = run(args.out, s, key)
-            text, misses = cell(summary, nominal[s], ideal[s], key in MAJOR)
-            row.append(text)
-            notes += [f"{label}, {s}: {m}" for m in misses]
-        lines.append("| " + " | ".join(row) + " |")
-        print(lines[-1], flush=True)
-    lines += ["", "Missed goals: " + ("; ".join(notes) if notes else "none") + ".", "",
-              "Noise (`--perturb noise=N`, `paper`, seeds " + ", ".join(map(str, SEEDS))
-              + "): the LPV MPC's stiffness estimate θ̂ and steering-delay estimate at the end "
-              "(mean ± half the spread over seeds) and max e_y (cm), LPV / NMPC.", "",
-              "| noise | θ̂ | steering delay (s) | max e_y (cm) |", "|---|---|---|---|"]
+def evaluate(res: dict) -> tuple[list[dict], list[str]]:
+    """Every perturbed cell and controller against its goals: rows of (reference,
+    perturbation, controller, ratio, misses), and the references."""
+    refs = sorted({r for r, p in res if p == "nominal"})
+    ideal = IdealChatter()
+    out = []
+    for (ref, pert), cell in sorted(res.items()):
+        if pert == "nominal" or pert not in GOALS or (ref, "nominal") not in res:
+            continue
+        goal = GOALS[pert][1]
+        cs, nom = cell["controllers"], res[(ref, "nominal")]["controllers"]
+        for name in CONTROLLERS:
+            if name not in cs:
+                continue
+            c, n = cs[name], nom[name]
+            ratio = ey(c) / max(ey(n), FLOOR_M)
+            misses = []
+            if c["status"] != "completed":
+                misses.append(c["status"])
+            elif ey(c) > limit_m(goal, ey(n)):
+                misses.append(f"{ratio:.2f}× nominal")
+            if name == "lpv":
+                for other in ("lqr", "nmpc"):
+                    if other in cs and ey(c) > max(1.1 * ey(cs[other]), ey(cs[other]) + FLOOR_M):
+                        misses.append(f"{ey(c) / ey(cs[other]):.2f}× {other}")
+            sm = c["command_smoothness"]
+            w, a = sm["w_change_rms_max_radps"] or 0.0, sm["a_change_rms_max_mps2"] or 0.0
+            nominal_chatters = False
+            if c["status"] == "completed" and (w > CHATTER_W or a > CHATTER_A):
+                ga, gw = ideal.limits(cell["experiment"], name)
+                if w > gw or a > ga:
+                    misses.append(f"chatter (Δw {w:.2f} rad/s, Δa {a:.2f} m/s²)")
+                    ns = n["command_smoothness"]
+                    nominal_chatters = ((ns["w_change_rms_max_radps"] or 0.0) > gw
+                                        or (ns["a_change_rms_max_mps2"] or 0.0) > ga)
+            why = ""
+            if misses:
+                if (c.get("steering_max_rad") or 0.0) >= STEERING_LIMIT:
+                    why = "steering limit"
+                elif grip_share(cell["experiment"]) > 0.8:
+                    why = "friction circle"
+                elif nominal_chatters and len(misses) == 1:
+                    why = "the nominal run chatters too"
+            yardstick = limit_m(goal if goal is not None else "minor", ey(n))
+            # A limit is no excuse where another controller meets the goal in the same cell.
+            better = [o for o in CONTROLLERS if o != name and o in cs
+                      and cs[o]["status"] == "completed"
+                      and ey(cs[o]) <= min(limit_m(goal, ey(nom[o])), ey(c))]
+            out.append({"reference": ref, "perturbation": pert, "controller": name,
+                        "ratio": ratio, "e_y_cm": 100 * ey(c), "nominal_cm": 100 * ey(n),
+                        "of_goal": ey(c) / yardstick, "status": c["status"],
+                        "misses": misses, "why": why, "better": better})
+    return out, refs
+
+
+def tables(rows: list[dict], refs: list[str], res: dict) -> str:
+    lines = ["Max e_y against the same controller's nominal run on the same reference (or 1 "
+             "mm, where that is less): the median and (worst) ratio over the references; a cell "
+             "that was lost counts as its ratio at the loss. In the last column, the cells "
+             "where the LPV MPC misses a goal (its own, or 1.1× the LQR's or the NMPC's, or "
+             "the chatter goal).", "",
+             "| perturbation | goal | " + " | ".join(f"`{c}`" for c in CONTROLLERS)
+             + " | `lpv` misses |", "|---|---|" + "---|" * (len(CONTROLLERS) + 1)]
+    for pert, (label, goal) in GOALS.items():
+        cells = []
+        for name in CONTROLLERS:
+            rs = [r["ratio"] for r in rows if r["perturbation"] == pert
+                  and r["controller"] == name]
+            lost = sum(1 for r in rows if r["perturbation"] == pert and r["controller"] == name
+                       and r["status"] != "completed")
+            cells.append("-" if not rs else f"{statistics.median(rs):.2f} ({max(rs):.2f})"
+                         + (f", {lost} lost" if lost else ""))
+        miss = [r for r in rows if r["perturbation"] == pert and r["controller"] == "lpv"
+                and r["misses"]]
+        lines.append(f"| {label} | {goal_text(goal)} | " + " | ".join(cells) + f" | "
+                     f"{len(miss)} of {len(refs)} |")
+    med = {c: 100 * statistics.median(ey(res[(r, "nominal")]["controllers"][c]) for r in refs)
+           for c in CONTROLLERS}
+    nominal = [f"`{c}` {m:.2f}" for c, m in med.items()]
+    lines += ["", "Nominal max e_y (cm), median over the references: " + ", ".join(nominal)
+              + ".", "", "Every missed goal of the LPV MPC (and why, where a limit explains it):",
+              ""]
+    for r in rows:
+        if r["controller"] == "lpv" and r["misses"]:
+            met = (f"; {', '.join(r['better'])} meet{'s' if len(r['better']) == 1 else ''} "
+                   "its own goal there" if r["better"] else "")
+            lines.append(f"- {GOALS[r['perturbation']][0]}, {r['reference']}: "
+                         f"{r['e_y_cm']:.2f} cm against {r['nominal_cm']:.2f} nominal; "
+                         + "; ".join(r["misses"]) + (f" ({r['why']})" if r["why"] else "")
+                         + met)
+    if not any(r["controller"] == "lpv" and r["misses"] for r in rows):
+        lines.append("- none")
+    return "\n".join(lines)
+
+
+def figure(rows: list[dict], path: Path) -> None:
+    """Each cell's max e_y as a share of what its goal allows (1: the goal), per perturbation
+    and controller; hollow: the car reached its steering limit."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    perts = list(GOALS)
+    fig, ax = plt.subplots(figsize=(12, 4.8))
+    colours = {"lpv": "C0", "nmpc": "C1", "lqr": "C2", "pure-pursuit": "C3"}
+    for i, pert in enumerate(perts):
+        for j, name in enumerate(CONTROLLERS):
+            sel = [r for r in rows if r["perturbation"] == pert and r["controller"] == name]
+            y = np.array([min(max(r["of_goal"], 0.05), 30.0) for r in sel])
+            x = i + (j - 1.5) * 0.18 + np.linspace(-0.05, 0.05, len(sel))
+            limited = np.array([r["why"] == "steering limit" for r in sel], dtype=bool)
+            ax.scatter(x[~limited], y[~limited], s=14, color=colours[name], alpha=0.85,
+                       label=name if i == 0 else None)
+            ax.scatter(x[limited], y[limited], s=18, facecolors="none",
+                       edgecolors=colours[name], alpha=0.85)
+    ax.axhline(1.0, color="k", ls="--", lw=1)
+    ax.set_yscale("log")
+    ax.set_yticks([0.1, 0.2, 0.5, 1, 2, 5, 10, 20])
+    ax.get_yaxis().set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    short = {"minor": "≤ 1.5× or +0.5 cm", None: "completes"}
+    ax.set_xticks(range(len(perts)), [
+        f"{GOALS[p][0]}\n{short.get(GOALS[p][1]) or f'≤ {GOALS[p][1]:g}×'}" for p in perts],
+        fontsize=8)
+    ax.set_ylabel("max e_y / what the goal allows")
+    ax.set_title("A car the controllers do not know: each dot one reference; below the dashed "
+                 "line the goal is met; hollow: the car reached its steering limit.\nWhere the "
+                 "goal is to complete, the yardstick is max(1.5×, +0.5 cm) of the nominal max "
+                 "e_y.", fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(loc="upper left", ncols=4, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def noise_study(out: Path) -> str:
+    lines = ["Noise (`--perturb noise=N`, `paper`, seeds " + ", ".join(map(str, SEEDS))
+             + "): the LPV MPC's tyre estimate (geometric mean of the two axles) and steering "
+             "delay at the end (mean ± half the spread over seeds) and max e_y (cm), LPV / NMPC, "
+             "worst over seeds.", "", "| noise | θ̂ | steering delay (s) | max e_y (cm) |",
+             "|---|---|---|---|"]
     for level in (0.0, *NOISE):
         th, dl, e_l, e_n = [], [], [], []
         for seed in SEEDS:
-            summ = run(args.out, "paper", f"noise={level:g}" if level else None, seed=seed)
-            cs = summ["controllers"]
+            folder = out / "noise" / f"paper-{level:g}-{seed}"
+            argv = ["run", "--scenario", "paper", "--controllers", "lpv,nmpc", "--out",
+                    str(folder), "--overwrite", "--no-plots", "--no-replay", "--seed", str(seed)]
+            if level:
+                argv += ["--perturb", f"noise={level:g}"]
+            with contextlib.redirect_stdout(io.StringIO()):
+                testbed(argv)
+            cs = json.loads((folder / "summary.json").read_text())["controllers"]
             est = cs["lpv"].get("estimates", {})
             th.append(est.get("stiffness_scale", float("nan")))
             dl.append(est.get("steer_delay_s", float("nan")))
@@ -140,17 +295,40 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {level:g} | {statistics.mean(th):.3f} ± {(max(th) - min(th)) / 2:.3f} | "
                      f"{statistics.mean(dl):.3f} ± {(max(dl) - min(dl)) / 2:.3f} | "
                      f"{max(e_l):.2f} / {max(e_n):.2f} |")
-        print(lines[-1], flush=True)
-    text = "\n".join(lines)
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True,
+                    help="the campaign's folder (resumed if it holds one)")
+    ap.add_argument("--write", action="store_true",
+                    help="put the tables into BENCHMARKS.md and docs/robustness.md and draw "
+                         "docs/figures/model-error.png")
+    ap.add_argument("--workers", type=int, default=None, help="the campaign's workers")
+    args = ap.parse_args(argv)
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/robustness.py --write")
+    sweep = ["sweep", str(CAMPAIGN), "--out", str(args.out)]
+    if args.workers:
+        sweep += ["--workers", str(args.workers)]
+    code = testbed(sweep)  # resumes when the folder holds the campaign already
+    if code not in (0, 1):
+        return code
+    res = load(args.out)
+    rows, refs = evaluate(res)
+    text = tables(rows, refs, res) + "\n\n" + noise_study(args.out)
     print(text)
+    figure(rows, FIGURE if args.write else args.out / "model-error.png")
     if args.write:
-        body = (f"## A car the controllers do not know\n\nMade by `python {MARK}` on "
-                f"{made_on()}; every cell "
-                f"is `testbed run --scenario S --perturb FAULT --controllers lpv,nmpc` on the "
-                f"`sav` plant.\n\n{text}")
+        body = (f"## A car the controllers do not know\n\nMade by `python {MARK} --out DIR "
+                f"--write` on {made_on()}: the campaign `examples/model_error.toml` "
+                f"(`testbed sweep`), {len(refs)} references × 10 cars × "
+                f"{len(CONTROLLERS)} controllers on the `sav` plant. Its figure is "
+                f"`docs/figures/model-error.png`.\n\n{text}")
         for doc in (REPO / "BENCHMARKS.md", REPO / "docs" / "robustness.md"):
             replace_block(doc, MARK, body)
-        print("wrote BENCHMARKS.md and docs/robustness.md")
+        print("wrote BENCHMARKS.md, docs/robustness.md and docs/figures/model-error.png")
     return 0
 
 

@@ -4,6 +4,7 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 
 - :mod:`testbed.plant`: the MuJoCo plant, its low level, tyres, validation and open loop.
 - :mod:`testbed.perturb`: seeded faults and changes to the plant (``--perturb``).
+- :mod:`testbed.grip`: the grip a reference asks of the perturbed plant, and the warning.
 - :mod:`testbed.scenarios`: the built-in scenarios.
 - :mod:`testbed.circuits`: real circuit segments and other references no one here tuned for.
 - :mod:`testbed.reference_file`: reading a reference file (``--trajectory``).

@@ -18,6 +18,9 @@ of values to sweep, and the grid is the product of them all::
     seeds       = [0, 1]            # or: repeats = 2 (seeds 0, 1)
     [perturb]                       # testbed run --perturb keys, each a list: a grid
     tyre_stiffness = [0.6, 0.8, 1.0, 1.2, 1.4]
+    [[perturbations]]               # or a design: one table per set of faults (scalars),
+    [[perturbations]]               # each crossed with the rest; an empty one is the nominal
+    mass = 1.3                      # car (its column ``perturbation`` names the set)
     [sample]                        # Monte Carlo: n draws per grid cell
     n = 20
     seed = 0                        # of the draws (default 0)
@@ -53,8 +56,8 @@ from testbed.csvio import MAX_FILE_BYTES, InputError, read_bounded
 MAX_CELLS = 100_000
 MAX_SAMPLES = 10_000
 TOP_KEYS = {"name", "scenarios", "trajectories", "controllers", "plant", "params", "latency",
-            "duration_s", "compensation", "seeds", "repeats", "perturb", "sample",
-            "compensate_plugins"}
+            "duration_s", "compensation", "seeds", "repeats", "perturb", "perturbations",
+            "sample", "compensate_plugins"}
 # The file options' ranges (testbed.reference_options bounds the same options on the command
 # line); speed, smoothing and safety must be above the lower end.
 OPTION_RANGES = {"speed": (0.0, 1e3), "scale": (1e-6, 1e6), "laps": (1, 1000),
@@ -255,6 +258,7 @@ def load_campaign(path: Path) -> Campaign:
         kinds = (int,) if k == "solver_max_iter" else (int, float)
         grid[k] = _typed(where, k, _as_list(v), kinds, "perturb",
                          check=_range_check(k, _LIMITS[k]))
+    sets = _perturbation_sets(where, doc, keys, grid)
     sample = doc.get("sample", {})
     if not isinstance(sample, dict):
         raise where.error("sample", "must be a table: [sample]")
@@ -270,8 +274,9 @@ def load_campaign(path: Path) -> Campaign:
                 raise where.error("seed", "must be an integer in [0, 2^32)", "sample")
             draw_seed = v
         elif k in keys and k != "solver_max_iter":
-            if k in grid:
-                raise where.error(k, "is both in [perturb] and [sample]", "sample")
+            if k in grid or any(k in fs for _, fs in sets):
+                raise where.error(k, "is both in [perturb] or [[perturbations]] and [sample]",
+                                  "sample")
             draws[k] = _distribution(where, k, v, _LIMITS[k])
         else:
             raise where.error(k, "unknown key; give n, seed and faults as {uniform = [lo, hi]} "
@@ -281,7 +286,7 @@ def load_campaign(path: Path) -> Campaign:
                           "sample")
     # ---------------------------------------------------------------- expansion
     sizes = [len(references), len(plants), len(params), len(latencies), len(durations),
-             len(comps), len(seeds), n_draws, *map(len, grid.values())]
+             len(comps), len(seeds), n_draws, len(sets), *map(len, grid.values())]
     total = math.prod(sizes)
     if total > MAX_CELLS:
         raise InputError(f"{path}: the campaign has {total} runs; at most {MAX_CELLS} are "
@@ -299,13 +304,16 @@ def load_campaign(path: Path) -> Campaign:
     sampled = [{k: _draw(rng, d, _LIMITS[k]) for k, d in draws.items()} for _ in range(n_draws)]
     version = project_version()
     swept = [k for k, n in zip(["reference", "plant", "params", "latency", "duration_s",
-                                "compensation", "seed", "sample"], sizes[:8], strict=True)
+                                "compensation", "seed", "sample", "perturbation"], sizes[:9],
+                               strict=True)
              if n > 1] + [k for k, v in grid.items() if len(v) > 1] + sorted(draws)
+    set_keys = sorted({k for _, fs in sets for k in fs})
     cells = []
-    for (fields_, content, fac, _idx), plant, par, lat, dur, comp, seed, (j, drawn), *vals in \
-            itertools.product(references, plants, params, latencies, durations, comps, seeds,
-                              enumerate(sampled), *grid.values()):
-        faults = {**dict(zip(grid, vals, strict=True)), **drawn}
+    for (fields_, content, fac, _idx), plant, par, lat, dur, comp, seed, (j, drawn), \
+            (label, fset), *vals in itertools.product(
+                references, plants, params, latencies, durations, comps, seeds,
+                enumerate(sampled), sets, *grid.values()):
+        faults = {**fset, **dict(zip(grid, vals, strict=True)), **drawn}
         exp = Experiment(**fields_, controllers=controllers, plant=plant, params=par,
                          compensation=comp, latency=lat,
                          duration_s=None if dur == "default" else float(dur),
@@ -315,11 +323,50 @@ def load_campaign(path: Path) -> Campaign:
         factors = {**fac, "plant": plant, "params": par, "latency": lat,
                    "duration_s": "" if dur == "default" else float(dur), "compensation": comp,
                    "seed": seed, "sample": j if draws else "",
-                   **{k: faults.get(k, "") for k in [*grid, *sorted(draws)]}}
+                   **({"perturbation": label} if len(sets) > 1 or sets[0][1] else {}),
+                   **{k: faults.get(k, "") for k in [*set_keys, *grid, *sorted(draws)]}}
         # The draw's index is part of the cell: two draws clipped to one value are two runs.
         cells.append(Cell(exp, factors, cell_hash(exp, content, version,
                                                   j if draws else None), content))
     return Campaign(path, text, cells, controllers, swept, name)
+
+
+def _perturbation_sets(where: _Where, doc: dict, keys: list[str], grid: dict
+                       ) -> list[tuple[str, dict]]:
+    """The ``[[perturbations]]`` design: (label, faults) per table, in order; one empty set
+    (the nominal car) when there is none. A label names the faults, "nominal" for none."""
+    from testbed.perturb import _LIMITS
+
+    tables = doc.get("perturbations")
+    if tables is None:
+        return [("nominal", {})]
+    if not (isinstance(tables, list) and tables and all(isinstance(t, dict) for t in tables)):
+        raise where.error("perturbations", "must be tables: [[perturbations]] with faults")
+    out, seen = [], set()
+    for i, t in enumerate(tables):
+        fs = {}
+        for k, v in t.items():
+            if k not in keys:
+                raise where.error(k, f"unknown fault; choose from {', '.join(keys)}",
+                                  "perturbations", i)
+            if k in grid:
+                raise where.error(k, "is both in [perturb] and [[perturbations]]",
+                                  "perturbations", i)
+            kinds = (int,) if k == "solver_max_iter" else (int, float)
+            if (isinstance(v, bool)) or not isinstance(v, kinds):
+                raise where.error(k, f"{v!r} is not a single number", "perturbations", i)
+            problem = _range_check(k, _LIMITS[k])(v)
+            if problem:
+                raise where.error(k, problem, "perturbations", i)
+            fs[k] = v
+        label = ",".join(f"{k}={v}" for k, v in fs.items()) or "nominal"
+        key = json.dumps(fs, sort_keys=True)
+        if key in seen:
+            raise where.error("perturbations", f"the set {label} is given twice (the cells "
+                              "would run twice)")
+        seen.add(key)
+        out.append((label, fs))
+    return out
 
 
 def cell_hash(exp, content: bytes | None, version: str, draw: int | None = None) -> str:

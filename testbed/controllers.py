@@ -323,10 +323,9 @@ def parse_controllers(text: str) -> list[str]:
 
 
 # What each plant preset gets around every controller (mpc.compensation): the `sav` car has the
-# actuator delays (mpc.vehicle.SAV_ACTUATORS: 0.184 s steering + the servo's 65 ms lag, the
-# drive's), the identified tyres' understeer and their lateral lag; `ideal` has none of them.
-# The base delay was chosen by measurement (docs/tuning.md).
-COMPENSATION = {"sav": {"delay_s": 0.28, "understeer": True, "tyre_lag": True,
+# actuator delays (mpc.vehicle.SAV_ACTUATORS: 0.184 s steering + the servo's ramp lag, the
+# drive's), the identified tyres' understeer and the course's lag; `ideal` has none of them.
+COMPENSATION = {"sav": {"delay_s": SAV_ACTUATORS.steer_lag_s, "understeer": True, "tyre_lag": True,
                         "drive_delay_s": SAV_ACTUATORS.drive_delay_s,
                         "drive_tau_s": SAV_ACTUATORS.drive_tau_s,
                         "estimate_understeer": True, "estimate_delay": True}, "ideal": None}

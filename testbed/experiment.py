@@ -114,6 +114,7 @@ class Setup:
     plant_factory: Callable
     physics_timestep_s: float
     control_period_s: float
+    grip: dict = field(default_factory=dict)  # testbed.grip.grip_demand of the plant
 
     def runner(self):
         from testbed.runner import Runner
@@ -138,6 +139,7 @@ class Setup:
         s["params"] = exp.params
         s["perturb"] = Perturbation(**exp.perturb).changes()
         s["compensation"] = exp.plant if exp.compensation else None
+        s["grip"] = self.grip
         s["experiment"] = exp.to_dict()
         return s
 
@@ -217,6 +219,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
 
     from mpc.params import PRESETS, InconsistentParametersError
     from testbed.controllers import build_controllers, parse_controllers
+    from testbed.grip import grip_demand
     from testbed.perturb import Perturbation
     from testbed.plant import Plant
     from testbed.runner import RunConfig, default_duration_s
@@ -259,7 +262,8 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
 
     return Setup(experiment=exp, trajectory=traj, name=name, source=source, params=params,
                  controllers=controllers, config=config, plant_factory=make_plant,
-                 physics_timestep_s=probe.dt, control_period_s=probe.control_period_s)
+                 physics_timestep_s=probe.dt, control_period_s=probe.control_period_s,
+                 grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch))
 
 
 def run_experiment(exp: Experiment, progress: Callable[[int, int], None] | None = None

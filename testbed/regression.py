@@ -68,6 +68,12 @@ CASES: dict[str, tuple[str, dict]] = {
     # heading box), and the unconstrained LQR on the MPC's own model, clipped afterwards, is
     # lost where the LPV MPC recovers (docs/baselines.md).
     "paper+offset_m=0.3": ("paper", {"offset_m": 0.3}),
+    # Three cells of the model-error campaign (examples/model_error.toml, docs/robustness.md):
+    # a lighter car, 0.3 s more steering delay (the delay estimate's range, issue 27) and tyres
+    # 40 % softer on a reference with no steady turn.
+    "lane-change+mass=0.7": ("lane-change", {"mass": 0.7}),
+    "chicane+delay_s=0.3": ("chicane", {"delay_s": 0.3}),
+    "slalom+tyre_stiffness=0.6": ("slalom", {"tyre_stiffness": 0.6}),
 }
 RELATIVE_FLOOR = 0.05
 SPREAD_FACTOR = 3.0

@@ -133,6 +133,8 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> i
     from testbed.signals import STOP
 
     setup = prepare(exp, reference)
+    if setup.grip.get("warning"):
+        _warn(setup.grip["warning"])
     runner = setup.runner()
     clock = Clock()
     traj, names = setup.trajectory, list(setup.controllers)

@@ -382,6 +382,9 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
         "deadline_misses": run.deadline_misses,
         "constraint_violations": run.constraint_violations,
         "saturated_steps": run.saturated_steps,
+        # How close the car came to its steering limit (0.7 rad): a run that reached it was
+        # out of steering, whatever the controller.
+        "steering_max_rad": float(np.max(np.abs(col["delta_rad"]))) if rows else None,
         "command_smoothness": command_smoothness(col["a_mps2"], col["w_delta_radps"], ts),
     }
     if run.estimates:

@@ -85,11 +85,13 @@ def test_speed_loop_clips_and_does_not_wind_up():
     assert pp._integral == 0.0  # clipped throughout: nothing integrated
 
 
-def riccati_by_iteration(A, B, Q, R, n: int = 20000):
+def riccati_by_iteration(A, B, Q, R, S=None, n: int = 20000):
+    """The gain of the LQR with cost x'Qx + u'Ru + 2 x'Su by value iteration."""
+    S = np.zeros((A.shape[0], B.shape[1])) if S is None else S
     P = Q.copy()
     for _ in range(n):
-        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-        P_new = Q + A.T @ P @ (A - B @ K)
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + S.T)
+        P_new = Q + A.T @ P @ A - (A.T @ P @ B + S) @ K
         if np.max(np.abs(P_new - P)) <= 1e-12 * np.max(np.abs(P)):
             return K
         P = P_new
@@ -99,17 +101,32 @@ def riccati_by_iteration(A, B, Q, R, n: int = 20000):
 @pytest.mark.parametrize("rho", [(0.5, 0.0), (1.0, 0.5), (2.0, -1.4), (0.1, 2.0)])
 def test_lqr_gain_against_the_riccati_iteration(rho):
     """scipy's Schur solution against the value iteration (to its 1e-12 relative stopping
-    point): the same gain, and a stable closed loop on the scaled LPV model."""
+    point): the same gain, and a stable closed loop on the scaled LPV model. The state is the
+    scaled error and the last input's deviation, the cost the MPC's own with its weight R_du
+    on the input's change, written here from the stage cost: (z, u_prev) -> z'Qz + u'Ru +
+    (u - u_prev)' R_du (u - u_prev). With R_du = 0 the gain is the plain LQR's on (Q, R), and
+    the last input does not enter it."""
     from mpc.models import Scaling, lpv_zoh
 
-    lqr = LQRTracker(straight(), TUNED)
-    K = lqr.gain(*rho)
     a, b = lpv_zoh(rho[0], rho[1], TUNED.ts, L)
     sc = Scaling(TUNED.scaling)
     A, B = sc.A(a), sc.B(b)
-    K_ref = riccati_by_iteration(A, B, np.diag(TUNED.q), np.diag(TUNED.r))
-    np.testing.assert_allclose(K, K_ref, rtol=1e-6, atol=1e-9)
-    assert max(abs(np.linalg.eigvals(A - B @ K))) < 1.0
+    Q, R = np.diag(TUNED.q), np.diag(TUNED.r)
+    plain = LQRTracker(straight(), TUNED.with_(r_du=(0.0, 0.0))).gain(*rho)
+    np.testing.assert_allclose(plain[:, :4], riccati_by_iteration(A, B, Q, R), rtol=1e-6,
+                               atol=1e-9)
+    np.testing.assert_allclose(plain[:, 4:], 0.0, atol=1e-12)
+    Rd = np.diag(TUNED.r_du)
+    Aa = np.zeros((6, 6))
+    Aa[:4, :4] = A
+    Ba = np.vstack([B, np.eye(2)])
+    Qa = np.zeros((6, 6))
+    Qa[:4, :4], Qa[4:, 4:] = Q, Rd
+    Sa = np.vstack([np.zeros((4, 2)), -Rd])
+    K = LQRTracker(straight(), TUNED).gain(*rho)
+    np.testing.assert_allclose(K, riccati_by_iteration(Aa, Ba, Qa, R + Rd, Sa), rtol=1e-6,
+                               atol=1e-9)
+    assert max(abs(np.linalg.eigvals(Aa - Ba @ K))) < 1.0
 
 
 def test_lqr_holds_a_steady_turn():

@@ -89,21 +89,25 @@ def test_predicted_wheel_angle_follows_the_servo(arc):
 
 
 def _steady_turn(radius: float, speed: float):
-    """Steady state of the identified single-track model (VEHICLE.md, linear tyres, no
-    differential) whose rear axle runs on a circle of ``radius`` at ``speed``: (delta, v_x,
-    v_y, r). Solved here from the force and moment balances, independently of the code."""
+    """Steady state of the identified single-track model (VEHICLE.md, linear tyres, the rear
+    differential's yaw moment) whose rear axle runs on a circle of ``radius`` at ``speed``:
+    (delta, v_x, v_y, r). Solved here from the force and moment balances, independently of the
+    code."""
     from scipy.optimize import fsolve
 
     p = SAV
+    t_r = 0.5 * p.track_m
 
     def eqs(z):
         delta, vy, r = z
         vx = np.sqrt(speed**2 - (vy - p.l_r_m * r) ** 2)
         cf, cr = (float(c) for c in SAV.cornering_stiffness(vx))  # C(v_x), as identified
+        cs = float(np.polyval(p.c_slip, vx))
         fyf = cf * (delta - np.arctan2(vy + p.l_f_m * r, vx))
         fyr = -cr * np.arctan2(vy - p.l_r_m * r, vx)
+        m_diff = 2.0 * cs * t_r**2 * (np.tan(delta) / p.wheelbase_m - r / vx)
         return [fyr + fyf * np.cos(delta) - p.mass_kg * r * vx,
-                p.l_f_m * fyf * np.cos(delta) - p.l_r_m * fyr, r * radius - speed]
+                p.l_f_m * fyf * np.cos(delta) - p.l_r_m * fyr + m_diff, r * radius - speed]
 
     delta, vy, r = fsolve(eqs, [0.3, 0.0, speed / radius], xtol=1e-13)
     vx = float(np.sqrt(speed**2 - (vy - p.l_r_m * r) ** 2))
@@ -114,8 +118,9 @@ def test_steady_turn_is_predicted_on_the_arc_with_its_course(arc):
     """A car in the identified steady turn on the arc (kappa = 1, 1 m/s) stays on it over the
     prediction: the pose handed on is on the arc (e_y ~ 0), its heading is the rear axle's
     course, i.e. the path tangent (e_psi ~ 0), not the body heading psi = tangent + alpha_r.
-    The steering handed on is the wheel angle less the identified understeer offset, and a steady
-    arc adds no feed-forward."""
+    The steering handed on is the wheel angle less the model's understeer offset (its steady
+    steering at the reference's speed minus atan(L kappa)), and a steady arc adds no
+    feed-forward."""
     s0 = 2.8
     for s in (s0, s0 + 0.5):
         assert arc.speed_curvature(s)[1] == pytest.approx(1.0)
@@ -137,25 +142,37 @@ def test_steady_turn_is_predicted_on_the_arc_with_its_course(arc):
     assert fp.s_m == pytest.approx(s0 + horizon, abs=1e-8)
     assert abs(fp.e_y_m) < 1e-8
     assert abs(fp.e_psi_rad) < 1e-8
-    k_us = float(SAV.understeer_gradient(1.0))
-    # The wheel already sits at its set point, so it holds it: exact up to rounding.
-    assert seen.delta_rad == pytest.approx(delta - k_us, abs=1e-12)
+    # The offset is the model's steady steering at the reference's 1 m/s (the tests' oracle
+    # solves the balances by fsolve; Newton's 8 steps in the code agree to 1e-10 rad) less
+    # atan(L kappa); the wheel already sits at its set point and holds it. The car runs its
+    # rear axle, not its x axis, at 1 m/s, so what is handed on is within 1e-3 rad of atan(L).
+    from tests.reference_models import steady_turn
+
+    offset = steady_turn(SAV, 1.0, 1.0, 1.0, 1.0)[0] - np.arctan(SAV.wheelbase_m)
+    assert seen.delta_rad == pytest.approx(delta - offset, abs=1e-9)
+    assert seen.delta_rad == pytest.approx(np.arctan(SAV.wheelbase_m), abs=1e-3)
     assert abs(cmd.w_delta_radps) < 1e-6
     assert np.isfinite(cmd.a_mps2)
 
 
-def test_horizon_adds_the_tyre_lag():
-    """D(v) = delay + m v / (C_f + C_r), against VEHICLE.md's printed stiffnesses: C_f + C_r =
-    1.04 + 2.10 N/rad at 0.5 m/s and 8.65 + 26.18 at 2 m/s. They are rounded to 0.01 N/rad, so
-    the sum is known to 0.01, which moves m v / C by (m v / C^2) 0.01: 6e-4 s and 2e-5 s."""
-    comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]),
-                                      delay_s=0.28)
-    m = SAV.mass_kg
-    assert comp.horizon_s(0.5) - 0.28 == pytest.approx(m * 0.5 / (1.04 + 2.10), abs=6e-4)
-    assert comp.horizon_s(2.0) - 0.28 == pytest.approx(m * 2.0 / (8.65 + 26.18), abs=2e-5)
+def test_horizon_adds_the_course_lag():
+    """D(v) = the actuators' part (the servo's input delay and its ramp lag, 2 zeta / w_n) plus
+    the course's lag behind a ramping steering, which the tests' oracle computes from the model
+    linearised by finite differences (tests/reference_models.course_lag): the same to 1e-7 s.
+    With ``tyre_lag=False`` the horizon is the actuators' part alone."""
+    from mpc.vehicle import SAV_ACTUATORS
+    from tests.reference_models import course_lag
+
+    assert SAV_ACTUATORS.steer_lag_s == pytest.approx(0.184 + 2 * 1.744 / 49.06)
+    comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]))
+    for v in (0.5, 1.0, 2.0):
+        lag = course_lag(SAV, v, 1.0, 1.0)
+        assert comp.horizon_s(v) == pytest.approx(SAV_ACTUATORS.steer_lag_s + lag, abs=1e-7)
+    # softer tyres lag more (measured: 0.085 s at 1.5 m/s, 0.098 s with tyres x 0.75)
+    assert course_lag(SAV, 1.5, 0.75, 0.75) > course_lag(SAV, 1.5, 1.0, 1.0) + 0.01
     off = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]),
-                                     delay_s=0.28, tyre_lag=False)
-    assert off.horizon_s(1.0) == 0.28
+                                     tyre_lag=False)
+    assert off.horizon_s(1.0) == SAV_ACTUATORS.steer_lag_s
 
 
 def test_plain_float_tyre_figures_are_the_numpy_ones():
@@ -168,7 +185,7 @@ def test_plain_float_tyre_figures_are_the_numpy_ones():
 
 
 def test_every_command_within_the_horizon_acts_at_low_speed():
-    """At 0.5 m/s the horizon is at its longest (0.28 + 0.19 s): the five commands sent in it
+    """At 0.5 m/s the horizon is at its longest (0.255 + 0.2 s): the five commands sent in it
     all act, so after a steady 1 m/s^2 the predicted speed is v + 1 m/s^2 * D(0.5) exactly (RK4
     integrates a constant acceleration exactly). A pipe sized for the horizon at 2 m/s held
     four and dropped 0.07 s of it."""
@@ -219,63 +236,77 @@ def test_drive_model_is_the_exact_lag_of_the_delayed_set_point():
     dm.advance(2.4)
     assert dm.speed == pytest.approx(float(np.interp(2.4, t, y)), abs=2e-5)
     # The prediction uses the commands already sent alone: after two of them (at 0 and 0.1 s)
-    # the set point holds at 1.1 m/s, and the model's speed follows its lag.
+    # the set point holds at 1.1 m/s, and the model's speed follows its lag (the compensator
+    # reads it on RK4's grid, mpc.compensation_compiled.drive_speeds).
+    from mpc import compensation_compiled as cc
+
     dm2 = DriveModel(0.1, 0.134, 0.19)
     dm2.reset(0.0, 1.0)
     dm2.send(0.0, 0.5)
     dm2.advance(0.1)
     dm2.send(0.1, 0.5)
-    pred = dm2.predict(0.1, 1.0)
+    grid = np.empty(19)  # 0.1 + 0.05 i, i = 0..18: to 1.0 s
+    cc.drive_speeds(dm2.speed, 0.1, 0.9, dm2.sent(), dm2.delay_s, 0.1, dm2.tau_s, 0.005, 0.0,
+                    0.1, 0.1, 19, grid)
     y2 = _lag(t, 1.0 + 0.5 * np.clip(t - 0.134, 0.0, 0.2))
-    for tq in (0.1, 0.3, 0.6, 1.0):
-        assert pred(tq) == pytest.approx(float(np.interp(tq, t, y2)), abs=2e-5)
+    for i, tq in ((0, 0.1), (4, 0.3), (10, 0.6), (18, 1.0)):
+        assert grid[i] == pytest.approx(float(np.interp(tq, t, y2)), abs=2e-5)
 
 
-@pytest.mark.parametrize("scale", [0.7, 1.0, 1.4])
-def test_the_stiffness_estimate_finds_a_single_track_car(scale):
-    """A single-track car with tyres scale times the identified ones, driven through steady
-    turns: the estimate converges to scale, but for the prior's stated pull, and on a straight
-    it holds."""
-    from mpc.compensation import UndersteerEstimator
+@pytest.mark.parametrize("scales", [(0.7, 0.8), (1.0, 1.0), (1.4, 1.3)])
+def test_the_stiffness_estimate_learns_on_a_slalom(scales):
+    """A single-track car whose axles are ``scales`` times the identified ones (the tests'
+    oracle model, tests/reference_models.one_period), steered through a slalom with no steady
+    turn at all: the estimate, from (1, 1), finds both scales within 0.5 % after 3 s (the data
+    come from the estimator's own model, so only the regression's convergence is tested), and
+    on a straight afterwards it holds them."""
+    from mpc.compensation import StiffnessEstimator
+    from tests.reference_models import one_period
 
-    est = UndersteerEstimator(SAV, 0.1)
-    v, L = 1.2, SAV.wheelbase_m
-    for kappa in (0.5, -0.8, 0.6):
-        # the steady turn of the scaled car: delta = atan(L kappa) + K_us / scale v^2 kappa
-        d = np.arctan(L * kappa) + SAV.understeer_gradient_at(v) / scale * v * v * kappa
-        for _ in range(30):
-            est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=v * kappa, v_y_mps=0.0))
-    # The prior theta = 1 pulls phi = 1/theta by at most w0 / (w0 + Sxx) of |1 - phi|.
-    phi = 1.0 / scale
-    pull = est._w0 / (est._w0 + est._sxx) * abs(1.0 - phi)
-    assert abs(1.0 / est.theta - phi) <= pull + 1e-9
-    assert est.theta == pytest.approx(scale, rel=0.05)
-    before = est.theta
-    for _ in range(50):
-        est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0))
-    assert est.theta == before
-
-
-def test_smoothness_measures():
-    """A steering rate flipping sign every period at +-1.5 rad/s changes by 3 rad/s per period,
-    all of its power at the 5 Hz Nyquist rate; a 1 rad/s ramp over 1 s changes by 0.1."""
-    from testbed.smoothness import change_rms_max, hf_share
-
-    flip = 1.5 * (-1.0) ** np.arange(100)
-    assert change_rms_max(flip, 0.1) == pytest.approx(3.0)
-    assert hf_share(flip, 0.1) == pytest.approx(1.0)
-    ramp = np.concatenate([np.zeros(20), np.linspace(0.0, 1.0, 11), np.ones(20)])
-    assert change_rms_max(ramp, 0.1) == pytest.approx(np.sqrt(10 * 0.1**2 / 20))
-    assert hf_share(ramp, 0.1) < 0.05
-    assert change_rms_max([], 0.1) is None and hf_share([1.0, 1.0, 1.0, 1.0], 0.1) is None
+    est = StiffnessEstimator(SAV, 0.1)
+    v, vy, r = 1.2, 0.0, 0.0
+    d_prev = 0.0
+    for k in range(60):
+        d = 0.25 * np.sin(2.0 * np.pi * 0.1 * k / 2.0)  # a 2 s slalom period
+        vy, r = one_period(SAV, vy, r, v, v, d_prev, d, 0.1, 4, *scales)
+        est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=r, v_y_mps=vy))
+        d_prev = d
+        if k == 30:
+            np.testing.assert_allclose(est.scales, scales, rtol=5e-3)
+    np.testing.assert_allclose(est.scales, scales, rtol=1e-4)
+    before = est.scales.copy()
+    for _ in range(40):  # the straight: the car settles, the scales stay
+        vy, r = one_period(SAV, vy, r, v, v, d_prev, 0.0, 0.1, 4, *scales)
+        d_prev = 0.0
+        est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=r, v_y_mps=vy))
+    np.testing.assert_allclose(est.scales, before, rtol=1e-6)
 
 
-@pytest.mark.parametrize("extra", [0.0, 0.03, 0.08])
+def test_the_stiffness_estimate_does_not_walk_on_a_noisy_straight():
+    """On a straight with the sensors' noise of ``--perturb noise=1`` (10 mrad/s on the yaw
+    rate, 10 mm/s on v_y, 2 mrad on the wheel angle), 60 s of periods carry no information on
+    the tyres, and the straight's gate (|r| < 0.1 rad/s, wheel angle moving < 0.01 rad) keeps
+    the estimate at 1. Without it the estimate walked to the bound of 3 within 4 s (measured:
+    (2.28, 3.0) after 40 periods): noise on the regression's inputs biases it. At noise=2 the
+    gate lets 6 % of the periods through, and the estimate walks again (docs/robustness.md)."""
+    from mpc.compensation import StiffnessEstimator
+
+    rng = np.random.default_rng(0)
+    est = StiffnessEstimator(SAV, 0.1)
+    for _ in range(600):
+        est.update(State(0.0, 0.0, 0.0, 1.5 + 0.01 * rng.normal(), 0.002 * rng.normal(),
+                         yaw_rate_radps=0.01 * rng.normal(), v_y_mps=0.01 * rng.normal()))
+    np.testing.assert_allclose(est.scales, (1.0, 1.0), atol=1e-12)
+    assert est.samples == 0
+
+
+@pytest.mark.parametrize("extra", [0.0, 0.03, 0.08, 0.3, 0.45, 0.6])
 def test_the_delay_estimate_finds_an_extra_latency(extra):
     """The plant's own servo (testbed.plant.lowlevel: delay, second order, limits) driven by
     random set points within its rate limit: the estimate reads its delay within 2 ms (the
     candidates are 10 ms apart and a parabola through the least-error three refines them; the
-    error curve is not quite a parabola)."""
+    error curve is not quite a parabola), up to 0.5 s beyond the nominal. Beyond that it reads
+    its longest candidate and says the delay is beyond its range."""
     from mpc.compensation import DelayEstimator
     from testbed.plant.lowlevel import ServoParams, SteeringServo
 
@@ -293,42 +324,107 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
             servo.step(w)
         sp = min(max(sp + w * 0.1, -0.7), 0.7)
         est.update(0.1 * (k + 1), servo.delta, 0.7)
-    assert est.delay_s == pytest.approx(0.184 + extra, abs=2e-3)
+    if extra <= 0.49:
+        assert est.delay_s == pytest.approx(0.184 + extra, abs=2e-3)
+        assert not est.beyond_range
+    else:
+        assert est.delay_s == pytest.approx(max(est.candidates))
+        assert est.beyond_range
 
 
-@pytest.mark.parametrize("options", [
-    {"understeer": True, "tyre_lag": True, "drive_delay_s": 0.134},  # the sav plant's
-    {"understeer": False, "servo_tau_s": 0.0},  # kinematic, no servo lag
-])
-def test_the_compiled_prediction_is_the_python_loop(arc, options, monkeypatch):
-    """mpc.compensation_compiled (the servo's input and the drive model's speed on RK4's grid,
-    the RK4 loop, the drive model's advance) against _predict's and DriveModel's readable
-    loops (compiled=False): the state the inner controller sees, over 30 periods of varying
-    commands, dynamic and kinematic, to 1e-12 (the same operations in the same order; the
-    lag's exp is LLVM's, not libm's)."""
-    import mpc.compensation_compiled as cc
+def test_the_single_track_kernels_are_the_oracles():
+    """mpc.single_track's kernels against their readable twins (tests/reference_models) on
+    random states, tyres and inputs: the model's derivative (through predict and one_period),
+    the prediction (dynamic and kinematic, with and without the servo's lag), the steady
+    states and the course lag. The same operations in the same order agree to 1e-12; the
+    steady states, solved by Newton in the kernel and by scipy's fsolve in the oracle, to
+    1e-10; the course lag, linearised in closed form and by finite differences, to 1e-7."""
+    from mpc import single_track as st
+    from tests import reference_models as ref
 
-    calls = []
-    real = cc.rk4
-    monkeypatch.setattr(cc, "rk4", lambda *a: calls.append(1) or real(*a))
-    spies = [Spy(), Spy()]
-    comps = [DelayUndersteerCompensator(sp, arc, delay_s=0.28, compiled=c, **options)
-             for sp, c in zip(spies, (True, False), strict=True)]
-    calls.clear()  # the warm-up at construction
-    for k in range(30):
-        for sp in spies:
-            sp.cmd = Command(0.3 * np.sin(0.4 * k), 1.5 * np.cos(0.3 * k))
-        st = State(0.1 * k, 0.02 * np.sin(k), 0.05 * np.cos(k), 1.0 + 0.02 * k,
-                           0.1 * np.sin(0.5 * k), yaw_rate_radps=0.3 * np.sin(0.2 * k),
-                           v_y_mps=0.01 * np.cos(k))
-        for c in comps:
-            c.step(0.1 * k, st)
-    for a, b in zip(spies[0].seen, spies[1].seen, strict=True):
-        np.testing.assert_allclose([a.x_m, a.y_m, a.psi_rad, a.v_mps, a.delta_rad],
-                                   [b.x_m, b.y_m, b.psi_rad, b.v_mps, b.delta_rad],
-                                   rtol=1e-12, atol=1e-12)
-    assert len(spies[0].seen) == 30 and spies[0].seen[-1].x_m != 0.1 * 29  # it predicted
-    assert len(calls) == 30  # the compiled loop ran, once a period, for the first only
+    P = st.pack(SAV)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        thf, thr = rng.uniform(0.6, 1.5, 2)
+        v = float(rng.uniform(0.4, 2.2))
+        vy, r, d0, d1 = rng.normal(0, 0.05), rng.normal(0, 1.0), *rng.uniform(-0.4, 0.4, 2)
+        assert st.one_period(vy, r, v, v * 1.02, d0, d1, 0.1, 4, thf, thr, P) == \
+            pytest.approx(ref.one_period(SAV, vy, r, v, v * 1.02, d0, d1, 0.1, 4, thf, thr),
+                          rel=1e-12, abs=1e-12)
+        n, h = 12, 0.025
+        us, vs = rng.uniform(-0.4, 0.4, 2 * n + 1), v + rng.uniform(0, 0.1, 2 * n + 1)
+        s0 = np.array([0.1, -0.2, 0.3, v, vy, r, d0])
+        for dynamic, tau in ((True, 0.065), (False, 0.065), (True, 0.0)):
+            np.testing.assert_allclose(st.predict(s0, us, vs, n, h, tau, dynamic, thf, thr, P),
+                                       ref.predict(SAV, s0, us, vs, n, h, tau, dynamic, thf,
+                                                   thr), rtol=1e-12, atol=1e-12)
+        kappa = float(rng.uniform(-1.5, 1.5))
+        np.testing.assert_allclose(st.steady_turn(kappa, v, thf, thr, P),
+                                   ref.steady_turn(SAV, kappa, v, thf, thr), atol=1e-10)
+        np.testing.assert_allclose(st.steady_yaw(d0, v, thf, thr, P),
+                                   ref.steady_yaw(SAV, d0, v, thf, thr), atol=1e-10)
+        assert st.course_lag(v, thf, thr, P) == pytest.approx(
+            ref.course_lag(SAV, min(max(v, 0.5), 2.0), thf, thr), abs=1e-7)
+
+
+def test_the_differential_cuts_the_understeer():
+    """With the rear differential's yaw moment the identified car needs 7 to 12 % less
+    understeer steering than K_us v^2 kappa (the steady-turn fit without it read the nominal
+    car's tyres as 1.10: docs/tuning.md, section 9)."""
+    from mpc import single_track as st
+
+    P = st.pack(SAV)
+    for v, kappa in ((0.7, 1.4), (1.0, 1.0), (1.5, 0.5), (1.8, 0.9)):
+        d, _ = st.steady_turn(kappa, v, 1.0, 1.0, P)
+        linear = SAV.understeer_gradient_at(v) * v * v * kappa
+        assert 0.85 < (d - np.arctan(SAV.wheelbase_m * kappa)) / linear < 0.95
+
+
+def test_the_compensators_kernels_are_the_oracles():
+    """mpc.compensation_compiled against tests/reference_models on random histories: the
+    servo's input on a grid, the drive's lag (to 1e-12: LLVM's exp against libm's), the delay
+    estimator's errors, and one RLS update of the two tyre scales (to 1e-10 relative: the 2 x 2
+    algebra in closed form against numpy's, eigenvalues included)."""
+    from mpc import compensation_compiled as cc
+    from mpc import single_track as st
+    from tests import reference_models as ref
+
+    rng = np.random.default_rng(11)
+    hist = [(0.1 * k, float(rng.uniform(-0.3, 0.3)), float(rng.normal(0, 1.0)))
+            for k in range(8)]
+    out = np.empty(15)
+    cc.ramp_inputs(0.5, 0.05, 15, np.array(hist), 0.184, 0.1, -0.7, 0.7, 0.0, out)
+    want = [ref.ramp_input(hist, 0.5 + 0.025 * i - 0.184, 0.1, -0.7, 0.7, 0.0)
+            for i in range(15)]
+    np.testing.assert_allclose(out, want, rtol=0, atol=1e-15)
+    sent = np.array([(0.1 * k, 1.0 + 0.05 * k, float(rng.normal(0, 0.5))) for k in range(6)])
+    t_out, y_out = np.empty(200), np.empty(200)
+    y, k = cc.drive_run(1.1, 0.3, 0.8, sent, 0.134, 0.1, 0.19, 0.005, t_out, y_out)
+    y_ref, rows = ref.drive_run(1.1, 0.3, 0.8, sent, 0.134, 0.1, 0.19, 0.005)
+    assert y == pytest.approx(y_ref, rel=1e-12) and k == len(rows)
+    np.testing.assert_allclose(y_out[:k], [r[1] for r in rows], rtol=1e-12)
+    from mpc.compensation import DelayEstimator
+
+    est = DelayEstimator(0.1, 0.184)
+    sp, err = est._sp.copy(), np.zeros(len(est.candidates))
+    sp_list, err_ref = list(sp), err.copy()
+    for _ in range(30):
+        new, meas = float(rng.uniform(-0.3, 0.3)), float(rng.uniform(-0.3, 0.3))
+        assert cc.delay_update(sp, new, est._w, err, 0.98, meas) == \
+            ref.delay_update(sp_list, new, est._w, err_ref, 0.98, meas)
+    np.testing.assert_allclose(err, err_ref, rtol=1e-12)
+    P = st.pack(SAV)
+    for _ in range(10):
+        last = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.2, 0.2 * rng.normal())
+        now = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.25, 0.2 * rng.normal())
+        th, cov = rng.uniform(0.7, 1.3, 2), np.diag(rng.uniform(0.01, 0.3, 2))
+        th_ref, cov_ref = th.copy(), cov.copy()
+        ok = cc.stiffness_update(*last, *now, 0.1, 4, th, cov, 0.995, 1e-4, 10.0, 0.2, 1 / 3,
+                                 3.0, P)
+        assert ok == ref.stiffness_update(SAV, last, now, 0.1, 4, th_ref, cov_ref, 0.995, 1e-4,
+                                          10.0, 0.2, 1 / 3, 3.0)
+        np.testing.assert_allclose(th, th_ref, rtol=1e-10)
+        np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-14)
 
 
 def test_with_step_time_is_dataclasses_replace():
@@ -348,23 +444,3 @@ def test_with_step_time_is_dataclasses_replace():
         assert np.array_equal(va, vb) if isinstance(vb, np.ndarray) else va == vb, f.name
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.step_time_ms = 1.0
-
-
-def test_the_compiled_delay_update_is_the_numpy_one():
-    """DelayEstimator.update compiled (mpc.compensation_compiled.delay_update) against its
-    deque-and-numpy reference, fed the same set points and angles for 200 periods: the errors
-    to 1e-12 relative (numpy's matrix-vector product may sum in another order; 11 terms of
-    weights that sum to 1), the estimate to 1e-12 s, and it moved off the nominal."""
-    from mpc.compensation import DelayEstimator
-
-    ests = [DelayEstimator(0.1, 0.184, compiled=c) for c in (True, False)]
-    rng = np.random.default_rng(3)
-    for k in range(200):
-        rate, angle = 0.8 * np.sin(0.3 * k), 0.25 * np.sin(0.3 * (k - 2.4)) + 0.001 * rng.normal()
-        for e in ests:
-            e.update(0.1 * k, angle, 0.35)
-            e.record(0.1 * k, 0.25 * np.sin(0.3 * k), rate)
-        np.testing.assert_allclose(ests[0]._err, ests[1]._err, rtol=1e-12, atol=1e-15)
-        assert ests[0].delay_s == pytest.approx(ests[1].delay_s, abs=1e-12)
-    assert ests[0].samples == ests[1].samples > 10
-    assert abs(ests[0].delay_s - 0.184) > 0.005  # the data's delay is not the nominal

@@ -55,7 +55,7 @@ def test_hypothesis_has_no_deadline():
 # A number token equal to one of them elsewhere in the code is a second source that can drift
 # (strings and comments may quote them).
 VEHICLE_FIGURES = {"0.174", "0.0691", "0.1049", "0.087", "0.03182", "0.184", "0.065", "0.134",
-                   "0.19"}
+                   "0.19", "49.06", "1.744"}
 
 
 def test_the_cars_figures_are_typed_once():

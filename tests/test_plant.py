@@ -108,6 +108,7 @@ def test_the_compensations_actuator_model_matches_the_mjcf(sav):
     assert act.steer_delay_s == num("servo_delay_s")
     assert act.drive_delay_s == num("drive_delay_s")
     wn, zeta = num("servo_wn_radps"), num("servo_zeta")
+    assert (act.servo_wn_radps, act.servo_zeta) == (wn, zeta)
     assert act.servo_tau_s == pytest.approx(1.0 / (wn * (zeta - math.sqrt(zeta**2 - 1))),
                                             abs=1e-3)
     # The drive: 1 m/s^2 over one period from 1 m/s, sampled every physics step. The 63 %

@@ -279,6 +279,14 @@ BAD = [
     ("undrivable file", '[[trajectories]]\nfile = "t.csv"\n', ":2: trajectories.file:"),
     ("too many cells", 'scenarios = ["paper"]\nrepeats = 10000\n[sample]\nn = 10000\n'
      'mass = {uniform = [0.9, 1.1]}\n', "at most 100000"),
+    ("a set of faults twice", 'scenarios = ["paper"]\n[[perturbations]]\nmass = 1.3\n'
+     '[[perturbations]]\nmass = 1.3\n', "perturbations: the set mass=1.3 is given twice"),
+    ("a fault in a set and the grid", 'scenarios = ["paper"]\n[perturb]\nmass = [1.1]\n'
+     '[[perturbations]]\nmass = 1.3\n', ":5: perturbations.mass: is both"),
+    ("a list in a set", 'scenarios = ["paper"]\n[[perturbations]]\nmass = [1.3]\n',
+     ":3: perturbations.mass: [1.3] is not a single number"),
+    ("a set out of range", 'scenarios = ["paper"]\n[[perturbations]]\n[[perturbations]]\n'
+     'delay_s = 9.0\n', ":4: perturbations.delay_s: 9.0 is outside"),
 ]
 
 
@@ -303,6 +311,24 @@ def test_sampled_faults_are_seeded_and_clipped(tmp_path):
     assert ma == [c.experiment.perturb.get("mass", 1.0) for c in b.cells]
     assert len(a.cells) == 50 and min(ma) >= 0.1 and max(ma) <= 10.0  # the --perturb range
     assert len({c.hash for c in a.cells}) == 50
+
+
+def test_a_design_of_fault_sets_crosses_them_with_the_rest(tmp_path):
+    """[[perturbations]]: one table per set of faults, each crossed with the references; an
+    empty one is the nominal car, a set's column names it, and its faults' columns hold the
+    values (empty elsewhere)."""
+    text = ('scenarios = ["chicane", "circle"]\ncontrollers = ["lpv"]\n[[perturbations]]\n'
+            '[[perturbations]]\ntyre_stiffness = 0.8\n[[perturbations]]\nmass = 1.3\n'
+            'delay_s = 0.1\n')
+    c = load_campaign(campaign(tmp_path, text))
+    assert c.factors == ["reference", "perturbation"] and len(c.cells) == 6
+    got = [(x.factors["reference"], x.factors["perturbation"], x.experiment.perturb)
+           for x in c.cells]
+    assert got[:3] == [("chicane", "nominal", {}),
+                       ("chicane", "tyre_stiffness=0.8", {"tyre_stiffness": 0.8}),
+                       ("chicane", "mass=1.3,delay_s=0.1", {"mass": 1.3, "delay_s": 0.1})]
+    assert c.cells[1].factors["mass"] == "" and c.cells[2].factors["mass"] == 1.3
+    assert len({x.hash for x in c.cells}) == 6
 
 
 def test_a_line_number_is_found_in_an_array_of_tables(tmp_path):

@@ -1,0 +1,81 @@
+"""The grip a reference asks of the plant: its acceleration against the friction the plant has.
+
+The controllers do not know the plant's friction (``--perturb friction=F`` or ``patch=F``
+changes the plant alone), but the testbed does, and says when a run's reference asks for more
+than the car can give: a run beyond the friction circle is a test of the tyres, not of the
+controller. A tyre's force stays within mu F_z, so the car's acceleration (lateral v^2 kappa
+and longitudinal dv/dt together: the friction circle) stays within about mu g. The reference's
+largest combined acceleration is compared with mu g of the perturbed plant:
+
+- above :data:`WARN_SHARE` (0.8) of it, the run is flagged (summary.json ``grip.warning``, and
+  ``testbed run`` says it on stderr), and run all the same;
+- at most :data:`SAFE_SHARE` (0.7) of it, the controllers are expected to complete (the
+  robustness campaign holds them to it, docs/robustness.md).
+
+With a low-friction ``patch``, the reference's acceleration inside the patch (its 2 m band at
+40 % of the length) is compared with the patch's friction as well.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mpc.vehicle import GRAVITY_MPS2
+
+if TYPE_CHECKING:
+    from mpc.reference import Trajectory
+
+WARN_SHARE = 0.8
+SAFE_SHARE = 0.7
+PATCH_FRACTION = 0.4  # where testbed.experiment puts the patch, as a fraction of the length
+PATCH_HALF_WIDTH_M = 1.0  # its band's half width along the path
+SPACING_M = 0.02
+
+
+def _acceleration(traj: Trajectory, lo: float = 0.0, hi: float | None = None
+                  ) -> tuple[float, float]:
+    """The reference's largest combined acceleration (m/s^2) on [lo, hi] of its arc length,
+    and where (m)."""
+    hi = traj.total_length_m if hi is None else hi
+    n = max(int((hi - lo) / SPACING_M), 2)
+    s = np.linspace(lo, hi, n)
+    r = traj.sample(s)
+    a = np.hypot(np.asarray(r.v_mps) ** 2 * np.asarray(r.kappa_1pm), np.asarray(r.a_mps2))
+    k = int(np.argmax(a))
+    return float(a[k]), float(s[k])
+
+
+def grip_demand(traj: Trajectory, mu: float, friction: float = 1.0, patch: float = 1.0
+                ) -> dict:
+    """summary.json's ``grip``: the reference's largest acceleration ``a_max_mps2`` (lateral and
+    longitudinal combined) and where (``at_m``), the plant's ``mu`` (its tyres' coefficient
+    times ``friction``), the share of mu g it takes, and a ``warning`` (None, or what the
+    reference asks beyond :data:`WARN_SHARE` of the grip, on the road or on the patch)."""
+    mu_eff = mu * friction
+    a_max, at = _acceleration(traj)
+    share = a_max / (mu_eff * GRAVITY_MPS2)
+    out = {"mu": mu_eff, "a_max_mps2": a_max, "at_m": at, "share": share, "warning": None}
+    warnings = []
+    if share > WARN_SHARE:
+        warnings.append(f"the reference asks {a_max:.2f} m/s^2 at s = {at:.1f} m, "
+                        f"{share:.0%} of the plant's grip (mu {mu_eff:.2f}: "
+                        f"{mu_eff * GRAVITY_MPS2:.2f} m/s^2); beyond {WARN_SHARE:.0%} the tyres, "
+                        "not the controllers, set the result")
+    if patch != 1.0:
+        c = PATCH_FRACTION * traj.total_length_m
+        a_p, at_p = _acceleration(traj, max(c - PATCH_HALF_WIDTH_M, 0.0),
+                                  min(c + PATCH_HALF_WIDTH_M, traj.total_length_m))
+        mu_p = mu_eff * patch
+        share_p = a_p / (mu_p * GRAVITY_MPS2)
+        out.update(patch_mu=mu_p, patch_a_max_mps2=a_p, patch_share=share_p)
+        if share_p > WARN_SHARE:
+            warnings.append(f"on the low-friction patch (mu {mu_p:.2f}) the reference asks "
+                            f"{a_p:.2f} m/s^2 at s = {at_p:.1f} m, {share_p:.0%} of its grip")
+    if warnings:
+        out["warning"] = "; ".join(warnings)
+    return out
+
+
+__all__ = ["SAFE_SHARE", "WARN_SHARE", "grip_demand"]
