@@ -406,6 +406,8 @@ class DelayUndersteerCompensator:
             return 0.0
         v, k, _ = self._speed_curvature(s)
         d, _ = single_track.steady_turn(k, v, *self._theta, self._P)
+        # A turn beyond the steering limit asks no more than the limit.
+        d = min(max(d, -self.delta_max), self.delta_max)
         return d - math.atan(self.vehicle.wheelbase_m * k)
 
     def horizon_s(self, v_mps: float) -> float:

@@ -146,6 +146,12 @@ def _newton2(f1, f2, a1, a2, b1, b2, h):
 
 
 NEWTON_STEPS = 8  # from the linear model's solution: converged to rounding in 3 to 4
+# The steady turn's iterates stay within this wheel angle (rad): where the turn needs more than
+# the steering's 0.7 rad, the linear model's first guess can pass pi/2, where tan(delta) in the
+# differential's moment flips sign. A turn beyond it does not converge (its delta is returned
+# at the bound): no car steers that far.
+D_NEWTON_MAX_RAD = 1.2
+D_NEWTON_STEP_RAD = 0.2  # and move at most this far per step
 
 
 @MPC_KERNELS.kernel("Tuple((f8, f8))(f8, f8, f8, f8, f8[::1])")
@@ -157,7 +163,8 @@ def steady_turn(kappa, v, thf, thr, P):
     r = vx * kappa
     cf, cr = _poly(P, CF, vc), _poly(P, CR, vc)
     k_us = P[M] / P[L_] * (P[LR] / (thf * cf) - P[LF] / (thr * cr))
-    d = math.atan(P[L_] * kappa) + k_us * vx * vx * kappa
+    dm = D_NEWTON_MAX_RAD
+    d = min(max(math.atan(P[L_] * kappa) + k_us * vx * vx * kappa, -dm), dm)
     vy = P[LR] * r
     h = 1e-7
     for _ in range(NEWTON_STEPS):
@@ -165,7 +172,7 @@ def steady_turn(kappa, v, thf, thr, P):
         a1, a2 = _lateral(vy, r, vx, d + h, thf, thr, P)
         b1, b2 = _lateral(vy + h, r, vx, d, thf, thr, P)
         dd, dv = _newton2(f1, f2, a1, a2, b1, b2, h)
-        d -= dd
+        d = min(max(d - min(max(dd, -D_NEWTON_STEP_RAD), D_NEWTON_STEP_RAD), -dm), dm)
         vy -= dv
     return d, vy
 

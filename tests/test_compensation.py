@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -358,9 +360,16 @@ def test_the_single_track_kernels_are_the_oracles():
             np.testing.assert_allclose(st.predict(s0, us, vs, n, h, tau, dynamic, thf, thr, P),
                                        ref.predict(SAV, s0, us, vs, n, h, tau, dynamic, thf,
                                                    thr), rtol=1e-12, atol=1e-12)
-        kappa = float(rng.uniform(-1.5, 1.5))
-        np.testing.assert_allclose(st.steady_turn(kappa, v, thf, thr, P),
-                                   ref.steady_turn(SAV, kappa, v, thf, thr), atol=1e-10)
+        # Steady turns the car can steer (|delta| <= 0.7 rad, the steering limit): beyond it
+        # the kernel's Newton is not required to converge (the compensator clips there).
+        while True:
+            kappa = float(rng.uniform(-2.5, 2.5))
+            with warnings.catch_warnings():  # fsolve's, on the turns out of reach
+                warnings.simplefilter("ignore", RuntimeWarning)
+                want = ref.steady_turn(SAV, kappa, v, thf, thr)
+            if abs(want[0]) <= 0.7:
+                break
+        np.testing.assert_allclose(st.steady_turn(kappa, v, thf, thr, P), want, atol=1e-10)
         np.testing.assert_allclose(st.steady_yaw(d0, v, thf, thr, P),
                                    ref.steady_yaw(SAV, d0, v, thf, thr), atol=1e-10)
         assert st.course_lag(v, thf, thr, P) == pytest.approx(
