@@ -156,8 +156,12 @@ class StiffnessEstimator:
     variance ``noise_radps``^2 (mpc.compensation_compiled.stiffness_update). It learns from
     the first steering, on a chicane as on a steady turn: a straight carries no information
     (the sensitivities vanish), and the covariance's cap keeps it from running away there.
-    Below the identified speed range (0.5 m/s) it does not update. The scales stay in
-    [1/3, 3].
+    A period is a straight's, and skipped, when the measured yaw rate stays below ``r_min``
+    (0.1 rad/s: ten times its noise at ``noise=1``), the wheel angle moves less than ``dd_min``
+    and the reference asks less than ``r_ref_min`` (0.03 rad/s) there: the reference's v kappa
+    is free of the sensors' noise, so the gentle turns of a fast circuit (0.05-0.1 rad/s) are
+    learnt, where the measured yaw rate alone would open the gate on noise. Below the
+    identified speed range (0.5 m/s) it does not update. The scales stay in [1/3, 3].
 
     Measured on the nominal car: (0.99, 0.97) on the 1:15 Norisring, within a few percent of 1
     on every scenario; a steady-turn fit of one scale, which needs quasi-steady samples and so
@@ -170,9 +174,10 @@ class StiffnessEstimator:
     def __init__(self, vehicle: VehicleParams, ts: float, enabled: bool = True,
                  forget: float = 0.995, prior_var: float = 0.2, vy_weight: float = 10.0,
                  noise_radps: float = 0.01, state_gain: float = 0.3, r_min_radps: float = 0.1,
-                 dd_min_rad: float = 0.01) -> None:
+                 dd_min_rad: float = 0.01, r_ref_min_radps: float = 0.03) -> None:
         self.vehicle, self.ts, self.enabled = vehicle, ts, enabled
         self.state_gain, self.r_min, self.dd_min = state_gain, r_min_radps, dd_min_rad
+        self.r_ref_min = r_ref_min_radps
         self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
         self.noise2 = noise_radps**2
         self._P = single_track.pack(vehicle)
@@ -190,7 +195,9 @@ class StiffnessEstimator:
         """One figure for both axles: the geometric mean of the two scales."""
         return math.sqrt(float(self.scales[0]) * float(self.scales[1]))
 
-    def update(self, st: MeasuredState) -> None:
+    def update(self, st: MeasuredState, r_ref_radps: float = 0.0) -> None:
+        """One period's regression. ``r_ref_radps``: the yaw rate the reference asks where the
+        car is (v kappa), which tells a turn from a straight without the sensors' noise."""
         r = getattr(st, "yaw_rate_radps", None)
         vy = getattr(st, "v_y_mps", None)
         if not self.enabled or r is None or vy is None or not (math.isfinite(r)
@@ -202,7 +209,8 @@ class StiffnessEstimator:
             self._last = (vy, r, v, d)
             return
         vy0, r0, v0, d0 = last
-        if max(abs(r), abs(r0)) < self.r_min and abs(d - d0) < self.dd_min:
+        if (max(abs(r), abs(r0)) < self.r_min and abs(d - d0) < self.dd_min
+                and abs(r_ref_radps) < self.r_ref_min):
             # A straight: no information on the tyres, and the sensors' noise on the
             # regression's inputs (the wheel angle, the initial yaw rate) would walk the
             # estimate away (errors in variables). The covariance forgets all the same, as an
@@ -410,6 +418,16 @@ class DelayUndersteerCompensator:
         d = min(max(d, -self.delta_max), self.delta_max)
         return d - math.atan(self.vehicle.wheelbase_m * k)
 
+    def _reference_yaw_rate(self, st: MeasuredState) -> float:
+        """v kappa of the reference where the car is now (rad/s): the estimate's gate."""
+        if not self.estimator.enabled:
+            return 0.0
+        try:
+            s = self.measured_tracker.track(st.x_m, st.y_m, st.psi_rad).s_m
+        except FrenetError:
+            return 0.0  # off the reference: no turn the gate may trust
+        return st.v_mps * self._speed_curvature(s)[1]
+
     def horizon_s(self, v_mps: float) -> float:
         """Prediction horizon D(v) (s): ``delay_s``, the estimated extra steering delay and the
         course's lag behind the steering (module docstring)."""
@@ -510,7 +528,7 @@ class DelayUndersteerCompensator:
         if not self._hist:
             # Before the first command the set point has been where the wheel is.
             self._hist.append((t_s - self.steer_delay_s - self.ts, self._sp, 0.0))
-        self.estimator.update(state)
+        self.estimator.update(state, self._reference_yaw_rate(state))
         self._theta = (float(self.estimator.scales[0]), float(self.estimator.scales[1]))
         if self.delay_estimator.enabled:
             if not self._delay_ready:

@@ -73,7 +73,8 @@ GOALS = {
 def limit_m(goal, nominal_m: float) -> float:
     if goal == "minor":
         return max(1.5 * nominal_m, nominal_m + 0.005)
-    return float("inf") if goal is None else max(goal * nominal_m, nominal_m + FLOOR_M)
+    # The ratio against the nominal run or the floor, whichever is more: as the tables show it.
+    return float("inf") if goal is None else goal * max(nominal_m, FLOOR_M)
 
 
 def goal_text(goal) -> str:

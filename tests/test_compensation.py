@@ -287,9 +287,10 @@ def test_the_stiffness_estimate_learns_on_a_slalom(scales):
 def test_the_stiffness_estimate_does_not_walk_on_a_noisy_straight():
     """On a straight with the sensors' noise of ``--perturb noise=1`` (10 mrad/s on the yaw
     rate, 10 mm/s on v_y, 2 mrad on the wheel angle), 60 s of periods carry no information on
-    the tyres, and the straight's gate (|r| < 0.1 rad/s, wheel angle moving < 0.01 rad) keeps
-    the estimate at 1. Without it the estimate walked to the bound of 3 within 4 s (measured:
-    (2.28, 3.0) after 40 periods): noise on the regression's inputs biases it. At noise=2 the
+    the tyres, and the straight's gate (|r| < 0.1 rad/s, wheel angle moving < 0.01 rad, the
+    reference asking no yaw rate) keeps the estimate at 1. Without it the estimate walked to
+    the bound of 3 within 4 s (measured: (2.28, 3.0) after 40 periods): noise on the
+    regression's inputs biases it. At noise=2 the
     gate lets 6 % of the periods through, and the estimate walks again (docs/robustness.md)."""
     from mpc.compensation import StiffnessEstimator
 
@@ -300,6 +301,33 @@ def test_the_stiffness_estimate_does_not_walk_on_a_noisy_straight():
                          yaw_rate_radps=0.01 * rng.normal(), v_y_mps=0.01 * rng.normal()))
     np.testing.assert_allclose(est.scales, (1.0, 1.0), atol=1e-12)
     assert est.samples == 0
+
+
+def test_the_stiffness_estimate_learns_in_a_gentle_turn_the_reference_names():
+    """A long, gentle turn (the yaw rate 0.07 rad/s, below the straight's gate of 0.1 rad/s)
+    on a car with tyres x1.4: the measurements alone do not open the gate, so the estimate
+    learns nothing (the first corners of a 1:15 oval cost 0.42 cm that way). With the yaw rate
+    the reference asks there (v kappa) it learns the turn: the model's steady yaw rate at the
+    wheel angle held, with the scales learnt, is the car's to 0.5 % (the regression's own
+    settling after 30 periods; measured 0.002 %)."""
+    from mpc import single_track as st
+    from mpc.compensation import StiffnessEstimator
+
+    P = st.pack(SAV)
+    v, d = 1.8, 0.012
+    r, vy = st.steady_yaw(d, v, 1.4, 1.4, P)
+    assert 0.05 < r < 0.1
+    meas = State(0.0, 0.0, 0.0, v, d, yaw_rate_radps=r, v_y_mps=vy)
+    for r_ref, learns in ((0.0, False), (r, True)):
+        est = StiffnessEstimator(SAV, 0.1)
+        for _ in range(30):
+            est.update(meas, r_ref)
+        assert (est.samples > 0) is learns
+        r_model, _ = st.steady_yaw(d, v, *(float(z) for z in est.scales), P)
+        if learns:
+            assert r_model == pytest.approx(r, rel=5e-3)
+        else:
+            np.testing.assert_allclose(est.scales, (1.0, 1.0), atol=1e-12)
 
 
 @pytest.mark.parametrize("extra", [0.0, 0.03, 0.08, 0.3, 0.45, 0.6])

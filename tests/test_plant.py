@@ -220,6 +220,33 @@ def test_reset_in_a_steady_turn(sav, ideal):
     assert sav.steady_steering_rad(10.0, 1.0) == SAV_LIMITS.delta_max_rad  # clipped
 
 
+@pytest.mark.parametrize("change", [{"mass": 1.3}, {"tyre_stiffness": 0.6},
+                                    {"tyre_stiffness": 1.4}])
+def test_a_perturbed_car_starts_a_curve_in_its_own_steady_turn(change):
+    """A heavier car or other tyres start a curve with their own steady steering: the
+    identified understeer K_us scaled as m / C (the chassis mass scaled, the wheels not, so a
+    mass x1.3 is x1.275 on the whole car). Held there for 3 s at 1 m/s on a 1 m turn, that
+    steering holds the curvature as well as the nominal car's holds it on the nominal car, to
+    1 % (the linear K_us leaves the differential's moment out: measured 4.8 % of the curvature
+    off on the nominal car, 2.6 to 4.5 % on these), where the nominal car's steering held on
+    the perturbed car misses it by 6.5 to 19 % (2.4 points more than its own at least)."""
+    from testbed.perturb import Perturbation
+
+    def yaw_rate_error(plant, delta):
+        st = plant.reset(0.0, 0.0, 0.0, 1.0, delta, yaw_rate=1.0)
+        for _ in range(30):
+            st = plant.step(0.0, 0.0)
+        return abs(st.yaw_rate_radps / st.v_mps - 1.0)  # curvature driven against 1 1/m
+
+    nominal = Plant("sav")
+    base = yaw_rate_error(nominal, nominal.steady_steering_rad(1.0, 1.0))
+    car = Plant("sav", perturbation=Perturbation(**change))
+    own = yaw_rate_error(car, car.steady_steering_rad(1.0, 1.0))
+    borrowed = yaw_rate_error(car, nominal.steady_steering_rad(1.0, 1.0))
+    assert own <= base + 0.01
+    assert borrowed > own + 0.02
+
+
 def test_plant_starts_from_rest_and_stops(sav):
     """The low-speed tyre blend: from rest, accelerate, brake to a stop, stay stopped."""
     cmds = np.zeros((80, 2))

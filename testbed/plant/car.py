@@ -182,6 +182,7 @@ class Plant:
 
         sav = preset == "sav"
         pert = perturbation
+        car_mass = float(m.body_subtreemass[self._chassis])
         if pert is not None:
             # Chassis mass and inertia (all axes, so that it stays a physical inertia).
             m.body_mass[self._chassis] *= pert.mass
@@ -189,6 +190,10 @@ class Plant:
             if not sav:
                 m.geom_friction[:, 0] *= pert.friction
             mujoco.mj_setConst(m, self.data)
+        # The understeer of this car against the identified one's, K_us ~ m / C: a perturbed
+        # car starts a curve in its own steady turn, not in the nominal car's.
+        self._understeer_scale = (float(m.body_subtreemass[self._chassis]) / car_mass
+                                  / (pert.tyre_stiffness if pert is not None else 1.0))
         self._patch = None  # (cx, cy, tx, ty, half_width, scale), set by set_patch
         self.tyres = TyreParams(
             c_front=tuple(_numeric(m, "c_front")),
@@ -306,11 +311,15 @@ class Plant:
     def steady_steering_rad(self, kappa_1pm: float, v_mps: float) -> float:
         """Steering angle (rad) that holds curvature ``kappa`` at speed ``v`` on this plant.
 
-        ``sav``: the identified steady state, atan(L kappa) + K_us(v) v^2 kappa (mpc.vehicle);
+        ``sav``: the identified steady state, atan(L kappa) + K_us(v) v^2 kappa (mpc.vehicle),
+        with K_us scaled as m / C for a perturbed mass or tyres (this car's own understeer);
         ``ideal``: the kinematic atan(L kappa). Clipped to the steering limit.
         """
         if self.preset == "sav":
             d = float(SAV.steady_state_steering(kappa_1pm, v_mps))
+            if self._understeer_scale != 1.0:
+                kin = math.atan(SAV.wheelbase_m * kappa_1pm)
+                d = kin + self._understeer_scale * (d - kin)
         else:
             d = math.atan(self.wheelbase_m * kappa_1pm)
         lim = self.servo.p.delta_max_rad
