@@ -16,7 +16,7 @@ cache (:mod:`mpc.native`). Modules, one line each:
 - :mod:`mpc.envelope`: the car's operating envelope and the scheduling parameters' box.
 - :mod:`mpc.feasibility`: a reference against the envelope (Assumption 1), speed profiles.
 - :mod:`mpc.controller`: the interface every controller follows, its typed results, fallbacks.
-- :mod:`mpc.prediction`: the LPV prediction model (Euler or ZOH) and its condensing (eqs. 11-14).
+- :mod:`mpc.prediction`: the LPV prediction model (Euler or ZOH), condensed (eqs. 11-14).
 - :mod:`mpc.terminal`: terminal cost and set from LMIs, checked (section 4).
 - :mod:`mpc.qp`: the QP record and its backends (DAQP, OSQP, Clarabel).
 - :mod:`mpc.qp_build`: the condensed QP and its cost, compiled (mpc.native).
@@ -32,8 +32,9 @@ cache (:mod:`mpc.native`). Modules, one line each:
   (tyres per axle, the rear differential), compiled (mpc.native).
 - :mod:`mpc.compensation_compiled`: its inputs' and estimators' arithmetic, compiled
   (mpc.native).
-- :mod:`mpc.native`: the compiled kernels: declared signatures, loaded from an extension module
-  built ahead of time (no numba at run time), or numba's JIT.
+- :mod:`mpc.kernel_decl`: what a compiled kernel is: its record, signature and argument checks.
+- :mod:`mpc.native`: the compiled kernels' libraries, loaded from an extension module built
+  ahead of time (no numba at run time), or numba's JIT.
 - :mod:`mpc.native_build`: the kernels compiled with numba (pycc ahead of time, or JIT).
 - :mod:`mpc.baselines`: the classic trackers beside the MPCs: pure pursuit, Stanley, an LQR on
   the LPV model and the MPC's cost (its unconstrained core).

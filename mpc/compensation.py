@@ -59,7 +59,7 @@ lag, no offset, course = heading). With ``delay_s = 0``, ``steer_delay_s = 0`` a
 ``understeer = False`` the wrapper passes everything through unchanged (tested).
 
 The arithmetic runs in compiled kernels (mpc.single_track, mpc.compensation_compiled); their
-readable twins are the tests' oracles (tests/reference_models.py).
+readable twins are the tests' oracles (tests/oracles/compensation.py).
 """
 
 from __future__ import annotations

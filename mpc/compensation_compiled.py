@@ -12,7 +12,7 @@ and its estimators' arithmetic (mpc.compensation; the model itself is mpc.single
   (StiffnessEstimator).
 
 These are the code that runs; their readable twins are the tests' oracles
-(tests/reference_models.py). Compiled as :mod:`mpc.native` kernels, loaded when the compensator
+(tests/oracles/compensation.py). Compiled as :mod:`mpc.native` kernels, loaded when the compensator
 is built.
 """
 

@@ -23,7 +23,6 @@ predicted one.
 
 from __future__ import annotations
 
-from mpc import project_compiled
 from mpc.native import MPC_KERNELS
 from mpc.reference import FrenetError, FrenetPoint, Trajectory
 
@@ -33,15 +32,10 @@ WINDOW_M = 1.0  # the hint's search window (m): Trajectory.project's default
 class FrenetTracker:
     """The Frenet coordinates of one car on ``traj``, period after period (module docstring)."""
 
-    def __init__(self, traj: Trajectory, window_m: float = WINDOW_M, compiled: bool = True
-                 ) -> None:
+    def __init__(self, traj: Trajectory, window_m: float = WINDOW_M) -> None:
         self.traj = traj
         self.window_m = float(window_m)
-        # Through mpc.project_compiled (its library loaded now); compiled=False calls
-        # Trajectory.project, the readable reference.
-        self.compiled = compiled
-        if compiled:
-            MPC_KERNELS.load()
+        MPC_KERNELS.load()  # the projection's kernel, now rather than in the first period
         self.reset()
 
     def reset(self) -> None:
@@ -63,11 +57,7 @@ class FrenetTracker:
         if pose == self._pose:
             return self._point  # type: ignore[return-value]
         self._pose = self._point = None
-        if self.compiled:
-            fp = project_compiled.project_pose(self.traj, x_m, y_m, psi_rad, self._s_hint,
-                                               self.window_m)
-        else:
-            fp = self.traj.project(x_m, y_m, psi_rad, self._s_hint, self.window_m)
+        fp = self.traj.project(x_m, y_m, psi_rad, self._s_hint, self.window_m)
         self._s_hint, self._pose, self._point = fp.s_m, pose, fp
         return fp
 

@@ -1,5 +1,5 @@
-"""The reference over the LPV MPC's horizon, compiled (numba): :func:`mpc.horizon.path_horizon`
-and the mean curvature of ``LPVMPC._horizon`` in one call.
+"""The reference over the LPV MPC's horizon, compiled (numba): the time law's horizon of
+:func:`mpc.horizon.path_horizon` and the mean curvature of ``LPVMPC._horizon`` in one call.
 
 The same arithmetic as :meth:`mpc.reference.Trajectory.time_at` (through ``sample``),
 :meth:`~mpc.reference.Trajectory.s_at_time`, :meth:`~mpc.reference.Trajectory.speed_curvature`

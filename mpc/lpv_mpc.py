@@ -54,7 +54,7 @@ from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling, scheduling_rho2
 from mpc.native import MPC_KERNELS
 from mpc.params import TABLE1, MPCParams
-from mpc.prediction import Condensed, PredictionModel, condense, scaled_system
+from mpc.prediction import Condensed, PredictionModel, scaled_system
 from mpc.qp import BACKENDS, Ellipsoid, QPProblem, QPSolution, make_backend
 from mpc.reference import Trajectory
 from mpc.terminal import TerminalIngredients, synthesize
@@ -123,7 +123,6 @@ class LPVMPC:
         terminal_P: NDArray | None = None,
         name: str | None = None,
         backend_options: dict | None = None,
-        compiled: bool = True,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown QP backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -152,7 +151,7 @@ class LPVMPC:
         self._soft = bool(params.soft_error_box)
         self._ns = NX if self._soft else 0  # slacks of the error box, one per error component
         self._nv = self._n + self._ns
-        self._model = PredictionModel(params, compiled=compiled)
+        self._model = PredictionModel(params)
         self._sc = Scaling(params.scaling)
         self._q = np.asarray(params.q)
         self._R = np.asarray(params.r)
@@ -189,15 +188,12 @@ class LPVMPC:
         self._emax_t = np.tile(self._emax, n_h)
         self._du_t = np.tile(self._dumax, n_h)
         self._qs_t = np.tile(self._q, n_h - 1)
-        self._diag = np.diag_indices(self._n)
         self._C = np.zeros((m, self._nv))
         self._C[: self._n, : self._n] = d
         if self._soft:
             self._C[self._n : self._n + NX * n_h, self._n :] = -self._E
             self._C[self._n + NX * n_h : self._n + 2 * NX * n_h, self._n :] = -self._E
-        # The compiled build (mpc.qp_build) writes into these, allocated once; compiled=False
-        # keeps the readable numpy pieces (prediction.condense, _cost) as the reference.
-        self.compiled = compiled
+        # The compiled build (mpc.qp_build) writes into these, allocated once.
         nx_h = NX * n_h
         self._k = {"Phi": np.empty((n_h, NX, NX)), "G": np.empty((nx_h, self._n)),
                    "c": np.empty(nx_h), "Hu": np.empty((self._n, self._n)),
@@ -219,9 +215,8 @@ class LPVMPC:
             self._Ys = np.ascontiguousarray(np.asarray(self.terminal.Y, dtype=float))
             self._rho_box = (np.asarray(self.terminal.box.rho_min, dtype=float),
                              np.asarray(self.terminal.box.rho_max, dtype=float))
-        if compiled:  # the compiled kernels loaded now, not in the loop
-            MPC_KERNELS.load()
-            self._one_call = self._one_call_setup()
+        MPC_KERNELS.load()  # the compiled kernels loaded now, not in the loop
+        self._one_call = self._one_call_setup()
         self.reset()
 
     # --------------------------------------------------------------------- state
@@ -257,11 +252,7 @@ class LPVMPC:
         z0 = self._sc.to_scaled(x0)
         built = sched = None
         try:
-            if self.compiled:  # _schedule and _build in one compiled call
-                sched, built = self._schedule_build_compiled(fp.s_m, fp.e_y_m, fp.e_psi_rad,
-                                                             z0)
-            else:
-                sched = self._schedule(fp.s_m, fp.e_y_m, fp.e_psi_rad)
+            sched, built = self._schedule_build(fp.s_m, fp.e_y_m, fp.e_psi_rad, z0)
             sol, plan = self._solve_once(z0, sched, built=built)
         except (ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
             # A solver or linear-algebra error is a failed step, counted, never raised.
@@ -287,17 +278,7 @@ class LPVMPC:
                                   fp.e_psi_rad, float(sched.v_r[0]), sol.message)
         U = sol.x[: self._n]
         u0 = self._fb.accept(U.reshape(-1, NU))
-        if self.compiled:
-            x_pred = np.empty((p.horizon + 1, NX))
-            pr = plan.prediction
-            term = qp_build.plan_states(pr.Phi, pr.G, z0, np.ascontiguousarray(U), plan.z_ref,
-                                        plan.Pset if plan.Pset is not None else self._k["P"],
-                                        plan.Pset is not None, self._scale, x_pred)
-        else:
-            z_pred = plan.prediction.states(z0, U)
-            e_n = z_pred[-1] - plan.z_ref[-1]
-            term = float(e_n @ plan.Pset @ e_n) if plan.Pset is not None else math.nan
-            x_pred = self._sc.to_physical(z_pred)
+        x_pred, term = self._read_plan(plan, z0, U)
         cmd = Command(float(u0[0] / p.ts), float(u0[1] / p.ts))
         res = StepResult(
             status=sol.status,
@@ -317,6 +298,16 @@ class LPVMPC:
         return cmd, res
 
     # ------------------------------------------------------------------ pieces
+    def _read_plan(self, plan: Plan, z0: NDArray, U: NDArray) -> tuple[NDArray, float]:
+        """The predicted physical states x_0..x_N of the plan U and its terminal value
+        e_N' Pset e_N (NaN without a terminal set), in one compiled call."""
+        x_pred = np.empty((self.params.horizon + 1, NX))
+        pr = plan.prediction
+        term = qp_build.plan_states(pr.Phi, pr.G, z0, np.ascontiguousarray(U), plan.z_ref,
+                                    plan.Pset if plan.Pset is not None else self._k["P"],
+                                    plan.Pset is not None, self._scale, x_pred)
+        return x_pred, term
+
     def _horizon(self, s0: float, speeds: NDArray | None = None):
         """Arc lengths s_0..s_N along the path, with v_r and the curvature there (step 2).
 
@@ -325,8 +316,12 @@ class LPVMPC:
         Frozen over the period (eq. 23), that turns the predicted reference heading by exactly
         the path's turn; kappa(s_j) alone lags it by half a period where the curvature changes.
         Entry N, for the terminal parameter, stays kappa(s_N).
+
+        Without ``speeds`` (the time law's horizon, every step's) in one compiled call
+        (:func:`mpc.horizon_compiled.lpv_horizon`); with the predicted speeds of a plan (a
+        rescheduled step's second pass), stepped along the path (:func:`path_horizon`).
         """
-        if self.compiled and speeds is None:  # mpc.horizon_compiled: the same, in one call
+        if speeds is None:
             t = self.traj
             n1 = self.params.horizon + 1
             s, v, k = np.empty(n1), np.empty(n1), np.empty(n1)
@@ -361,45 +356,11 @@ class LPVMPC:
         return self._qp.solve(qp, x_warm), plan
 
     def _build(self, z0: NDArray, sched: Schedule) -> tuple[QPProblem, Plan]:
-        """The condensed QP of one step (step 4), piece by piece."""
+        """The condensed QP of one step (step 4) for any schedule (a rescheduled step's second
+        pass): the model at each rho_j (eqs. 11, 13-14), then :meth:`_build_pieces`."""
         n_h = self.params.horizon
-        A, B = self._model.at(sched.rho1[:n_h], sched.rho2[:n_h])  # eqs. (11), (13)-(14)
-        if self.compiled:
-            return self._build_compiled(A, B, z0, sched)
-        z_ref = self._reference(sched)
-        term = self._terminal_at(np.array([sched.rho1[n_h], sched.rho2[n_h]]))
-        pred = condense(A, B, z0)
-        c = pred.free - z_ref[1:].reshape(-1)  # e_1..e_N with U = 0 (eq. 16)
-        H, f = self._cost(pred, c, term.P)
-        C, lo, up, ell = self._constraints(pred, c, term)
-        plan = Plan(pred, z_ref, term.Pset if self.terminal_set != "none" else None)
-        return QPProblem(H, f, self._lb, self._ub, C, lo, up, ell, self._lazy), plan
-
-    def _reference(self, sched: Schedule) -> NDArray:
-        """z_ref,0..N = S^-1 (0, 0, v_r, L kappa) (eq. 15), the states the errors of eq. (16)
-        are taken from; L kappa is the LPV model's steady-state steering."""
-        p = self.params
-        z_ref = np.zeros((p.horizon + 1, NX))
-        z_ref[:, 2] = sched.v_r / p.scaling[2]
-        z_ref[:, 3] = p.wheelbase_m * sched.kappa / p.scaling[3]
-        return z_ref
-
-    def _terminal_at(self, rho_n: NDArray) -> TerminalAt:
-        """The terminal cost P(rho_N) of eq. (21) and the terminal set's matrix Pset(rho_N)
-        (:mod:`mpc.terminal`) at the predicted terminal parameter."""
-        Y = Pset = P = None
-        if self.terminal is not None:
-            # Clipped into the certified box: below v_min (a rest phase) the certificate does
-            # not hold, and the set of the box's edge is used (docs/lpv_mpc.md).
-            rho_n = self.terminal.box.clip(rho_n)
-            Y = self.terminal.Y_at(rho_n)
-            if np.any(np.linalg.eigvalsh(Y) <= 0.0):  # the compiled path's check, the same
-                raise np.linalg.LinAlgError(_NOT_PD)
-            Pset = np.linalg.inv(Y)
-            P = self.terminal.gamma * Pset
-        if self._terminal_P is not None:
-            P = self._terminal_P
-        return TerminalAt(P=P, Pset=Pset, Y=Y)
+        A, B = self._model.at(sched.rho1[:n_h], sched.rho2[:n_h])
+        return self._build_pieces(A, B, z0, sched)
 
     def _one_call_setup(self) -> tuple:
         """What every step's :func:`mpc.qp_build.lpv_step_qp` call shares, made once: its
@@ -427,17 +388,17 @@ class LPVMPC:
                 else TerminalAt(P=k["P"], Pset=None, Y=None))
         records = None
         if not self.reschedule and self.terminal_set != "polytope":
-            # _compiled_records' QP and plan, made once; each step writes the plan's free
+            # _records' QP and plan, made once; each step writes the plan's free
             # response c + z_ref (stacked) in place (the polytope's rows and the rescheduled
-            # plan's copies need _compiled_records every step).
+            # plan's copies need _records every step).
             k["c"].fill(0.0)  # read once here, before any step has written them
             k["zref"].fill(0.0)
-            qp, plan = self._compiled_records(term)
+            qp, plan = self._records(term)
             records = (qp, plan, plan.prediction.free, k["zref"][1:].reshape(-1))
         return args, sched, term, records
 
-    def _schedule_build_compiled(self, s0: float, e_y: float, e_psi: float, z0: NDArray
-                                 ) -> tuple[Schedule, tuple[QPProblem, Plan]]:
+    def _schedule_build(self, s0: float, e_y: float, e_psi: float, z0: NDArray
+                        ) -> tuple[Schedule, tuple[QPProblem, Plan]]:
         """``_schedule`` and ``_build`` (errors frozen at the measurement) in one compiled
         call (:func:`mpc.qp_build.lpv_step_qp`), into the arrays allocated once."""
         args, sched, term, records = self._one_call
@@ -445,14 +406,14 @@ class LPVMPC:
         if not ok:
             raise np.linalg.LinAlgError(_NOT_PD)
         if records is None:
-            return sched, self._compiled_records(term)
+            return sched, self._records(term)
         qp, plan, free, z_ref_stacked = records
         np.add(self._k["c"], z_ref_stacked, out=free)
         return sched, (qp, plan)
 
-    def _compiled_records(self, term: TerminalAt) -> tuple[QPProblem, Plan]:
+    def _records(self, term: TerminalAt) -> tuple[QPProblem, Plan]:
         """The QP and plan records over the arrays the compiled build has just filled, with
-        the 24-cell's rows when that is the terminal set (both compiled builds end here)."""
+        the 24-cell's rows when that is the terminal set (both builds end here)."""
         k, n = self._k, self._n
         c, G, lo, up, Pset = k["c"], k["G"], k["lo"], k["up"], term.Pset
         ell = None
@@ -472,10 +433,12 @@ class LPVMPC:
         qp = QPProblem(k["H"], k["f"], self._lb, self._ub, self._C, lo, up, ell, self._lazy)
         return qp, plan
 
-    def _build_compiled(self, A: NDArray, B: NDArray, z0: NDArray, sched: Schedule
-                        ) -> tuple[QPProblem, Plan]:
-        """``_build``'s reference, terminal ingredients, condensing, cost and rows in the
-        compiled kernels of :mod:`mpc.qp_build`, written into arrays allocated once."""
+    def _build_pieces(self, A: NDArray, B: NDArray, z0: NDArray, sched: Schedule
+                      ) -> tuple[QPProblem, Plan]:
+        """The reference z_ref = S^-1 (0, 0, v_r, L kappa) (eq. 15), the terminal ingredients
+        at rho_N (eq. 21, :mod:`mpc.terminal`), the condensing (eq. 14), the cost (eqs. 18-21)
+        and the rows of eq. (17) in the compiled kernels of :mod:`mpc.qp_build`, written into
+        arrays allocated once."""
         k, p, n, n_h = self._k, self.params, self._n, self.params.horizon
         z_ref = k["zref"]
         qp_build.reference_states(sched.v_r, sched.kappa, p.wheelbase_m, p.scaling[2],
@@ -501,71 +464,7 @@ class LPVMPC:
         k["H"][:n, :n] = k["Hu"]
         k["f"][:n] = k["fu"]
         k["T"][:, :n] = G[-NX:]
-        return self._compiled_records(TerminalAt(P=P, Pset=Pset, Y=Y))
-
-    def _cost(self, pred: Condensed, c: NDArray, P: NDArray) -> tuple[NDArray, NDArray]:
-        """Eqs. (18)-(21) in U (and the error box's slacks): J = sum_j<N (e_j' Q e_j +
-        u_j' R u_j) + e_N' P e_N with e = c + G U, plus the input-change weight r_du and the
-        slacks' weights, as 0.5 x' H x + f' x (the constant dropped)."""
-        n = self._n
-        G = pred.G
-        Gs, Gn = G[: -NX], G[-NX:]
-        cs, cn = c[: -NX], c[-NX:]
-        qs = self._qs_t
-        Hu = Gs.T @ (qs[:, None] * Gs) + Gn.T @ P @ Gn
-        Hu[self._diag] += self._Rbar
-        fu = 2.0 * (Gs.T @ (qs * cs) + Gn.T @ (P @ cn))
-        if self._HDu is not None:
-            Hu += self._HDu
-            fu[:NU] -= 2.0 * self._r_du0 * self._u_prev
-        Hu = 2.0 * Hu
-        Hu = 0.5 * (Hu + Hu.T)
-        if not self._soft:
-            return Hu, fu
-        H = np.zeros((self._nv, self._nv))
-        H[:n, :n] = Hu
-        H[n:, n:] = np.diag(self._slack_h)
-        return H, np.concatenate([fu, self._slack_f])
-
-    def _constraints(self, pred: Condensed, c: NDArray, term: TerminalAt
-                     ) -> tuple[NDArray, NDArray, NDArray, Ellipsoid | None]:
-        """Eq. (17)'s constraints beyond the input box (eq. 15's scaled bounds): the input
-        change |u_j - u_j-1| <= du_max from the last applied input, the error box |e_j| <=
-        e_max (soft: up to its slack), and the terminal set, as the ellipsoid or the 24-cell
-        inside it. Rows lo <= C x <= up, and the ellipsoid."""
-        n_h = self.params.horizon
-        G = pred.G
-        emax = self._emax_t
-        du = self._du_t
-        du_lo, du_hi = -du, du.copy()
-        du_lo[:NU] += self._u_prev
-        du_hi[:NU] += self._u_prev
-        n = self._n
-        C = self._C  # the Delta-u rows and the slacks' columns are constant (set in __init__)
-        ne = NX * n_h
-        if self._soft:
-            # e <= emax + eps and -e <= emax + eps, as one-sided rows
-            C[n : n + ne, :n] = G
-            C[n + ne : n + 2 * ne, :n] = -G
-            inf = np.full(ne, -np.inf)
-            lo = [du_lo, inf, inf]
-            up = [du_hi, emax - c, emax + c]
-            row = n + 2 * ne
-        else:
-            C[n : n + ne, :n] = G
-            lo = [du_lo, -emax - c]
-            up = [du_hi, emax - c]
-            row = n + ne
-        ell = None
-        Gn, cn = G[-NX:], c[-NX:]
-        if self.terminal_set == "polytope":
-            plo, pup = self._polytope_rows(G, c, term, C, row)
-            lo.append(plo)
-            up.append(pup)
-        elif self.terminal_set == "exact":
-            Tn = Gn if not self._soft else np.hstack([Gn, np.zeros((NX, self._ns))])
-            ell = Ellipsoid(Tn, cn, term.Pset)
-        return C, np.concatenate(lo), np.concatenate(up), ell
+        return self._records(TerminalAt(P=P, Pset=Pset, Y=Y))
 
     def _polytope_rows(self, G: NDArray, c: NDArray, term: TerminalAt, C: NDArray, row: int
                        ) -> tuple[NDArray, NDArray]:

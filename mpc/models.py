@@ -30,10 +30,13 @@ converts at its boundary.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from mpc.native import MPC_KERNELS
 
 NX, NU = 4, 2  # LPV state (e_y, e_psi, v, delta) and input sizes
 STATE_NAMES = ("e_y_m", "e_psi_rad", "v_mps", "delta_rad")
@@ -95,10 +98,44 @@ def frenet_rhs(
 
 
 # ------------------------------------------------------------------- eqs. (8)-(11)
-def scheduling_rho2(kappa: ArrayLike, e_y: float, e_psi: float) -> NDArray:
-    """Eq. (9) with the errors frozen (eq. 23): rho_2 = kappa cos(e_psi) / (1 - kappa e_y)."""
-    k = np.asarray(kappa, dtype=float)
-    return k * np.cos(e_psi) / (1.0 - k * e_y)
+def scheduling_rho2(kappa: ArrayLike, e_y: ArrayLike, e_psi: ArrayLike) -> NDArray:
+    """Eq. (9) with the errors frozen (eq. 23): rho_2 = kappa cos(e_psi) / (1 - kappa e_y),
+    broadcast over its arguments (the compiled :func:`rho2_frozen`)."""
+    k, ey, ep = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (kappa, e_y, e_psi)))
+    out = np.empty(k.shape)
+    _rho2_into(np.array(k.reshape(-1)), np.array(ey.reshape(-1)), np.array(ep.reshape(-1)),
+               out.reshape(-1))
+    return out
+
+
+@MPC_KERNELS.kernel()
+def rho2_frozen(kappa, e_y, cos_e_psi):
+    """Eq. (9) at one point, with cos(e_psi) given (the horizon shares one)."""
+    return kappa * cos_e_psi / (1.0 - kappa * e_y)
+
+
+@MPC_KERNELS.kernel("none(f8[::1], f8[::1], f8[::1], f8[::1])")
+def _rho2_into(kappa, e_y, e_psi, out):
+    for j in range(kappa.shape[0]):
+        out[j] = rho2_frozen(kappa[j], e_y[j], math.cos(e_psi[j]))
+
+
+@MPC_KERNELS.kernel(
+    "UniTuple(f8[:, :, ::1], 2)(f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], "
+    "f8[:, ::1])")
+def lpv_euler(r1, r2, a0, a1, a2, b):
+    """Eq. (11) at each rho_j = (r1[j], r2[j]): A_j = A0 + A1 rho1_j + A2 rho2_j and B_j = B,
+    for the affine terms given (scaled by eq. 13 or not)."""
+    n, nx, nu = r1.shape[0], a0.shape[0], b.shape[1]
+    A = np.empty((n, nx, nx))
+    B = np.empty((n, nx, nu))
+    for j in range(n):
+        for r in range(nx):
+            for q in range(nx):
+                A[j, r, q] = a0[r, q] + r1[j] * a1[r, q] + r2[j] * a2[r, q]
+            for q in range(nu):
+                B[j, r, q] = b[r, q]
+    return A, B
 
 
 def lpv_affine_terms(ts: float, wheelbase: float) -> tuple[NDArray, NDArray, NDArray]:
@@ -114,7 +151,8 @@ def lpv_affine_terms(ts: float, wheelbase: float) -> tuple[NDArray, NDArray, NDA
 
 
 def lpv_zoh(
-    rho1: ArrayLike, rho2: ArrayLike, ts: float, wheelbase: float
+    rho1: ArrayLike, rho2: ArrayLike, ts: float, wheelbase: float,
+    scaling: ArrayLike | None = None,
 ) -> tuple[NDArray, NDArray]:
     """Exact zero-order-hold discretisation of eq. (10) with rho frozen over the period.
 
@@ -122,20 +160,50 @@ def lpv_zoh(
     so the matrix exponential is a finite sum: A = I + A_c T + A_c^2 T^2 / 2, and
     B = (T + A_c T^2 / 2 + A_c^2 T^3 / 6) B_c. Eq. (11) is its first-order (Euler) truncation.
     B is returned in eq. (11)'s input units (input u = T (a, w_delta)), so it reduces to B_EQ11
-    when rho = 0. Vectorised: shapes (..., 4, 4) and (..., 4, 2).
+    when rho = 0. With ``scaling`` (the diagonal of S, eq. 12) it returns the scaled
+    A_z = S^-1 A S and B_z = S^-1 B of eqs. (13)-(14) instead. Vectorised: shapes (..., 4, 4)
+    and (..., 4, 2). Computed by the compiled kernel :func:`zoh_scaled` (its numpy twin is
+    the tests' oracle, tests/oracles/lpv_qp.py).
     """
     r1 = np.asarray(rho1, dtype=float)
     r2 = np.asarray(rho2, dtype=float)
     shape = np.broadcast(r1, r2).shape
-    ac = np.zeros((*shape, NX, NX))
-    ac[..., 0, 1] = r1
-    ac[..., 1, 2] = -r2
-    ac[..., 1, 3] = r1 / wheelbase
-    ac2 = ac @ ac
-    eye = np.broadcast_to(np.eye(NX), ac.shape)
-    a = eye + ts * ac + 0.5 * ts**2 * ac2
-    b = (eye + 0.5 * ts * ac + ts**2 / 6.0 * ac2) @ B_EQ11  # (T ... ) B_c / T
-    return a, b
+    s = _UNSCALED if scaling is None else np.ascontiguousarray(scaling, dtype=float)
+    # Fresh, writable 1-D copies: the kernel's signature wants C-contiguous float64 arrays
+    # (a broadcast view is read-only).
+    a, b = zoh_scaled(np.array(np.broadcast_to(r1, shape).reshape(-1)),
+                       np.array(np.broadcast_to(r2, shape).reshape(-1)), float(ts),
+                       float(wheelbase), s)
+    return a.reshape(*shape, NX, NX), b.reshape(*shape, NX, NU)
+
+
+_UNSCALED = np.ones(NX)
+
+
+@MPC_KERNELS.kernel("UniTuple(f8[:, :, ::1], 2)(f8[::1], f8[::1], f8, f8, f8[::1])")
+def zoh_scaled(r1, r2, ts, wheelbase, sc):
+    """:func:`lpv_zoh` at each rho_j = (r1[j], r2[j]), then S^-1 A S and S^-1 B (eqs. 10,
+    13-14; ``sc`` the diagonal of S)."""
+    n = r1.shape[0]
+    A = np.empty((n, NX, NX))
+    B = np.empty((n, NX, NU))
+    ac = np.zeros((NX, NX))
+    for j in range(n):
+        ac[0, 1] = r1[j]
+        ac[1, 2] = -r2[j]
+        ac[1, 3] = r1[j] / wheelbase
+        for r in range(NX):
+            for q in range(NX):
+                acc = 0.0
+                for m in range(NX):
+                    acc += ac[r, m] * ac[m, q]
+                eye = 1.0 if r == q else 0.0
+                a = eye + ts * ac[r, q] + 0.5 * ts**2 * acc
+                A[j, r, q] = a * sc[q] / sc[r]
+                if q >= 2:  # (I + T/2 Ac + T^2/6 Ac^2) B_EQ11: B_EQ11 picks columns 2 and 3
+                    bb = eye + 0.5 * ts * ac[r, q] + ts**2 / 6.0 * acc
+                    B[j, r, q - 2] = bb / sc[r]
+    return A, B
 
 
 # B of eq. (11): the input is the per-period change of v and delta.
@@ -158,10 +226,6 @@ class Scaling:
     def S(self) -> NDArray:
         return np.diag(self.s)
 
-    @property
-    def S_inv(self) -> NDArray:
-        return np.diag(1.0 / np.asarray(self.s))
-
     def to_scaled(self, x: ArrayLike) -> NDArray:
         return np.asarray(x, dtype=float) / np.asarray(self.s)
 
@@ -175,8 +239,4 @@ class Scaling:
 
     def B(self, b: NDArray) -> NDArray:
         """Eq. (13)-(14): B_z = S^-1 B."""
-        return b / np.asarray(self.s)[:, None]
-
-    def B_stack(self, b: NDArray) -> NDArray:
-        """S^-1 B for a stack of B matrices (..., 4, m)."""
         return b / np.asarray(self.s)[:, None]

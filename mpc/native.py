@@ -16,9 +16,10 @@ native      (the default) a CPython extension module compiled ahead of time by n
             kept in ``$LPV_TESTBED_KERNEL_DIR`` (default ``~/.cache/lpv-testbed/kernels``).
             Importing it takes a millisecond and does not import numba, whose import and
             first cache load cost about half a second of every command's start-up
-            (issue 18). The first use builds it, in a subprocess (about 15 s, said on
-            stderr); should that fail (no C compiler, numba without pycc), the kernels run
-            ``jit`` instead and a :class:`NativeKernelsWarning` says why.
+            (issue 18). The first use builds it, in a subprocess (about 15 s; said on
+            stderr, with the time so far every 15 s and the real time at the end); should
+            that fail (no C compiler, numba without pycc), the kernels run ``jit`` instead
+            and a :class:`NativeKernelsWarning` says why.
 jit         numba's just-in-time dispatchers with ``cache=True``, compiled for the declared
             signature only (as strict as the extension module).
 checked     ``native`` with every call's arguments checked against the declared signature
@@ -41,10 +42,21 @@ import os
 import subprocess
 import sys
 import threading
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+
+from mpc.kernel_decl import (
+    CallStub,
+    Kernel,
+    KernelError,
+    _checked,
+    _internal,
+    call_void2,
+    checksum_path,
+    signature_args,
+)
 
 MODE_ENV = "LPV_TESTBED_KERNELS"
 DIR_ENV = "LPV_TESTBED_KERNEL_DIR"
@@ -54,10 +66,6 @@ KEEP_BUILDS = 4  # extension modules kept per library in the kernel folder
 
 class NativeKernelsWarning(UserWarning):
     """The ahead-of-time kernels could not be built or loaded; numba's JIT runs them."""
-
-
-class KernelError(RuntimeError):
-    """A kernel called wrongly (checked mode), or a kernel library that cannot be set up."""
 
 
 def mode() -> str:
@@ -92,130 +100,6 @@ def _cpu_tag() -> str:
     except OSError:
         pass
     return tag
-
-
-def _split_top(text: str) -> list[str]:
-    """``text`` split at the commas outside brackets."""
-    out, depth, cur = [], 0, ""
-    for ch in text:
-        if ch in "([":
-            depth += 1
-        elif ch in ")]":
-            depth -= 1
-        if ch == "," and depth == 0:
-            out.append(cur.strip())
-            cur = ""
-        else:
-            cur += ch
-    if cur.strip():
-        out.append(cur.strip())
-    return out
-
-
-def signature_args(signature: str) -> list[str]:
-    """The argument types of a numba signature string ``ret(arg, ...)``, as written."""
-    s = signature.strip()
-    if not s.endswith(")"):
-        raise KernelError(f"signature {signature!r}: expected 'return(arg, ...)'")
-    depth = 0
-    for i in range(len(s) - 1, -1, -1):  # the argument list is the last bracketed group
-        if s[i] == ")":
-            depth += 1
-        elif s[i] == "(":
-            depth -= 1
-            if depth == 0:
-                return _split_top(s[i + 1:-1])
-    raise KernelError(f"signature {signature!r}: unbalanced brackets")
-
-
-_SCALARS = {"f8": "float64", "i8": "int64", "u8": "uint64", "b1": "bool"}
-
-
-def _checker(spec: str) -> Callable[[Any], str | None]:
-    """A check of one argument against its declared type: None if it fits, else why not."""
-    import numpy as np
-
-    base, _, dims = spec.partition("[")
-    if base not in _SCALARS:
-        raise KernelError(f"argument type {spec!r}: only {', '.join(_SCALARS)} and their "
-                          f"C-contiguous arrays are supported")
-    if not dims:
-        if base == "f8":
-            return lambda v: None if isinstance(v, (float, int, np.floating, np.integer)) \
-                and not isinstance(v, (bool, np.bool_)) else f"{type(v).__name__}, not float"
-        if base == "b1":
-            return lambda v: None if isinstance(v, (bool, np.bool_)) \
-                else f"{type(v).__name__}, not bool"
-        return lambda v: None if isinstance(v, (int, np.integer)) \
-            and not isinstance(v, (bool, np.bool_)) else f"{type(v).__name__}, not an integer"
-    ndim = dims.count(",") + 1
-    if not dims.replace(" ", "").endswith("::1]"):
-        raise KernelError(f"argument type {spec!r}: declare arrays C-contiguous ('::1' last)")
-    dtype = np.dtype(_SCALARS[base])
-
-    def check(v):
-        if not isinstance(v, np.ndarray):
-            return f"{type(v).__name__}, not an array"
-        if v.dtype != dtype or v.ndim != ndim:
-            return f"{v.dtype} array of {v.ndim} dimensions, not {dtype} of {ndim}"
-        if not v.flags.c_contiguous or not v.flags.aligned:
-            return "an array that is not C-contiguous"
-        return None
-
-    return check
-
-
-class Kernel:
-    """One compiled function: call it as the Python function it is written as."""
-
-    __slots__ = ("_impl", "dispatcher", "library", "name", "py_func", "signature")
-
-    def __init__(self, library: KernelLibrary, py_func: Callable, signature: str | None):
-        self.library = library
-        self.py_func = py_func
-        self.name = py_func.__name__
-        self.signature = signature
-        self._impl: Callable = self._first_call
-        self.dispatcher = None  # the numba dispatcher, where this process made one
-
-    @property
-    def exported_name(self) -> str:
-        """The name in the extension module: the defining module's last part and the name."""
-        return f"{self.py_func.__module__.rsplit('.', 1)[-1]}__{self.name}"
-
-    def __call__(self, *args):
-        return self._impl(*args)
-
-    def _first_call(self, *args):
-        self.library.load()
-        return self._impl(*args)
-
-    def __repr__(self) -> str:
-        return f"<kernel {self.py_func.__module__}.{self.name} {self.signature or '(internal)'}>"
-
-
-class CallStub:
-    """A numba intrinsic's stand-in in a kernel's globals (the intrinsic is defined by
-    :mod:`mpc.native_build` when the kernels are compiled); called from Python, ``py``."""
-
-    def __init__(self, name: str, py: Callable):
-        self.name = name
-        self.py = py
-
-    def __call__(self, *args):
-        return self.py(*args)
-
-
-def _py_call_void2(address: int, a: int, b: int) -> None:
-    import ctypes
-
-    ctypes.CFUNCTYPE(None, ctypes.c_uint64, ctypes.c_uint64)(address)(a, b)
-
-
-#: ``call_void2(address, a, b)``: calls the C function ``void f(uint64, uint64)`` at ``address``
-#: (MuJoCo's ``mj_step1``/``mj_step2`` with the model's and data's pointers); compiled, an
-#: indirect call that holds no address, so the machine code can be kept on disk.
-call_void2 = CallStub("call_void2", _py_call_void2)
 
 
 _LIBRARIES: list[KernelLibrary] = []
@@ -256,7 +140,8 @@ class KernelLibrary:
 
         h = hashlib.sha256()
         files = [importlib.util.find_spec(m).origin for m in self.modules]
-        files += [__file__, str(Path(__file__).with_name("native_build.py"))]
+        files += [__file__, *(str(Path(__file__).with_name(f)) for f in
+                              ("native_build.py", "kernel_decl.py"))]
         for f in files:
             h.update(Path(f).read_bytes())
         h.update(numpy.__version__.encode())
@@ -383,17 +268,22 @@ class KernelLibrary:
         with _lock(path.with_suffix(".lock")):
             if path.exists():  # another process built it meanwhile
                 return
-            print(f"testbed: compiling the {self.name} kernels once (about 15 s) into "
-                  f"{path.parent}", file=sys.stderr, flush=True)
+            print(f"testbed: compiling the {self.name} kernels once into {path.parent} "
+                  f"(about 15 s on a quiet machine; once per source, numpy, Python and CPU)",
+                  file=sys.stderr, flush=True)
             env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
-            proc = subprocess.run(
+            t0 = time.monotonic()
+            proc = subprocess.Popen(
                 [sys.executable, "-c", "import sys; from mpc.native_build import main; "
                  "sys.exit(main(sys.argv[1:]))", self.spec, str(path)],
-                capture_output=True, text=True, env=env, check=False)
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+            out, err = _wait_saying(proc, f"compiling the {self.name} kernels", t0)
             if proc.returncode != 0 or not path.exists():
-                lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
+                lines = [ln for ln in (err or out).splitlines() if ln.strip()]
                 raise KernelError("the ahead-of-time build failed: "
                                   + (lines[-1] if lines else f"exit {proc.returncode}"))
+            print(f"testbed: compiled the {self.name} kernels in {time.monotonic() - t0:.0f} s",
+                  file=sys.stderr, flush=True)
             self._prune(path)
 
     def _prune(self, keep: Path, n: int = KEEP_BUILDS) -> None:
@@ -410,37 +300,17 @@ class KernelLibrary:
                     pass
 
 
-def checksum_path(module: Path) -> Path:
-    """Where a built module's SHA-256 is kept (written before the module is put in place)."""
-    return module.with_suffix(".sha256")
-
-
-def _internal(k: Kernel) -> Callable:
-    def refuse(*args):
-        raise KernelError(f"{k.py_func.__module__}.{k.name} is an internal kernel (no "
-                          f"signature): it runs inside the kernels that call it; call "
-                          f"{k.name}.py_func for its Python reference")
-    return refuse
-
-
-def _checked(k: Kernel, f: Callable) -> Callable:
-    specs = signature_args(k.signature)
-    checks = [_checker(s) for s in specs]
-    where = f"{k.py_func.__module__}.{k.name}"
-    names = k.py_func.__code__.co_varnames[:len(specs)]
-
-    def call(*args):
-        if len(args) != len(checks):
-            raise KernelError(f"{where}: {len(args)} arguments, the signature has "
-                              f"{len(checks)}")
-        for i, (c, v) in enumerate(zip(checks, args, strict=True)):
-            why = c(v)
-            if why is not None:
-                raise KernelError(f"{where}: argument {i} ({names[i]}) is {why} "
-                                  f"(declared {specs[i]})")
-        return f(*args)
-
-    return call
+def _wait_saying(proc: subprocess.Popen, what: str, t0: float, every_s: float = 15.0
+                 ) -> tuple[str, str]:
+    """Wait for ``proc``, saying on stderr every ``every_s`` how long ``what`` has taken so
+    far (a build on a busy machine can take minutes; silence looks like a hang); its stdout
+    and stderr."""
+    while True:
+        try:
+            return proc.communicate(timeout=every_s)  # retried: no output is lost
+        except subprocess.TimeoutExpired:
+            print(f"testbed: {what}: {time.monotonic() - t0:.0f} s so far", file=sys.stderr,
+                  flush=True)
 
 
 class _lock:
@@ -467,7 +337,7 @@ class _lock:
 #: The MPC side's kernels (mpc/ never imports testbed/).
 MPC_KERNELS = KernelLibrary(
     "mpc",
-    ("mpc.prediction", "mpc.horizon_compiled", "mpc.qp_build", "mpc.qp_kernels",
+    ("mpc.models", "mpc.horizon_compiled", "mpc.qp_build", "mpc.qp_kernels",
      "mpc.single_track", "mpc.compensation_compiled", "mpc.project_compiled"),
     "mpc.native:MPC_KERNELS")
 

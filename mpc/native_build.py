@@ -2,9 +2,9 @@
 extension module ahead of time (``python -m mpc.native_build module:LIBRARY target``).
 
 The only module that imports numba. Both ways start from the same dispatchers: each kernel's
-Python function under ``njit(cache=True)``; a :class:`~mpc.native.Kernel` met in a kernel's
+Python function under ``njit(cache=True)``; a :class:`~mpc.kernel_decl.Kernel` met in a kernel's
 globals is typed as its dispatcher (so kernels call kernels as compiled functions), and
-:data:`mpc.native.call_void2` as the intrinsic below. The extension module is numba's
+:data:`mpc.kernel_decl.call_void2` as the intrinsic below. The extension module is numba's
 ``pycc`` output for every kernel with a signature, for the host CPU.
 """
 
@@ -18,17 +18,18 @@ import sys
 import tempfile
 import warnings
 from pathlib import Path
+from typing import Any
 
 from numba import njit, types
 from numba.core import sigutils
 from numba.core.typing.templates import builtin_registry, infer_global
 from numba.extending import intrinsic, typeof_impl
 
-from mpc import native
+from mpc.kernel_decl import Kernel, call_void2, checksum_path
 
 
-@typeof_impl.register(native.Kernel)
-def _typeof_kernel(val: native.Kernel, c):
+@typeof_impl.register(Kernel)
+def _typeof_kernel(val: Kernel, c):
     if val.dispatcher is None:
         raise TypeError(f"{val!r}: its library was not compiled in this process")
     return types.Dispatcher(val.dispatcher)
@@ -51,11 +52,11 @@ def _call_void2(typingctx, address, a, b):
 
 
 # The stub stands for the intrinsic: typed as it (the registry maps values to types).
-infer_global(native.call_void2,
+infer_global(call_void2,
              next(t for v, t in builtin_registry.globals if v is _call_void2))
 
 
-def _dispatchers(lib: native.KernelLibrary) -> list:
+def _dispatchers(lib: Any) -> list:
     """A dispatcher per kernel (made before any is compiled: kernels call one another)."""
     for k in lib.kernels:
         if k.dispatcher is None:
@@ -63,7 +64,7 @@ def _dispatchers(lib: native.KernelLibrary) -> list:
     return [k.dispatcher for k in lib.kernels]
 
 
-def jit_dispatchers(lib: native.KernelLibrary) -> list:
+def jit_dispatchers(lib: Any) -> list:
     """The library's JIT dispatchers, each compiled (or loaded from numba's cache) for its
     declared signature and closed to others, as strict as the extension module."""
     lib._import_all()
@@ -78,7 +79,7 @@ def jit_dispatchers(lib: native.KernelLibrary) -> list:
     return out
 
 
-def build(lib: native.KernelLibrary, target: Path) -> None:
+def build(lib: Any, target: Path) -> None:
     """The extension module of ``lib`` at ``target`` (built in a temporary folder beside it
     and renamed into place, so a reader never sees half a file)."""
     with warnings.catch_warnings():
@@ -106,7 +107,7 @@ def build(lib: native.KernelLibrary, target: Path) -> None:
         # The checksum first, then the module: a reader that finds the module finds its sum.
         digest = tmp / "sha256"
         digest.write_text(hashlib.sha256(built[0].read_bytes()).hexdigest() + "\n")
-        os.replace(digest, native.checksum_path(target))
+        os.replace(digest, checksum_path(target))
         os.replace(built[0], target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -1,7 +1,7 @@
 """From path points to a reference's tables: checks, the smoothing spline, arc-length tables.
 
-:meth:`mpc.reference.Trajectory.from_path` and :meth:`~mpc.reference.Trajectory.from_timed_path`
-build here (their docstrings say what they do):
+:func:`from_path` and :func:`from_timed_path` build a :class:`mpc.reference.Trajectory` from
+points (their docstrings say what they do):
 
 1. :func:`fit_path` checks the points (finite, no repeats, at least 6, at least
    :data:`MIN_PATH_LENGTH_M` and at most :data:`MAX_PATH_LENGTH_M` long), closes the path only
@@ -9,9 +9,9 @@ build here (their docstrings say what they do):
    smoothing spline (:mod:`mpc.smoothing`);
 2. :func:`tables_from_spline` tabulates the spline on a uniform arc-length grid (position,
    heading, curvature and its derivative from the spline's derivatives), refusing cusps;
-3. the speed: per point, carried by arc length (:func:`path_trajectory`), or the time law of
+3. the speed: per point, carried by arc length (:func:`from_path`), or the time law of
    time-stamped samples, smoothed and kept within the data's speeds
-   (:func:`timed_path_trajectory`, checked against the stamps to :data:`TIMING_TOL_S`).
+   (:func:`from_timed_path`, checked against the stamps to :data:`TIMING_TOL_S`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import cumulative_simpson
 from scipy.interpolate import make_smoothing_spline, splev
 
-from mpc.reference import Trajectory, TrajectoryError
+from mpc.reference import DEFAULT_DS_M, Trajectory, TrajectoryError
 from mpc.smoothing import SmoothingError, smooth_path
 
 # The ends of a path coincide (it is a loop) when they are this close, m: a repeated first point,
@@ -213,10 +213,21 @@ def _deviation(tck: tuple, u: NDArray, x: NDArray, y: NDArray) -> float:
     return float(np.max(np.hypot(sx - x, sy - y)))
 
 
-def path_trajectory(x: ArrayLike, y: ArrayLike, v: ArrayLike | float | None, *,
-                    closed: bool | None, smoothing_m: float, source: str, ds_m: float
-                    ) -> Trajectory:
-    """:meth:`mpc.reference.Trajectory.from_path` (its docstring and defaults)."""
+def from_path(x: ArrayLike, y: ArrayLike, v: ArrayLike | float | None = None, *,
+              closed: bool | None = None, smoothing_m: float = 0.005, source: str = "path",
+              ds_m: float = DEFAULT_DS_M) -> Trajectory:
+    """Build from path points ``x, y`` (m) with a speed ``v`` (m/s): constant or per point.
+
+    The points are smoothed by a quintic smoothing spline whose RMS distance to them is at
+    most ``smoothing_m`` (FITPACK's smoothing condition); the largest distance is kept in
+    ``smoothing_deviation_m``. The path is closed when ``closed`` says so or, with
+    ``closed=None``, when its last point repeats its first within
+    :data:`mpc.path_fit.CLOSE_TOL_M` (that point is then dropped); never because the ends
+    are merely near. The smoothing (:mod:`mpc.smoothing`) leaves the ends of an open path
+    the heading and curvature of the points near them. A per-point speed is carried to the
+    smoothed path by the points' arc length, linearly, so it never leaves the range of the
+    data.
+    """
     if v is None:
         raise TrajectoryError("a speed is needed: give v (constant or per point)")
     fit = fit_path(x, y, v, closed, smoothing_m)
@@ -230,9 +241,20 @@ def path_trajectory(x: ArrayLike, y: ArrayLike, v: ArrayLike | float | None, *,
     return out.with_speed_profile(v_grid)
 
 
-def timed_path_trajectory(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: float,
-                          source: str, ds_m: float) -> Trajectory:
-    """:meth:`mpc.reference.Trajectory.from_timed_path` (its docstring and defaults)."""
+def from_timed_path(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: float = 0.005,
+                    source: str = "timed path", ds_m: float = DEFAULT_DS_M) -> Trajectory:
+    """Build from time-stamped samples (t, x, y) (s, m, m): the paper's eq. (1).
+
+    Leading samples at the first position (within :data:`mpc.path_fit.CLOSE_TOL_M`) mean
+    the car waits there: the reference starts from rest; trailing samples at the last
+    position mean it stops at the end. The moving samples' path is smoothed as in
+    :func:`from_path` (always open); each sample's arc length s_i is its parameter on the
+    smoothed path, and the time law s(t) is a cubic smoothing spline through (t_i, s_i).
+    Its speed ds/dt is then kept within the data: in each interval, within the range of
+    the mean speeds (s_i+1 - s_i) / (t_i+1 - t_i) of that interval and its neighbours, so
+    smoothing never invents a dip or an overshoot (down to 0 in the first or last interval
+    of a rest end, where it is 0 at the end itself).
+    """
     t_arr = np.asarray(t, dtype=float).ravel()
     xa = np.asarray(x, dtype=float).ravel()
     ya = np.asarray(y, dtype=float).ravel()
@@ -316,5 +338,4 @@ def timed_path_trajectory(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing
 
 
 __all__ = ["CLOSE_TOL_M", "CUSP_TOL_RAD", "MAX_PATH_LENGTH_M", "MIN_PATH_LENGTH_M", "TIMING_TOL_S",
-           "PathFit", "fit_path", "path_trajectory", "tables_from_spline",
-           "timed_path_trajectory"]
+           "PathFit", "fit_path", "from_path", "from_timed_path", "tables_from_spline"]

@@ -1,12 +1,12 @@
-"""The projection of a pose onto the reference (eqs. 3-4), compiled (numba).
+"""The projection of a pose onto the reference (eqs. 3-4): the kernel behind
+:meth:`mpc.reference.Trajectory.project`.
 
-The same arithmetic as :meth:`mpc.reference.Trajectory.project` (the readable reference,
-which tests/test_frenet.py compares this with): the closest table point within the hint's
-window (a 2 cm stride; the whole path when the minimum falls on the window's edge), then
-Newton's method on (p - r(s)) . t(s) = 0 over the trajectory's cubic Hermite tables. Every
-period projects the car's pose and the predicted one, and at about 40 numpy calls each the
-Python took 20-35 us. Compiled as :mod:`mpc.native` kernels
-and loaded when a tracker is built.
+The closest table point within the hint's window (a 2 cm stride; the whole path when the
+minimum falls on the window's edge), then Newton's method on (p - r(s)) . t(s) = 0 over the
+trajectory's cubic Hermite tables. Every period projects the car's pose and the predicted one;
+written in numpy it took 20-35 us a pose (about 40 numpy calls), so it is a compiled
+:mod:`mpc.native` kernel. Its numpy twin is the tests' oracle (tests/oracles/projection.py).
+It takes the trajectory's tables, not the Trajectory: mpc.reference imports this module.
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ import math
 import numpy as np
 
 from mpc.native import MPC_KERNELS
-from mpc.reference import FRENET_MIN_DENOM, FrenetError, FrenetPoint, Trajectory
 
 
 @MPC_KERNELS.kernel()
 def _point_at(s, X, Y, PSI, K, DK, ds, length, closed):
-    """Trajectory._eval_scalar: x, y, psi, kappa at one arc length."""
+    """x, y, psi, kappa at one arc length (unwrapped over laps; straight on past an open
+    path's ends)."""
     n = X.shape[0] - 1
     turn = 0.0
     if closed:
@@ -53,7 +53,8 @@ def _point_at(s, X, Y, PSI, K, DK, ds, length, closed):
 
 @MPC_KERNELS.kernel()
 def _window(px, py, s_hint, window_m, X, Y, ds, closed):
-    """Trajectory._window_search: the closest grid point near the hint, or -1.0 (none)."""
+    """The closest grid point near the hint (a 2 cm stride), or -1.0 where the minimum
+    falls on the window's edge."""
     n = X.shape[0] - 1
     stride = max(int(0.02 / ds), 1)
     jh = round(s_hint / ds)
@@ -82,8 +83,8 @@ def _window(px, py, s_hint, window_m, X, Y, ds, closed):
     "f8[::1], f8, f8, b1, f8)")
 def project(x, y, psi, has_hint, s_hint, window_m, X, Y, PSI, K, DK, ds, length, closed,
             min_denom):
-    """Trajectory.project: (ok, s, e_y, e_psi, kappa); ok False where 1 - kappa e_y <=
-    min_denom at the point found (Assumption 2)."""
+    """(ok, s, e_y, e_psi, kappa) of the pose (m, m, rad) on the tables; ok False where
+    1 - kappa e_y <= min_denom at the point found (Assumption 2)."""
     found = False
     s0 = 0.0
     if has_hint:
@@ -122,20 +123,4 @@ def project(x, y, psi, has_hint, s_hint, window_m, X, Y, PSI, K, DK, ds, length,
     return True, s, e_y, e_psi, rk
 
 
-def project_pose(traj: Trajectory, x: float, y: float, psi: float, s_hint: float | None,
-                 window_m: float) -> FrenetPoint:
-    """:meth:`Trajectory.project` through the kernel; raises the same FrenetError."""
-    ok, s, e_y, e_psi, rk = project(
-        float(x), float(y), float(psi), s_hint is not None,
-        0.0 if s_hint is None else float(s_hint), float(window_m), traj.x, traj.y, traj.psi,
-        traj.kappa, traj.dkappa, traj.ds_m, traj.length_m, traj.closed, FRENET_MIN_DENOM)
-    if not ok:
-        raise FrenetError(
-            f"pose ({x:.3f}, {y:.3f}) is beyond the centre of curvature at s = {s:.3f} m "
-            f"(1 - kappa e_y = {1.0 - rk * e_y:.3f} <= 0, Assumption 2)"
-        )
-    return FrenetPoint(float(s), float(e_y), float(e_psi), float(rk))
-
-
-
-__all__ = ["project", "project_pose"]
+__all__ = ["project"]

@@ -1,15 +1,16 @@
 """The LPV MPC's condensed QP, compiled (numba): eq. (14) stacked and the cost of eqs. (18)-(21).
 
-The same quantities as :func:`mpc.prediction.condense` and ``LPVMPC._cost`` (the readable
-numpy reference, which tests/test_lpv_mpc.py compares this with to 1e-12 relative: the sums
-run in another order than BLAS's), written into arrays the controller allocates once:
+The code that builds every step's QP; its numpy twin is the tests' oracle
+(tests/oracles/lpv_qp.py: condense, cost, terminal_at, constraints), which tests/test_lpv_mpc.py
+holds this to 1e-12 relative (the sums run in another order than BLAS's). It writes into
+arrays the controller allocates once:
 
 - ``Phi`` (N, 4, 4), ``G`` (4N, 2N) and ``c`` = Phi z_0 - z_ref,1..N (the errors with U = 0);
 - ``Hu`` = 2 (Gs' diag(q) Gs + Gn' P Gn + diag(R) + D' diag(r_du) D), symmetric, and
   ``fu`` = 2 (Gs' (q c_s) + Gn' P c_N) - 2 r_du u_prev on the first move;
-- :func:`terminal_at`, :func:`reference_states` and :func:`qp_rows`: ``LPVMPC._terminal_at``,
-  ``_reference`` and ``_constraints``' rows (the same to 1e-12 relative; P through a 4x4
-  inverse of a matrix whose condition number is about 3e4, so to 1e-10 there);
+- :func:`terminal_at`, :func:`reference_states` and :func:`qp_rows`: the terminal ingredients
+  at rho_N, the reference states and eq. (17)'s rows (the oracle's to 1e-12 relative; P
+  through a 4x4 inverse of a matrix whose condition number is about 3e4, so to 1e-10 there);
 - :func:`lpv_step_qp`: all of one step's QP (horizon, rho, model, the above) in one call, and
   :func:`plan_states`: the plan's states and terminal value from the solution.
 
@@ -25,8 +26,8 @@ import math
 import numpy as np
 
 from mpc.horizon_compiled import lpv_horizon
+from mpc.models import lpv_euler, rho2_frozen, zoh_scaled
 from mpc.native import MPC_KERNELS
-from mpc.prediction import _zoh_scaled
 
 
 @MPC_KERNELS.kernel(
@@ -142,8 +143,9 @@ def spd_inverse(Y, out):
 @MPC_KERNELS.kernel(
     "b1(f8[:, :, ::1], f8, f8[::1], f8[::1], f8, f8, f8[:, ::1], f8[:, ::1], f8[:, ::1])")
 def terminal_at(Ys, gamma, rho_lo, rho_hi, rho1, rho2, Y, Pset, P):
-    """``LPVMPC._terminal_at``: rho_N clipped into the certified box, Y = Y0 + rho1 Y1 + rho2
-    Y2, Pset = Y^-1 (eq. 17's set) and P = gamma Pset (eq. 21), written into Y, Pset, P.
+    """The terminal ingredients at rho_N: rho_N clipped into the certified box,
+    Y = Y0 + rho1 Y1 + rho2 Y2, Pset = Y^-1 (eq. 17's set) and P = gamma Pset (eq. 21),
+    written into Y, Pset, P.
     Returns False when Y is not positive definite (then Pset and P are not written)."""
     r1 = min(max(rho1, rho_lo[0]), rho_hi[0])
     r2 = min(max(rho2, rho_lo[1]), rho_hi[1])
@@ -161,7 +163,7 @@ def terminal_at(Ys, gamma, rho_lo, rho_hi, rho1, rho2, Y, Pset, P):
 
 @MPC_KERNELS.kernel("none(f8[::1], f8[::1], f8, f8, f8, f8[:, ::1])")
 def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
-    """``LPVMPC._reference``: z_ref,j = S^-1 (0, 0, v_r, L kappa) (eq. 15) into zref."""
+    """The reference states z_ref,j = S^-1 (0, 0, v_r, L kappa) (eq. 15) into zref."""
     for j in range(zref.shape[0]):
         zref[j, 0] = 0.0
         zref[j, 1] = 0.0
@@ -172,7 +174,7 @@ def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
 @MPC_KERNELS.kernel(
     "none(f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1], b1, i8, f8[:, ::1], f8[::1], f8[::1])")
 def qp_rows(G, c, emax_t, du_t, u_prev, soft, n, C, lo, up):
-    """``LPVMPC._constraints``' rows (the terminal set's aside), into C (whose Delta-u rows
+    """Eq. (17)'s rows (the terminal set's aside), into C (whose Delta-u rows
     and slack columns are constant), lo and up: first the input-change rows |u_j - u_j-1| <=
     du_max around the last input, then the error box, as e <= e_max (+ slack) and -e <= e_max
     (+ slack) when soft, as -e_max <= e <= e_max otherwise."""
@@ -227,19 +229,12 @@ def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
                 mean, s_out, v_out, k_out)
     ce = math.cos(e_psi)
     for j in range(n_h + 1):
-        rho2[j] = k_out[j] * ce / (1.0 - k_out[j] * e_y)
+        rho2[j] = rho2_frozen(k_out[j], e_y, ce)
     nx = a0.shape[0]
     if zoh:
-        A, B = _zoh_scaled(v_out[:n_h].copy(), rho2[:n_h].copy(), ts, wheelbase, sc)
+        A, B = zoh_scaled(v_out[:n_h].copy(), rho2[:n_h].copy(), ts, wheelbase, sc)
     else:
-        A = np.empty((n_h, nx, nx))
-        B = np.empty((n_h, nx, bz.shape[1]))
-        for j in range(n_h):
-            for r in range(nx):
-                for q in range(nx):
-                    A[j, r, q] = a0[r, q] + v_out[j] * a1[r, q] + rho2[j] * a2[r, q]
-                for q in range(bz.shape[1]):
-                    B[j, r, q] = bz[r, q]
+        A, B = lpv_euler(v_out[:n_h].copy(), rho2[:n_h].copy(), a0, a1, a2, bz)
     reference_states(v_out, k_out, wheelbase, sc[2], sc[3], zref)
     if has_term:
         if not terminal_at(Ys, gamma, rho_lo, rho_hi, v_out[n_h], rho2[n_h], Y, Pset, P):

@@ -12,14 +12,15 @@ accurate to far below a millimetre. The tables come from one of three builders:
 
 - :meth:`Trajectory.from_curvature`: an analytic curvature kappa(s) integrated exactly
   (clothoids, arcs, blends); curvature is as smooth as the function given.
-- :meth:`Trajectory.from_path`: measured or sampled points ``x, y`` smoothed by a quintic
+- :func:`mpc.path_fit.from_path`: measured or sampled points ``x, y`` smoothed by a quintic
   smoothing spline. A quintic spline is C4, so kappa = (x'y'' - y'x'')/|r'|^3 is C2
   (Assumption 1); the largest distance from the points to the smoothed path is reported.
-- :meth:`Trajectory.from_timed_path`: time-stamped samples ``t, x, y`` (eq. 1): the path as
+- :func:`mpc.path_fit.from_timed_path`: time-stamped samples ``t, x, y`` (eq. 1): the path as
   above, and the time law s(t) from the samples, smoothed by a cubic smoothing spline.
 
 The two builders from points live in :mod:`mpc.path_fit` (the checks, the spline of
-:mod:`mpc.smoothing`, the arc-length tables); this module is the tables and their evaluation.
+:mod:`mpc.smoothing`, the arc-length tables), which builds on this module; this module is the
+tables and their evaluation.
 
 Closed loops are handled: geometry and speed are periodic with the lap length, and a trajectory
 of ``laps`` laps has arc length running from 0 to ``laps * length_m`` (s is *not* wrapped in the
@@ -31,12 +32,13 @@ is r(s_bar) + e_y n(s_bar) with n = (-sin psi_r, cos psi_r), and psi = psi_r(s_b
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from mpc import project_compiled
 
 DEFAULT_DS_M = 0.005  # table step: Hermite error ~ ds^4 * |kappa|^3, far below a micrometre
 # 1 - kappa e_y at or below this is the Frenet singularity (Assumption 2); the margin above 0
@@ -334,40 +336,22 @@ it is continuous in s). Build with the ``from_*`` class methods.
         comes back close to itself) a global search over the whole path is made instead. The
         candidate is refined by Newton's method on (p - r(s)) . t(s) = 0, whose derivative is
         -(1 - kappa e_y). Raises :class:`FrenetError` where 1 - kappa e_y <= 0 (Assumption 2).
+        Computed by the compiled kernel :func:`mpc.project_compiled.project`.
 
         A pure function of its arguments; a control loop follows a car with
         :class:`mpc.frenet.FrenetTracker`, which keeps the hint.
         """
-        p = np.array([x, y], dtype=float)
-        s0 = None
-        if s_hint is not None:
-            s0 = self._window_search(p, float(s_hint), window_m)
-        if s0 is None:
-            s0 = self._global_search(p, s_hint)
-        s = s0
-        xf, yf = float(x), float(y)
-        lo, hi = (-np.inf, np.inf) if self.closed else (-self.length_m, 2.0 * self.length_m)
-        for _ in range(20):
-            rx, ry, rpsi, rk = self._eval_scalar(s)
-            c, sn = math.cos(rpsi), math.sin(rpsi)
-            dx, dy = xf - rx, yf - ry
-            e_y = -dx * sn + dy * c
-            denom = 1.0 - rk * e_y
-            if denom <= FRENET_MIN_DENOM:
-                break
-            step = (dx * c + dy * sn) / denom
-            s = min(max(s + step, lo), hi)
-            if abs(step) < 1e-12:
-                break
-        rx, ry, rpsi, rk = self._eval_scalar(s)
-        e_y = -(xf - rx) * math.sin(rpsi) + (yf - ry) * math.cos(rpsi)
-        if 1.0 - rk * e_y <= FRENET_MIN_DENOM:
+        ok, s, e_y, e_psi, rk = project_compiled.project(
+            float(x), float(y), float(psi), s_hint is not None,
+            0.0 if s_hint is None else float(s_hint), float(window_m), self.x, self.y,
+            self.psi, self.kappa, self.dkappa, self.ds_m, self.length_m, self.closed,
+            FRENET_MIN_DENOM)
+        if not ok:
             raise FrenetError(
                 f"pose ({x:.3f}, {y:.3f}) is beyond the centre of curvature at s = {s:.3f} m "
                 f"(1 - kappa e_y = {1.0 - rk * e_y:.3f} <= 0, Assumption 2)"
             )
-        e_psi = (float(psi) - rpsi + math.pi) % (2.0 * math.pi) - math.pi
-        return FrenetPoint(float(s), e_y, e_psi, rk)
+        return FrenetPoint(float(s), float(e_y), float(e_psi), float(rk))
 
     def speed_curvature(self, s: float) -> tuple[float, float, float]:
         """v_r (m/s), kappa (1/m) and dkappa/ds (1/m^2) at one arc length, in plain floats.
@@ -389,66 +373,6 @@ it is continuous in s). Build with the ``from_*`` class methods.
         dk0, dk1 = float(self.dkappa[i]), float(self.dkappa[i + 1])
         k = h00 * self.kappa[i] + h10 * dk0 + h01 * self.kappa[i + 1] + h11 * dk1
         return float(v), float(k), (1.0 - tau) * dk0 + tau * dk1
-
-    def _eval_scalar(self, s: float) -> tuple[float, float, float, float]:
-        """x, y, psi, kappa at one arc length: the projection's hot path, in plain floats."""
-        n = len(self.x) - 1
-        h = self.ds_m
-        turn = 0.0
-        if self.closed:
-            sw, beyond = s % self.length_m, 0.0
-            turn = math.floor(s / self.length_m) * float(self.psi[-1] - self.psi[0])
-        else:
-            sw = min(max(s, 0.0), self.length_m)
-            beyond = s - sw
-        i, _, h00, h10, h01, h11 = _hermite_cell(sw, h, n)
-        p0, p1 = float(self.psi[i]), float(self.psi[i + 1])
-        k0, k1 = float(self.kappa[i]), float(self.kappa[i + 1])
-        psi = h00 * p0 + h10 * k0 + h01 * p1 + h11 * k1 + turn
-        kappa = h00 * k0 + h10 * float(self.dkappa[i]) + h01 * k1 + h11 * float(self.dkappa[i + 1])
-        c0, c1, s0, s1 = math.cos(p0), math.cos(p1), math.sin(p0), math.sin(p1)
-        x = h00 * float(self.x[i]) + h10 * c0 + h01 * float(self.x[i + 1]) + h11 * c1
-        y = h00 * float(self.y[i]) + h10 * s0 + h01 * float(self.y[i + 1]) + h11 * s1
-        if beyond != 0.0:
-            x += beyond * math.cos(psi)
-            y += beyond * math.sin(psi)
-            kappa = 0.0
-        return x, y, psi, kappa
-
-    def _grid_xy(self, j: NDArray) -> tuple[NDArray, NDArray]:
-        """Table positions at (possibly unwrapped) grid indices ``j``."""
-        n = len(self.x) - 1
-        if self.closed:
-            jj = np.mod(j, n)
-        else:
-            jj = np.clip(j, 0, n)
-        return self.x[jj], self.y[jj]
-
-    def _window_search(self, p: NDArray, s_hint: float, window_m: float) -> float | None:
-        # A coarse stride (about 2 cm) is enough to seed Newton, and keeps the search cheap.
-        stride = max(int(0.02 / self.ds_m), 1)
-        jh = round(s_hint / self.ds_m)
-        w = max(int(window_m / self.ds_m) // stride, 2) * stride
-        j = np.arange(jh - w, jh + w + 1, stride)
-        if not self.closed:
-            j = j[(j >= 0) & (j <= len(self.x) - 1)]
-            if len(j) < 3:
-                return None
-        gx, gy = self._grid_xy(j)
-        k = int(np.argmin((gx - p[0]) ** 2 + (gy - p[1]) ** 2))
-        interior = 0 < k < len(j) - 1
-        at_open_end = not self.closed and (j[k] == 0 or j[k] == len(self.x) - 1)
-        if not interior and not at_open_end:
-            return None
-        return float(j[k] * self.ds_m)
-
-    def _global_search(self, p: NDArray, s_hint: float | None) -> float:
-        d2 = (self.x - p[0]) ** 2 + (self.y - p[1]) ** 2
-        s = float(np.argmin(d2) * self.ds_m)
-        if self.closed and s_hint is not None:
-            # Choose the lap that puts the candidate closest to the hint.
-            s += self.length_m * round((s_hint - s) / self.length_m)
-        return s
 
     # ---------------------------------------------------------------- variants
     def with_laps(self, laps: int) -> Trajectory:
@@ -533,63 +457,6 @@ it is continuous in s). Build with the ``from_*`` class methods.
             closed=closed,
             source=source,
         )
-
-    @classmethod
-    def from_path(
-        cls,
-        x: ArrayLike,
-        y: ArrayLike,
-        v: ArrayLike | float | None = None,
-        *,
-        closed: bool | None = None,
-        smoothing_m: float = 0.005,
-        source: str = "path",
-        ds_m: float = DEFAULT_DS_M,
-    ) -> Trajectory:
-        """Build from path points ``x, y`` (m) with a speed ``v`` (m/s): constant or per point.
-
-        The points are smoothed by a quintic smoothing spline whose RMS distance to them is at
-        most ``smoothing_m`` (FITPACK's smoothing condition); the largest distance is kept in
-        ``smoothing_deviation_m``. The path is closed when ``closed`` says so or, with
-        ``closed=None``, when its last point repeats its first within
-        :data:`mpc.path_fit.CLOSE_TOL_M` (that point is then dropped); never because the ends
-        are merely near. The smoothing (:mod:`mpc.smoothing`) leaves the ends of an open path
-        the heading and curvature of the points near them. A per-point speed is carried to the
-        smoothed path by the points' arc length, linearly, so it never leaves the range of the
-        data.
-        """
-        from mpc.path_fit import path_trajectory
-
-        return path_trajectory(x, y, v, closed=closed, smoothing_m=smoothing_m, source=source,
-                               ds_m=ds_m)
-
-    @classmethod
-    def from_timed_path(
-        cls,
-        t: ArrayLike,
-        x: ArrayLike,
-        y: ArrayLike,
-        *,
-        smoothing_m: float = 0.005,
-        source: str = "timed path",
-        ds_m: float = DEFAULT_DS_M,
-    ) -> Trajectory:
-        """Build from time-stamped samples (t, x, y) (s, m, m): the paper's eq. (1).
-
-        Leading samples at the first position (within :data:`mpc.path_fit.CLOSE_TOL_M`) mean
-        the car waits there: the reference starts from rest; trailing samples at the last
-        position mean it stops at the end. The moving samples' path is smoothed as in
-        :meth:`from_path` (always open); each sample's arc length s_i is its parameter on the
-        smoothed path, and the time law s(t) is a cubic smoothing spline through (t_i, s_i).
-        Its speed ds/dt is then kept within the data: in each interval, within the range of
-        the mean speeds (s_i+1 - s_i) / (t_i+1 - t_i) of that interval and its neighbours, so
-        smoothing never invents a dip or an overshoot (down to 0 in the first or last interval
-        of a rest end, where it is 0 at the end itself).
-        """
-        from mpc.path_fit import timed_path_trajectory
-
-        return timed_path_trajectory(t, x, y, smoothing_m=smoothing_m, source=source,
-                                     ds_m=ds_m)
 
 
 # ---------------------------------------------------------------------- helpers

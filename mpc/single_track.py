@@ -24,7 +24,7 @@ Below ``v_min`` (0.3 m/s) the stiffness polynomials turn negative and the slip a
 the forces use v_x clipped there, as the prediction does.
 
 Every function here is a compiled kernel (mpc.native), the code that runs; their readable
-twins are the tests' oracles (tests/reference_models.py). Parameters travel as one array,
+twins are the tests' oracles (tests/oracles/compensation.py). Parameters travel as one array,
 :func:`pack`'s, so that a kernel call takes the car as one argument.
 """
 

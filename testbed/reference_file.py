@@ -23,6 +23,7 @@ from mpc.feasibility import (
     limit_speed,
 )
 from mpc.feasibility import speed_profile as fastest_profile
+from mpc.path_fit import from_path, from_timed_path
 from mpc.reference import Trajectory, TrajectoryError
 from testbed.csvio import InputError, numeric_columns, read_rows
 
@@ -167,11 +168,11 @@ def load_reference(
         if "t_s" in cols:
             if closed:
                 raise InputError(f"{p}: a time-stamped reference is open; --closed does not apply")
-            traj = Trajectory.from_timed_path(
+            traj = from_timed_path(
                 cols["t_s"], x, y, smoothing_m=smoothing_m, source=str(p)
             )
         elif speed_profile:
-            path_only = Trajectory.from_path(x, y, 1.0, closed=closed_arg, smoothing_m=smoothing_m,
+            path_only = from_path(x, y, 1.0, closed=closed_arg, smoothing_m=smoothing_m,
                                              source=str(p))
             traj = fastest_profile(
                 path_only, speed_mps, safety=safety, identified_steering=True,
@@ -179,7 +180,7 @@ def load_reference(
                 rest_end=rest in ("end", "both"), source=f"{p} (speed profile)")
         else:
             v = cols["v_mps"] if "v_mps" in cols else float(speed_mps)  # type: ignore[arg-type]
-            traj = Trajectory.from_path(x, y, v, closed=closed_arg, smoothing_m=smoothing_m,
+            traj = from_path(x, y, v, closed=closed_arg, smoothing_m=smoothing_m,
                                         source=str(p))
         if laps > 1:
             if not traj.closed:

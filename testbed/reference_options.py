@@ -70,16 +70,3 @@ def load(args: argparse.Namespace, path: Path, require_feasible: bool = True):
         require_feasible=require_feasible, speed_profile=args.speed_profile, rest=args.rest,
         closed=args.closed, safety=args.safety,
     )
-
-
-def reference_for(args: argparse.Namespace):
-    """(trajectory, scenario name, source label, lost bounds) from --scenario/--trajectory."""
-    from testbed.scenarios import scenario
-
-    check_scenario_options(args)
-    if args.trajectory is not None:
-        loaded = load(args, args.trajectory)
-        return loaded.trajectory, args.trajectory.stem, str(args.trajectory), (0.5, 1.0)
-    name = args.scenario or "paper"
-    sc = scenario(name)
-    return sc.trajectory(), name, name, (sc.lost_e_y_m, sc.lost_e_psi_rad)

@@ -119,11 +119,11 @@ def _lemniscate() -> Trajectory:
     """Lemniscate of Gerono x = a sin u, y = a sin u cos u (a figure eight), two laps."""
     import numpy as np
 
-    from mpc.reference import Trajectory
+    from mpc.path_fit import from_path
 
     a = 2.5
     u = np.linspace(0.0, 2 * np.pi, 2000, endpoint=False)
-    t = Trajectory.from_path(
+    t = from_path(
         a * np.sin(u), a * np.sin(u) * np.cos(u), 1.0, closed=True, smoothing_m=1e-5,
         source="lemniscate",
     )
@@ -196,10 +196,10 @@ def _hairpin() -> Trajectory:
 def _gipsa_track() -> Trajectory:
     """The lab's measured track, smoothed (5 mm RMS), two laps at up to 1.25 m/s."""
     from mpc.feasibility import limit_speed
-    from mpc.reference import Trajectory
+    from mpc.path_fit import from_path
 
     x, y = _load_xy("gipsa_track.csv")
-    t = Trajectory.from_path(x, y, 1.25, closed=True, smoothing_m=0.005, source="gipsa-track")
+    t = from_path(x, y, 1.25, closed=True, smoothing_m=0.005, source="gipsa-track")
     # Slow down where the identified car's understeer would need more than the steering limit.
     return limit_speed(t, identified_steering=True).with_laps(2)
 
@@ -209,13 +209,13 @@ def _spielberg() -> Trajectory:
     import numpy as np
 
     from mpc.feasibility import limit_speed
-    from mpc.reference import Trajectory
+    from mpc.path_fit import from_path
 
     x, y = _load_xy("spielberg_raceline.csv")
     x, y = x / 15.0, y / 15.0
     chord = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
     keep = chord <= 120.0
-    t = Trajectory.from_path(
+    t = from_path(
         x[keep] - x[0], y[keep] - y[0], 1.8, closed=False, smoothing_m=0.01,
         source="spielberg (TUMFTM racetrack-database, 1:15)",
     )

@@ -148,7 +148,7 @@ def test_steady_turn_is_predicted_on_the_arc_with_its_course(arc):
     # solves the balances by fsolve; Newton's 8 steps in the code agree to 1e-10 rad) less
     # atan(L kappa); the wheel already sits at its set point and holds it. The car runs its
     # rear axle, not its x axis, at 1 m/s, so what is handed on is within 1e-3 rad of atan(L).
-    from tests.reference_models import steady_turn
+    from tests.oracles.compensation import steady_turn
 
     offset = steady_turn(SAV, 1.0, 1.0, 1.0, 1.0)[0] - np.arctan(SAV.wheelbase_m)
     assert seen.delta_rad == pytest.approx(delta - offset, abs=1e-9)
@@ -160,10 +160,10 @@ def test_steady_turn_is_predicted_on_the_arc_with_its_course(arc):
 def test_horizon_adds_the_course_lag():
     """D(v) = the actuators' part (the servo's input delay and its ramp lag, 2 zeta / w_n) plus
     the course's lag behind a ramping steering, which the tests' oracle computes from the model
-    linearised by finite differences (tests/reference_models.course_lag): the same to 1e-7 s.
+    linearised by finite differences (tests/oracles/compensation.course_lag): the same to 1e-7 s.
     With ``tyre_lag=False`` the horizon is the actuators' part alone."""
     from mpc.vehicle import SAV_ACTUATORS
-    from tests.reference_models import course_lag
+    from tests.oracles.compensation import course_lag
 
     assert SAV_ACTUATORS.steer_lag_s == pytest.approx(0.184 + 2 * 1.744 / 49.06)
     comp = DelayUndersteerCompensator(Spy(), from_segments([Segment.straight(5.0, 1.0)]))
@@ -258,12 +258,12 @@ def test_drive_model_is_the_exact_lag_of_the_delayed_set_point():
 @pytest.mark.parametrize("scales", [(0.7, 0.8), (1.0, 1.0), (1.4, 1.3)])
 def test_the_stiffness_estimate_learns_on_a_slalom(scales):
     """A single-track car whose axles are ``scales`` times the identified ones (the tests'
-    oracle model, tests/reference_models.one_period), steered through a slalom with no steady
+    oracle model, tests/oracles/compensation.one_period), steered through a slalom with no steady
     turn at all: the estimate, from (1, 1), finds both scales within 0.5 % after 3 s (the data
     come from the estimator's own model, so only the regression's convergence is tested), and
     on a straight afterwards it holds them."""
     from mpc.compensation import StiffnessEstimator
-    from tests.reference_models import one_period
+    from tests.oracles.compensation import one_period
 
     est = StiffnessEstimator(SAV, 0.1)
     v, vy, r = 1.2, 0.0, 0.0
@@ -339,6 +339,7 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
     its longest candidate and says the delay is beyond its range."""
     from mpc.compensation import DelayEstimator
     from testbed.plant.lowlevel import ServoParams, SteeringServo
+    from tests.oracles.plant import servo_step
 
     servo = SteeringServo(ServoParams(49.06, 1.744, 0.184, 0.7, 3.0), 0.002,
                           extra_delay_s=extra)
@@ -351,7 +352,7 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
             w = float(np.clip(-sp / 0.1, -2.5, 2.5))
         est.record(0.1 * k, sp, w)
         for _ in range(50):
-            servo.step(w)
+            servo_step(servo, w)
         sp = min(max(sp + w * 0.1, -0.7), 0.7)
         est.update(0.1 * (k + 1), servo.delta, 0.7)
     if extra <= 0.49:
@@ -363,14 +364,14 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
 
 
 def test_the_single_track_kernels_are_the_oracles():
-    """mpc.single_track's kernels against their readable twins (tests/reference_models) on
+    """mpc.single_track's kernels against their readable twins (tests/oracles/compensation) on
     random states, tyres and inputs: the model's derivative (through predict and one_period),
     the prediction (dynamic and kinematic, with and without the servo's lag), the steady
     states and the course lag. The same operations in the same order agree to 1e-12; the
     steady states, solved by Newton in the kernel and by scipy's fsolve in the oracle, to
     1e-10; the course lag, linearised in closed form and by finite differences, to 1e-7."""
     from mpc import single_track as st
-    from tests import reference_models as ref
+    from tests.oracles import compensation as ref
 
     P = st.pack(SAV)
     rng = np.random.default_rng(7)
@@ -418,13 +419,13 @@ def test_the_differential_cuts_the_understeer():
 
 
 def test_the_compensators_kernels_are_the_oracles():
-    """mpc.compensation_compiled against tests/reference_models on random histories: the
+    """mpc.compensation_compiled against tests/oracles/compensation on random histories: the
     servo's input on a grid, the drive's lag (to 1e-12: LLVM's exp against libm's), the delay
     estimator's errors, and one RLS update of the two tyre scales (to 1e-10 relative: the 2 x 2
     algebra in closed form against numpy's, eigenvalues included)."""
     from mpc import compensation_compiled as cc
     from mpc import single_track as st
-    from tests import reference_models as ref
+    from tests.oracles import compensation as ref
 
     rng = np.random.default_rng(11)
     hist = [(0.1 * k, float(rng.uniform(-0.3, 0.3)), float(rng.normal(0, 1.0)))

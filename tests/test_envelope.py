@@ -181,11 +181,11 @@ def test_a_reference_outside_the_envelope_is_refused_before_any_run(capsys, tmp_
 @pytest.mark.parametrize("damage", ["none", "Y scaled", "Y not PD somewhere", "W x100"])
 @pytest.mark.parametrize("name", ["table1", "tuned"])
 def test_the_batched_check_is_the_one_point_at_a_time_check(certificates, name, damage):
-    """mpc.terminal.verify (batched numpy) against _verify_loop (its readable reference, one
+    """mpc.terminal.verify (batched numpy) against its oracle (tests/oracles/terminal.py, one
     rho and one pair at a time), on both shipped certificates, whole and damaged: the same
     verdict, the same failure messages (their numbers aside), every reported number to 1e-12
     relative (LAPACK the same per matrix; only the products' summation order differs)."""
-    from mpc.terminal import _verify_loop
+    from tests.oracles.terminal import verify_loop
 
     ing, _ = certificates[name]
     Y = [np.array(y) for y in ing.Y]
@@ -197,7 +197,7 @@ def test_the_batched_check_is_the_one_point_at_a_time_check(certificates, name, 
     elif damage == "W x100":
         W = [100.0 * w for w in W]
     bad = type(ing)(**{**ing.__dict__, "Y": tuple(Y), "W": tuple(W)})
-    a, b = verify(bad, grid=9), _verify_loop(bad, grid=9)
+    a, b = verify(bad, grid=9), verify_loop(bad, grid=9)
     assert a["passed"] == b["passed"] == (damage == "none")
     import re
 

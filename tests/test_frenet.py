@@ -13,35 +13,28 @@ from testbed.scenarios import scenario
 
 @pytest.fixture
 def counted(monkeypatch):
-    """The number of projections computed (Trajectory.project calls, or the compiled
-    projection's)."""
-    import mpc.project_compiled as pc
-
+    """The number of projections computed (Trajectory.project calls)."""
     calls = [0]
-    real, real_c = Trajectory.project, pc.project_pose
+    real = Trajectory.project
 
     def project(self, *a, **k):
         calls[0] += 1
         return real(self, *a, **k)
 
-    def project_c(*a, **k):
-        calls[0] += 1
-        return real_c(*a, **k)
-
     monkeypatch.setattr(Trajectory, "project", project)
-    monkeypatch.setattr(pc, "project_pose", project_c)
     return calls
 
 
 @pytest.mark.parametrize("name", ["paper", "lemniscate", "hairpin", "gipsa-track",
                                   "lane-change"])
-def test_the_compiled_projection_is_trajectory_project(name):
-    """mpc.project_compiled against Trajectory.project (the readable reference), on closed
-    and open paths: 300 poses up to 0.3 m off the path, with the previous point as the hint,
-    with a hint 3 m away (the window misses: the global search), with none, and past the
-    path's ends; the same point to 1e-12 (the same operations in the same order: measured
-    exact), and the same FrenetError where the pose has no projection."""
-    from mpc.project_compiled import project_pose
+def test_the_compiled_projection_is_its_oracle(name):
+    """Trajectory.project (the kernel mpc.project_compiled) against its numpy oracle
+    (tests/oracles/projection.py), on closed and open paths: 300 poses up to 0.3 m off the
+    path, with the previous point as the hint, with a hint 3 m away (the window misses: the
+    global search), with none, and past the path's ends; the same point to 1e-12 (the same
+    operations in the same order: measured exact), and the same FrenetError where the pose
+    has no projection."""
+    from tests.oracles import projection
 
     traj = scenario(name).trajectory()
     rng = np.random.default_rng(11)
@@ -57,14 +50,14 @@ def test_the_compiled_projection_is_trajectory_project(name):
     for i in range(len(s)):
         for hint in (prev, None, float(s[i]) + 3.0):
             try:
-                a = traj.project(float(x[i]), float(y[i]), float(psi[i]), hint)
+                a = projection.project(traj, float(x[i]), float(y[i]), float(psi[i]), hint)
             except FrenetError as exc:
                 with pytest.raises(FrenetError) as got:
-                    project_pose(traj, float(x[i]), float(y[i]), float(psi[i]), hint, 1.0)
+                    traj.project(float(x[i]), float(y[i]), float(psi[i]), hint, 1.0)
                 assert str(got.value) == str(exc)
                 errors += 1
                 continue
-            b = project_pose(traj, float(x[i]), float(y[i]), float(psi[i]), hint, 1.0)
+            b = traj.project(float(x[i]), float(y[i]), float(psi[i]), hint, 1.0)
             np.testing.assert_allclose(
                 [b.s_m, b.e_y_m, b.e_psi_rad, b.kappa_1pm],
                 [a.s_m, a.e_y_m, a.e_psi_rad, a.kappa_1pm], rtol=1e-12, atol=1e-12)

@@ -18,7 +18,7 @@ from mpc.models import (
     lpv_B,
 )
 from mpc.params import TABLE1, InconsistentParametersError
-from mpc.prediction import PredictionModel, condense, scaled_system
+from mpc.prediction import PredictionModel, scaled_system
 from mpc.terminal import (
     ParameterBox,
     TerminalSynthesisError,
@@ -26,6 +26,8 @@ from mpc.terminal import (
     verify,
 )
 from testbed.scenarios import scenario
+from tests.oracles.lpv_qp import OracleLPVMPC, condense
+from tests.oracles.lpv_qp import horizon as oracle_horizon
 
 L = TABLE1.wheelbase_m
 
@@ -112,6 +114,49 @@ def test_condensing_is_the_recursion(discretisation):
         z.append(A[j] @ z[-1] + B[j] @ U[2 * j : 2 * j + 2])
     np.testing.assert_allclose(condense(A, B, z0).states(z0, U), np.array(z), rtol=1e-12,
                                atol=1e-12)
+
+
+def test_the_compiled_zoh_is_its_oracle():
+    """mpc.models.lpv_zoh (the compiled kernel, unscaled and scaled) against the numpy oracle
+    (tests/oracles/lpv_qp.lpv_zoh, then eq. 13's scaling) over the envelope and beyond, for a
+    scalar rho, a horizon and a broadcast grid: to 1e-15 relative (the same operations in
+    the same order: measured identical bits on 2000 random points)."""
+    from mpc.models import Scaling, lpv_zoh
+    from tests.oracles.lpv_qp import lpv_zoh as zoh_oracle
+
+    rng = np.random.default_rng(3)
+    sc = Scaling(TABLE1.scaling)
+    for r1, r2 in ((1.3, -0.4), (rng.uniform(0, 3, 50), rng.uniform(-3, 3, 50)),
+                   (rng.uniform(0, 3, (7, 1)), rng.uniform(-3, 3, (1, 5)))):
+        a_ref, b_ref = zoh_oracle(r1, r2, TABLE1.ts, L)
+        a, b = lpv_zoh(r1, r2, TABLE1.ts, L)
+        az, bz = lpv_zoh(r1, r2, TABLE1.ts, L, TABLE1.scaling)
+        assert a.shape == a_ref.shape and b.shape == b_ref.shape
+        for got, want in ((a, a_ref), (b, b_ref), (az, sc.A(a_ref)), (bz, sc.B(b_ref))):
+            np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-15)
+
+
+def test_the_compiled_euler_model_and_rho2_are_their_oracle():
+    """mpc.models.lpv_euler (through PredictionModel, Table 1's Euler) and scheduling_rho2
+    (eq. 9 frozen, compiled) against the numpy oracle, scalar, over a horizon and broadcast:
+    to 1e-15 relative (the same operations in the same order; libm's cos in both)."""
+    from tests.oracles.lpv_qp import euler
+    from tests.oracles.lpv_qp import scheduling_rho2 as rho2_oracle
+
+    rng = np.random.default_rng(4)
+    model = PredictionModel(TABLE1)
+    for r1, r2 in ((1.3, -0.4), (rng.uniform(0, 3, 50), rng.uniform(-3, 3, 50)),
+                   (rng.uniform(0, 3, (7, 1)), rng.uniform(-3, 3, (1, 5)))):
+        for got, want in zip(model.at(r1, r2), euler(r1, r2, TABLE1), strict=True):
+            assert got.shape == want.shape
+            np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-15)
+    from mpc.models import scheduling_rho2
+
+    k = rng.uniform(-2.5, 2.5, 40)
+    for e_y, e_psi in ((0.03, -0.1), (rng.uniform(-0.1, 0.1, 40), rng.uniform(-0.3, 0.3, 40))):
+        np.testing.assert_allclose(scheduling_rho2(k, e_y, e_psi), rho2_oracle(k, e_y, e_psi),
+                                   rtol=1e-15, atol=0)
+    assert np.shape(scheduling_rho2(0.5, 0.0, 0.0)) == ()
 
 
 def test_rk4_is_fourth_order():
@@ -377,10 +422,9 @@ def test_osqp_cap_is_half_the_control_period(paper, ingredients):
 @pytest.mark.parametrize("params, reschedule, tset", [
     ("table1", False, "exact"), ("tuned-like", False, "exact"), ("table1", True, "exact"),
     ("table1", False, "polytope"), ("hard-box", False, "exact")])
-def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params, reschedule,
-                                                      tset):
-    """mpc.qp_build (the one-call build, and the pieces a rescheduled step uses) against
-    prediction.condense and LPVMPC._cost, _terminal_at and _constraints (compiled=False):
+def test_the_compiled_qp_build_is_its_oracle(paper, ingredients, params, reschedule, tset):
+    """mpc.qp_build (the one-call build, and the pieces a rescheduled step uses) against the
+    numpy oracle (tests/oracles/lpv_qp.py: condense, cost, terminal_at and constraints):
     every number of the QP, the terminal ellipsoid's too, to
     1e-12 relative (the sums run in another order than BLAS's) and the ellipsoid's matrix
     Y^-1 to 1e-10 (a 4x4 inverse of condition number about 3e4, LAPACK's getri against
@@ -394,8 +438,8 @@ def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params
     p = {"table1": TABLE1, "hard-box": TABLE1.with_(soft_error_box=False),
          "tuned-like": TABLE1.with_(discretisation="zoh", curvature="mean",
                                     r_du=(0.0, 50.0))}[params]
-    ctrls = [LPVMPC(paper, p, terminal=ingredients, compiled=c, reschedule=reschedule,
-                    terminal_set=tset) for c in (True, False)]
+    ctrls = [cls(paper, p, terminal=ingredients, reschedule=reschedule, terminal_set=tset)
+             for cls in (LPVMPC, OracleLPVMPC)]
     seen: list[list] = [[], []]  # per controller: (step, the QP's arrays as they were)
     step = [0]
     names = ("H", "f", "C", "lo", "up")
@@ -447,21 +491,20 @@ def test_the_compiled_qp_build_is_the_numpy_reference(paper, ingredients, params
 
 @pytest.mark.parametrize("name", ["circle", "hairpin", "stop-and-go", "lane-change"])
 @pytest.mark.parametrize("curvature", ["point", "mean"])
-def test_the_compiled_horizon_is_the_python_reference(name, curvature):
-    """mpc.horizon_compiled against path_horizon and the mean curvature (compiled=False), on
+def test_the_compiled_horizon_is_its_oracle(name, curvature):
+    """mpc.horizon_compiled against path_horizon and the mean curvature (the oracle), on
     a closed path over its laps, a braked open one, one that starts and stops at rest, and
     from before the start to past the end: to 1e-12 (the same operations, in plain floats)."""
-    from mpc.reference import Trajectory
+    from mpc.path_fit import from_timed_path
     from testbed.circuits import stop_and_go
 
-    traj = (Trajectory.from_timed_path(*stop_and_go()) if name == "stop-and-go"
+    traj = (from_timed_path(*stop_and_go()) if name == "stop-and-go"
             else scenario(name).trajectory())
     p = TABLE1.with_(curvature=curvature)
     fast = LPVMPC(traj, p, terminal=None, terminal_P=np.eye(4), terminal_set="none")
-    ref = LPVMPC(traj, p, terminal=None, terminal_P=np.eye(4), terminal_set="none",
-                 compiled=False)
     for s0 in np.linspace(-0.5, traj.total_length_m + 2.0, 157):
-        for a, b in zip(fast._horizon(float(s0)), ref._horizon(float(s0)), strict=True):
+        for a, b in zip(fast._horizon(float(s0)), oracle_horizon(fast, float(s0)),
+                        strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
@@ -547,7 +590,7 @@ def test_the_compiled_spd_inverse_and_a_terminal_set_that_is_not_positive_defini
     """qp_build.spd_inverse against numpy's inverse on the certificate's Y over its box (1e-10
     relative: condition numbers up to about 3e4), and refusing a matrix that is not positive
     definite; a controller whose Y(rho_N) is not positive definite (a tampered certificate)
-    gets a failed step with the reason, compiled or not, never an exception."""
+    gets a failed step with the reason, as its oracle does, never an exception."""
     from mpc.qp_build import spd_inverse
 
     box = ingredients.box
@@ -561,8 +604,8 @@ def test_the_compiled_spd_inverse_and_a_terminal_set_that_is_not_positive_defini
     assert not spd_inverse(-np.eye(4), np.empty((4, 4)))
     bad = type(ingredients)(**{**ingredients.__dict__,
                                "Y": (-ingredients.Y[0], *ingredients.Y[1:])})
-    for compiled in (True, False):
-        ctrl = LPVMPC(paper, TABLE1, bad, compiled=compiled)
+    for cls in (LPVMPC, OracleLPVMPC):
+        ctrl = cls(paper, TABLE1, bad)
         _, res = ctrl.step(0.0, pose_at(paper, 5.0))
         assert res.status is Status.FAILED and res.fallback is not Fallback.NONE
         assert "not positive definite" in res.message, res.message

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpc import native
+from mpc import kernel_decl, native
 from tests.conftest import HANG_GUARD_S
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,12 +175,12 @@ def test_checked_mode_names_the_argument_and_its_declared_type():
 
     with pytest.raises(native.KernelError, match="internal kernel"):
         horizon_compiled._cell(0.1, 0.1, 3)
-    checks = {spec: native._checker(spec) for spec in ("f8", "i8", "b1", "u8")}
+    checks = {spec: kernel_decl._checker(spec) for spec in ("f8", "i8", "b1", "u8")}
     assert checks["f8"](1) is None and checks["f8"](True) is not None
     assert checks["i8"](np.int64(3)) is None and checks["i8"](3.0) is not None
     assert checks["b1"](np.bool_(True)) is None and checks["b1"](1) is not None
     with pytest.raises(native.KernelError, match="C-contiguous"):
-        native._checker("f8[:]")
+        kernel_decl._checker("f8[:]")
 
 
 def test_signature_parsing():
@@ -283,3 +283,21 @@ def test_a_torn_module_is_built_again(tmp_path):
     next(kdir.glob("_demoe_*.sha256")).unlink()
     r = _probe(mod, _env(kdir, "native", path))
     assert r["mode"] == "native" and "checksum cannot be read" in r["stderr"]
+
+
+def test_a_long_build_says_how_long_it_has_taken(capsys):
+    """A build is waited for saying the time so far (a first build on a busy machine took
+    minutes, in silence): a child that sleeps 0.35 s, polled every 0.1 s, is said at least
+    once (a lower bound only: a slower machine says it more often), and its output comes
+    back whole."""
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.35); "
+                             "print('built')"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    out, _ = native._wait_saying(proc, "compiling the demo kernels", time.monotonic(),
+                                 every_s=0.1)
+    assert out.strip() == "built" and proc.returncode == 0
+    said = capsys.readouterr().err.splitlines()
+    assert said and all(s.startswith("testbed: compiling the demo kernels: ") and
+                        s.endswith(" s so far") for s in said)

@@ -268,8 +268,13 @@ SERVO = ServoParams(wn_radps=49.06, zeta=1.744, delay_s=0.184, delta_max_rad=0.7
 def _servo_response(
     steps: int, w: float, w_steps: int, params: ServoParams = SERVO
 ) -> np.ndarray:
+    """The servo's angle over ``steps`` physics steps, stepped by the plain Python oracle
+    (tests/oracles/plant.py), which test_the_compiled_kernels_are_their_oracle holds the
+    plant's compiled low level to."""
+    from tests.oracles.plant import servo_step
+
     s = SteeringServo(params, 0.002)
-    return np.array([s.step(w if k < w_steps else 0.0) for k in range(steps)])
+    return np.array([servo_step(s, w if k < w_steps else 0.0) for k in range(steps)])
 
 
 def test_servo_delay_and_second_order_rise():
@@ -330,16 +335,19 @@ def test_drive_tracks_the_commanded_acceleration(sav):
 
 
 def test_drive_has_torque_and_speed_limits_and_no_reverse(sav):
+    """The drive's limits, stepped by the oracle (as _servo_response is)."""
+    from tests.oracles.plant import drive_step
+
     esc = sav.drive
     assert 2.0 < esc.p.top_speed_mps < 3.0  # the motor cannot exceed its no-load speed
     esc2 = DriveESC(esc.p, sav.dt, delay=False)
     esc2.reset(0.0)
-    tl, tr = esc2.step(-1.0, 0.0, 0.0, 0.0)  # braking command at standstill
+    tl, tr = drive_step(esc2, -1.0, 0.0, 0.0, 0.0)  # braking command at standstill
     assert tl >= 0.0 and tr >= 0.0
-    tl, _ = esc2.step(1.0, -50.0, 0.0, 0.0)  # even spinning backwards: no negative torque
+    tl, _ = drive_step(esc2, 1.0, -50.0, 0.0, 0.0)  # even spinning backwards: no negative torque
     assert tl >= 0.0
     esc2.reset(2.0)
-    tl, _ = esc2.step(1.0, 0.0, 0.0, 0.0)
+    tl, _ = drive_step(esc2, 1.0, 0.0, 0.0, 0.0)
     assert tl <= esc.p.stall_torque_nm + 1e-12
 
 
@@ -353,16 +361,17 @@ def test_divergence_is_reported(sav):
 
 
 @pytest.mark.parametrize("preset", ["sav", "ideal"])
-def test_the_compiled_kernels_are_the_python_reference(preset):
-    """testbed.plant.tyres_compiled and lowlevel_compiled against the readable _apply_tyres,
-    SteeringServo and DriveESC (Plant(compiled=False)): the tyre forces on one MuJoCo state to
+def test_the_compiled_kernels_are_their_oracle(preset):
+    """testbed.plant.tyres_compiled and lowlevel_compiled against their plain Python oracle
+    (tests/oracles/plant.py, a plant stepped by it): the tyre forces on one MuJoCo state to
     round-off (1e-12 relative), and 20 s of open loop (10,000 physics steps, from rest, through
     a low-friction patch, perturbed tyres and an extra delay, the steering into its limits) to
     1e-9 m and rad: measured 1e-14, the two orders of floating-point operations."""
     from testbed.perturb import Perturbation
+    from tests.oracles import plant as oracle
 
     pert = Perturbation(tyre_stiffness=0.8, friction=0.9, delay_s=0.03)
-    plants = [Plant(preset, perturbation=pert, compiled=c) for c in (True, False)]
+    plants = [cls(preset, perturbation=pert) for cls in (Plant, oracle.OraclePlant)]
     for p in plants:
         p.set_patch(3.0, 0.0, 1.0, 0.0, 1.0, 0.5)
         p.reset(v=0.0)
@@ -383,7 +392,7 @@ def test_the_compiled_kernels_are_the_python_reference(preset):
                         p0._k_bodies, p0._k_spins, p0._k_poly, p0._k_lims, p0._k_patch,
                         d.xfrc_applied)
             compiled = d.xfrc_applied[p0._wheel_body].copy()
-            p0._apply_tyres()
+            oracle.apply_tyres(p0)
             ref = p0.data.xfrc_applied[p0._wheel_body]
             assert np.abs(ref).max() > 0.01
             np.testing.assert_allclose(compiled, ref, rtol=1e-12, atol=1e-15)

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from scipy.special import fresnel
 
 from mpc.generators import Segment, from_segments
+from mpc.path_fit import from_path, from_timed_path
 from mpc.reference import FrenetError, Trajectory, TrajectoryError, wrap_angle
 
 R = 1.5
@@ -63,7 +64,7 @@ def test_clothoid_matches_fresnel_integrals():
 def test_circle_from_points_recovers_curvature():
     """Sampled points through the quintic smoothing spline: curvature within 0.1 %."""
     th = np.linspace(0, 2 * np.pi, 200, endpoint=False)
-    t = Trajectory.from_path(R * np.cos(th), R * np.sin(th), 1.0, smoothing_m=1e-5, closed=True)
+    t = from_path(R * np.cos(th), R * np.sin(th), 1.0, smoothing_m=1e-5, closed=True)
     assert t.closed
     # Smoothing may pull the circle in by its RMS bound, which shortens it by 2 pi times that.
     assert t.length_m == pytest.approx(2 * np.pi * R, abs=2 * np.pi * 1e-5)
@@ -92,7 +93,7 @@ def test_timed_samples_give_the_time_law():
     tt = np.linspace(0.0, 6.0, 301)
     s_true = 0.8 * tt + 0.5 * (0.4 / 6.0) * tt**2
     x, y = R * np.sin(s_true / R), R - R * np.cos(s_true / R)
-    t = Trajectory.from_timed_path(tt, x, y, smoothing_m=1e-6)
+    t = from_timed_path(tt, x, y, smoothing_m=1e-6)
     s = t.s_at_time(tt[5:-5])
     np.testing.assert_allclose(s, s_true[5:-5], atol=1e-3)
     v_true = 0.8 + (0.4 / 6.0) * tt[5:-5]
@@ -200,12 +201,12 @@ def test_window_miss_falls_back_to_global_search():
 )
 def test_bad_points_are_refused(x, y, match):
     with pytest.raises(TrajectoryError, match=match):
-        Trajectory.from_path(x, y, 1.0)
+        from_path(x, y, 1.0)
 
 
 def test_time_must_increase():
     with pytest.raises(TrajectoryError, match="not increasing"):
-        Trajectory.from_timed_path([0, 1, 2, 2, 3, 4], [0, 1, 2, 3, 4, 5], [0] * 6)
+        from_timed_path([0, 1, 2, 2, 3, 4], [0, 1, 2, 3, 4, 5], [0] * 6)
 
 
 @pytest.mark.parametrize("name", ["paper", "circle", "lemniscate"])
@@ -239,7 +240,7 @@ def test_ends_of_an_open_path_keep_the_datas_heading_and_curvature(spacing):
     """A path that starts and ends straight: |kappa| < 0.01 1/m and the heading within
     0.005 rad at both ends (it was -0.34 1/m and 0.1 rad off with a free end)."""
     _, x, y = chicane_points(spacing)
-    t = Trajectory.from_path(x, y, 1.2)
+    t = from_path(x, y, 1.2)
     assert abs(t.kappa[0]) < 0.01 and abs(t.kappa[-1]) < 0.01
     end_heading = np.arctan2(y[-1] - y[-2], x[-1] - x[-2])
     assert abs(t.psi[0] - 0.0) < 0.005 and abs(wrap_angle(t.psi[-1] - end_heading)) < 0.005
@@ -248,7 +249,7 @@ def test_ends_of_an_open_path_keep_the_datas_heading_and_curvature(spacing):
 def test_ends_on_a_curve_keep_the_datas_curvature():
     """A path that starts and ends on an arc of 2 m radius: the ends keep 0.5 1/m."""
     th = np.linspace(0.0, 2.0, 200)
-    t = Trajectory.from_path(2 * np.cos(th), 2 * np.sin(th), 1.0)
+    t = from_path(2 * np.cos(th), 2 * np.sin(th), 1.0)
     assert t.kappa[0] == pytest.approx(0.5, abs=0.01)
     assert t.kappa[-1] == pytest.approx(0.5, abs=0.01)
 
@@ -259,17 +260,17 @@ def test_near_ends_do_not_close_a_path():
     closed only when told, or when its last point repeats its first."""
     th = np.arange(0, np.deg2rad(340), 0.3 / 1.5)
     x, y = 1.5 * np.sin(th), 1.5 * (1 - np.cos(th))
-    assert not Trajectory.from_path(x, y, 1.0).closed
+    assert not from_path(x, y, 1.0).closed
     th = np.linspace(0, 2 * np.pi, 201)  # the last point repeats the first
-    assert Trajectory.from_path(np.cos(th), np.sin(th), 1.0).closed
-    assert Trajectory.from_path(np.cos(th[:-1]), np.sin(th[:-1]), 1.0, closed=True).closed
-    assert not Trajectory.from_path(np.cos(th[:-3]), np.sin(th[:-3]), 1.0).closed
+    assert from_path(np.cos(th), np.sin(th), 1.0).closed
+    assert from_path(np.cos(th[:-1]), np.sin(th[:-1]), 1.0, closed=True).closed
+    assert not from_path(np.cos(th[:-3]), np.sin(th[:-3]), 1.0).closed
 
 
 def test_a_path_out_and_back_along_one_line_is_refused():
     x = np.concatenate([np.linspace(0, 5, 51), np.linspace(5, 0, 51)[1:]])
     with pytest.raises(TrajectoryError, match="cusp"):
-        Trajectory.from_path(x, np.zeros_like(x), 1.0)
+        from_path(x, np.zeros_like(x), 1.0)
 
 
 def test_the_time_law_keeps_within_the_data():
@@ -278,7 +279,7 @@ def test_the_time_law_keeps_within_the_data():
     tt = np.arange(0, 20, 0.1)
     v = np.where(tt < 5, 0.5, np.where(tt < 10, 0.5 + 0.2 * (tt - 5), 1.5))
     s = np.concatenate([[0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.1)])
-    t = Trajectory.from_timed_path(tt, s, np.zeros_like(tt))
+    t = from_timed_path(tt, s, np.zeros_like(tt))
     assert t.v.min() >= 0.5 - 1e-12 and t.v.max() <= 1.5 + 1e-12
 
 
@@ -286,7 +287,7 @@ def test_a_time_law_that_waits_at_its_ends_starts_and_stops_at_rest():
     t_s = np.arange(0.0, 8.0, 0.05)
     v = np.clip(np.minimum(t_s - 1.0, 7.0 - t_s), 0.0, 1.0)  # wait, ramp, ramp down, wait
     s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * 0.05)])
-    t = Trajectory.from_timed_path(t_s, s, 0.1 * np.sin(s))
+    t = from_timed_path(t_s, s, 0.1 * np.sin(s))
     assert t.v[0] == 0.0 and t.v[-1] == 0.0 and t.v[1:-1].min() > 0.0
     assert np.isfinite(t.duration_s) and t.duration_s == pytest.approx(6.0, abs=0.1)
 

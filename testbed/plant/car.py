@@ -47,10 +47,11 @@ from testbed.plant.lowlevel import (
 )
 from testbed.plant.lowlevel_compiled import lowlevel_step
 from testbed.plant.period_compiled import mujoco_steps, run_period
-from testbed.plant.tyres import TyreParams, wheel_force
+from testbed.plant.tyres import TyreParams
 from testbed.plant.tyres_compiled import apply_tyres
+from testbed.plant_names import PLANT_PRESETS
 
-PRESETS = ("sav", "ideal")
+PRESETS = tuple(PLANT_PRESETS)  # testbed.plant_names: the one table of their names
 WHEELS = ("fl", "fr", "rl", "rr")
 
 
@@ -114,7 +115,7 @@ class Plant:
 
     def __init__(
         self, preset: str = "sav", mjcf: str | Path | None = None, seed: int = 0,
-        perturbation=None, compiled: bool = True,
+        perturbation=None,
     ) -> None:
         if preset not in PRESETS:
             raise PlantError(f"unknown plant preset {preset!r}; choose one of {', '.join(PRESETS)}")
@@ -149,13 +150,10 @@ class Plant:
         self._wheel_body = ids(mujoco.mjtObj.mjOBJ_BODY, [f"wheel_{w}" for w in WHEELS])
         self._wheel_geom = ids(mujoco.mjtObj.mjOBJ_GEOM, [f"tyre_{w}" for w in WHEELS])
         self._chassis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "chassis")
-        self._wheel_body_list = [int(b) for b in self._wheel_body]
-        self._xfrc = [(0.0,) * 6] * 4
         self._spin_dof = np.array(
             [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"spin_{w}")]
              for w in WHEELS]
         )
-        self._spin_dof_list = [int(i) for i in self._spin_dof]
         self._steer_qpos = [
             m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"steer_{w}")]
             for w in ("fl", "fr")
@@ -211,16 +209,11 @@ class Plant:
             # Frictionless wheel contact: the tyre model supplies the horizontal forces.
             for g in (*self._wheel_geom, self._floor):
                 m.geom_condim[g] = 1
-        # The compiled tyre kernel's numbers (testbed.plant.tyres_compiled), from the same
-        # TyreParams the Python reference reads.
-        t = self.tyres
-        self._k_bodies = np.asarray(self._wheel_body_list, dtype=np.int64)
-        self._k_spins = np.asarray(self._spin_dof_list, dtype=np.int64)
-        self._k_poly = np.array([t.c_front, t.c_rear, t.c_slip], dtype=float)
-        self._k_lims = np.array([*t.v_identified_mps, t.v_blend_mps, t.mu * t.friction_scale,
-                                 t.stiffness_scale, t.wheel_radius_m])
+        # The compiled tyre kernel's numbers (testbed.plant.tyres_compiled).
+        self._k_bodies = np.asarray(self._wheel_body, dtype=np.int64)
+        self._k_spins = np.asarray(self._spin_dof, dtype=np.int64)
+        self._k_poly, self._k_lims = self.tyres.kernel_arrays()
         self._k_patch = np.array([0.0, 0.0, 1.0, 0.0, -1.0, 1.0])  # half width < 0: none
-        self.compiled = compiled
         self.servo = SteeringServo(
             ServoParams(
                 wn_radps=_scalar(m, "servo_wn_radps"),
@@ -261,17 +254,22 @@ class Plant:
         self._k_act = np.array([*self._act_steer, *self._act_steer_rate, *self._act_drive],
                                dtype=np.int64)
         self._spin_lr = (int(self._spin_dof[2]), int(self._spin_dof[3]))
-        if compiled:  # the compiled kernels loaded now, never in the loop
-            PLANT_KERNELS.load()
+        PLANT_KERNELS.load()  # the compiled kernels loaded now, never in the loop
         self._sav = sav
         # A period's physics steps in one compiled loop (testbed.plant.period_compiled), over
-        # MuJoCo's arrays and the low level's state arrays, all updated in place; None: one
-        # step at a time from Python (_substep, its reference).
-        self._steps = mujoco_steps() if compiled else None
+        # MuJoCo's arrays and the low level's state arrays, all updated in place. It calls
+        # MuJoCo's C functions through the addresses of mjModel and mjData (their private
+        # ``_address``: the one place the plant leaves MuJoCo's public API), which measured
+        # 1.6x less CPU per period than calling mj_step1 and mj_step2 from Python around the
+        # same kernels (docs/plant.md). None where MuJoCo's library or those addresses are
+        # not found: one step at a time through the public API (_substep), the same kernels
+        # in the same order, bit for bit.
+        addresses = tuple(getattr(x, "_address", None) for x in (m, self.data))
+        self._steps = mujoco_steps() if None not in addresses else None
         self.period_loop = "compiled" if self._steps is not None else "per step"
         if self._steps is not None:
             d, sv, dr = self.data, self.servo, self.drive
-            self._ptrs = (int(m._address), int(d._address))
+            self._ptrs = (int(addresses[0]), int(addresses[1]))
             self._k_args = (
                 d.qvel, d.xpos, d.xmat, d.xipos, d.sensordata, int(self._touch.start),
                 int(self._chassis), self._k_bodies, self._k_spins, self._k_poly, self._k_lims,
@@ -399,7 +397,8 @@ class Plant:
         return self.state()
 
     def _advance(self, n: int) -> None:
-        """``n`` physics steps with the held command: in one compiled loop, or one by one."""
+        """``n`` physics steps with the held command: in one compiled loop, or one by one
+        through MuJoCo's public API."""
         if self._steps is not None:
             a_cmd, w_cmd = self._cmd
             run_period(n, self._steps[0], self._steps[1], self._ptrs[0], self._ptrs[1],
@@ -409,81 +408,21 @@ class Plant:
             self._substep()
 
     def _substep(self) -> None:
+        """One physics step: mj_step1, the tyre forces and the low level (compiled kernels),
+        mj_step2 (module docstring)."""
         m, d = self.model, self.data
         a_cmd, w_cmd = self._cmd
         mujoco.mj_step1(m, d)
-        if self.compiled:
-            if self._sav:
-                apply_tyres(
-                    d.qvel, d.xpos, d.xmat, d.xipos, d.sensordata[self._touch], self._chassis,
-                    self._k_bodies, self._k_spins, self._k_poly, self._k_lims, self._k_patch,
-                    d.xfrc_applied)
-            sv, dr, qv = self.servo, self.drive, d.qvel
-            lowlevel_step(a_cmd, w_cmd, qv[self._spin_lr[0]], qv[self._spin_lr[1]], sv.x,
-                          sv._delay.buf, sv._delay.index, self._k_sp, dr.x, dr._delay.buf,
-                          dr._delay.index, self._k_dp, self._k_geom, d.ctrl, self._k_act)
-            mujoco.mj_step2(m, d)
-            return
-        # The readable reference of the two kernels (compiled=False).
         if self._sav:
-            self._apply_tyres()
-        delta = self.servo.step(w_cmd)
-        dl, dr = ackermann(delta, self.wheelbase_m, self.track_m)
-        ctrl = d.ctrl
-        sl, sr = self._act_steer
-        # Rate feed-forward: the wheel angles' change over this step.
-        ctrl[self._act_steer_rate[0]] = (dl - ctrl[sl]) / self.dt
-        ctrl[self._act_steer_rate[1]] = (dr - ctrl[sr]) / self.dt
-        ctrl[sl] = dl
-        ctrl[sr] = dr
-        spin = d.qvel[self._spin_dof]
-        tl, tr = self.drive.step(a_cmd, float(spin[2]), float(spin[3]), delta)
-        d.ctrl[self._act_drive[0]] = tl
-        d.ctrl[self._act_drive[1]] = tr
+            apply_tyres(
+                d.qvel, d.xpos, d.xmat, d.xipos, d.sensordata[self._touch], self._chassis,
+                self._k_bodies, self._k_spins, self._k_poly, self._k_lims, self._k_patch,
+                d.xfrc_applied)
+        sv, dr, qv = self.servo, self.drive, d.qvel
+        lowlevel_step(a_cmd, w_cmd, qv[self._spin_lr[0]], qv[self._spin_lr[1]], sv.x,
+                      sv._delay.buf, sv._delay.index, self._k_sp, dr.x, dr._delay.buf,
+                      dr._delay.index, self._k_dp, self._k_geom, d.ctrl, self._k_act)
         mujoco.mj_step2(m, d)
-
-    def _apply_tyres(self) -> None:
-        """Identified tyre forces at the contact patches (testbed/plant/tyres.py), as xfrc_applied:
-        the readable reference of the compiled kernel (``compiled=False``).
-
-        The hot path of the ``sav`` plant: MuJoCo's arrays are read once as lists and the four
-        wheels computed in plain floats (numpy on 4 x 3 arrays costs several times more).
-        """
-        d = self.data
-        qv = d.qvel.tolist()
-        xpos = d.xpos.tolist()
-        xmat = d.xmat.tolist()
-        xipos = d.xipos.tolist()
-        f_z = d.sensordata[self._touch].tolist()
-        c = self._chassis
-        r = xmat[c]
-        wx, wy, wz = qv[3], qv[4], qv[5]  # free joint: angular velocity in the body frame
-        ox = r[0] * wx + r[1] * wy + r[2] * wz
-        oy = r[3] * wx + r[4] * wy + r[5] * wz
-        oz = r[6] * wx + r[7] * wy + r[8] * wz
-        cx, cy, cz = xpos[c]
-        rad = self.wheel_radius_m
-        out = self._xfrc
-        for k in range(4):
-            b = self._wheel_body_list[k]
-            px, py, pz = xpos[b]
-            rx, ry, rz = px - cx, py - cy, pz - cz
-            vx = qv[0] + oy * rz - oz * ry
-            vy = qv[1] + oz * rx - ox * rz
-            m = xmat[b]
-            fz = f_z[k]
-            if self._patch is not None:
-                pcx, pcy, ptx, pty, hw, sc = self._patch
-                if abs((px - pcx) * ptx + (py - pcy) * pty) < hw:
-                    fz *= sc  # the friction circle mu F_z shrinks on the patch
-            fx, fy = wheel_force(
-                self.tyres, k < 2, vx, vy, m[1], m[4], qv[self._spin_dof_list[k]], fz
-            )
-            # Torque of the force at the contact patch (R below the centre) about the CoM.
-            ix, iy, iz = xipos[b]
-            ax, ay, az = px - ix, py - iy, pz - rad - iz
-            out[k] = (fx, fy, 0.0, -az * fy, az * fx, ax * fy - ay * fx)
-        d.xfrc_applied[self._wheel_body] = out
 
     def _check(self) -> None:
         d = self.data

@@ -17,6 +17,10 @@ a (m/s^2) and a steering rate w_delta (rad/s). Between ticks, at every physics s
 
 The ``ideal`` preset keeps the limits but has no delays and no servo dynamics: the wheels follow
 delta_sp at once.
+
+These classes hold the parameters and the state; each physics step is computed by the compiled
+kernel :mod:`testbed.plant.lowlevel_compiled` (its plain Python twin is the tests' oracle,
+tests/oracles/plant.py).
 """
 
 from __future__ import annotations
@@ -30,8 +34,8 @@ import numpy as np
 class DelayLine:
     """A pure delay of ``n`` samples (a ring buffer); ``n = 0`` passes values through.
 
-    The buffer and its index are numpy arrays, updated in place, so that the compiled low
-    level (testbed.plant.lowlevel_compiled) advances the same state as this reference."""
+    The buffer and its index are numpy arrays, updated in place by the compiled low level
+    (testbed.plant.lowlevel_compiled)."""
 
     def __init__(self, n: int, value: float = 0.0) -> None:
         self.n = int(n)
@@ -41,16 +45,6 @@ class DelayLine:
     def reset(self, value: float) -> None:
         self.buf[:] = float(value)
         self.index[0] = 0
-
-    def push(self, value: float) -> float:
-        """Store ``value`` and return the one stored ``n`` samples ago."""
-        if self.n == 0:
-            return value
-        i = int(self.index[0])
-        out = float(self.buf[i])
-        self.buf[i] = value
-        self.index[0] = (i + 1) % self.n
-        return out
 
 
 def ackermann(delta: float, wheelbase: float, track: float) -> tuple[float, float]:
@@ -140,32 +134,6 @@ class SteeringServo:
         return np.array([p.w_max_radps, p.delta_max_rad, a00, a01, a10, a11, b0, b1,
                          1.0 if self.dynamics else 0.0, self.dt, float(self._delay.n)])
 
-    def step(self, w_cmd: float) -> float:
-        """Advance one physics step with the commanded rate (rad/s); return delta (rad)."""
-        p, dt, x = self.p, self.dt, self.x
-        w = min(max(w_cmd, -p.w_max_radps), p.w_max_radps)
-        setpoint = min(max(float(x[0]) + w * dt, -p.delta_max_rad), p.delta_max_rad)
-        x[0] = setpoint
-        u = self._delay.push(setpoint)
-        delta, rate = float(x[1]), float(x[2])
-        if not self.dynamics:
-            x[2] = (u - delta) / dt
-            x[1] = u
-            return u
-        (a00, a01), (a10, a11) = self._ad
-        b0, b1 = self._bd
-        d_new = a00 * delta + a01 * rate + b0 * u
-        r_new = a10 * delta + a11 * rate + b1 * u
-        # Rate and angle limits of the servo's output.
-        step_max = p.w_max_radps * dt
-        d_new = min(max(d_new, delta - step_max), delta + step_max)
-        r_new = min(max(r_new, -p.w_max_radps), p.w_max_radps)
-        if abs(d_new) >= p.delta_max_rad:
-            d_new = math.copysign(p.delta_max_rad, d_new)
-            r_new = 0.0
-        x[1], x[2] = d_new, r_new
-        return d_new
-
 
 @dataclass(frozen=True)
 class DriveParams:
@@ -222,27 +190,3 @@ class DriveESC:
         return np.array([p.a_max_mps2, self._v_top, p.wheelbase_m, p.track_m, p.wheel_radius_m,
                          self._ff, p.kp_vs, p.ki_v, p.supply_V, self._gk, p.motor_R_ohm,
                          self.dt, float(self._delay.n)])
-
-    def step(
-        self, a_cmd: float, omega_l: float, omega_r: float, delta: float
-    ) -> tuple[float, float]:
-        """Advance one physics step; return the rear wheel torques (N m), left and right."""
-        p, dt, x = self.p, self.dt, self.x
-        a = min(max(a_cmd, -p.a_max_mps2), p.a_max_mps2)
-        setpoint = min(max(float(x[0]) + a * dt, 0.0), self._v_top)
-        x[0] = setpoint
-        v_sp = self._delay.push(setpoint)
-        k = math.tan(delta) / p.wheelbase_m
-        half = 0.5 * p.track_m * k
-        w0 = v_sp / p.wheel_radius_m
-        out = []
-        for j, (w_sp, w) in enumerate(((w0 * (1.0 - half), omega_l), (w0 * (1.0 + half), omega_r))):
-            err = w_sp - w
-            v_unsat = self._ff * w_sp + p.kp_vs * err + float(x[1 + j])
-            volt = min(max(v_unsat, -p.supply_V), p.supply_V)
-            if volt == v_unsat:  # anti-windup: integrate only while the voltage is not clipped
-                x[1 + j] += p.ki_v * err * dt
-            if w <= 0.0:  # no reverse: a stopped wheel gets no negative current
-                volt = max(volt, self._gk * w)
-            out.append(self._gk * (volt - self._gk * w) / p.motor_R_ohm)
-        return out[0], out[1]

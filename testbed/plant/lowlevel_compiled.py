@@ -1,10 +1,10 @@
 """The plant's low level between two MuJoCo half-steps, compiled (numba): servo, Ackermann, ESC.
 
-The same arithmetic, in the same order, as :class:`testbed.plant.lowlevel.SteeringServo`,
-:func:`~testbed.plant.lowlevel.ackermann` and :class:`~testbed.plant.lowlevel.DriveESC` (the
-readable reference, which tests/test_plant.py compares this with), advancing *their* state
-arrays in place (``x`` and the delay lines' buffers and indices), so that either path can run
-at any step and resets stay the Python objects' own. Compiled as :mod:`mpc.native` kernels and
+The code of :class:`testbed.plant.lowlevel.SteeringServo`,
+:func:`~testbed.plant.lowlevel.ackermann` and :class:`~testbed.plant.lowlevel.DriveESC` at every
+physics step (their plain Python twin is the tests' oracle, tests/oracles/plant.py), advancing
+*their* state arrays in place (``x`` and the delay lines' buffers and indices), so that resets
+stay the Python objects' own. Compiled as :mod:`mpc.native` kernels and
 loaded when a plant is built: no compilation happens inside a control loop.
 """
 

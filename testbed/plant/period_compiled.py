@@ -2,8 +2,9 @@
 
 Each physics step of the plant is MuJoCo's ``mj_step1``, the tyre forces and the low level
 (servo, Ackermann, ESC) written between the two half-steps, then ``mj_step2``:
-:meth:`testbed.plant.car.Plant._substep` does that one step at a time from Python, and is this
-loop's readable reference (tests/test_plant.py holds the two to the same bits). Here the 50
+:meth:`testbed.plant.car.Plant._substep` does that one step at a time from Python through
+MuJoCo's public API (where its library is not found; tests/test_plant.py holds the two to the
+same bits). Here the 50
 steps of a 0.1 s period run in one call: MuJoCo's two half-steps are called through their C
 entry points in the ``libmujoco`` the ``mujoco`` package ships, by their addresses (found
 through ctypes in this process and passed in as integers, called through

@@ -18,12 +18,16 @@ roll freely, so their sigma stays near zero.
 The force (F_long, F_lat) is kept inside the friction circle mu F_z. F_z is the wheel's normal
 load from MuJoCo's contact, taken from the previous physics step. A wheel off the ground carries
 no force.
+
+The forces are computed by the compiled kernel :mod:`testbed.plant.tyres_compiled` (its plain
+Python twin is the tests' oracle, tests/oracles/plant.py); this module holds their parameters.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -38,44 +42,12 @@ class TyreParams:
     stiffness_scale: float = 1.0  # perturbations (issue 8) scale both stiffnesses
     friction_scale: float = 1.0
 
-
-def _poly(c: tuple[float, float, float], v: float) -> float:
-    return (c[0] * v + c[1]) * v + c[2]
-
-
-def wheel_force(
-    p: TyreParams,
-    front: bool,
-    vx: float,
-    vy: float,
-    ax: float,
-    ay: float,
-    omega: float,
-    f_z: float,
-) -> tuple[float, float]:
-    """World-frame horizontal force (N) on one wheel's contact patch (module docstring).
-
-    (vx, vy): world velocity of the wheel centre (m/s); (ax, ay): horizontal part of its spin
-    axis in the world frame; omega: spin (rad/s, positive rolls forward); f_z: normal load (N).
-    Plain floats: this runs four times per physics step.
-    """
-    # Forward direction: axle x up, on the (flat) ground plane; lateral = up x forward.
-    n = math.hypot(ax, ay)
-    if n < 1e-9 or f_z <= 0.0:
-        return 0.0, 0.0
-    fx, fy = ay / n, -ax / n
-    v_long = vx * fx + vy * fy
-    v_lat = -vx * fy + vy * fx
-    speed = abs(v_long)
-    v_den = max(speed, p.v_blend_mps)
-    lo, hi = p.v_identified_mps
-    v_s = min(max(speed, lo), hi)
-    c_axle = _poly(p.c_front if front else p.c_rear, v_s)
-    f_lat = 0.5 * p.stiffness_scale * c_axle * -math.atan2(v_lat, v_den)
-    f_long = p.stiffness_scale * _poly(p.c_slip, v_s) * (omega * p.wheel_radius_m - v_long) / v_den
-    f_max = p.mu * p.friction_scale * f_z
-    norm = math.hypot(f_lat, f_long)
-    if norm > f_max:
-        f_lat *= f_max / norm
-        f_long *= f_max / norm
-    return f_long * fx - f_lat * fy, f_long * fy + f_lat * fx
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The numbers the compiled kernel needs (testbed.plant.tyres_compiled.apply_tyres):
+        the three stiffness polynomials as rows, and (v_lo, v_hi, v_blend, mu friction_scale,
+        stiffness_scale, R)."""
+        poly = np.array([self.c_front, self.c_rear, self.c_slip], dtype=float)
+        lims = np.array([*self.v_identified_mps, self.v_blend_mps,
+                         self.mu * self.friction_scale, self.stiffness_scale,
+                         self.wheel_radius_m])
+        return poly, lims

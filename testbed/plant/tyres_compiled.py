@@ -1,8 +1,8 @@
 """The tyre forces of :mod:`testbed.plant.tyres`, compiled (numba), for the `sav` plant's hot path.
 
-The same formulas as :func:`testbed.plant.tyres.wheel_force` and the plant's
-``_apply_tyres`` (the readable reference, which tests/test_plant.py compares this with), for
-the four wheels at once, reading MuJoCo's arrays in place and writing ``xfrc_applied``. It is
+The code of the tyre model of :mod:`testbed.plant.tyres` (its plain Python twin is the tests'
+oracle, tests/oracles/plant.py, which tests/test_plant.py compares this with), for the four
+wheels at once, reading MuJoCo's arrays in place and writing ``xfrc_applied``. It is
 an :mod:`mpc.native` kernel (compiled ahead of time into an extension module kept in the
 user's cache) and loaded when a plant is built, so that no compilation ever
 happens inside the control loop.
