@@ -52,6 +52,7 @@ import numpy as np
 
 from testbed import version as project_version
 from testbed.csvio import MAX_FILE_BYTES, InputError, read_bounded
+from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS
 
 MAX_CELLS = 100_000
 MAX_SAMPLES = 10_000
@@ -221,8 +222,9 @@ def load_campaign(path: Path) -> Campaign:
             where, "controllers", _as_list(doc.get("controllers", ["lpv", "nmpc"])), (str,)))))
     except Exception as exc:  # an unknown or repeated name
         raise where.error("controllers", str(exc).split(": ", 1)[-1]) from None
-    plants = _typed(where, "plant", _as_list(doc.get("plant", "sav")), (str,),
-                    check=lambda p: None if p in ("sav", "ideal") else "choose sav or ideal")
+    plants = _typed(where, "plant", _as_list(doc.get("plant", DEFAULT_PLANT)), (str,),
+                    check=lambda p: None if p in PLANT_PRESETS else
+                    f"choose {' or '.join(PLANT_PRESETS)}")
     params = _typed(where, "params", _as_list(doc.get("params", "tuned")), (str,),
                     check=lambda p: None if p in PRESETS else
                     f"unknown parameter set; choose from {', '.join(PRESETS)}")

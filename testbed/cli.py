@@ -23,6 +23,7 @@ from testbed.argtypes import (
 from testbed.atomic import WriteError
 from testbed.controllers import UnknownControllerError
 from testbed.csvio import InputError
+from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS, plant_help
 from testbed.reference_options import add_reference_options, check_scenario_options, load
 from testbed.scenarios import SCENARIOS, UnknownScenarioError, scenario
 from testbed.signals import handling
@@ -82,9 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--inputs", type=Path, required=True, metavar="FILE")
     p.add_argument("--out", type=Path, required=True, metavar="FILE")
-    p.add_argument("--plant", choices=["sav", "ideal"], default="sav",
-                   help="sav: identified tyres, servo and motor dynamics (default); ideal: "
-                        "MuJoCo friction, no delays")
+    p.add_argument("--plant", choices=list(PLANT_PRESETS), default=DEFAULT_PLANT,
+                   help=plant_help())
     p.add_argument("--speed", type=non_negative_float, default=0.0, metavar="MPS",
                    help="initial speed (default 0: at rest)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
@@ -135,9 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_reference_options(p)
     p.add_argument("--controllers", default="lpv,nmpc", metavar="LIST",
                    help=f"comma separated (default lpv,nmpc). {ctrl_help}")
-    p.add_argument("--plant", choices=["sav", "ideal"], default="sav",
-                   help="sav: identified tyres, servo and motor dynamics (default); ideal: "
-                        "MuJoCo friction, no delays")
+    p.add_argument("--plant", choices=list(PLANT_PRESETS), default=DEFAULT_PLANT,
+                   help=plant_help())
     p.add_argument("--latency", type=latency, default="none", metavar="none|measured|MS",
                    help="computation delay: none (default), measured (the step time), or a "
                         "fixed number of milliseconds")
@@ -205,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", choices=list(SCENARIOS), default="paper")
     p.add_argument("--controllers", default=None, metavar="LIST",
                    help="comma separated (default: all)")
-    p.add_argument("--plant", choices=["sav", "ideal"], default="sav")
+    p.add_argument("--plant", choices=list(PLANT_PRESETS), default=DEFAULT_PLANT,
+                   help=plant_help())
     p.add_argument("--repeats", type=positive_int, default=3, metavar="N")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
@@ -414,7 +414,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from testbed.runcmd import run_command
 
-    return run_command(args)
+    return run_command(args, vars(build_parser().parse_args(["run"])))
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:

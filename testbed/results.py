@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
@@ -24,8 +24,15 @@ from testbed.provenance import environment
 from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
 from testbed.smoothness import reference_demand
 
-if TYPE_CHECKING:
-    from testbed.figure_workers import FigureWorkers
+
+class FigureJobs(Protocol):
+    """What :func:`write_figures_and_replay` asks of helpers that draw the figures
+    (:class:`testbed.figure_workers.FigureWorkers` is one)."""
+
+    def submit(self, rows: dict[str, list], out_dir: Path, title: str, bounds: dict | None,
+               statuses: dict[str, tuple[str, str]]) -> None: ...
+
+    def collect(self) -> list[str]: ...
 
 def build_summary(
     scenario: str, traj: Trajectory, source: str, runs: dict[str, ControllerRun],
@@ -192,7 +199,7 @@ def compare_runs(a: Path, b: Path) -> list[str]:
 def write_figures_and_replay(
     out: Path, traj: Trajectory, runs: dict[str, ControllerRun], title: str,
     plots: bool = True, replay: bool = True, bounds: dict[str, float] | None = None,
-    workers: FigureWorkers | None = None,
+    workers: FigureJobs | None = None,
 ) -> list[str]:
     """Figures and replay; returns what could not be made (never raises for them).
     ``bounds`` is summary.json's (lost-track bounds, soft error box); ``workers``, helper

@@ -33,15 +33,16 @@ def _warn(message: str) -> None:
     print(f"testbed run: warning: {message}", file=sys.stderr)
 
 
-def experiment_from_args(args: argparse.Namespace):
-    """The Experiment `testbed run`'s options describe (or the one ``--from DIR`` recorded)."""
+def experiment_from_args(args: argparse.Namespace, run_defaults: dict):
+    """The Experiment `testbed run`'s options describe (or the one ``--from DIR`` recorded);
+    ``run_defaults``: the command line's defaults of `testbed run`."""
     from testbed.controllers import parse_controllers
     from testbed.experiment import REFERENCE_OPTIONS, Experiment
     from testbed.perturb import parse as parse_perturb
     from testbed.reference_options import check_scenario_options
 
     if args.from_dir is not None:
-        return experiment_from_folder(args)
+        return experiment_from_folder(args, run_defaults)
     check_scenario_options(args)
     pert = parse_perturb(args.perturb)
     ref_opts = {k: getattr(args, k) for k, d in REFERENCE_OPTIONS.items()
@@ -61,16 +62,14 @@ SHAPING = ("scenario", "trajectory", "perturb", "duration", "no_compensation", "
            "plant", "params", "latency", "seed", "compensate_plugins")
 
 
-def experiment_from_folder(args: argparse.Namespace):
+def experiment_from_folder(args: argparse.Namespace, run_defaults: dict):
     """The Experiment recorded in a result folder's summary.json, its reference file taken
-    from the folder's own copy."""
-    from testbed.cli import build_parser
+    from the folder's own copy. ``run_defaults``: the command line's own defaults (so that
+    the two cannot drift apart), against which an option given beside ``--from`` is found."""
     from testbed.csvio import InputError, read_json
     from testbed.experiment import REFERENCE_OPTIONS, Experiment
     from testbed.provenance import version_changes
 
-    # The command line's own defaults, so that the two cannot drift apart.
-    run_defaults = vars(build_parser().parse_args(["run"]))
     shaping = (*SHAPING, *REFERENCE_OPTIONS)
     given = ["--" + k.replace("_", "-") for k in shaping
              if getattr(args, k, run_defaults[k]) != run_defaults[k]]
@@ -100,14 +99,15 @@ def experiment_from_folder(args: argparse.Namespace):
 INPUT_COPY = "input.csv"  # the run's reference file, copied into its folder
 
 
-def run_command(args: argparse.Namespace) -> int:
-    """`testbed run` (module docstring); returns the exit code."""
+def run_command(args: argparse.Namespace, run_defaults: dict) -> int:
+    """`testbed run` (module docstring), with the command line's defaults of its options;
+    returns the exit code."""
     from testbed.controllers import parse_controllers
     from testbed.csvio import MAX_FILE_BYTES, read_bounded
     from testbed.experiment import build_reference
     from testbed.outdir import claim
 
-    exp = experiment_from_args(args)
+    exp = experiment_from_args(args, run_defaults)
     parse_controllers(",".join(exp.controllers))  # an unknown name is exit 2 before the folder
     reference = build_reference(exp)
     # The reference file is copied into the folder (so that --from can repeat the run); read

@@ -131,4 +131,5 @@ def test_command_line_repeats_the_experiment(exp):
 
     argv = shlex.split(command_line(exp))
     assert argv[:2] == ["testbed", "run"]
-    assert experiment_from_args(build_parser().parse_args(argv[1:])) == exp
+    defaults = vars(build_parser().parse_args(["run"]))
+    assert experiment_from_args(build_parser().parse_args(argv[1:]), defaults) == exp

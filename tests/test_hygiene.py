@@ -129,17 +129,22 @@ def test_mpc_imports_with_mujoco_and_matplotlib_blocked():
 
 def test_no_import_runs_back_up_and_none_loops():
     """The layers: mpc imports nothing of testbed or scripts, testbed nothing of scripts;
-    and the module-level imports within the project form no cycle."""
+    and the imports within the project form no cycle: those at module level, inside
+    functions and for type checking alike (a cycle through a function-local import is still
+    two modules that need each other)."""
     repo = Path(__file__).resolve().parents[1]
     graph: dict[str, set[str]] = {}
+    known = {m for package in PACKAGES for m in _modules(package)}
     for package in PACKAGES:
         for m in _modules(package):
             path = repo.joinpath(*m.split("."))
             path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
             deps = set()
-            for node in ast.parse(path.read_text()).body:  # module level only
+            for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                    deps.add(node.module)
+                    # "from mpc import qp_build" names the module mpc.qp_build
+                    subs = {f"{node.module}.{a.name}" for a in node.names} & known
+                    deps.update(subs or {node.module})
                 elif isinstance(node, ast.Import):
                     deps.update(a.name for a in node.names)
             graph[m] = {d for d in deps if d.split(".")[0] in ("mpc", "testbed", "scripts")}
