@@ -4,6 +4,7 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 
 - :mod:`testbed.plant`: the MuJoCo plant, its low level, tyres, validation and open loop.
 - :mod:`testbed.plant_names`: the plant presets' names and descriptions, the one table of them.
+- :mod:`testbed.limits`: the bounds of an experiment's options, the one table of them.
 - :mod:`testbed.perturb`: seeded faults and changes to the plant (``--perturb``).
 - :mod:`testbed.grip`: the grip a reference asks of the perturbed plant, and the warning.
 - :mod:`testbed.scenarios`: the built-in scenarios.

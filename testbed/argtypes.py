@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from testbed.limits import LATENCY_WORDS, Limit, latency_problem
+
 
 def finite_float(text: str, zero_ok: bool) -> float:
     """A finite float above zero (or at least zero); argparse's one-line error otherwise."""
@@ -27,23 +29,35 @@ def non_negative_float(text: str) -> float:
 
 
 def latency(text: str) -> str | float:
-    if text in ("none", "measured"):
+    """none, measured or milliseconds within testbed.limits.LATENCY_MS."""
+    if text in LATENCY_WORDS:
         return text
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"none, measured or a number of milliseconds, not {text!r}") from None
-    if not 0.0 <= v < 1e5:
-        raise argparse.ArgumentTypeError(f"a latency in ms from 0 to 1e5, not {text!r}")
+        raise argparse.ArgumentTypeError(latency_problem(text)) from None
+    problem = latency_problem(v)
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
     return v
 
 
-def fraction(text: str) -> float:
-    v = finite_float(text, zero_ok=False)
-    if v > 1.0:
-        raise argparse.ArgumentTypeError(f"a fraction in (0, 1], not {text!r}")
-    return v
+def limited(limit: Limit):
+    """A number (or whole number) within ``limit``, one of testbed.limits' table: the same
+    bounds and words as the campaign loader's and Experiment.check's."""
+    def parse(text: str):
+        try:
+            v = int(text) if limit.integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"not a {'whole number' if limit.integer else 'number'}: {text!r}") from None
+        problem = limit.problem(v)
+        if problem:
+            raise argparse.ArgumentTypeError(problem)
+        return v
+
+    parse.__name__ = limit.what
+    return parse
 
 
 def _whole(text: str, low: int, what: str) -> int:

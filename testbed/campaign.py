@@ -52,19 +52,18 @@ import numpy as np
 
 from testbed import version as project_version
 from testbed.csvio import MAX_FILE_BYTES, InputError, read_bounded
+from testbed.limits import DURATION_S, SEED, latency_problem
 from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS
+from testbed.reference_options import FILE_OPTIONS, reference_option_problem
 
 MAX_CELLS = 100_000
 MAX_SAMPLES = 10_000
 TOP_KEYS = {"name", "scenarios", "trajectories", "controllers", "plant", "params", "latency",
             "duration_s", "compensation", "seeds", "repeats", "perturb", "perturbations",
             "sample", "compensate_plugins"}
-# The file options' ranges (testbed.reference_options bounds the same options on the command
-# line); speed, smoothing and safety must be above the lower end.
-OPTION_RANGES = {"speed": (0.0, 1e3), "scale": (1e-6, 1e6), "laps": (1, 1000),
-                 "smoothing": (0.0, 1e3), "safety": (0.0, 1.0)}
-TRAJECTORY_KEYS = {"file", "speed", "speed_profile", "scale", "laps", "smoothing", "safety",
-                   "closed", "rest", "lower_speed"}
+# A [[trajectories]] table: its file and the options that shape it (the command line's,
+# testbed.reference_options.FILE_OPTIONS, with the bounds of testbed.limits).
+TRAJECTORY_KEYS = {"file", *FILE_OPTIONS}
 
 
 @dataclass(frozen=True)
@@ -152,7 +151,7 @@ def load_campaign(path: Path) -> Campaign:
     from mpc.params import PRESETS
     from testbed.controllers import parse_controllers
     from testbed.experiment import Experiment, build_reference
-    from testbed.perturb import _LIMITS, Perturbation
+    from testbed.perturb import LIMITS, Perturbation, fault_problem
     from testbed.scenarios import SCENARIOS
 
     path = Path(path)
@@ -201,17 +200,9 @@ def load_campaign(path: Path) -> Campaign:
             raise where.error("file", str(exc), "trajectories", i) from None
         opts = {k: v for k, v in t.items() if k != "file"}
         for k, v in opts.items():
-            kinds = {"speed_profile": bool, "closed": bool, "lower_speed": bool,
-                     "rest": str, "laps": int}.get(k, (int, float))
-            if (isinstance(v, bool) and kinds is not bool) or not isinstance(v, kinds):
-                raise where.error(k, f"{v!r} has the wrong type", "trajectories", i)
-            lo, hi = OPTION_RANGES.get(k, (None, None))
-            open_low = k in ("speed", "smoothing", "safety")
-            if lo is not None and not (lo < v <= hi if open_low else lo <= v <= hi):
-                bracket = "(" if open_low else "["
-                raise where.error(k, f"{v} is outside {bracket}{lo}, {hi}]", "trajectories", i)
-        if "rest" in opts and opts["rest"] not in ("start", "end", "both"):
-            raise where.error("rest", "must be start, end or both", "trajectories", i)
+            problem = reference_option_problem(k, v)
+            if problem:
+                raise where.error(k, problem, "trajectories", i)
         references.append(({"trajectory": str(f), "reference_options": opts}, content,
                            {"reference": f.stem}, i))
     if not references:
@@ -229,11 +220,11 @@ def load_campaign(path: Path) -> Campaign:
                     check=lambda p: None if p in PRESETS else
                     f"unknown parameter set; choose from {', '.join(PRESETS)}")
     latencies = _typed(where, "latency", _as_list(doc.get("latency", "none")), (str, int, float),
-                       check=_latency_problem)
+                       check=latency_problem)
     durations: list = ["default"]
     if "duration_s" in doc:
         durations = _typed(where, "duration_s", _as_list(doc["duration_s"]), (int, float),
-                           check=lambda d: None if 0 < d <= 3600 else "must be in (0, 3600] s")
+                           check=DURATION_S.problem)
     comps = _typed(where, "compensation", _as_list(doc.get("compensation", True)), (bool,))
     wrap_plugins = doc.get("compensate_plugins", False)  # docs/controllers.md; not a factor
     if not isinstance(wrap_plugins, bool):
@@ -246,8 +237,7 @@ def load_campaign(path: Path) -> Campaign:
             raise where.error("repeats", f"must be an integer in [1, {MAX_SAMPLES}]")
         seeds = list(range(r))
     else:
-        seeds = _typed(where, "seeds", _as_list(doc.get("seeds", 0)), (int,),
-                       check=lambda s: None if 0 <= s < 2**32 else "must be in [0, 2^32)")
+        seeds = _typed(where, "seeds", _as_list(doc.get("seeds", 0)), (int,), check=SEED.problem)
     # ---------------------------------------------------------------- faults
     pert = doc.get("perturb", {})
     if not isinstance(pert, dict):
@@ -259,7 +249,7 @@ def load_campaign(path: Path) -> Campaign:
             raise where.error(k, f"unknown fault; choose from {', '.join(keys)}", "perturb")
         kinds = (int,) if k == "solver_max_iter" else (int, float)
         grid[k] = _typed(where, k, _as_list(v), kinds, "perturb",
-                         check=_range_check(k, _LIMITS[k]))
+                         check=lambda v, k=k: fault_problem(k, v))
     sets = _perturbation_sets(where, doc, keys, grid)
     sample = doc.get("sample", {})
     if not isinstance(sample, dict):
@@ -279,7 +269,7 @@ def load_campaign(path: Path) -> Campaign:
             if k in grid or any(k in fs for _, fs in sets):
                 raise where.error(k, "is both in [perturb] or [[perturbations]] and [sample]",
                                   "sample")
-            draws[k] = _distribution(where, k, v, _LIMITS[k])
+            draws[k] = _distribution(where, k, v, LIMITS[k])
         else:
             raise where.error(k, "unknown key; give n, seed and faults as {uniform = [lo, hi]} "
                                  "or {normal = [mean, sd]}", "sample")
@@ -303,7 +293,7 @@ def load_campaign(path: Path) -> Campaign:
                 raise where.error("scenarios", str(exc)) from None
             raise where.error("file", str(exc), "trajectories", idx) from None
     rng = np.random.default_rng(draw_seed)
-    sampled = [{k: _draw(rng, d, _LIMITS[k]) for k, d in draws.items()} for _ in range(n_draws)]
+    sampled = [{k: _draw(rng, d, LIMITS[k]) for k, d in draws.items()} for _ in range(n_draws)]
     version = project_version()
     swept = [k for k, n in zip(["reference", "plant", "params", "latency", "duration_s",
                                 "compensation", "seed", "sample", "perturbation"], sizes[:9],
@@ -337,7 +327,7 @@ def _perturbation_sets(where: _Where, doc: dict, keys: list[str], grid: dict
                        ) -> list[tuple[str, dict]]:
     """The ``[[perturbations]]`` design: (label, faults) per table, in order; one empty set
     (the nominal car) when there is none. A label names the faults, "nominal" for none."""
-    from testbed.perturb import _LIMITS
+    from testbed.perturb import fault_problem
 
     tables = doc.get("perturbations")
     if tables is None:
@@ -354,10 +344,9 @@ def _perturbation_sets(where: _Where, doc: dict, keys: list[str], grid: dict
             if k in grid:
                 raise where.error(k, "is both in [perturb] and [[perturbations]]",
                                   "perturbations", i)
-            kinds = (int,) if k == "solver_max_iter" else (int, float)
-            if (isinstance(v, bool)) or not isinstance(v, kinds):
+            if isinstance(v, list):
                 raise where.error(k, f"{v!r} is not a single number", "perturbations", i)
-            problem = _range_check(k, _LIMITS[k])(v)
+            problem = fault_problem(k, v)
             if problem:
                 raise where.error(k, problem, "perturbations", i)
             fs[k] = v
@@ -380,19 +369,6 @@ def cell_hash(exp, content: bytes | None, version: str, draw: int | None = None)
     blob = json.dumps({"experiment": d, "version": version, "draw": draw}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
-
-def _latency_problem(v) -> str | None:
-    if isinstance(v, str):
-        return None if v in ("none", "measured") else "must be none, measured or milliseconds"
-    return None if 0 <= v <= 1000 else "milliseconds must be in [0, 1000]"
-
-
-def _range_check(key: str, limits: tuple):
-    lo, hi = limits
-
-    def check(v) -> str | None:
-        return None if math.isfinite(v) and lo <= v <= hi else f"{v} is outside [{lo}, {hi}]"
-    return check
 
 
 def _distribution(where: _Where, key: str, v: Any, limits: tuple) -> tuple[str, float, float]:

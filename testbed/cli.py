@@ -15,14 +15,15 @@ from testbed import version
 from testbed.argtypes import (
     bounded,
     latency,
+    limited,
     non_negative_float,
     non_negative_int,
-    positive_float,
     positive_int,
 )
 from testbed.atomic import WriteError
 from testbed.controllers import UnknownControllerError
 from testbed.csvio import InputError
+from testbed.limits import DURATION_S, SEED
 from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS, plant_help
 from testbed.reference_options import add_reference_options, check_scenario_options, load
 from testbed.scenarios import SCENARIOS, UnknownScenarioError, scenario
@@ -140,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency", type=latency, default="none", metavar="none|measured|MS",
                    help="computation delay: none (default), measured (the step time), or a "
                         "fixed number of milliseconds")
-    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
+    p.add_argument("--duration", type=limited(DURATION_S), default=None, metavar="S",
                    help="run length; a controller that lasts it completes (default: until "
                         "each reaches the end of the reference, at most 1.25 times its "
                         "duration plus 2 s)")
@@ -148,8 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="result folder (default results/<scenario>-<UTC time>)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into an existing non-empty --out folder")
-    p.add_argument("--seed", type=non_negative_int, default=0,
-                   help="seed of noise and perturbations (0 or more)")
+    p.add_argument("--seed", type=limited(SEED), default=0,
+                   help=f"seed of noise and perturbations (a whole number in "
+                        f"{SEED.range_text()})")
     p.add_argument("--perturb", default=None, metavar="KEY=VALUE,...",
                    help="seeded faults: mass, inertia, tyre_stiffness, friction (scales), "
                         "patch (friction scale on a 2 m band at 40 %% of the reference), "
@@ -207,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plant", choices=list(PLANT_PRESETS), default=DEFAULT_PLANT,
                    help=plant_help())
     p.add_argument("--repeats", type=positive_int, default=3, metavar="N")
-    p.add_argument("--duration", type=positive_float, default=None, metavar="S")
+    p.add_argument("--duration", type=limited(DURATION_S), default=None, metavar="S")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
 

@@ -67,6 +67,71 @@ class Experiment:
         if unknown:
             raise InputError(f"experiment: unknown reference option(s) {sorted(unknown)}")
 
+    # ------------------------------------------------------------------ the checks
+    def problems(self) -> list[tuple[str, str]]:
+        """Every field that cannot be run as given, as (field, why): the kinds, the bounds
+        of testbed.limits and testbed.perturb.LIMITS, and the names of the scenario, plant,
+        parameter set, parameters and compensation settings. The command line's option types
+        and the campaign loader read the same tables, so they refuse the same values."""
+        from dataclasses import fields as dc_fields
+
+        from mpc.params import PRESETS, MPCParams
+        from testbed.limits import DURATION_S, SEED, latency_problem
+        from testbed.perturb import fault_problem
+        from testbed.plant_names import PLANT_PRESETS
+        from testbed.reference_options import reference_option_problem
+        from testbed.scenarios import SCENARIOS
+
+        out: list[tuple[str, str]] = []
+        if self.trajectory is None:
+            if self.scenario not in SCENARIOS:
+                out.append(("scenario", f"unknown scenario {self.scenario!r}; choose from "
+                                        f"{', '.join(SCENARIOS)}"))
+            if self.reference_options:
+                out.append(("reference_options", "a built-in scenario takes none"))
+        elif not isinstance(self.trajectory, str):
+            out.append(("trajectory", f"{self.trajectory!r} is not a file name"))
+        for k, v in self.reference_options.items():
+            why = reference_option_problem(k, v)
+            if why:
+                out.append((f"reference_options.{k}", why))
+        if not self.controllers or not all(isinstance(c, str) and c for c in self.controllers):
+            out.append(("controllers", f"{list(self.controllers)!r} is not a list of names"))
+        if self.params not in PRESETS:
+            out.append(("params", f"unknown parameter set {self.params!r}; choose from "
+                                  f"{', '.join(PRESETS)}"))
+        names = {f.name for f in dc_fields(MPCParams)}
+        out += [(f"params_changes.{k}", "unknown parameter") for k in self.params_changes
+                if k not in names]
+        if self.plant not in PLANT_PRESETS:
+            out.append(("plant", f"unknown plant {self.plant!r}; choose from "
+                                 f"{', '.join(PLANT_PRESETS)}"))
+        for name in ("compensation", "compensate_plugins"):
+            if not isinstance(getattr(self, name), bool):
+                out.append((name, f"{getattr(self, name)!r} is not true or false"))
+        settings = _compensation_settings()
+        out += [(f"compensation_changes.{k}", "unknown compensation setting")
+                for k in self.compensation_changes if k not in settings]
+        for k, v in self.perturb.items():
+            why = fault_problem(k, v)
+            if why:
+                out.append((f"perturb.{k}", why))
+        checks = (("latency", latency_problem(self.latency)),
+                  ("duration_s", None if self.duration_s is None
+                   else DURATION_S.problem(self.duration_s)),
+                  ("seed", SEED.problem(self.seed)))
+        out += [(name, why) for name, why in checks if why]
+        return out
+
+    def check(self, where: str = "experiment") -> Experiment:
+        """The experiment itself, or an InputError naming ``where``, the first field that
+        cannot be run as given and why (:meth:`problems`)."""
+        bad = self.problems()
+        if bad:
+            name, why = bad[0]
+            raise InputError(f"{where}: {name}: {why}")
+        return self
+
     # ------------------------------------------------------------------ plain data
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -82,9 +147,10 @@ class Experiment:
         if unknown:
             raise InputError(f"{where}: unknown field(s) {', '.join(unknown)}")
         try:
-            return cls(**d)
-        except TypeError as exc:
+            exp = cls(**d)
+        except (TypeError, AttributeError) as exc:  # a field of the wrong shape
             raise InputError(f"{where}: {exc}") from None
+        return exp.check(where)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True)
@@ -182,6 +248,16 @@ def command_line(exp: Experiment) -> str:
     return text
 
 
+def _compensation_settings() -> set[str]:
+    """The settings ``compensation_changes`` may change: the compensator's own parameters."""
+    import inspect
+
+    from mpc.compensation import DelayUndersteerCompensator
+
+    sig = inspect.signature(DelayUndersteerCompensator.__init__)
+    return set(sig.parameters) - {"self", "inner", "traj", "ts", "delta_max_rad", "w_max_radps"}
+
+
 def params_changes(params: MPCParams) -> dict[str, Any]:
     """How ``params`` differs from the preset it is named after (for an Experiment)."""
     from mpc.params import PRESETS
@@ -224,6 +300,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     from testbed.plant import Plant
     from testbed.runner import RunConfig, default_duration_s
 
+    exp.check()
     traj, name, source, (lost_y, lost_psi) = reference or build_reference(exp)
     names = parse_controllers(",".join(exp.controllers)) if build else []
     if exp.params not in PRESETS:

@@ -57,9 +57,23 @@ class Perturbation:
                 if getattr(self, f.name) != getattr(nominal, f.name)}
 
 
-_LIMITS = {"mass": (0.1, 10.0), "inertia": (0.1, 10.0), "tyre_stiffness": (0.05, 20.0),
+LIMITS = {"mass": (0.1, 10.0), "inertia": (0.1, 10.0), "tyre_stiffness": (0.05, 20.0),
            "friction": (0.01, 5.0), "patch": (0.01, 5.0), "delay_s": (0.0, 1.0),
            "noise": (0.0, 100.0), "offset_m": (-0.5, 0.5), "solver_max_iter": (1, 10**6)}
+
+
+def fault_problem(key: str, value: object) -> str | None:
+    """Why ``value`` is not a value of the fault ``key`` (unknown, not a number, outside
+    :data:`LIMITS`), or None: the check of a campaign's faults and of Experiment.check."""
+    if key not in LIMITS:
+        return f"unknown fault; choose from {', '.join(LIMITS)}"
+    whole = key == "solver_max_iter"
+    if isinstance(value, bool) or not isinstance(value, int if whole else (int, float)):
+        return f"{value!r} is not {'a whole number' if whole else 'a number'}"
+    lo, hi = LIMITS[key]
+    if not (math.isfinite(value) and lo <= value <= hi):
+        return f"{value} is outside [{lo}, {hi}]"
+    return None
 
 
 def parse(text: str | None) -> Perturbation:
@@ -83,7 +97,7 @@ def parse(text: str | None) -> Perturbation:
             v = int(val) if key == "solver_max_iter" else float(val)
         except ValueError:
             raise InputError(f"--perturb: {key}={val!r} is not a number") from None
-        lo, hi = _LIMITS[key]
+        lo, hi = LIMITS[key]
         if not (math.isfinite(v) and lo <= v <= hi):
             raise InputError(f"--perturb: {key}={val} is outside [{lo}, {hi}]")
         values[key] = v

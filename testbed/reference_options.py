@@ -6,11 +6,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from testbed.argtypes import bounded, fraction, positive_float, positive_int
+from testbed.argtypes import limited
 from testbed.csvio import InputError
-
-MAX_LAPS = 1000
-
+from testbed.limits import REFERENCE_LIMITS, REST
 
 # The options that shape a reference file, with their defaults: given with --scenario they
 # would do nothing, so they are refused there.
@@ -18,33 +16,51 @@ FILE_OPTIONS = {"scale": 1.0, "speed": None, "laps": 1, "lower_speed": False, "s
                 "speed_profile": False, "rest": None, "closed": False, "safety": 0.97}
 
 
+_FLAGS = ("speed_profile", "closed", "lower_speed")
+
+
+def reference_option_problem(key: str, value: object) -> str | None:
+    """Why ``value`` is not a value of the file option ``key`` (an unknown key, its kind, its
+    range: testbed.limits), or None."""
+    if key not in FILE_OPTIONS:
+        return f"unknown option; the options are {', '.join(sorted(FILE_OPTIONS))}"
+    if key in _FLAGS:
+        return None if isinstance(value, bool) else f"{value!r} is not true or false"
+    if key == "rest":
+        return None if value in (None, *REST) else f"must be {', '.join(REST)}, not {value!r}"
+    if key == "speed" and value is None:
+        return None  # the file's own speeds
+    return REFERENCE_LIMITS[key].problem(value)
+
+
 def add_reference_options(p: argparse.ArgumentParser) -> None:
     """The options that shape a --trajectory file, shared by `trajectory`, `run` and `certify`."""
-    p.add_argument("--scale", type=bounded(positive_float, 1e-6, 1e6, "a scale"),
+    p.add_argument("--scale", type=limited(REFERENCE_LIMITS["scale"]),
                    default=FILE_OPTIONS["scale"],
                    help="multiply x and y by F (e.g. 0.0667 for a full-size track at 1:15)")
-    p.add_argument("--speed", type=bounded(positive_float, 1e-6, 1e3, "a speed in m/s"),
+    p.add_argument("--speed", type=limited(REFERENCE_LIMITS["speed"]),
                    default=FILE_OPTIONS["speed"], metavar="MPS",
                    help="constant reference speed for a file without t_s or v_mps; with "
                         "--speed-profile, the speed cap")
     p.add_argument("--speed-profile", action="store_true",
                    help="compute the fastest speed profile within the car's limits (lateral "
                         "and longitudinal acceleration, steering rate and their changes)")
-    p.add_argument("--rest", choices=["start", "end", "both"], default=FILE_OPTIONS["rest"],
+    p.add_argument("--rest", choices=list(REST), default=FILE_OPTIONS["rest"],
                    help="with --speed-profile: start from rest, stop at the end, or both")
-    p.add_argument("--safety", type=fraction, default=FILE_OPTIONS["safety"], metavar="F",
+    p.add_argument("--safety", type=limited(REFERENCE_LIMITS["safety"]),
+                   default=FILE_OPTIONS["safety"], metavar="F",
                    help="with --speed-profile: the fraction of each limit the profile may use "
                         "(default 0.97; 0.7 keeps the lateral acceleration within 2.8 m/s^2)")
     p.add_argument("--closed", action="store_true",
                    help="the path is a loop (otherwise it is closed only when its last point "
                         "repeats its first within 1 mm)")
-    p.add_argument("--laps", type=bounded(positive_int, 1, MAX_LAPS, "laps"),
+    p.add_argument("--laps", type=limited(REFERENCE_LIMITS["laps"]),
                    default=FILE_OPTIONS["laps"],
                    metavar="N",
                    help="laps of a closed path")
     p.add_argument("--lower-speed", action="store_true",
                    help="lower the speed profile until the reference is feasible, and say so")
-    p.add_argument("--smoothing", type=bounded(positive_float, 1e-9, 1e3, "an RMS distance in m"),
+    p.add_argument("--smoothing", type=limited(REFERENCE_LIMITS["smoothing"]),
                    default=FILE_OPTIONS["smoothing"], metavar="M",
                    help="RMS distance (m) the smoothed path may keep from the points "
                         "(default 0.005)")

@@ -133,3 +133,58 @@ def test_command_line_repeats_the_experiment(exp):
     assert argv[:2] == ["testbed", "run"]
     defaults = vars(build_parser().parse_args(["run"]))
     assert experiment_from_args(build_parser().parse_args(argv[1:]), defaults) == exp
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"duration_s": -5}, "duration_s: -5 is outside (0, 86400]"),
+    ({"duration_s": "abc"}, "duration_s: 'abc' is not a number"),
+    ({"latency": -1000}, "latency: -1000 is outside [0, 100000]"),
+    ({"latency": "abc"}, "latency: none, measured or a number of milliseconds, not 'abc'"),
+    ({"seed": -1}, "seed: -1 is outside [0, 9223372036854775807]"),
+    ({"perturb": {"mass": 1e9}}, "perturb.mass: 1000000000.0 is outside [0.1, 10.0]"),
+    ({"perturb": {"wind": 3}}, "perturb.wind: unknown fault"),
+    ({"plant": "moon"}, "plant: unknown plant 'moon'; choose from sav, ideal"),
+    ({"params": "fast"}, "params: unknown parameter set 'fast'"),
+    ({"params_changes": {"horizont": 5}}, "params_changes.horizont: unknown parameter"),
+    ({"compensation_changes": {"gain": 2}}, "compensation_changes.gain: unknown compensation"),
+    ({"compensation": "yes"}, "compensation: 'yes' is not true or false"),
+    ({"scenario": "moon"}, "scenario: unknown scenario 'moon'"),
+    ({"reference_options": {"speed": 1.0}}, "reference_options: a built-in scenario takes none"),
+    ({"trajectory": "t.csv", "reference_options": {"laps": 0}},
+     "reference_options.laps: 0 is outside [1, 1000]"),
+    ({"controllers": []}, "controllers: [] is not a list of names"),
+], ids=lambda v: v if isinstance(v, str) else None)
+def test_a_recorded_experiment_is_held_to_the_command_lines_bounds(changes, field):
+    """A hand-edited summary.json (--from) or a Gymnasium constructor's experiment is refused
+    where the command line would refuse it: one line naming the file and the field; before,
+    a duration of -5 s "completed" with 0 steps and a mass of 1e9 ran."""
+    d = {**Experiment(controllers=("lpv",)).to_dict(), **changes}
+    with pytest.raises(InputError) as exc:
+        Experiment.from_dict(d, "run/summary.json")
+    assert str(exc.value).startswith(f"run/summary.json: {field}"), str(exc.value)
+    with pytest.raises(InputError, match=r"^experiment: "):
+        prepare(Experiment(**{**Experiment(controllers=("lpv",)).to_dict(), **changes}))
+
+
+@pytest.mark.parametrize("option, value", [("speed", 0.0), ("speed", 1001.0), ("scale", 2e6),
+                                           ("laps", 0), ("smoothing", 0.0), ("safety", 1.5)])
+def test_the_command_line_the_campaign_and_the_record_refuse_alike(tmp_path, capsys, option,
+                                                                   value):
+    """One table (testbed.limits) behind the three: a reference option just outside its
+    bounds is an option error (exit 2), a campaign error naming its line, and a refused
+    experiment, each with the same reason."""
+    from testbed.campaign import load_campaign
+
+    (tmp_path / "t.csv").write_text("x_m,y_m\n" + "\n".join(f"{0.5 * k},0" for k in range(12)))
+    why = f"{value!r} is outside"
+    code, _, err = run_cli(capsys, "trajectory", str(tmp_path / "t.csv"),
+                           f"--{option}", str(int(value) if option == "laps" else value))
+    assert code == 2 and f"--{option}: {why}" in err, err
+    (tmp_path / "c.toml").write_text(f'[[trajectories]]\nfile = "t.csv"\n{option} = '
+                                     f'{int(value) if option == "laps" else value}\n')
+    with pytest.raises(InputError, match=f":3: trajectories.{option}: {why}"):
+        load_campaign(tmp_path / "c.toml")
+    exp = Experiment(trajectory=str(tmp_path / "t.csv"),
+                     reference_options={option: int(value) if option == "laps" else value})
+    with pytest.raises(InputError, match=f"reference_options.{option}: {why}"):
+        exp.check()

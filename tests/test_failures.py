@@ -288,7 +288,9 @@ def test_d08_sizes_are_bounded_when_read(tmp_path, case):
     res = cli("trajectory", str(csv_file(tmp_path / "big.csv", "x_m,y_m\n" + text)), *args)
     assert res.returncode == 2, res.stderr
     assert "Traceback" not in res.stderr and "MemoryError" not in res.stderr
-    assert re.search(r"at most|from .* to", res.stderr), res.stderr
+    # the bound is said: "at most ...", or the option's range (testbed.limits: "is outside
+    # [lo, hi]")
+    assert re.search(r"at most|from .* to|is outside [\[(].*, .*\]", res.stderr), res.stderr
 
 
 def _disk_full_after(monkeypatch, names: tuple[str, ...]):
@@ -446,7 +448,7 @@ def test_d12_overwrite_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
 
 def test_d13_a_negative_seed_is_an_option_error(capsys):
     code, out, err = run_cli(capsys, "run", *SHORT, "--seed", "-1")
-    assert code == 2 and "must be zero or more" in err and "running" not in out
+    assert code == 2 and "-1 is outside [0, " in err and "running" not in out
 
 
 def test_d13_a_closed_pipe_does_not_hide_a_lost_controller(tmp_path):
