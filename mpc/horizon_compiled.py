@@ -1,5 +1,8 @@
-"""The reference over the LPV MPC's horizon, compiled (numba): the time law's horizon of
-:func:`mpc.horizon.path_horizon` and the mean curvature of ``LPVMPC._horizon`` in one call.
+"""The reference over the LPV MPC's horizon, compiled (numba): the horizon of
+:func:`mpc.horizon.path_horizon`, by the time law (:func:`lpv_horizon`, every step) or by a
+plan's speeds (:func:`lpv_horizon_speeds`, a rescheduled step's second pass), and the mean
+curvature of ``LPVMPC._horizon``, in one call each (their numpy twin is the tests' oracle,
+tests/oracles/lpv_qp.py).
 
 The same arithmetic as :meth:`mpc.reference.Trajectory.time_at` (through ``sample``),
 :meth:`~mpc.reference.Trajectory.s_at_time`, :meth:`~mpc.reference.Trajectory.speed_curvature`
@@ -80,15 +83,37 @@ def _s_at_time(t, t_tab, v, cell_acc, ds, length, closed):
     "b1, b1, f8[::1], f8[::1], f8[::1])")
 def lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
                 mean, s, v_out, k_out):
-    """s_0..s_N, v_r and kappa there (path_horizon), with the mean curvature over each
-    period when ``mean`` (LPVMPC._horizon); written into ``s``, ``v_out``, ``k_out``."""
-    n = len(v) - 1
+    """s_0..s_N along the time law (path_horizon), v_r and kappa there, with the mean
+    curvature over each period when ``mean`` (LPVMPC._horizon); written into ``s``,
+    ``v_out``, ``k_out``."""
     t0 = _time_at(s0, t_tab, v, dv, cell_acc, ds, length, closed)
     for j in range(n_h + 1):
         s[j] = _s_at_time(t0 + ts * j, t_tab, v, cell_acc, ds, length, closed)
     s[0] = s0
     for j in range(1, n_h + 1):
         s[j] = max(s[j], s[j - 1])
+    _at_points(n_h, v, dv, kappa, dkappa, psi, ds, length, closed, mean, s, v_out, k_out)
+
+
+@MPC_KERNELS.kernel(
+    "none(f8, i8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, b1, b1, "
+    "f8[::1], f8[::1], f8[::1])")
+def lpv_horizon_speeds(s0, n_h, ts, speeds, v, dv, kappa, dkappa, psi, ds, length, closed,
+                       mean, s, v_out, k_out):
+    """The same horizon stepped by a plan's predicted speeds instead of the time law (a
+    rescheduled step's second pass): s_j+1 = s_j + T_s max(speeds_j, 0)."""
+    s[0] = s0
+    for j in range(n_h):
+        s[j + 1] = s[j] + ts * max(speeds[j], 0.0)
+    _at_points(n_h, v, dv, kappa, dkappa, psi, ds, length, closed, mean, s, v_out, k_out)
+
+
+@MPC_KERNELS.kernel()
+def _at_points(n_h, v, dv, kappa, dkappa, psi, ds, length, closed, mean, s, v_out, k_out):
+    """v_r and kappa at s_0..s_N (Trajectory.speed_curvature), and with ``mean`` each
+    period's mean curvature: the reference heading's change over [s_j, s_j+1] by its length
+    (entry N stays kappa(s_N); a period that does not move keeps the point curvature)."""
+    n = len(v) - 1
     turn = psi[-1] - psi[0]
     prev_psi = 0.0
     for j in range(n_h + 1):
@@ -166,4 +191,4 @@ def s_at_time(traj, t: float) -> float:
 
 
 
-__all__ = ["lpv_horizon", "s_at_time", "speed_curvature", "time_at"]
+__all__ = ["lpv_horizon", "lpv_horizon_speeds", "s_at_time", "speed_curvature", "time_at"]

@@ -50,7 +50,6 @@ from mpc.controller import (
 )
 from mpc.feasibility import check_consistency
 from mpc.frenet import FrenetError, FrenetTracker
-from mpc.horizon import path_horizon
 from mpc.models import NU, NX, Scaling, scheduling_rho2
 from mpc.native import MPC_KERNELS
 from mpc.params import TABLE1, MPCParams
@@ -319,23 +318,21 @@ class LPVMPC:
 
         Without ``speeds`` (the time law's horizon, every step's) in one compiled call
         (:func:`mpc.horizon_compiled.lpv_horizon`); with the predicted speeds of a plan (a
-        rescheduled step's second pass), stepped along the path (:func:`path_horizon`).
+        rescheduled step's second pass) stepped by them
+        (:func:`mpc.horizon_compiled.lpv_horizon_speeds`).
         """
+        t, p = self.traj, self.params
+        n1 = p.horizon + 1
+        s, v, k = np.empty(n1), np.empty(n1), np.empty(n1)
+        mean = p.curvature == "mean"
         if speeds is None:
-            t = self.traj
-            n1 = self.params.horizon + 1
-            s, v, k = np.empty(n1), np.empty(n1), np.empty(n1)
             horizon_compiled.lpv_horizon(
-                float(s0), self.params.horizon, self.params.ts, t.t, t.v, t.dv, t.kappa,
-                t.dkappa, t.psi, t._cell_acc, t.ds_m, t.length_m, t.closed,
-                self.params.curvature == "mean", s, v, k)
-            return s, v, k
-        s, v, k = path_horizon(self.traj, s0, self.params.horizon, self.params.ts, speeds)
-        if self.params.curvature == "mean":
-            ds = np.diff(s)
-            dpsi = np.diff(self.traj.heading(s))
-            moving = ds > 1e-9  # a stopped horizon keeps the point curvature
-            k[:-1][moving] = dpsi[moving] / ds[moving]  # path_horizon's arrays are fresh
+                float(s0), p.horizon, p.ts, t.t, t.v, t.dv, t.kappa, t.dkappa, t.psi,
+                t._cell_acc, t.ds_m, t.length_m, t.closed, mean, s, v, k)
+        else:
+            horizon_compiled.lpv_horizon_speeds(
+                float(s0), p.horizon, p.ts, np.ascontiguousarray(speeds, dtype=float), t.v,
+                t.dv, t.kappa, t.dkappa, t.psi, t.ds_m, t.length_m, t.closed, mean, s, v, k)
         return s, v, k
 
     def _schedule(self, s0: float, e_y: float | NDArray, e_psi: float | NDArray,

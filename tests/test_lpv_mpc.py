@@ -492,7 +492,8 @@ def test_the_compiled_qp_build_is_its_oracle(paper, ingredients, params, resched
 @pytest.mark.parametrize("name", ["circle", "hairpin", "stop-and-go", "lane-change"])
 @pytest.mark.parametrize("curvature", ["point", "mean"])
 def test_the_compiled_horizon_is_its_oracle(name, curvature):
-    """mpc.horizon_compiled against path_horizon and the mean curvature (the oracle), on
+    """mpc.horizon_compiled (the time law's route, and a plan's speeds') against path_horizon
+    and the mean curvature (the oracle), on
     a closed path over its laps, a braked open one, one that starts and stops at rest, and
     from before the start to past the end: to 1e-12 (the same operations, in plain floats)."""
     from mpc.path_fit import from_timed_path
@@ -502,9 +503,15 @@ def test_the_compiled_horizon_is_its_oracle(name, curvature):
             else scenario(name).trajectory())
     p = TABLE1.with_(curvature=curvature)
     fast = LPVMPC(traj, p, terminal=None, terminal_P=np.eye(4), terminal_set="none")
+    rng = np.random.default_rng(8)
     for s0 in np.linspace(-0.5, traj.total_length_m + 2.0, 157):
         for a, b in zip(fast._horizon(float(s0)), oracle_horizon(fast, float(s0)),
                         strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        # a rescheduled pass: stepped by a plan's speeds (some negative: held at 0)
+        speeds = rng.uniform(-0.2, 2.0, p.horizon)
+        for a, b in zip(fast._horizon(float(s0), speeds),
+                        oracle_horizon(fast, float(s0), speeds), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 

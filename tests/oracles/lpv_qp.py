@@ -1,5 +1,5 @@
 """The LPV MPC's model, horizon and QP build in numpy: the oracle of mpc.models (zoh_scaled,
-lpv_euler, rho2_frozen), mpc.horizon_compiled and mpc.qp_build.
+lpv_euler, rho2_frozen), mpc.horizon_compiled (both routes) and mpc.qp_build.
 
 The package builds each step's QP in compiled kernels; these are the same equations written
 with numpy arrays, piece by piece (the reference states, the terminal ingredients at rho_N,
@@ -74,10 +74,11 @@ def condense(A: NDArray, B: NDArray, z0: NDArray) -> Condensed:
 
 
 # ------------------------------------------------------------------------ the pieces
-def horizon(mpc: LPVMPC, s0: float) -> tuple[NDArray, NDArray, NDArray]:
-    """LPVMPC._horizon without speeds: the time law's horizon and, with
-    ``curvature == "mean"``, each period's mean curvature."""
-    s, v, k = path_horizon(mpc.traj, s0, mpc.params.horizon, mpc.params.ts)
+def horizon(mpc: LPVMPC, s0: float, speeds: NDArray | None = None
+            ) -> tuple[NDArray, NDArray, NDArray]:
+    """LPVMPC._horizon: the time law's horizon (or, with ``speeds``, the one a plan's
+    speeds step) and, with ``curvature == "mean"``, each period's mean curvature."""
+    s, v, k = path_horizon(mpc.traj, s0, mpc.params.horizon, mpc.params.ts, speeds)
     if mpc.params.curvature == "mean":
         ds = np.diff(s)
         dpsi = np.diff(mpc.traj.heading(s))
@@ -199,9 +200,7 @@ class OracleLPVMPC(LPVMPC):
     """The LPV MPC with its horizon, QP build and plan reading in numpy (this module)."""
 
     def _horizon(self, s0: float, speeds: NDArray | None = None):
-        if speeds is None:
-            return horizon(self, s0)
-        return super()._horizon(s0, speeds)
+        return horizon(self, s0, speeds)
 
     def _schedule_build(self, s0, e_y, e_psi, z0):
         _s, v_r, kap = horizon(self, s0)
