@@ -12,18 +12,13 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.reference import FRENET_MIN_DENOM, FrenetError, FrenetPoint, Trajectory
-
-
-def _hermite_cell(s: float, h: float, n: int) -> tuple[int, float, float, float, float, float]:
-    """Cell index, fraction and the four cubic Hermite weights at one arc length."""
-    q = s / h
-    i = min(int(q), n - 1)
-    tau = q - i
-    t2 = tau * tau
-    t3 = t2 * tau
-    return (i, tau, 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + tau) * h, -2 * t3 + 3 * t2,
-            (t3 - t2) * h)
+from mpc.reference import (
+    FRENET_MIN_DENOM,
+    FrenetError,
+    FrenetPoint,
+    Trajectory,
+    _hermite_cell,  # the cell and weights Trajectory.speed_curvature uses
+)
 
 
 def point_at(traj: Trajectory, s: float) -> tuple[float, float, float, float]:
