@@ -1,8 +1,9 @@
 """Integrated longitudinal/lateral LPV MPC for trajectory tracking (and its NMPC benchmark).
 
-Pure numerics: this package never imports ``mujoco``, ``testbed`` or matplotlib (tests/
-test_hygiene.py imports it with them blocked) and does no file I/O but the compiled kernels'
-cache (:mod:`mpc.native`). Modules, one line each:
+Pure numerics: this package never imports ``mujoco``, ``testbed``, numba or matplotlib (tests/
+test_hygiene.py imports it with them blocked), does no file I/O and starts no process: its
+compiled kernels are declared here (:mod:`mpc.kernels`) and bound to machine code by the
+testbed's loader (``testbed.kernels``). Modules, one line each:
 
 - :mod:`mpc.vehicle`: the car's identified parameters, actuator limits and actuator model.
 - :mod:`mpc.models`: kinematic (eq. 2), Frenet (eq. 5) and LPV (eqs. 8-11) models, scaling.
@@ -19,23 +20,21 @@ cache (:mod:`mpc.native`). Modules, one line each:
 - :mod:`mpc.prediction`: the LPV prediction model (Euler or ZOH), condensed (eqs. 11-14).
 - :mod:`mpc.terminal`: terminal cost and set from LMIs, checked (section 4).
 - :mod:`mpc.qp`: the QP record and its backends (DAQP, OSQP, Clarabel).
-- :mod:`mpc.qp_build`: the condensed QP and its cost, compiled (mpc.native).
-- :mod:`mpc.project_compiled`: the projection onto the reference, compiled (mpc.native).
+- :mod:`mpc.qp_build`: the condensed QP and its cost, compiled (mpc.kernels).
+- :mod:`mpc.project_compiled`: the projection onto the reference, compiled (mpc.kernels).
 - :mod:`mpc.qp_kernels`: the QP backends' bookkeeping loops (DAQP's rows, cuts, checks),
-  compiled (mpc.native).
-- :mod:`mpc.horizon_compiled`: the reference over the LPV MPC's horizon, compiled (mpc.native).
+  compiled (mpc.kernels).
+- :mod:`mpc.horizon_compiled`: the reference over the LPV MPC's horizon, compiled (mpc.kernels).
 - :mod:`mpc.lpv_mpc`: the LPV MPC step (eqs. 15-23).
 - :mod:`mpc.nmpc`: the NMPC benchmark, CasADi + IPOPT (section 5).
 - :mod:`mpc.nmpc_rti`: a real-time-iteration NMPC, one SQP step per period.
 - :mod:`mpc.compensation`: delay and understeer compensation around any controller.
 - :mod:`mpc.single_track`: the identified single-track model it predicts and estimates with
-  (tyres per axle, the rear differential), compiled (mpc.native).
+  (tyres per axle, the rear differential), compiled (mpc.kernels).
 - :mod:`mpc.compensation_compiled`: its inputs' and estimators' arithmetic, compiled
-  (mpc.native).
-- :mod:`mpc.kernel_decl`: what a compiled kernel is: its record, signature and argument checks.
-- :mod:`mpc.native`: the compiled kernels' libraries, loaded from an extension module built
-  ahead of time (no numba at run time), or numba's JIT.
-- :mod:`mpc.native_build`: the kernels compiled with numba (pycc ahead of time, or JIT).
+  (mpc.kernels).
+- :mod:`mpc.kernels`: what a compiled kernel is (record, signature, argument checks), the
+  libraries they form, and the hook that binds them (plain Python when nothing does).
 - :mod:`mpc.baselines`: the classic trackers beside the MPCs: pure pursuit, Stanley, an LQR on
   the LPV model and the MPC's cost (its unconstrained core).
 """

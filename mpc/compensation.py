@@ -73,7 +73,7 @@ import numpy as np
 from mpc import compensation_compiled, horizon_compiled, single_track
 from mpc.controller import Command, Controller, MeasuredState, State, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 from mpc.reference import Trajectory
 from mpc.single_track import V_DYNAMIC_MIN_MPS
 from mpc.vehicle import SAV, SAV_ACTUATORS, VehicleParams

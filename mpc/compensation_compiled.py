@@ -12,7 +12,7 @@ and its estimators' arithmetic (mpc.compensation; the model itself is mpc.single
   (StiffnessEstimator).
 
 These are the code that runs; their readable twins are the tests' oracles
-(tests/oracles/compensation.py). Compiled as :mod:`mpc.native` kernels, loaded when the compensator
+(tests/oracles/compensation.py). Compiled as :mod:`mpc.kernels` kernels, loaded when the compensator
 is built.
 """
 
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 from mpc.single_track import one_period
 
 

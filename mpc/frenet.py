@@ -23,7 +23,7 @@ predicted one.
 
 from __future__ import annotations
 
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 from mpc.reference import FrenetError, FrenetPoint, Trajectory
 
 WINDOW_M = 1.0  # the hint's search window (m): Trajectory.project's default

@@ -8,7 +8,7 @@ The same arithmetic as :meth:`mpc.reference.Trajectory.time_at` (through ``sampl
 :meth:`~mpc.reference.Trajectory.s_at_time`, :meth:`~mpc.reference.Trajectory.speed_curvature`
 and :meth:`~mpc.reference.Trajectory.heading` on the trajectory's own tables (the readable
 reference, which tests/test_lpv_mpc.py compares this with), without numpy's per-call cost on
-eleven points. Compiled as :mod:`mpc.native` kernels
+eleven points. Compiled as :mod:`mpc.kernels` kernels
 and loaded when the controller is built.
 """
 
@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 
 
 @MPC_KERNELS.kernel()

@@ -50,8 +50,8 @@ from mpc.controller import (
 )
 from mpc.feasibility import check_consistency
 from mpc.frenet import FrenetError, FrenetTracker
+from mpc.kernels import MPC_KERNELS
 from mpc.models import NU, NX, Scaling, scheduling_rho2
-from mpc.native import MPC_KERNELS
 from mpc.params import TABLE1, MPCParams
 from mpc.prediction import Condensed, PredictionModel, scaled_system
 from mpc.qp import BACKENDS, Ellipsoid, QPProblem, QPSolution, make_backend

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 
 NX, NU = 4, 2  # LPV state (e_y, e_psi, v, delta) and input sizes
 STATE_NAMES = ("e_y_m", "e_psi_rad", "v_mps", "delta_rad")

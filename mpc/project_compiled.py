@@ -5,7 +5,7 @@ The closest table point within the hint's window (a 2 cm stride; the whole path 
 minimum falls on the window's edge), then Newton's method on (p - r(s)) . t(s) = 0 over the
 trajectory's cubic Hermite tables. Every period projects the car's pose and the predicted one;
 written in numpy it took 20-35 us a pose (about 40 numpy calls), so it is a compiled
-:mod:`mpc.native` kernel. Its numpy twin is the tests' oracle (tests/oracles/projection.py).
+:mod:`mpc.kernels` kernel. Its numpy twin is the tests' oracle (tests/oracles/projection.py).
 It takes the trajectory's tables, not the Trajectory: mpc.reference imports this module.
 """
 
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 
 
 @MPC_KERNELS.kernel()

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from mpc import qp_kernels
 from mpc.controller import Status
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 
 BACKENDS = ("daqp", "osqp", "clarabel")
 DAQP_INF = 1e30

@@ -14,7 +14,7 @@ arrays the controller allocates once:
 - :func:`lpv_step_qp`: all of one step's QP (horizon, rho, model, the above) in one call, and
   :func:`plan_states`: the plan's states and terminal value from the solution.
 
-Compiled as :mod:`mpc.native` kernels
+Compiled as :mod:`mpc.kernels` kernels
 and loaded when the controller is built, so no
 compilation happens in a control loop.
 """
@@ -26,8 +26,8 @@ import math
 import numpy as np
 
 from mpc.horizon_compiled import lpv_horizon
+from mpc.kernels import MPC_KERNELS
 from mpc.models import lpv_euler, rho2_frozen, zoh_scaled
-from mpc.native import MPC_KERNELS
 
 
 @MPC_KERNELS.kernel(

@@ -4,7 +4,7 @@ plane, and a point's worst violation.
 
 Each is a few lines of numpy in principle (``mpc.qp`` says what); at this size (about 100
 rows of 24) numpy's per-call overhead is most of the time, so they are plain loops, compiled
-as :mod:`mpc.native` kernels, loaded when a backend is built. The numbers are the
+as :mod:`mpc.kernels` kernels, loaded when a backend is built. The numbers are the
 same as numpy's: copies, clips and sums of at most 24 products.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 
 
 @MPC_KERNELS.kernel(

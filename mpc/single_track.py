@@ -23,7 +23,7 @@ on the nominal car (docs/tuning.md, section 9).
 Below ``v_min`` (0.3 m/s) the stiffness polynomials turn negative and the slip angles blow up:
 the forces use v_x clipped there, as the prediction does.
 
-Every function here is a compiled kernel (mpc.native), the code that runs; their readable
+Every function here is a compiled kernel (mpc.kernels), the code that runs; their readable
 twins are the tests' oracles (tests/oracles/compensation.py). Parameters travel as one array,
 :func:`pack`'s, so that a kernel call takes the car as one argument.
 """
@@ -35,7 +35,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.native import MPC_KERNELS
+from mpc.kernels import MPC_KERNELS
 from mpc.vehicle import VehicleParams
 
 # Below this speed the linear tyre model is far outside its identified range (its stiffness

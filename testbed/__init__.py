@@ -41,7 +41,15 @@ Modules, one line each (the car's world is the :mod:`testbed.plant` subpackage):
 - :mod:`testbed.gym_env`: the Gymnasium environment ``testbed/SAVTracking-v0`` (the ``gym``
   extra).
 - :mod:`testbed.entry`: the console script.
+- :mod:`testbed.kernels`: the compiled kernels' loader and build (numba, ahead of time).
+
+Importing the package installs its kernel loader as mpc's binder (mpc.kernels.set_binder), so
+that every kernel library the testbed uses runs compiled code.
 """
+
+from testbed.kernels import loader as _kernel_loader
+
+_kernel_loader.install()
 
 
 def version() -> str:

@@ -239,6 +239,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="times a run is retried when its worker dies (default 2)")
     p.add_argument("--overwrite", action="store_true",
                    help="start the campaign again in a folder that holds it")
+
+    sub.add_parser(
+        "build-kernels",
+        help="compile the testbed's kernels now (a first run does it otherwise)",
+        description="Compile the kernel libraries (the MPC's and the plant's) ahead of time "
+                    "into $LPV_TESTBED_KERNEL_DIR (default ~/.cache/lpv-testbed/kernels), "
+                    "saying the time taken while it runs; libraries already built for these "
+                    "sources, numpy, Python and CPU are only loaded (docs/native.md).")
     return parser
 
 
@@ -525,7 +533,21 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_LOST if interrupted else EXIT_OK
 
 
+def _cmd_build_kernels(_: argparse.Namespace) -> int:
+    from mpc.kernels import MPC_KERNELS
+    from testbed.kernels.loader import build_all
+    from testbed.plant.kernels import PLANT_KERNELS
+
+    total = 0.0
+    for name, mode, path, seconds in build_all([MPC_KERNELS, PLANT_KERNELS]):
+        total += seconds
+        print(f"{name:6s} {mode:8s} {seconds:6.1f} s  {path or '(numba JIT cache)'}")
+    print(f"kernels ready in {total:.1f} s")
+    return EXIT_OK
+
+
 COMMANDS = {
+    "build-kernels": _cmd_build_kernels,
     "run": _cmd_run,
     "sweep": _cmd_sweep,
     "replay": _cmd_replay,
@@ -608,7 +630,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def _dispatch(args: argparse.Namespace) -> int:
-    from mpc.native import KernelError, mode
+    from mpc.kernels import KernelError
+    from testbed.kernels.loader import mode
 
     try:
         mode()  # a bad $LPV_TESTBED_KERNELS is the user's input: said before anything runs

@@ -71,7 +71,7 @@ def environment() -> dict:
     commit, and how the compiled kernels ran (docs/native.md: "native", or "jit" with the
     reason)."""
     packages, cpu, commit = _static_environment()
-    from mpc.native import status
+    from mpc.kernels import status
 
     kernels = {name: k["mode"] if not k["fallback"] else f"{k['mode']} ({k['fallback']})"
                for name, k in status().items() if k["mode"] is not None}

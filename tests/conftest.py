@@ -5,7 +5,8 @@ from __future__ import annotations
 import os
 
 # The compiled kernels check every call's arguments against their declared signatures in the
-# tests (mpc/native.py: the extension module's own wrappers do not), unless told otherwise.
+# tests (testbed/kernels/loader.py: the extension module's own wrappers do not), unless told
+# otherwise.
 os.environ.setdefault("LPV_TESTBED_KERNELS", "checked")
 
 from testbed.cli import main

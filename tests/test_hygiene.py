@@ -81,7 +81,7 @@ def test_the_cars_figures_are_typed_once():
     assert GEOMETRY["wheelbase_m"] == SAV.wheelbase_m
 
 
-PACKAGES = ("mpc", "testbed", "testbed.plant")
+PACKAGES = ("mpc", "testbed", "testbed.plant", "testbed.kernels")
 
 
 def _modules(package: str) -> list[str]:
@@ -105,7 +105,7 @@ def test_each_package_docstring_lists_every_module():
 
 def test_mpc_imports_with_mujoco_and_matplotlib_blocked():
     """mpc is pure numerics: every module imports in a fresh interpreter where mujoco,
-    matplotlib and testbed cannot be imported at all."""
+    matplotlib, numba and testbed cannot be imported at all (the compilation is testbed's)."""
     import subprocess
     import sys
 
@@ -115,7 +115,7 @@ def test_mpc_imports_with_mujoco_and_matplotlib_blocked():
         "import sys\n"
         "class Block:\n"
         "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('mujoco', 'matplotlib', 'testbed'):\n"
+        "        if name.split('.')[0] in ('mujoco', 'matplotlib', 'testbed', 'numba'):\n"
         "            raise ImportError(f'{name} is blocked')\n"
         "sys.meta_path.insert(0, Block())\n"
         "import importlib\n"

@@ -1,4 +1,4 @@
-"""The compiled kernels' machinery (mpc/native.py, mpc/native_build.py): the ahead-of-time
+"""The compiled kernels' machinery (mpc/kernels.py, testbed/kernels/): the ahead-of-time
 extension module and numba's JIT give the same bits, a run with the module does not import
 numba, a build that cannot be made falls back to the JIT and says so, concurrent builds build
 once, and checked mode names a wrongly typed argument."""
@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpc import kernel_decl, native
+from mpc import kernels as decl
+from testbed.kernels import loader as native
 from tests.conftest import HANG_GUARD_S
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # through its address (call_void2, as the plant calls MuJoCo), one returning a tuple.
 DEMO = '''
 import numpy as np
-from mpc.native import KernelLibrary, call_void2
+from mpc.kernels import KernelLibrary, call_void2
 
 LIB = KernelLibrary("demo{tag}", ("{mod}",), "{mod}:LIB")
 
@@ -68,6 +69,7 @@ def _env(kernel_dir: Path, mode: str, extra_path: Path | None = None) -> dict:
 
 PROBE = '''
 import ctypes, json, sys, warnings
+import testbed  # installs its kernel loader
 import numpy as np
 import {mod} as d
 seen = []
@@ -144,10 +146,10 @@ def test_a_build_that_cannot_be_made_falls_back_to_the_jit_and_says_why(tmp_path
     assert len(r["warnings"]) == 1 and "cannot be created" in r["warnings"][0]
     assert "not-a-folder" in r["warnings"][0] and "JIT" in r["warnings"][0]
 
-    lib = native.KernelLibrary("broken", (), "no_such_module_here:LIB")
-    with pytest.raises(native.KernelError, match=r"build failed: .*no_such_module_here"):
-        lib._build(tmp_path / "k3" / "x.so")
-    native._LIBRARIES.remove(lib)
+    lib = decl.KernelLibrary("broken", (), "no_such_module_here:LIB")
+    with pytest.raises(decl.KernelError, match=r"build failed: .*no_such_module_here"):
+        native.build_module(lib, tmp_path / "k3" / "x.so")
+    decl._LIBRARIES.remove(lib)
 
 
 def test_checked_mode_names_the_argument_and_its_declared_type():
@@ -168,39 +170,39 @@ def test_checked_mode_names_the_argument_and_its_declared_type():
         (([[1.0]], np.zeros((3, 3))), "list, not an array"),
     ]
     for args, why in cases:
-        with pytest.raises(native.KernelError, match=why) as exc:
+        with pytest.raises(decl.KernelError, match=why) as exc:
             qp_build.spd_inverse(*args)
         assert "mpc.qp_build.spd_inverse" in str(exc.value)
     from mpc import horizon_compiled
 
-    with pytest.raises(native.KernelError, match="internal kernel"):
+    with pytest.raises(decl.KernelError, match="internal kernel"):
         horizon_compiled._cell(0.1, 0.1, 3)
-    checks = {spec: kernel_decl._checker(spec) for spec in ("f8", "i8", "b1", "u8")}
+    checks = {spec: decl._checker(spec) for spec in ("f8", "i8", "b1", "u8")}
     assert checks["f8"](1) is None and checks["f8"](True) is not None
     assert checks["i8"](np.int64(3)) is None and checks["i8"](3.0) is not None
     assert checks["b1"](np.bool_(True)) is None and checks["b1"](1) is not None
-    with pytest.raises(native.KernelError, match="C-contiguous"):
-        kernel_decl._checker("f8[:]")
+    with pytest.raises(decl.KernelError, match="C-contiguous"):
+        decl._checker("f8[:]")
 
 
 def test_signature_parsing():
-    assert native.signature_args("UniTuple(f8, 2)(f8[:, ::1], i8)") == ["f8[:, ::1]", "i8"]
-    assert native.signature_args("none()") == []
-    assert native.signature_args("Tuple((f8, i8))(f8, b1)") == ["f8", "b1"]
-    with pytest.raises(native.KernelError):
-        native.signature_args("f8")
+    assert decl.signature_args("UniTuple(f8, 2)(f8[:, ::1], i8)") == ["f8[:, ::1]", "i8"]
+    assert decl.signature_args("none()") == []
+    assert decl.signature_args("Tuple((f8, i8))(f8, b1)") == ["f8", "b1"]
+    with pytest.raises(decl.KernelError):
+        decl.signature_args("f8")
 
 
 def test_the_key_follows_the_source(tmp_path, monkeypatch):
     """Editing a kernel's module makes a new extension module (the old one is not loaded)."""
     mod, path = _demo(tmp_path, "d")
     monkeypatch.syspath_prepend(str(path))
-    lib = native.KernelLibrary("keyed", (mod,), f"{mod}:LIB")
-    k1 = lib.key()
+    lib = decl.KernelLibrary("keyed", (mod,), f"{mod}:LIB")
+    k1 = native.key(lib)
     src = path / f"{mod}.py"
     src.write_text(src.read_text() + "\n# edited\n")
-    assert lib.key() != k1
-    native._LIBRARIES.remove(lib)
+    assert native.key(lib) != k1
+    decl._LIBRARIES.remove(lib)
 
 
 def test_a_bad_mode_is_one_line_and_exit_2(tmp_path):
@@ -219,7 +221,7 @@ def test_a_run_needs_no_numba_and_no_compile_in_its_loop(tmp_path):
     so nothing can compile at all (in a fresh interpreter: this one may have imported it)."""
     code = textwrap.dedent('''
         import json, sys
-        from mpc.native import MPC_KERNELS
+        from mpc.kernels import MPC_KERNELS
         from testbed.plant.kernels import PLANT_KERNELS
         from testbed.experiment import Experiment, prepare
         out = {}
@@ -249,17 +251,17 @@ def test_old_builds_are_pruned(tmp_path):
     import importlib.machinery
 
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    lib = native.KernelLibrary("prunable", (), "x:LIB")
+    lib = decl.KernelLibrary("prunable", (), "x:LIB")
     files = [tmp_path / f"_prunable_{i:016x}{suffix}" for i in range(7)]
     for i, f in enumerate(files):
         f.write_bytes(b"")
         os.utime(f, (1000 + i, 1000 + i))
     other = tmp_path / f"_otherlib_0000000000000000{suffix}"
     other.write_bytes(b"")
-    lib._prune(files[-1])
+    native.prune(lib, files[-1])
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left == sorted([f.name for f in files[-native.KEEP_BUILDS:]] + [other.name])
-    native._LIBRARIES.remove(lib)
+    decl._LIBRARIES.remove(lib)
 
 
 def test_a_torn_module_is_built_again(tmp_path):
@@ -301,3 +303,45 @@ def test_a_long_build_says_how_long_it_has_taken(capsys):
     said = capsys.readouterr().err.splitlines()
     assert said and all(s.startswith("testbed: compiling the demo kernels: ") and
                         s.endswith(" s so far") for s in said)
+
+
+def test_mpc_alone_runs_its_kernels_as_python_and_says_so(tmp_path):
+    """mpc compiles nothing itself: imported without the testbed (which installs the loader),
+    its kernels run as the plain Python they are written in, with a warning saying so once
+    and no numba imported, and give the compiled kernels' numbers (here the ZOH model and a
+    projection: the same operations, to 1e-13); importing the testbed afterwards binds them
+    compiled."""
+    code = textwrap.dedent('''
+        import json, sys, warnings
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            from mpc.generators import Segment, from_segments
+            from mpc.models import lpv_zoh
+            a, b = lpv_zoh([0.5, 1.5], [0.1, -0.3], 0.1, 0.26)
+            traj = from_segments([Segment.straight(2.0, 1.0), Segment.arc(2.0, 1.0, 1.0)])
+            fp = traj.project(2.5, 0.3, 0.2)
+        from mpc.kernels import MPC_KERNELS
+        out = {"a": a.tolist(), "p": [fp.s_m, fp.e_y_m, fp.e_psi_rad],
+               "mode": MPC_KERNELS.loaded_mode, "numba": "numba" in sys.modules,
+               "testbed": "testbed" in sys.modules, "warnings": [str(x.message) for x in w]}
+        import testbed  # installs the loader: the library is compiled at its next call
+        lpv_zoh(0.5, 0.1, 0.1, 0.26)
+        out["after"] = MPC_KERNELS.loaded_mode
+        print(json.dumps(out))
+    ''')
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=HANG_GUARD_S, check=False)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout.splitlines()[-1])
+    assert r["mode"] == "python" and not r["numba"] and not r["testbed"]
+    assert r["after"] == native.mode()  # the suite's mode, once the testbed is imported
+    assert len(r["warnings"]) == 1 and "plain Python" in r["warnings"][0]
+    from mpc.generators import Segment, from_segments
+    from mpc.models import lpv_zoh
+
+    a, _ = lpv_zoh([0.5, 1.5], [0.1, -0.3], 0.1, 0.26)
+    fp = from_segments([Segment.straight(2.0, 1.0), Segment.arc(2.0, 1.0, 1.0)]).project(
+        2.5, 0.3, 0.2)
+    np.testing.assert_allclose(r["a"], a, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(r["p"], [fp.s_m, fp.e_y_m, fp.e_psi_rad], rtol=1e-13,
+                               atol=1e-15)

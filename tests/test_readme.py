@@ -51,7 +51,8 @@ def test_quickstart_is_two_commands_in_a_virtual_environment():
     for c in cmds:
         # A stock Debian or Ubuntu refuses a system-wide pip (externally-managed-environment).
         assert c.startswith("python3 -m venv .venv && . .venv/bin/activate && pip install"), c
-    assert cmds[0].endswith("&& testbed run") and cmds[1].endswith("&& pytest")
+    assert cmds[0].endswith("&& testbed build-kernels && testbed run")
+    assert cmds[1].endswith("&& pytest")
 
 
 def test_the_pinned_set_is_the_quickstart_test_command_with_its_constraints():

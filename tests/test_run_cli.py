@@ -40,7 +40,7 @@ def test_result_folder_matches_the_contract(result_dir):
     assert s["physics_timestep_s"] == 0.002
     assert set(s["trajectory"]) >= {"source", "length_m", "duration_s"}
     assert set(s["environment"]) >= {"python", "packages", "cpu", "git_commit", "kernels"}
-    from mpc.native import mode
+    from testbed.kernels.loader import mode
 
     # How the kernels ran: the suite's mode (tests/conftest.py), both libraries.
     assert s["environment"]["kernels"] == {"mpc": mode(), "plant": mode()}
@@ -185,7 +185,7 @@ def test_contract_csv_columns_and_commands():
     from testbed.cli import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    documented = set(re.findall(r"^\| `testbed (\w+)", CONTRACT, re.M))
+    documented = set(re.findall(r"^\| `testbed ([\w-]+)", CONTRACT, re.M))
     assert documented == set(sub.choices), documented ^ set(sub.choices)
 
 

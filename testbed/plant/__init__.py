@@ -4,11 +4,11 @@
   state (the nonlinear plant every controller drives);
 - ``lowlevel``: the steering servo and the ESC's speed loop between a command and the wheels;
 - ``tyres``: the identified, speed-scheduled tyre forces applied at each contact patch;
-- ``tyres_compiled``: those forces for the four wheels, compiled (mpc.native), the hot path;
-- ``lowlevel_compiled``: the servo, Ackermann and ESC step, compiled (mpc.native), the hot path;
+- ``tyres_compiled``: those forces for the four wheels, compiled (mpc.kernels), the hot path;
+- ``lowlevel_compiled``: the servo, Ackermann and ESC step, compiled (mpc.kernels), the hot path;
 - ``period_compiled``: a control period's physics steps in one compiled loop, MuJoCo's
   half-steps called through its C library;
-- ``kernels``: the three compiled modules above as one library of mpc.native kernels;
+- ``kernels``: the three compiled modules above as one library of mpc.kernels kernels;
 - ``validation``: open-loop traces and the reference models (kinematic, bicycle) the plant is
   checked against;
 - ``openloop``: `testbed openloop`, a command file through the plant.

@@ -1,7 +1,7 @@
-"""The plant's compiled kernels as one library (:mod:`mpc.native`): the tyre forces, the low
+"""The plant's compiled kernels as one library (:mod:`mpc.kernels`): the tyre forces, the low
 level and the period loop, compiled ahead of time into one extension module."""
 
-from mpc.native import KernelLibrary
+from mpc.kernels import KernelLibrary
 
 PLANT_KERNELS = KernelLibrary(
     "plant",

@@ -4,7 +4,7 @@ The code of :class:`testbed.plant.lowlevel.SteeringServo`,
 :func:`~testbed.plant.lowlevel.ackermann` and :class:`~testbed.plant.lowlevel.DriveESC` at every
 physics step (their plain Python twin is the tests' oracle, tests/oracles/plant.py), advancing
 *their* state arrays in place (``x`` and the delay lines' buffers and indices), so that resets
-stay the Python objects' own. Compiled as :mod:`mpc.native` kernels and
+stay the Python objects' own. Compiled as :mod:`mpc.kernels` kernels and
 loaded when a plant is built: no compilation happens inside a control loop.
 """
 

@@ -8,7 +8,7 @@ same bits). Here the 50
 steps of a 0.1 s period run in one call: MuJoCo's two half-steps are called through their C
 entry points in the ``libmujoco`` the ``mujoco`` package ships, by their addresses (found
 through ctypes in this process and passed in as integers, called through
-:data:`mpc.native.call_void2`, so the compiled code holds no address and is kept on disk),
+:data:`mpc.kernels.call_void2`, so the compiled code holds no address and is kept on disk),
 with the model's and the data's C pointers (``MjModel._address``, ``MjData._address``).
 The kernels between them are :mod:`testbed.plant.tyres_compiled` and
 :mod:`testbed.plant.lowlevel_compiled`, unchanged. What this saves is the Python glue around
@@ -25,7 +25,7 @@ import ctypes
 import glob
 import os
 
-from mpc.native import call_void2
+from mpc.kernels import call_void2
 from testbed.plant.kernels import PLANT_KERNELS
 from testbed.plant.lowlevel_compiled import lowlevel_step
 from testbed.plant.tyres_compiled import apply_tyres

@@ -3,7 +3,7 @@
 The code of the tyre model of :mod:`testbed.plant.tyres` (its plain Python twin is the tests'
 oracle, tests/oracles/plant.py, which tests/test_plant.py compares this with), for the four
 wheels at once, reading MuJoCo's arrays in place and writing ``xfrc_applied``. It is
-an :mod:`mpc.native` kernel (compiled ahead of time into an extension module kept in the
+an :mod:`mpc.kernels` kernel (compiled ahead of time into an extension module kept in the
 user's cache) and loaded when a plant is built, so that no compilation ever
 happens inside the control loop.
 

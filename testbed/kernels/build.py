@@ -1,10 +1,11 @@
-"""Compiling a :class:`mpc.native.KernelLibrary` with numba: its JIT dispatchers, or its
-extension module ahead of time (``python -m mpc.native_build module:LIBRARY target``).
+"""Compiling a :class:`mpc.kernels.KernelLibrary` with numba: its JIT dispatchers, or its
+extension module ahead of time (``python -m testbed.kernels.build module:LIBRARY target``,
+run by :mod:`testbed.kernels.loader` in a subprocess).
 
 The only module that imports numba. Both ways start from the same dispatchers: each kernel's
-Python function under ``njit(cache=True)``; a :class:`~mpc.kernel_decl.Kernel` met in a kernel's
+Python function under ``njit(cache=True)``; a :class:`~mpc.kernels.Kernel` met in a kernel's
 globals is typed as its dispatcher (so kernels call kernels as compiled functions), and
-:data:`mpc.kernel_decl.call_void2` as the intrinsic below. The extension module is numba's
+:data:`mpc.kernels.call_void2` as the intrinsic below. The extension module is numba's
 ``pycc`` output for every kernel with a signature, for the host CPU.
 """
 
@@ -25,7 +26,7 @@ from numba.core import sigutils
 from numba.core.typing.templates import builtin_registry, infer_global
 from numba.extending import intrinsic, typeof_impl
 
-from mpc.kernel_decl import Kernel, call_void2, checksum_path
+from mpc.kernels import Kernel, call_void2, checksum_path
 
 
 @typeof_impl.register(Kernel)
@@ -56,6 +57,12 @@ infer_global(call_void2,
              next(t for v, t in builtin_registry.globals if v is _call_void2))
 
 
+def _import_all(lib: Any) -> None:
+    """The library's modules, imported: their kernels register themselves."""
+    for m in lib.modules:
+        importlib.import_module(m)
+
+
 def _dispatchers(lib: Any) -> list:
     """A dispatcher per kernel (made before any is compiled: kernels call one another)."""
     for k in lib.kernels:
@@ -67,7 +74,7 @@ def _dispatchers(lib: Any) -> list:
 def jit_dispatchers(lib: Any) -> list:
     """The library's JIT dispatchers, each compiled (or loaded from numba's cache) for its
     declared signature and closed to others, as strict as the extension module."""
-    lib._import_all()
+    _import_all(lib)
     out = _dispatchers(lib)
     for k, d in zip(lib.kernels, out, strict=True):
         if k.signature is not None and not d.signatures:
@@ -86,7 +93,7 @@ def build(lib: Any, target: Path) -> None:
         warnings.simplefilter("ignore")  # pycc's pending deprecation, said in docs/native.md
         from numba.pycc import CC
 
-    lib._import_all()
+    _import_all(lib)
     _dispatchers(lib)
     name = target.name.split(".", 1)[0]
     tmp = Path(tempfile.mkdtemp(prefix=name + "-", dir=target.parent))
@@ -136,7 +143,8 @@ def one_line(exc: BaseException) -> str:
 def main(argv: list[str]) -> int:
     """``module:LIBRARY target``: build that library's extension module at ``target``."""
     if len(argv) != 2 or ":" not in argv[0]:
-        print("usage: python -m mpc.native_build module:LIBRARY target-path", file=sys.stderr)
+        print("usage: python -m testbed.kernels.build module:LIBRARY target-path",
+              file=sys.stderr)
         return 2
     mod, attr = argv[0].split(":", 1)
     lib = getattr(importlib.import_module(mod), attr)

@@ -1,15 +1,27 @@
-"""The compiled kernels' declarations: what a kernel is, its signature and its checks.
+"""The compiled kernels' declarations: what a kernel is, the libraries they form, and the
+hook that binds them to machine code. Pure: no files, no processes, no numba.
 
-A kernel is a plain Python function in numba's subset with its signature declared
-(:class:`Kernel`); :mod:`mpc.native` binds it to compiled code, :mod:`mpc.native_build`
-compiles it. This module holds what both need and neither owns: the kernel record, the
-signature's parsing and the per-argument checks of the ``checked`` mode, the stand-in for the
-intrinsic that calls a C function by address, and where a build's checksum is kept. It does
-no I/O and imports neither numba nor the loader.
+The project's hot loops (the LPV MPC's QP build and horizon, the QP backends' bookkeeping, the
+compensator's prediction, the projection, the plant's tyres, low level and period loop) are
+written as plain Python functions in numba's subset, each decorated with
+:meth:`KernelLibrary.kernel` and its **explicit signature** (numba's syntax: ``f8`` float64,
+``i8`` int64, ``u8`` uint64, ``b1`` bool, ``f8[::1]`` a C-contiguous 1-D float64 array,
+``f8[:, ::1]`` 2-D, ...). A kernel without a signature is internal: it is compiled into the
+kernels that call it and is not called from Python.
+
+A library's first kernel call binds all of its kernels (:meth:`KernelLibrary.load`) through
+the *binder* that :func:`set_binder` installed. The testbed installs its loader when it is
+imported (``testbed.kernels.loader``: the extension module compiled ahead of time, kept in the
+user's cache, or numba's JIT; its compilation is a visible step, ``testbed build-kernels``).
+With no binder installed (``mpc`` used alone) the kernels run as the plain Python they are
+written in, with the same results and far slower, and a :class:`KernelsNotCompiledWarning`
+says so once.
 """
 
 from __future__ import annotations
 
+import threading
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -121,7 +133,7 @@ class Kernel:
 
 class CallStub:
     """A numba intrinsic's stand-in in a kernel's globals (the intrinsic is defined by
-    :mod:`mpc.native_build` when the kernels are compiled); called from Python, ``py``."""
+    :mod:`testbed.kernels.build` when the kernels are compiled); called from Python, ``py``."""
 
     def __init__(self, name: str, py: Callable):
         self.name = name
@@ -177,6 +189,92 @@ def _checked(k: Kernel, f: Callable) -> Callable:
 
     return call
 
+class KernelsNotCompiledWarning(UserWarning):
+    """No binder is installed: a library's kernels run as plain Python (slow)."""
 
-__all__ = ["CallStub", "Kernel", "KernelError", "call_void2", "checksum_path",
-           "signature_args"]
+
+_LIBRARIES: list[KernelLibrary] = []
+_LOAD_LOCK = threading.RLock()
+_BINDER: Callable[[KernelLibrary], str] | None = None
+
+
+def set_binder(binder: Callable[[KernelLibrary], str] | None) -> None:
+    """Install the function that binds a library's kernels to compiled code and returns the
+    mode it used (``testbed.kernels.loader.bind``); None: plain Python."""
+    global _BINDER
+    _BINDER = binder
+
+
+def _bind_python(lib: KernelLibrary) -> str:
+    warnings.warn(f"the {lib.name} kernels run as plain Python (slow): nothing compiled them "
+                  f"(importing testbed installs its loader)", KernelsNotCompiledWarning,
+                  stacklevel=5)
+    for k in lib.kernels:
+        k._impl = k.py_func
+    lib.loaded_mode = "python"
+    return "python"
+
+
+class KernelLibrary:
+    """The kernels of a set of modules, compiled together into one extension module; which
+    mode bound them (``loaded_mode``), from which file (``path``) and, where the loader fell
+    back to the JIT, why (``fallback_reason``): the binder sets them."""
+
+    def __init__(self, name: str, modules: tuple[str, ...], spec: str) -> None:
+        self.name = name
+        self.modules = modules
+        self.spec = spec  # "module:attribute" naming this object, for the build subprocess
+        self.kernels: list[Kernel] = []
+        self.loaded_mode: str | None = None
+        self.path: Path | None = None
+        self.fallback_reason: str | None = None
+        _LIBRARIES.append(self)
+
+    def kernel(self, signature: str | None = None) -> Callable:
+        """Decorator: ``@LIB.kernel("f8(f8[::1], i8)")``, or ``@LIB.kernel()`` for an internal
+        kernel called only by other kernels."""
+
+        def wrap(fn: Callable) -> Kernel:
+            if signature is not None:
+                signature_args(signature)  # a malformed one fails at import, not at build
+            k = Kernel(self, fn, signature)
+            self.kernels.append(k)
+            return k
+
+        return wrap
+
+    def load(self) -> str:
+        """Bind every kernel to its compiled code through the installed binder (module
+        docstring); the mode in use. Called by the first kernel call, and by each controller
+        and plant when it is built, so never inside a control loop."""
+        with _LOAD_LOCK:  # two threads' first calls: one loads, the other finds it loaded
+            if self.loaded_mode is not None:
+                return self.loaded_mode
+            return (_BINDER or _bind_python)(self)
+
+    def unbind(self) -> None:
+        """Forget the binding: the next kernel call binds again (through the binder then
+        installed)."""
+        with _LOAD_LOCK:
+            for k in self.kernels:
+                k._impl = k._first_call
+            self.loaded_mode = self.path = self.fallback_reason = None
+
+
+def status() -> dict[str, dict]:
+    """Each library's mode, file and fallback reason (for summaries and the bench's JSON)."""
+    return {lib.name: {"mode": lib.loaded_mode, "path": str(lib.path) if lib.path else None,
+                       "fallback": lib.fallback_reason} for lib in _LIBRARIES}
+
+
+#: The MPC side's kernels (mpc/ never imports testbed/).
+MPC_KERNELS = KernelLibrary(
+    "mpc",
+    ("mpc.models", "mpc.horizon_compiled", "mpc.qp_build", "mpc.qp_kernels",
+     "mpc.single_track", "mpc.compensation_compiled", "mpc.project_compiled"),
+    "mpc.kernels:MPC_KERNELS")
+
+
+__all__ = ["MPC_KERNELS", "CallStub", "Kernel", "KernelError", "KernelLibrary",
+           "KernelsNotCompiledWarning", "call_void2", "checksum_path", "set_binder",
+           "signature_args", "status"]
