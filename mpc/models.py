@@ -100,7 +100,7 @@ def frenet_rhs(
 # ------------------------------------------------------------------- eqs. (8)-(11)
 def scheduling_rho2(kappa: ArrayLike, e_y: ArrayLike, e_psi: ArrayLike) -> NDArray:
     """Eq. (9) with the errors frozen (eq. 23): rho_2 = kappa cos(e_psi) / (1 - kappa e_y),
-    broadcast over its arguments (the compiled :func:`rho2_frozen`)."""
+    broadcast over its arguments (the kernel :func:`rho2_frozen` computes it)."""
     k, ey, ep = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (kappa, e_y, e_psi)))
     out = np.empty(k.shape)
     _rho2_into(np.array(k.reshape(-1)), np.array(ey.reshape(-1)), np.array(ep.reshape(-1)),

@@ -64,7 +64,8 @@ def _import_all(lib: Any) -> None:
 
 
 def _dispatchers(lib: Any) -> list:
-    """A dispatcher per kernel (made before any is compiled: kernels call one another)."""
+    """A dispatcher per kernel, all made before the first compilation (kernels call one
+    another)."""
     for k in lib.kernels:
         if k.dispatcher is None:
             k.dispatcher = njit(cache=True)(k.py_func)
