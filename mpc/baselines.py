@@ -4,7 +4,7 @@ They answer a reader's first question about any MPC comparison: how much better 
 tracker is it? Each follows the controller interface of :mod:`mpc.controller` (built as
 ``Class(reference, params)``, ``reset(state)``, ``step(t_s, state) -> (Command, StepResult)``),
 so the testbed runs them in lockstep with the MPCs on identical plants, wrapped in the same
-delay and understeer compensation (:mod:`mpc.compensation`).
+delay and understeer compensation (:mod:`mpc.compensation.compensator`).
 
 Common to all three
 ===================
@@ -51,7 +51,7 @@ from mpc.controller import (
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.models import Scaling, lpv_zoh, scheduling_rho2
 from mpc.params import MPCParams
-from mpc.reference import FrenetPoint, Trajectory
+from mpc.reference.trajectory import FrenetPoint, Trajectory
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,7 @@ class State:
     """A concrete MeasuredState: a pose, speed and steering angle (m, m, rad, m/s, rad).
 
     ``yaw_rate_radps`` (rad/s) and ``v_y_mps`` (lateral velocity of the centre of gravity, m/s)
-    are optional measurements; :mod:`mpc.compensation` uses them when they are given.
+    are optional measurements; :mod:`mpc.compensation.compensator` uses them when they are given.
     """
 
     x_m: float

@@ -2,7 +2,7 @@
 certificate.
 
 A reference is admitted when everything it asks of the car lies inside an
-:class:`OperatingEnvelope`; the LPV MPC's terminal ingredients (:mod:`mpc.terminal`) are
+:class:`OperatingEnvelope`; the LPV MPC's terminal ingredients (:mod:`mpc.lpv.terminal`) are
 certified once for the whole envelope, not per reference. So what ``testbed trajectory`` accepts
 is exactly what the certificate covers, and what ``testbed run`` runs.
 

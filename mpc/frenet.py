@@ -1,6 +1,6 @@
 """Following a car along the reference: the Frenet tracker (eqs. 3-4, period after period).
 
-:meth:`mpc.reference.Trajectory.project` is a pure function of a pose and a hint. A
+:meth:`mpc.reference.trajectory.Trajectory.project` is a pure function of a pose and a hint. A
 :class:`FrenetTracker` is what every control loop needs around it: it keeps the last arc
 length as the next hint, so that each period searches near where the car was (and a path that
 comes back close to itself is not mistaken for its other pass), and it knows the pose it is at,
@@ -11,8 +11,8 @@ Who holds one:
 
 - the runner (testbed.runner), one per controller, on the plant's true pose, for the log;
 - each controller (``controller.tracker``), on the pose it is given;
-- the compensator (mpc.compensation) one on the measured pose (``measured_tracker``), for the
-  reference's time now, which the runner uses as its own when the controller sees the true
+- the compensator (mpc.compensation.compensator) one on the measured pose (``measured_tracker``),
+  for the reference's time now, which the runner uses as its own when the controller sees the true
   pose (no measurement noise); and it *shares* its inner controller's tracker for the
   predicted pose: it projects the predicted pose first (for the understeer terms), and the
   inner controller, asked about the same pose, reads the point found.
@@ -24,7 +24,7 @@ predicted one.
 from __future__ import annotations
 
 from mpc.kernels import MPC_KERNELS
-from mpc.reference import FrenetError, FrenetPoint, Trajectory
+from mpc.reference.trajectory import FrenetError, FrenetPoint, Trajectory
 
 WINDOW_M = 1.0  # the hint's search window (m): Trajectory.project's default
 

@@ -140,7 +140,7 @@ def lpv_euler(r1, r2, a0, a1, a2, b):
 
 def lpv_affine_terms(ts: float, wheelbase: float) -> tuple[NDArray, NDArray, NDArray]:
     """A0, A1, A2 of eq. (11), A(rho) = A0 + A1 rho1 + A2 rho2 (the Euler discretisation of
-    eq. 10); mpc.prediction scales them and is the one place that evaluates A(rho)."""
+    eq. 10); mpc.lpv.prediction scales them and is the one place that evaluates A(rho)."""
     a0 = np.eye(NX)
     a1 = np.zeros((NX, NX))
     a1[0, 1] = ts

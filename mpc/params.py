@@ -33,7 +33,8 @@ Reading of Table 1
 Consistency (eqs. 24-25): the reference plus the allowed error must stay inside the state
 limits, and the reference input must leave room inside the input limits. Both are built into the
 parameters' operating envelope (:func:`mpc.envelope.envelope_for`);
-:func:`mpc.feasibility.check_consistency` refuses a reference that leaves it, naming what fails.
+:func:`mpc.reference.feasibility.check_consistency` refuses a reference that leaves it, naming what
+fails.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class MPCParams:
     v_limits_mps: tuple[float, float] = (0.0, 2.4)
     delta_max_rad: float = 0.7
     wheelbase_m: float = SAV.wheelbase_m
-    gamma: float = 1000.0  # terminal cost P = gamma Y^-1 (see mpc.terminal)
+    gamma: float = 1000.0  # terminal cost P = gamma Y^-1 (see mpc.lpv.terminal)
     # Soft error box: |e_j,i| <= e_max,i + eps_i with eps >= 0 costing w1 sum eps + w2 sum eps^2
     # (scaled units). With w1 above the constraints' multipliers the soft problem has the hard
     # one's solution whenever that is feasible (an exact penalty); otherwise it degrades
@@ -79,7 +80,7 @@ class MPCParams:
     # steering L kappa): "point" samples kappa(s_j) at the period's start, as the paper predicts
     # it; "mean" takes its mean over the period, (psi_r(s_j+1) - psi_r(s_j)) / (s_j+1 - s_j).
     # With rho frozen over the period, "mean" turns the reference heading by exactly as much as
-    # the path does; "point" lags by half a period where kappa changes (mpc.lpv_mpc).
+    # the path does; "point" lags by half a period where kappa changes (mpc.lpv.controller).
     curvature: str = "point"
     soft_error_box: bool = True
     slack_weights: tuple[float, float] = (1e5, 1e4)

@@ -115,9 +115,9 @@ class ActuatorLimits:
 
 @dataclass(frozen=True)
 class ActuatorModel:
-    """What the controllers' compensation (mpc.compensation) knows of the actuators' dynamics
-    (VEHICLE.md, "Actuators"; the plant's own figures are in the MJCF, and tests/test_plant.py
-    pins these to them).
+    """What the controllers' compensation (mpc.compensation.compensator) knows of the actuators'
+    dynamics (VEHICLE.md, "Actuators"; the plant's own figures are in the MJCF, and
+    tests/test_plant.py pins these to them).
 
     - ``steer_delay_s``: the steering servo's input delay (MJCF ``servo_delay_s``);
     - ``servo_wn_radps``, ``servo_zeta``: the servo's second-order model (VEHICLE.md, MJCF

@@ -23,13 +23,13 @@ import sys
 import numpy as np
 
 from mpc.controller import State
-from mpc.lpv_mpc import LPVMPC
+from mpc.lpv.controller import LPVMPC
 from mpc.models import kinematic_rk4
 from mpc.params import TABLE1
-from testbed.atomic import write_json
-from testbed.bench import DEFAULT_CONTROLLERS, WARMUP, time_on_states
+from testbed.cli.bench import DEFAULT_CONTROLLERS, WARMUP, time_on_states
 from testbed.controllers import build_controllers
-from testbed.scenarios import scenario
+from testbed.output.atomic import write_json
+from testbed.references.scenarios import scenario
 from testbed.terminal_cache import load_certificate
 
 

@@ -42,16 +42,16 @@ def main() -> int:
     where.add_argument("--out", type=Path, metavar="FILE", help="write the report to FILE")
     args = ap.parse_args()
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
-        from testbed.provenance import require_pinned
+        from testbed.output.provenance import require_pinned
 
         require_pinned("scripts/benchmarks_report.py --write")
-    from testbed.atomic import write_text
-    from testbed.bench import DEFAULT_CONTROLLERS, bench
-    from testbed.cli import main as cli
-    from testbed.docblocks import blocks
-    from testbed.provenance import environment, made_on
+    from testbed.cli.bench import DEFAULT_CONTROLLERS, bench
+    from testbed.cli.commands import main as cli
+    from testbed.output.atomic import write_text
+    from testbed.output.docblocks import blocks
+    from testbed.output.provenance import environment, made_on
+    from testbed.references.scenarios import SCENARIOS, scenario
     from testbed.runner import default_duration_s
-    from testbed.scenarios import SCENARIOS, scenario
 
     env = environment()
     lines = ["# Benchmarks", "",

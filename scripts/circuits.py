@@ -7,10 +7,10 @@
 Each reference is written as the CSV a user would give and run with `testbed run`, exactly as
 printed in the table's footnote: a 1:15 segment of 120 m of every TUMFTM circuit's centre line
 with `--speed-profile --speed 1.8 --safety 0.7` (at most 1.8 m/s, lateral acceleration within
-2.8 m/s^2, braking into the corners), the rest-to-rest stop-and-go law of testbed/circuits.py,
-and a hairpin of 0.5 m radius braked into from 1.8 m/s. The table gives each controller's status,
-e_y RMS and max, max |e_psi| beside the identified car's rear-slip floor, the LPV/NMPC max-e_y
-ratio, solve medians and solver failures.
+2.8 m/s^2, braking into the corners), the rest-to-rest stop-and-go law of
+testbed/references/circuits.py, and a hairpin of 0.5 m radius braked into from 1.8 m/s. The table
+gives each controller's status, e_y RMS and max, max |e_psi| beside the identified car's rear-slip
+floor, the LPV/NMPC max-e_y ratio, solve medians and solver failures.
 """
 
 from __future__ import annotations
@@ -23,16 +23,16 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.feasibility import demand
-from testbed import circuits
-from testbed.cli import main as testbed
-from testbed.docblocks import replace_block
-from testbed.provenance import made_on, require_pinned
-from testbed.reference_file import load_reference
+from mpc.reference.feasibility import demand
+from testbed.cli.commands import main as testbed
+from testbed.output.docblocks import replace_block
+from testbed.output.provenance import made_on, require_pinned
+from testbed.references import circuits
+from testbed.references.from_file import load_reference
 
 CIRCUIT_OPTIONS = ["--speed-profile", "--speed", "1.8", "--safety", "0.7"]
 EXTRA = ("stop-and-go", "hairpin")
-# BENCHMARKS.md keeps this section as this script's block (testbed.docblocks;
+# BENCHMARKS.md keeps this section as this script's block (testbed.output.docblocks;
 # scripts/benchmarks_report.py keeps every such block when it rewrites the rest).
 OWNER = "scripts/circuits.py"
 REPO = Path(__file__).resolve().parents[1]

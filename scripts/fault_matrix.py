@@ -16,7 +16,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from testbed.provenance import made_on, require_pinned
+from testbed.output.provenance import made_on, require_pinned
 
 REPO = Path(__file__).resolve().parents[1]
 OWNER = "scripts/fault_matrix.py"
@@ -32,8 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
         require_pinned("scripts/fault_matrix.py --write")
-    from testbed.cli import main as cli
-    from testbed.docblocks import replace_block
+    from testbed.cli.commands import main as cli
+    from testbed.output.docblocks import replace_block
 
     faults = [*FAULTS, ",".join(FAULTS[1:])]
     lines = [f"One fault-matrix run (`python scripts/fault_matrix.py`), on `{args.scenario}` "

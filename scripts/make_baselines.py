@@ -19,9 +19,9 @@ import json
 import textwrap
 import time
 
-from testbed.atomic import write_text
-from testbed.docblocks import replace_block
-from testbed.provenance import made_on, require_pinned
+from testbed.output.atomic import write_text
+from testbed.output.docblocks import replace_block
+from testbed.output.provenance import made_on, require_pinned
 from testbed.regression import BASELINE_FILE, CONTROLLERS, make_baselines
 
 REPO = BASELINE_FILE.parents[2]
@@ -38,7 +38,7 @@ def provenance(doc: dict) -> str:
 def paper_table(doc: dict) -> str:
     """README's table: the LPV MPC and the NMPC on `paper`, and the ratio of their max e_y
     there and over the built-in scenarios."""
-    from testbed.scenarios import SCENARIOS
+    from testbed.references.scenarios import SCENARIOS
 
     cases = doc["scenarios"]
     lb, nb = cases["paper"]["lpv"]["baseline"], cases["paper"]["nmpc"]["baseline"]

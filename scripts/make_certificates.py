@@ -17,8 +17,8 @@ import time
 import numpy as np
 
 from mpc.envelope import envelope_for
+from mpc.lpv.terminal import CertificateError, certificate_key, synthesize
 from mpc.params import PRESETS
-from mpc.terminal import CertificateError, certificate_key, synthesize
 from testbed.terminal_cache import read_certificate, shipped_path, write_certificate
 
 
@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="solve the LMIs again and overwrite the shipped certificates")
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
-        from testbed.provenance import require_pinned
+        from testbed.output.provenance import require_pinned
 
         require_pinned("scripts/make_certificates.py --write")
     stale = 0

@@ -24,18 +24,18 @@ OWNER = "scripts/paper_figures.py"
 
 
 def main(argv: list[str] | None = None) -> int:
-    from testbed.docblocks import output_options
+    from testbed.output.docblocks import output_options
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     output_options(ap, "docs/figures/paper and the table in README.md")
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
-        from testbed.provenance import require_pinned
+        from testbed.output.provenance import require_pinned
 
         require_pinned("scripts/paper_figures.py --write")
-    from testbed.cli import main as cli
-    from testbed.docblocks import replace_block
-    from testbed.provenance import environment, made_on
+    from testbed.cli.commands import main as cli
+    from testbed.output.docblocks import replace_block
+    from testbed.output.provenance import environment, made_on
 
     out = REPO / "docs" / "figures" / "paper" if args.write else args.out
     with tempfile.TemporaryDirectory() as tmp:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.provenance import made_on, require_pinned
+from testbed.output.provenance import made_on, require_pinned
 
 REPO = Path(__file__).resolve().parents[1]
 OWNER = "scripts/peers.py"
@@ -57,11 +57,11 @@ class _Recorder:
 def record(duration_s: float) -> tuple[dict, dict]:
     import time
 
-    from mpc.nmpc import physical_weights
+    from mpc.nmpc.ipopt import physical_weights
     from mpc.params import TUNED
-    from testbed.bench import record_states
+    from testbed.cli.bench import record_states
     from testbed.controllers import build_controllers
-    from testbed.scenarios import scenario
+    from testbed.references.scenarios import scenario
 
     traj = scenario("paper").trajectory()
     states = record_states("paper", "sav", duration_s)
@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         "left out.", "", table(problems, ipopt, peers)])
     print(body)
     if args.write:
-        from testbed.docblocks import replace_block
+        from testbed.output.docblocks import replace_block
 
         replace_block(REPO / "BENCHMARKS.md", OWNER, body)
     return 0

@@ -8,7 +8,7 @@ meet the project's). It imports neither ``mpc`` nor ``testbed``: ``scripts/peers
 the problems (the measurement, the reference and the last input that the `nmpc` controller was
 given at each step of a `paper` run, with the weights and limits) and reads the results back.
 
-The optimal control problem is the NMPC's (mpc/nmpc.py): eq. (2), one RK4 step per period as
+The optimal control problem is the NMPC's (mpc/nmpc/ipopt.py): eq. (2), one RK4 step per period as
 acados' discrete dynamics; states (x, y, psi, v, delta) and the last input (for the input-change
 rows), inputs (a, w_delta); the errors about the reference (e_y about its normal, e_psi, e_v,
 e_delta) weighted by Q at stages 1..N, the inputs by R and their change by R_du, as a

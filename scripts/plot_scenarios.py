@@ -16,18 +16,18 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def main(argv: list[str] | None = None) -> int:
-    from testbed.docblocks import output_options
+    from testbed.output.docblocks import output_options
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     output_options(ap, "docs/figures/scenario-*.png")
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
-        from testbed.provenance import require_pinned
+        from testbed.output.provenance import require_pinned
 
         require_pinned("scripts/plot_scenarios.py --write")
-    from mpc.feasibility import check_feasibility
-    from testbed.plots import plot_reference
-    from testbed.scenarios import SCENARIOS
+    from mpc.reference.feasibility import check_feasibility
+    from testbed.figures.plots import plot_reference
+    from testbed.references.scenarios import SCENARIOS
 
     out = REPO / "docs" / "figures" if args.write else args.out
     print(f"{'scenario':12s} {'length_m':>8s} {'dur_s':>6s} {'kappa_max':>9s} {'v_range':>11s} "

@@ -24,8 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--times", default=None, metavar="LIST",
                     help="comma-separated times in s (default: the start and mid-run)")
     args = ap.parse_args(argv)
-    from testbed.replay import CAR_COLOURS
-    from testbed.screenshot import INSTALL_HINT, colour_pixels, find_browser, screenshot
+    from testbed.figures.replay import CAR_COLOURS
+    from testbed.figures.screenshot import INSTALL_HINT, colour_pixels, find_browser, screenshot
 
     html = args.dir / "replay.html"
     if not html.is_file():

@@ -8,7 +8,7 @@ only reads the records): every built-in scenario and six full laps of real circu
 each on the nominal car and on nine cars that differ from the controllers' model one way at a
 time, with lpv, nmpc, lqr and pure pursuit in lockstep on `sav`. ``--perturb`` changes the
 plant alone: the controllers know the nominal identified model and the sensors, and the
-compensation estimates the tyres and the steering delay online (mpc.compensation). Each
+compensation estimates the tyres and the steering delay online (mpc.compensation.compensator). Each
 perturbed cell is held, controller by controller, to its goal against the same controller's
 nominal run on the same reference (its max e_y):
 
@@ -41,9 +41,9 @@ import json
 import statistics
 from pathlib import Path
 
-from testbed.cli import main as testbed
-from testbed.docblocks import replace_block
-from testbed.provenance import made_on, require_pinned
+from testbed.cli.commands import main as testbed
+from testbed.output.docblocks import replace_block
+from testbed.output.provenance import made_on, require_pinned
 
 REPO = Path(__file__).resolve().parents[1]
 CAMPAIGN = REPO / "examples" / "model_error.toml"
@@ -85,7 +85,7 @@ def goal_text(goal) -> str:
 
 def load(out: Path) -> dict:
     """{(reference, perturbation): {"controllers": {name: summary}, "experiment": ...}}."""
-    from testbed.sweep_report import load as load_campaign
+    from testbed.sweep.report import load as load_campaign
 
     cells, records, _ = load_campaign(out)
     by_hash = {c["hash"]: c for c in cells["cells"]}

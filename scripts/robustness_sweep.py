@@ -22,7 +22,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from testbed.provenance import made_on, require_pinned
+from testbed.output.provenance import made_on, require_pinned
 
 REPO = Path(__file__).resolve().parents[1]
 CAMPAIGN = REPO / "examples" / "robustness.toml"
@@ -53,15 +53,15 @@ def table(results: Path) -> tuple[list[str], dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from testbed.docblocks import output_options
+    from testbed.output.docblocks import output_options
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     output_options(ap, "docs/figures/sweep-tyre-stiffness.png and README.md's block")
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
         require_pinned("scripts/robustness_sweep.py --write")
-    from testbed.cli import main as testbed
-    from testbed.docblocks import replace_block
+    from testbed.cli.commands import main as testbed
+    from testbed.output.docblocks import replace_block
 
     with tempfile.TemporaryDirectory() as tmp:
         out = (Path(tmp) if args.write else args.out) / "robustness"

@@ -33,7 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from testbed.provenance import made_on, require_pinned
+from testbed.output.provenance import made_on, require_pinned
 
 REPO = Path(__file__).resolve().parents[1]
 OWNER = "scripts/speed_report.py"
@@ -90,7 +90,7 @@ def _python(tree: Path, cache: Path, code: str, cwd: Path) -> dict:
 
 def _wall(tree: Path, cache: Path, args: list[str], cwd: Path) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "testbed.entry", *args], env=_env(tree, cache),
+    subprocess.run([sys.executable, "-m", "testbed.cli", *args], env=_env(tree, cache),
                    cwd=cwd, capture_output=True, check=True)
     return time.perf_counter() - t0
 
@@ -98,7 +98,7 @@ def _wall(tree: Path, cache: Path, args: list[str], cwd: Path) -> float:
 def _bench(tree: Path, cache: Path, cwd: Path, repeats: int) -> dict:
     path = cwd / "bench.json"
     path.unlink(missing_ok=True)
-    subprocess.run([sys.executable, "-m", "testbed.entry", "bench", "--scenario", "paper",
+    subprocess.run([sys.executable, "-m", "testbed.cli", "bench", "--scenario", "paper",
                     "--controllers", "lpv,nmpc,nmpc-rti", "--repeats", str(repeats), "--json",
                     str(path)], env=_env(tree, cache), cwd=cwd, capture_output=True, check=True)
     c = json.loads(path.read_text())["controllers"]
@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         "", table(meds)])
     print(body)
     if args.write:
-        from testbed.docblocks import replace_block
+        from testbed.output.docblocks import replace_block
 
         replace_block(REPO / "BENCHMARKS.md", OWNER, body)
     return 0

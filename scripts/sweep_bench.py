@@ -7,7 +7,7 @@ The runs: `circle` on the `sav` plant, the LPV MPC alone, 10 s simulated, one se
 cells differ by seed and a 0.5 noise level, so none is a copy of another). Measured in one
 session, side by side on this machine:
 
-1. a serial loop of the same cells in this process (testbed.sweep.run_cell, the function the
+1. a serial loop of the same cells in this process (testbed.sweep.engine.run_cell, the function the
    workers run), the floor any scheduler is measured against;
 2. `testbed sweep` on a LocalCluster of 1 worker, then of 2 workers (runs per minute counted
    over the whole call, cluster start-up included, and over the runs alone);
@@ -28,8 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from testbed.docblocks import replace_block
-from testbed.provenance import made_on, require_pinned
+from testbed.output.docblocks import replace_block
+from testbed.output.provenance import made_on, require_pinned
 
 MARK = "scripts/sweep_bench.py"
 REPO = Path(__file__).resolve().parents[1]
@@ -45,7 +45,7 @@ noise = 0.5
 
 
 def _campaign(folder: Path, n: int):
-    from testbed.campaign import load_campaign
+    from testbed.sweep.campaign import load_campaign
 
     path = folder / f"bench{n}.toml"
     path.write_text(CAMPAIGN.format(n=n))
@@ -53,7 +53,7 @@ def _campaign(folder: Path, n: int):
 
 
 def serial(folder: Path, n: int) -> dict:
-    from testbed.sweep import run_cell
+    from testbed.sweep.engine import run_cell
 
     c = _campaign(folder, n)
     walls = []
@@ -67,7 +67,7 @@ def serial(folder: Path, n: int) -> dict:
 
 def swept(folder: Path, n: int, workers: int, tag: str = "cmp") -> dict:
     """`testbed sweep` of the n-run campaign on ``workers`` local workers, as a user runs it."""
-    from testbed.cli import main as testbed
+    from testbed.cli.commands import main as testbed
 
     path = folder / f"bench{n}.toml"
     path.write_text(CAMPAIGN.format(n=n))

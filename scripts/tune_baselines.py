@@ -19,8 +19,8 @@ import sys
 from mpc.baselines import PurePursuit, SpeedGains, Stanley
 from testbed.controllers import COMPENSATION, wrap
 from testbed.experiment import Experiment, prepare
+from testbed.references.scenarios import SCENARIOS
 from testbed.runner import Runner, summarize
-from testbed.scenarios import SCENARIOS
 
 GRIDS = {
     "pure-pursuit": [dict(l0_m=l0, k_v_s=kv, l_min_m=0.05) for l0, kv in

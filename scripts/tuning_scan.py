@@ -10,7 +10,7 @@ steering step (docs/tuning.md, section 7).
 
 It first prints what `paper` and `gipsa-track` ask of the identified car. The scans run `lpv`
 and `nmpc` in lockstep on the `sav` plant, with the soft error box, the
-exact (ZOH) discretisation and the compensator of mpc.compensation.
+exact (ZOH) discretisation and the compensator of mpc.compensation.compensator.
 - The curvature scan compares the LPV MPC scheduled with kappa(s_j) against its mean over
   each period, on `ideal` (no compensator) and `sav` (the NMPC does not use kappa: its column
   repeats).
@@ -27,12 +27,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpc.feasibility import demand
 from mpc.params import TABLE1, TUNED
+from mpc.reference.feasibility import demand
 from testbed.controllers import COMPENSATION
+from testbed.references.scenarios import scenario
 from testbed.regression import run_lockstep
 from testbed.runner import summarize
-from testbed.scenarios import scenario
 
 # (base delay s, tyre lag): the chosen one with 0.03 s steps either side of it, and the horizon
 # without the tyre term at about its mean value over `paper` (0.28 + 0.1 s).

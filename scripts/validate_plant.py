@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mpc.vehicle import SAV
-from testbed.docblocks import output_options
+from testbed.output.docblocks import output_options
 from testbed.plant import Plant
 from testbed.plant.lowlevel import SteeringServo
 from testbed.plant.validation import kinematic_model, run_openloop, steering_step
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     output_options(ap, "docs/figures/plant-*.png")
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
-        from testbed.provenance import require_pinned
+        from testbed.output.provenance import require_pinned
 
         require_pinned("scripts/validate_plant.py --write")
     out = Path(__file__).resolve().parents[1] / "docs" / "figures" if args.write else args.out

@@ -12,7 +12,7 @@ from mpc.vehicle import SAV_ACTUATORS
 
 if TYPE_CHECKING:
     from mpc.controller import Controller
-    from mpc.reference import Trajectory
+    from mpc.reference.trajectory import Trajectory
 
 # The solvers are imported when a controller is built, not when the names are listed: the
 # command line's parser (and `testbed --help`) reads this module.
@@ -24,7 +24,7 @@ _Factory = Callable[["Trajectory", MPCParams, object, "int | None"], "Controller
 
 def _lpv(**kw) -> _Factory:
     def make(t, p, ing, max_iter):
-        from mpc.lpv_mpc import LPVMPC
+        from mpc.lpv.controller import LPVMPC
 
         opts = {"max_iter": max_iter} if max_iter is not None else None
         return LPVMPC(t, p, ing, backend_options=opts, **kw)
@@ -34,7 +34,7 @@ def _lpv(**kw) -> _Factory:
 
 def _nmpc(**kw) -> _Factory:
     def make(t, p, ing, max_iter):
-        from mpc.nmpc import NMPC  # CasADi is imported only when an NMPC is built
+        from mpc.nmpc.ipopt import NMPC  # CasADi is imported only when an NMPC is built
 
         return NMPC(t, p, **({"max_iter": max_iter} if max_iter is not None else {}), **kw)
 
@@ -43,7 +43,7 @@ def _nmpc(**kw) -> _Factory:
 
 def _rti() -> _Factory:
     def make(t, p, ing, max_iter):
-        from mpc.nmpc_rti import NMPCRTI
+        from mpc.nmpc.rti import NMPCRTI
 
         opts = {"max_iter": max_iter} if max_iter is not None else None
         return NMPCRTI(t, p, backend_options=opts)
@@ -229,7 +229,7 @@ class CheckedController:
     def __init__(self, inner, name: str) -> None:
         self.inner = inner
         self.name = name
-        # mpc.compensation shares the inner controller's tracker when it has one.
+        # mpc.compensation.compensator shares the inner controller's tracker when it has one.
         tracker = getattr(inner, "tracker", None)
         if tracker is not None:
             self.tracker = tracker
@@ -308,7 +308,7 @@ def parse_controllers(text: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise UnknownControllerError("--controllers: give at least one controller")
-    from testbed.outdir import CONTROLLER_NAME
+    from testbed.output.outdir import CONTROLLER_NAME
 
     for n in names:
         if n not in CONTROLLERS:
@@ -322,8 +322,8 @@ def parse_controllers(text: str) -> list[str]:
     return names
 
 
-# What each plant preset gets around every controller (mpc.compensation): the `sav` car has the
-# actuator delays (mpc.vehicle.SAV_ACTUATORS: 0.184 s steering + the servo's ramp lag, the
+# What each plant preset gets around every controller (mpc.compensation.compensator): the `sav` car
+# has the actuator delays (mpc.vehicle.SAV_ACTUATORS: 0.184 s steering + the servo's ramp lag, the
 # drive's), the identified tyres' understeer and the course's lag; `ideal` has none of them.
 COMPENSATION = {"sav": {"delay_s": SAV_ACTUATORS.steer_lag_s, "understeer": True, "tyre_lag": True,
                         "drive_delay_s": SAV_ACTUATORS.drive_delay_s,
@@ -343,7 +343,7 @@ def build_controllers(
     each plug-in when ``compensate_plugins`` (the user's choice: docs/controllers.md).
     ``compensation`` overrides some of those settings (a scan's delay, say).
     """
-    from mpc.terminal import TerminalSynthesisError
+    from mpc.lpv.terminal import TerminalSynthesisError
     from testbed.terminal_cache import load_certificate
 
     ing, no_certificate = None, ""
@@ -381,7 +381,7 @@ def build_controllers(
 def wrap(ctrl, traj: Trajectory, params: MPCParams, comp: dict):
     """``ctrl`` inside the delay and understeer compensation ``comp`` (:data:`COMPENSATION`'s
     settings), as every built-in controller on the ``sav`` plant is."""
-    from mpc.compensation import DelayUndersteerCompensator
+    from mpc.compensation.compensator import DelayUndersteerCompensator
 
     return DelayUndersteerCompensator(ctrl, traj, ts=params.ts,
                                       delta_max_rad=params.delta_max_rad,

@@ -20,12 +20,12 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from testbed.csvio import InputError
-from testbed.reference_options import FILE_OPTIONS
+from testbed.output.csvio import InputError
+from testbed.references.options import FILE_OPTIONS
 
 if TYPE_CHECKING:
     from mpc.params import MPCParams
-    from mpc.reference import Trajectory
+    from mpc.reference.trajectory import Trajectory
     from testbed.runner import ControllerRun, RunConfig
 
 # The options that shape a trajectory file, with their defaults: the command line's own.
@@ -79,8 +79,8 @@ class Experiment:
         from testbed.limits import DURATION_S, SEED, latency_problem
         from testbed.perturb import fault_problem
         from testbed.plant_names import PLANT_PRESETS
-        from testbed.reference_options import reference_option_problem
-        from testbed.scenarios import SCENARIOS
+        from testbed.references.options import reference_option_problem
+        from testbed.references.scenarios import SCENARIOS
 
         out: list[tuple[str, str]] = []
         if self.trajectory is None:
@@ -197,7 +197,7 @@ class Setup:
         s = build_summary(self.name, self.trajectory, self.source, runs, self.config, exp.plant,
                           self.physics_timestep_s, self.control_period_s, wall_s, exp.seed,
                           soft_error_box=self.params.e_max[:3])
-        from mpc.compensation import DelayUndersteerCompensator
+        from mpc.compensation.compensator import DelayUndersteerCompensator
 
         for n, c in s["controllers"].items():
             c["description"] = describe(n)
@@ -252,7 +252,7 @@ def _compensation_settings() -> set[str]:
     """The settings ``compensation_changes`` may change: the compensator's own parameters."""
     import inspect
 
-    from mpc.compensation import DelayUndersteerCompensator
+    from mpc.compensation.compensator import DelayUndersteerCompensator
 
     sig = inspect.signature(DelayUndersteerCompensator.__init__)
     return set(sig.parameters) - {"self", "inner", "traj", "ts", "delta_max_rad", "w_max_radps"}
@@ -271,7 +271,7 @@ def build_reference(exp: Experiment) -> tuple[Trajectory, str, str, tuple[float,
     """(trajectory, name, source label, lost bounds) of the experiment's reference; an
     InputError (one line, naming the file) for a reference the car cannot drive."""
     if exp.trajectory is not None:
-        from testbed.reference_file import load_reference
+        from testbed.references.from_file import load_reference
 
         o = {**REFERENCE_OPTIONS, **exp.reference_options}
         path = Path(exp.trajectory)
@@ -281,7 +281,7 @@ def build_reference(exp: Experiment) -> tuple[Trajectory, str, str, tuple[float,
             speed_profile=o["speed_profile"], rest=o["rest"], closed=o["closed"],
             safety=o["safety"])
         return loaded.trajectory, path.stem, str(path), FILE_BOUNDS
-    from testbed.scenarios import scenario
+    from testbed.references.scenarios import scenario
 
     sc = scenario(exp.scenario or "paper")
     return sc.trajectory(), sc.name, sc.name, (sc.lost_e_y_m, sc.lost_e_psi_rad)

@@ -25,7 +25,7 @@ import numpy as np
 from mpc.vehicle import GRAVITY_MPS2
 
 if TYPE_CHECKING:
-    from mpc.reference import Trajectory
+    from mpc.reference.trajectory import Trajectory
 
 WARN_SHARE = 0.8
 SAFE_SHARE = 0.7

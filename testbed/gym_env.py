@@ -28,8 +28,8 @@ entry                      unit    meaning
 =========================  ======  ==============================================================
 
 s is the projection of the car on the reference and s_j follows the reference's own time law
-from it, T_s apart (the MPC's horizon, mpc.horizon.path_horizon). With ``perturb`` noise the
-observation is computed from the noisy measurement, seeded by ``reset(seed=...)``.
+from it, T_s apart (the MPC's horizon, mpc.reference.horizon.path_horizon). With ``perturb`` noise
+the observation is computed from the noisy measurement, seeded by ``reset(seed=...)``.
 
 Action: (a, w_delta) in m/s^2 and rad/s, a float64 box at the car's limits (|a| <= 1,
 |w_delta| <= 3); an action outside it is clipped (``info["clipped"]``).
@@ -68,7 +68,7 @@ from gymnasium import spaces
 
 from mpc.controller import Command, Fallback, Status, StepResult
 from mpc.frenet import FrenetError
-from mpc.horizon import path_horizon
+from mpc.reference.horizon import path_horizon
 from testbed.experiment import Experiment, build_reference, prepare
 from testbed.perturb import Perturbation, add_noise
 from testbed.runner import Runner, RunStatus
@@ -187,8 +187,8 @@ class SAVTrackingEnv(gym.Env):
             return None
         if self._runner is None:
             raise RuntimeError("call reset() before render()")
-        from testbed.atomic import write_json
-        from testbed.replay import load_run, write_html
+        from testbed.figures.replay import load_run, write_html
+        from testbed.output.atomic import write_json
         from testbed.results import write_logs, write_reference
 
         if self._render_dir is None:

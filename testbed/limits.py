@@ -1,5 +1,5 @@
 """The bounds of an experiment's options: the one table that the command line's option types
-(testbed.argtypes), the campaign loader (testbed.campaign) and :meth:`Experiment.check
+(testbed.argtypes), the campaign loader (testbed.sweep.campaign) and :meth:`Experiment.check
 <testbed.experiment.Experiment.check>` (a recorded experiment, the Gymnasium environment's)
 read, so that a value one of them refuses none of them takes.
 
@@ -39,7 +39,7 @@ class Limit:
         return None if inside else f"{v!r} is outside {self.range_text()} ({self.what})"
 
 
-# The options that shape a reference file (testbed.reference_options: FILE_OPTIONS).
+# The options that shape a reference file (testbed.references.options: FILE_OPTIONS).
 REFERENCE_LIMITS = {
     "scale": Limit(1e-6, 1e6, "a scale"),
     "speed": Limit(0.0, 1e3, "a speed in m/s", low_open=True),

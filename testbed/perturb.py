@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from mpc.controller import State
-from testbed.csvio import InputError
+from testbed.output.csvio import InputError
 
 
 @dataclass(frozen=True)

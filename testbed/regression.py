@@ -32,13 +32,13 @@ from xml.etree import ElementTree
 
 import numpy as np
 
-from mpc.feasibility import demand
 from mpc.params import TUNED, MPCParams
+from mpc.reference.feasibility import demand
 from testbed.controllers import BASELINES, COMPENSATION
 from testbed.experiment import Experiment, params_changes, run_experiment
 from testbed.plant import default_mjcf
+from testbed.references.scenarios import SCENARIOS, scenario
 from testbed.runner import ControllerRun, summarize
-from testbed.scenarios import SCENARIOS, scenario
 
 BASELINE_FILE = Path(__file__).resolve().parent.parent / "tests" / "baselines" / "tracking.json"
 PLANT = "sav"
@@ -116,7 +116,7 @@ def _canonical(node) -> str:
 def _scenario_definition(s) -> bytes:
     """A built-in scenario as it is written: its builder's body (:func:`_body`), its loss
     bounds, and the bytes of every data file (testbed/data) the builder names."""
-    from testbed.scenarios import _data_path
+    from testbed.references.scenarios import _data_path
 
     body = _body(s.builder)
     parts = [_canonical(body).encode(),
@@ -215,7 +215,7 @@ def make_baselines() -> dict:
     """Run every scenario with every variant and build the baseline document."""
     import datetime
 
-    from testbed.provenance import environment
+    from testbed.output.provenance import environment
 
     out = {}
     for name in CASES:

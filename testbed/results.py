@@ -6,7 +6,7 @@
 - ``figures/``;
 - ``replay.html``.
 
-Every file is written through testbed.atomic: to a temporary name, renamed into place, and
+Every file is written through testbed.output.atomic: to a temporary name, renamed into place, and
 removed if writing fails, so a crash or a full disk never leaves a half-written file.
 """
 
@@ -18,16 +18,16 @@ from typing import Protocol
 
 import numpy as np
 
-from mpc.reference import Trajectory
-from testbed.atomic import WriteError, write_csv
-from testbed.provenance import environment
+from mpc.reference.trajectory import Trajectory
+from testbed.output.atomic import WriteError, write_csv
+from testbed.output.provenance import environment
 from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
 from testbed.smoothness import reference_demand
 
 
 class FigureJobs(Protocol):
     """What :func:`write_figures_and_replay` asks of helpers that draw the figures
-    (:class:`testbed.figure_workers.FigureWorkers` is one)."""
+    (:class:`testbed.cli.figure_workers.FigureWorkers` is one)."""
 
     def submit(self, rows: dict[str, list], out_dir: Path, title: str, bounds: dict | None,
                statuses: dict[str, tuple[str, str]]) -> None: ...
@@ -96,8 +96,8 @@ def rebuild_summary(folder: Path) -> tuple[dict, list[str]]:
     summary it wrote at its start and the rows it flushed): the statistics of each controller
     recomputed from its rows; the settings kept from the old summary. Returns the summary and
     the controllers whose status was changed."""
-    from testbed.csvio import InputError, read_json, read_rows
-    from testbed.outdir import controller_csv
+    from testbed.output.csvio import InputError, read_json, read_rows
+    from testbed.output.outdir import controller_csv
 
     path = folder / "summary.json"
     old = read_json(path)
@@ -204,7 +204,7 @@ def write_figures_and_replay(
     """Figures and replay; returns what could not be made (never raises for them).
     ``bounds`` is summary.json's (lost-track bounds, soft error box); ``workers``, helper
     processes that draw the figures while this one writes the replay
-    (:mod:`testbed.figure_workers`), started on the experiment whose reference ``traj`` is."""
+    (:mod:`testbed.cli.figure_workers`), started on the experiment whose reference ``traj`` is."""
     problems = []
     rows = {n: r.rows for n, r in runs.items()}
     statuses = {n: (r.status, r.error) for n, r in runs.items()}
@@ -214,7 +214,7 @@ def write_figures_and_replay(
                        title, bounds, statuses)
     elif plots:
         try:
-            from testbed.plots import plot_run
+            from testbed.figures.plots import plot_run
 
             plot_run(traj, rows, out / "figures", title=title, bounds=bounds,
                      statuses=statuses)
@@ -223,7 +223,7 @@ def write_figures_and_replay(
     replay_problems = []
     if replay:
         try:
-            from testbed.replay import load_run, write_html
+            from testbed.figures.replay import load_run, write_html
 
             write_html(out / "replay.html", load_run(out))
         except Exception as exc:

@@ -35,7 +35,7 @@ import numpy as np
 
 from mpc.controller import Command, Controller, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
-from mpc.reference import Trajectory
+from mpc.reference.trajectory import Trajectory
 from testbed.controllers import ContractError
 from testbed.perturb import add_noise
 from testbed.smoothness import command_smoothness
@@ -163,7 +163,7 @@ class Runner:
         self.runs = {name: ControllerRun(name, tracker=FrenetTracker(traj))
                      for name in controllers}
         for name, ctrl in controllers.items():
-            shared = getattr(ctrl, "measured_tracker", None)  # mpc.compensation
+            shared = getattr(ctrl, "measured_tracker", None)  # mpc.compensation.compensator
             if shared is not None and config.noise == 0.0:
                 # The controller sees the true pose: one tracker answers the log's question
                 # and the controller's, and the pose is projected once (mpc.frenet).
@@ -262,7 +262,7 @@ class Runner:
         return True
 
     def _collect_estimates(self) -> None:
-        """Controllers that estimate the car (mpc.compensation) say what they found."""
+        """Controllers that estimate the car (mpc.compensation.compensator) say what they found."""
         for name, ctrl in self.controllers.items():
             est = getattr(ctrl, "estimates", None)
             if callable(est):

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mpc.reference import Trajectory
+from mpc.reference.trajectory import Trajectory
 from mpc.vehicle import SAV, VehicleParams
 
 WINDOW_S = 2.0

@@ -1,6 +1,6 @@
 """Terminal certificates on disk: the ones shipped with the package, and a cache for the rest.
 
-``mpc`` does no file I/O; this is where its certificates (:mod:`mpc.terminal`) are read and
+``mpc`` does no file I/O; this is where its certificates (:mod:`mpc.lpv.terminal`) are read and
 written. A parameter set's certificate covers its whole operating envelope
 (:mod:`mpc.envelope`), so it is computed once, not per reference. :func:`load_certificate` looks,
 in order, for:
@@ -10,9 +10,9 @@ in order, for:
 2. ``terminal-<key>.json`` in the cache, ``$LPV_TESTBED_CACHE`` (default
    ``~/.cache/lpv-mpc-testbed``);
 
-where the key (:func:`mpc.terminal.certificate_key`) hashes everything the synthesis depends on.
+where the key (:func:`mpc.lpv.terminal.certificate_key`) hashes everything the synthesis depends on.
 Nothing is trusted on its own word: every file is parsed with its shapes and types validated,
-its key compared, and its ingredients verified again in numpy (:func:`mpc.terminal.verify`,
+its key compared, and its ingredients verified again in numpy (:func:`mpc.lpv.terminal.verify`,
 whatever its ``checks`` say). A file that fails any of that is reported in one line (``warn``)
 and passed over; when none is usable the LMIs are solved and the result cached (written to a
 temporary file and renamed into place).
@@ -24,18 +24,19 @@ import json
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
 from mpc.envelope import envelope_for
-from mpc.params import MPCParams
-from mpc.terminal import (
+from mpc.lpv.terminal import (
     CertificateError,
     TerminalIngredients,
     certificate_key,
     synthesize,
     verify,
 )
+from mpc.params import MPCParams
 
 MAX_CERTIFICATE_BYTES = 1_000_000  # a certificate is about 20 kB
 
@@ -77,15 +78,14 @@ def read_certificate(path: Path, params: MPCParams, key: str) -> TerminalIngredi
     checks = verify(ing)
     if not checks["passed"]:
         raise CertificateError(f"fails the check: {checks['failed']}")
-    return TerminalIngredients(**{**ing.__dict__, "checks": checks,
-                                  "envelope": ing.envelope or envelope_for(params)})
+    return replace(ing, checks=checks, envelope=ing.envelope or envelope_for(params))
 
 
 def load_certificate(
     params: MPCParams, warn: Callable[[str], None] | None = _stderr
 ) -> tuple[TerminalIngredients, str]:
     """The envelope certificate of ``params`` and where it came from: "shipped", "cache" or
-    "computed" (module docstring). Raises :class:`mpc.terminal.TerminalSynthesisError` only if
+    "computed" (module docstring). Raises :class:`mpc.lpv.terminal.TerminalSynthesisError` only if
     the LMIs themselves cannot be met."""
     env = envelope_for(params)
     box, room = env.parameter_box(), env.input_room(params)
@@ -109,7 +109,7 @@ def write_certificate(path: Path, ing: TerminalIngredients,
                       warn: Callable[[str], None] | None = _stderr) -> bool:
     """Write ``ing`` to ``path`` atomically; a failure (read-only home, full disk) is reported
     and returns False: the cache is an optimisation, the certificate in memory stands."""
-    from testbed.atomic import WriteError, describe, write_text
+    from testbed.output.atomic import WriteError, describe, write_text
 
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,7 @@ import os
 # otherwise.
 os.environ.setdefault("LPV_TESTBED_KERNELS", "checked")
 
-from testbed.cli import main
+from testbed.cli.commands import main
 
 # A subprocess that has not ended by then has hung: a guard against a test that never returns,
 # far above any run's time on a loaded machine, never a measure of speed.

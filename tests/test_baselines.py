@@ -10,9 +10,9 @@ import pytest
 
 from mpc.baselines import LQRTracker, PurePursuit, SpeedGains, Stanley
 from mpc.controller import State, Status
-from mpc.generators import Segment, from_segments
 from mpc.params import TUNED
-from testbed.scenarios import scenario
+from mpc.reference.generators import Segment, from_segments
+from testbed.references.scenarios import scenario
 
 L = TUNED.wheelbase_m
 

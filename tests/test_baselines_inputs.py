@@ -14,7 +14,7 @@ import math
 import pytest
 
 import testbed.regression as regression
-from testbed.scenarios import SCENARIOS
+from testbed.references.scenarios import SCENARIOS
 
 DEG = math.pi / 180.0
 CURRENT = {"inputs": regression.inputs()}
@@ -53,7 +53,7 @@ def test_an_mjcf_comment_is_not_stale(tmp_path, monkeypatch):
 
 
 def _chicane_radius_1_6():
-    from mpc.generators import Segment, from_segments
+    from mpc.reference.generators import Segment, from_segments
 
     S, A = Segment.straight, Segment.arc
     v, r = 1.2, 1.6
@@ -64,7 +64,7 @@ def _chicane_radius_1_6():
 
 def _chicane_restyled():
     """The built-in chicane's builder with another docstring, comments and layout."""
-    from mpc.generators import Segment, from_segments
+    from mpc.reference.generators import Segment, from_segments
 
     # the same segments, written otherwise
     S, A = Segment.straight, Segment.arc
@@ -91,7 +91,7 @@ def test_a_scenario_change_is_stale_and_its_form_is_not(monkeypatch, change, sta
 
 
 def test_a_scenario_data_file_is_part_of_it(tmp_path, monkeypatch):
-    import testbed.scenarios as scenarios
+    import testbed.references.scenarios as scenarios
 
     real = scenarios._data_path
 

@@ -13,7 +13,7 @@ import json
 
 import pytest
 
-from testbed import circuits
+from testbed.references import circuits
 from testbed.runner import STOP_SPEED_MPS, STOP_TOLERANCE_M
 from tests.conftest import run_cli
 

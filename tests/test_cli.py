@@ -203,7 +203,7 @@ def test_help_imports_no_numerics():
     """`testbed --help` took 1.3 s of imports (scipy through the scenarios, the solvers through
     the controllers): the parser now needs none of them. Checked by what is imported, not by
     how long it takes."""
-    probe = ("import sys\nfrom testbed.cli import build_parser\n"
+    probe = ("import sys\nfrom testbed.cli.commands import build_parser\n"
              "try:\n    build_parser().parse_args(['run', '--help'])\nexcept SystemExit:\n"
              "    pass\n"
              f"print(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r})))")
@@ -213,10 +213,10 @@ def test_help_imports_no_numerics():
 
 
 def test_the_file_options_defaults_are_the_parsers():
-    """testbed.reference_options.FILE_OPTIONS (the Experiment's defaults too) are the defaults
+    """testbed.references.options.FILE_OPTIONS (the Experiment's defaults too) are the defaults
     every command that reads a reference file gives its options."""
-    from testbed.cli import build_parser
-    from testbed.reference_options import FILE_OPTIONS
+    from testbed.cli.commands import build_parser
+    from testbed.references.options import FILE_OPTIONS
 
     parser = build_parser()
     for argv in (["run"], ["trajectory", "x.csv"], ["certify"]):

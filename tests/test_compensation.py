@@ -7,9 +7,9 @@ import warnings
 import numpy as np
 import pytest
 
-from mpc.compensation import DelayUndersteerCompensator
+from mpc.compensation.compensator import DelayUndersteerCompensator
 from mpc.controller import Command, Fallback, State, Status, StepResult
-from mpc.generators import Segment, from_segments
+from mpc.reference.generators import Segment, from_segments
 from mpc.vehicle import SAV
 
 FIXED = Command(0.2, 0.5)
@@ -222,7 +222,7 @@ def test_drive_model_is_the_exact_lag_of_the_delayed_set_point():
     point's two kinks fall inside steps, where the linear input is off by at most
     |slope change| h / 4 = 6e-4 m/s for h = 5 ms, which moves the lag's output by at most that
     times h / tau: 2e-5 m/s, the tolerance."""
-    from mpc.compensation import DriveModel
+    from mpc.compensation.compensator import DriveModel
 
     dm = DriveModel(0.1, 0.134, 0.19)
     dm.reset(0.0, 1.0)
@@ -239,8 +239,8 @@ def test_drive_model_is_the_exact_lag_of_the_delayed_set_point():
     assert dm.speed == pytest.approx(float(np.interp(2.4, t, y)), abs=2e-5)
     # The prediction uses the commands already sent alone: after two of them (at 0 and 0.1 s)
     # the set point holds at 1.1 m/s, and the model's speed follows its lag (the compensator
-    # reads it on RK4's grid, mpc.compensation_compiled.drive_speeds).
-    from mpc import compensation_compiled as cc
+    # reads it on RK4's grid, mpc.compensation.compensation_compiled.drive_speeds).
+    from mpc.compensation import compensation_compiled as cc
 
     dm2 = DriveModel(0.1, 0.134, 0.19)
     dm2.reset(0.0, 1.0)
@@ -262,7 +262,7 @@ def test_the_stiffness_estimate_learns_on_a_slalom(scales):
     turn at all: the estimate, from (1, 1), finds both scales within 0.5 % after 3 s (the data
     come from the estimator's own model, so only the regression's convergence is tested), and
     on a straight afterwards it holds them."""
-    from mpc.compensation import StiffnessEstimator
+    from mpc.compensation.compensator import StiffnessEstimator
     from tests.oracles.compensation import one_period
 
     est = StiffnessEstimator(SAV, 0.1)
@@ -292,7 +292,7 @@ def test_the_stiffness_estimate_does_not_walk_on_a_noisy_straight():
     the bound of 3 within 4 s (measured: (2.28, 3.0) after 40 periods): noise on the
     regression's inputs biases it. At noise=2 the
     gate lets 6 % of the periods through, and the estimate walks again (docs/robustness.md)."""
-    from mpc.compensation import StiffnessEstimator
+    from mpc.compensation.compensator import StiffnessEstimator
 
     rng = np.random.default_rng(0)
     est = StiffnessEstimator(SAV, 0.1)
@@ -310,8 +310,8 @@ def test_the_stiffness_estimate_learns_in_a_gentle_turn_the_reference_names():
     the reference asks there (v kappa) it learns the turn: the model's steady yaw rate at the
     wheel angle held, with the scales learnt, is the car's to 0.5 % (the regression's own
     settling after 30 periods; measured 0.002 %)."""
-    from mpc import single_track as st
-    from mpc.compensation import StiffnessEstimator
+    from mpc.compensation import single_track as st
+    from mpc.compensation.compensator import StiffnessEstimator
 
     P = st.pack(SAV)
     v, d = 1.8, 0.012
@@ -337,7 +337,7 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
     candidates are 10 ms apart and a parabola through the least-error three refines them; the
     error curve is not quite a parabola), up to 0.5 s beyond the nominal. Beyond that it reads
     its longest candidate and says the delay is beyond its range."""
-    from mpc.compensation import DelayEstimator
+    from mpc.compensation.compensator import DelayEstimator
     from testbed.plant.lowlevel import ServoParams, SteeringServo
     from tests.oracles.plant import servo_step
 
@@ -364,13 +364,13 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
 
 
 def test_the_single_track_kernels_are_the_oracles():
-    """mpc.single_track's kernels against their readable twins (tests/oracles/compensation) on
-    random states, tyres and inputs: the model's derivative (through predict and one_period),
-    the prediction (dynamic and kinematic, with and without the servo's lag), the steady
-    states and the course lag. The same operations in the same order agree to 1e-12; the
-    steady states, solved by Newton in the kernel and by scipy's fsolve in the oracle, to
+    """mpc.compensation.single_track's kernels against their readable twins
+    (tests/oracles/compensation) on random states, tyres and inputs: the model's derivative (through
+    predict and one_period), the prediction (dynamic and kinematic, with and without the servo's
+    lag), the steady states and the course lag. The same operations in the same order agree to
+    1e-12; the steady states, solved by Newton in the kernel and by scipy's fsolve in the oracle, to
     1e-10; the course lag, linearised in closed form and by finite differences, to 1e-7."""
-    from mpc import single_track as st
+    from mpc.compensation import single_track as st
     from tests.oracles import compensation as ref
 
     P = st.pack(SAV)
@@ -409,7 +409,7 @@ def test_the_differential_cuts_the_understeer():
     """With the rear differential's yaw moment the identified car needs 7 to 12 % less
     understeer steering than K_us v^2 kappa (the steady-turn fit without it read the nominal
     car's tyres as 1.10: docs/tuning.md, section 9)."""
-    from mpc import single_track as st
+    from mpc.compensation import single_track as st
 
     P = st.pack(SAV)
     for v, kappa in ((0.7, 1.4), (1.0, 1.0), (1.5, 0.5), (1.8, 0.9)):
@@ -419,12 +419,12 @@ def test_the_differential_cuts_the_understeer():
 
 
 def test_the_compensators_kernels_are_the_oracles():
-    """mpc.compensation_compiled against tests/oracles/compensation on random histories: the
-    servo's input on a grid, the drive's lag (to 1e-12: LLVM's exp against libm's), the delay
-    estimator's errors, and one RLS update of the two tyre scales (to 1e-10 relative: the 2 x 2
-    algebra in closed form against numpy's, eigenvalues included)."""
-    from mpc import compensation_compiled as cc
-    from mpc import single_track as st
+    """mpc.compensation.compensation_compiled against tests/oracles/compensation on random
+    histories: the servo's input on a grid, the drive's lag (to 1e-12: LLVM's exp against libm's),
+    the delay estimator's errors, and one RLS update of the two tyre scales (to 1e-10 relative: the
+    2 x 2 algebra in closed form against numpy's, eigenvalues included)."""
+    from mpc.compensation import compensation_compiled as cc
+    from mpc.compensation import single_track as st
     from tests.oracles import compensation as ref
 
     rng = np.random.default_rng(11)
@@ -441,7 +441,7 @@ def test_the_compensators_kernels_are_the_oracles():
     y_ref, rows = ref.drive_run(1.1, 0.3, 0.8, sent, 0.134, 0.1, 0.19, 0.005)
     assert y == pytest.approx(y_ref, rel=1e-12) and k == len(rows)
     np.testing.assert_allclose(y_out[:k], [r[1] for r in rows], rtol=1e-12)
-    from mpc.compensation import DelayEstimator
+    from mpc.compensation.compensator import DelayEstimator
 
     est = DelayEstimator(0.1, 0.184)
     sp, err = est._sp.copy(), np.zeros(len(est.candidates))

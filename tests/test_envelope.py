@@ -7,22 +7,23 @@ shipped, verified whenever it is read, and never trusted on its own word.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from mpc.envelope import envelope_for
-from mpc.feasibility import DEFAULT_ENVELOPE, check_feasibility
-from mpc.params import PRESETS, TABLE1, TUNED
-from mpc.prediction import prediction_model
-from mpc.reference import Trajectory
-from mpc.terminal import (
+from mpc.lpv.prediction import prediction_model
+from mpc.lpv.terminal import (
     MARGIN,
     CertificateError,
     TerminalIngredients,
     certificate_key,
     verify,
 )
+from mpc.params import PRESETS, TABLE1, TUNED
+from mpc.reference.feasibility import DEFAULT_ENVELOPE, check_feasibility
+from mpc.reference.trajectory import Trajectory
 from testbed.terminal_cache import load_certificate, read_certificate, shipped_path
 from tests.conftest import run_cli
 
@@ -181,7 +182,7 @@ def test_a_reference_outside_the_envelope_is_refused_before_any_run(capsys, tmp_
 @pytest.mark.parametrize("damage", ["none", "Y scaled", "Y not PD somewhere", "W x100"])
 @pytest.mark.parametrize("name", ["table1", "tuned"])
 def test_the_batched_check_is_the_one_point_at_a_time_check(certificates, name, damage):
-    """mpc.terminal.verify (batched numpy) against its oracle (tests/oracles/terminal.py, one
+    """mpc.lpv.terminal.verify (batched numpy) against its oracle (tests/oracles/terminal.py, one
     rho and one pair at a time), on both shipped certificates, whole and damaged: the same
     verdict, the same failure messages (their numbers aside), every reported number to 1e-12
     relative (LAPACK the same per matrix; only the products' summation order differs)."""
@@ -196,7 +197,7 @@ def test_the_batched_check_is_the_one_point_at_a_time_check(certificates, name, 
         Y[1] = Y[1] - 2.0 * np.eye(4) * np.min(np.linalg.eigvalsh(Y[0]))
     elif damage == "W x100":
         W = [100.0 * w for w in W]
-    bad = type(ing)(**{**ing.__dict__, "Y": tuple(Y), "W": tuple(W)})
+    bad = replace(ing, Y=tuple(Y), W=tuple(W))
     a, b = verify(bad, grid=9), verify_loop(bad, grid=9)
     assert a["passed"] == b["passed"] == (damage == "none")
     import re

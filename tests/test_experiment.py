@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from testbed.csvio import InputError
 from testbed.experiment import Experiment, params_changes, prepare
+from testbed.output.csvio import InputError
 from testbed.results import compare_runs
 from tests.conftest import run_cli, run_folder
 
@@ -125,9 +125,9 @@ def test_command_line_repeats_the_experiment(exp):
     command line, is the same experiment."""
     import shlex
 
-    from testbed.cli import build_parser
+    from testbed.cli.commands import build_parser
+    from testbed.cli.run import experiment_from_args
     from testbed.experiment import command_line
-    from testbed.runcmd import experiment_from_args
 
     argv = shlex.split(command_line(exp))
     assert argv[:2] == ["testbed", "run"]
@@ -173,7 +173,7 @@ def test_the_command_line_the_campaign_and_the_record_refuse_alike(tmp_path, cap
     """One table (testbed.limits) behind the three: a reference option just outside its
     bounds is an option error (exit 2), a campaign error naming its line, and a refused
     experiment, each with the same reason."""
-    from testbed.campaign import load_campaign
+    from testbed.sweep.campaign import load_campaign
 
     (tmp_path / "t.csv").write_text("x_m,y_m\n" + "\n".join(f"{0.5 * k},0" for k in range(12)))
     why = f"{value!r} is outside"

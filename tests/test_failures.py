@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from testbed.cli import main
+from testbed.cli.commands import main
 from tests.conftest import HANG_GUARD_S, run_cli
 
 SHORT = ["--scenario", "lane-change", "--duration", "2", "--controllers", "lpv", "--plant",
@@ -32,7 +32,7 @@ def _cache(tmp_path_factory, monkeypatch):
 
 def cli(*argv: str, cwd: Path | None = None, **kw) -> subprocess.CompletedProcess:
     """The command line in a process of its own, as a user runs it."""
-    return subprocess.run([sys.executable, "-m", "testbed.entry", *argv], cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "testbed.cli", *argv], cwd=cwd,
                           capture_output=True, text=True, timeout=HANG_GUARD_S, check=False,
                           **kw)
 
@@ -52,7 +52,7 @@ def csv_file(path: Path, text: str) -> Path:
 # --------------------------------------------------------------------------- high
 def test_d01_concurrent_runs_into_one_folder_do_not_clobber(tmp_path):
     out = tmp_path / "same"
-    procs = [subprocess.Popen([sys.executable, "-m", "testbed.entry", "run", *SHORT, "--out",
+    procs = [subprocess.Popen([sys.executable, "-m", "testbed.cli", "run", *SHORT, "--out",
                                str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for _ in range(4)]
     results = [(p.wait(timeout=HANG_GUARD_S), p.stderr.read()) for p in procs]
@@ -70,7 +70,7 @@ def test_d01_concurrent_runs_into_one_folder_do_not_clobber(tmp_path):
 
 
 def test_d01_concurrent_default_names_are_distinct(tmp_path):
-    procs = [subprocess.Popen([sys.executable, "-m", "testbed.entry", "run", *SHORT],
+    procs = [subprocess.Popen([sys.executable, "-m", "testbed.cli", "run", *SHORT],
                               cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                               text=True) for _ in range(3)]
     errs = [p.communicate(timeout=HANG_GUARD_S)[1] for p in procs]
@@ -93,7 +93,7 @@ def test_d02_a_bad_out_is_refused_before_the_run(tmp_path, where):
 
 
 def test_d02_a_long_trajectory_name_gives_a_usable_default_folder(tmp_path):
-    from testbed.outdir import claim
+    from testbed.output.outdir import claim
 
     with claim(None, "t" * 400, overwrite=False, base=tmp_path / "results") as folder:
         assert folder.path.is_dir() and len(folder.path.name) < 120
@@ -103,7 +103,7 @@ def test_d02_a_long_trajectory_name_gives_a_usable_default_folder(tmp_path):
 def test_d03_a_killed_replay_leaves_no_process_or_port(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", *SHORT, "--out", str(out)]) == 0
-    proc = subprocess.Popen([sys.executable, "-m", "testbed.entry", "replay", str(out), "--port",
+    proc = subprocess.Popen([sys.executable, "-m", "testbed.cli", "replay", str(out), "--port",
                              "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
@@ -194,8 +194,8 @@ def _no_checks(d):
 
 def _key():
     from mpc.envelope import envelope_for
+    from mpc.lpv.terminal import certificate_key
     from mpc.params import TABLE1
-    from mpc.terminal import certificate_key
 
     env = envelope_for(TABLE1)
     return certificate_key(TABLE1, env.parameter_box(), env.input_room(TABLE1))
@@ -213,8 +213,8 @@ def test_d06_an_untouched_copy_is_read(tmp_path):
 @pytest.mark.parametrize("change", [_neg("Y"), _times("W", 100.0), _reshape("Y")],
                          ids=["Y negated, passed", "W x 100", "Y wrong shape"])
 def test_d06_a_tampered_certificate_is_refused(tmp_path, change):
+    from mpc.lpv.terminal import CertificateError
     from mpc.params import TABLE1
-    from mpc.terminal import CertificateError
     from testbed.terminal_cache import read_certificate
 
     with pytest.raises(CertificateError) as exc:
@@ -237,8 +237,8 @@ def test_d06_certify_recomputes_over_a_tampered_cache(tmp_path, monkeypatch, cap
     warns in one line, recomputes, and passes."""
     import testbed.terminal_cache as tc
     from mpc.envelope import envelope_for
+    from mpc.lpv.terminal import certificate_key
     from mpc.params import TABLE1
-    from mpc.terminal import certificate_key
 
     cache = tmp_path / "cache"
     cache.mkdir()
@@ -297,7 +297,7 @@ def _disk_full_after(monkeypatch, names: tuple[str, ...]):
     """Writes to a temporary file for one of ``names`` fail with ENOSPC, as on a full disk."""
     import errno
 
-    import testbed.atomic as atomic
+    import testbed.output.atomic as atomic
 
     real_open = open
 
@@ -343,7 +343,7 @@ def test_d09_stdout_on_a_full_device(tmp_path):
     if not Path("/dev/full").exists():
         pytest.skip("no /dev/full")
     with open("/dev/full", "w") as full:
-        res = subprocess.run([sys.executable, "-m", "testbed.entry", "run", *SHORT, "--out",
+        res = subprocess.run([sys.executable, "-m", "testbed.cli", "run", *SHORT, "--out",
                               str(tmp_path / "out")], stdout=full, stderr=subprocess.PIPE,
                              text=True, timeout=HANG_GUARD_S, check=False)
     assert res.returncode == 0 and "Traceback" not in res.stderr
@@ -406,13 +406,15 @@ def test_d10_ctrl_c_while_the_command_line_loads(monkeypatch, capsys):
 
     class Interrupting(importlib.abc.MetaPathFinder):
         def find_spec(self, name, path, target=None):
-            if name == "testbed.cli":
+            if name == "testbed.cli.commands":
                 raise KeyboardInterrupt
             return None
 
-    monkeypatch.delitem(sys.modules, "testbed.cli")
+    import testbed.cli.entry  # noqa: F401  (the console script's module, already loaded)
+
+    monkeypatch.delitem(sys.modules, "testbed.cli.commands")
     monkeypatch.setattr(sys, "meta_path", [Interrupting(), *sys.meta_path])
-    from testbed.entry import main as entry
+    from testbed.cli.entry import main as entry
 
     assert entry() == 1
     assert capsys.readouterr().err.strip() == "testbed: interrupted"
@@ -455,7 +457,7 @@ def test_d13_a_closed_pipe_does_not_hide_a_lost_controller(tmp_path):
     """`testbed run ... | head -1` with a controller that is lost: exit 1, not 0."""
     # Tyres at 0.3 of their stiffness cannot hold the hairpin: lost at about 14 s.
     proc = subprocess.Popen(
-        [sys.executable, "-m", "testbed.entry", "run", "--scenario", "hairpin",
+        [sys.executable, "-m", "testbed.cli", "run", "--scenario", "hairpin",
          "--controllers", "lpv", "--perturb", "tyre_stiffness=0.3", "--no-plots",
          "--no-replay", "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -518,7 +520,7 @@ def test_d17_no_warning_before_the_error_line(tmp_path, coord):
 def test_sigkill_keeps_the_rows_and_summarize_rebuilds_the_summary(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "testbed.entry", "run", "--scenario", "paper", "--controllers",
+        [sys.executable, "-m", "testbed.cli", "run", "--scenario", "paper", "--controllers",
          "lpv", "--plant", "ideal", "--no-plots", "--no-replay", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     assert proc.stdout.readline().startswith("running")

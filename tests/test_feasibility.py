@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpc.feasibility import InfeasibleReferenceError, check_feasibility, limit_speed
-from mpc.generators import Segment, from_segments
+from mpc.reference.feasibility import InfeasibleReferenceError, check_feasibility, limit_speed
+from mpc.reference.generators import Segment, from_segments
 from mpc.vehicle import SAV, SAV_LIMITS
 
 
@@ -73,9 +73,9 @@ def test_fastest_profile_uses_the_limits_and_keeps_them():
     """A straight from rest to rest: it accelerates at the safety fraction of a_max, cruises at
     the cap, brakes the same way, and its acceleration changes per period stay in the jerk
     bound of the envelope."""
-    from mpc.feasibility import DEFAULT_ENVELOPE as E
-    from mpc.feasibility import demand, speed_profile
-    from mpc.reference import Trajectory
+    from mpc.reference.feasibility import DEFAULT_ENVELOPE as E
+    from mpc.reference.feasibility import demand, speed_profile
+    from mpc.reference.trajectory import Trajectory
 
     path = Trajectory.from_curvature(np.zeros_like, np.zeros_like, 20.0, 1.0)
     t = speed_profile(path, 1.5, rest_start=True, rest_end=True, safety=0.9)
@@ -89,7 +89,7 @@ def test_fastest_profile_uses_the_limits_and_keeps_them():
 
 
 def test_fastest_profile_brakes_into_a_corner():
-    from mpc.feasibility import speed_profile
+    from mpc.reference.feasibility import speed_profile
 
     t = speed_profile(hairpin(0.8, 1.0), 1.8, safety=0.7)
     d_lat = np.abs(t.v**2 * t.kappa)
@@ -99,15 +99,15 @@ def test_fastest_profile_brakes_into_a_corner():
 
 
 def test_a_corner_too_tight_at_any_speed_is_named():
-    from mpc.feasibility import speed_profile
+    from mpc.reference.feasibility import speed_profile
 
     with pytest.raises(InfeasibleReferenceError, match=r"curvature .* at s = "):
         speed_profile(hairpin(0.2, 0.6), 1.0)
 
 
 def test_rest_is_allowed_only_at_the_ends():
-    from mpc.feasibility import rest_phases
-    from mpc.reference import Trajectory, TrajectoryError
+    from mpc.reference.feasibility import rest_phases
+    from mpc.reference.trajectory import Trajectory, TrajectoryError
 
     def speed(s):
         return 0.2 + np.abs(s - 5.0) / 5.0  # 0.2 m/s in the middle: not a rest

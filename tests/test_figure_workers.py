@@ -1,4 +1,4 @@
-"""testbed/figure_workers.py: the helper processes draw the same figures, byte for byte, as
+"""testbed/cli/figure_workers.py: the helper processes draw the same figures, byte for byte, as
 this process does; a helper that dies leaves its figures to this process; a figure that cannot
 be written is the same problem either way; helpers never outlive their run."""
 
@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from testbed.figure_workers import SHARES, FigureWorkers
-from testbed.plots import FIGURES, plot_run
+from testbed.cli.figure_workers import SHARES, FigureWorkers
+from testbed.figures.plots import FIGURES, plot_run
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_a_file_reference_run_draws_from_the_folder_copy(tmp_path, capfd, monkey
     had to)."""
     from pathlib import Path
 
-    from testbed.cli import main
+    from testbed.cli.commands import main
 
     monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
     hairpin = tmp_path / "hairpin.csv"
@@ -94,7 +94,7 @@ def test_a_file_reference_run_draws_from_the_folder_copy(tmp_path, capfd, monkey
                         .read_bytes())
     out = tmp_path / "run"
     seen = []
-    import testbed.figure_workers as fw
+    import testbed.cli.figure_workers as fw
 
     real = fw.FigureWorkers.submit
     monkeypatch.setattr(fw.FigureWorkers, "submit",

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from mpc.frenet import FrenetError, FrenetTracker
-from mpc.generators import Segment, from_segments
-from mpc.reference import Trajectory
-from testbed.scenarios import scenario
+from mpc.reference.generators import Segment, from_segments
+from mpc.reference.trajectory import Trajectory
+from testbed.references.scenarios import scenario
 
 
 @pytest.fixture
@@ -28,7 +28,7 @@ def counted(monkeypatch):
 @pytest.mark.parametrize("name", ["paper", "lemniscate", "hairpin", "gipsa-track",
                                   "lane-change"])
 def test_the_compiled_projection_is_its_oracle(name):
-    """Trajectory.project (the kernel mpc.project_compiled) against its numpy oracle
+    """Trajectory.project (the kernel mpc.reference.project_compiled) against its numpy oracle
     (tests/oracles/projection.py), on closed and open paths: 300 poses up to 0.3 m off the
     path, with the previous point as the hint, with a hint 3 m away (the window misses: the
     global search), with none, and past the path's ends; the same point to 1e-12 (the same

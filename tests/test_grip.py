@@ -8,7 +8,7 @@ import json
 import pytest
 
 from testbed.grip import WARN_SHARE, grip_demand
-from testbed.scenarios import scenario
+from testbed.references.scenarios import scenario
 from tests.conftest import run_cli
 
 G = 9.81

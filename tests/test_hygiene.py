@@ -75,13 +75,21 @@ def test_the_cars_figures_are_typed_once():
     # and the one source is what the parameters and the replay use
     from mpc.params import PRESETS
     from mpc.vehicle import SAV
-    from testbed.replay import GEOMETRY
+    from testbed.figures.replay import GEOMETRY
 
     assert all(p.wheelbase_m == SAV.wheelbase_m for p in PRESETS.values())
     assert GEOMETRY["wheelbase_m"] == SAV.wheelbase_m
 
 
-PACKAGES = ("mpc", "testbed", "testbed.plant", "testbed.kernels")
+def _packages() -> tuple[str, ...]:
+    """Every package of the project, found on disk (a new wing cannot escape the checks)."""
+    repo = Path(__file__).resolve().parents[1]
+    found = [".".join(init.parent.relative_to(repo).parts)
+             for top in ("mpc", "testbed") for init in (repo / top).rglob("__init__.py")]
+    return tuple(sorted(found))
+
+
+PACKAGES = _packages()
 
 
 def _modules(package: str) -> list[str]:
@@ -91,6 +99,37 @@ def _modules(package: str) -> list[str]:
     names += [f"{package}.{p.name}" for p in folder.iterdir()
               if (p / "__init__.py").is_file()]
     return sorted(names)
+
+
+def test_pyproject_installs_every_package():
+    """A wing missing from pyproject's list would be left out of a wheel and of CI's install."""
+    import tomllib
+
+    repo = Path(__file__).resolve().parents[1]
+    listed = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    assert sorted(set(listed) - {"testbed.mjcf"}) == sorted(PACKAGES)
+
+
+# The floors of each package: an import goes to a lower floor or stays within its own wing
+# (the order mpc/__init__.py and testbed/__init__.py state). A wing is a subpackage or a
+# top-level module named here; every other top-level module is its package's ground floor.
+FLOORS = {
+    "mpc": 0, "mpc.reference": 1, "mpc.frenet": 2, "mpc.qp": 3, "mpc.lpv": 4, "mpc.nmpc": 4,
+    "mpc.compensation": 4, "mpc.baselines": 4,
+    "testbed.kernels": 0, "testbed": 1, "testbed.output": 2, "testbed.plant": 3,
+    "testbed.references": 3, "testbed.perturb": 3, "testbed.grip": 3,
+    "testbed.terminal_cache": 3, "testbed.controllers": 4, "testbed.runner": 5,
+    "testbed.figures": 6, "testbed.results": 7, "testbed.experiment": 8,
+    "testbed.regression": 9, "testbed.gym_env": 9, "testbed.sweep": 10, "testbed.cli": 11,
+}
+
+
+def _floor(module: str) -> tuple[int, str]:
+    """(floor, wing) of a module: its wing is the longest name in FLOORS it is in."""
+    for wing in sorted(FLOORS, key=len, reverse=True):
+        if module == wing or module.startswith(wing + "."):
+            return FLOORS[wing], wing
+    raise AssertionError(f"{module} is in no package of FLOORS")
 
 
 def test_each_package_docstring_lists_every_module():
@@ -119,7 +158,7 @@ def test_mpc_imports_with_mujoco_and_matplotlib_blocked():
         "            raise ImportError(f'{name} is blocked')\n"
         "sys.meta_path.insert(0, Block())\n"
         "import importlib\n"
-        f"for m in {_modules('mpc')!r}:\n"
+        f"for m in {[m for p in PACKAGES if p.startswith('mpc') for m in _modules(p)]!r}:\n"
         "    importlib.import_module(m)\n"
         "print('ok')\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -142,7 +181,7 @@ def test_no_import_runs_back_up_and_none_loops():
             deps = set()
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                    # "from mpc import qp_build" names the module mpc.qp_build
+                    # "from mpc.lpv import qp_build" names the module mpc.lpv.qp_build
                     subs = {f"{node.module}.{a.name}" for a in node.names} & known
                     deps.update(subs or {node.module})
                 elif isinstance(node, ast.Import):
@@ -152,6 +191,10 @@ def test_no_import_runs_back_up_and_none_loops():
         if m.startswith("mpc."):
             assert all(d.startswith("mpc") for d in deps), (m, deps)
         assert not any(d.startswith("scripts") for d in deps), (m, deps)
+        floor, wing = _floor(m)
+        same = [d for d in deps if d.split(".")[0] == m.split(".")[0]]  # mpc is below testbed
+        up = [d for d in same if _floor(d)[1] != wing and _floor(d)[0] >= floor]
+        assert not up, f"{m} (floor {floor}) imports {up} on its floor or above"
     # A package's __init__ may re-export its modules; a cycle through it is still a cycle.
     state: dict[str, int] = {}
 

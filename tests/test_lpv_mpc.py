@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scipy.linalg
 
 from mpc.controller import Fallback, State, Status
-from mpc.feasibility import check_consistency
-from mpc.generators import Segment, from_segments
-from mpc.lpv_mpc import LPVMPC
+from mpc.lpv.controller import LPVMPC
+from mpc.lpv.prediction import PredictionModel, scaled_system
+from mpc.lpv.terminal import (
+    ParameterBox,
+    TerminalSynthesisError,
+    synthesize,
+    verify,
+)
 from mpc.models import (
     frenet_rhs,
     kinematic_casadi,
@@ -18,14 +25,9 @@ from mpc.models import (
     lpv_B,
 )
 from mpc.params import TABLE1, InconsistentParametersError
-from mpc.prediction import PredictionModel, scaled_system
-from mpc.terminal import (
-    ParameterBox,
-    TerminalSynthesisError,
-    synthesize,
-    verify,
-)
-from testbed.scenarios import scenario
+from mpc.reference.feasibility import check_consistency
+from mpc.reference.generators import Segment, from_segments
+from testbed.references.scenarios import scenario
 from tests.oracles.lpv_qp import OracleLPVMPC, condense
 from tests.oracles.lpv_qp import horizon as oracle_horizon
 
@@ -80,7 +82,7 @@ def test_frenet_model_agrees_with_the_cartesian_model():
 
 
 def test_lpv_form_matches_eq_11():
-    """The model the controller predicts with (mpc.prediction, Euler as in Table 1), taken
+    """The model the controller predicts with (mpc.lpv.prediction, Euler as in Table 1), taken
     back to physical units (eq. 13: A = S A_z S^-1, B = S B_z), is eq. (11) as printed."""
     model = PredictionModel(TABLE1)
     mpc = LPVMPC(from_segments([Segment.straight(30.0, 1.0)]), TABLE1, terminal=None,
@@ -207,8 +209,7 @@ def test_uncontrollable_box_is_refused():
 
 
 def test_tampered_ingredients_fail_the_check(ingredients):
-    bad = type(ingredients)(**{**ingredients.__dict__,
-                               "Y": (3.0 * ingredients.Y[0], *ingredients.Y[1:])})
+    bad = replace(ingredients, Y=(3.0 * ingredients.Y[0], *ingredients.Y[1:]))
     assert not verify(bad, grid=5)["passed"]
 
 
@@ -264,7 +265,7 @@ def _first_moves(mpc, states):
     return out
 
 
-# Clarabel stops at a relative duality gap of 1e-8 (mpc/qp.py). The QP's Hessian has a
+# Clarabel stops at a relative duality gap of 1e-8 (mpc/qp/backends.py). The QP's Hessian has a
 # condition number of about 7e6 with Table 1's weights (lambda_min ~ 78), so the gap pins U only
 # to sqrt(2 gap / lambda_min) ~ 5e-4 (measured worst 8e-4). DAQP (active set) is exact, and OSQP
 # at eps 1e-12 agrees with it to 1e-8.
@@ -382,7 +383,7 @@ def test_infeasible_state_falls_back_and_never_raises(paper, ingredients):
     mpc.step(0.0, pose_at(paper, 10.0))
     _, res = mpc.step(0.1, pose_at(paper, 10.1, e_y=0.3))
     # DAQP, updated rather than set up, reports "optimal" here; the feasibility check of the
-    # returned point (mpc.qp.check_point) turns that into a failure.
+    # returned point (mpc.qp.backends.check_point) turns that into a failure.
     assert res.status in (Status.INFEASIBLE, Status.FAILED) and res.fallback is Fallback.SHIFTED
     _, res = mpc.step(0.2, State(1e3, 1e3, 0.0, 1.0, 0.0))  # far away: projection still works
     assert res.status in (Status.INFEASIBLE, Status.FAILED)
@@ -394,7 +395,7 @@ def test_mean_curvature_is_the_curvature_at_each_period_midpoint():
     last entry (the terminal parameter's) is kappa(s_N) either way. The tolerance is the Hermite
     tables' (5 mm grid): 1e-9 1/m."""
     from mpc.params import TUNED
-    from mpc.reference import Trajectory
+    from mpc.reference.trajectory import Trajectory
 
     c = 0.4
     clothoid = Trajectory.from_curvature(lambda s: c * s, lambda s: np.full_like(s, c), 8.0, 1.0)
@@ -423,7 +424,7 @@ def test_osqp_cap_is_half_the_control_period(paper, ingredients):
     ("table1", False, "exact"), ("tuned-like", False, "exact"), ("table1", True, "exact"),
     ("table1", False, "polytope"), ("hard-box", False, "exact")])
 def test_the_compiled_qp_build_is_its_oracle(paper, ingredients, params, reschedule, tset):
-    """mpc.qp_build (the one-call build, and the pieces a rescheduled step uses) against the
+    """mpc.lpv.qp_build (the one-call build, and the pieces a rescheduled step uses) against the
     numpy oracle (tests/oracles/lpv_qp.py: condense, cost, terminal_at and constraints):
     every number of the QP, the terminal ellipsoid's too, to
     1e-12 relative (the sums run in another order than BLAS's) and the ellipsoid's matrix
@@ -433,7 +434,7 @@ def test_the_compiled_qp_build_is_its_oracle(paper, ingredients, params, resched
     `paper`; for Table 1 (Euler), for the tuned set's ZOH discretisation, mean curvature and
     input-change weight, with the 24-cell terminal set, with a hard error box; and
     rescheduled (two QPs a step: the first plan must survive the second build)."""
-    import mpc.qp as qp_mod
+    import mpc.qp.backends as qp_mod
 
     p = {"table1": TABLE1, "hard-box": TABLE1.with_(soft_error_box=False),
          "tuned-like": TABLE1.with_(discretisation="zoh", curvature="mean",
@@ -492,12 +493,12 @@ def test_the_compiled_qp_build_is_its_oracle(paper, ingredients, params, resched
 @pytest.mark.parametrize("name", ["circle", "hairpin", "stop-and-go", "lane-change"])
 @pytest.mark.parametrize("curvature", ["point", "mean"])
 def test_the_compiled_horizon_is_its_oracle(name, curvature):
-    """mpc.horizon_compiled (the time law's route, and a plan's speeds') against path_horizon
-    and the mean curvature (the oracle), on
+    """mpc.reference.horizon_compiled (the time law's route, and a plan's speeds') against
+    path_horizon and the mean curvature (the oracle), on
     a closed path over its laps, a braked open one, one that starts and stops at rest, and
     from before the start to past the end: to 1e-12 (the same operations, in plain floats)."""
-    from mpc.path_fit import from_timed_path
-    from testbed.circuits import stop_and_go
+    from mpc.reference.path_fit import from_timed_path
+    from testbed.references.circuits import stop_and_go
 
     traj = (from_timed_path(*stop_and_go()) if name == "stop-and-go"
             else scenario(name).trajectory())
@@ -518,7 +519,7 @@ def test_the_compiled_horizon_is_its_oracle(name, curvature):
 def _box_qp(seed: int, lazy: bool):
     """A strictly convex QP whose lazy rows (a box on 20 random combinations of the 6
     variables) cut off the unconstrained optimum: rows 0-1 eager, 2-21 lazy."""
-    from mpc.qp import QPProblem
+    from mpc.qp.backends import QPProblem
 
     rng = np.random.default_rng(seed)
     n = 6
@@ -541,7 +542,7 @@ def test_daqp_lazy_rows_give_the_whole_problems_optimum(slots):
     solved instead (counted); rows added back in most solves and the backend stops leaving
     them out."""
     from mpc.controller import Status
-    from mpc.qp import ClarabelBackend, DaqpBackend
+    from mpc.qp.backends import ClarabelBackend, DaqpBackend
 
     lazy_b = DaqpBackend(6, 22, False, lazy_slots=slots)
     full_b = DaqpBackend(6, 22, False)
@@ -582,7 +583,7 @@ def test_daqp_keeps_the_lazy_rows_where_they_are_rarely_needed(paper, ingredient
 def test_check_point_refuses_a_point_that_is_not_finite():
     """A backend's NaN or infinite point is refused, not passed on as optimal."""
     from mpc.controller import Status
-    from mpc.qp import QPSolution, check_point
+    from mpc.qp.backends import QPSolution, check_point
 
     qp = _box_qp(0, lazy=False)
     for bad in (np.nan, np.inf):
@@ -598,7 +599,7 @@ def test_the_compiled_spd_inverse_and_a_terminal_set_that_is_not_positive_defini
     relative: condition numbers up to about 3e4), and refusing a matrix that is not positive
     definite; a controller whose Y(rho_N) is not positive definite (a tampered certificate)
     gets a failed step with the reason, as its oracle does, never an exception."""
-    from mpc.qp_build import spd_inverse
+    from mpc.lpv.qp_build import spd_inverse
 
     box = ingredients.box
     for r1 in np.linspace(box.rho_min[0], box.rho_max[0], 5):
@@ -609,8 +610,7 @@ def test_the_compiled_spd_inverse_and_a_terminal_set_that_is_not_positive_defini
             ref = np.linalg.inv(Y)
             np.testing.assert_allclose(out, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
     assert not spd_inverse(-np.eye(4), np.empty((4, 4)))
-    bad = type(ingredients)(**{**ingredients.__dict__,
-                               "Y": (-ingredients.Y[0], *ingredients.Y[1:])})
+    bad = replace(ingredients, Y=(-ingredients.Y[0], *ingredients.Y[1:]))
     for cls in (LPVMPC, OracleLPVMPC):
         ctrl = cls(paper, TABLE1, bad)
         _, res = ctrl.step(0.0, pose_at(paper, 5.0))

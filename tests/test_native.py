@@ -156,7 +156,7 @@ def test_checked_mode_names_the_argument_and_its_declared_type():
     """The extension's wrappers read an argument as its declared type without checking;
     checked mode (the suite's) refuses anything else, naming the kernel, the argument and
     the declaration; the internal kernels are not callable from Python."""
-    from mpc import qp_build
+    from mpc.lpv import qp_build
 
     if qp_build.spd_inverse.library.load() != "checked":
         pytest.skip("the suite runs the kernels checked unless told otherwise")
@@ -172,8 +172,8 @@ def test_checked_mode_names_the_argument_and_its_declared_type():
     for args, why in cases:
         with pytest.raises(decl.KernelError, match=why) as exc:
             qp_build.spd_inverse(*args)
-        assert "mpc.qp_build.spd_inverse" in str(exc.value)
-    from mpc import horizon_compiled
+        assert "mpc.lpv.qp_build.spd_inverse" in str(exc.value)
+    from mpc.reference import horizon_compiled
 
     with pytest.raises(decl.KernelError, match="internal kernel"):
         horizon_compiled._cell(0.1, 0.1, 3)
@@ -206,7 +206,7 @@ def test_the_key_follows_the_source(tmp_path, monkeypatch):
 
 
 def test_a_bad_mode_is_one_line_and_exit_2(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "testbed.entry", "scenarios"],
+    proc = subprocess.run([sys.executable, "-m", "testbed.cli", "scenarios"],
                           env={**os.environ, native.MODE_ENV: "fast"}, capture_output=True,
                           text=True, timeout=HANG_GUARD_S, check=False)
     assert proc.returncode == 2
@@ -315,7 +315,7 @@ def test_mpc_alone_runs_its_kernels_as_python_and_says_so(tmp_path):
         import json, sys, warnings
         with warnings.catch_warnings(record=True) as w:
             warnings.simplefilter("always")
-            from mpc.generators import Segment, from_segments
+            from mpc.reference.generators import Segment, from_segments
             from mpc.models import lpv_zoh
             a, b = lpv_zoh([0.5, 1.5], [0.1, -0.3], 0.1, 0.26)
             traj = from_segments([Segment.straight(2.0, 1.0), Segment.arc(2.0, 1.0, 1.0)])
@@ -336,8 +336,8 @@ def test_mpc_alone_runs_its_kernels_as_python_and_says_so(tmp_path):
     assert r["mode"] == "python" and not r["numba"] and not r["testbed"]
     assert r["after"] == native.mode()  # the suite's mode, once the testbed is imported
     assert len(r["warnings"]) == 1 and "plain Python" in r["warnings"][0]
-    from mpc.generators import Segment, from_segments
     from mpc.models import lpv_zoh
+    from mpc.reference.generators import Segment, from_segments
 
     a, _ = lpv_zoh([0.5, 1.5], [0.1, -0.3], 0.1, 0.26)
     fp = from_segments([Segment.straight(2.0, 1.0), Segment.arc(2.0, 1.0, 1.0)]).project(

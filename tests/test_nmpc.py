@@ -7,10 +7,10 @@ import pytest
 
 from mpc.controller import Fallback, State, Status
 from mpc.models import kinematic_rk4
-from mpc.nmpc import NMPC, ipopt_status, physical_weights
-from mpc.nmpc_rti import NMPCRTI
+from mpc.nmpc.ipopt import NMPC, ipopt_status, physical_weights
+from mpc.nmpc.rti import NMPCRTI
 from mpc.params import TABLE1
-from testbed.scenarios import scenario
+from testbed.references.scenarios import scenario
 from tests.test_lpv_mpc import pose_at
 
 L = TABLE1.wheelbase_m

@@ -10,8 +10,8 @@ import matplotlib.colors
 import numpy as np
 import pytest
 
-from testbed.plots import plot_run
-from testbed.scenarios import scenario
+from testbed.figures.plots import plot_run
+from testbed.references.scenarios import scenario
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,7 @@ def _rows(traj, offset, steps, drift=0.0):
 
 @pytest.fixture(scope="module")
 def figures(traj, tmp_path_factory):
-    import testbed.plots as plots
+    import testbed.figures.plots as plots
 
     saved = {}
     original = plots.save_figure

@@ -264,7 +264,7 @@ def test_the_example_runs_in_lockstep_with_lpv_as_documented(tmp_path, capsys, m
 
 def test_an_installed_entry_point_is_listed_and_runs(tmp_path):
     env = _example_env(tmp_path)
-    exe = [sys.executable, "-m", "testbed.entry"]
+    exe = [sys.executable, "-m", "testbed.cli"]
     helptext = subprocess.run([*exe, "run", "--help"], capture_output=True, text=True,
                               env=env, timeout=HANG_GUARD_S, check=True).stdout
     assert "example-feedback" in "".join(helptext.split())  # argparse wraps at hyphens

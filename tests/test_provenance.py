@@ -1,4 +1,4 @@
-"""What a result depends on is pinned, and checked (testbed.provenance, constraints.txt).
+"""What a result depends on is pinned, and checked (testbed.output.provenance, constraints.txt).
 
 The published numbers (BENCHMARKS.md, the README's tables, the regression baselines) name the
 versions they were made with, and those are the pinned set's; pyproject.toml's lower bounds are
@@ -19,7 +19,7 @@ import pytest
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
-from testbed import provenance
+from testbed.output import provenance
 from tests.conftest import run_cli, run_folder
 
 REPO = Path(__file__).resolve().parents[1]
@@ -68,7 +68,7 @@ def test_published_numbers_name_the_pinned_versions():
                     f"{PINS[canonicalize_name(name)]}: {line[:120]}")
     assert named
     # BENCHMARKS.md's head and the README's measured tables name the machine and every version.
-    from testbed.docblocks import blocks
+    from testbed.output.docblocks import blocks
 
     head = (REPO / "BENCHMARKS.md").read_text().split("\n\n")[1]
     readme = {b.split(" -->", 1)[0].split(": ")[1]: b for b in blocks(

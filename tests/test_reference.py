@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import fresnel
 
-from mpc.generators import Segment, from_segments
-from mpc.path_fit import from_path, from_timed_path
-from mpc.reference import FrenetError, Trajectory, TrajectoryError, wrap_angle
+from mpc.reference.generators import Segment, from_segments
+from mpc.reference.path_fit import from_path, from_timed_path
+from mpc.reference.trajectory import FrenetError, Trajectory, TrajectoryError, wrap_angle
 
 R = 1.5
 
@@ -213,7 +213,7 @@ def test_time_must_increase():
 def test_heading_alone_equals_the_sampled_heading(name):
     """Trajectory.heading (the LPV MPC's mean curvature needs only psi) returns exactly what
     sample() does, on open and closed paths, across laps and past the ends."""
-    from testbed.scenarios import scenario
+    from testbed.references.scenarios import scenario
 
     t = scenario(name).trajectory()
     s = np.linspace(-1.0, 1.5 * t.total_length_m, 2001)
@@ -223,7 +223,7 @@ def test_heading_alone_equals_the_sampled_heading(name):
 # ------------------------------------------------------------- issue 12: honest smoothing
 def chicane_points(spacing: float = 0.05):
     """A clothoid double chicane that starts and ends with 3 m straights, sampled as points."""
-    from mpc.generators import Segment
+    from mpc.reference.generators import Segment
 
     S, A = Segment.straight, Segment.arc
     d = np.pi / 180
@@ -304,12 +304,12 @@ def test_time_law_from_rest_is_finite_and_exact():
 
 
 def test_cumulative_simpson_is_scipys_bit_for_bit():
-    """mpc.reference.cumulative_simpson (here so that a reference does not import
+    """mpc.reference.trajectory.cumulative_simpson (here so that a reference does not import
     scipy.integrate) against scipy.integrate.cumulative_simpson for equal intervals: the
     same arithmetic in the same order, so the same bits, odd and even lengths from 3 on."""
     from scipy.integrate import cumulative_simpson as scipy_cs
 
-    from mpc.reference import cumulative_simpson
+    from mpc.reference.trajectory import cumulative_simpson
 
     rng = np.random.default_rng(2)
     for n in (3, 4, 5, 6, 11, 1000, 20001):
@@ -319,3 +319,21 @@ def test_cumulative_simpson_is_scipys_bit_for_bit():
                                       scipy_cs(f, dx=dx, initial=0.25))
     with pytest.raises(ValueError):
         cumulative_simpson(np.ones(2), 0.1)
+
+
+@pytest.mark.parametrize("name", ["closed", "open", "rest"])
+def test_speed_curvature_is_its_oracle_to_the_bit(name):
+    """Trajectory.speed_curvature (the compiled kernel) against its plain-Python twin
+    (tests/oracles/reference.py) at random arc lengths over laps and past an open path's ends:
+    the same operations in the same order, so equal to the last bit."""
+    from tests.oracles.reference import speed_curvature as oracle
+
+    tt = np.linspace(0.0, 8.0, 81)
+    traj = {
+        "closed": circle(laps=2),
+        "open": s_bend(),
+        "rest": from_timed_path(tt, tt**2 / 8, 0.3 * np.sin(tt**2 / 8)),  # from rest, braking
+    }[name]
+    rng = np.random.default_rng(7)
+    for s in rng.uniform(-1.0, traj.total_length_m + 2.0, 400):
+        assert traj.speed_curvature(float(s)) == oracle(traj, float(s))

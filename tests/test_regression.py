@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import pytest
 
+from testbed.references.scenarios import SCENARIOS
 from testbed.regression import (
     CASES,
     CONTROLLERS,
@@ -27,7 +28,6 @@ from testbed.regression import (
     run_scenario,
     stale_inputs,
 )
-from testbed.scenarios import SCENARIOS
 
 BASE = load_baselines()
 

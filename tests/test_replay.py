@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from testbed.replay import CAR_COLOURS, load_run, render_html, write_html
-from testbed.screenshot import (
+from testbed.figures.replay import CAR_COLOURS, load_run, render_html, write_html
+from testbed.figures.screenshot import (
     INSTALL_HINT,
     colour_pixels,
     dark_pixels,
@@ -229,7 +229,7 @@ def test_browser_readout_follows_the_time(lost_dir):
 def test_missing_meshcat_bundle_is_a_clear_error(result_dir, monkeypatch):
     import importlib.util
 
-    from testbed import replay
+    from testbed.figures import replay
 
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
     with pytest.raises(replay.ReplayError, match="meshcat"):

@@ -106,7 +106,7 @@ def test_bench_json(capsys, tmp_path, monkeypatch, plant):
 
 def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monkeypatch):
     monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
-    import testbed.report as report
+    import testbed.output.console as report
 
     seen = {}
 
@@ -125,7 +125,7 @@ def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monk
                  "perturb mass=1.1"):
         assert word in header, word
     # The bar counts the reference's time, not the run's slack beyond it.
-    from testbed.scenarios import scenario
+    from testbed.references.scenarios import scenario
 
     assert seen["total_s"] == pytest.approx(scenario("lane-change").trajectory().duration_s)
     table = out.splitlines()
@@ -182,7 +182,7 @@ def test_contract_csv_columns_and_commands():
     at = CONTRACT.index("`<controller>.csv`")
     cols = re.search(r"`(t_s,[^`]+)`", CONTRACT[at:]).group(1)
     assert tuple(cols.split(",")) == CSV_COLUMNS
-    from testbed.cli import build_parser
+    from testbed.cli.commands import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     documented = set(re.findall(r"^\| `testbed ([\w-]+)", CONTRACT, re.M))

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from mpc.controller import Command, Fallback, State, Status, StepResult
-from mpc.generators import Segment, from_segments
 from mpc.models import kinematic_rk4
+from mpc.reference.generators import Segment, from_segments
 from testbed.runner import CSV_COLUMNS, RunConfig, Runner, summarize
 
 

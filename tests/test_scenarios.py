@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpc.feasibility import check_feasibility
+from mpc.reference.feasibility import check_feasibility
 from mpc.vehicle import SAV_LIMITS
-from testbed.scenarios import SCENARIOS, UnknownScenarioError, scenario
+from testbed.references.scenarios import SCENARIOS, UnknownScenarioError, scenario
 
 NAMES = list(SCENARIOS)
 

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from testbed.campaign import load_campaign
-from testbed.csvio import InputError
+from testbed.output.csvio import InputError
+from testbed.sweep.campaign import load_campaign
 from tests.conftest import HANG_GUARD_S, run_cli
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,7 +62,7 @@ def records(out: Path) -> list[dict]:
 
 def sweep_process(*argv: str, cwd: Path) -> subprocess.Popen:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen([sys.executable, "-m", "testbed.entry", "sweep", *argv], cwd=cwd,
+    return subprocess.Popen([sys.executable, "-m", "testbed.cli", "sweep", *argv], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
@@ -80,7 +80,7 @@ def small(tmp_path_factory):
     out = tmp / "out"
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("LPV_TESTBED_CACHE", str(tmp / "cache"))
-        from testbed.cli import main
+        from testbed.cli.commands import main
 
         assert main(["sweep", str(campaign(tmp, SMALL)), "--out", str(out), "--workers",
                      "2"]) == 0
@@ -130,14 +130,14 @@ def test_the_rows_command_repeats_the_cell(small, tmp_path, capsys, monkeypatch)
     code, _, err = run_cli(capsys, *argv)
     assert code == 0, err
     alone = json.loads((tmp_path / "alone" / "summary.json").read_text())["controllers"]["lpv"]
-    # results.csv keeps 9 significant digits (testbed.atomic.write_csv)
+    # results.csv keeps 9 significant digits (testbed.output.atomic.write_csv)
     assert float(row["e_y_max_m"]) == pytest.approx(alone["lateral_error_m"]["max"], rel=1e-8)
     assert "--seed 3" in row["command"] and "noise=1" in row["command"]
 
 
 def test_a_rerun_skips_what_is_recorded(small, capsys):
     stamps = {p.name: p.stat().st_mtime_ns for p in (small / "runs").glob("*.json")}
-    from testbed.cli import main
+    from testbed.cli.commands import main
 
     assert main(["sweep", str(small / "campaign.toml"), "--out", str(small)]) == 0
     out = capsys.readouterr().out
@@ -233,7 +233,7 @@ def test_an_external_scheduler_on_loopback(tmp_path):
                                   stderr=subprocess.DEVNULL)
         c = campaign(tmp_path, SMALL.replace("seeds = [0, 3]", "seeds = [0]"))
         out = tmp_path / "out"
-        res = subprocess.run([sys.executable, "-m", "testbed.entry", "sweep", str(c), "--out",
+        res = subprocess.run([sys.executable, "-m", "testbed.cli", "sweep", str(c), "--out",
                               str(out), "--scheduler", address], capture_output=True, text=True,
                              timeout=HANG_GUARD_S)
         assert res.returncode == 0, res.stderr

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.atomic import write_csv
-from testbed.csvio import InputError, numeric_columns, read_rows
+from testbed.output.atomic import write_csv
+from testbed.output.csvio import InputError, numeric_columns, read_rows
 from testbed.plant.car import Plant, PlantDiverged, VehicleState
 
 INPUT_COLUMNS = ("t_s", "a_mps2", "w_delta_radps")

@@ -5,11 +5,13 @@ plain numpy (or plain Python) twin lives here, and the tests hold kernel == orac
 tolerances they state. Nothing in the package imports these modules.
 
 - ``compensation``: the single-track model, its prediction and the estimators' updates
-  (mpc.single_track, mpc.compensation_compiled);
-- ``projection``: the Frenet projection (mpc.project_compiled, behind Trajectory.project);
-- ``lpv_qp``: the ZOH model (mpc.models.lpv_zoh), the horizon (mpc.horizon_compiled) and the
-  QP build (mpc.qp_build), and a controller built with them (``OracleLPVMPC``);
-- ``terminal``: the terminal certificate's check one point at a time (mpc.terminal.verify);
+  (mpc.compensation.single_track, mpc.compensation.compensation_compiled);
+- ``reference``: a reference's tables at one arc length (mpc.reference.horizon_compiled,
+  behind Trajectory.speed_curvature);
+- ``projection``: the Frenet projection (mpc.reference.project_compiled, behind Trajectory.project);
+- ``lpv_qp``: the ZOH model (mpc.models.lpv_zoh), the horizon (mpc.reference.horizon_compiled) and
+  the QP build (mpc.lpv.qp_build), and a controller built with them (``OracleLPVMPC``);
+- ``terminal``: the terminal certificate's check one point at a time (mpc.lpv.terminal.verify);
 - ``plant``: the tyre forces and the low level (testbed.plant.tyres_compiled,
   lowlevel_compiled), and a plant stepped with them (``OraclePlant``).
 """

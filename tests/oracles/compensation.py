@@ -1,8 +1,9 @@
 """Readable twins of the compensation's compiled kernels: the tests' oracles.
 
-The package runs the compiled kernels (mpc.single_track, mpc.compensation_compiled); these are
-the same equations written plainly, in numpy and scipy where that reads better, so that a test
-can hold each kernel to them. They are not imported by the package.
+The package runs the compiled kernels (mpc.compensation.single_track,
+mpc.compensation.compensation_compiled); these are the same equations written plainly, in numpy and
+scipy where that reads better, so that a test can hold each kernel to them. They are not imported by
+the package.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ from mpc.vehicle import VehicleParams
 # ------------------------------------------------------------------ the single-track model
 def lateral(vp: VehicleParams, vy: float, r: float, vx: float, d: float, thf: float,
             thr: float, v_min: float = 0.3) -> tuple[float, float]:
-    """(dv_y/dt, dr/dt) of mpc.single_track's model: linear tyres per axle, scaled, and the
-    rear differential's yaw moment."""
+    """(dv_y/dt, dr/dt) of mpc.compensation.single_track's model: linear tyres per axle, scaled, and
+    the rear differential's yaw moment."""
     vxc = max(vx, v_min)
     vc = min(max(vxc, vp.v_identified_mps[0]), vp.v_identified_mps[1])
     cf, cr = (float(c) for c in vp.cornering_stiffness(vc))
@@ -37,8 +38,8 @@ def lateral(vp: VehicleParams, vy: float, r: float, vx: float, d: float, thf: fl
 def predict(vp: VehicleParams, s: Sequence[float], us: Sequence[float], vs: Sequence[float],
             n: int, h: float, tau_s: float, dynamic: bool, thf: float, thr: float
             ) -> np.ndarray:
-    """mpc.single_track.predict: RK4 on (x, y, psi, v, v_y, r, delta), the servo input and the
-    speed given on the half-step grid."""
+    """mpc.compensation.single_track.predict: RK4 on (x, y, psi, v, v_y, r, delta), the servo input
+    and the speed given on the half-step grid."""
     def f(u, p, vx, vy, rr, dd):
         dd_dot = (u - dd) / tau_s if tau_s > 0.0 else 0.0
         if not dynamic:
@@ -70,7 +71,8 @@ def predict(vp: VehicleParams, s: Sequence[float], us: Sequence[float], vs: Sequ
 def one_period(vp: VehicleParams, vy: float, r: float, v0: float, v1: float, d0: float,
                d1: float, ts: float, n: int, thf: float, thr: float,
                v_min: float = 0.3) -> tuple[float, float]:
-    """mpc.single_track.one_period: RK4 of (v_y, r) over ts, speed and wheel angle linear."""
+    """mpc.compensation.single_track.one_period: RK4 of (v_y, r) over ts, speed and wheel angle
+    linear."""
     def f(tau, z):
         v = max(v0 + (v1 - v0) * tau / ts, v_min)
         return np.array(lateral(vp, z[0], z[1], v, d0 + (d1 - d0) * tau / ts, thf, thr))
@@ -163,8 +165,8 @@ def drive_run(y: float, t0: float, t1: float, sent: np.ndarray, delay: float, ts
 
 def delay_update(sp: list[float], new: float, w: np.ndarray, err: np.ndarray, forget: float,
                  delta_meas: float) -> bool:
-    """mpc.compensation_compiled.delay_update with a list and numpy: ``sp`` (newest first)
-    shifted and ``err`` updated in place."""
+    """mpc.compensation.compensation_compiled.delay_update with a list and numpy: ``sp`` (newest
+    first) shifted and ``err`` updated in place."""
     moving = abs(new - sp[0]) > 1e-6
     sp.insert(0, new)
     sp.pop()
@@ -177,8 +179,8 @@ def stiffness_update(vp: VehicleParams, last: tuple[float, float, float, float],
                      now: tuple[float, float, float, float], ts: float, n: int,
                      th: np.ndarray, cov: np.ndarray, forget: float, noise2: float,
                      vy_weight: float, prior_var: float, lo: float, hi: float) -> bool:
-    """mpc.compensation_compiled.stiffness_update with numpy's linear algebra: recursive
-    least squares on (theta_f, theta_r), ``th`` and ``cov`` updated in place."""
+    """mpc.compensation.compensation_compiled.stiffness_update with numpy's linear algebra:
+    recursive least squares on (theta_f, theta_r), ``th`` and ``cov`` updated in place."""
     vy0, r0, v0, d0 = last
     vy, r, v, d = now
 

@@ -1,5 +1,5 @@
 """The LPV MPC's model, horizon and QP build in numpy: the oracle of mpc.models (zoh_scaled,
-lpv_euler, rho2_frozen), mpc.horizon_compiled (both routes) and mpc.qp_build.
+lpv_euler, rho2_frozen), mpc.reference.horizon_compiled (both routes) and mpc.lpv.qp_build.
 
 The package builds each step's QP in compiled kernels; these are the same equations written
 with numpy arrays, piece by piece (the reference states, the terminal ingredients at rho_N,
@@ -14,11 +14,11 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc.horizon import path_horizon
-from mpc.lpv_mpc import _F24, _H24, _NOT_PD, LPVMPC, Plan, Schedule, TerminalAt
+from mpc.lpv.controller import _F24, _H24, _NOT_PD, LPVMPC, Plan, Schedule, TerminalAt
+from mpc.lpv.prediction import Condensed, scaled_system
 from mpc.models import B_EQ11, NU, NX, Scaling
-from mpc.prediction import Condensed, scaled_system
-from mpc.qp import Ellipsoid, QPProblem
+from mpc.qp.backends import Ellipsoid, QPProblem
+from mpc.reference.horizon import path_horizon
 
 
 # ------------------------------------------------------------------------ eqs. (10), (13)

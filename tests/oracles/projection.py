@@ -1,8 +1,9 @@
-"""The Frenet projection (eqs. 3-4) in numpy: the oracle of mpc.project_compiled.
+"""The Frenet projection (eqs. 3-4) in numpy: the oracle of mpc.reference.project_compiled.
 
-The package projects through the compiled kernel (:meth:`mpc.reference.Trajectory.project`);
-this is the same search and Newton iteration written with numpy arrays and plain floats, so
-that tests/test_frenet.py can hold the kernel to it (the same operations in the same order).
+The package projects through the compiled kernel
+(:meth:`mpc.reference.trajectory.Trajectory.project`); this is the same search and Newton iteration
+written with numpy arrays and plain floats, so that tests/test_frenet.py can hold the kernel to it
+(the same operations in the same order).
 """
 
 from __future__ import annotations
@@ -12,13 +13,13 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.reference import (
+from mpc.reference.trajectory import (
     FRENET_MIN_DENOM,
     FrenetError,
     FrenetPoint,
     Trajectory,
-    _hermite_cell,  # the cell and weights Trajectory.speed_curvature uses
 )
+from tests.oracles.reference import hermite_cell
 
 
 def point_at(traj: Trajectory, s: float) -> tuple[float, float, float, float]:
@@ -32,7 +33,7 @@ def point_at(traj: Trajectory, s: float) -> tuple[float, float, float, float]:
     else:
         sw = min(max(s, 0.0), traj.length_m)
         beyond = s - sw
-    i, _, h00, h10, h01, h11 = _hermite_cell(sw, traj.ds_m, n)
+    i, _, h00, h10, h01, h11 = hermite_cell(sw, traj.ds_m, n)
     p0, p1 = float(traj.psi[i]), float(traj.psi[i + 1])
     k0, k1 = float(traj.kappa[i]), float(traj.kappa[i + 1])
     psi = h00 * p0 + h10 * k0 + h01 * p1 + h11 * k1 + turn

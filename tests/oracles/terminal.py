@@ -1,5 +1,5 @@
 """The terminal certificate's check one point and one pair at a time: the oracle of
-mpc.terminal.verify (batched numpy), which tests/test_envelope.py holds to it."""
+mpc.lpv.terminal.verify (batched numpy), which tests/test_envelope.py holds to it."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ from itertools import product
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc.prediction import prediction_model
-from mpc.terminal import CHECK_GRID, TerminalIngredients, _verdict
+from mpc.lpv.prediction import prediction_model
+from mpc.lpv.terminal import CHECK_GRID, TerminalIngredients, _verdict
 
 
 def verify_loop(ing: TerminalIngredients, grid: int = CHECK_GRID) -> dict:
-    """mpc.terminal.verify, one point and one pair at a time."""
+    """mpc.lpv.terminal.verify, one point and one pair at a time."""
     p = ing.params
     box = ing.box
     emax2 = p.e_max_scaled**2

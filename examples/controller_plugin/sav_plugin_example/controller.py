@@ -3,8 +3,8 @@
 Copy this file to start your own. The testbed builds it with ``make(reference, params)`` and
 then, every control period (``params.ts`` = 0.1 s), calls ``step(t_s, state)``:
 
-- ``reference`` is an ``mpc.reference.Trajectory``: ``speed_curvature(s)`` gives v_r (m/s),
-  kappa (1/m) and dkappa/ds at arc length s (m), ``sample(s)`` the pose there;
+- ``reference`` is an ``mpc.reference.trajectory.Trajectory``: ``speed_curvature(s)`` gives v_r
+  (m/s), kappa (1/m) and dkappa/ds at arc length s (m), ``sample(s)`` the pose there;
 - ``params`` is an ``mpc.params.MPCParams``: the car's limits |a| <= u_max[0] / ts (m/s^2),
   |w_delta| <= u_max[1] / ts (rad/s), |delta| <= delta_max_rad, the wheelbase (m);
 - ``state`` has x_m, y_m (rear axle, m), psi_rad, v_mps, delta_rad (and, when the plant

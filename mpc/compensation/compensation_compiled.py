@@ -1,0 +1,187 @@
+"""The compensator's bookkeeping compiled (numba): the inputs it knows the car will receive,
+and its estimators' arithmetic (mpc.compensation.compensator; the model itself is
+mpc.compensation.single_track).
+
+- :func:`ramp_inputs`: the set point the steering servo receives at each time of RK4's grid
+  (sent ``delay`` before, ramping at the rate sent over each period, clipped to the angle
+  limit);
+- :func:`drive_run`: the drive's lag, the exact response to an input linear over each 5 ms
+  step, and :func:`drive_speeds` its speeds read at the grid times (DriveModel);
+- :func:`delay_update`: each candidate delay's squared error to the measured wheel angle
+  (DelayEstimator);
+- :func:`stiffness_update`: recursive least squares on the two tyre scales
+  (StiffnessEstimator).
+
+These are the code that runs; their readable twins are the tests' oracles
+(tests/oracles/compensation.py). Compiled as :mod:`mpc.kernels` kernels, loaded when the compensator
+is built.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mpc.compensation.single_track import one_period
+from mpc.kernels import MPC_KERNELS
+
+
+@MPC_KERNELS.kernel()
+def _ramp(sent, tq, ts, lo, hi, default):
+    """``mpc.compensation.compensator._ramp_input`` on rows (time sent, value then, rate), oldest
+    first."""
+    for k in range(sent.shape[0] - 1, -1, -1):
+        tk = sent[k, 0]
+        if tq >= tk - 1e-12:
+            return min(max(sent[k, 1] + sent[k, 2] * min(tq - tk, ts), lo), hi)
+    if sent.shape[0]:
+        return sent[0, 1]
+    return default
+
+
+@MPC_KERNELS.kernel("none(f8, f8, i8, f8[:, ::1], f8, f8, f8, f8, f8, f8[::1])")
+def ramp_inputs(t0, h, n_grid, sent, delay, ts, lo, hi, default, out):
+    """The servo's input at t0 + 0.5 h i, i = 0..n_grid-1: the set point sent ``delay``
+    before, into ``out``."""
+    for i in range(n_grid):
+        out[i] = _ramp(sent, t0 + 0.5 * h * i - delay, ts, lo, hi, default)
+
+
+@MPC_KERNELS.kernel()
+def _drive_input(sent, tau, delay, ts):
+    """``DriveModel._input``: the set point the wheels' loop receives at ``tau`` (>= 0)."""
+    v = _ramp(sent, tau - delay, ts, -np.inf, np.inf, 0.0)
+    return max(v, 0.0) if tau - delay >= sent[0, 0] - 1e-12 else v
+
+
+@MPC_KERNELS.kernel("Tuple((f8, i8))(f8, f8, f8, f8[:, ::1], f8, f8, f8, f8, f8[::1], f8[::1])")
+def drive_run(y, t0, t1, sent, delay, ts, tau, h, out_t, out_y):
+    """``DriveModel._run``: the lag's output from y at t0 to t1, each step's (time, speed)
+    into out_t, out_y after the start (when they are long enough). Returns (y, count)."""
+    decay_h = math.exp(-h / tau)
+    t, u0 = t0, _drive_input(sent, t0, delay, ts)
+    k = 0
+    while t < t1 - 1e-12:
+        dt = min(h, t1 - t)
+        u1 = _drive_input(sent, t + dt, delay, ts)
+        r = (u1 - u0) / dt
+        decay = decay_h if dt == h else math.exp(-dt / tau)
+        y = u1 - r * tau + (y - u0 + r * tau) * decay
+        t, u0 = t + dt, u1
+        if k < out_t.shape[0]:
+            out_t[k] = t
+            out_y[k] = y
+        k += 1
+    return y, k
+
+
+@MPC_KERNELS.kernel("none(f8, f8, f8, f8[:, ::1], f8, f8, f8, f8, f8, f8, f8, i8, f8[::1])")
+def drive_speeds(y, t0, horizon, sent, delay, ts, tau, h, d_hat, g0, gh, n_grid, out):
+    """``DriveModel.predict``'s speeds (linear between its steps) at the grid times g0 + 0.5
+    gh i, plus ``d_hat``, into ``out``."""
+    m = math.ceil(horizon / h) + 2
+    times = np.empty(m + 1)
+    speeds = np.empty(m + 1)
+    times[0], speeds[0] = t0, y
+    _, k = drive_run(y, t0, t0 + horizon, sent, delay, ts, tau, h, times[1:], speeds[1:])
+    npts = k + 1
+    for i in range(n_grid):
+        g = g0 + 0.5 * gh * i
+        if npts < 2:
+            out[i] = speeds[0] + d_hat
+            continue
+        # bisect_right(times, g) - 1, clipped to [0, npts - 2]
+        lo_i, hi_i = 0, npts
+        while lo_i < hi_i:
+            mid = (lo_i + hi_i) // 2
+            if g < times[mid]:
+                hi_i = mid
+            else:
+                lo_i = mid + 1
+        j = min(max(lo_i - 1, 0), npts - 2)
+        f = (g - times[j]) / (times[j + 1] - times[j])
+        out[i] = speeds[j] + min(max(f, 0.0), 1.0) * (speeds[j + 1] - speeds[j]) + d_hat
+
+
+@MPC_KERNELS.kernel("b1(f8[::1], f8, f8[:, ::1], f8[::1], f8, f8)")
+def delay_update(sp, new, w, err, forget, delta_meas):
+    """DelayEstimator.update's arithmetic: ``new`` pushed into the set points ``sp`` (newest
+    first, the oldest dropped), each candidate's model angle ``w[k] . sp``, its squared error
+    to ``delta_meas`` added to ``err`` after forgetting; True if the set point moved."""
+    n = sp.shape[0]
+    for i in range(n - 1, 0, -1):
+        sp[i] = sp[i - 1]
+    sp[0] = new
+    for k in range(w.shape[0]):
+        acc = 0.0
+        for j in range(n):
+            acc += w[k, j] * sp[j]
+        e = delta_meas - acc
+        err[k] = err[k] * forget + e * e
+    return abs(sp[0] - sp[1]) > 1e-6
+
+
+
+@MPC_KERNELS.kernel(
+    "b1(f8, f8, f8, f8, f8, f8, f8, f8, f8, i8, f8[::1], f8[:, ::1], f8, f8, f8, f8, f8, f8, "
+    "f8[::1])")
+def stiffness_update(vy0, r0, v0, d0, vy, r, v, d, ts, n, th, cov, forget, noise2, vy_weight,
+                     prior_var, lo, hi, P):
+    """StiffnessEstimator.update's arithmetic (mpc.compensation.compensator): recursive least
+    squares with forgetting on (theta_f, theta_r) from one period's measurements. The model is run
+    from the last measurement (vy0, r0) over the period (mpc.compensation.single_track.one_period);
+    its residuals in r and vy_weight v_y, each of variance noise2, against the measured (vy, r) are
+    linear in the two scales through their finite-difference sensitivities. ``th`` and ``cov`` are
+    updated in place: th clipped to [lo, hi], the covariance's eigenvalues to prior_var (which
+    bounds how fast a straight, which carries no information, may let it grow). False if the
+    update was singular (nothing changed)."""
+    thf, thr = th[0], th[1]
+    p_vy, p_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf, thr, P)
+    eps = 1e-3
+    f_vy, f_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf * (1.0 + eps), thr, P)
+    b_vy, b_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf, thr * (1.0 + eps), P)
+    g11, g12 = (f_r - p_r) / (thf * eps), (b_r - p_r) / (thr * eps)
+    g21 = vy_weight * (f_vy - p_vy) / (thf * eps)
+    g22 = vy_weight * (b_vy - p_vy) / (thr * eps)
+    e1, e2 = r - p_r, vy_weight * (vy - p_vy)
+    p11, p12, p22 = cov[0, 0] / forget, cov[0, 1] / forget, cov[1, 1] / forget
+    # PG' and S = noise2 I + G P G'
+    q11, q12 = p11 * g11 + p12 * g12, p11 * g21 + p12 * g22
+    q21, q22 = p12 * g11 + p22 * g12, p12 * g21 + p22 * g22
+    s11 = noise2 + g11 * q11 + g12 * q21
+    s12 = g11 * q12 + g12 * q22
+    s22 = noise2 + g21 * q12 + g22 * q22
+    det = s11 * s22 - s12 * s12
+    if not det > 0.0:
+        return False
+    i11, i12, i22 = s22 / det, -s12 / det, s11 / det
+    k11, k12 = q11 * i11 + q12 * i12, q11 * i12 + q12 * i22
+    k21, k22 = q21 * i11 + q22 * i12, q21 * i12 + q22 * i22
+    th[0] = min(max(thf + k11 * e1 + k12 * e2, lo), hi)
+    th[1] = min(max(thr + k21 * e1 + k22 * e2, lo), hi)
+    # P - K G P, symmetrised
+    n11 = p11 - (k11 * (g11 * p11 + g12 * p12) + k12 * (g21 * p11 + g22 * p12))
+    n22 = p22 - (k21 * (g11 * p12 + g12 * p22) + k22 * (g21 * p12 + g22 * p22))
+    n12a = p12 - (k11 * (g11 * p12 + g12 * p22) + k12 * (g21 * p12 + g22 * p22))
+    n12b = p12 - (k21 * (g11 * p11 + g12 * p12) + k22 * (g21 * p11 + g22 * p12))
+    n12 = 0.5 * (n12a + n12b)
+    # Eigenvalues clipped to prior_var (a 2 x 2 symmetric matrix, in closed form).
+    half, diff = 0.5 * (n11 + n22), 0.5 * (n11 - n22)
+    rad = math.sqrt(diff * diff + n12 * n12)
+    l1, l2 = half + rad, half - rad
+    if l1 > prior_var:
+        if rad > 0.0:
+            c = math.sqrt(0.5 * (1.0 + diff / rad))  # the first eigenvector (c, s)
+            sn = math.copysign(math.sqrt(max(0.5 * (1.0 - diff / rad), 0.0)), n12)
+        else:
+            c, sn = 1.0, 0.0
+        l1, l2 = prior_var, min(l2, prior_var)
+        n11 = l1 * c * c + l2 * sn * sn
+        n22 = l1 * sn * sn + l2 * c * c
+        n12 = (l1 - l2) * c * sn
+    cov[0, 0], cov[0, 1], cov[1, 0], cov[1, 1] = n11, n12, n12, n22
+    return True
+
+
+__all__ = ["delay_update", "drive_run", "drive_speeds", "ramp_inputs", "stiffness_update"]

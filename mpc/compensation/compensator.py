@@ -1,0 +1,582 @@
+"""Delay and understeer compensation around any controller (``DelayUndersteerCompensator``).
+
+Both the LPV MPC and the NMPC predict with the kinematic model (eq. 2): a command acts at once,
+and the rear axle travels along its heading. The identified car (VEHICLE.md) does neither. The
+wrapper below changes nothing in the controllers' method, and it wraps either one the same way.
+It hands the inner controller the state that the kinematic model should start from, so that
+the inner controller's command is right when it takes effect:
+
+- **Prediction over the delay (a Smith predictor).** A command sent now is felt only ``D(v)``
+  seconds later. During that time the car moves under commands already sent, and those are
+  known. The wrapper predicts the measured state over ``D(v)`` with them:
+  - the wheel angle follows the steering set points already sent, after the servo's input
+    delay (0.184 s, or the delay estimated below), through its slow pole (time constant 65 ms;
+    the fast pole, 6 ms, is neglected);
+  - the speed follows the drive's own model (:class:`DriveModel`): the accelerations sent
+    integrate into a speed set point, which reaches the wheels 0.134 s later through the speed
+    loop's 0.19 s lag; the speed is exact at every RK4 stage (piecewise, not integrated);
+  - the body moves as the identified single-track model of :mod:`mpc.compensation.single_track`: its
+    tyres scaled axle by axle by the estimates (theta_f, theta_r) below, and the rear software
+    differential's yaw moment. It starts from the measured yaw rate and lateral velocity when
+    the state carries them (the real car's gyro and motion capture), and from the model's
+    steady state for the measured steering otherwise.
+- **The horizon** ``D(v) = delay_s + (estimated - nominal steering delay) + lag(v, theta)``.
+  ``delay_s`` is the actuators' part: the servo's input delay and its ramp lag, 2 zeta / w_n
+  (0.184 + 0.071 s, :attr:`mpc.vehicle.ActuatorModel.steer_lag_s`). ``lag`` is how far the
+  rear axle's course trails a ramping steering in the model
+  (:func:`mpc.compensation.single_track.course_lag`: 0.15 s at 0.7 m/s, 0.075 s at 1.8 m/s for the
+  identified tyres, more for softer ones). The kinematic model has neither: its course turns the
+  moment delta does.
+- **The speed the inner controller acts on** is a Smith predictor of the drive: the set point,
+  which its acceleration moves at once, plus the measured speed's offset from the drive
+  model's (a disturbance estimate, which makes the speed loop offset-free), corrected by the
+  reference's own change between the time the wheels will follow the set point and the
+  horizon. ``drive_delay_s=None`` predicts the speed instead with each acceleration acting
+  D(v) after it was sent (no drive model).
+- **Understeer.** The model needs delta_ss(kappa, v)
+  (:func:`mpc.compensation.single_track.steady_turn`) to hold a curvature; the kinematic model
+  expects atan(L kappa). The wrapper removes the offset d_us = delta_ss - atan(L kappa) of the
+  reference at the predicted position from the predicted steering, so the inner controller sees the
+  steering of the kinematic car it models. It then adds the offset's rate of change, d_us(ahead) -
+  d_us(now) over T_s, to the steering-rate command as feed-forward.
+- **What it estimates.** It knows only the nominal model (VEHICLE.md) and the sensors (pose,
+  speed, steering angle, yaw rate, lateral velocity), never the plant's true parameters, and
+  estimates online what a real car changes:
+  - (``estimate_understeer``) each axle's tyre scale (theta_f, theta_r) from every period's
+    yaw rate and lateral velocity against the model's (:class:`StiffnessEstimator`): it
+    learns from the first steering, on any reference. A heavier car reads as softer tyres
+    (the model's dynamics depend on C/m and C/I_z): mass x 1.3 reads (0.74, 0.78);
+  - (``estimate_delay``) the steering's input delay, from the set points sent and the wheel
+    angle measured (:class:`DelayEstimator`), up to 0.5 s beyond the nominal; the prediction,
+    its horizon and the drive's delay follow it (a latency on the command link delays both
+    actuators).
+- **Course, not body heading.** The rear axle of the real car crabs: in a turn it travels at
+  psi + atan2(v_y - l_r r, v_x). The wrapper reports the predicted direction of the rear
+  axle's velocity as the heading, so that the Frenet model's e_y' = v sin(e_psi) holds for the
+  real car. Logged errors are unaffected: the testbed measures e_psi from the body heading.
+
+With ``understeer=False`` the prediction uses the kinematic model itself (no tyres, no tyre
+lag, no offset, course = heading). With ``delay_s = 0``, ``steer_delay_s = 0`` and
+``understeer = False`` the wrapper passes everything through unchanged (tested).
+
+The arithmetic runs in compiled kernels (mpc.compensation.single_track,
+mpc.compensation.compensation_compiled); their readable twins are the tests' oracles
+(tests/oracles/compensation.py).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+
+import numpy as np
+
+from mpc.compensation import compensation_compiled, single_track
+from mpc.compensation.single_track import V_DYNAMIC_MIN_MPS
+from mpc.controller import Command, Controller, MeasuredState, State, StepResult
+from mpc.frenet import FrenetError, FrenetTracker
+from mpc.kernels import MPC_KERNELS
+from mpc.reference import horizon_compiled
+from mpc.reference.trajectory import Trajectory
+from mpc.vehicle import SAV, SAV_ACTUATORS, VehicleParams
+
+# RK4 step of the prediction (s). The fastest mode it integrates is the yaw mode at 2 m/s,
+# about 29 rad/s: 0.025 s puts it at 0.7 of RK4's stability bound of 2.8, well inside it.
+DT_PREDICT_S = 0.025
+# RK4 steps of the stiffness estimator's one-period prediction.
+ESTIMATE_STEPS = 4
+# How much longer than nominal the steering delay (and with it the drive's) may be estimated.
+DELAY_RANGE_S = 0.5
+# Step of the drive model's exact lag integration (s): its input is linear over each step.
+DRIVE_STEP_S = 0.005
+_NO_OUT = np.empty(0)  # drive_run without its (time, speed) record
+
+
+class DriveModel:
+    """The drive as the car's low level makes it: the commanded acceleration integrates into a
+    speed set point (kept >= 0), which reaches the wheels ``delay_s`` later (VEHICLE.md: about
+    0.134 s) through a first-order lag of ``tau_s`` (the ESC's speed loop; 0.19 s, identified
+    from the car's response to acceleration steps: 0.22 s at 0.5 m/s to 0.18 s at 2 m/s,
+    `python scripts/tuning_scan.py --actuators`, docs/tuning.md).
+
+    It keeps the set point the controller has sent and the model's own speed, advanced by the
+    lag's exact response to an input linear over each :data:`DRIVE_STEP_S` (5 ms; the delayed
+    set point's kinks inside a step cost at most 2e-5 m/s): mpc.compensation.compensation_compiled's
+    ``drive_run``, which also gives the compensator the model's speed over its horizon from the
+    set points already sent (a command not yet sent cannot act before ``delay_s``).
+    """
+
+    def __init__(self, ts: float, delay_s: float = SAV_ACTUATORS.drive_delay_s,
+                 tau_s: float = SAV_ACTUATORS.drive_tau_s) -> None:
+        if delay_s < 0.0 or tau_s <= 0.0:
+            raise ValueError("the drive's delay must be >= 0 and its lag > 0")
+        self.ts, self.delay_s, self.tau_s = float(ts), float(delay_s), float(tau_s)
+        MPC_KERNELS.load()
+        self.reset(0.0, 0.0)
+
+    def reset(self, t_s: float, v_mps: float) -> None:
+        """At rest in a steady speed ``v_mps``: set point, delayed input and speed all there."""
+        self.setpoint = float(v_mps)
+        self.speed = float(v_mps)
+        self._t = float(t_s)
+        # (time sent, set point then, acceleration sent), newest last
+        self._sent: deque[tuple[float, float, float]] = deque(
+            [(t_s - self.delay_s - self.ts, self.setpoint, 0.0)],
+            maxlen=math.ceil((self.delay_s + DELAY_RANGE_S) / self.ts) + 2)
+
+    def send(self, t_s: float, a_mps2: float) -> None:
+        """The command sent at ``t_s``: the set point ramps at a over the next period."""
+        self._sent.append((t_s, self.setpoint, a_mps2))
+        self.setpoint = max(self.setpoint + a_mps2 * self.ts, 0.0)
+
+    def sent(self) -> np.ndarray:
+        """The set points sent, as rows (time sent, set point then, acceleration), oldest
+        first: the compiled kernels' form of the history."""
+        return np.array(self._sent, dtype=float)
+
+    def advance(self, t_s: float) -> None:
+        """Bring the model's speed to ``t_s``."""
+        if t_s > self._t:
+            self.speed = compensation_compiled.drive_run(
+                self.speed, self._t, t_s, self.sent(), self.delay_s, self.ts, self.tau_s,
+                DRIVE_STEP_S, _NO_OUT, _NO_OUT)[0]
+            self._t = t_s
+
+
+class StiffnessEstimator:
+    """Online estimate of the car's tyres as one scale per axle, (theta_f, theta_r) on the
+    identified stiffness polynomials (the rear's also on the slip stiffness of the
+    differential's moment), from what the car measures: steering angle, yaw rate, lateral
+    velocity and speed.
+
+    Each period the single-track model (mpc.compensation.single_track) is run from the previous
+    measurement to this one, with the steering angle and the speed moving linearly in between
+    (RK4, :data:`ESTIMATE_STEPS` steps), and its yaw rate and lateral velocity (the latter
+    weighted ``vy_weight``) compared with those measured. Their sensitivities to the two scales
+    (finite differences) make that a linear regression, solved by recursive least squares with
+    forgetting (``forget`` per period) from (1, 1) with variance ``prior_var``, each residual of
+    variance ``noise_radps``^2 (mpc.compensation.compensation_compiled.stiffness_update). It learns
+    from the first steering, on a chicane as on a steady turn: a straight carries no information
+    (the sensitivities vanish), and the covariance's cap keeps it from running away there.
+    A period is a straight's, and skipped, when the measured yaw rate stays below ``r_min``
+    (0.1 rad/s: ten times its noise at ``noise=1``), the wheel angle moves less than ``dd_min``
+    and the reference asks less than ``r_ref_min`` (0.03 rad/s) there: the reference's v kappa
+    is free of the sensors' noise, so the gentle turns of a fast circuit (0.05-0.1 rad/s) are
+    learnt, where the measured yaw rate alone would open the gate on noise. Below the
+    identified speed range (0.5 m/s) it does not update. The scales stay in [1/3, 3].
+
+    Measured on the nominal car: (0.99, 0.97) on the 1:15 Norisring, within a few percent of 1
+    on every scenario; a steady-turn fit of one scale, which needs quasi-steady samples and so
+    learns nothing on a chicane, read 1.10 there with the differential left out of the model
+    (docs/tuning.md, section 9).
+    """
+
+    LIMITS = (1.0 / 3.0, 3.0)
+
+    def __init__(self, vehicle: VehicleParams, ts: float, enabled: bool = True,
+                 forget: float = 0.995, prior_var: float = 0.2, vy_weight: float = 10.0,
+                 noise_radps: float = 0.01, state_gain: float = 0.3, r_min_radps: float = 0.1,
+                 dd_min_rad: float = 0.01, r_ref_min_radps: float = 0.03) -> None:
+        self.vehicle, self.ts, self.enabled = vehicle, ts, enabled
+        self.state_gain, self.r_min, self.dd_min = state_gain, r_min_radps, dd_min_rad
+        self.r_ref_min = r_ref_min_radps
+        self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
+        self.noise2 = noise_radps**2
+        self._P = single_track.pack(vehicle)
+        MPC_KERNELS.load()
+        self.reset()
+
+    def reset(self) -> None:
+        self.scales = np.ones(2)  # (theta_f, theta_r)
+        self._cov = np.eye(2) * self.prior_var
+        self._last: tuple[float, float, float, float] | None = None
+        self.samples = 0
+
+    @property
+    def theta(self) -> float:
+        """One figure for both axles: the geometric mean of the two scales."""
+        return math.sqrt(float(self.scales[0]) * float(self.scales[1]))
+
+    def update(self, st: MeasuredState, r_ref_radps: float = 0.0) -> None:
+        """One period's regression. ``r_ref_radps``: the yaw rate the reference asks where the
+        car is (v kappa), which tells a turn from a straight without the sensors' noise."""
+        r = getattr(st, "yaw_rate_radps", None)
+        vy = getattr(st, "v_y_mps", None)
+        if not self.enabled or r is None or vy is None or not (math.isfinite(r)
+                                                               and math.isfinite(vy)):
+            return
+        v, d = st.v_mps, st.delta_rad
+        last = self._last
+        if last is None or min(v, last[2]) < self.vehicle.v_identified_mps[0]:
+            self._last = (vy, r, v, d)
+            return
+        vy0, r0, v0, d0 = last
+        if (max(abs(r), abs(r0)) < self.r_min and abs(d - d0) < self.dd_min
+                and abs(r_ref_radps) < self.r_ref_min):
+            # A straight: no information on the tyres, and the sensors' noise on the
+            # regression's inputs (the wheel angle, the initial yaw rate) would walk the
+            # estimate away (errors in variables). The covariance forgets all the same, as an
+            # update would let it (up to its cap): a turn after a straight is learnt as fast.
+            self._last = (vy, r, v, d)
+            lam, vec = np.linalg.eigh(self._cov / self.forget)
+            self._cov = vec @ np.diag(np.minimum(lam, self.prior_var)) @ vec.T
+            return
+        if compensation_compiled.stiffness_update(
+                vy0, r0, v0, d0, vy, r, v, d, self.ts, ESTIMATE_STEPS, self.scales, self._cov,
+                self.forget, self.noise2, self.vy_weight, self.prior_var, *self.LIMITS,
+                self._P):
+            self.samples += 1
+        # The next period starts from the model's state, with the updated scales, corrected
+        # toward the measurement by ``state_gain`` (a fixed-gain observer): the sensors' noise
+        # does not enter the next regression's initial state in full.
+        p_vy, p_r = single_track.one_period(vy0, r0, v0, v, d0, d, self.ts, ESTIMATE_STEPS,
+                                            *(float(z) for z in self.scales), self._P)
+        k = self.state_gain
+        self._last = (p_vy + k * (vy - p_vy), p_r + k * (r - p_r), v, d)
+
+
+class DelayEstimator:
+    """The steering's input delay, online, from the set points sent and the wheel angle the car
+    measures.
+
+    The servo is VEHICLE.md's second-order model (natural frequency ``wn``, damping ``zeta``)
+    behind an input delay D. The set point is linear between the control periods (it ramps at
+    the rate sent), so the model's wheel angle at a period's start is a fixed linear combination
+    of the last few periods' set points, W(D) sp, whose weights (the servo's impulse response
+    against the set point's hat functions, shifted by D) are computed once for each candidate
+    delay (every ``step`` from ``nominal - 0.04`` to ``nominal + range_s``). Each candidate
+    accumulates its squared error to the measured angle with forgetting (``forget`` per period;
+    mpc.compensation.compensation_compiled.delay_update); the estimate is the least-error candidate,
+    refined by a parabola through its neighbours, and stays the nominal delay until ``min_samples``
+    periods with the set point moving. When the least error is at the longest candidate the
+    delay is at or beyond the range this estimator was built for, and ``beyond_range`` says so
+    (the run's summary reports it). The servo's rate and angle limits are left out, so a
+    rate-limited stretch biases it a little. An extra latency on the command link delays the
+    drive as much, so the compensation adds the same to both.
+    """
+
+    def __init__(self, ts: float, nominal_s: float, wn: float = SAV_ACTUATORS.servo_wn_radps,
+                 zeta: float = SAV_ACTUATORS.servo_zeta, enabled: bool = True,
+                 step: float = 0.01, forget: float = 0.98, min_samples: int = 6,
+                 memory_s: float = 0.6, range_s: float = DELAY_RANGE_S) -> None:
+        self.ts, self.nominal, self.enabled = ts, nominal_s, enabled
+        self.forget, self.min_samples, self.step = forget, min_samples, step
+        n_lo = min(4, int(nominal_s / step))
+        self.candidates = [nominal_s + step * k for k in range(-n_lo, round(range_s / step) + 1)]
+        # Impulse response of the servo on a fine grid: two real poles p1 p2 = wn^2.
+        root = math.sqrt(zeta * zeta - 1.0)
+        p1, p2 = wn * (zeta - root), wn * (zeta + root)
+        tau = np.arange(0.0, memory_s, 2e-4) + 1e-4
+        h = wn * wn / (p2 - p1) * (np.exp(-p1 * tau) - np.exp(-p2 * tau)) * 2e-4
+        n_hist = math.ceil((memory_s + max(self.candidates)) / ts) + 2
+        weights = []
+        for d in self.candidates:
+            x = (tau + d) / ts  # in periods before the sample
+            w = np.zeros(n_hist)
+            j = np.floor(x).astype(int)
+            f = x - j
+            ok = j + 1 < n_hist
+            np.add.at(w, j[ok], h[ok] * (1.0 - f[ok]))
+            np.add.at(w, j[ok] + 1, h[ok] * f[ok])
+            weights.append(w / w.sum())
+        self._w = np.array(weights)  # (candidates, n_hist): W(D) sp for every D at once
+        self._n = n_hist
+        MPC_KERNELS.load()
+        self.reset(0.0)
+
+    def reset(self, delta: float) -> None:
+        self.delay_s = self.nominal
+        self.beyond_range = False
+        self._sp = np.full(self._n, float(delta))  # the set points, newest first
+        self._err = np.zeros(len(self.candidates))
+        self._next = delta  # the set point at the next period's start
+        self.samples = 0
+
+    def record(self, t_sent: float, setpoint: float, rate: float) -> None:
+        """The command sent at a period's start: the set point then, and the rate it ramps at
+        (clipped to the angle limit by the caller's next set point)."""
+        self._next = setpoint + rate * self.ts
+
+    def update(self, t_s: float, delta_meas: float, lim: float) -> None:
+        """At a period's start: the set point has reached ``_next`` (clipped to +-lim)."""
+        if not self.enabled:
+            return
+        new = min(max(self._next, -lim), lim)
+        moving = compensation_compiled.delay_update(self._sp, new, self._w, self._err,
+                                                    self.forget, float(delta_meas))
+        if not moving:
+            return
+        self.samples += 1
+        if self.samples < self.min_samples:
+            return
+        k = int(np.argmin(self._err))
+        est = self.candidates[k]
+        if 0 < k < len(self._err) - 1:
+            e0, e1, e2 = (float(e) for e in self._err[k - 1 : k + 2])
+            den = e0 - 2.0 * e1 + e2
+            if den > 0.0:
+                est += 0.5 * self.step * (e0 - e2) / den
+        self.delay_s = est
+        self.beyond_range = k == len(self._err) - 1
+
+
+class DelayUndersteerCompensator:
+    """Wrap ``inner`` (any Controller) with delay prediction and understeer feed-forward.
+
+    ``delay_s`` is the actuators' part of the prediction horizon (s); ``tyre_lag`` adds the
+    course's lag behind the steering to it (identified tyres only). ``steer_delay_s`` and
+    ``servo_tau_s`` are the steering servo's input delay and slow time constant (VEHICLE.md),
+    through which the predicted wheel angle follows the set points sent.
+    """
+
+    def __init__(
+        self,
+        inner: Controller,
+        traj: Trajectory,
+        ts: float = 0.1,
+        delay_s: float = SAV_ACTUATORS.steer_lag_s,
+        understeer: bool = True,
+        vehicle: VehicleParams = SAV,
+        delta_max_rad: float = 0.7,
+        w_max_radps: float = 3.0,
+        steer_delay_s: float = SAV_ACTUATORS.steer_delay_s,
+        servo_tau_s: float = SAV_ACTUATORS.servo_tau_s,
+        tyre_lag: bool = True,
+        drive_delay_s: float | None = None,
+        drive_tau_s: float = SAV_ACTUATORS.drive_tau_s,
+        estimate_understeer: bool = False,
+        estimate_delay: bool = False,
+    ) -> None:
+        if min(delay_s, steer_delay_s, servo_tau_s) < 0.0:
+            raise ValueError("delays and time constants must be >= 0")
+        self.inner = inner
+        self.name = inner.name
+        self.traj = traj
+        # The predicted pose's tracker is the inner controller's own (mpc.frenet): projected
+        # here for the understeer terms, the inner controller reads the same point. A plug-in
+        # controller without one gets its own.
+        self.tracker = getattr(inner, "tracker", None) or FrenetTracker(traj)
+        # The measured pose, for the reference's time now; the runner shares it when the
+        # controller sees the true pose (testbed.runner).
+        self.measured_tracker = FrenetTracker(traj)
+        self.ts = ts
+        self.delay_s = float(delay_s)
+        self.understeer = understeer
+        self.vehicle = vehicle
+        self._P = single_track.pack(vehicle)
+        self.delta_max = delta_max_rad
+        self.w_max = w_max_radps
+        self.steer_delay_s = float(steer_delay_s)
+        self.servo_tau_s = float(servo_tau_s)
+        self.tyre_lag = tyre_lag and understeer
+        self.estimator = StiffnessEstimator(vehicle, ts,
+                                            enabled=estimate_understeer and understeer)
+        self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay)
+        # The drive's own model (set point, delay, lag), or with ``drive_delay_s=None`` the
+        # prediction in which each acceleration acts ``horizon`` after it was sent.
+        self.drive = None if drive_delay_s is None else DriveModel(ts, drive_delay_s,
+                                                                 drive_tau_s)
+        self._drive_delay = drive_delay_s
+        # Commands sent within the longest horizon act in the prediction: the softest tyres
+        # the estimate allows, the longest delay it may find, over the identified range.
+        v_lo, v_hi = vehicle.v_identified_mps
+        self._theta = (StiffnessEstimator.LIMITS[0],) * 2
+        self.delay_estimator.delay_s = max(self.delay_estimator.candidates)
+        d_max = max(self.horizon_s(v_lo + (v_hi - v_lo) * i / 32) for i in range(33))
+        self.delay_estimator.delay_s = self.delay_estimator.nominal
+        self._theta = (1.0, 1.0)
+        self._n_pipe = max(math.ceil(d_max / ts - 1e-9), 1)
+        # Set points sent: enough periods to cover the longest delay the estimator may find.
+        self._n_hist = math.ceil(max(self.delay_estimator.candidates) / ts) + 2
+        self.reset()
+
+    def reset(self, state: MeasuredState | None = None) -> None:
+        self._pipe: deque[Command] = deque(maxlen=self._n_pipe)
+        # (time sent, steering set point then, rate sent): the servo input's history.
+        self._hist: deque[tuple[float, float, float]] = deque(maxlen=self._n_hist)
+        self._sp: float | None = None if state is None else float(state.delta_rad)
+        self.tracker.reset()
+        self._drive_ready = False
+        self.measured_tracker.reset()
+        self.estimator.reset()
+        self._theta = (1.0, 1.0)
+        self._delay_ready = False
+        self.inner.reset(state)
+
+    # ------------------------------------------------------------------ reference terms
+    def _speed_curvature(self, s: float) -> tuple[float, float, float]:
+        """Trajectory.speed_curvature, compiled (mpc.reference.horizon_compiled)."""
+        return horizon_compiled.speed_curvature(self.traj, s)
+
+    def _offset(self, s: float) -> float:
+        """d_us at arc length s: the model's steady steering minus atan(L kappa), at the
+        reference's speed there (the speed the inner controller brings the car to: the
+        predicted speed instead measured worse, docs/tuning.md, section 9)."""
+        if not self.understeer:
+            return 0.0
+        v, k, _ = self._speed_curvature(s)
+        d, _ = single_track.steady_turn(k, v, *self._theta, self._P)
+        # A turn beyond the steering limit asks no more than the limit.
+        d = min(max(d, -self.delta_max), self.delta_max)
+        return d - math.atan(self.vehicle.wheelbase_m * k)
+
+    def _reference_yaw_rate(self, st: MeasuredState) -> float:
+        """v kappa of the reference where the car is now (rad/s): the estimate's gate."""
+        if not self.estimator.enabled:
+            return 0.0
+        try:
+            s = self.measured_tracker.track(st.x_m, st.y_m, st.psi_rad).s_m
+        except FrenetError:
+            return 0.0  # off the reference: no turn the gate may trust
+        return st.v_mps * self._speed_curvature(s)[1]
+
+    def horizon_s(self, v_mps: float) -> float:
+        """Prediction horizon D(v) (s): ``delay_s``, the estimated extra steering delay and the
+        course's lag behind the steering (module docstring)."""
+        extra = self.delay_estimator.delay_s - self.steer_delay_s
+        if not self.tyre_lag:
+            return self.delay_s + extra
+        return self.delay_s + extra + single_track.course_lag(v_mps, *self._theta, self._P)
+
+    # ------------------------------------------------------------------ prediction
+    def _predict(self, t: float, st: MeasuredState, horizon: float) -> State:
+        """The kinematic-model state ``horizon`` seconds ahead (module docstring)."""
+        L, lr = self.vehicle.wheelbase_m, self.vehicle.l_r_m
+        x, y, psi, v, d = st.x_m, st.y_m, st.psi_rad, st.v_mps, st.delta_rad
+        if horizon <= 0.0 and not self.understeer:
+            return State(x, y, psi, v, d)
+        dynamic = self.understeer and v >= V_DYNAMIC_MIN_MPS
+        r = getattr(st, "yaw_rate_radps", None)
+        vy = getattr(st, "v_y_mps", None)
+        if r is None or vy is None or not (math.isfinite(r) and math.isfinite(vy)):
+            # The steady state the measured steering settles into.
+            if self.understeer:
+                r, vy = single_track.steady_yaw(d, v, *self._theta, self._P)
+            else:
+                r, vy = v * math.tan(d) / L, lr * v * math.tan(d) / L
+        n = max(math.ceil(horizon / DT_PREDICT_S - 1e-9), 0)
+        h = horizon / n if n else 0.0
+        # The servo's input and the speed on RK4's half-step grid, t + i h / 2, i = 0..2n.
+        n_grid = 2 * n + 1
+        us, vs = np.empty(n_grid), np.empty(n_grid)
+        compensation_compiled.ramp_inputs(
+            t, h, n_grid, np.array(self._hist, dtype=float).reshape(-1, 3),
+            self.delay_estimator.delay_s, self.ts, -self.delta_max, self.delta_max,
+            float(self._sp or 0.0), us)
+        if self.drive is not None:
+            # The drive model's speed over the horizon, from the set points already sent, plus
+            # the measured speed's offset from the model (its disturbance estimate).
+            dr = self.drive
+            compensation_compiled.drive_speeds(
+                dr.speed, t, horizon, dr.sent(), dr.delay_s, dr.ts, dr.tau_s, DRIVE_STEP_S,
+                v - dr.speed, t, h, n_grid, vs)
+        else:
+            # Each command acts ``horizon`` after it was sent, for one period: the speed is
+            # exact at every stage (RK4 would smear the steps inside its own).
+            cmds = list(self._pipe)
+            spans = [(t + max(end - self.ts, 0.0), t + end, c.a_mps2)
+                     for i, c in enumerate(cmds)
+                     if (end := horizon - (len(cmds) - 1 - i) * self.ts) > 0.0]
+            for i in range(n_grid):
+                tau = t + 0.5 * h * i
+                vs[i] = v + sum(a * min(max(tau - t0, 0.0), t1 - t0) for t0, t1, a in spans)
+        s = single_track.predict(np.array([x, y, psi, v, vy, r, d]), us, vs, n, h,
+                                 self.servo_tau_s, dynamic, *self._theta, self._P)
+        x, y, psi, v, vy, r, d = (float(z) for z in s)
+        course = psi + math.atan2(vy - lr * r, max(v, V_DYNAMIC_MIN_MPS)) if dynamic else psi
+        d = min(max(d, -self.delta_max), self.delta_max)
+        return State(x, y, course, max(v, 0.0), d)
+
+    def estimates(self) -> dict:
+        """What the wrapper has estimated of the car so far (the run's summary reports it)."""
+        out = {}
+        if self.estimator.enabled:
+            out.update(stiffness_scale=self.estimator.theta,
+                       stiffness_front=float(self.estimator.scales[0]),
+                       stiffness_rear=float(self.estimator.scales[1]),
+                       stiffness_samples=self.estimator.samples)
+        if self.delay_estimator.enabled:
+            out.update(steer_delay_s=self.delay_estimator.delay_s,
+                       steer_delay_samples=self.delay_estimator.samples,
+                       steer_delay_beyond_range=self.delay_estimator.beyond_range)
+        return out
+
+    def _speed_seen(self, t: float, st: MeasuredState, horizon: float, s: float | None
+                    ) -> float:
+        """The speed the inner controller acts on (a Smith predictor of the drive): the set
+        point, which its acceleration moves at once, plus the disturbance estimate (measured
+        less modelled speed). The wheels follow the set point ``delay + lag`` later, so the
+        set point must lead the reference by that much; the inner controller compares it with
+        the reference ``horizon`` ahead, and the reference's own change between the two times
+        corrects for the difference."""
+        dr = self.drive
+        v_seen = dr.setpoint + (st.v_mps - dr.speed)
+        if s is not None:
+            # The inner controller's reference starts where the predicted pose projects (s);
+            # the set point must meet the reference ``delay + lag`` after now.
+            lead = dr.delay_s + dr.tau_s
+            s_now = self.measured_tracker.s_m if self.measured_tracker.s_m is not None else s
+            t0 = horizon_compiled.time_at(self.traj, s_now)  # Trajectory.time_at, compiled
+            v_lead = self._speed_curvature(
+                horizon_compiled.s_at_time(self.traj, t0 + lead))[0]
+            v_seen += self._speed_curvature(s)[0] - v_lead
+        return max(v_seen, 0.0)
+
+    # ------------------------------------------------------------------ step
+    def step(self, t_s: float, state: MeasuredState) -> tuple[Command, StepResult]:
+        t0 = time.perf_counter()
+        if self._sp is None:
+            self._sp = float(state.delta_rad)
+        if not self._hist:
+            # Before the first command the set point has been where the wheel is.
+            self._hist.append((t_s - self.steer_delay_s - self.ts, self._sp, 0.0))
+        self.estimator.update(state, self._reference_yaw_rate(state))
+        self._theta = (float(self.estimator.scales[0]), float(self.estimator.scales[1]))
+        if self.delay_estimator.enabled:
+            if not self._delay_ready:
+                self.delay_estimator.reset(state.delta_rad)
+                self._delay_ready = True
+            self.delay_estimator.update(t_s, state.delta_rad, self.delta_max)
+            if self.drive is not None:  # a latency on the command link delays the drive too
+                self.drive.delay_s = self._drive_delay + (self.delay_estimator.delay_s
+                                                          - self.steer_delay_s)
+        horizon = self.horizon_s(state.v_mps)
+        if self.drive is not None:
+            if not self._drive_ready:
+                self.drive.reset(t_s, state.v_mps)
+                self._drive_ready = True
+            self.drive.advance(t_s)
+            try:  # where the car is now, for the reference's speed the set point must lead
+                self.measured_tracker.track(state.x_m, state.y_m, state.psi_rad)
+            except FrenetError:
+                pass  # the last arc length found stands
+        pred = self._predict(t_s, state, horizon)
+        s = None
+        if self.understeer:
+            try:
+                s = self.tracker.track(pred.x_m, pred.y_m, pred.psi_rad).s_m
+            except FrenetError:
+                s = None
+        off = self._offset(s) if s is not None else 0.0
+        # The inner controller sees a kinematic car: steering without the understeer offset.
+        v_seen = pred.v_mps if self.drive is None else self._speed_seen(t_s, state, horizon, s)
+        seen = State(pred.x_m, pred.y_m, pred.psi_rad, v_seen, pred.delta_rad - off)
+        cmd, res = self.inner.step(t_s + horizon, seen)
+        w = cmd.w_delta_radps
+        if s is not None:
+            v_r = self._speed_curvature(s)[0]
+            w += (self._offset(s + v_r * self.ts) - off) / self.ts
+        # The feed-forward must not push the command past the steering-rate limit.
+        out = Command(cmd.a_mps2, min(max(w, -self.w_max), self.w_max))
+        self._pipe.append(out)
+        if self.drive is not None:
+            self.drive.send(t_s, out.a_mps2)
+        self._hist.append((t_s, self._sp, out.w_delta_radps))
+        self.delay_estimator.record(t_s, self._sp, out.w_delta_radps)
+        # The low level integrates the rate into its set point and clips it to the angle limit.
+        self._sp = min(max(self._sp + out.w_delta_radps * self.ts, -self.delta_max),
+                       self.delta_max)
+        # The step time covers the whole wrapped step; the solve time stays the inner one's.
+        res = res.with_step_time(1e3 * (time.perf_counter() - t0))
+        return out, res

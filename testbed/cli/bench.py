@@ -1,0 +1,152 @@
+"""``testbed bench``: every controller and LPV backend timed on the same recorded states.
+
+1. Runs the scenario once with ``lpv`` on the chosen plant and records the measured states.
+2. Replays those states, in order, through each controller. Each controller keeps its own warm
+   start, as it would in a loop. The controllers are interleaved in blocks of
+   :data:`BLOCK` states (each controller steps through a block, then the next controller
+   through the same block, in an order that rotates every pass), so that a change of the
+   machine's load touches them all alike.
+3. Repeats this ``repeats`` times with freshly built controllers; the first ``WARMUP`` steps of
+   each pass are left out, and the very first step after a build is reported on its own
+   (``first_step_ms``: compiled code is warmed when a controller is built, never in its loop).
+   With the delay compensator around a controller, its inner controller's own step is timed
+   too (``inner_step_ms``).
+4. Reports the median, p95 and max of the solve time and of the step's wall and CPU time (the
+   process's CPU time around the call: a busy machine's waits are in the wall time only), and
+   each median's ratio to the fastest; the machine's load average before and after.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from mpc.controller import Controller, State
+from mpc.params import TUNED
+from testbed.controllers import BASELINES, build_controllers
+from testbed.experiment import Experiment, run_experiment
+from testbed.stats import time_stats
+
+WARMUP = 10
+MIN_TIMED = 10  # fewer timed steps per pass make no statistics
+DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "lpv-resched",
+                       "nmpc", "nmpc-noexpand", "nmpc-rti", *BASELINES)
+
+
+def record_states(scenario: str, plant: str, duration_s: float) -> list[State]:
+    """The states ``lpv`` meets on the scenario, one per control period."""
+    exp = Experiment(scenario=scenario, controllers=("lpv",), plant=plant,
+                     duration_s=duration_s)
+    _, runs = run_experiment(exp)
+    return [State(r.x_m, r.y_m, r.psi_rad, r.v_mps, r.delta_rad) for r in runs["lpv"].rows]
+
+
+BLOCK = 50  # states per block of the interleaving
+
+
+def time_on_states(
+    makers: dict[str, Callable[[], Controller]], states: list[State], repeats: int, ts: float,
+) -> dict[str, dict]:
+    """Replay ``states`` through fresh controllers from ``makers``, interleaved in blocks,
+    ``repeats`` times (module docstring): per controller the solve, step (wall) and step CPU
+    time statistics (the first WARMUP steps of each pass left out), the first step's time after
+    a build, and the count of unusable solves."""
+    import time
+
+    names = list(makers)
+    acc = {n: {"solve": [], "step": [], "cpu": [], "first": [], "inner": [], "fails": 0}
+           for n in names}
+    timing = [False]  # the inner steps are recorded only for the timed states
+
+    def clocked(inner_step, out: list):
+        def step(t_s, state):
+            t0 = time.perf_counter()
+            r = inner_step(t_s, state)
+            if timing[0]:
+                out.append(1e3 * (time.perf_counter() - t0))
+            return r
+        return step
+
+    for rep in range(repeats):
+        ctrls = {n: makers[n]() for n in names}
+        for n, ctrl in ctrls.items():
+            inner = getattr(ctrl, "inner", None)  # a compensator's own controller
+            if inner is not None:
+                inner.step = clocked(inner.step, acc[n]["inner"])
+        order = names[rep % len(names):] + names[:rep % len(names)]
+        for b0 in range(0, len(states), BLOCK):
+            for n in order:
+                ctrl, a = ctrls[n], acc[n]
+                for k in range(b0, min(b0 + BLOCK, len(states))):
+                    timing[0] = k >= WARMUP
+                    c0 = time.process_time()
+                    _, res = ctrl.step(k * ts, states[k])
+                    cpu = time.process_time() - c0
+                    a["fails"] += not res.status.usable
+                    if k == 0:
+                        a["first"].append(res.step_time_ms)
+                    if k >= WARMUP:
+                        a["solve"].append(res.solve_time_ms)
+                        a["step"].append(res.step_time_ms)
+                        a["cpu"].append(1e3 * cpu)
+    return {n: {"solve_time_ms": time_stats(a["solve"]), "step_time_ms": time_stats(a["step"]),
+                "step_cpu_ms": time_stats(a["cpu"]),
+                "first_step_ms": time_stats(a["first"]),
+                "inner_step_ms": time_stats(a["inner"]) if a["inner"] else None,
+                "failures": a["fails"]}
+            for n, a in acc.items()}
+
+
+def bench(
+    scenario: str, names: list[str], plant: str, repeats: int, duration_s: float,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict, int]:
+    """Time the named controllers on the recorded states; returns (results, state count).
+    ``results`` has one entry per controller and ``"load"``: the load averages (1, 5, 15
+    minutes) before and after."""
+    import os
+
+    from testbed.references.scenarios import scenario as get_scenario
+
+    traj = get_scenario(scenario).trajectory()
+    states = record_states(scenario, plant, duration_s)
+    if len(states) < WARMUP + MIN_TIMED:
+        from testbed.output.csvio import InputError
+
+        raise InputError(
+            f"--duration {duration_s:g}: {len(states)} states recorded; the bench needs at least "
+            f"{WARMUP + MIN_TIMED} ({WARMUP} warm-up steps and {MIN_TIMED} timed ones, "
+            f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
+    if progress:
+        progress(", ".join(names) + f", interleaved in blocks of {BLOCK} states")
+    load_before = list(os.getloadavg())
+    out = time_on_states(
+        {n: (lambda n=n: build_controllers([n], traj, TUNED, plant=plant)[n]) for n in names},
+        states, repeats, TUNED.ts)
+    out["load"] = {"before": load_before, "after": list(os.getloadavg())}
+    return out, len(states)
+
+
+def table(results: dict) -> str:
+    res = {n: v for n, v in results.items() if n != "load"}
+    fs = min(v["solve_time_ms"]["median"] for v in res.values())
+    ft = min(v["step_time_ms"]["median"] for v in res.values())
+    lines = [f"{'controller':18s} {'solve med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} "
+             f"{'step med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} {'cpu med':>8s} "
+             f"{'inner med':>9s} {'x fastest':>9s} {'1st step':>8s} {'fails':>5s}"]
+    inner = [v["inner_step_ms"]["median"] for v in res.values() if v.get("inner_step_ms")]
+    fi = min(inner) if inner else None
+    for n, v in res.items():
+        s, t = v["solve_time_ms"], v["step_time_ms"]
+        im = v["inner_step_ms"]["median"] if v.get("inner_step_ms") else None
+        inner_cols = (f"{im:9.4f} {im / fi:9.1f}" if im is not None else f"{'-':>9s} {'-':>9s}")
+        lines.append(f"{n:18s} {s['median']:9.4f} {s['p95']:8.4f} {s['max']:8.3f} "
+                     f"{s['median'] / fs:9.1f} {t['median']:9.4f} {t['p95']:8.4f} "
+                     f"{t['max']:8.3f} {t['median'] / ft:9.1f} "
+                     f"{v['step_cpu_ms']['median']:8.4f} {inner_cols} "
+                     f"{v['first_step_ms']['median']:8.3f} {v['failures']:5d}")
+    if "load" in results:
+        lb, la = results["load"]["before"], results["load"]["after"]
+        lines.append(f"load average (1 min) {lb[0]:.2f} before, {la[0]:.2f} after; "
+                     f"cpu: the process's CPU time of a step; inner: the step of the controller "
+                     f"inside the delay compensator; 1st step: the first after a build")
+    return "\n".join(lines)

@@ -1,0 +1,254 @@
+"""A campaign's tables and report, rebuilt from its records (`testbed sweep report DIR`).
+
+From ``cells.json`` (the cells and their factors) and ``runs/<hash>.json`` (one record per cell
+that ended), written whole each time (testbed.output.atomic):
+
+- ``results.csv``: a row per cell and controller: the cell's hash and factors, the controller,
+  its status and every summary figure (units in the column names), the run's wall time, the
+  worker, the error, and the `testbed run` command that repeats the cell alone;
+- ``report.md`` with ``figures/``: the success rate per controller, and across each swept
+  factor; max e_y, max e_psi and the median solve time per controller against each factor
+  (box plots); the ten worst runs with their commands; the campaign's wall time, runs per
+  minute and workers (``sessions.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from testbed.output.atomic import write_csv, write_text
+from testbed.output.csvio import InputError, read_json
+from testbed.output.outdir import SWEEP_RECORDS as RUNS
+
+METRICS = (  # results.csv column (its unit in its name), the path in a run's summary
+    ("e_y_rms_m", ("lateral_error_m", "rms")), ("e_y_max_m", ("lateral_error_m", "max")),
+    ("e_psi_rms_rad", ("heading_error_rad", "rms")),
+    ("e_psi_max_rad", ("heading_error_rad", "max")),
+    ("v_err_rms_mps", ("speed_error_mps", "rms")), ("v_err_max_mps", ("speed_error_mps", "max")),
+    ("a_change_rms_max_mps2", ("command_smoothness", "a_change_rms_max_mps2")),
+    ("w_change_rms_max_radps", ("command_smoothness", "w_change_rms_max_radps")),
+    ("a_hf_share", ("command_smoothness", "a_hf_share")),
+    ("w_hf_share", ("command_smoothness", "w_hf_share")),
+    ("solve_median_ms", ("solve_time_ms", "median")), ("solve_p95_ms", ("solve_time_ms", "p95")),
+    ("solve_max_ms", ("solve_time_ms", "max")), ("step_median_ms", ("step_time_ms", "median")),
+    ("step_p95_ms", ("step_time_ms", "p95")), ("step_max_ms", ("step_time_ms", "max")),
+    ("solver_failures", ("solver_failures",)), ("deadline_misses", ("deadline_misses",)),
+    ("steps", ("steps",)),
+)
+
+
+def _get(d: dict, path: tuple):
+    for k in path:
+        if not isinstance(d, dict) or k not in d:
+            return ""
+        d = d[k]
+    return "" if d is None else d
+
+
+def load(out: Path) -> tuple[dict, list[dict], list[dict]]:
+    """(cells.json, the records, the sessions) of a campaign folder."""
+    cells_path = out / "cells.json"
+    if not cells_path.is_file():
+        raise InputError(f"{out}: not a campaign folder (no cells.json)")
+    cells = read_json(cells_path)
+    records = []
+    for p in sorted((out / RUNS).glob("*.json")):
+        try:
+            records.append(json.loads(p.read_text()))
+        except (OSError, ValueError):
+            continue  # a record is written whole or not at all; anything else is not ours
+    sessions = []
+    if (out / "sessions.json").is_file():
+        try:
+            sessions = json.loads((out / "sessions.json").read_text())
+        except (OSError, ValueError):
+            sessions = []
+    return cells, records, sessions
+
+
+def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
+    """results.csv's header and rows (module docstring)."""
+    from testbed.experiment import Experiment, command_line
+
+    by_hash = {c["hash"]: c for c in cells["cells"]}
+    order = {h: k for k, h in enumerate(by_hash)}  # the campaign's own order of the cells
+    factor_cols = list(cells["cells"][0]["factors"]) if cells["cells"] else []
+    header = ["hash", *factor_cols, "controller", "status", *(m for m, _ in METRICS), "wall_s",
+              "worker", "error", "command"]
+    out = []
+    for rec in sorted(records, key=lambda r: order.get(r["hash"], len(order))):
+        cell = by_hash.get(rec["hash"])
+        if cell is None:
+            continue  # a record of a cell the campaign no longer has
+        cmd = command_line(Experiment.from_dict(cell["experiment"]))
+        for name in cells["controllers"]:
+            c = rec.get("controllers", {}).get(name)
+            status = c["status"] if c else "failed"
+            error = (c.get("error", "") if c else rec.get("error", "")) or ""
+            metrics = [_get(c, path) if c else "" for _, path in METRICS]
+            out.append([rec["hash"], *(cell["factors"].get(k, "") for k in factor_cols), name,
+                        status, *metrics, round(float(rec.get("wall_s", 0.0)), 3),
+                        rec.get("worker", ""), error, cmd])
+    return header, out
+
+
+def rebuild(out: Path, figures: bool = True) -> Path:
+    """Write results.csv and report.md (with figures) from what is on disk; the report."""
+    cells, records, sessions = load(out)
+    header, table = rows(cells, records)
+    write_csv(out / "results.csv", header, table)
+    return _report(out, cells, header, table, sessions, figures)
+
+
+# ---------------------------------------------------------------------- the report
+def _num(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _report(out: Path, cells: dict, header: list[str], table: list[list], sessions: list,
+            figures: bool) -> Path:
+    col = {h: i for i, h in enumerate(header)}
+    names = cells["controllers"]
+    n_cells = len(cells["cells"])
+    n_rec = len({r[0] for r in table})
+    lines = [f"# Campaign {cells.get('name', '')}", ""]
+    wall = sum(float(s.get("wall_s", 0.0)) for s in sessions)
+    ran = sum(int(s.get("ran", 0)) for s in sessions)
+    workers = sorted({s.get("workers") for s in sessions if s.get("workers")})
+    lines.append(f"{n_rec} of {n_cells} cells recorded ({n_rec * len(names)} runs of "
+                 f"{', '.join(names)} in lockstep); {len(sessions)} session(s), {wall:.1f} s "
+                 f"of wall time, {60.0 * ran / wall if wall else 0.0:.1f} cells per minute, "
+                 f"workers {', '.join(map(str, workers)) or 'none'}.")
+    lines += ["", "## Success rate", "", "| controller | completed | lost | failed | other |",
+              "|---|---|---|---|---|"]
+    for n in names:
+        st = [r[col["status"]] for r in table if r[col["controller"]] == n]
+        k = len(st) or 1
+        counts = [sum(s == x for s in st) for x in ("completed", "lost", "failed")]
+        other = len(st) - sum(counts)
+        lines.append(f"| {n} | " + " | ".join(f"{c} ({100.0 * c / k:.0f} %)" for c in
+                                              [*counts, other]) + " |")
+    swept = [f for f in cells.get("factors", []) if f in col]
+    for f in swept:
+        values = sorted({r[col[f]] for r in table}, key=_sort_key)
+        lines += ["", f"### Completed share against {f}", "",
+                  "| " + f + " | " + " | ".join(names) + " |",
+                  "|---" * (len(names) + 1) + "|"]
+        for v in values:
+            cells_v = []
+            for n in names:
+                st = [r[col["status"]] for r in table
+                      if r[col["controller"]] == n and r[col[f]] == v]
+                cells_v.append(f"{sum(s == 'completed' for s in st)}/{len(st)}")
+            lines.append(f"| {_fmt(v)} | " + " | ".join(cells_v) + " |")
+    if figures and table:
+        figs = _figures(out, swept, names, table, col)
+        if figs:
+            lines += ["", "## Figures", ""]
+            lines += [f"![{p.stem}](figures/{p.name})" for p in figs]
+    worst = sorted(table, key=lambda r: (r[col["status"]] == "completed",
+                                         -_num(r[col["e_y_max_m"]])
+                                         if not math.isnan(_num(r[col["e_y_max_m"]])) else 0.0))
+    lines += ["", "## The ten worst runs", "",
+              "Failed and lost runs first, then the largest max e_y; each line's command runs "
+              "that cell alone.", "", "| controller | status | max e_y (cm) | factors | error |",
+              "|---|---|---|---|---|"]
+    fcols = swept or list(header[1:col["controller"]])  # what differs between the cells
+    commands = []
+    for r in worst[:10]:
+        ey = _num(r[col["e_y_max_m"]])
+        fac = ", ".join(f"{h}={_fmt(r[col[h]])}" for h in fcols if r[col[h]] != "")
+        err = str(r[col["error"]]).replace("|", "/")[:120]
+        lines.append(f"| {r[col['controller']]} | {r[col['status']]} | "
+                     f"{'' if math.isnan(ey) else f'{100 * ey:.2f}'} | {fac} | {err} |")
+        commands.append(r[col["command"]])
+    if commands:
+        lines += ["", "```", *dict.fromkeys(commands), "```"]
+    path = out / "report.md"
+    write_text(path, "\n".join(lines) + "\n")
+    return path
+
+
+def _sort_key(v):
+    x = _num(v)
+    return (0, x, "") if not math.isnan(x) else (1, 0.0, str(v))
+
+
+def _fmt(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def _figures(out: Path, swept: list[str], names: list[str], table: list[list], col: dict
+             ) -> list[Path]:
+    """One figure per swept factor: completed share, max e_y, max e_psi and the median solve
+    time of each controller against the factor's values."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from testbed.output.atomic import save_figure
+
+    folder = out / "figures"
+    folder.mkdir(exist_ok=True)
+    paths = []
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for f in swept or ["controller"]:
+        values = sorted({r[col[f]] for r in table}, key=_sort_key) if f != "controller" else [""]
+        fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+        width = 0.8 / max(len(names), 1)
+        for i, n in enumerate(names):
+            pos = [k + (i - (len(names) - 1) / 2) * width for k in range(len(values))]
+            share, ey, ep, sv = [], [], [], []
+            for v in values:
+                rs = [r for r in table if r[col["controller"]] == n
+                      and (f == "controller" or r[col[f]] == v)]
+                share.append(100.0 * sum(r[col["status"]] == "completed" for r in rs)
+                             / max(len(rs), 1))
+                ok = [r for r in rs if r[col["status"]] == "completed"]
+                ey.append([100.0 * _num(r[col["e_y_max_m"]]) for r in ok])
+                ep.append([_num(r[col["e_psi_max_rad"]]) for r in ok])
+                sv.append([_num(r[col["solve_median_ms"]]) for r in ok])
+            c = colours[i % len(colours)]
+            axes[0].bar(pos, share, width=width, color=c, label=n)
+            for ax, data in zip(axes[1:], (ey, ep, sv), strict=True):
+                keep = [(p, d) for p, d in zip(pos, data, strict=True) if d]
+                if keep:
+                    ax.boxplot([d for _, d in keep], positions=[p for p, _ in keep],
+                               widths=width * 0.8, patch_artist=True,
+                               boxprops={"facecolor": c, "alpha": 0.5}, medianprops={"color": c},
+                               flierprops={"markeredgecolor": c, "markersize": 3},
+                               manage_ticks=False)
+        labels = [_fmt(v) for v in values]
+        for ax, title in zip(axes, ("completed (%)", "max e_y (cm)", "max e_ψ (rad)",
+                                    "median solve time (ms)"), strict=True):
+            ax.set_xticks(range(len(values)), labels, rotation=30 if len(values) > 6 else 0)
+            ax.set_title(title, fontsize=10)
+            ax.set_xlabel(f if f != "controller" else "")
+            ax.grid(axis="y", alpha=0.3)
+        axes[0].set_ylim(0, 105)
+        axes[3].set_yscale("log")
+        axes[0].legend(fontsize=8, loc="lower left")
+        fig.suptitle(f"against {f}: completed runs' figures (each box: the runs at that value)",
+                     fontsize=11)
+        fig.tight_layout()
+        path = folder / f"by_{f}.png"
+        save_figure(fig, path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def rebuild_command(out: Path) -> int:
+    """`testbed sweep report DIR`."""
+    path = rebuild(out)
+    print(f"testbed sweep: {path} and {out / 'results.csv'} rebuilt from {out / RUNS}")
+    return 0
+
+
+__all__ = ["METRICS", "load", "rebuild", "rebuild_command", "rows"]
