@@ -270,9 +270,9 @@ def status() -> dict[str, dict]:
 #: The MPC side's kernels (mpc/ never imports testbed/).
 MPC_KERNELS = KernelLibrary(
     "mpc",
-    ("mpc.models", "mpc.reference.horizon_compiled", "mpc.lpv.qp_build", "mpc.qp.qp_kernels",
-     "mpc.compensation.single_track", "mpc.compensation.compensation_compiled",
-     "mpc.reference.project_compiled"),
+    ("mpc.models", "mpc.reference.tables_compiled", "mpc.reference.horizon_compiled",
+     "mpc.lpv.qp_build", "mpc.qp.qp_kernels", "mpc.compensation.single_track",
+     "mpc.compensation.compensation_compiled", "mpc.reference.project_compiled"),
     "mpc.kernels:MPC_KERNELS")
 
 

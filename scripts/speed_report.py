@@ -78,6 +78,18 @@ print(json.dumps({"rtf": block * p.control_period_s / statistics.median(times)})
 """
 
 
+# The console script of either tree: testbed/cli/entry.py since the wings, testbed/entry.py
+# before them (both set MUJOCO_GL, so both start alike).
+LAUNCH = """
+import sys
+try:
+    from testbed.cli.entry import main
+except ImportError:
+    from testbed.entry import main
+sys.exit(main())
+"""
+
+
 def _env(tree: Path, cache: Path) -> dict:
     return dict(os.environ, PYTHONPATH=str(tree), LPV_TESTBED_CACHE=str(cache))
 
@@ -90,7 +102,7 @@ def _python(tree: Path, cache: Path, code: str, cwd: Path) -> dict:
 
 def _wall(tree: Path, cache: Path, args: list[str], cwd: Path) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "testbed.cli", *args], env=_env(tree, cache),
+    subprocess.run([sys.executable, "-c", LAUNCH, *args], env=_env(tree, cache),
                    cwd=cwd, capture_output=True, check=True)
     return time.perf_counter() - t0
 
@@ -98,7 +110,7 @@ def _wall(tree: Path, cache: Path, args: list[str], cwd: Path) -> float:
 def _bench(tree: Path, cache: Path, cwd: Path, repeats: int) -> dict:
     path = cwd / "bench.json"
     path.unlink(missing_ok=True)
-    subprocess.run([sys.executable, "-m", "testbed.cli", "bench", "--scenario", "paper",
+    subprocess.run([sys.executable, "-c", LAUNCH, "bench", "--scenario", "paper",
                     "--controllers", "lpv,nmpc,nmpc-rti", "--repeats", str(repeats), "--json",
                     str(path)], env=_env(tree, cache), cwd=cwd, capture_output=True, check=True)
     c = json.loads(path.read_text())["controllers"]

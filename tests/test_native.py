@@ -173,10 +173,10 @@ def test_checked_mode_names_the_argument_and_its_declared_type():
         with pytest.raises(decl.KernelError, match=why) as exc:
             qp_build.spd_inverse(*args)
         assert "mpc.lpv.qp_build.spd_inverse" in str(exc.value)
-    from mpc.reference import horizon_compiled
+    from mpc.reference import tables_compiled
 
     with pytest.raises(decl.KernelError, match="internal kernel"):
-        horizon_compiled._cell(0.1, 0.1, 3)
+        tables_compiled._cell(0.1, 0.1, 3)
     checks = {spec: decl._checker(spec) for spec in ("f8", "i8", "b1", "u8")}
     assert checks["f8"](1) is None and checks["f8"](True) is not None
     assert checks["i8"](np.int64(3)) is None and checks["i8"](3.0) is not None

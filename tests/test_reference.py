@@ -337,3 +337,60 @@ def test_speed_curvature_is_its_oracle_to_the_bit(name):
     rng = np.random.default_rng(7)
     for s in rng.uniform(-1.0, traj.total_length_m + 2.0, 400):
         assert traj.speed_curvature(float(s)) == oracle(traj, float(s))
+
+
+def _kinds() -> dict[str, Trajectory]:
+    """References of every kind the tables take: closed over laps, open, from rest and
+    braking to rest (a time law with zero speeds), and a built-in circuit."""
+    from testbed.references.circuits import stop_and_go
+    from testbed.references.scenarios import scenario
+
+    tt = np.linspace(0.0, 8.0, 81)
+    return {
+        "circle, 2 laps": circle(laps=2),
+        "s-bend": s_bend(),
+        "clothoid": clothoid(),
+        "from rest": from_timed_path(tt, tt**2 / 8, 0.3 * np.sin(tt**2 / 8)),
+        "stop-and-go": from_timed_path(*stop_and_go()),
+        "gipsa-track": scenario("gipsa-track").trajectory(),
+    }
+
+
+@pytest.mark.parametrize("name", list(_kinds()))
+def test_sample_heading_and_time_law_are_their_oracle_to_the_bit(name):
+    """Trajectory.sample, heading and s_at_time (compiled kernels) against their numpy twins
+    (tests/oracles/reference.py) on random arc lengths and times, from before the start to
+    past the end and over laps: the same operations in the same order, so equal to the last
+    bit; past an open path's ends x and y add beyond * cos(psi), where numpy's cos and libm's
+    may differ in the last bit (1e-15 m)."""
+    from tests.oracles import reference as oracle
+
+    traj = _kinds()[name]
+    rng = np.random.default_rng(3)
+    s = rng.uniform(-1.0, traj.total_length_m + 2.0, 2000)
+    got, want = traj.sample(s), oracle.sample(traj, s)
+    inside = (s >= 0.0) & (s <= traj.total_length_m) | traj.closed
+    for field in ("psi_rad", "kappa_1pm", "dkappa_1pm2", "v_mps", "a_mps2", "t_s"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+    for field in ("x_m", "y_m"):
+        a, b = getattr(got, field), getattr(want, field)
+        np.testing.assert_array_equal(a[inside], b[inside], err_msg=field)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, err_msg=field)
+    np.testing.assert_array_equal(traj.heading(s), oracle.heading(traj, s))
+    t = rng.uniform(-1.0, traj.duration_s + 3.0, 2000)
+    np.testing.assert_array_equal(traj.s_at_time(t), oracle.s_at_time(traj, t))
+    # shapes and scalars as numpy gives them: a scalar in, a numpy scalar out
+    assert isinstance(traj.sample(0.3).t_s, np.float64) and np.ndim(traj.s_at_time(1.0)) == 0
+    assert traj.sample(s.reshape(40, 50)).v_mps.shape == (40, 50)
+    assert traj.time_at(0.25) == oracle.sample(traj, 0.25).t_s
+
+
+def test_a_nan_arc_length_is_refused_not_read_out_of_the_tables():
+    """The kernels index the tables by the arc length: a NaN (or an infinity on a closed path)
+    is a ValueError naming it, never a read outside the tables."""
+    for traj, bad in ((circle(), np.inf), (circle(), np.nan), (s_bend(), np.nan)):
+        with pytest.raises(ValueError, match="finite number"):
+            traj.sample(np.array([0.1, bad]))
+        with pytest.raises(ValueError, match="finite number"):
+            traj.s_at_time(bad)
+    assert np.isinf(s_bend().sample(np.inf).t_s)  # an open path runs on along its end tangent

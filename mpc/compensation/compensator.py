@@ -77,7 +77,7 @@ from mpc.compensation.single_track import V_DYNAMIC_MIN_MPS
 from mpc.controller import Command, Controller, MeasuredState, State, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.kernels import MPC_KERNELS
-from mpc.reference import horizon_compiled
+from mpc.reference import tables_compiled
 from mpc.reference.trajectory import Trajectory
 from mpc.vehicle import SAV, SAV_ACTUATORS, VehicleParams
 
@@ -406,8 +406,8 @@ class DelayUndersteerCompensator:
 
     # ------------------------------------------------------------------ reference terms
     def _speed_curvature(self, s: float) -> tuple[float, float, float]:
-        """Trajectory.speed_curvature, compiled (mpc.reference.horizon_compiled)."""
-        return horizon_compiled.speed_curvature(self.traj, s)
+        """Trajectory.speed_curvature, compiled (mpc.reference.tables_compiled)."""
+        return tables_compiled.speed_curvature(self.traj, s)
 
     def _offset(self, s: float) -> float:
         """d_us at arc length s: the model's steady steering minus atan(L kappa), at the
@@ -517,9 +517,9 @@ class DelayUndersteerCompensator:
             # the set point must meet the reference ``delay + lag`` after now.
             lead = dr.delay_s + dr.tau_s
             s_now = self.measured_tracker.s_m if self.measured_tracker.s_m is not None else s
-            t0 = horizon_compiled.time_at(self.traj, s_now)  # Trajectory.time_at, compiled
+            t0 = tables_compiled.time_at(self.traj, s_now)  # Trajectory.time_at, compiled
             v_lead = self._speed_curvature(
-                horizon_compiled.s_at_time(self.traj, t0 + lead))[0]
+                tables_compiled.s_at_time(self.traj, t0 + lead))[0]
             v_seen += self._speed_curvature(s)[0] - v_lead
         return max(v_seen, 0.0)
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc.reference import horizon_compiled, project_compiled
+from mpc.reference import project_compiled, tables_compiled
 
 DEFAULT_DS_M = 0.005  # table step: Hermite error ~ ds^4 * |kappa|^3, far below a micrometre
 # 1 - kappa e_y at or below this is the Frenet singularity (Assumption 2); the margin above 0
@@ -88,18 +88,6 @@ class ReferenceSample:
     v_mps: NDArray
     a_mps2: NDArray  # longitudinal acceleration of the time law, v dv/ds = d(v^2/2)/ds
     t_s: NDArray
-
-
-def _hermite(f: NDArray, df: NDArray, h: float, i: NDArray, tau: NDArray) -> NDArray:
-    """Cubic Hermite interpolation on a uniform grid: values f, derivatives df (per metre)."""
-    t2 = tau * tau
-    t3 = t2 * tau
-    return (
-        (2 * t3 - 3 * t2 + 1) * f[i]
-        + (t3 - 2 * t2 + tau) * h * df[i]
-        + (-2 * t3 + 3 * t2) * f[i + 1]
-        + (t3 - t2) * h * df[i + 1]
-    )
 
 
 def cumulative_simpson(f: NDArray, dx: float, initial: float = 0.0) -> NDArray:
@@ -198,64 +186,16 @@ it is continuous in s). Build with the ``from_*`` class methods.
         return self.lap_time_s * self.laps
 
     # ------------------------------------------------------------- evaluation
-    def _locate(self, s: ArrayLike) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """Grid index, fraction, wrapped s and the part of s beyond the ends (open paths)."""
-        s = np.asarray(s, dtype=float)
-        n = len(self.x) - 1
-        if self.closed:
-            sw = np.mod(s, self.length_m)
-            beyond = np.zeros_like(sw)
-        else:
-            sw = np.clip(s, 0.0, self.length_m)
-            beyond = s - sw
-        q = sw / self.ds_m
-        i = np.minimum(np.floor(q).astype(np.intp), n - 1)
-        return i, q - i, sw, beyond
-
     def sample(self, s: ArrayLike) -> ReferenceSample:
-        """All reference quantities at arc length(s) ``s`` (m), vectorised.
+        """All reference quantities at arc length(s) ``s`` (m), vectorised: one compiled call
+        (:func:`mpc.reference.tables_compiled.sample_into`; its numpy twin is the tests'
+        oracle, tests/oracles/reference.py).
 
         Beyond the ends of an open path the reference continues as a straight line along the
         end tangent at the end speed (so an MPC horizon past the end stays well defined).
         """
         s_arr = np.asarray(s, dtype=float)
-        i, tau, _, beyond = self._locate(s_arr)
-        h = self.ds_m
-        psi = self._psi(s_arr, i, tau)
-        kappa = _hermite(self.kappa, self.dkappa, h, i, tau)
-        dkappa = (1 - tau) * self.dkappa[i] + tau * self.dkappa[i + 1]
-        x = _hermite(self.x, self._cos_psi, h, i, tau)
-        y = _hermite(self.y, self._sin_psi, h, i, tau)
-        v = _hermite(self.v, self.dv, h, i, tau)
-        acc = (1 - tau) * self._acc[i] + tau * self._acc[i + 1]
-        t = self._cell_time(i, tau)
-        if self.closed:
-            # t continues over laps (as psi does, in _psi): add one lap time per lap.
-            lap = np.floor(s_arr / self.length_m)
-            t = t + lap * self.lap_time_s
-        else:
-            off = beyond != 0.0
-            if np.any(off):
-                x = np.where(off, x + beyond * np.cos(psi), x)
-                y = np.where(off, y + beyond * np.sin(psi), y)
-                kappa = np.where(off, 0.0, kappa)
-                dkappa = np.where(off, 0.0, dkappa)
-                acc = np.where(off, 0.0, acc)
-                # Past an end at rest the reference stays there: its time is the end's.
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    t = np.where(off & (v > 0.0), t + beyond / np.where(v > 0.0, v, 1.0), t)
-        return ReferenceSample(s_arr, x, y, psi, kappa, dkappa, v, acc, t)
-
-    def _cell_time(self, i: NDArray, tau: NDArray) -> NDArray:
-        """Time law at fraction tau of cell i: constant acceleration a_i over the cell, so
-        x = v_i t + a_i t^2 / 2 and t = 2 x / (v_i + sqrt(v_i^2 + 2 a_i x)), finite at rest."""
-        x = tau * self.ds_m
-        vi = self.v[i]
-        root = np.sqrt(np.maximum(vi * vi + 2.0 * self._cell_acc[i] * x, 0.0))
-        den = vi + root
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dt = np.where(den > 0.0, 2.0 * x / np.where(den > 0.0, den, 1.0), 0.0)
-        return self.t[i] + dt
+        return ReferenceSample(s_arr, *tables_compiled.sample(self, s_arr))
 
     def position(self, s: ArrayLike) -> tuple[NDArray, NDArray]:
         r = self.sample(s)
@@ -264,16 +204,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
     def heading(self, s: ArrayLike) -> NDArray:
         """Reference heading psi_r(s) (rad), continuous over laps; beyond the ends of an open
         path, the end tangent's. The same values as ``sample(s).psi_rad``, computed alone."""
-        s_arr = np.asarray(s, dtype=float)
-        i, tau, _, _ = self._locate(s_arr)
-        return self._psi(s_arr, i, tau)
-
-    def _psi(self, s_arr: NDArray, i: NDArray, tau: NDArray) -> NDArray:
-        """psi_r at s_arr, located at (i, tau): continuous over the laps of a closed path."""
-        psi = _hermite(self.psi, self.kappa, self.ds_m, i, tau)
-        if self.closed:
-            psi = psi + np.floor(s_arr / self.length_m) * (self.psi[-1] - self.psi[0])
-        return psi
+        return tables_compiled.headings(self, s)
 
     def curvature(self, s: ArrayLike) -> NDArray:
         return self.sample(s).kappa_1pm
@@ -292,21 +223,7 @@ it is continuous in s). Build with the ``from_*`` class methods.
         After the end, a closed path goes on lapping and an open one continues along its end
         tangent at its end speed (it stays at the end if that is 0), as :meth:`sample` does.
         """
-        t_arr = np.maximum(np.asarray(t, dtype=float), 0.0)
-        lap_t = self.lap_time_s
-        if self.closed:
-            lap = np.floor(t_arr / lap_t)
-            tl = t_arr - lap * lap_t
-        else:
-            lap = np.zeros_like(t_arr)
-            tl = np.minimum(t_arr, lap_t)
-        j = np.clip(np.searchsorted(self.t, tl, side="right") - 1, 0, len(self.t) - 2)
-        dt = tl - self.t[j]
-        x = self.v[j] * dt + 0.5 * self._cell_acc[j] * dt * dt
-        s_loc = j * self.ds_m + np.clip(x, 0.0, self.ds_m)
-        if not self.closed:
-            s_loc = s_loc + self.v[-1] * np.maximum(t_arr - lap_t, 0.0)
-        return s_loc + lap * self.length_m
+        return tables_compiled.s_at_times(self, t)
 
     # ------------------------------------------------------------- projection
     def project(
@@ -346,10 +263,10 @@ it is continuous in s). Build with the ``from_*`` class methods.
 
         The control loops call this every period; past the end of an open path it gives the
         end speed and zero curvature, like :meth:`sample`. One compiled call
-        (:func:`mpc.reference.horizon_compiled.speed_curvature`); its readable twin is the
+        (:func:`mpc.reference.tables_compiled.speed_curvature`); its readable twin is the
         tests' oracle (tests/oracles/reference.py).
         """
-        return horizon_compiled.speed_curvature(self, s)
+        return tables_compiled.speed_curvature(self, s)
 
     # ---------------------------------------------------------------- variants
     def with_laps(self, laps: int) -> Trajectory:

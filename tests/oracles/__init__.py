@@ -6,8 +6,8 @@ tolerances they state. Nothing in the package imports these modules.
 
 - ``compensation``: the single-track model, its prediction and the estimators' updates
   (mpc.compensation.single_track, mpc.compensation.compensation_compiled);
-- ``reference``: a reference's tables at one arc length (mpc.reference.horizon_compiled,
-  behind Trajectory.speed_curvature);
+- ``reference``: a reference's tables evaluated (mpc.reference.tables_compiled, behind
+  Trajectory.sample, heading, s_at_time and speed_curvature);
 - ``projection``: the Frenet projection (mpc.reference.project_compiled, behind Trajectory.project);
 - ``lpv_qp``: the ZOH model (mpc.models.lpv_zoh), the horizon (mpc.reference.horizon_compiled) and
   the QP build (mpc.lpv.qp_build), and a controller built with them (``OracleLPVMPC``);
