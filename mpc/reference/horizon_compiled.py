@@ -12,10 +12,8 @@ eleven points. Compiled as :mod:`mpc.kernels` kernels and loaded when the contro
 
 from __future__ import annotations
 
-import math
-
 from mpc.kernels import MPC_KERNELS
-from mpc.reference.tables_compiled import _cell, _hermite, _s_at_time, _time_at
+from mpc.reference.tables_compiled import _cell, _heading, _hermite, _s_at_time, _time_at
 
 
 @MPC_KERNELS.kernel(
@@ -54,7 +52,6 @@ def _at_points(n_h, v, dv, kappa, dkappa, psi, ds, length, closed, mean, s, v_ou
     period's mean curvature: the reference heading's change over [s_j, s_j+1] by its length
     (entry N stays kappa(s_N); a period that does not move keeps the point curvature)."""
     n = len(v) - 1
-    turn = psi[-1] - psi[0]
     prev_psi = 0.0
     for j in range(n_h + 1):
         sj = s[j]
@@ -71,12 +68,7 @@ def _at_points(n_h, v, dv, kappa, dkappa, psi, ds, length, closed, mean, s, v_ou
             v_out[j] = _hermite(v, dv, ds, i, tau)
             k_out[j] = _hermite(kappa, dkappa, ds, i, tau)
         if mean:
-            # heading(s_j): psi continuous over laps, the end tangent's beyond an open end
-            sh = sj % length if closed else min(max(sj, 0.0), length)
-            i, tau = _cell(sh, ds, n)
-            p = _hermite(psi, kappa, ds, i, tau)
-            if closed:
-                p = p + math.floor(sj / length) * turn
+            p = _heading(sj, psi, kappa, ds, length, closed)
             if j > 0:
                 dsj = sj - s[j - 1]
                 if dsj > 1e-9:

@@ -7,7 +7,7 @@ arc length, cubic Hermite interpolation of the tables and the time law, that eve
 tests' oracle (tests/oracles/reference.py), held to the bit.
 
 - ``_cell``, ``_hermite``: the grid cell of an arc length and the cubic Hermite interpolant
-  of a table with its derivative table (per metre);
+  of a table with its derivative table (per metre); ``_heading``: psi_r at one arc length;
 - :func:`sample_into`: x, y, psi (continuous over laps), kappa, dkappa/ds, v, the time law's
   acceleration and t at many arc lengths; past an open path's ends the reference runs on
   straight along its end tangent at its end speed (and stays at an end at rest);
@@ -47,6 +47,17 @@ def _hermite(f, df, ds, i, tau):
     t3 = t2 * tau
     return ((2 * t3 - 3 * t2 + 1) * f[i] + (t3 - 2 * t2 + tau) * ds * df[i]
             + (-2 * t3 + 3 * t2) * f[i + 1] + (t3 - t2) * ds * df[i + 1])
+
+
+@MPC_KERNELS.kernel()
+def _heading(s, psi, kappa, ds, length, closed):
+    """psi_r at one arc length: continuous over laps, the end tangent's past an open end."""
+    sw = s % length if closed else min(max(s, 0.0), length)
+    i, tau = _cell(sw, ds, len(psi) - 1)
+    p = _hermite(psi, kappa, ds, i, tau)
+    if closed:
+        p = p + math.floor(s / length) * (psi[-1] - psi[0])
+    return p
 
 
 @MPC_KERNELS.kernel()
@@ -126,36 +137,25 @@ def sample_into(s, x, y, psi, kappa, dkappa, v, dv, cos_psi, sin_psi, acc_tab, t
     """Trajectory.sample at the arc lengths s, into the rows of out: x, y, psi, kappa,
     dkappa/ds, v, acceleration (v dv/ds) and t."""
     n = len(x) - 1
-    turn = psi[-1] - psi[0]
     for k in range(s.shape[0]):
         sk = s[k]
-        if closed:
-            sw = sk % length
-            beyond = 0.0
-        else:
-            sw = min(max(sk, 0.0), length)
-            beyond = sk - sw
+        sw = sk % length if closed else min(max(sk, 0.0), length)
+        beyond = 0.0 if closed else sk - sw
         i, tau = _cell(sw, ds, n)
-        p = _hermite(psi, kappa, ds, i, tau)
+        p = _heading(sk, psi, kappa, ds, length, closed)
         kap = _hermite(kappa, dkappa, ds, i, tau)
         dk = (1 - tau) * dkappa[i] + tau * dkappa[i + 1]
         xx = _hermite(x, cos_psi, ds, i, tau)
         yy = _hermite(y, sin_psi, ds, i, tau)
         vv = _hermite(v, dv, ds, i, tau)
         acc = (1 - tau) * acc_tab[i] + tau * acc_tab[i + 1]
-        t = _cell_time(t_tab, v, cell_acc, ds, i, tau)
-        if closed:
-            lap = math.floor(sk / length)
-            p = p + lap * turn
-            t = t + lap * t_tab[-1]
-        elif beyond != 0.0:
+        t = _time_at(sk, t_tab, v, dv, cell_acc, ds, length, closed)
+        if beyond != 0.0:  # straight on along the end tangent (t: _time_at's own)
             xx = xx + beyond * math.cos(p)
             yy = yy + beyond * math.sin(p)
             kap = 0.0
             dk = 0.0
             acc = 0.0
-            if vv > 0.0:  # past an end at rest the reference stays there
-                t = t + beyond / vv
         out[0, k] = xx
         out[1, k] = yy
         out[2, k] = p
@@ -170,16 +170,8 @@ def sample_into(s, x, y, psi, kappa, dkappa, v, dv, cos_psi, sin_psi, acc_tab, t
 def headings_into(s, psi, kappa, ds, length, closed, out):
     """Trajectory.heading at the arc lengths s, into out: continuous over laps, the end
     tangent's past an open path's ends."""
-    n = len(psi) - 1
-    turn = psi[-1] - psi[0]
     for k in range(s.shape[0]):
-        sk = s[k]
-        sw = sk % length if closed else min(max(sk, 0.0), length)
-        i, tau = _cell(sw, ds, n)
-        p = _hermite(psi, kappa, ds, i, tau)
-        if closed:
-            p = p + math.floor(sk / length) * turn
-        out[k] = p
+        out[k] = _heading(s[k], psi, kappa, ds, length, closed)
 
 
 @MPC_KERNELS.kernel("none(f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, b1, f8[::1])")
