@@ -26,7 +26,9 @@ nominal run on the same reference (its max e_y):
   itself asks more, 1.5 x the same controller's on the `ideal` plant (run here for those).
 
 A miss is put down to the steering limit when the car came within 3 % of its 0.7 rad (the
-summary's ``steering_max_rad``), to the friction circle when the reference asks more than 80 %
+summary's ``steering_max_rad``) on a reference that asks at least 85 % of this car's steering
+in a steady turn (the summary's ``steering``, testbed.grip: the perturbed plant's own
+understeer), to the friction circle when the reference asks more than 80 %
 of the plant's grip (``grip``), and a chatter miss to the reference when the nominal run misses
 the same goal; the others are listed as they are. A noise study follows: the
 estimates and max e_y on `paper` at noise 1, 2 and 4, three seeds each.
@@ -36,12 +38,14 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import json
 import statistics
 from pathlib import Path
 
 from testbed.cli.commands import main as testbed
+from testbed.grip import STEER_WARN_SHARE
 from testbed.output.docblocks import replace_block
 from testbed.output.provenance import made_on, require_pinned
 
@@ -51,9 +55,12 @@ MARK = "scripts/robustness.py"
 FIGURE = REPO / "docs" / "figures" / "model-error.png"
 CONTROLLERS = ("lpv", "nmpc", "lqr", "pure-pursuit")
 CHATTER_W, CHATTER_A = 0.5, 0.15
-# The car reached its steering limit (0.7 rad) within 3 %: out of steering, whatever the
-# controller.
+# The car reached its steering limit (0.7 rad) within 3 %, on a reference that asks at least
+# testbed.grip's warning share (85 %) of this car's steering in a steady turn: out of steering,
+# whatever the controller. (Reaching the limit alone is no excuse: a controller can overshoot
+# into it on a reference that leaves room.)
 STEERING_LIMIT = 0.97 * 0.7
+STEER_WARN = STEER_WARN_SHARE
 # Errors are compared above the regression's floor of 1 mm (testbed.regression.FLOORS: about
 # what the plant's sensors and 10 Hz resolve): on a reference where a controller's nominal max
 # e_y is 0.1 mm (IMS), a ratio says nothing.
@@ -105,10 +112,18 @@ def ey(c: dict) -> float:
     return float("nan") if v is None else float(v)
 
 
-def grip_share(exp: dict) -> float:
+def demands(exp: dict) -> tuple[float, float]:
+    """The shares of the plant's grip and of its steering the cell's reference asks
+    (testbed.grip, for the perturbed plant)."""
+    return _demands(json.dumps(exp, sort_keys=True))
+
+
+@functools.cache
+def _demands(exp_json: str) -> tuple[float, float]:
     from testbed.experiment import Experiment, prepare
 
-    return prepare(Experiment.from_dict(exp), build=False).grip["share"]
+    setup = prepare(Experiment.from_dict(json.loads(exp_json)), build=False)
+    return setup.grip["share"], setup.steering["share"]
 
 
 class IdealChatter:
@@ -170,9 +185,10 @@ def evaluate(res: dict) -> tuple[list[dict], list[str]]:
                                         or (ns["a_change_rms_max_mps2"] or 0.0) > ga)
             why = ""
             if misses:
-                if (c.get("steering_max_rad") or 0.0) >= STEERING_LIMIT:
-                    why = "steering limit"
-                elif grip_share(cell["experiment"]) > 0.8:
+                grip, steer = demands(cell["experiment"])
+                if (c.get("steering_max_rad") or 0.0) >= STEERING_LIMIT and steer >= STEER_WARN:
+                    why = f"steering limit: the reference asks {steer:.0%} of this car's"
+                elif grip > 0.8:
                     why = "friction circle"
                 elif nominal_chatters and len(misses) == 1:
                     why = "the nominal run chatters too"
@@ -230,7 +246,8 @@ def tables(rows: list[dict], refs: list[str], res: dict) -> str:
 
 def figure(rows: list[dict], path: Path) -> None:
     """Each cell's max e_y as a share of what its goal allows (1: the goal), per perturbation
-    and controller; hollow: the car reached its steering limit."""
+    and controller; hollow: out of steering (the car reached its limit, on a reference that asks
+    at least 85 % of this car's steering)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -245,7 +262,7 @@ def figure(rows: list[dict], path: Path) -> None:
             sel = [r for r in rows if r["perturbation"] == pert and r["controller"] == name]
             y = np.array([min(max(r["of_goal"], 0.05), 30.0) for r in sel])
             x = i + (j - 1.5) * 0.18 + np.linspace(-0.05, 0.05, len(sel))
-            limited = np.array([r["why"] == "steering limit" for r in sel], dtype=bool)
+            limited = np.array([r["why"].startswith("steering limit") for r in sel], dtype=bool)
             ax.scatter(x[~limited], y[~limited], s=14, color=colours[name], alpha=0.85,
                        label=name if i == 0 else None)
             ax.scatter(x[limited], y[limited], s=18, facecolors="none",
@@ -260,7 +277,8 @@ def figure(rows: list[dict], path: Path) -> None:
         fontsize=8)
     ax.set_ylabel("max e_y / what the goal allows")
     ax.set_title("A car the controllers do not know: each dot one reference; below the dashed "
-                 "line the goal is met; hollow: the car reached its steering limit.\nWhere the "
+                 "line the goal is met; hollow: out of steering (the limit reached, on a "
+                 "reference asking ≥ 85 % of this car's).\nWhere the "
                  "goal is to complete, the yardstick is max(1.5×, +0.5 cm) of the nominal max "
                  "e_y.", fontsize=9)
     ax.grid(axis="y", alpha=0.3)

@@ -8,7 +8,8 @@ The ground floor, one line each:
 - :mod:`testbed.controllers`: controller names and how each is built (with compensation).
 - :mod:`testbed.terminal_cache`: terminal certificates shipped and cached on disk.
 - :mod:`testbed.perturb`: seeded faults and changes to the plant (``--perturb``).
-- :mod:`testbed.grip`: the grip a reference asks of the perturbed plant, and the warning.
+- :mod:`testbed.grip`: the grip and the steering a reference asks of the perturbed plant, and
+  the warnings.
 - :mod:`testbed.limits`: the bounds of an experiment's options, the one table of them.
 - :mod:`testbed.plant_names`: the plant presets' names and descriptions, the one table of them.
 - :mod:`testbed.smoothness`: how smooth the commands are.

@@ -181,6 +181,7 @@ class Setup:
     physics_timestep_s: float
     control_period_s: float
     grip: dict = field(default_factory=dict)  # testbed.grip.grip_demand of the plant
+    steering: dict = field(default_factory=dict)  # testbed.grip.steering_demand of the plant
 
     def runner(self):
         from testbed.runner import Runner
@@ -206,6 +207,7 @@ class Setup:
         s["perturb"] = Perturbation(**exp.perturb).changes()
         s["compensation"] = exp.plant if exp.compensation else None
         s["grip"] = self.grip
+        s["steering"] = self.steering
         s["experiment"] = exp.to_dict()
         return s
 
@@ -295,7 +297,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
 
     from mpc.params import PRESETS, InconsistentParametersError
     from testbed.controllers import build_controllers, parse_controllers
-    from testbed.grip import grip_demand
+    from testbed.grip import grip_demand, steering_demand
     from testbed.perturb import Perturbation
     from testbed.plant import Plant
     from testbed.runner import RunConfig, default_duration_s
@@ -311,6 +313,8 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
         params = params.with_(**exp.params_changes)
     pert = Perturbation(**exp.perturb)
     probe = Plant(exp.plant)  # its limits and periods (cheap: no physics is stepped)
+    # The car as perturbed, for the steering its reference asks of it (a few ms).
+    car = Plant(exp.plant, perturbation=pert) if pert.any else probe
     if abs(params.ts - probe.control_period_s) > 1e-12:
         raise InputError(f"experiment: the controllers' period {params.ts} s is not the "
                          f"plant's {probe.control_period_s} s")
@@ -340,7 +344,9 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     return Setup(experiment=exp, trajectory=traj, name=name, source=source, params=params,
                  controllers=controllers, config=config, plant_factory=make_plant,
                  physics_timestep_s=probe.dt, control_period_s=probe.control_period_s,
-                 grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch))
+                 grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch),
+                 steering=steering_demand(traj, car.steady_steering_demand_rad,
+                                          car.servo.p.delta_max_rad))
 
 
 def run_experiment(exp: Experiment, progress: Callable[[int, int], None] | None = None

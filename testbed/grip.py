@@ -1,9 +1,12 @@
-"""The grip a reference asks of the plant: its acceleration against the friction the plant has.
+"""What a reference asks of the plant: its acceleration against the friction the plant has, and
+its steady steering against the plant's steering limit.
 
-The controllers do not know the plant's friction (``--perturb friction=F`` or ``patch=F``
-changes the plant alone), but the testbed does, and says when a run's reference asks for more
-than the car can give: a run beyond the friction circle is a test of the tyres, not of the
-controller. A tyre's force stays within mu F_z, so the car's acceleration (lateral v^2 kappa
+The controllers do not know the plant's friction, tyres or mass (``--perturb`` changes the
+plant alone), but the testbed does, and says when a run's reference asks for more than the car
+can give: a run beyond the friction circle, or beyond the steering, is a test of the car, not
+of the controller.
+
+**Grip.** A tyre's force stays within mu F_z, so the car's acceleration (lateral v^2 kappa
 and longitudinal dv/dt together: the friction circle) stays within about mu g. The reference's
 largest combined acceleration is compared with mu g of the perturbed plant:
 
@@ -14,13 +17,27 @@ largest combined acceleration is compared with mu g of the perturbed plant:
 
 With a low-friction ``patch``, the reference's acceleration inside the patch (its 2 m band at
 40 % of the length) is compared with the patch's friction as well.
+
+**Steering.** The identified car understeers: to hold a curvature kappa at speed v it needs
+atan(L kappa) + K_us(v) v^2 kappa, with K_us about 0.13 rad/(m/s^2) at 1 m/s, and more for
+softer tyres or a heavier car (K_us ~ m / C). The plant's own steady steering
+(:meth:`testbed.plant.Plant.steady_steering_demand_rad`, with its perturbation) along the
+reference is compared with its steering limit (0.7 rad). Above :data:`STEER_WARN_SHARE`
+(0.85) of it the run is flagged (``steering.warning``) and run all the same: entering a turn
+takes more than the steady angle (the servo's lag, the yaw's), so the car may reach its
+limit before the steady angle does. In the model-error campaign (docs/robustness.md) the first
+cars to reach it asked 87 % of their steering (79 % with 0.15 s more delay; a car that was
+lost aside), and some that asked 92 % did not. Above 100 % the car cannot hold the
+reference's curve at the reference's speed, whatever the controller.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mpc.vehicle import GRAVITY_MPS2
 
@@ -29,6 +46,7 @@ if TYPE_CHECKING:
 
 WARN_SHARE = 0.8
 SAFE_SHARE = 0.7
+STEER_WARN_SHARE = 0.85
 PATCH_FRACTION = 0.4  # where testbed.experiment puts the patch, as a fraction of the length
 PATCH_HALF_WIDTH_M = 1.0  # its band's half width along the path
 SPACING_M = 0.02
@@ -78,4 +96,31 @@ def grip_demand(traj: Trajectory, mu: float, friction: float = 1.0, patch: float
     return out
 
 
-__all__ = ["SAFE_SHARE", "WARN_SHARE", "grip_demand"]
+def steering_demand(traj: Trajectory, steady: Callable[[NDArray, NDArray], NDArray],
+                    limit_rad: float) -> dict:
+    """summary.json's ``steering``: the largest steady steering ``demand_rad`` (rad) the
+    reference asks of the plant, where (``at_m``, with the reference's ``v_mps`` and
+    ``kappa_1pm`` there), the plant's ``limit_rad``, the ``share`` of it, and a ``warning``
+    (None, or what the reference asks beyond :data:`STEER_WARN_SHARE` of the limit).
+    ``steady(kappa, v)`` is the plant's steady steering (rad) for curvatures and speeds."""
+    n = max(int(traj.total_length_m / SPACING_M), 2)
+    s = np.linspace(0.0, traj.total_length_m, n)
+    r = traj.sample(s)
+    k, v = np.asarray(r.kappa_1pm, dtype=float), np.asarray(r.v_mps, dtype=float)
+    d = np.abs(np.asarray(steady(k, v), dtype=float))
+    i = int(np.argmax(d))
+    share = float(d[i]) / limit_rad
+    out = {"demand_rad": float(d[i]), "at_m": float(s[i]), "v_mps": float(v[i]),
+           "kappa_1pm": float(k[i]), "limit_rad": float(limit_rad), "share": share,
+           "warning": None}
+    if share > STEER_WARN_SHARE:
+        beyond = ("more than it has: no controller holds that curve at that speed"
+                  if share > 1.0 else f"beyond {STEER_WARN_SHARE:.0%} the car may run out "
+                  "of steering entering the turn")
+        out["warning"] = (f"the reference asks {d[i]:.2f} rad of steady steering at s = "
+                          f"{s[i]:.1f} m (curvature {k[i]:.2f} 1/m at {v[i]:.2f} m/s), "
+                          f"{share:.0%} of the plant's {limit_rad:.2f} rad; {beyond}")
+    return out
+
+
+__all__ = ["SAFE_SHARE", "STEER_WARN_SHARE", "WARN_SHARE", "grip_demand", "steering_demand"]

@@ -134,8 +134,9 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> i
     from testbed.signals import STOP
 
     setup = prepare(exp, reference)
-    if setup.grip.get("warning"):
-        _warn(setup.grip["warning"])
+    for demand in (setup.grip, setup.steering):
+        if demand.get("warning"):
+            _warn(demand["warning"])
     runner = setup.runner()
     clock = Clock()
     traj, names = setup.trajectory, list(setup.controllers)

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from mpc.vehicle import SAV
 from testbed.plant.kernels import PLANT_KERNELS
@@ -307,21 +308,28 @@ class Plant:
         return z, rest
 
     def steady_steering_rad(self, kappa_1pm: float, v_mps: float) -> float:
-        """Steering angle (rad) that holds curvature ``kappa`` at speed ``v`` on this plant.
+        """Steering angle (rad) that holds curvature ``kappa`` at speed ``v`` on this plant:
+        :meth:`steady_steering_demand_rad`, clipped to the steering limit."""
+        d = float(self.steady_steering_demand_rad(kappa_1pm, v_mps))
+        lim = self.servo.p.delta_max_rad
+        return min(max(d, -lim), lim)
+
+    def steady_steering_demand_rad(self, kappa_1pm: ArrayLike, v_mps: ArrayLike) -> NDArray:
+        """Steering angle (rad) this plant needs to hold curvature ``kappa`` (1/m) at speed
+        ``v`` (m/s) in a steady turn, unclipped (broadcast over its arguments).
 
         ``sav``: the identified steady state, atan(L kappa) + K_us(v) v^2 kappa (mpc.vehicle),
         with K_us scaled as m / C for a perturbed mass or tyres (this car's own understeer);
-        ``ideal``: the kinematic atan(L kappa). Clipped to the steering limit.
+        ``ideal``: the kinematic atan(L kappa).
         """
-        if self.preset == "sav":
-            d = float(SAV.steady_state_steering(kappa_1pm, v_mps))
-            if self._understeer_scale != 1.0:
-                kin = math.atan(SAV.wheelbase_m * kappa_1pm)
-                d = kin + self._understeer_scale * (d - kin)
-        else:
-            d = math.atan(self.wheelbase_m * kappa_1pm)
-        lim = self.servo.p.delta_max_rad
-        return min(max(d, -lim), lim)
+        k = np.asarray(kappa_1pm, dtype=float)
+        if self.preset != "sav":
+            return np.arctan(self.wheelbase_m * k)
+        d = np.asarray(SAV.steady_state_steering(k, v_mps))
+        if self._understeer_scale != 1.0:
+            kin = np.arctan(SAV.wheelbase_m * k)
+            d = kin + self._understeer_scale * (d - kin)
+        return d
 
     def reset(
         self, x: float = 0.0, y: float = 0.0, psi: float = 0.0, v: float = 0.0, delta: float = 0.0,
