@@ -250,6 +250,11 @@ class LQRTracker(_Baseline):
     def _extra_reset(self) -> None:
         self._u_dev = np.zeros(2)  # the last input's deviation from its feed-forward, eq. 11
 
+    def model_steering_rad(self, kappa_1pm: float) -> float:
+        """The wheel angle (rad) with which this controller's model holds curvature ``kappa``:
+        L kappa, as the LPV MPC's (:meth:`mpc.lpv.controller.LPVMPC.model_steering_rad`)."""
+        return self.params.wheelbase_m * kappa_1pm
+
     def gain(self, rho1: float, rho2: float) -> NDArray:
         """K (2 x 6, from the scaled errors and the last input's deviation to eq. 11 inputs) of
         the LQR at rho."""

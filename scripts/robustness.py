@@ -277,10 +277,9 @@ def figure(rows: list[dict], path: Path) -> None:
         fontsize=8)
     ax.set_ylabel("max e_y / what the goal allows")
     ax.set_title("A car the controllers do not know: each dot one reference; below the dashed "
-                 "line the goal is met; hollow: out of steering (the limit reached, on a "
-                 "reference asking ≥ 85 % of this car's).\nWhere the "
-                 "goal is to complete, the yardstick is max(1.5×, +0.5 cm) of the nominal max "
-                 "e_y.", fontsize=9)
+                 "line the goal is met.\nHollow: out of steering (the limit reached, on a "
+                 "reference asking ≥ 85 % of this car's). Where the goal is to complete, the "
+                 "yardstick is\nmax(1.5×, +0.5 cm) of the nominal max e_y.", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper left", ncols=4, fontsize=9)
     fig.tight_layout()

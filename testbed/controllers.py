@@ -236,6 +236,25 @@ class CheckedController:
         est = getattr(inner, "estimates", None)
         if callable(est):
             self.estimates = est
+        # The steady steering the plug-in's model holds a curve with (docs/controllers.md):
+        # the compensation takes the understeer offset to it; checked like every return.
+        if callable(getattr(inner, "model_steering_rad", None)):
+            self.model_steering_rad = self._model_steering
+
+    def _model_steering(self, kappa_1pm: float) -> float:
+        try:
+            out = self.inner.model_steering_rad(kappa_1pm)
+        except SystemExit as exc:
+            raise ContractError(f"model_steering_rad called sys.exit({exc.code!r})") from None
+        try:
+            d = float(out)
+        except (TypeError, ValueError):
+            raise ContractError(f"model_steering_rad({kappa_1pm:g}) returned "
+                                f"{type(out).__name__} {_short(out)}, not a number") from None
+        if not (math.isfinite(d) and abs(d) < 0.5 * math.pi):
+            raise ContractError(f"model_steering_rad({kappa_1pm:g}) returned {d!r}, not a "
+                                "finite angle within (-pi/2, pi/2) rad")
+        return d
 
     def reset(self, state=None) -> None:
         try:

@@ -157,6 +157,35 @@ def test_steady_turn_is_predicted_on_the_arc_with_its_course(arc):
     assert np.isfinite(cmd.a_mps2)
 
 
+class SmallAngleSpy(Spy):
+    """A Spy whose model holds a curvature with L kappa (eq. 10's, as the LPV MPC's)."""
+
+    def model_steering_rad(self, kappa_1pm):
+        return SAV.wheelbase_m * kappa_1pm
+
+
+def test_the_offset_is_taken_to_the_inner_models_own_steady_steering(arc):
+    """An inner controller whose model holds a curve with L kappa (the LPV MPC, the LQR) is
+    handed, in the identified steady turn, L kappa itself: the offset is the model's steady
+    steering less the inner model's own. A kinematic one (the Spy) is handed atan(L kappa) in
+    the same state, so the two differ by L kappa - atan(L kappa) (4.4 mrad at kappa = 1),
+    to the 1e-3 of the rear axle's speed above (the same prediction in both)."""
+    s0 = 2.8
+    delta, vx, vy, r = _steady_turn(1.0, 1.0)
+    crab = -np.arctan2(vy - SAV.l_r_m * r, vx)
+    ref = arc.sample(s0)
+    st = State(float(ref.x_m), float(ref.y_m), float(ref.psi_rad) + crab, vx, delta,
+               yaw_rate_radps=r, v_y_mps=vy)
+    seen = {}
+    for name, spy in (("kinematic", Spy(Command(0.0, 0.0))),
+                      ("small angle", SmallAngleSpy(Command(0.0, 0.0)))):
+        DelayUndersteerCompensator(spy, arc).step(0.0, st)
+        seen[name] = spy.seen[0].delta_rad
+    L = SAV.wheelbase_m
+    assert seen["small angle"] == pytest.approx(L, abs=1e-3)
+    assert seen["small angle"] - seen["kinematic"] == pytest.approx(L - np.arctan(L), abs=1e-12)
+
+
 def test_horizon_adds_the_course_lag():
     """D(v) = the actuators' part (the servo's input delay and its ramp lag, 2 zeta / w_n) plus
     the course's lag behind a ramping steering, which the tests' oracle computes from the model
@@ -482,3 +511,17 @@ def test_with_step_time_is_dataclasses_replace():
         assert np.array_equal(va, vb) if isinstance(vb, np.ndarray) else va == vb, f.name
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.step_time_ms = 1.0
+
+
+def test_each_built_in_is_compensated_to_its_own_model():
+    """The LPV MPC and the LQR (eq. 10, small angle) get the offset to L kappa; the NMPC and
+    pure pursuit (eq. 2) to atan(L kappa)."""
+    from testbed.controllers import build_controllers
+    from testbed.references.scenarios import scenario
+
+    traj = scenario("circle").trajectory()
+    built = build_controllers(["lpv", "lqr", "nmpc", "pure-pursuit"], traj, plant="sav")
+    L = SAV.wheelbase_m
+    for name, want in (("lpv", 2.0 * L), ("lqr", 2.0 * L), ("nmpc", np.arctan(2.0 * L)),
+                       ("pure-pursuit", np.arctan(2.0 * L))):
+        assert built[name]._model_steering(2.0) == pytest.approx(want, abs=1e-15), name

@@ -291,3 +291,48 @@ def test_an_entry_point_cannot_take_a_builtin_name(monkeypatch):
     monkeypatch.setattr(md, "entry_points", lambda group: [EP(), Other()])
     monkeypatch.setattr(C, "_entry_points", None)
     assert list(C.plugin_entry_points()) == ["mine"]
+
+
+STEERING = '''
+
+class SmallAngle(Hold):
+    """Says its model holds a curve with L kappa (eq. 10's), like the LPV MPC."""
+    def model_steering_rad(self, kappa_1pm):
+        return 0.174 * kappa_1pm
+
+class BadSteering(Hold):
+    def model_steering_rad(self, kappa_1pm):
+        return float("nan")
+
+def small(reference, params):
+    return SmallAngle(reference, params)
+
+def bad_steering(reference, params):
+    return BadSteering(reference, params)
+'''
+
+
+def test_a_plugins_own_steady_steering_reaches_the_compensation(plug, capsys):
+    """A plug-in's ``model_steering_rad`` is what the compensation takes the offset to (the
+    LPV MPC's rule), through the interface checks: a NaN fails that controller with the
+    reason, and the others go on."""
+    from mpc.compensation.compensator import DelayUndersteerCompensator
+    from testbed.references.scenarios import scenario
+
+    (plug / "myplug.py").write_text((plug / "myplug.py").read_text() + STEERING)
+    traj = scenario("circle").trajectory()
+    built = C.build_controllers(["myplug:small", "myplug:make"], traj, plant="sav",
+                                compensate_plugins=True)
+    assert isinstance(built["myplug:small"], DelayUndersteerCompensator)
+    assert built["myplug:small"]._model_steering(2.0) == pytest.approx(0.348, abs=1e-12)
+    assert built["myplug:make"]._model_steering(2.0) == pytest.approx(0.3349, abs=1e-4)
+    out = plug / "out"
+    code, _, err = run_cli(capsys, "run", "--scenario", "circle", "--controllers",
+                           "myplug:small,myplug:bad_steering", "--compensate-plugins", "--out",
+                           str(out), "--no-plots", "--no-replay", "--duration", "2")
+    assert code == 1 and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())["controllers"]
+    assert s["myplug:small"]["status"] == "completed"
+    bad = s["myplug:bad_steering"]
+    assert bad["status"] == "failed" and "model_steering_rad(" in bad["error"], bad["error"]
+    assert "not a finite angle" in bad["error"], bad["error"]

@@ -34,11 +34,17 @@ the inner controller's command is right when it takes effect:
   horizon. ``drive_delay_s=None`` predicts the speed instead with each acceleration acting
   D(v) after it was sent (no drive model).
 - **Understeer.** The model needs delta_ss(kappa, v)
-  (:func:`mpc.compensation.single_track.steady_turn`) to hold a curvature; the kinematic model
-  expects atan(L kappa). The wrapper removes the offset d_us = delta_ss - atan(L kappa) of the
-  reference at the predicted position from the predicted steering, so the inner controller sees the
-  steering of the kinematic car it models. It then adds the offset's rate of change, d_us(ahead) -
-  d_us(now) over T_s, to the steering-rate command as feed-forward.
+  (:func:`mpc.compensation.single_track.steady_turn`) to hold a curvature; the inner
+  controller's model expects its own steady steering delta_m(kappa): atan(L kappa) for eq. (2)
+  (the NMPC, pure pursuit), L kappa for eq. (10)'s small-angle yaw rate (the LPV MPC and the
+  LQR, which say so by a ``model_steering_rad(kappa)`` method). The wrapper removes the offset
+  d_us = delta_ss - delta_m of the reference at the predicted position from the predicted
+  steering, so the inner controller sees the steering of the car it models, in a steady turn
+  exactly. It then adds the offset's rate of change, d_us(ahead) - d_us(now) over T_s, to the
+  steering-rate command as feed-forward. (Taken to atan(L kappa) for every controller, the
+  offset left the LPV MPC a bias of L kappa - atan(L kappa), 0.02 rad at L kappa = 0.4: it
+  steered that much more than a car it modelled exactly would need, which a stiffer or lighter
+  car than the model pays: `lemniscate` tyres x1.4 0.38 cm against the NMPC's 0.22.)
 - **What it estimates.** It knows only the nominal model (VEHICLE.md) and the sensors (pose,
   speed, steering angle, yaw rate, lateral velocity), never the plant's true parameters, and
   estimates online what a real car changes:
@@ -357,6 +363,11 @@ class DelayUndersteerCompensator:
         # here for the understeer terms, the inner controller reads the same point. A plug-in
         # controller without one gets its own.
         self.tracker = getattr(inner, "tracker", None) or FrenetTracker(traj)
+        # The steady steering the inner controller's own model holds a curvature with: the
+        # understeer offset is taken to it (module docstring). atan(L kappa) for a controller
+        # on eq. (2) that does not say.
+        self._model_steering = (getattr(inner, "model_steering_rad", None)
+                                or self._kinematic_steering)
         # The measured pose, for the reference's time now; the runner shares it when the
         # controller sees the true pose (testbed.runner).
         self.measured_tracker = FrenetTracker(traj)
@@ -409,17 +420,22 @@ class DelayUndersteerCompensator:
         """Trajectory.speed_curvature, compiled (mpc.reference.tables_compiled)."""
         return tables_compiled.speed_curvature(self.traj, s)
 
+    def _kinematic_steering(self, kappa_1pm: float) -> float:
+        """atan(L kappa): the steady steering of eq. (2), the kinematic model's."""
+        return math.atan(self.vehicle.wheelbase_m * kappa_1pm)
+
     def _offset(self, s: float) -> float:
-        """d_us at arc length s: the model's steady steering minus atan(L kappa), at the
-        reference's speed there (the speed the inner controller brings the car to: the
-        predicted speed instead measured worse, docs/tuning.md, section 9)."""
+        """d_us at arc length s: the model's steady steering minus the inner controller's
+        own (:attr:`_model_steering`), at the reference's speed there (the speed the inner
+        controller brings the car to: the predicted speed instead measured worse,
+        docs/tuning.md, section 9)."""
         if not self.understeer:
             return 0.0
         v, k, _ = self._speed_curvature(s)
         d, _ = single_track.steady_turn(k, v, *self._theta, self._P)
         # A turn beyond the steering limit asks no more than the limit.
         d = min(max(d, -self.delta_max), self.delta_max)
-        return d - math.atan(self.vehicle.wheelbase_m * k)
+        return d - self._model_steering(k)
 
     def _reference_yaw_rate(self, st: MeasuredState) -> float:
         """v kappa of the reference where the car is now (rad/s): the estimate's gate."""

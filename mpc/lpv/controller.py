@@ -220,6 +220,14 @@ class LPVMPC:
         self.reset()
 
     # --------------------------------------------------------------------- state
+    def model_steering_rad(self, kappa_1pm: float) -> float:
+        """The wheel angle (rad) with which this controller's model holds curvature ``kappa``
+        (1/m): eq. (10)'s yaw rate v delta / L (the small-angle form of eq. 5's v tan(delta) /
+        L) needs L kappa, the reference steering of z_ref (mpc.lpv.qp_build). The plant's
+        compensation hands the controller the car's steering less its offset to this angle
+        (mpc.compensation.compensator)."""
+        return self.params.wheelbase_m * kappa_1pm
+
     def reset(self, state: MeasuredState | None = None) -> None:
         """Forget the warm start, the previous plan and where the car was."""
         self.tracker.reset()
