@@ -231,9 +231,12 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
             ax.set_title(title, fontsize=10)
             ax.set_xlabel(f if f != "controller" else "")
             ax.grid(axis="y", alpha=0.3)
-        axes[0].set_ylim(0, 105)
+        # Room above the 100 % bars for the legend, which would hide them anywhere below.
+        axes[0].set_ylim(0, 128)
+        axes[0].set_yticks(range(0, 101, 20))
         axes[3].set_yscale("log")
-        axes[0].legend(fontsize=8, loc="lower left")
+        axes[0].legend(fontsize=8, loc="upper center", ncol=min(len(names), 3),
+                       frameon=False)
         fig.suptitle(f"against {f}: completed runs' figures (each box: the runs at that value)",
                      fontsize=11)
         fig.tight_layout()
