@@ -60,7 +60,6 @@ CHATTER_W, CHATTER_A = 0.5, 0.15
 # whatever the controller. (Reaching the limit alone is no excuse: a controller can overshoot
 # into it on a reference that leaves room.)
 STEERING_LIMIT = 0.97 * 0.7
-STEER_WARN = STEER_WARN_SHARE
 # Errors are compared above the regression's floor of 1 mm (testbed.regression.FLOORS: about
 # what the plant's sensors and 10 Hz resolve): on a reference where a controller's nominal max
 # e_y is 0.1 mm (IMS), a ratio says nothing.
@@ -186,7 +185,8 @@ def evaluate(res: dict) -> tuple[list[dict], list[str]]:
             why = ""
             if misses:
                 grip, steer = demands(cell["experiment"])
-                if (c.get("steering_max_rad") or 0.0) >= STEERING_LIMIT and steer >= STEER_WARN:
+                at_limit = (c.get("steering_max_rad") or 0.0) >= STEERING_LIMIT
+                if at_limit and steer >= STEER_WARN_SHARE:
                     why = f"steering limit: the reference asks {steer:.0%} of this car's"
                 elif grip > 0.8:
                     why = "friction circle"

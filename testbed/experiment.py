@@ -312,9 +312,9 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     if exp.params_changes:
         params = params.with_(**exp.params_changes)
     pert = Perturbation(**exp.perturb)
-    probe = Plant(exp.plant)  # its limits and periods (cheap: no physics is stepped)
-    # The car as perturbed, for the steering its reference asks of it (a few ms).
-    car = Plant(exp.plant, perturbation=pert) if pert.any else probe
+    # Its limits and periods, and the steering the reference asks of the car as perturbed
+    # (cheap: no physics is stepped; a perturbation leaves the limits and periods alone).
+    probe = Plant(exp.plant, perturbation=pert if pert.any else None)
     if abs(params.ts - probe.control_period_s) > 1e-12:
         raise InputError(f"experiment: the controllers' period {params.ts} s is not the "
                          f"plant's {probe.control_period_s} s")
@@ -345,8 +345,8 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
                  controllers=controllers, config=config, plant_factory=make_plant,
                  physics_timestep_s=probe.dt, control_period_s=probe.control_period_s,
                  grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch),
-                 steering=steering_demand(traj, car.steady_steering_demand_rad,
-                                          car.servo.p.delta_max_rad))
+                 steering=steering_demand(traj, probe.steady_steering_demand_rad,
+                                          probe.servo.p.delta_max_rad))
 
 
 def run_experiment(exp: Experiment, progress: Callable[[int, int], None] | None = None

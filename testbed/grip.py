@@ -52,14 +52,18 @@ PATCH_HALF_WIDTH_M = 1.0  # its band's half width along the path
 SPACING_M = 0.02
 
 
+def _samples(traj: Trajectory, lo: float = 0.0, hi: float | None = None):
+    """The arc lengths every :data:`SPACING_M` on [lo, hi] (m), and the reference there."""
+    hi = traj.total_length_m if hi is None else hi
+    s = np.linspace(lo, hi, max(int((hi - lo) / SPACING_M), 2))
+    return s, traj.sample(s)
+
+
 def _acceleration(traj: Trajectory, lo: float = 0.0, hi: float | None = None
                   ) -> tuple[float, float]:
     """The reference's largest combined acceleration (m/s^2) on [lo, hi] of its arc length,
     and where (m)."""
-    hi = traj.total_length_m if hi is None else hi
-    n = max(int((hi - lo) / SPACING_M), 2)
-    s = np.linspace(lo, hi, n)
-    r = traj.sample(s)
+    s, r = _samples(traj, lo, hi)
     a = np.hypot(np.asarray(r.v_mps) ** 2 * np.asarray(r.kappa_1pm), np.asarray(r.a_mps2))
     k = int(np.argmax(a))
     return float(a[k]), float(s[k])
@@ -103,9 +107,7 @@ def steering_demand(traj: Trajectory, steady: Callable[[NDArray, NDArray], NDArr
     ``kappa_1pm`` there), the plant's ``limit_rad``, the ``share`` of it, and a ``warning``
     (None, or what the reference asks beyond :data:`STEER_WARN_SHARE` of the limit).
     ``steady(kappa, v)`` is the plant's steady steering (rad) for curvatures and speeds."""
-    n = max(int(traj.total_length_m / SPACING_M), 2)
-    s = np.linspace(0.0, traj.total_length_m, n)
-    r = traj.sample(s)
+    s, r = _samples(traj)
     k, v = np.asarray(r.kappa_1pm, dtype=float), np.asarray(r.v_mps, dtype=float)
     d = np.abs(np.asarray(steady(k, v), dtype=float))
     i = int(np.argmax(d))

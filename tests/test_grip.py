@@ -90,6 +90,7 @@ def test_softer_tyres_ask_more_steering(change, factor):
     nom = steering_demand(traj, Plant("sav").steady_steering_demand_rad, 0.7)["demand_rad"]
     car = Plant("sav", perturbation=Perturbation(**change))
     got = steering_demand(traj, car.steady_steering_demand_rad, 0.7)["demand_rad"]
+    # The same formula scaled: equal up to the rounding of a few operations.
     assert got - kin == pytest.approx(factor * (nom - kin), rel=1e-9)
 
 

@@ -5,6 +5,7 @@ compensation by the user's choice, and the example package run as its README say
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -325,7 +326,8 @@ def test_a_plugins_own_steady_steering_reaches_the_compensation(plug, capsys):
                                 compensate_plugins=True)
     assert isinstance(built["myplug:small"], DelayUndersteerCompensator)
     assert built["myplug:small"]._model_steering(2.0) == pytest.approx(0.348, abs=1e-12)
-    assert built["myplug:make"]._model_steering(2.0) == pytest.approx(0.3349, abs=1e-4)
+    # The one without the method gets the kinematic atan(L kappa), the same libm call.
+    assert built["myplug:make"]._model_steering(2.0) == math.atan(0.174 * 2.0)
     out = plug / "out"
     code, _, err = run_cli(capsys, "run", "--scenario", "circle", "--controllers",
                            "myplug:small,myplug:bad_steering", "--compensate-plugins", "--out",
