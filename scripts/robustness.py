@@ -23,15 +23,19 @@ nominal run on the same reference (its max e_y):
   1 mm of them);
 - in every perturbed cell that completes, the chatter goals: the per-period change of w_delta
   at most 0.5 rad/s and of a at most 0.15 m/s^2 (2 s windowed RMS), or, where the reference
-  itself asks more, 1.5 x the same controller's on the `ideal` plant (run here for those).
+  itself asks more, 1.5 x the same controller's on the `ideal` plant (run here for those),
+  or 1.5 x what the perturbed car's own steady steering asks along the reference's time law
+  (testbed.grip's ``w_change_rms_max_radps``), where that is more: the kinematic car needs no
+  understeer angle, the identified one does.
 
-A miss is put down to the steering limit when the car came within 3 % of its 0.7 rad (the
-summary's ``steering_max_rad``) on a reference that asks at least 85 % of this car's steering
-in a steady turn (the summary's ``steering``, testbed.grip: the perturbed plant's own
-understeer), to the friction circle when the reference asks more than 80 %
-of the plant's grip (``grip``), and a chatter miss to the reference when the nominal run misses
-the same goal; the others are listed as they are. A noise study follows: the
-estimates and max e_y on `paper` at noise 1, 2 and 4, three seeds each.
+A miss is put down to the steering when the car's perturbation takes the reference to at
+least 90 % of the tightest steady turn this car holds at the reference's speed (the summary's
+``steering``, testbed.grip, measured on the perturbed plant itself: testbed.plant.steady_map;
+a delay leaves the car's steady turns as they are), to the friction circle when
+the reference asks more than 80 % of the plant's grip (``grip``), and a chatter miss to the
+reference when the nominal run misses the same goal; the others are listed as they are. No
+limit is an excuse where another controller meets its own goals in the same cell. A noise
+study follows: the estimates and max e_y on `paper` at noise 1, 2 and 4, three seeds each.
 """
 
 from __future__ import annotations
@@ -55,11 +59,11 @@ MARK = "scripts/robustness.py"
 FIGURE = REPO / "docs" / "figures" / "model-error.png"
 CONTROLLERS = ("lpv", "nmpc", "lqr", "pure-pursuit")
 CHATTER_W, CHATTER_A = 0.5, 0.15
-# The car reached its steering limit (0.7 rad) within 3 %, on a reference that asks at least
-# testbed.grip's warning share (85 %) of this car's steering in a steady turn: out of steering,
-# whatever the controller. (Reaching the limit alone is no excuse: a controller can overshoot
-# into it on a reference that leaves room.)
-STEERING_LIMIT = 0.97 * 0.7
+# Out of steering: a perturbation of the car (its tyres, its mass) takes the reference to at
+# least testbed.grip's warning share (90 %) of the tightest steady turn the car holds at the
+# reference's speed. (Measured on this campaign: in every such cell from 92 % up no controller
+# met its e_y goal, at 90 % all four did. A delay leaves the car's steady turns alone: its
+# cells share their nominal run's share, at which the nominal run met its own.)
 # Errors are compared above the regression's floor of 1 mm (testbed.regression.FLOORS: about
 # what the plant's sensors and 10 Hz resolve): on a reference where a controller's nominal max
 # e_y is 0.1 mm (IMS), a ratio says nothing.
@@ -111,23 +115,28 @@ def ey(c: dict) -> float:
     return float("nan") if v is None else float(v)
 
 
-def demands(exp: dict) -> tuple[float, float]:
-    """The shares of the plant's grip and of its steering the cell's reference asks
-    (testbed.grip, for the perturbed plant)."""
+def demands(exp: dict) -> tuple[float, float, float]:
+    """The shares of the plant's grip and of its steering the cell's reference asks, and the
+    change of steering rate its steady steering asks (rad/s, testbed.grip, for the perturbed
+    plant)."""
     return _demands(json.dumps(exp, sort_keys=True))
 
 
 @functools.cache
-def _demands(exp_json: str) -> tuple[float, float]:
+def _demands(exp_json: str) -> tuple[float, float, float]:
     from testbed.experiment import Experiment, prepare
 
     setup = prepare(Experiment.from_dict(json.loads(exp_json)), build=False)
-    return setup.grip["share"], setup.steering["share"]
+    return (setup.grip["share"], setup.steering["share"] or 0.0,
+            setup.steering["w_change_rms_max_radps"] or 0.0)
 
 
 class IdealChatter:
     """The chatter goal where a reference asks more: 1.5 x the controller's own on `ideal`
-    (its nominal run there, made on demand and kept)."""
+    (its nominal run there, made on demand and kept), or 1.5 x the change of steering rate
+    the perturbed car's own steady steering asks along the reference, where that is more (the
+    kinematic car of `ideal` needs no understeer angle: on `gipsa-track` its controllers
+    command 0.47 rad/s, while the identified car's steady steering alone asks 0.83)."""
 
     def __init__(self) -> None:
         self.cache: dict[str, dict] = {}
@@ -143,8 +152,32 @@ class IdealChatter:
             _, runs = run_experiment(e)
             self.cache[key] = {n: summarize(r)["command_smoothness"] for n, r in runs.items()}
         sm = self.cache[key][name]
+        asked = demands(exp)[2]
         return (max(CHATTER_A, 1.5 * (sm["a_change_rms_max_mps2"] or 0.0)),
-                max(CHATTER_W, 1.5 * (sm["w_change_rms_max_radps"] or 0.0)))
+                max(CHATTER_W, 1.5 * max(sm["w_change_rms_max_radps"] or 0.0, asked)))
+
+
+def _own_misses(c: dict, n: dict, goal, exp: dict, name: str, ideal: IdealChatter
+                ) -> tuple[list[str], bool]:
+    """A controller's misses of its own goals in a cell (completed, its e_y goal against its
+    nominal run ``n``, the chatter goal), and whether its nominal run misses the chatter goal
+    too."""
+    misses = []
+    if c["status"] != "completed":
+        misses.append(c["status"])
+    elif ey(c) > limit_m(goal, ey(n)):
+        misses.append(f"{ey(c) / max(ey(n), FLOOR_M):.2f}× nominal")
+    sm = c["command_smoothness"]
+    w, a = sm["w_change_rms_max_radps"] or 0.0, sm["a_change_rms_max_mps2"] or 0.0
+    nominal_chatters = False
+    if c["status"] == "completed" and (w > CHATTER_W or a > CHATTER_A):
+        ga, gw = ideal.limits(exp, name)
+        if w > gw or a > ga:
+            misses.append(f"chatter (Δw {w:.2f} rad/s, Δa {a:.2f} m/s²)")
+            ns = n["command_smoothness"]
+            nominal_chatters = ((ns["w_change_rms_max_radps"] or 0.0) > gw
+                                or (ns["a_change_rms_max_mps2"] or 0.0) > ga)
+    return misses, nominal_chatters
 
 
 def evaluate(res: dict) -> tuple[list[dict], list[str]]:
@@ -158,45 +191,35 @@ def evaluate(res: dict) -> tuple[list[dict], list[str]]:
             continue
         goal = GOALS[pert][1]
         cs, nom = cell["controllers"], res[(ref, "nominal")]["controllers"]
-        for name in CONTROLLERS:
-            if name not in cs:
-                continue
+        # Each controller's own goals first (completed, its e_y goal, the chatter goal): a
+        # controller that meets them all in this cell disproves any limit put forward below.
+        own = {name: _own_misses(cs[name], nom[name], goal, cell["experiment"], name, ideal)
+               for name in CONTROLLERS if name in cs}
+        for name, (misses, nominal_chatters) in own.items():
             c, n = cs[name], nom[name]
             ratio = ey(c) / max(ey(n), FLOOR_M)
-            misses = []
-            if c["status"] != "completed":
-                misses.append(c["status"])
-            elif ey(c) > limit_m(goal, ey(n)):
-                misses.append(f"{ratio:.2f}× nominal")
+            misses = list(misses)
             if name == "lpv":
                 for other in ("lqr", "nmpc"):
                     if other in cs and ey(c) > max(1.1 * ey(cs[other]), ey(cs[other]) + FLOOR_M):
                         misses.append(f"{ey(c) / ey(cs[other]):.2f}× {other}")
-            sm = c["command_smoothness"]
-            w, a = sm["w_change_rms_max_radps"] or 0.0, sm["a_change_rms_max_mps2"] or 0.0
-            nominal_chatters = False
-            if c["status"] == "completed" and (w > CHATTER_W or a > CHATTER_A):
-                ga, gw = ideal.limits(cell["experiment"], name)
-                if w > gw or a > ga:
-                    misses.append(f"chatter (Δw {w:.2f} rad/s, Δa {a:.2f} m/s²)")
-                    ns = n["command_smoothness"]
-                    nominal_chatters = ((ns["w_change_rms_max_radps"] or 0.0) > gw
-                                        or (ns["a_change_rms_max_mps2"] or 0.0) > ga)
             why = ""
             if misses:
-                grip, steer = demands(cell["experiment"])
-                at_limit = (c.get("steering_max_rad") or 0.0) >= STEERING_LIMIT
-                if at_limit and steer >= STEER_WARN_SHARE:
-                    why = f"steering limit: the reference asks {steer:.0%} of this car's"
+                grip, steer, _ = demands(cell["experiment"])
+                nominal_steer = demands(res[(ref, "nominal")]["experiment"])[1]
+                # The perturbed car's own authority: a delay or the sensors leave the car's
+                # steady turns, and the share its nominal run drives at, as they are.
+                if steer >= STEER_WARN_SHARE and steer > nominal_steer + 0.005:
+                    why = (f"out of steering: the reference asks {steer:.0%} of the tightest "
+                           "steady turn this car holds there")
                 elif grip > 0.8:
                     why = "friction circle"
                 elif nominal_chatters and len(misses) == 1:
                     why = "the nominal run chatters too"
             yardstick = limit_m(goal if goal is not None else "minor", ey(n))
-            # A limit is no excuse where another controller meets the goal in the same cell.
-            better = [o for o in CONTROLLERS if o != name and o in cs
-                      and cs[o]["status"] == "completed"
-                      and ey(cs[o]) <= min(limit_m(goal, ey(nom[o])), ey(c))]
+            # A limit is no excuse where another controller meets its own goals in the same
+            # cell, with no more error than this one.
+            better = [o for o in own if o != name and not own[o][0] and ey(cs[o]) <= ey(c)]
             out.append({"reference": ref, "perturbation": pert, "controller": name,
                         "ratio": ratio, "e_y_cm": 100 * ey(c), "nominal_cm": 100 * ey(n),
                         "of_goal": ey(c) / yardstick, "status": c["status"],
@@ -262,7 +285,7 @@ def figure(rows: list[dict], path: Path) -> None:
             sel = [r for r in rows if r["perturbation"] == pert and r["controller"] == name]
             y = np.array([min(max(r["of_goal"], 0.05), 30.0) for r in sel])
             x = i + (j - 1.5) * 0.18 + np.linspace(-0.05, 0.05, len(sel))
-            limited = np.array([r["why"].startswith("steering limit") for r in sel], dtype=bool)
+            limited = np.array([r["why"].startswith("out of steering") for r in sel], dtype=bool)
             ax.scatter(x[~limited], y[~limited], s=14, color=colours[name], alpha=0.85,
                        label=name if i == 0 else None)
             ax.scatter(x[limited], y[limited], s=18, facecolors="none",
@@ -277,8 +300,8 @@ def figure(rows: list[dict], path: Path) -> None:
         fontsize=8)
     ax.set_ylabel("max e_y / what the goal allows")
     ax.set_title("A car the controllers do not know: each dot one reference; below the dashed "
-                 "line the goal is met.\nHollow: out of steering (the limit reached, on a "
-                 "reference asking ≥ 85 % of this car's). Where the goal is to complete, the "
+                 "line the goal is met.\nHollow: out of steering (its tyres or mass take the "
+                 "reference to ≥ 90 % of the tightest steady turn the car holds). Where the goal is to complete, the "
                  "yardstick is\nmax(1.5×, +0.5 cm) of the nominal max e_y.", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper left", ncols=4, fontsize=9)

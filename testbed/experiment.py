@@ -300,6 +300,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     from testbed.grip import grip_demand, steering_demand
     from testbed.perturb import Perturbation
     from testbed.plant import Plant
+    from testbed.plant.steady_map import steady_map
     from testbed.runner import RunConfig, default_duration_s
 
     exp.check()
@@ -312,8 +313,9 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     if exp.params_changes:
         params = params.with_(**exp.params_changes)
     pert = Perturbation(**exp.perturb)
-    # Its limits and periods, and the steering the reference asks of the car as perturbed
-    # (cheap: no physics is stepped; a perturbation leaves the limits and periods alone).
+    # Its limits and periods (a perturbation leaves them alone); the steering the reference
+    # asks of the car as perturbed comes from that car's measured steady turns (about a
+    # second of physics, once per car in a process: testbed.plant.steady_map).
     probe = Plant(exp.plant, perturbation=pert if pert.any else None)
     if abs(params.ts - probe.control_period_s) > 1e-12:
         raise InputError(f"experiment: the controllers' period {params.ts} s is not the "
@@ -345,8 +347,9 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
                  controllers=controllers, config=config, plant_factory=make_plant,
                  physics_timestep_s=probe.dt, control_period_s=probe.control_period_s,
                  grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch),
-                 steering=steering_demand(traj, probe.steady_steering_demand_rad,
-                                          probe.servo.p.delta_max_rad))
+                 steering=steering_demand(traj, steady_map(exp.plant,
+                                                           pert if pert.any else None),
+                                          probe.servo.p.delta_max_rad, probe.control_period_s))
 
 
 def run_experiment(exp: Experiment, progress: Callable[[int, int], None] | None = None

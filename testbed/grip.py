@@ -18,35 +18,40 @@ largest combined acceleration is compared with mu g of the perturbed plant:
 With a low-friction ``patch``, the reference's acceleration inside the patch (its 2 m band at
 40 % of the length) is compared with the patch's friction as well.
 
-**Steering.** The identified car understeers: to hold a curvature kappa at speed v it needs
-atan(L kappa) + K_us(v) v^2 kappa, with K_us about 0.13 rad/(m/s^2) at 1 m/s, and more for
-softer tyres or a heavier car (K_us ~ m / C). The plant's own steady steering
-(:meth:`testbed.plant.Plant.steady_steering_demand_rad`, with its perturbation) along the
-reference is compared with its steering limit (0.7 rad). Above :data:`STEER_WARN_SHARE`
-(0.85) of it the run is flagged (``steering.warning``) and run all the same: entering a turn
-takes more than the steady angle (the servo's lag, the yaw's), so the car may reach its
-limit before the steady angle does. In the model-error campaign (docs/robustness.md) the first
-cars to reach it asked 87 % of their steering (79 % with 0.15 s more delay; a car that was
-lost aside), and some that asked 92 % did not. Above 100 % the car cannot hold the
-reference's curve at the reference's speed, whatever the controller.
+**Steering.** How tight a turn the car holds at a speed is measured on the plant itself
+(testbed.plant.steady_map: steady turns at each speed and steering angle, with the
+perturbation). VEHICLE.md's atan(L kappa) + K_us(v) v^2 kappa is the linear single-track
+model, right for small slip angles; in the tight slow turns of a 1:15 track the four-wheel car
+turns less than it says (tyres x0.6 at 0.7 m/s: 1.42 1/m at 0.6 rad, 1.71 by the formula)
+and its turn stops tightening before the servo's limit. The reference's curvature along it is
+compared with the tightest steady turn the plant holds at the reference's speed there (the
+``share``, as the grip's is the acceleration over mu g). Above :data:`STEER_WARN_SHARE` of it
+the run is flagged (``steering.warning``) and run all the same: entering a turn takes more
+than the steady turn (the servo's lag, the yaw's). In the model-error campaign
+(docs/robustness.md) every controller missed its goals in every cell whose reference asked
+92 % or more of its car's, and none missed for want of steering below 90 %. Above 100 % no
+steady turn of the car follows the curve at that speed, whatever the controller: a short
+peak can still be followed in part (the yaw overshoots its steady value for a moment), a
+long one cannot.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
-from mpc.vehicle import GRAVITY_MPS2
+from mpc.vehicle import GRAVITY_MPS2, SAV
+from testbed.plant.steady_map import SteadyMap, authority
+from testbed.smoothness import change_rms_max
 
 if TYPE_CHECKING:
     from mpc.reference.trajectory import Trajectory
 
 WARN_SHARE = 0.8
 SAFE_SHARE = 0.7
-STEER_WARN_SHARE = 0.85
+STEER_WARN_SHARE = 0.9
 PATCH_FRACTION = 0.4  # where testbed.experiment puts the patch, as a fraction of the length
 PATCH_HALF_WIDTH_M = 1.0  # its band's half width along the path
 SPACING_M = 0.02
@@ -100,28 +105,58 @@ def grip_demand(traj: Trajectory, mu: float, friction: float = 1.0, patch: float
     return out
 
 
-def steering_demand(traj: Trajectory, steady: Callable[[NDArray, NDArray], NDArray],
-                    limit_rad: float) -> dict:
-    """summary.json's ``steering``: the largest steady steering ``demand_rad`` (rad) the
-    reference asks of the plant, where (``at_m``, with the reference's ``v_mps`` and
-    ``kappa_1pm`` there), the plant's ``limit_rad``, the ``share`` of it, and a ``warning``
-    (None, or what the reference asks beyond :data:`STEER_WARN_SHARE` of the limit).
-    ``steady(kappa, v)`` is the plant's steady steering (rad) for curvatures and speeds."""
+def steering_demand(traj: Trajectory, steady: SteadyMap, limit_rad: float,
+                    control_period_s: float) -> dict:
+    """summary.json's ``steering``: the largest share of the plant's steering authority the
+    reference asks, on the plant's own measured steady turns ``steady``
+    (testbed.plant.steady_map), and where (``at_m``, with the reference's ``v_mps`` and
+    ``kappa_1pm`` there). The ``share`` is the curvature over ``curvature_max_1pm``, the
+    tightest steady turn the plant holds at that speed (at any angle up to ``limit_rad``);
+    ``demand_rad`` is the steady angle that holds the curve (``limit_rad`` beyond the
+    capacity), and ``model_demand_rad`` the identified linear model's there (VEHICLE.md's
+    atan(L kappa) + K_us v^2 kappa, nominal car). ``warning`` is None, or what the reference
+    asks beyond :data:`STEER_WARN_SHARE`. Where the plant held no steady turn at all (on
+    ice), every figure but the limit and the rate is None.
+
+    ``w_change_rms_max_radps``: how fast that steady steering's rate changes along the
+    reference's time law, as :func:`testbed.smoothness.change_rms_max` measures a steering-rate
+    command sampled every ``control_period_s`` (its largest 2 s windowed RMS of the per-period
+    change, rad/s). A controller that holds this car on the reference cannot command a
+    smoother rate than that; summary.json's ``reference_demand`` gives the same measure on the
+    linear models of the kinematic and the nominal identified car."""
+    t = np.arange(0.0, traj.duration_s, control_period_s)
+    rate_change = None
+    if t.size >= 3:
+        rt = traj.sample(traj.s_at_time(t))
+        _, held = authority(steady, rt.kappa_1pm, rt.v_mps)
+        held = np.where(np.isfinite(held), held, np.copysign(limit_rad, rt.kappa_1pm))
+        rate_change = change_rms_max(np.gradient(held, control_period_s), control_period_s)
     s, r = _samples(traj)
     k, v = np.asarray(r.kappa_1pm, dtype=float), np.asarray(r.v_mps, dtype=float)
-    d = np.abs(np.asarray(steady(k, v), dtype=float))
-    i = int(np.argmax(d))
-    share = float(d[i]) / limit_rad
-    out = {"demand_rad": float(d[i]), "at_m": float(s[i]), "v_mps": float(v[i]),
-           "kappa_1pm": float(k[i]), "limit_rad": float(limit_rad), "share": share,
-           "warning": None}
-    if share > STEER_WARN_SHARE:
-        beyond = ("more than it has: no controller holds that curve at that speed"
-                  if share > 1.0 else f"beyond {STEER_WARN_SHARE:.0%} the car may run out "
-                  "of steering entering the turn")
-        out["warning"] = (f"the reference asks {d[i]:.2f} rad of steady steering at s = "
-                          f"{s[i]:.1f} m (curvature {k[i]:.2f} 1/m at {v[i]:.2f} m/s), "
-                          f"{share:.0%} of the plant's {limit_rad:.2f} rad; {beyond}")
+    share, d = authority(steady, k, v)
+    if not np.isfinite(share).any():
+        # The plant held no steady turn at these speeds (it could not hold the speed even in
+        # its gentlest: a car on ice); the grip's share says why.
+        return {"demand_rad": None, "at_m": None, "v_mps": None, "kappa_1pm": None,
+                "limit_rad": float(limit_rad), "share": None, "curvature_max_1pm": None,
+                "model_demand_rad": None, "w_change_rms_max_radps": None, "warning": None}
+    i = int(np.nanargmax(share))
+    di = float(d[i])
+    held = min(abs(di), float(limit_rad)) if math.isfinite(di) else float(limit_rad)
+    cap = steady.capacity_1pm(float(v[i]))
+    out = {"demand_rad": held, "at_m": float(s[i]), "v_mps": float(v[i]),
+           "kappa_1pm": float(k[i]), "limit_rad": float(limit_rad),
+           "share": float(share[i]), "curvature_max_1pm": cap,
+           "model_demand_rad": abs(float(SAV.steady_state_steering(k[i], v[i]))),
+           "w_change_rms_max_radps": rate_change, "warning": None}
+    if share[i] > STEER_WARN_SHARE:
+        beyond = ("more than it holds: no steady turn of this car follows that curve at that "
+                  "speed" if share[i] > 1.0 else "the car may run out of steering entering "
+                  "the turn")
+        out["warning"] = (f"the reference asks curvature {k[i]:.2f} 1/m at {v[i]:.2f} m/s "
+                          f"(s = {s[i]:.1f} m), {share[i]:.0%} of the tightest steady turn "
+                          f"this plant holds at that speed ({cap:.2f} 1/m, measured on it; "
+                          f"{held:.2f} of its {limit_rad:.2f} rad of steering); {beyond}")
     return out
 
 

@@ -53,56 +53,82 @@ def test_the_run_says_it_and_records_it(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ the steering it asks
-def test_the_circle_asks_the_identified_steady_steering():
-    """`circle` (1.5 m at 1 m/s): the nominal `sav` plant's steady steering is VEHICLE.md's
-    atan(L kappa) + K_us(v) v^2 kappa, the same number mpc.vehicle gives (same formula, to
-    the table's interpolation of kappa, 1e-3); the `ideal` plant's is atan(L kappa)."""
+def test_the_circle_asks_its_curvature_of_the_tightest_turn_the_car_holds():
+    """`circle` (1.5 m at 1 m/s): the share is 1/1.5 over the measured map's tightest turn at
+    1 m/s (the table's interpolation of kappa, 1e-3); its steady angle is the map's, within
+    1.5 % of VEHICLE.md's linear formula at this small slip (measured 5 % apart at 0.1-0.2
+    rad: the linear K_us leaves the differential out, docs/tuning.md section 9; at 0.19 rad
+    the four-wheel plant's own nonlinearity takes back most of it); `ideal`: tan(0.7) / L."""
     import math
 
     from mpc.vehicle import SAV
     from testbed.grip import steering_demand
-    from testbed.plant import Plant
+    from testbed.plant.steady_map import steady_map
 
     traj = scenario("circle").trajectory()
-    sav, ideal = Plant("sav"), Plant("ideal")
-    st = steering_demand(traj, sav.steady_steering_demand_rad, sav.servo.p.delta_max_rad)
-    want = float(SAV.steady_state_steering(1 / 1.5, 1.0))
-    assert st["demand_rad"] == pytest.approx(want, rel=1e-3)
-    assert st["limit_rad"] == 0.7 and st["share"] == pytest.approx(want / 0.7, rel=1e-3)
-    assert st["warning"] is None
-    kin = steering_demand(traj, ideal.steady_steering_demand_rad, 0.7)
-    assert kin["demand_rad"] == pytest.approx(math.atan(SAV.wheelbase_m / 1.5), rel=1e-3)
+    m = steady_map("sav")
+    st = steering_demand(traj, m, 0.7, 0.1)
+    assert st["share"] == pytest.approx((1 / 1.5) / m.capacity_1pm(1.0), rel=1e-3)
+    assert st["curvature_max_1pm"] == pytest.approx(m.capacity_1pm(1.0))
+    assert st["demand_rad"] == pytest.approx(m.steering_rad(1 / 1.5, 1.0), rel=1e-3)
+    assert st["model_demand_rad"] == pytest.approx(float(SAV.steady_state_steering(1 / 1.5, 1.0)),
+                                                   rel=1e-3)
+    assert st["demand_rad"] == pytest.approx(st["model_demand_rad"], rel=0.06)
+    assert st["warning"] is None and st["w_change_rms_max_radps"] < 1e-3  # a constant turn
+    kin = steering_demand(traj, steady_map("ideal"), 0.7, 0.1)
+    assert kin["share"] == pytest.approx((1 / 1.5) / (math.tan(0.7) / SAV.wheelbase_m),
+                                         rel=1e-3)
 
 
-@pytest.mark.parametrize("change, factor", [({"tyre_stiffness": 0.6}, 1 / 0.6),
-                                            ({"tyre_stiffness": 1.4}, 1 / 1.4)])
-def test_softer_tyres_ask_more_steering(change, factor):
-    """The understeer part scales as m / C (testbed.plant: the car's own steady turn): tyres
-    x0.6 ask 1/0.6 of the nominal car's understeer angle on top of the kinematic one."""
-    import math
-
+def test_softer_tyres_and_more_mass_ask_more_of_the_steering():
+    """On `paper` (its tightest turn, 1.43 1/m at 0.7 m/s): tyres x0.6 ask more of the car's
+    authority than x0.8, which asks more than the nominal car, and so does mass x1.3."""
     from testbed.grip import steering_demand
     from testbed.perturb import Perturbation
-    from testbed.plant import Plant
+    from testbed.plant.steady_map import steady_map
 
-    traj = scenario("circle").trajectory()
-    kin = math.atan(0.174 / 1.5)
-    nom = steering_demand(traj, Plant("sav").steady_steering_demand_rad, 0.7)["demand_rad"]
-    car = Plant("sav", perturbation=Perturbation(**change))
-    got = steering_demand(traj, car.steady_steering_demand_rad, 0.7)["demand_rad"]
-    # The same formula scaled: equal up to the rounding of a few operations.
-    assert got - kin == pytest.approx(factor * (nom - kin), rel=1e-9)
+    traj = scenario("paper").trajectory()
+
+    def share(pert):
+        return steering_demand(traj, steady_map("sav", pert), 0.7, 0.1)["share"]
+
+    nominal = share(None)
+    assert share(Perturbation(tyre_stiffness=0.6)) > share(Perturbation(tyre_stiffness=0.8))
+    assert share(Perturbation(tyre_stiffness=0.8)) > nominal
+    assert share(Perturbation(mass=1.3)) > nominal > share(Perturbation(tyre_stiffness=1.4))
+
+
+def test_the_steering_rate_it_asks_follows_the_car():
+    """The windowed change of the steady steering's rate along `gipsa-track`: on `ideal` the
+    kinematic reference_demand's (1 %: the map's linear interpolation between angles 0.1 rad
+    apart, the chord error of tan); on `sav` more than the kinematic car's (the understeer
+    angle grows and shrinks with every turn), and more with softer tyres."""
+    from testbed.grip import steering_demand
+    from testbed.perturb import Perturbation
+    from testbed.plant.steady_map import steady_map
+    from testbed.smoothness import reference_demand
+
+    traj = scenario("gipsa-track").trajectory()
+    want = reference_demand(traj, 0.1)
+    ideal = steering_demand(traj, steady_map("ideal"), 0.7, 0.1)["w_change_rms_max_radps"]
+    assert ideal == pytest.approx(want["w_change_rms_max_radps"], rel=0.01)
+    sav = steering_demand(traj, steady_map("sav"), 0.7, 0.1)["w_change_rms_max_radps"]
+    soft = steering_demand(traj, steady_map("sav", Perturbation(tyre_stiffness=0.6)), 0.7,
+                           0.1)["w_change_rms_max_radps"]
+    assert soft > sav > 1.5 * ideal
 
 
 def test_a_reference_beyond_the_steering_is_said_and_run(tmp_path, capsys):
-    """`gipsa-track` asks 98 % of the nominal car's steering in its tightest corner (curvature
-    2.45 1/m at 0.5 m/s); with tyres x0.8 it asks 108 %: said on stderr, recorded, run."""
+    """`gipsa-track` asks 95 % of the tightest steady turn the nominal car holds (its 0.41 m
+    corner at 0.5 m/s); with tyres x0.8, 112 % (curvature 1.80 1/m at 1.25 m/s, where that car
+    holds 1.61): said on stderr, recorded, run."""
     out = tmp_path / "run"
     code, _, err = run_cli(capsys, "run", "--scenario", "gipsa-track", "--duration", "1",
                            "--controllers", "pure-pursuit", "--perturb", "tyre_stiffness=0.8",
                            "--no-plots", "--no-replay", "--out", str(out))
     assert code in (0, 1)
-    assert "warning: the reference asks 0.76 rad of steady steering" in err and "108%" in err
-    assert "no controller holds that curve at that speed" in err
+    assert "warning: the reference asks curvature 1.80 1/m at 1.25 m/s" in err
+    assert "112%" in err and "no steady turn of this car follows that curve" in err
     s = json.loads((out / "summary.json").read_text())
-    assert s["steering"]["share"] == pytest.approx(1.08, abs=0.01) and s["steering"]["warning"]
+    assert s["steering"]["share"] == pytest.approx(1.12, abs=0.01) and s["steering"]["warning"]
+    assert s["steering"]["demand_rad"] == 0.7

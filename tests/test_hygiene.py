@@ -117,7 +117,7 @@ FLOORS = {
     "mpc": 0, "mpc.reference": 1, "mpc.frenet": 2, "mpc.qp": 3, "mpc.lpv": 4, "mpc.nmpc": 4,
     "mpc.compensation": 4, "mpc.baselines": 4,
     "testbed.kernels": 0, "testbed": 1, "testbed.output": 2, "testbed.plant": 3,
-    "testbed.references": 3, "testbed.perturb": 3, "testbed.grip": 3,
+    "testbed.references": 3, "testbed.perturb": 3, "testbed.grip": 4,
     "testbed.terminal_cache": 3, "testbed.controllers": 4, "testbed.runner": 5,
     "testbed.figures": 6, "testbed.results": 7, "testbed.experiment": 8,
     "testbed.regression": 9, "testbed.gym_env": 9, "testbed.sweep": 10, "testbed.cli": 11,

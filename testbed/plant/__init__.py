@@ -11,7 +11,9 @@
 - ``kernels``: the three compiled modules above as one library of mpc.kernels kernels;
 - ``validation``: open-loop traces and the reference models (kinematic, bicycle) the plant is
   checked against;
-- ``openloop``: `testbed openloop`, a command file through the plant.
+- ``openloop``: `testbed openloop`, a command file through the plant;
+- ``steady_map``: the plant's own steady turns, measured on it (the tightest turn it holds at
+  each speed, and the steering that holds a curve: testbed.grip's steering share).
 
 ``from testbed.plant import Plant`` is the door the rest of the testbed uses.
 """
