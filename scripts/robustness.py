@@ -301,8 +301,9 @@ def figure(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("max e_y / what the goal allows")
     ax.set_title("A car the controllers do not know: each dot one reference; below the dashed "
                  "line the goal is met.\nHollow: out of steering (its tyres or mass take the "
-                 "reference to ≥ 90 % of the tightest steady turn the car holds). Where the goal is to complete, the "
-                 "yardstick is\nmax(1.5×, +0.5 cm) of the nominal max e_y.", fontsize=9)
+                 "reference to ≥ 90 % of the tightest steady turn the car holds). Where the "
+                 "goal is to complete, the yardstick is\nmax(1.5×, +0.5 cm) of the nominal "
+                 "max e_y.", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper left", ncols=4, fontsize=9)
     fig.tight_layout()

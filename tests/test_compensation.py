@@ -292,14 +292,14 @@ def test_the_stiffness_estimate_learns_on_a_slalom(scales):
     come from the estimator's own model, so only the regression's convergence is tested), and
     on a straight afterwards it holds them."""
     from mpc.compensation.compensator import StiffnessEstimator
-    from tests.oracles.compensation import one_period
+    from tests.oracles.compensation import line, one_period
 
     est = StiffnessEstimator(SAV, 0.1)
     v, vy, r = 1.2, 0.0, 0.0
     d_prev = 0.0
     for k in range(60):
         d = 0.25 * np.sin(2.0 * np.pi * 0.1 * k / 2.0)  # a 2 s slalom period
-        vy, r = one_period(SAV, vy, r, v, v, d_prev, d, 0.1, 4, *scales)
+        vy, r = one_period(SAV, vy, r, v, v, line(d_prev, d, 4), 0.1, 4, *scales)
         est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=r, v_y_mps=vy))
         d_prev = d
         if k == 30:
@@ -307,7 +307,7 @@ def test_the_stiffness_estimate_learns_on_a_slalom(scales):
     np.testing.assert_allclose(est.scales, scales, rtol=1e-4)
     before = est.scales.copy()
     for _ in range(40):  # the straight: the car settles, the scales stay
-        vy, r = one_period(SAV, vy, r, v, v, d_prev, 0.0, 0.1, 4, *scales)
+        vy, r = one_period(SAV, vy, r, v, v, line(d_prev, 0.0, 4), 0.1, 4, *scales)
         d_prev = 0.0
         est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=r, v_y_mps=vy))
     np.testing.assert_allclose(est.scales, before, rtol=1e-6)
@@ -408,8 +408,9 @@ def test_the_single_track_kernels_are_the_oracles():
         thf, thr = rng.uniform(0.6, 1.5, 2)
         v = float(rng.uniform(0.4, 2.2))
         vy, r, d0, d1 = rng.normal(0, 0.05), rng.normal(0, 1.0), *rng.uniform(-0.4, 0.4, 2)
-        assert st.one_period(vy, r, v, v * 1.02, d0, d1, 0.1, 4, thf, thr, P) == \
-            pytest.approx(ref.one_period(SAV, vy, r, v, v * 1.02, d0, d1, 0.1, 4, thf, thr),
+        path = np.array(ref.line(d0, d1, 4)) + rng.normal(0, 0.01, 9)
+        assert st.one_period(vy, r, v, v * 1.02, path, 0.1, 4, thf, thr, P) == \
+            pytest.approx(ref.one_period(SAV, vy, r, v, v * 1.02, path, 0.1, 4, thf, thr),
                           rel=1e-12, abs=1e-12)
         n, h = 12, 0.025
         us, vs = rng.uniform(-0.4, 0.4, 2 * n + 1), v + rng.uniform(0, 0.1, 2 * n + 1)
@@ -481,15 +482,28 @@ def test_the_compensators_kernels_are_the_oracles():
             ref.delay_update(sp_list, new, est._w, err_ref, 0.98, meas)
     np.testing.assert_allclose(err, err_ref, rtol=1e-12)
     P = st.pack(SAV)
+    path = np.empty(9)
+    for _ in range(3):
+        # A set point ramping over 41 grid points (0.5 s), as the compensator's: the two
+        # poles in series, in closed form, against scipy's lsim of the transfer function
+        # (exact for an input linear between its samples): to its integration's 1e-9.
+        us = np.cumsum(rng.uniform(-0.02, 0.03, 41))
+        d0, d1 = rng.uniform(-0.4, 0.4, 2)
+        cc.servo_path(us, d0, d1, 0.0125, 0.0064, 0.0647, path)
+        np.testing.assert_allclose(path, ref.servo_path(us, d0, d1, 0.0125, 0.0064, 0.0647, 9),
+                                   rtol=0, atol=1e-9)
+    cc.servo_path(path, 0.1, 0.3, 1.0, 0.0, 0.0, path)  # no servo: the line
+    np.testing.assert_allclose(path, np.linspace(0.1, 0.3, 9), rtol=1e-15)
     for _ in range(10):
-        last = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.2, 0.2 * rng.normal())
-        now = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.25, 0.2 * rng.normal())
+        last = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.2)
+        now = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.25)
+        ds = np.array(ref.line(*(0.2 * rng.normal(size=2)), 4)) + rng.normal(0, 0.01, 9)
         th, cov = rng.uniform(0.7, 1.3, 2), np.diag(rng.uniform(0.01, 0.3, 2))
         th_ref, cov_ref = th.copy(), cov.copy()
-        ok = cc.stiffness_update(*last, *now, 0.1, 4, th, cov, 0.995, 1e-4, 10.0, 0.2, 1 / 3,
-                                 3.0, P)
-        assert ok == ref.stiffness_update(SAV, last, now, 0.1, 4, th_ref, cov_ref, 0.995, 1e-4,
-                                          10.0, 0.2, 1 / 3, 3.0)
+        ok = cc.stiffness_update(*last, *now, ds, 0.1, 4, th, cov, 0.995, 1e-4, 10.0, 0.2,
+                                 1 / 3, 3.0, P)
+        assert ok == ref.stiffness_update(last, now, ds, SAV, 0.1, 4, th_ref, cov_ref, 0.995,
+                                          1e-4, 10.0, 0.2, 1 / 3, 3.0)
         np.testing.assert_allclose(th, th_ref, rtol=1e-10)
         np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-14)
 
@@ -525,3 +539,51 @@ def test_each_built_in_is_compensated_to_its_own_model():
     for name, want in (("lpv", 2.0 * L), ("lqr", 2.0 * L), ("nmpc", np.arctan(2.0 * L)),
                        ("pure-pursuit", np.arctan(2.0 * L))):
         assert built[name]._model_steering(2.0) == pytest.approx(want, abs=1e-15), name
+
+
+def _first_turn_estimates(servo_path: bool) -> list[float]:
+    """The tyre estimate after each period of a steering ramp from a straight on the nominal
+    plant (1 m/s, 0.7 rad/s for 0.4 s from t = 1 s, then held), through the compensation;
+    ``servo_path`` False feeds the estimator the straight line between measurements."""
+    from mpc.compensation.compensator import DelayUndersteerCompensator
+    from testbed.controllers import COMPENSATION
+    from testbed.plant import Plant
+    from testbed.references.scenarios import scenario
+
+    class Ramp:
+        name = "ramp"
+
+        def reset(self, state=None):
+            pass
+
+        def step(self, t, state):
+            w = 0.7 if 1.0 <= t - 0.35 < 1.4 else 0.0  # t is the horizon's end: ~0.35 s on
+            return Command(0.0, w), StepResult(Status.OPTIMAL, Fallback.NONE, 0.0, 0.0, 0, 0.0,
+                                               0.0, 0.0, 1.0)
+
+    comp = DelayUndersteerCompensator(Ramp(), scenario("lane-change").trajectory(),
+                                      **COMPENSATION["sav"])
+    if not servo_path:
+        comp._servo_inputs = lambda t: None
+    plant = Plant("sav")
+    st = plant.reset(0.0, 0.0, 0.0, 1.0)
+    comp.reset(st)
+    out = []
+    for k in range(30):
+        cmd, _ = comp.step(0.1 * k, st)
+        st = plant.step(cmd.a_mps2, cmd.w_delta_radps)
+        out.append(comp.estimator.theta)
+    return out
+
+
+def test_the_first_turn_from_a_straight_reads_the_nominal_tyres():
+    """The estimator's model runs from one measurement to the next along the wheel angle's
+    path through the servo (compensation_compiled.servo_path), not along the straight line
+    between the two: a ramp's first period moves the wheel late (the servo's lag), and the
+    line, half-way at mid-period, turned the model more than the car and read softer tyres.
+    On the nominal plant the estimate stays within 3 % of 1 in every period of the turn
+    (measured: 0.98 to 1.00; the plant is not quite the model: it settles at 0.99); with the
+    line it read 0.905 in the ramp's first period (0.83 in `lane-change`'s closed loop)."""
+    shaped = _first_turn_estimates(True)
+    assert min(shaped) > 0.97 and max(shaped) < 1.03
+    assert min(_first_turn_estimates(False)) < 0.92

@@ -9,6 +9,8 @@ mpc.compensation.single_track).
   step, and :func:`drive_speeds` its speeds read at the grid times (DriveModel);
 - :func:`delay_update`: each candidate delay's squared error to the measured wheel angle
   (DelayEstimator);
+- :func:`servo_path`: the wheel angle's path between two measurements, through the servo's
+  slow pole from the inputs it received (StiffnessEstimator's model run);
 - :func:`stiffness_update`: recursive least squares on the two tyre scales
   (StiffnessEstimator).
 
@@ -123,24 +125,64 @@ def delay_update(sp, new, w, err, forget, delta_meas):
 
 
 
+@MPC_KERNELS.kernel("none(f8[::1], f8, f8, f8, f8, f8, f8[::1])")
+def servo_path(us, d0, d1, h, tau_fast, tau_slow, out):
+    """The wheel angle between two measurements, d0 at ``out``'s first point and d1 at its
+    last, on a grid ``h`` apart: the servo's two real poles in series (time constants
+    ``tau_fast`` < ``tau_slow``, VEHICLE.md's second order) driven by its input ``us`` on the
+    same grid (linear in between, integrated exactly), from rest at us[0]. ``us`` reaches back
+    far enough before the period (``out``'s length) for that start to be forgotten; the
+    path's last len(out) points are corrected linearly along the period to meet the two
+    measurements (the model's own error spread evenly). With ``tau_slow`` 0, the line from d0
+    to d1.
+
+    Over a step, with u = u0 + q t: z' = (u - z) / a and y' = (z - y) / b (a the fast time
+    constant, b the slow) give z = u - q a + c1 e^(-t/a) and
+    y = u - q (a + b) + c2 e^(-t/b) + c1 a / (a - b) e^(-t/a)."""
+    m, k = us.shape[0], out.shape[0]
+    if tau_slow <= 0.0:
+        for i in range(k):
+            out[i] = d0 + (d1 - d0) * i / (k - 1)
+        return
+    a, b = tau_fast, tau_slow
+    ea, eb = math.exp(-h / a), math.exp(-h / b)
+    g = a / (a - b)
+    z = y = us[0]
+    if m - k == 0:
+        out[0] = y
+    for i in range(1, m):
+        u0, q = us[i - 1], (us[i] - us[i - 1]) / h
+        c1 = z - u0 + q * a
+        c2 = y - u0 + q * (a + b) - c1 * g
+        z = us[i] - q * a + c1 * ea
+        y = us[i] - q * (a + b) + c2 * eb + c1 * g * ea
+        j = i - (m - k)
+        if j >= 0:
+            out[j] = y
+    lo, hi = d0 - out[0], d1 - out[k - 1]
+    for i in range(k):
+        out[i] += lo + (hi - lo) * i / (k - 1)
+
+
 @MPC_KERNELS.kernel(
-    "b1(f8, f8, f8, f8, f8, f8, f8, f8, f8, i8, f8[::1], f8[:, ::1], f8, f8, f8, f8, f8, f8, "
+    "b1(f8, f8, f8, f8, f8, f8, f8[::1], f8, i8, f8[::1], f8[:, ::1], f8, f8, f8, f8, f8, f8, "
     "f8[::1])")
-def stiffness_update(vy0, r0, v0, d0, vy, r, v, d, ts, n, th, cov, forget, noise2, vy_weight,
+def stiffness_update(vy0, r0, v0, vy, r, v, ds, ts, n, th, cov, forget, noise2, vy_weight,
                      prior_var, lo, hi, P):
     """StiffnessEstimator.update's arithmetic (mpc.compensation.compensator): recursive least
     squares with forgetting on (theta_f, theta_r) from one period's measurements. The model is run
-    from the last measurement (vy0, r0) over the period (mpc.compensation.single_track.one_period);
+    from the last measurement (vy0, r0) over the period, along the wheel angle's path ``ds``
+    (mpc.compensation.single_track.one_period, :func:`servo_path`);
     its residuals in r and vy_weight v_y, each of variance noise2, against the measured (vy, r) are
     linear in the two scales through their finite-difference sensitivities. ``th`` and ``cov`` are
     updated in place: th clipped to [lo, hi], the covariance's eigenvalues to prior_var (which
     bounds how fast a straight, which carries no information, may let it grow). False if the
     update was singular (nothing changed)."""
     thf, thr = th[0], th[1]
-    p_vy, p_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf, thr, P)
+    p_vy, p_r = one_period(vy0, r0, v0, v, ds, ts, n, thf, thr, P)
     eps = 1e-3
-    f_vy, f_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf * (1.0 + eps), thr, P)
-    b_vy, b_r = one_period(vy0, r0, v0, v, d0, d, ts, n, thf, thr * (1.0 + eps), P)
+    f_vy, f_r = one_period(vy0, r0, v0, v, ds, ts, n, thf * (1.0 + eps), thr, P)
+    b_vy, b_r = one_period(vy0, r0, v0, v, ds, ts, n, thf, thr * (1.0 + eps), P)
     g11, g12 = (f_r - p_r) / (thf * eps), (b_r - p_r) / (thr * eps)
     g21 = vy_weight * (f_vy - p_vy) / (thf * eps)
     g22 = vy_weight * (b_vy - p_vy) / (thr * eps)
@@ -184,4 +226,5 @@ def stiffness_update(vy0, r0, v0, d0, vy, r, v, d, ts, n, th, cov, forget, noise
     return True
 
 
-__all__ = ["delay_update", "drive_run", "drive_speeds", "ramp_inputs", "stiffness_update"]
+__all__ = ["delay_update", "drive_run", "drive_speeds", "ramp_inputs", "servo_path",
+           "stiffness_update"]

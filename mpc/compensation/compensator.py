@@ -49,9 +49,11 @@ the inner controller's command is right when it takes effect:
   speed, steering angle, yaw rate, lateral velocity), never the plant's true parameters, and
   estimates online what a real car changes:
   - (``estimate_understeer``) each axle's tyre scale (theta_f, theta_r) from every period's
-    yaw rate and lateral velocity against the model's (:class:`StiffnessEstimator`): it
-    learns from the first steering, on any reference. A heavier car reads as softer tyres
-    (the model's dynamics depend on C/m and C/I_z): mass x 1.3 reads (0.74, 0.78);
+    yaw rate and lateral velocity against the model's (:class:`StiffnessEstimator`), the
+    model run between the two measurements along the wheel angle's path through the servo
+    (from the set points sent): it learns from the first steering, on any reference. A
+    heavier car reads as softer tyres (the model's dynamics depend on C/m and C/I_z): mass
+    x 1.3 reads (0.74, 0.78);
   - (``estimate_delay``) the steering's input delay, from the set points sent and the wheel
     angle measured (:class:`DelayEstimator`), up to 0.5 s beyond the nominal; the prediction,
     its horizon and the drive's delay follow it (a latency on the command link delays both
@@ -92,6 +94,9 @@ from mpc.vehicle import SAV, SAV_ACTUATORS, VehicleParams
 DT_PREDICT_S = 0.025
 # RK4 steps of the stiffness estimator's one-period prediction.
 ESTIMATE_STEPS = 4
+# How far back the servo's path is run before a period, from rest at its input then: its slow
+# pole (65 ms) forgets that start to e^-6 (0.25 %) in 0.4 s.
+SERVO_MEMORY_S = 0.4
 # How much longer than nominal the steering delay (and with it the drive's) may be estimated.
 DELAY_RANGE_S = 0.5
 # Step of the drive model's exact lag integration (s): its input is linear over each step.
@@ -157,8 +162,9 @@ class StiffnessEstimator:
     velocity and speed.
 
     Each period the single-track model (mpc.compensation.single_track) is run from the previous
-    measurement to this one, with the steering angle and the speed moving linearly in between
-    (RK4, :data:`ESTIMATE_STEPS` steps), and its yaw rate and lateral velocity (the latter
+    measurement to this one, the speed moving linearly in between and the steering angle along
+    its path through the servo (:meth:`update`'s ``servo_inputs``; the straight line without
+    them) (RK4, :data:`ESTIMATE_STEPS` steps), and its yaw rate and lateral velocity (the latter
     weighted ``vy_weight``) compared with those measured. Their sensitivities to the two scales
     (finite differences) make that a linear regression, solved by recursive least squares with
     forgetting (``forget`` per period) from (1, 1) with variance ``prior_var``, each residual of
@@ -190,6 +196,8 @@ class StiffnessEstimator:
         self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
         self.noise2 = noise_radps**2
         self._P = single_track.pack(vehicle)
+        # The wheel angle's path on the model run's half-step grid.
+        self._path = np.empty(2 * ESTIMATE_STEPS + 1)
         MPC_KERNELS.load()
         self.reset()
 
@@ -204,9 +212,23 @@ class StiffnessEstimator:
         """One figure for both axles: the geometric mean of the two scales."""
         return math.sqrt(float(self.scales[0]) * float(self.scales[1]))
 
-    def update(self, st: MeasuredState, r_ref_radps: float = 0.0) -> None:
+    def update(self, st: MeasuredState, r_ref_radps: float = 0.0,
+               servo_inputs: np.ndarray | None = None,
+               servo_taus_s: tuple[float, float] = (0.0, 0.0)) -> None:
         """One period's regression. ``r_ref_radps``: the yaw rate the reference asks where the
-        car is (v kappa), which tells a turn from a straight without the sensors' noise."""
+        car is (v kappa), which tells a turn from a straight without the sensors' noise.
+        ``servo_inputs``: what the steering servo received up to now, on the model run's
+        half-step grid (its last 2 ESTIMATE_STEPS + 1 points the period just ended; from the
+        set points sent and the delay), through which the servo's two poles (time constants
+        ``servo_taus_s``, fast and slow) shape the wheel angle's path between the two
+        measurements (compensation_compiled.servo_path); without them the path is the
+        straight line between the two.
+
+        Why the path matters: a steering ramp's first period moves the wheel late in the
+        period (the servo's lag), and the line puts it half-way at mid-period. The model then
+        turns more than the car did, and the regression reads softer tyres: on the nominal
+        car, the first turn of `lane-change` read 0.83 for a period and chattered
+        (docs/tuning.md, section 9)."""
         r = getattr(st, "yaw_rate_radps", None)
         vy = getattr(st, "v_y_mps", None)
         if not self.enabled or r is None or vy is None or not (math.isfinite(r)
@@ -228,15 +250,21 @@ class StiffnessEstimator:
             lam, vec = np.linalg.eigh(self._cov / self.forget)
             self._cov = vec @ np.diag(np.minimum(lam, self.prior_var)) @ vec.T
             return
+        path = self._path
+        if servo_inputs is None:
+            compensation_compiled.servo_path(path, d0, d, 1.0, 0.0, 0.0, path)
+        else:
+            compensation_compiled.servo_path(servo_inputs, d0, d, self.ts / (path.size - 1),
+                                             *servo_taus_s, path)
         if compensation_compiled.stiffness_update(
-                vy0, r0, v0, d0, vy, r, v, d, self.ts, ESTIMATE_STEPS, self.scales, self._cov,
+                vy0, r0, v0, vy, r, v, path, self.ts, ESTIMATE_STEPS, self.scales, self._cov,
                 self.forget, self.noise2, self.vy_weight, self.prior_var, *self.LIMITS,
                 self._P):
             self.samples += 1
         # The next period starts from the model's state, with the updated scales, corrected
         # toward the measurement by ``state_gain`` (a fixed-gain observer): the sensors' noise
         # does not enter the next regression's initial state in full.
-        p_vy, p_r = single_track.one_period(vy0, r0, v0, v, d0, d, self.ts, ESTIMATE_STEPS,
+        p_vy, p_r = single_track.one_period(vy0, r0, v0, v, path, self.ts, ESTIMATE_STEPS,
                                             *(float(z) for z in self.scales), self._P)
         k = self.state_gain
         self._last = (p_vy + k * (vy - p_vy), p_r + k * (r - p_r), v, d)
@@ -383,6 +411,13 @@ class DelayUndersteerCompensator:
         self.tyre_lag = tyre_lag and understeer
         self.estimator = StiffnessEstimator(vehicle, ts,
                                             enabled=estimate_understeer and understeer)
+        # The servo's input over its memory and the last period, on the tyre estimator's
+        # half-step grid, and its two poles (VEHICLE.md's second order: 6.4 and 64.7 ms).
+        self._servo_grid = np.empty(
+            round((SERVO_MEMORY_S + ts) / (ts / (2 * ESTIMATE_STEPS))) + 1)
+        wn, zeta = SAV_ACTUATORS.servo_wn_radps, SAV_ACTUATORS.servo_zeta
+        root = math.sqrt(zeta * zeta - 1.0)
+        self._servo_taus = (1.0 / (wn * (zeta + root)), 1.0 / (wn * (zeta - root)))
         self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay)
         # The drive's own model (set point, delay, lag), or with ``drive_delay_s=None`` the
         # prediction in which each acceleration acts ``horizon`` after it was sent.
@@ -398,8 +433,10 @@ class DelayUndersteerCompensator:
         self.delay_estimator.delay_s = self.delay_estimator.nominal
         self._theta = (1.0, 1.0)
         self._n_pipe = max(math.ceil(d_max / ts - 1e-9), 1)
-        # Set points sent: enough periods to cover the longest delay the estimator may find.
-        self._n_hist = math.ceil(max(self.delay_estimator.candidates) / ts) + 2
+        # Set points sent: enough periods to cover the longest delay the estimator may find,
+        # and the servo's path before the last period (the tyre estimator's SERVO_MEMORY_S).
+        self._n_hist = math.ceil((max(self.delay_estimator.candidates) + SERVO_MEMORY_S)
+                                 / ts) + 2
         self.reset()
 
     def reset(self, state: MeasuredState | None = None) -> None:
@@ -446,6 +483,20 @@ class DelayUndersteerCompensator:
         except FrenetError:
             return 0.0  # off the reference: no turn the gate may trust
         return st.v_mps * self._speed_curvature(s)[1]
+
+    def _servo_inputs(self, t_s: float) -> np.ndarray | None:
+        """What the steering servo received over the :data:`SERVO_MEMORY_S` and the period
+        before ``t_s``, on the tyre estimator's half-step grid (its last points the period's):
+        the set points sent, after the estimated delay (compensation_compiled.ramp_inputs);
+        None before a period has passed."""
+        if not self.estimator.enabled or len(self._hist) < 2:
+            return None
+        n, h = self._servo_grid.size, self.ts / (2 * ESTIMATE_STEPS)
+        compensation_compiled.ramp_inputs(
+            t_s - (n - 1) * h, 2.0 * h, n, np.array(self._hist, dtype=float).reshape(-1, 3),
+            self.delay_estimator.delay_s, self.ts, -self.delta_max, self.delta_max,
+            float(self._sp or 0.0), self._servo_grid)
+        return self._servo_grid
 
     def horizon_s(self, v_mps: float) -> float:
         """Prediction horizon D(v) (s): ``delay_s``, the estimated extra steering delay and the
@@ -547,7 +598,8 @@ class DelayUndersteerCompensator:
         if not self._hist:
             # Before the first command the set point has been where the wheel is.
             self._hist.append((t_s - self.steer_delay_s - self.ts, self._sp, 0.0))
-        self.estimator.update(state, self._reference_yaw_rate(state))
+        self.estimator.update(state, self._reference_yaw_rate(state),
+                              self._servo_inputs(t_s), self._servo_taus)
         self._theta = (float(self.estimator.scales[0]), float(self.estimator.scales[1]))
         if self.delay_estimator.enabled:
             if not self._delay_ready:

@@ -111,23 +111,25 @@ def predict(s, us, vs, n, h, tau_s, dynamic, thf, thr, P):
     return s
 
 
-@MPC_KERNELS.kernel("Tuple((f8, f8))(f8, f8, f8, f8, f8, f8, f8, i8, f8, f8, f8[::1])")
-def one_period(vy, r, v0, v1, d0, d1, ts, n, thf, thr, P):
-    """(v_y, r) after ``ts`` of the model (RK4, ``n`` steps) from (vy, r), with the speed and
-    the wheel angle moving linearly from (v0, d0) to (v1, d1): what the estimator compares with
-    the next measurement."""
+@MPC_KERNELS.kernel("Tuple((f8, f8))(f8, f8, f8, f8, f8[::1], f8, i8, f8, f8, f8[::1])")
+def one_period(vy, r, v0, v1, ds, ts, n, thf, thr, P):
+    """(v_y, r) after ``ts`` of the model (RK4, ``n`` steps) from (vy, r), with the speed
+    moving linearly from v0 to v1 and the wheel angle ``ds`` given on RK4's half-step grid
+    (2 n + 1 points: the servo's path between two measurements,
+    mpc.compensation.compensation_compiled.servo_path): what the estimator compares with the
+    next measurement."""
     h = ts / n
     tau = 0.0
-    for _ in range(n):
-        a1 = _lateral(vy, r, max(v0 + (v1 - v0) * tau / ts, P[VMIN]),
-                      d0 + (d1 - d0) * tau / ts, thf, thr, P)
+    for j in range(n):
+        i = 2 * j
+        a1 = _lateral(vy, r, max(v0 + (v1 - v0) * tau / ts, P[VMIN]), ds[i], thf, thr, P)
         tm = tau + 0.5 * h
-        vm, dm = max(v0 + (v1 - v0) * tm / ts, P[VMIN]), d0 + (d1 - d0) * tm / ts
-        a2 = _lateral(vy + 0.5 * h * a1[0], r + 0.5 * h * a1[1], vm, dm, thf, thr, P)
-        a3 = _lateral(vy + 0.5 * h * a2[0], r + 0.5 * h * a2[1], vm, dm, thf, thr, P)
+        vm = max(v0 + (v1 - v0) * tm / ts, P[VMIN])
+        a2 = _lateral(vy + 0.5 * h * a1[0], r + 0.5 * h * a1[1], vm, ds[i + 1], thf, thr, P)
+        a3 = _lateral(vy + 0.5 * h * a2[0], r + 0.5 * h * a2[1], vm, ds[i + 1], thf, thr, P)
         te = tau + h
         a4 = _lateral(vy + h * a3[0], r + h * a3[1], max(v0 + (v1 - v0) * te / ts, P[VMIN]),
-                      d0 + (d1 - d0) * te / ts, thf, thr, P)
+                      ds[i + 2], thf, thr, P)
         vy += h / 6.0 * (a1[0] + 2.0 * a2[0] + 2.0 * a3[0] + a4[0])
         r += h / 6.0 * (a1[1] + 2.0 * a2[1] + 2.0 * a3[1] + a4[1])
         tau = te

@@ -68,24 +68,49 @@ def predict(vp: VehicleParams, s: Sequence[float], us: Sequence[float], vs: Sequ
     return x
 
 
-def one_period(vp: VehicleParams, vy: float, r: float, v0: float, v1: float, d0: float,
-               d1: float, ts: float, n: int, thf: float, thr: float,
+def one_period(vp: VehicleParams, vy: float, r: float, v0: float, v1: float,
+               ds: Sequence[float], ts: float, n: int, thf: float, thr: float,
                v_min: float = 0.3) -> tuple[float, float]:
-    """mpc.compensation.single_track.one_period: RK4 of (v_y, r) over ts, speed and wheel angle
-    linear."""
-    def f(tau, z):
+    """mpc.compensation.single_track.one_period: RK4 of (v_y, r) over ts, the speed linear
+    and the wheel angle ``ds`` on the half-step grid (2 n + 1 points)."""
+    def f(i, tau, z):
         v = max(v0 + (v1 - v0) * tau / ts, v_min)
-        return np.array(lateral(vp, z[0], z[1], v, d0 + (d1 - d0) * tau / ts, thf, thr))
+        return np.array(lateral(vp, z[0], z[1], v, ds[i], thf, thr))
 
     z, h = np.array([vy, r]), ts / n
     for j in range(n):
         t = j * h
-        k1 = f(t, z)
-        k2 = f(t + h / 2, z + h / 2 * k1)
-        k3 = f(t + h / 2, z + h / 2 * k2)
-        k4 = f(t + h, z + h * k3)
+        k1 = f(2 * j, t, z)
+        k2 = f(2 * j + 1, t + h / 2, z + h / 2 * k1)
+        k3 = f(2 * j + 1, t + h / 2, z + h / 2 * k2)
+        k4 = f(2 * j + 2, t + h, z + h * k3)
         z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return float(z[0]), float(z[1])
+
+
+def line(d0: float, d1: float, n: int) -> list[float]:
+    """The wheel angle's straight path from d0 to d1 on the half-step grid of ``n`` RK4 steps."""
+    return [d0 + (d1 - d0) * i / (2 * n) for i in range(2 * n + 1)]
+
+
+def servo_path(us: Sequence[float], d0: float, d1: float, h: float, tau_fast: float,
+               tau_slow: float, k: int) -> list[float]:
+    """mpc.compensation.compensation_compiled.servo_path, written as the servo's transfer
+    function 1 / ((1 + tau_fast s)(1 + tau_slow s)) driven from rest by the input linear
+    between the grid points (scipy.signal.lsim with its first-order hold, on a grid 20 times
+    finer), its last ``k`` points shifted to meet d0 and d1."""
+    from scipy import signal
+
+    m = len(us)
+    t = np.arange(m) * h
+    fine = np.linspace(0.0, t[-1], 20 * (m - 1) + 1)
+    u = np.interp(fine, t, us) - us[0]
+    sys = signal.lti([1.0], np.polymul([tau_fast, 1.0], [tau_slow, 1.0]))
+    _, y, _ = signal.lsim(sys, u, fine, interp=True)
+    y = y[::20] + us[0]
+    y = y[m - k:]
+    a, b = d0 - y[0], d1 - y[-1]
+    return [float(y[i] + a + (b - a) * i / (k - 1)) for i in range(k)]
 
 
 def steady_turn(vp: VehicleParams, kappa: float, v: float, thf: float, thr: float
@@ -175,17 +200,18 @@ def delay_update(sp: list[float], new: float, w: np.ndarray, err: np.ndarray, fo
     return moving
 
 
-def stiffness_update(vp: VehicleParams, last: tuple[float, float, float, float],
-                     now: tuple[float, float, float, float], ts: float, n: int,
+def stiffness_update(vy_r_v0: tuple[float, float, float], vy_r_v: tuple[float, float, float],
+                     ds: Sequence[float], vp: VehicleParams, ts: float, n: int,
                      th: np.ndarray, cov: np.ndarray, forget: float, noise2: float,
                      vy_weight: float, prior_var: float, lo: float, hi: float) -> bool:
     """mpc.compensation.compensation_compiled.stiffness_update with numpy's linear algebra:
-    recursive least squares on (theta_f, theta_r), ``th`` and ``cov`` updated in place."""
-    vy0, r0, v0, d0 = last
-    vy, r, v, d = now
+    recursive least squares on (theta_f, theta_r) along the wheel angle's path ``ds``, ``th``
+    and ``cov`` updated in place."""
+    vy0, r0, v0 = vy_r_v0
+    vy, r, v = vy_r_v
 
     def model(t):
-        return np.array(one_period(vp, vy0, r0, v0, v, d0, d, ts, n, t[0], t[1]))
+        return np.array(one_period(vp, vy0, r0, v0, v, ds, ts, n, t[0], t[1]))
 
     p = model(th)
     eps = 1e-3
