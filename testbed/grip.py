@@ -28,8 +28,8 @@ compared with the tightest steady turn the plant holds at the reference's speed 
 ``share``, as the grip's is the acceleration over mu g). Above :data:`STEER_WARN_SHARE` of it
 the run is flagged (``steering.warning``) and run all the same: entering a turn takes more
 than the steady turn (the servo's lag, the yaw's). In the model-error campaign
-(docs/robustness.md) every controller missed its goals in every cell whose reference asked
-92 % or more of its car's, and none missed for want of steering below 90 %. Above 100 % no
+(docs/robustness.md), wherever softer tyres or more mass took a reference to 92 % or more of
+the car's, no controller met its e_y goal, and at 90 % all four did. Above 100 % no
 steady turn of the car follows the curve at that speed, whatever the controller: a short
 peak can still be followed in part (the yaw overshoots its steady value for a moment), a
 long one cannot.
