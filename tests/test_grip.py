@@ -63,14 +63,14 @@ def test_the_circle_asks_its_curvature_of_the_tightest_turn_the_car_holds():
 
     from mpc.vehicle import SAV
     from testbed.grip import steering_demand
-    from testbed.plant.steady_map import steady_map
+    from testbed.plant.steady_map import authority, steady_map
 
     traj = scenario("circle").trajectory()
     m = steady_map("sav")
     st = steering_demand(traj, m, 0.7, 0.1)
     assert st["share"] == pytest.approx((1 / 1.5) / m.capacity_1pm(1.0), rel=1e-3)
     assert st["curvature_max_1pm"] == pytest.approx(m.capacity_1pm(1.0))
-    assert st["demand_rad"] == pytest.approx(m.steering_rad(1 / 1.5, 1.0), rel=1e-3)
+    assert st["demand_rad"] == pytest.approx(abs(authority(m, 1 / 1.5, 1.0)[1]), rel=1e-3)
     assert st["model_demand_rad"] == pytest.approx(float(SAV.steady_state_steering(1 / 1.5, 1.0)),
                                                    rel=1e-3)
     assert st["demand_rad"] == pytest.approx(st["model_demand_rad"], rel=0.06)

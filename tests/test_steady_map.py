@@ -11,7 +11,35 @@ import pytest
 
 from testbed.perturb import Perturbation
 from testbed.plant import Plant
-from testbed.plant.steady_map import authority, steady_map
+from testbed.plant.steady_map import SteadyMap, authority, steady_map
+
+
+def _rising(m: SteadyMap, v: float) -> tuple[np.ndarray, np.ndarray]:
+    """The oracle's reading of the map at ``v``: the row linear between the grid's speeds
+    (clipped), from angle 0, up to its largest curvature."""
+    vs = m.speeds_mps
+    v = min(max(float(v), vs[0]), vs[-1])
+    i = min(int(np.searchsorted(vs, v, side="right")) - 1, vs.size - 2)
+    f = (v - vs[i]) / (vs[i + 1] - vs[i])
+    row = (1.0 - f) * m.curvature_1pm[i] + f * m.curvature_1pm[i + 1]
+    k = np.concatenate(([0.0], np.where(np.isfinite(row), row, -np.inf)))
+    d = np.concatenate(([0.0], m.angles_rad))
+    j = int(np.argmax(k))
+    return d[: j + 1], np.maximum.accumulate(k[: j + 1])
+
+
+def steering_rad(m: SteadyMap, kappa: float, v: float) -> float:
+    """authority()'s steady angle, one sample: NaN beyond the capacity."""
+    d, k = _rising(m, v)
+    if abs(kappa) > k[-1]:
+        return math.nan
+    return math.copysign(float(np.interp(abs(kappa), k, d)), kappa)
+
+
+def share(m: SteadyMap, kappa: float, v: float) -> float:
+    """authority()'s share, one sample: the curvature over the row's largest."""
+    cap = _rising(m, v)[1][-1]
+    return math.nan if cap <= 0.0 else abs(kappa) / cap
 
 
 def _long_turn(tyres: float, v: float, delta: float, seconds: float = 8.0) -> float:
@@ -99,24 +127,26 @@ def test_the_ideal_plant_is_the_kinematic_model():
     assert abs(d[0]) == pytest.approx(math.atan(0.5 * 0.174), rel=0.01)
 
 
-def test_the_vectorised_authority_is_the_one_sample_methods():
-    """authority() over arrays gives SteadyMap.share and SteadyMap.steering_rad sample by
-    sample (one formula, evaluated two ways), beyond the grid's speeds too."""
+def test_the_vectorised_authority_is_its_one_sample_oracle():
+    """authority() over arrays gives the oracle's share and steering_rad sample by sample
+    (one reading of the map, written twice), beyond the grid's speeds too; capacity_1pm is
+    the oracle's largest curvature."""
     m = steady_map("sav", Perturbation(tyre_stiffness=0.6))
     rng = np.random.default_rng(0)
     k, v = rng.uniform(-3.0, 3.0, 400), rng.uniform(0.3, 2.3, 400)
-    share, d = authority(m, k, v)
-    assert share == pytest.approx([m.share(a, b) for a, b in zip(k, v, strict=True)],
-                                  rel=1e-12)
-    want = np.array([m.steering_rad(a, b) for a, b in zip(k, v, strict=True)])
+    got, d = authority(m, k, v)
+    assert got == pytest.approx([share(m, a, b) for a, b in zip(k, v, strict=True)], rel=1e-12)
+    want = np.array([steering_rad(m, a, b) for a, b in zip(k, v, strict=True)])
     assert np.array_equal(np.isnan(d), np.isnan(want))
     assert d[~np.isnan(d)] == pytest.approx(want[~np.isnan(want)], rel=1e-12, abs=1e-15)
+    for vv in (0.3, 0.65, 1.0, 2.3):
+        assert m.capacity_1pm(vv) == pytest.approx(_rising(m, vv)[1][-1], rel=1e-12)
 
 
 def test_a_synthetic_map_saturates_and_extrapolates_as_documented():
     """A row that rises then falls ends at its peak (more steering turns the car no more);
     an unmeasured tail is extrapolated from the last two measured angles."""
-    from testbed.plant.steady_map import SteadyMap, _extrapolate_tails
+    from testbed.plant.steady_map import _extrapolate_tails
 
     d = np.array([0.2, 0.4, 0.6])
     k = np.array([[1.0, 1.5, 1.4], [1.0, 2.0, np.nan]])
@@ -124,5 +154,5 @@ def test_a_synthetic_map_saturates_and_extrapolates_as_documented():
     assert k[1, 2] == pytest.approx(3.0)
     m = SteadyMap(np.array([1.0, 2.0]), d, k)
     assert m.capacity_1pm(1.0) == pytest.approx(1.5) and m.capacity_1pm(2.0) == pytest.approx(3.0)
-    assert m.steering_rad(1.25, 1.0) == pytest.approx(0.3) and math.isnan(m.steering_rad(1.6, 1.0))
-    assert m.share(3.0, 1.0) == pytest.approx(2.0)
+    sh, d = authority(m, [1.25, 1.6, 3.0], 1.0)
+    assert d[0] == pytest.approx(0.3) and math.isnan(d[1]) and sh[2] == pytest.approx(2.0)

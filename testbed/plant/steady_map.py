@@ -48,55 +48,20 @@ SPEED_TOLERANCE = 0.02
 @dataclass(frozen=True)
 class SteadyMap:
     """Steady curvature ``curvature_1pm[i, j]`` (1/m) the plant holds at speed
-    ``speeds_mps[i]`` with steering ``angles_rad[j]`` (rad). Where ``measured`` is False the
-    car could not hold that speed in that turn (its drive gives out first: 1:15 at 2 m/s
-    beyond about 2.7 m/s^2) or spun, and the entry is extrapolated from the row's last two
-    measured angles (:func:`measure`)."""
+    ``speeds_mps[i]`` with steering ``angles_rad[j]`` (rad). Where the car could not hold
+    that speed in that turn (its drive gives out first: 1:15 at 2 m/s beyond about 2.7 m/s^2)
+    or spun, the entry is extrapolated from the row's last two measured angles
+    (:func:`measure`)."""
 
     speeds_mps: NDArray
     angles_rad: NDArray
     curvature_1pm: NDArray
-    measured: NDArray | None = None
-
-    def _rows(self, v: float) -> NDArray:
-        """The curvature row at speed ``v``, linear between the grid's speeds (clipped)."""
-        vs = self.speeds_mps
-        v = min(max(float(v), vs[0]), vs[-1])
-        i = min(int(np.searchsorted(vs, v, side="right")) - 1, vs.size - 2)
-        f = (v - vs[i]) / (vs[i + 1] - vs[i])
-        return (1.0 - f) * self.curvature_1pm[i] + f * self.curvature_1pm[i + 1]
-
-    def _rising(self, v: float) -> tuple[NDArray, NDArray]:
-        """The angles (from 0) and curvatures up to the largest curvature held at ``v``: the
-        part of the map where more steering turns the car more."""
-        row = self._rows(v)
-        ok = np.isfinite(row)
-        k = np.concatenate(([0.0], np.where(ok, row, -np.inf)))
-        d = np.concatenate(([0.0], self.angles_rad))
-        j = int(np.argmax(k))
-        return d[: j + 1], np.maximum.accumulate(k[: j + 1])
 
     def capacity_1pm(self, v_mps: float) -> float:
-        """The tightest steady curvature (1/m) the car holds at ``v_mps``, at any angle."""
-        return float(self._rising(v_mps)[1][-1])
-
-    def steering_rad(self, kappa_1pm: float, v_mps: float) -> float:
-        """The angle (rad, with kappa's sign) that holds ``kappa_1pm`` at ``v_mps``: linear
-        between the grid's angles; NaN beyond :meth:`capacity_1pm`."""
-        d, k = self._rising(v_mps)
-        a = abs(float(kappa_1pm))
-        if a > k[-1]:
-            return math.nan
-        return math.copysign(float(np.interp(a, k, d)), kappa_1pm)
-
-    def share(self, kappa_1pm: float, v_mps: float) -> float:
-        """How much of the car's steering authority holding ``kappa_1pm`` at ``v_mps`` takes:
-        the curvature over the tightest steady turn the car holds at that speed (1 or more:
-        no steady turn of the car follows that curve), as testbed.grip's share of the grip
-        is the acceleration over mu g. NaN where the map holds no turn at that speed (the car
-        could not hold the speed in its gentlest: on ice, testbed.grip's share says why)."""
-        cap = self.capacity_1pm(v_mps)
-        return math.nan if cap <= 0.0 else abs(float(kappa_1pm)) / cap
+        """The tightest steady curvature (1/m) the car holds at ``v_mps``, at any angle (NaN
+        where the map holds no turn at that speed): :func:`authority`'s, for a curvature of
+        1 1/m."""
+        return float(1.0 / authority(self, 1.0, v_mps)[0])
 
 
 def kinematic(wheelbase_m: float, angles: tuple[float, ...] = ANGLES_RAD,
@@ -144,10 +109,8 @@ def measure(plant, speeds: tuple[float, ...] = SPEEDS_MPS,
                     or abs(float(np.mean(vs)) - v) > SPEED_TOLERANCE * v):
                 break
             out[i, j] = k
-    measured = np.isfinite(out)
     _extrapolate_tails(out, np.asarray(angles, dtype=float))
-    return SteadyMap(np.asarray(speeds, dtype=float), np.asarray(angles, dtype=float), out,
-                     measured)
+    return SteadyMap(np.asarray(speeds, dtype=float), np.asarray(angles, dtype=float), out)
 
 
 def _extrapolate_tails(k: NDArray, d: NDArray) -> None:
@@ -195,10 +158,13 @@ def steady_map(preset: str, perturbation=None, mjcf: str | None = None) -> Stead
 
 def authority(m: SteadyMap, kappa_1pm: ArrayLike, v_mps: ArrayLike
               ) -> tuple[NDArray, NDArray]:
-    """Over arrays (vectorised; :meth:`SteadyMap.share` and :meth:`SteadyMap.steering_rad`
-    one sample at a time): the share of the car's steering authority each (kappa, v) asks
-    (NaN where the map holds no turn at that speed), and the steady angle (rad, kappa's sign)
-    that holds it, NaN beyond the capacity."""
+    """Over arrays: the share of the car's steering authority each (kappa, v) asks (the
+    curvature over the tightest steady turn the car holds at that speed, as testbed.grip's
+    share of the grip is the acceleration over mu g; NaN where the map holds no turn at that
+    speed), and the steady angle (rad, kappa's sign) that holds it, NaN beyond the capacity.
+    The map is linear between its speeds (clipped to them) and between its angles, and is
+    read up to each row's largest curvature: beyond it more steering turns the car no more.
+    (tests/test_steady_map.py holds its one-sample twin, the oracle.)"""
     k, v = np.broadcast_arrays(np.asarray(kappa_1pm, dtype=float),
                                np.asarray(v_mps, dtype=float))
     shape = k.shape
