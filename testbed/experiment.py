@@ -182,6 +182,8 @@ class Setup:
     control_period_s: float
     grip: dict = field(default_factory=dict)  # testbed.grip.grip_demand of the plant
     steering: dict = field(default_factory=dict)  # testbed.grip.steering_demand of the plant
+    # The plant's steady turn the run starts in (testbed.plant.steady_turn), None on a straight.
+    start: dict | None = None
 
     def runner(self):
         from testbed.runner import Runner
@@ -208,6 +210,7 @@ class Setup:
         s["compensation"] = exp.plant if exp.compensation else None
         s["grip"] = self.grip
         s["steering"] = self.steering
+        s["start"] = self.start
         s["experiment"] = exp.to_dict()
         return s
 
@@ -343,13 +346,18 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
                             float(np.sin(r.psi_rad)), 1.0, pert.patch)
         return plant
 
+    # The car's own steady turn where the reference starts in a curve: found once per car in a
+    # process (testbed.plant.Plant.steady_turn), the runner's plants start in it.
+    v0, kappa0, _ = traj.speed_curvature(0.0)
+    turn = probe.steady_turn(float(kappa0), float(v0))
     return Setup(experiment=exp, trajectory=traj, name=name, source=source, params=params,
                  controllers=controllers, config=config, plant_factory=make_plant,
                  physics_timestep_s=probe.dt, control_period_s=probe.control_period_s,
                  grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch),
                  steering=steering_demand(traj, steady_map(exp.plant,
                                                            pert if pert.any else None),
-                                          probe.servo.p.delta_max_rad, probe.control_period_s))
+                                          probe.servo.p.delta_max_rad, probe.control_period_s),
+                 start=None if turn is None else turn.describe())
 
 
 def run_experiment(exp: Experiment, progress: Callable[[int, int], None] | None = None

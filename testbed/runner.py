@@ -82,7 +82,8 @@ class PlantLike(Protocol):
     control_period_s: float
 
     def reset(self, x: float, y: float, psi: float, v: float, delta: float): ...
-    # Optional: steady_steering_rad(kappa, v) -> float, and then reset(..., yaw_rate=...).
+    # Optional: steady_steering_rad(kappa, v) -> float, and then reset(..., yaw_rate=...);
+    # steady_turn(kappa, v) -> SteadyTurn | None and reset_turn(x, y, psi, turn) (Plant's).
 
     def step(self, a_mps2: float, w_delta_radps: float, delay_s: float = 0.0): ...
 
@@ -180,6 +181,8 @@ class Runner:
 
         A plant that says which steering holds a curvature (``steady_steering_rad``) starts with
         it and turns at v kappa; otherwise the wheels start straight, as a car placed by hand.
+        A plant that finds its own steady turn (:meth:`start_turn`) starts in that instead
+        (:meth:`start`).
         """
         r = self.traj.sample(0.0)
         psi = float(r.psi_rad)
@@ -225,9 +228,23 @@ class Runner:
                                  f"{self.traj.total_length_m:.2f} m)")
         return self.runs
 
+    def start_turn(self):
+        """The plant's own steady turn at the reference's start (testbed.plant.steady_turn,
+        found on the first plant: every plant is the same car), or None: a straight start, a
+        plant that cannot find one, or a turn it cannot hold (then its ``why`` says why, and
+        the car starts as :meth:`start_state` places it)."""
+        first = next(iter(self.plants.values()))
+        find = getattr(first, "steady_turn", None)
+        if find is None:
+            return None
+        v, kappa, _ = self.traj.speed_curvature(0.0)
+        return find(float(kappa), float(v))
+
     def start(self) -> None:
         """Reset every plant to the start state and every controller still running to it."""
         x0 = self.start_state()
+        held = self.start_turn()
+        held = held if held is not None and held.found else None
         self.states = {}
         # One seeded noise stream per controller, so that each run repeats bit for bit.
         self._rng = {name: np.random.default_rng([self.config.seed, i])
@@ -235,7 +252,10 @@ class Runner:
         # A yaw rate only comes from a plant that knows steady turns; others get none.
         turn = {"yaw_rate": x0[5]} if x0[5] else {}
         for name, plant in self.plants.items():
-            self.states[name] = plant.reset(*x0[:5], **turn)
+            if held is not None:
+                self.states[name] = plant.reset_turn(*x0[:3], held)
+            else:
+                self.states[name] = plant.reset(*x0[:5], **turn)
             run = self.runs[name]
             if run.status is RunStatus.RUNNING:
                 try:

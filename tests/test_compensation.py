@@ -359,6 +359,33 @@ def test_the_stiffness_estimate_learns_in_a_gentle_turn_the_reference_names():
             np.testing.assert_allclose(est.scales, (1.0, 1.0), atol=1e-12)
 
 
+@pytest.mark.parametrize("scales", [(0.6, 0.6), (1.4, 1.3), (0.8, 1.2)])
+@pytest.mark.parametrize("d, v", [(0.19, 1.0), (0.05, 1.8), (0.4, 0.7)])
+def test_a_start_in_a_steady_turn_reads_the_cars_tyres_at_once(scales, d, v):
+    """The compensator's first measurement, of a car in its steady turn (the tests' model's,
+    at wheel angle d and speed v): the estimate reads the car's tyres from it before the first
+    command, both scales within 2 % and the model's yaw rate at that angle within 1 % of the
+    car's (one sample against the prior of (1, 1): measured at most 1.2 % and 0.52 %, at the
+    gentle turn, 1.8 m/s). Its updates are relinearised (STEADY_ITERATIONS): one linearised
+    step from 1 reads 0.46 for tyres x0.6 on the plant. A first measurement on a straight
+    reads nothing."""
+    from mpc.compensation import single_track as st
+    from mpc.compensation.compensator import StiffnessEstimator
+    from tests.oracles.compensation import steady_yaw
+
+    P = st.pack(SAV)
+    r, vy = steady_yaw(SAV, d, v, *scales)
+    est = StiffnessEstimator(SAV, 0.1)
+    est.update(State(0.0, 0.0, 0.0, v, d, yaw_rate_radps=r, v_y_mps=vy), r)
+    assert est.samples == 1
+    np.testing.assert_allclose(est.scales, scales, rtol=2e-2)
+    assert st.steady_yaw(d, v, *(float(z) for z in est.scales), P)[0] == pytest.approx(
+        r, rel=1e-2)
+    straight = StiffnessEstimator(SAV, 0.1)
+    straight.update(State(0.0, 0.0, 0.0, v, 0.001, yaw_rate_radps=0.01, v_y_mps=0.0), 0.0)
+    assert straight.samples == 0 and tuple(straight.scales) == (1.0, 1.0)
+
+
 @pytest.mark.parametrize("extra", [0.0, 0.03, 0.08, 0.3, 0.45, 0.6])
 def test_the_delay_estimate_finds_an_extra_latency(extra):
     """The plant's own servo (testbed.plant.lowlevel: delay, second order, limits) driven by
@@ -506,6 +533,18 @@ def test_the_compensators_kernels_are_the_oracles():
                                           1e-4, 10.0, 0.2, 1 / 3, 3.0)
         np.testing.assert_allclose(th, th_ref, rtol=1e-10)
         np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-14)
+    for _ in range(10):
+        # A steady turn's sample (the car's state when the compensator starts in a turn):
+        # Newton's steady state against scipy's, 1e-12 apart, through six relinearisations.
+        d, v = rng.uniform(0.03, 0.5), rng.uniform(0.6, 1.9)
+        r, vy = st.steady_yaw(d, v, *rng.uniform(0.5, 1.6, 2), P)
+        th, cov = rng.uniform(0.7, 1.3, 2), np.diag(rng.uniform(0.01, 0.3, 2))
+        th_ref, cov_ref = th.copy(), cov.copy()
+        ok = cc.steady_update(vy, r, v, d, th, cov, 0.995, 1e-4, 10.0, 0.2, 1 / 3, 3.0, 6, P)
+        assert ok == ref.steady_update(vy, r, v, d, SAV, th_ref, cov_ref, 0.995, 1e-4, 10.0,
+                                       0.2, 1 / 3, 3.0, 6)
+        np.testing.assert_allclose(th, th_ref, rtol=1e-8)
+        np.testing.assert_allclose(cov, cov_ref, rtol=1e-7, atol=1e-14)
 
 
 def test_with_step_time_is_dataclasses_replace():

@@ -12,7 +12,8 @@ mpc.compensation.single_track).
 - :func:`servo_path`: the wheel angle's path between two measurements, through the servo's
   slow pole from the inputs it received (StiffnessEstimator's model run);
 - :func:`stiffness_update`: recursive least squares on the two tyre scales
-  (StiffnessEstimator).
+  (StiffnessEstimator), and :func:`steady_update` the same from a steady turn (the car's
+  state when the compensator starts).
 
 These are the code that runs; their readable twins are the tests' oracles
 (tests/oracles/compensation.py). Compiled as :mod:`mpc.kernels` kernels, loaded when the compensator
@@ -25,7 +26,7 @@ import math
 
 import numpy as np
 
-from mpc.compensation.single_track import one_period
+from mpc.compensation.single_track import one_period, steady_yaw
 from mpc.kernels import MPC_KERNELS
 
 
@@ -164,6 +165,49 @@ def servo_path(us, d0, d1, h, tau_fast, tau_slow, out):
         out[i] += lo + (hi - lo) * i / (k - 1)
 
 
+@MPC_KERNELS.kernel()
+def _gain(g11, g12, g21, g22, p11, p12, p22, noise2):
+    """The regression's Kalman gain K = P G' (noise2 I + G P G')^-1 for the residuals' two
+    rows (G's rows) and the prior covariance P (p11, p12, p22): (k11, k12, k21, k22, ok),
+    ok False where the innovation's covariance is singular."""
+    q11, q12 = p11 * g11 + p12 * g12, p11 * g21 + p12 * g22
+    q21, q22 = p12 * g11 + p22 * g12, p12 * g21 + p22 * g22
+    s11 = noise2 + g11 * q11 + g12 * q21
+    s12 = g11 * q12 + g12 * q22
+    s22 = noise2 + g21 * q12 + g22 * q22
+    det = s11 * s22 - s12 * s12
+    if not det > 0.0:
+        return 0.0, 0.0, 0.0, 0.0, False
+    i11, i12, i22 = s22 / det, -s12 / det, s11 / det
+    return (q11 * i11 + q12 * i12, q11 * i12 + q12 * i22, q21 * i11 + q22 * i12,
+            q21 * i12 + q22 * i22, True)
+
+
+@MPC_KERNELS.kernel()
+def _posterior(k11, k12, k21, k22, g11, g12, g21, g22, p11, p12, p22, prior_var, cov):
+    """cov = P - K G P, symmetrised, its eigenvalues clipped to prior_var (a 2 x 2 symmetric
+    matrix, in closed form)."""
+    n11 = p11 - (k11 * (g11 * p11 + g12 * p12) + k12 * (g21 * p11 + g22 * p12))
+    n22 = p22 - (k21 * (g11 * p12 + g12 * p22) + k22 * (g21 * p12 + g22 * p22))
+    n12a = p12 - (k11 * (g11 * p12 + g12 * p22) + k12 * (g21 * p12 + g22 * p22))
+    n12b = p12 - (k21 * (g11 * p11 + g12 * p12) + k22 * (g21 * p11 + g22 * p12))
+    n12 = 0.5 * (n12a + n12b)
+    half, diff = 0.5 * (n11 + n22), 0.5 * (n11 - n22)
+    rad = math.sqrt(diff * diff + n12 * n12)
+    l1, l2 = half + rad, half - rad
+    if l1 > prior_var:
+        if rad > 0.0:
+            c = math.sqrt(0.5 * (1.0 + diff / rad))  # the first eigenvector (c, s)
+            sn = math.copysign(math.sqrt(max(0.5 * (1.0 - diff / rad), 0.0)), n12)
+        else:
+            c, sn = 1.0, 0.0
+        l1, l2 = prior_var, min(l2, prior_var)
+        n11 = l1 * c * c + l2 * sn * sn
+        n22 = l1 * sn * sn + l2 * c * c
+        n12 = (l1 - l2) * c * sn
+    cov[0, 0], cov[0, 1], cov[1, 0], cov[1, 1] = n11, n12, n12, n22
+
+
 @MPC_KERNELS.kernel(
     "b1(f8, f8, f8, f8, f8, f8, f8[::1], f8, i8, f8[::1], f8[:, ::1], f8, f8, f8, f8, f8, f8, "
     "f8[::1])")
@@ -188,43 +232,50 @@ def stiffness_update(vy0, r0, v0, vy, r, v, ds, ts, n, th, cov, forget, noise2, 
     g22 = vy_weight * (b_vy - p_vy) / (thr * eps)
     e1, e2 = r - p_r, vy_weight * (vy - p_vy)
     p11, p12, p22 = cov[0, 0] / forget, cov[0, 1] / forget, cov[1, 1] / forget
-    # PG' and S = noise2 I + G P G'
-    q11, q12 = p11 * g11 + p12 * g12, p11 * g21 + p12 * g22
-    q21, q22 = p12 * g11 + p22 * g12, p12 * g21 + p22 * g22
-    s11 = noise2 + g11 * q11 + g12 * q21
-    s12 = g11 * q12 + g12 * q22
-    s22 = noise2 + g21 * q12 + g22 * q22
-    det = s11 * s22 - s12 * s12
-    if not det > 0.0:
+    k11, k12, k21, k22, ok = _gain(g11, g12, g21, g22, p11, p12, p22, noise2)
+    if not ok:
         return False
-    i11, i12, i22 = s22 / det, -s12 / det, s11 / det
-    k11, k12 = q11 * i11 + q12 * i12, q11 * i12 + q12 * i22
-    k21, k22 = q21 * i11 + q22 * i12, q21 * i12 + q22 * i22
     th[0] = min(max(thf + k11 * e1 + k12 * e2, lo), hi)
     th[1] = min(max(thr + k21 * e1 + k22 * e2, lo), hi)
-    # P - K G P, symmetrised
-    n11 = p11 - (k11 * (g11 * p11 + g12 * p12) + k12 * (g21 * p11 + g22 * p12))
-    n22 = p22 - (k21 * (g11 * p12 + g12 * p22) + k22 * (g21 * p12 + g22 * p22))
-    n12a = p12 - (k11 * (g11 * p12 + g12 * p22) + k12 * (g21 * p12 + g22 * p22))
-    n12b = p12 - (k21 * (g11 * p11 + g12 * p12) + k22 * (g21 * p11 + g22 * p12))
-    n12 = 0.5 * (n12a + n12b)
-    # Eigenvalues clipped to prior_var (a 2 x 2 symmetric matrix, in closed form).
-    half, diff = 0.5 * (n11 + n22), 0.5 * (n11 - n22)
-    rad = math.sqrt(diff * diff + n12 * n12)
-    l1, l2 = half + rad, half - rad
-    if l1 > prior_var:
-        if rad > 0.0:
-            c = math.sqrt(0.5 * (1.0 + diff / rad))  # the first eigenvector (c, s)
-            sn = math.copysign(math.sqrt(max(0.5 * (1.0 - diff / rad), 0.0)), n12)
-        else:
-            c, sn = 1.0, 0.0
-        l1, l2 = prior_var, min(l2, prior_var)
-        n11 = l1 * c * c + l2 * sn * sn
-        n22 = l1 * sn * sn + l2 * c * c
-        n12 = (l1 - l2) * c * sn
-    cov[0, 0], cov[0, 1], cov[1, 0], cov[1, 1] = n11, n12, n12, n22
+    _posterior(k11, k12, k21, k22, g11, g12, g21, g22, p11, p12, p22, prior_var, cov)
+    return True
+
+
+@MPC_KERNELS.kernel(
+    "b1(f8, f8, f8, f8, f8[::1], f8[:, ::1], f8, f8, f8, f8, f8, f8, i8, f8[::1])")
+def steady_update(vy, r, v, d, th, cov, forget, noise2, vy_weight, prior_var, lo, hi,
+                  iterations, P):
+    """StiffnessEstimator.update's arithmetic for a car found in a steady turn: the same
+    regression as :func:`stiffness_update`, its model the steady state the wheel angle ``d``
+    holds at ``v`` (mpc.compensation.single_track.steady_yaw) against the measured (vy, r).
+    That model is far from linear in the scales (at tyres x0.6 one linearised step from 1
+    reads 0.46), so the update is iterated (the iterated Kalman update, Gauss-Newton on the
+    prior and the sample): ``iterations`` relinearisations, the covariance from the last.
+    ``th`` and ``cov`` updated in place; False if an update was singular (nothing changed)."""
+    thf0, thr0 = th[0], th[1]
+    p11, p12, p22 = cov[0, 0] / forget, cov[0, 1] / forget, cov[1, 1] / forget
+    eps = 1e-3
+    lf, lr = thf0, thr0
+    k11 = k12 = k21 = k22 = g11 = g12 = g21 = g22 = 0.0
+    for _ in range(iterations):
+        p_r, p_vy = steady_yaw(d, v, lf, lr, P)
+        f_r, f_vy = steady_yaw(d, v, lf * (1.0 + eps), lr, P)
+        b_r, b_vy = steady_yaw(d, v, lf, lr * (1.0 + eps), P)
+        g11, g12 = (f_r - p_r) / (lf * eps), (b_r - p_r) / (lr * eps)
+        g21 = vy_weight * (f_vy - p_vy) / (lf * eps)
+        g22 = vy_weight * (b_vy - p_vy) / (lr * eps)
+        # The residual at the linearisation point, carried back to the prior's mean.
+        e1 = r - p_r + g11 * (lf - thf0) + g12 * (lr - thr0)
+        e2 = vy_weight * (vy - p_vy) + g21 * (lf - thf0) + g22 * (lr - thr0)
+        k11, k12, k21, k22, ok = _gain(g11, g12, g21, g22, p11, p12, p22, noise2)
+        if not ok:
+            return False
+        lf = min(max(thf0 + k11 * e1 + k12 * e2, lo), hi)
+        lr = min(max(thr0 + k21 * e1 + k22 * e2, lo), hi)
+    th[0], th[1] = lf, lr
+    _posterior(k11, k12, k21, k22, g11, g12, g21, g22, p11, p12, p22, prior_var, cov)
     return True
 
 
 __all__ = ["delay_update", "drive_run", "drive_speeds", "ramp_inputs", "servo_path",
-           "stiffness_update"]
+           "steady_update", "stiffness_update"]

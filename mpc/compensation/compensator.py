@@ -94,6 +94,9 @@ from mpc.vehicle import SAV, SAV_ACTUATORS, VehicleParams
 DT_PREDICT_S = 0.025
 # RK4 steps of the stiffness estimator's one-period prediction.
 ESTIMATE_STEPS = 4
+# Relinearisations of the steady-turn sample's update (compensation_compiled.steady_update):
+# from 1, for cars of tyres x0.6 to x1.4, it moves less than 1e-6 after the fourth.
+STEADY_ITERATIONS = 6
 # How far back the servo's path is run before a period, from rest at its input then: its slow
 # pole (65 ms) forgets that start to e^-6 (0.25 %) in 0.4 s.
 SERVO_MEMORY_S = 0.4
@@ -236,7 +239,17 @@ class StiffnessEstimator:
             return
         v, d = st.v_mps, st.delta_rad
         last = self._last
-        if last is None or min(v, last[2]) < self.vehicle.v_identified_mps[0]:
+        v_lo = self.vehicle.v_identified_mps[0]
+        if last is None and v >= v_lo and (abs(r) >= self.r_min
+                                           or abs(r_ref_radps) >= self.r_ref_min):
+            # The compensator's start, in a turn: the car has been where it is (the set point
+            # where the wheel is, compensator.step), so its steady turn is a sample already,
+            # and the first command is made with the car's tyres, not the nominal ones.
+            if compensation_compiled.steady_update(
+                    vy, r, v, d, self.scales, self._cov, self.forget, self.noise2,
+                    self.vy_weight, self.prior_var, *self.LIMITS, STEADY_ITERATIONS, self._P):
+                self.samples += 1
+        if last is None or min(v, last[2]) < v_lo:
             self._last = (vy, r, v, d)
             return
         vy0, r0, v0, d0 = last

@@ -2,6 +2,7 @@
 
 - ``car``: :class:`Plant`, the GIPSA-lab scaled car of ``mjcf/gipsa_car.xml``, its presets and
   state (the nonlinear plant every controller drives);
+- ``errors``: the plant's errors (``PlantError``, ``PlantDiverged``), which its helpers raise;
 - ``lowlevel``: the steering servo and the ESC's speed loop between a command and the wheels;
 - ``tyres``: the identified, speed-scheduled tyre forces applied at each contact patch;
 - ``tyres_compiled``: those forces for the four wheels, compiled (mpc.kernels), the hot path;
@@ -13,7 +14,9 @@
   checked against;
 - ``openloop``: `testbed openloop`, a command file through the plant;
 - ``steady_map``: the plant's own steady turns, measured on it (the tightest turn it holds at
-  each speed, and the steering that holds a curve: testbed.grip's steering share).
+  each speed, and the steering that holds a curve: testbed.grip's steering share);
+- ``steady_turn``: the plant's steady turn on one curvature at one speed, found on it, with
+  its whole state: where a run that starts in a curve starts.
 
 ``from testbed.plant import Plant`` is the door the rest of the testbed uses.
 """

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mpc.vehicle import SAV
+from testbed.plant.errors import PlantDiverged, PlantError
 from testbed.plant.kernels import PLANT_KERNELS
 from testbed.plant.lowlevel import (
     DriveESC,
@@ -48,6 +49,7 @@ from testbed.plant.lowlevel import (
 )
 from testbed.plant.lowlevel_compiled import lowlevel_step
 from testbed.plant.period_compiled import mujoco_steps, run_period
+from testbed.plant.steady_turn import YAW_RATE_MIN_RADPS, SteadyTurn, car_key, settle
 from testbed.plant.tyres import TyreParams
 from testbed.plant.tyres_compiled import apply_tyres
 from testbed.plant_names import PLANT_PRESETS
@@ -56,12 +58,9 @@ PRESETS = tuple(PLANT_PRESETS)  # testbed.plant_names: the one table of their na
 WHEELS = ("fl", "fr", "rl", "rr")
 
 
-class PlantError(RuntimeError):
-    """A problem with the plant's model or configuration."""
-
-
-class PlantDiverged(RuntimeError):
-    """The simulation became invalid (MuJoCo warning, non-finite state)."""
+# Each car's steady turns found so far (Plant.steady_turn), by preset, MJCF, what of a
+# perturbation moves them, curvature and speed.
+_TURNS: dict[tuple, SteadyTurn] = {}
 
 
 def default_mjcf() -> Path:
@@ -123,6 +122,7 @@ class Plant:
         self.preset = preset
         self.seed = seed
         path = Path(mjcf) if mjcf is not None else default_mjcf()
+        self._mjcf = str(path)
         try:
             self.model = mujoco.MjModel.from_xml_path(str(path))
         except ValueError as exc:
@@ -181,6 +181,7 @@ class Plant:
 
         sav = preset == "sav"
         pert = perturbation
+        self._car_key = car_key(pert)
         car_mass = float(m.body_subtreemass[self._chassis])
         if pert is not None:
             # Chassis mass and inertia (all axes, so that it stays a physical inertia).
@@ -364,6 +365,77 @@ class Plant:
         self.servo.reset(delta)
         self.drive.reset(v)
         self._cmd = (0.0, 0.0)
+        mujoco.mj_forward(m, d)
+        self._warnings = self._warning_count()
+        return self.state()
+
+    # ------------------------------------------------------------------ steady turns
+    def steady_turn(self, kappa_1pm: float, v_mps: float) -> SteadyTurn | None:
+        """This car's own steady turn on ``kappa_1pm`` (1/m) at ``v_mps`` (m/s), found on it
+        (testbed.plant.steady_turn) once per car, curvature and speed in a process and kept
+        (a delay or the sensors' noise leave it alone). None for a straight (a yaw rate below
+        YAW_RATE_MIN_RADPS) or a car at rest; a SteadyTurn without ``state`` where the car
+        cannot hold that turn. The search resets this plant."""
+        if not (v_mps > 0.0 and abs(v_mps * kappa_1pm) >= YAW_RATE_MIN_RADPS):
+            return None
+        key = (self.preset, self._mjcf, self._car_key, float(kappa_1pm), float(v_mps))
+        if key not in _TURNS:
+            # On the floor's own grip: a low-friction patch is somewhere on the reference,
+            # not under the car's start.
+            patch = self._k_patch.copy()
+            self._k_patch[4] = -1.0
+            try:
+                _TURNS[key] = settle(self, kappa_1pm, v_mps,
+                                     self.steady_steering_rad(kappa_1pm, v_mps))
+            finally:
+                self._k_patch[:] = patch
+        return _TURNS[key]
+
+    def rear_slip_rad(self) -> float:
+        """The rear axle's slip angle now (rad): its course minus the heading."""
+        vel = self._sensor("rear_axle_vel")
+        return math.atan2(float(vel[1]), max(float(vel[0]), 1e-9))
+
+    def capture(self) -> dict:
+        """The state :meth:`reset_turn` places: MuJoCo's positions, velocities, activations and
+        controls, the servo's and the drive's state (their delay lines hold the set points:
+        a held turn's), and the rear axle's pose."""
+        d, st = self.data, self.state()
+        return {"qpos": d.qpos.copy(), "qvel": d.qvel.copy(), "act": d.act.copy(),
+                "ctrl": d.ctrl.copy(), "servo": self.servo.x.copy(),
+                "drive": self.drive.x.copy(), "cmd": self._cmd,
+                "pose": (st.x_m, st.y_m, st.psi_rad)}
+
+    def reset_turn(self, x: float, y: float, psi: float, turn: SteadyTurn) -> VehicleState:
+        """Place the car in ``turn`` (:meth:`steady_turn`'s, of this car): rear axle midpoint at
+        (x, y), its course along ``psi`` (the heading is psi minus the rear slip), every
+        velocity, wheel speed, servo and drive state as in the settled turn."""
+        s = turn.state
+        if s is None:
+            raise ValueError(f"no steady turn to place the car in: {turn.why}")
+        m, d = self.model, self.data
+        if s["qpos"].shape != d.qpos.shape or s["act"].shape != d.act.shape:
+            raise ValueError("the steady turn was found on another model")
+        mujoco.mj_resetData(m, d)
+        x0, y0, psi0 = s["pose"]
+        rot = psi - turn.slip_rad - psi0
+        c, sn = math.cos(rot), math.sin(rot)
+        d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = s["qpos"], s["qvel"], s["act"], s["ctrl"]
+        # The free joint: its position about the rear axle and its world-frame linear velocity
+        # turn with the car; its angular velocity is in the body frame, and stays.
+        ox, oy = d.qpos[0] - x0, d.qpos[1] - y0
+        d.qpos[0], d.qpos[1] = x + c * ox - sn * oy, y + sn * ox + c * oy
+        quat = np.empty(4)
+        mujoco.mju_mulQuat(quat, np.array([math.cos(rot / 2), 0.0, 0.0, math.sin(rot / 2)]),
+                           s["qpos"][3:7])
+        d.qpos[3:7] = quat
+        vx, vy = s["qvel"][0], s["qvel"][1]
+        d.qvel[0], d.qvel[1] = c * vx - sn * vy, sn * vx + c * vy
+        self.servo.x[:] = s["servo"]
+        self.servo._delay.buf[:] = s["servo"][0]
+        self.drive.x[:] = s["drive"]
+        self.drive._delay.buf[:] = s["drive"][0]
+        self._cmd = s["cmd"]
         mujoco.mj_forward(m, d)
         self._warnings = self._warning_count()
         return self.state()

@@ -23,10 +23,13 @@ drive's limit is no steering limit. ``ideal`` needs no measurement: it holds tan
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from testbed.plant.errors import PlantDiverged
+from testbed.plant.steady_turn import car_key
 
 # The grid: the operating envelope's speeds, and the steering angles up to the servo's limit.
 # The speeds are closer at the low end, where the tightest turns are: there the authority
@@ -76,7 +79,6 @@ def measure(plant, speeds: tuple[float, ...] = SPEEDS_MPS,
             angles: tuple[float, ...] = ANGLES_RAD) -> SteadyMap:
     """Drive ``plant`` (a testbed.plant.Plant, reset here) through each speed's staircase of
     angles (module docstring)."""
-    from testbed.plant.car import PlantDiverged
 
     ts = plant.control_period_s
     avg = max(round(AVERAGE_S / ts), 1)
@@ -130,16 +132,6 @@ def _extrapolate_tails(k: NDArray, d: NDArray) -> None:
         row[tail] = row[last] + max(slope, 0.0) * (d[tail] - d[last])
 
 
-def _key(perturbation) -> tuple:
-    """What of a perturbation moves the steady turns: the car, not its sensors or delays (the
-    nominal car's key is empty, however it is spelt)."""
-    if perturbation is None:
-        return ()
-    keep = ("mass", "inertia", "tyre_stiffness", "friction")
-    return tuple((f.name, getattr(perturbation, f.name)) for f in fields(perturbation)
-                 if f.name in keep and getattr(perturbation, f.name) != 1.0)
-
-
 _MAPS: dict[tuple, SteadyMap] = {}
 
 
@@ -149,7 +141,7 @@ def steady_map(preset: str, perturbation=None, mjcf: str | None = None) -> Stead
     perturbation's delays and sensors' noise leave the car's steady turns alone, and share it."""
     from testbed.plant.car import Plant
 
-    key = (preset, None if mjcf is None else str(mjcf), _key(perturbation))
+    key = (preset, None if mjcf is None else str(mjcf), car_key(perturbation))
     if key not in _MAPS:
         plant = Plant(preset, mjcf=mjcf, perturbation=perturbation)
         _MAPS[key] = kinematic(plant.wheelbase_m) if preset != "sav" else measure(plant)

@@ -234,3 +234,41 @@ def stiffness_update(vy_r_v0: tuple[float, float, float], vy_r_v: tuple[float, f
     lam, V = np.linalg.eigh(P)
     cov[:] = V @ np.diag(np.minimum(lam, prior_var)) @ V.T
     return True
+
+
+def steady_update(vy: float, r: float, v: float, d: float, vp: VehicleParams,
+                  th: np.ndarray, cov: np.ndarray, forget: float, noise2: float,
+                  vy_weight: float, prior_var: float, lo: float, hi: float,
+                  iterations: int) -> bool:
+    """mpc.compensation.compensation_compiled.steady_update with numpy's linear algebra and
+    scipy's steady state (:func:`steady_yaw`): the iterated Kalman update of (theta_f, theta_r)
+    from one steady turn, ``th`` and ``cov`` updated in place."""
+
+    def model(t):
+        return np.array(steady_yaw(vp, d, v, t[0], t[1]))  # (r, v_y)
+
+    W = np.diag([1.0, vy_weight])
+    th0 = th.copy()
+    P = cov / forget
+    lin = th0.copy()
+    eps = 1e-3
+    for _ in range(iterations):
+        p = model(lin)
+        G = np.empty((2, 2))
+        for j in range(2):
+            tj = lin.copy()
+            tj[j] *= 1.0 + eps
+            G[:, j] = (model(tj) - p) / (lin[j] * eps)
+        G = W @ G
+        e = W @ (np.array([r, vy]) - p) + G @ (lin - th0)
+        S = noise2 * np.eye(2) + G @ P @ G.T
+        if not np.linalg.det(S) > 0.0:
+            return False
+        K = P @ G.T @ np.linalg.inv(S)
+        lin = np.clip(th0 + K @ e, lo, hi)
+    th[:] = lin
+    P = P - K @ G @ P
+    P = 0.5 * (P + P.T)
+    lam, V = np.linalg.eigh(P)
+    cov[:] = V @ np.diag(np.minimum(lam, prior_var)) @ V.T
+    return True
