@@ -84,6 +84,13 @@ class MPCParams:
     curvature: str = "point"
     soft_error_box: bool = True
     slack_weights: tuple[float, float] = (1e5, 1e4)
+    # The error box's steering row at stages 1..N: e_max's (the paper's: |delta_j - L kappa_j|
+    # <= 0.1 rad), or with ``steering_room`` the steering's own room, |delta_j| <= delta_max,
+    # as |delta_j - L kappa_j| <= delta_max - L |kappa_j| (at least e_max by eq. 24). The
+    # terminal set keeps e_max (its certificate's). Without it, a car that has to recover from
+    # an error may not steer more than 0.1 rad beyond the reference's steering, which the
+    # unconstrained LQR on the same cost does (docs/tuning.md, section 9).
+    steering_room: bool = False
     # Weight on the change of the input per period, (u_j - u_j-1)' diag(r_du) (u_j - u_j-1),
     # eq. (11) units, the first change from the last applied input. Not in the paper (0, 0).
     r_du: tuple[float, float] = (0.0, 0.0)
@@ -132,5 +139,5 @@ TABLE1 = MPCParams()
 # the delay prediction's lead drives at speed (docs/tuning.md, section 7). Everything else is
 # Table 1's.
 TUNED = MPCParams(q=(10.0, 10.0, 1.0, 1.0), r=(50.0, 50.0), r_du=(0.0, 50.0),
-                  discretisation="zoh", curvature="mean", name="tuned")
+                  discretisation="zoh", curvature="mean", steering_room=True, name="tuned")
 PRESETS = {"table1": TABLE1, "tuned": TUNED}

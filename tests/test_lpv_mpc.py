@@ -431,14 +431,15 @@ def test_the_compiled_qp_build_is_its_oracle(paper, ingredients, params, resched
     Y^-1 to 1e-10 (a 4x4 inverse of condition number about 3e4, LAPACK's getri against
     numpy's gesv), and the commands, the predicted states and the terminal value to 1e-9
     (DAQP's solutions of the two QPs), over 40 steps from perturbed poses along
-    `paper`; for Table 1 (Euler), for the tuned set's ZOH discretisation, mean curvature and
-    input-change weight, with the 24-cell terminal set, with a hard error box; and
+    `paper`; for Table 1 (Euler), for the tuned set's ZOH discretisation, mean curvature,
+    input-change weight and steering room (the error box's steering row at each stage),
+    with the 24-cell terminal set, with a hard error box; and
     rescheduled (two QPs a step: the first plan must survive the second build)."""
     import mpc.qp.backends as qp_mod
 
     p = {"table1": TABLE1, "hard-box": TABLE1.with_(soft_error_box=False),
          "tuned-like": TABLE1.with_(discretisation="zoh", curvature="mean",
-                                    r_du=(0.0, 50.0))}[params]
+                                    r_du=(0.0, 50.0), steering_room=True)}[params]
     ctrls = [cls(paper, p, terminal=ingredients, reschedule=reschedule, terminal_set=tset)
              for cls in (LPVMPC, OracleLPVMPC)]
     seen: list[list] = [[], []]  # per controller: (step, the QP's arrays as they were)
@@ -616,3 +617,24 @@ def test_the_compiled_spd_inverse_and_a_terminal_set_that_is_not_positive_defini
         _, res = ctrl.step(0.0, pose_at(paper, 5.0))
         assert res.status is Status.FAILED and res.fallback is not Fallback.NONE
         assert "not positive definite" in res.message, res.message
+
+
+def test_the_steering_room_lets_a_recovery_steer_as_far_as_the_car_can(paper):
+    """5 cm off `paper`'s first straight: with the paper's error box the plan may not steer
+    more than e_max's 0.1 rad from the reference's steering (0 there), so its first rate is a
+    third of what the unconstrained LQR on the same cost asks (which is at the 3 rad/s limit).
+    With the steering's room (MPCParams.steering_room) the plan steers to 0.27 rad (measured)
+    and its first rate is 2.4 rad/s; the room stays within the steering's limit of 0.7 rad."""
+    from mpc.baselines import LQRTracker
+
+    st = pose_at(paper, 1.0, e_y=0.05)
+    assert paper.sample(1.0).kappa_1pm == 0.0
+    lqr, _ = LQRTracker(paper, TABLE1).step(0.0, st)
+    plans = {}
+    for room in (False, True):
+        cmd, res = LPVMPC(paper, TABLE1.with_(steering_room=room)).step(0.0, st)
+        assert res.status is Status.OPTIMAL
+        plans[room] = (abs(cmd.w_delta_radps), float(np.abs(res.predicted_states[:, 3]).max()))
+    assert abs(lqr.w_delta_radps) == pytest.approx(3.0)
+    assert plans[False][1] <= 0.1 + 1e-6 and plans[False][0] < 0.4 * abs(lqr.w_delta_radps)
+    assert 0.2 < plans[True][1] <= 0.7 and plans[True][0] > 2.0

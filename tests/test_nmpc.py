@@ -92,3 +92,19 @@ def test_ipopt_statuses_map_to_the_shared_enum():
     assert ipopt_status("Infeasible_Problem_Detected") is Status.INFEASIBLE
     assert ipopt_status("Maximum_Iterations_Exceeded") is Status.MAX_ITERATIONS
     assert ipopt_status("Restoration_Failed") is Status.FAILED
+
+
+@pytest.mark.parametrize("make", [NMPC, NMPCRTI], ids=["nmpc", "nmpc-rti"])
+def test_the_steering_room_is_the_lpv_mpcs(paper, make):
+    """The same recovery as the LPV MPC's (tests/test_lpv_mpc.py, 5 cm off the first
+    straight): with the paper's box the plan keeps within 0.1 rad of the reference's steering
+    (IPOPT's and the QP's tolerance, 1e-6), with MPCParams.steering_room it steers further, up
+    to the steering's limit and no more."""
+    st = pose_at(paper, 1.0, e_y=0.05)
+    reach = {}
+    for room in (False, True):
+        _, res = make(paper, TABLE1.with_(steering_room=room)).step(0.0, st)
+        assert res.status.usable
+        reach[room] = float(np.abs(res.predicted_states[:, 4]).max())  # (x, y, psi, v, delta)
+    assert reach[False] <= 0.1 + 1e-6
+    assert 0.2 < reach[True] <= 0.7 + 1e-6

@@ -186,6 +186,8 @@ class LPVMPC:
         self._E = np.tile(np.eye(NX), (n_h, 1))  # error row -> its slack
         # Numbers that do not change between steps, kept ready (the step is the hot path).
         self._emax_t = np.tile(self._emax, n_h)
+        # The steering row's room at each stage (MPCParams.steering_room), 0: e_max's.
+        self._room = float(params.delta_max_rad) if params.steering_room else 0.0
         self._du_t = np.tile(self._dumax, n_h)
         self._qs_t = np.tile(self._q, n_h - 1)
         self._C = np.zeros((m, self._nv))
@@ -385,8 +387,9 @@ class LPVMPC:
                 t.length_m, t.closed, p.curvature == "mean", m.discretisation == "zoh",
                 p.wheelbase_m, self._scale, self._a_terms[0], self._a_terms[1],
                 self._a_terms[2], self._a_terms[3], has_term, Ys, gamma, lo_r, hi_r,
-                self._P_fixed, self._qs_t, self._Rbar, k["HDu"], self._r_du0, self._emax_t,
-                self._du_t, self._soft, s_h, v_h, k_h, rho2, k["zref"], k["Y"], k["Pset"],
+                self._P_fixed, self._qs_t, self._Rbar, k["HDu"], self._r_du0,
+                self._emax_t, self._emax, self._room, self._du_t, self._soft, s_h, v_h, k_h,
+                rho2, k["zref"], k["Y"], k["Pset"],
                 k["P"], k["Phi"], k["G"], k["c"], k["Hu"], k["fu"], k["H"], k["f"], self._C,
                 k["lo"], k["up"], k["T"])
         sched = Schedule(v_r=v_h, kappa=k_h, rho1=v_h, rho2=rho2)
@@ -466,6 +469,9 @@ class LPVMPC:
                               k["fu"])
         c, G = k["c"], k["G"]
         C, lo, up = self._C, k["lo"], k["up"]
+        if self._room > 0.0:
+            qp_build.stage_box(np.ascontiguousarray(sched.kappa, dtype=float), p.wheelbase_m,
+                               self._room, self._emax, self._scale, self._emax_t)
         qp_build.qp_rows(G, c, self._emax_t, self._du_t, self._u_prev, self._soft, n, C, lo, up)
         k["H"][:n, :n] = k["Hu"]
         k["f"][:n] = k["fu"]

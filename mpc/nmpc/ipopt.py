@@ -147,13 +147,23 @@ class NMPC:
             )
             # Q on every stage j = 1..N: no terminal ingredients, as in the paper.
             cost += ca.mtimes([e.T, Qp, e])
+            if params.steering_room:
+                # The steering's own room as the LPV MPC's (MPCParams.steering_room): |delta_j -
+                # delta_r,j| <= delta_max - |delta_r,j|. The bound depends on the reference (a
+                # parameter), so it moves into g: e - box <= 0 <= e + box.
+                box = ca.vertcat(*emax[:3],
+                                 ca.fmax(emax[3], params.delta_max_rad - ca.fabs(dr)))
+                hi, lo, hi_max, lo_min = e - box, e + box, np.zeros(4), np.zeros(4)
+            else:
+                hi, lo, hi_max, lo_min = e, e, emax, -emax
             if soft:  # |e| <= e_max + S eps, the LPV MPC's soft box in physical units
-                g.append(e - sc * eps)
-                lbg.append(np.full(4, -np.inf))
-                ubg.append(emax)
-                g.append(e + sc * eps)
-                lbg.append(-emax)
-                ubg.append(np.full(4, np.inf))
+                g += [hi - sc * eps, lo + sc * eps]
+                lbg += [np.full(4, -np.inf), lo_min]
+                ubg += [hi_max, np.full(4, np.inf)]
+            elif params.steering_room:
+                g += [hi, lo]
+                lbg += [np.full(4, -np.inf), lo_min]
+                ubg += [hi_max, np.full(4, np.inf)]
             else:
                 g.append(e)
                 lbg.append(-emax)

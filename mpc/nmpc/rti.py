@@ -160,6 +160,10 @@ class NMPCRTI:
         lo_du[:2] += self._fb.u_prev
         up_du[:2] += self._fb.u_prev
         emax = np.tile(self._emax, n)
+        if self.params.steering_room:
+            # The steering's own room, as mpc.nmpc.ipopt's (MPCParams.steering_room).
+            room = self.params.delta_max_rad - np.abs(ref[1:, 4])
+            emax[3::4] = np.maximum(self._emax[3], room)
         if self._soft:
             # |e| <= e_max + S eps (the LPV MPC's soft box in physical units), eps >= 0
             ns = self._ns

@@ -135,14 +135,26 @@ def cost(mpc: LPVMPC, pred: Condensed, c: NDArray, P: NDArray) -> tuple[NDArray,
     return H, np.concatenate([fu, mpc._slack_f])
 
 
-def constraints(mpc: LPVMPC, pred: Condensed, c: NDArray, term: TerminalAt
+def error_box(mpc: LPVMPC, kappa: NDArray) -> NDArray:
+    """The error box of stages 1..N, scaled, stage after stage: e_max, and with
+    ``steering_room`` the steering's row |delta_j| <= delta_max about L kappa_j wherever that
+    is wider (``kappa`` of stages 0..N)."""
+    p = mpc.params
+    box = np.tile(p.e_max_scaled, (p.horizon, 1))
+    if p.steering_room:
+        room = (p.delta_max_rad - p.wheelbase_m * np.abs(np.asarray(kappa)[1:])) / p.scaling[3]
+        box[:, 3] = np.maximum(box[:, 3], room)
+    return box.reshape(-1)
+
+
+def constraints(mpc: LPVMPC, pred: Condensed, c: NDArray, term: TerminalAt, kappa: NDArray
                 ) -> tuple[NDArray, NDArray, NDArray, Ellipsoid | None]:
     """Eq. (17) beyond the input box: |u_j - u_j-1| <= du_max from the last input, the error
-    box (soft: up to its slack) and the terminal set. Rows lo <= C x <= up, and the
-    ellipsoid."""
+    box (soft: up to its slack; :func:`error_box`) and the terminal set. Rows lo <= C x <= up,
+    and the ellipsoid."""
     n_h = mpc.params.horizon
     G = pred.G
-    emax, du = mpc._emax_t, mpc._du_t
+    emax, du = error_box(mpc, kappa), mpc._du_t
     du_lo, du_hi = -du, du.copy()
     du_lo[:NU] += mpc._u_prev
     du_hi[:NU] += mpc._u_prev
@@ -191,7 +203,7 @@ def build(mpc: LPVMPC, z0: NDArray, sched: Schedule) -> tuple[QPProblem, Plan]:
     pred = condense(A, B, z0)
     c = pred.free - z_ref[1:].reshape(-1)  # e_1..e_N with U = 0 (eq. 16)
     H, f = cost(mpc, pred, c, term.P)
-    C, lo, up, ell = constraints(mpc, pred, c, term)
+    C, lo, up, ell = constraints(mpc, pred, c, term, sched.kappa)
     plan = Plan(pred, z_ref, term.Pset if mpc.terminal_set != "none" else None)
     return QPProblem(H, f, mpc._lb, mpc._ub, C, lo, up, ell, mpc._lazy), plan
 
