@@ -442,6 +442,8 @@ def test_the_compiled_qp_build_is_its_oracle(paper, ingredients, params, resched
                                     r_du=(0.0, 50.0), steering_room=True)}[params]
     ctrls = [cls(paper, p, terminal=ingredients, reschedule=reschedule, terminal_set=tset)
              for cls in (LPVMPC, OracleLPVMPC)]
+    for ctrl in ctrls:  # an understeer angle for the steering's room to leave (tuned-like)
+        ctrl.steering_offset_rad = 0.03
     seen: list[list] = [[], []]  # per controller: (step, the QP's arrays as they were)
     step = [0]
     names = ("H", "f", "C", "lo", "up")

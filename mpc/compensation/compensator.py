@@ -409,6 +409,9 @@ class DelayUndersteerCompensator:
         # on eq. (2) that does not say.
         self._model_steering = (getattr(inner, "model_steering_rad", None)
                                 or self._kinematic_steering)
+        # An inner controller that leaves the car's understeer angle out of its steering's
+        # room (MPCParams.steering_room) is told it each step.
+        self._tells_offset = hasattr(inner, "steering_offset_rad")
         # The measured pose, for the reference's time now; the runner shares it when the
         # controller sees the true pose (testbed.runner).
         self.measured_tracker = FrenetTracker(traj)
@@ -643,6 +646,8 @@ class DelayUndersteerCompensator:
         # The inner controller sees a kinematic car: steering without the understeer offset.
         v_seen = pred.v_mps if self.drive is None else self._speed_seen(t_s, state, horizon, s)
         seen = State(pred.x_m, pred.y_m, pred.psi_rad, v_seen, pred.delta_rad - off)
+        if self._tells_offset:  # the steering the inner controller must leave for it
+            self.inner.steering_offset_rad = off
         cmd, res = self.inner.step(t_s + horizon, seen)
         w = cmd.w_delta_radps
         if s is not None:

@@ -186,8 +186,11 @@ class LPVMPC:
         self._E = np.tile(np.eye(NX), (n_h, 1))  # error row -> its slack
         # Numbers that do not change between steps, kept ready (the step is the hot path).
         self._emax_t = np.tile(self._emax, n_h)
-        # The steering row's room at each stage (MPCParams.steering_room), 0: e_max's.
+        # The steering row's room at each stage (MPCParams.steering_room), 0: e_max's; and the
+        # understeer angle the car needs beyond this model's steering, which the room leaves
+        # for it (steering_offset_rad, set by the plant's compensation each step).
         self._room = float(params.delta_max_rad) if params.steering_room else 0.0
+        self._offset = np.zeros(1)
         self._du_t = np.tile(self._dumax, n_h)
         self._qs_t = np.tile(self._q, n_h - 1)
         self._C = np.zeros((m, self._nv))
@@ -370,6 +373,17 @@ class LPVMPC:
         A, B = self._model.at(sched.rho1[:n_h], sched.rho2[:n_h])
         return self._build_pieces(A, B, z0, sched)
 
+    @property
+    def steering_offset_rad(self) -> float:
+        """The steering angle (rad) the car needs beyond this model's in the turn ahead (its
+        understeer): the plant's compensation sets it each step, and the steering's room
+        (MPCParams.steering_room) leaves it for the car. 0 without the compensation."""
+        return float(self._offset[0])
+
+    @steering_offset_rad.setter
+    def steering_offset_rad(self, value: float) -> None:
+        self._offset[0] = value
+
     def _one_call_setup(self) -> tuple:
         """What every step's :func:`mpc.lpv.qp_build.lpv_step_qp` call shares, made once: its
         arguments after (s0, e_y, e_psi, z0, u_prev), which are the reference's tables, the
@@ -388,7 +402,8 @@ class LPVMPC:
                 p.wheelbase_m, self._scale, self._a_terms[0], self._a_terms[1],
                 self._a_terms[2], self._a_terms[3], has_term, Ys, gamma, lo_r, hi_r,
                 self._P_fixed, self._qs_t, self._Rbar, k["HDu"], self._r_du0,
-                self._emax_t, self._emax, self._room, self._du_t, self._soft, s_h, v_h, k_h,
+                self._emax_t, self._emax, self._room, self._offset, self._du_t, self._soft,
+                s_h, v_h, k_h,
                 rho2, k["zref"], k["Y"], k["Pset"],
                 k["P"], k["Phi"], k["G"], k["c"], k["Hu"], k["fu"], k["H"], k["f"], self._C,
                 k["lo"], k["up"], k["T"])
@@ -471,7 +486,8 @@ class LPVMPC:
         C, lo, up = self._C, k["lo"], k["up"]
         if self._room > 0.0:
             qp_build.stage_box(np.ascontiguousarray(sched.kappa, dtype=float), p.wheelbase_m,
-                               self._room, self._emax, self._scale, self._emax_t)
+                               self._room, float(self._offset[0]), self._emax, self._scale,
+                               self._emax_t)
         qp_build.qp_rows(G, c, self._emax_t, self._du_t, self._u_prev, self._soft, n, C, lo, up)
         k["H"][:n, :n] = k["Hu"]
         k["f"][:n] = k["fu"]

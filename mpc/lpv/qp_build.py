@@ -178,19 +178,20 @@ def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
         zref[j, 3] = wheelbase * kappa[j] / s_d
 
 
-@MPC_KERNELS.kernel("none(f8[::1], f8, f8, f8[::1], f8[::1], f8[::1])")
-def stage_box(kappa, wheelbase, room, emax, sc, emax_t):
+@MPC_KERNELS.kernel("none(f8[::1], f8, f8, f8, f8[::1], f8[::1], f8[::1])")
+def stage_box(kappa, wheelbase, room, offset, emax, sc, emax_t):
     """The error box of stages 1..N into ``emax_t`` (scaled, stage after stage): ``emax``, and
-    with ``room`` > 0 the steering's row widened to the steering's own room at each stage,
-    |delta_j| <= room around the reference steering L kappa_j: e_delta,j within
-    room - L |kappa_j| (``kappa`` of stages 0..N). Eq. (24) keeps that at least e_max's."""
+    with ``room`` > 0 the steering's row widened, where that is wider, to the steering's own
+    room at each stage: the car's wheel angle L kappa_j + e_delta,j + ``offset`` (the angle
+    the car needs beyond the model's, its understeer, rad) within |.| <= room, as
+    |e_delta,j| <= room - |L kappa_j + offset| (``kappa`` of stages 0..N)."""
     nx = emax.shape[0]
     n_h = emax_t.shape[0] // nx
     for j in range(n_h):
         for r in range(nx):
             emax_t[j * nx + r] = emax[r]
         if room > 0.0:
-            wide = (room - wheelbase * abs(kappa[j + 1])) / sc[3]
+            wide = (room - abs(wheelbase * kappa[j + 1] + offset)) / sc[3]
             if wide > emax[3]:
                 emax_t[j * nx + 3] = wide
 
@@ -231,15 +232,15 @@ def qp_rows(G, c, emax_t, du_t, u_prev, soft, n, C, lo, up):
     "b1(f8, f8, f8, f8[::1], f8[::1], i8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
     "f8[::1], f8[::1], f8, f8, b1, b1, b1, f8, f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], "
     "f8[:, ::1], b1, f8[:, :, ::1], f8, f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], "
-    "f8[:, ::1], f8[::1], f8[::1], f8[::1], f8, f8[::1], b1, f8[::1], f8[::1], f8[::1], "
-    "f8[::1], "
+    "f8[:, ::1], f8[::1], f8[::1], f8[::1], f8, f8[::1], f8[::1], b1, f8[::1], f8[::1], "
+    "f8[::1], f8[::1], "
     "f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8[::1], "
     "f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1])")
 def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
                 n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
                 mean, zoh, wheelbase, sc, a0, a1, a2, bz,
                 has_term, Ys, gamma, rho_lo, rho_hi, P_fixed,
-                qs, Rbar, HDu, r_du0, emax_t, emax, room, du_t, soft,
+                qs, Rbar, HDu, r_du0, emax_t, emax, room, offset, du_t, soft,
                 s_out, v_out, k_out, rho2, zref, Y, Pset, P, Phi, G, c, Hu, fu, H, f, C, lo,
                 up, T):
     """One step's whole QP (``LPVMPC._schedule`` then ``_build``) in one call: the horizon
@@ -253,7 +254,7 @@ def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
     lpv_horizon(s0, n_h, ts, t_tab, v, dv, kappa, dkappa, psi, cell_acc, ds, length, closed,
                 mean, s_out, v_out, k_out)
     if room > 0.0:
-        stage_box(k_out, wheelbase, room, emax, sc, emax_t)
+        stage_box(k_out, wheelbase, room, offset[0], emax, sc, emax_t)
     ce = math.cos(e_psi)
     for j in range(n_h + 1):
         rho2[j] = rho2_frozen(k_out[j], e_y, ce)

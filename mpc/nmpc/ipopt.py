@@ -101,6 +101,10 @@ class NMPC:
         self.params = params
         check_consistency(traj, params)
         self.name = name or ("nmpc" if expand else "nmpc-noexpand")
+        # The steering angle (rad) the car needs beyond this model's in the turn ahead, its
+        # understeer: the plant's compensation sets it each step, and the steering's room
+        # (MPCParams.steering_room) leaves it for the car. 0 without the compensation.
+        self.steering_offset_rad = 0.0
         n = params.horizon
         ts = params.ts
         self._n = n
@@ -114,10 +118,13 @@ class NMPC:
         self._ns = ns
         eps = ca.MX.sym("eps", ns)  # slacks of the error box, scaled units as in the LPV MPC
         sc = np.asarray(params.scaling)
-        P = ca.MX.sym("P", NXC + NXC * (n + 1) + 2)  # x0, reference r_0..r_N, u_prev
+        # x0, reference r_0..r_N, u_prev, the understeer angle the car needs beyond this
+        # model's (steering_offset_rad)
+        P = ca.MX.sym("P", NXC + NXC * (n + 1) + 3)
         x0 = P[:NXC]
         ref = ca.reshape(P[NXC : NXC + NXC * (n + 1)], NXC, n + 1)
-        u_prev = P[-2:]
+        u_prev = P[-3:-1]
+        offset = P[-1]
         Qp, Rp = physical_weights(params)
         Rdu = np.diag(np.asarray(params.r_du) * ts**2)  # eq. 11 units to (a, w_delta)
         cost = 0
@@ -149,10 +156,10 @@ class NMPC:
             cost += ca.mtimes([e.T, Qp, e])
             if params.steering_room:
                 # The steering's own room as the LPV MPC's (MPCParams.steering_room): |delta_j -
-                # delta_r,j| <= delta_max - |delta_r,j|. The bound depends on the reference (a
-                # parameter), so it moves into g: e - box <= 0 <= e + box.
+                # delta_r,j| <= delta_max - |delta_r,j + offset|. The bound depends on the
+                # reference (a parameter), so it moves into g: e - box <= 0 <= e + box.
                 box = ca.vertcat(*emax[:3],
-                                 ca.fmax(emax[3], params.delta_max_rad - ca.fabs(dr)))
+                                 ca.fmax(emax[3], params.delta_max_rad - ca.fabs(dr + offset)))
                 hi, lo, hi_max, lo_min = e - box, e + box, np.zeros(4), np.zeros(4)
             else:
                 hi, lo, hi_max, lo_min = e, e, emax, -emax
@@ -234,7 +241,7 @@ class NMPC:
         # psi unwrapped against the reference heading, so e_psi is small and continuous.
         psi = float(ref[2, 0]) + fp.e_psi_rad
         x0 = np.array([state.x_m, state.y_m, psi, state.v_mps, state.delta_rad])
-        p = np.concatenate([x0, ref.T.reshape(-1), self._fb.u_prev])
+        p = np.concatenate([x0, ref.T.reshape(-1), self._fb.u_prev, [self.steering_offset_rad]])
         w0 = self._initial_guess(x0, ref)
         args = {"x0": w0, "p": p, "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg,
                 "ubg": self._ubg}

@@ -55,6 +55,8 @@ class NMPCRTI:
         self.traj = traj
         self.tracker = FrenetTracker(traj)  # the compensator may share it (mpc.frenet)
         self.params = params
+        # The understeer angle the car needs beyond this model's (mpc.nmpc.ipopt's).
+        self.steering_offset_rad = 0.0
         check_consistency(traj, params)
         self.name = name
         n = params.horizon
@@ -162,7 +164,7 @@ class NMPCRTI:
         emax = np.tile(self._emax, n)
         if self.params.steering_room:
             # The steering's own room, as mpc.nmpc.ipopt's (MPCParams.steering_room).
-            room = self.params.delta_max_rad - np.abs(ref[1:, 4])
+            room = self.params.delta_max_rad - np.abs(ref[1:, 4] + self.steering_offset_rad)
             emax[3::4] = np.maximum(self._emax[3], room)
         if self._soft:
             # |e| <= e_max + S eps (the LPV MPC's soft box in physical units), eps >= 0

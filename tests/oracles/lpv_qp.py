@@ -137,12 +137,14 @@ def cost(mpc: LPVMPC, pred: Condensed, c: NDArray, P: NDArray) -> tuple[NDArray,
 
 def error_box(mpc: LPVMPC, kappa: NDArray) -> NDArray:
     """The error box of stages 1..N, scaled, stage after stage: e_max, and with
-    ``steering_room`` the steering's row |delta_j| <= delta_max about L kappa_j wherever that
-    is wider (``kappa`` of stages 0..N)."""
+    ``steering_room`` the steering's row |L kappa_j + e_delta,j + offset| <= delta_max (the
+    offset: the car's understeer angle, ``steering_offset_rad``) wherever that is wider
+    (``kappa`` of stages 0..N)."""
     p = mpc.params
     box = np.tile(p.e_max_scaled, (p.horizon, 1))
     if p.steering_room:
-        room = (p.delta_max_rad - p.wheelbase_m * np.abs(np.asarray(kappa)[1:])) / p.scaling[3]
+        car = p.wheelbase_m * np.asarray(kappa)[1:] + mpc.steering_offset_rad
+        room = (p.delta_max_rad - np.abs(car)) / p.scaling[3]
         box[:, 3] = np.maximum(box[:, 3], room)
     return box.reshape(-1)
 
