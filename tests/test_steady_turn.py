@@ -36,7 +36,10 @@ def test_a_car_placed_in_its_steady_turn_stays_in_it(pert):
     7-8 cm (measured), which is what the search is for."""
     plant = Plant("sav", perturbation=pert)
     turn = plant.steady_turn(KAPPA, V)
-    assert turn.found and 0.15 < turn.delta_rad < 0.3 and turn.slip_rad < 0.0
+    # An understeering car: more than the kinematic angle, within the servo's limit, and its
+    # rear axle slides outward (course inside the heading: negative slip in a left turn).
+    assert turn.found and math.atan(plant.wheelbase_m * KAPPA) < turn.delta_rad < 0.7
+    assert turn.slip_rad < 0.0
     x, y, psi = 1.0, 2.0, 0.5
     centre = (x - math.sin(psi) / KAPPA, y + math.cos(psi) / KAPPA)
     st = plant.reset_turn(x, y, psi, turn)

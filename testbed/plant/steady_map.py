@@ -29,7 +29,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from testbed.plant.errors import PlantDiverged
-from testbed.plant.steady_turn import car_key
+from testbed.plant.steady_turn import (
+    AVERAGE_S,
+    FIRST_HOLD_S,
+    HOLD_S,
+    SPEED_GAIN_PER_S,
+    car_key,
+)
 
 # The grid: the operating envelope's speeds, and the steering angles up to the servo's limit.
 # The speeds are closer at the low end, where the tightest turns are: there the authority
@@ -38,12 +44,10 @@ from testbed.plant.steady_turn import car_key
 # against 1.44 measured there).
 SPEEDS_MPS = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0)
 ANGLES_RAD = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.65, 0.7)
-# How long each angle is held (the first, from the reset, longer), and over how much of its
-# end the curvature is averaged. The lateral mode's time constant is m v / (C_f + C_r): 0.3 s
-# at 1 m/s with tyres x0.6; from the previous angle's turn 1.5 s settles it within 1 %.
-SETTLE_S, FIRST_SETTLE_S = 1.5, 3.0
-AVERAGE_S = 0.3
-SPEED_GAIN_PER_S = 2.0  # the acceleration command that holds the speed: a = k (v_set - v)
+# How long each angle is held (the first, from the reset, longer), over how much of its end
+# the curvature is averaged, and the speed-holding gain: testbed.plant.steady_turn's, which
+# holds a turn the same way (the lateral mode settles within 1 % in 1.5 s).
+SETTLE_S, FIRST_SETTLE_S = HOLD_S, FIRST_HOLD_S
 # A turn in which the speed cannot be held within this share is not a steady turn at it.
 SPEED_TOLERANCE = 0.02
 

@@ -33,7 +33,7 @@ from testbed.plant.errors import PlantDiverged
 # How long the first angle is held (from the placed car) and each correction after it (from
 # the last turn, close by), and over how much of the end the curvature is averaged. The lateral
 # mode's time constant is m v / (C_f + C_r), at most 0.3 s (1 m/s, tyres x0.6): 1.5 s brings a
-# small correction within 1 % (testbed.plant.steady_map measures the same way).
+# small correction within 1 % (testbed.plant.steady_map measures its map with these).
 FIRST_HOLD_S, HOLD_S, AVERAGE_S = 3.0, 1.5, 0.3
 SPEED_GAIN_PER_S = 2.0  # the acceleration command that holds the speed: a = k (v_set - v)
 # Settled when the curvature is the one asked within this share and the speed within this one:
