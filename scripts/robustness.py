@@ -33,9 +33,18 @@ least 90 % of the tightest steady turn this car holds at the reference's speed (
 ``steering``, testbed.grip, measured on the perturbed plant itself: testbed.plant.steady_map;
 a delay leaves the car's steady turns as they are), to the friction circle when
 the reference asks more than 80 % of the plant's grip (``grip``), and a chatter miss to the
-reference when the nominal run misses the same goal; the others are listed as they are. No
-limit is an excuse where another controller meets its own goals in the same cell. A noise
-study follows: the estimates and max e_y on `paper` at noise 1, 2 and 4, three seeds each.
+reference when the nominal run misses the same goal. Each other miss of the LPV MPC is run
+again with an oracle in the estimate's place (``DIR/oracles.json`` keeps them): with a
+wrong car, the plant's true tyre scales (for a mass, the scales the estimate ends the run
+with) from the estimate's first sample on (the compensation's ``tyres_known``), so what is
+left was set before the car's first answer to the steering, which no estimate can know
+sooner; with a delay, the delay known from the start. A miss the oracle still misses, with no
+more error than the online run, is put down to the car's first answer (the information the
+car gives) or, for a delay, to more than its estimate; one the oracle meets, to the
+estimate; where the oracle does worse than the estimate it bounds nothing, and the list says
+so. No limit is an excuse where another
+controller meets its own goals in the same cell. A noise study follows: the estimates and
+max e_y on `paper` at noise 1, 2 and 4, three seeds each.
 """
 
 from __future__ import annotations
@@ -180,11 +189,62 @@ def _own_misses(c: dict, n: dict, goal, exp: dict, name: str, ideal: IdealChatte
     return misses, nominal_chatters
 
 
-def evaluate(res: dict) -> tuple[list[dict], list[str]]:
+class Oracles:
+    """The LPV MPC's run of a cell with an oracle in the estimate's place (module
+    docstring), made on demand and kept in ``DIR/oracles.json`` (a second call reads it)."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self.cache: dict[str, float] = {}
+        if path is not None and path.is_file():
+            self.cache = json.loads(path.read_text())
+
+    @staticmethod
+    def changes(pert: str, c: dict) -> tuple[dict, str] | None:
+        """The compensation's changes for the oracle of ``pert`` and what it knows; None
+        where there is none (friction, which the controllers' model has no term for)."""
+        from mpc.vehicle import SAV_ACTUATORS as A
+
+        key, _, value = pert.partition("=")
+        if key == "tyre_stiffness":
+            return {"tyres_known": [float(value)] * 2}, "its tyres known from the first sample on"
+        if key == "mass":
+            est = c.get("estimates") or {}
+            if "stiffness_front" not in est:
+                return None
+            known = [est["stiffness_front"], est["stiffness_rear"]]
+            return ({"tyres_known": known}, "the tyres it ends with known from the first "
+                                           "sample on")
+        if key == "delay_s":
+            d = float(value)
+            return ({"estimate_delay": False, "steer_delay_s": A.steer_delay_s + d,
+                     "delay_s": A.steer_lag_s + d, "drive_delay_s": A.drive_delay_s + d},
+                    "the delay known from the start")
+        return None
+
+    def max_e_y_m(self, exp: dict, changes: dict) -> float:
+        from testbed.experiment import Experiment, run_experiment
+        from testbed.runner import summarize
+
+        e = {**exp, "controllers": ["lpv"],
+             "compensation_changes": {**exp.get("compensation_changes", {}), **changes}}
+        key = json.dumps(e, sort_keys=True)
+        if key not in self.cache:
+            _, runs = run_experiment(Experiment.from_dict(e))
+            s = summarize(runs["lpv"])
+            self.cache[key] = (float("inf") if s["status"] != "completed"
+                               else float(s["lateral_error_m"]["max"]))
+            if self.path is not None:
+                self.path.write_text(json.dumps(self.cache, indent=1, sort_keys=True))
+        return self.cache[key]
+
+
+def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], list[str]]:
     """Every perturbed cell and controller against its goals: rows of (reference,
     perturbation, controller, ratio, misses), and the references."""
     refs = sorted({r for r, p in res if p == "nominal"})
     ideal = IdealChatter()
+    oracles = oracles or Oracles(None)
     out = []
     for (ref, pert), cell in sorted(res.items()):
         if pert == "nominal" or pert not in GOALS or (ref, "nominal") not in res:
@@ -217,13 +277,34 @@ def evaluate(res: dict) -> tuple[list[dict], list[str]]:
                 elif nominal_chatters and len(misses) == 1:
                     why = "the nominal run chatters too"
             yardstick = limit_m(goal if goal is not None else "minor", ey(n))
+            oracle = None
+            if (name == "lpv" and not why and goal is not None
+                    and any(m.endswith("× nominal") for m in misses)
+                    and (ch := Oracles.changes(pert, c)) is not None):
+                # Which part of the e_y miss an estimate could have removed: the oracle's run,
+                # held to the same goal.
+                known_m = oracles.max_e_y_m(cell["experiment"], ch[0])
+                oracle = {"e_y_cm": 100 * known_m, "meets": known_m <= yardstick}
+                if known_m > max(ey(c), yardstick):
+                    # Knowing more did worse: the oracle bounds nothing here.
+                    why = ""
+                    misses.append(f"with {ch[1]}, {100 * known_m:.2f} cm: more, so no bound")
+                elif known_m > yardstick:
+                    why = (f"set before the car's first answer: with {ch[1]}, "
+                           f"{100 * known_m:.2f} cm" if not pert.startswith("delay")
+                           else f"more than the delay's estimate: with {ch[1]}, "
+                                f"{100 * known_m:.2f} cm")
+                else:
+                    why = (f"the estimate: with {ch[1]}, {100 * known_m:.2f} cm meets the "
+                           "goal")
             # A limit is no excuse where another controller meets its own goals in the same
             # cell, with no more error than this one.
             better = [o for o in own if o != name and not own[o][0] and ey(cs[o]) <= ey(c)]
             out.append({"reference": ref, "perturbation": pert, "controller": name,
                         "ratio": ratio, "e_y_cm": 100 * ey(c), "nominal_cm": 100 * ey(n),
                         "of_goal": ey(c) / yardstick, "status": c["status"],
-                        "misses": misses, "why": why, "better": better})
+                        "misses": misses, "why": why, "better": better,
+                        "oracle": oracle})
     return out, refs
 
 
@@ -262,8 +343,21 @@ def tables(rows: list[dict], refs: list[str], res: dict) -> str:
                          f"{r['e_y_cm']:.2f} cm against {r['nominal_cm']:.2f} nominal; "
                          + "; ".join(r["misses"]) + (f" ({r['why']})" if r["why"] else "")
                          + met)
-    if not any(r["controller"] == "lpv" and r["misses"] for r in rows):
+    missed = [r for r in rows if r["controller"] == "lpv" and r["misses"]]
+    if not missed:
         lines.append("- none")
+    else:
+        kinds = {"out of steering": 0, "friction circle": 0, "the nominal run chatters too": 0,
+                 "set before the car's first answer": 0, "more than the delay's estimate": 0,
+                 "the estimate": 0}
+        for r in missed:
+            kind = next((k for k in kinds if r["why"].startswith(k)), None)
+            if kind:
+                kinds[kind] += 1
+        told = [f"{k} {v}" for k, v in kinds.items() if v]
+        rest = len(missed) - sum(kinds.values())
+        lines += ["", f"Of the {len(missed)}: " + ", ".join(told)
+                  + (f", unexplained {rest}" if rest else "") + "."]
     return "\n".join(lines)
 
 
@@ -358,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     if code not in (0, 1):
         return code
     res = load(args.out)
-    rows, refs = evaluate(res)
+    rows, refs = evaluate(res, Oracles(args.out / "oracles.json"))
     text = tables(rows, refs, res) + "\n\n" + noise_study(args.out)
     print(text)
     figure(rows, FIGURE if args.write else args.out / "model-error.png")

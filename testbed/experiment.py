@@ -110,8 +110,11 @@ class Experiment:
             if not isinstance(getattr(self, name), bool):
                 out.append((name, f"{getattr(self, name)!r} is not true or false"))
         settings = _compensation_settings()
-        out += [(f"compensation_changes.{k}", "unknown compensation setting")
-                for k in self.compensation_changes if k not in settings]
+        for k, v in self.compensation_changes.items():
+            why = ("unknown compensation setting" if k not in settings
+                   else compensation_problem(k, v))
+            if why:
+                out.append((f"compensation_changes.{k}", why))
         for k, v in self.perturb.items():
             why = fault_problem(k, v)
             if why:
@@ -254,13 +257,50 @@ def command_line(exp: Experiment) -> str:
 
 
 def _compensation_settings() -> set[str]:
-    """The settings ``compensation_changes`` may change: the compensator's own parameters."""
+    """The settings ``compensation_changes`` may change: the compensator's own parameters
+    (the vehicle's model is the controllers' knowledge, not a setting)."""
     import inspect
 
     from mpc.compensation.compensator import DelayUndersteerCompensator
 
     sig = inspect.signature(DelayUndersteerCompensator.__init__)
-    return set(sig.parameters) - {"self", "inner", "traj", "ts", "delta_max_rad", "w_max_radps"}
+    return set(sig.parameters) - {"self", "inner", "traj", "ts", "delta_max_rad", "w_max_radps",
+                                  "vehicle"}
+
+
+# A delay or time constant of the compensation beyond this is no actuator's (s).
+COMPENSATION_TIME_MAX_S = 5.0
+
+
+def compensation_problem(name: str, value: object) -> str | None:
+    """Why ``value`` cannot be the compensation setting ``name`` (a known one), or None:
+    the switches are true or false, the delays and time constants (s) in [0, 5] (the drive's
+    delay may be null: no drive model), ``tyres_known`` two scales (front, rear) in the
+    estimate's bounds."""
+    import inspect
+
+    from mpc.compensation.compensator import DelayUndersteerCompensator, StiffnessEstimator
+
+    default = inspect.signature(DelayUndersteerCompensator.__init__).parameters[name].default
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else f"{value!r} is not true or false"
+    if name == "tyres_known":
+        lo, hi = StiffnessEstimator.LIMITS
+        ok = (value is None or (isinstance(value, (list, tuple)) and len(value) == 2
+                                and all(_number(v) and lo <= v <= hi for v in value)))
+        return None if ok else (f"{value!r} is not two tyre scales (front, rear) in "
+                                f"[{lo:.3g}, {hi:g}]")
+    if value is None and name == "drive_delay_s":
+        return None
+    if not _number(value):
+        return f"{value!r} is not a number (a time in s)"
+    if not 0.0 <= value <= COMPENSATION_TIME_MAX_S:  # type: ignore[operator]
+        return f"{value!r} is outside [0, {COMPENSATION_TIME_MAX_S:g}] (a time in s)"
+    return None
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v
 
 
 def params_changes(params: MPCParams) -> dict[str, Any]:

@@ -313,6 +313,31 @@ def test_the_stiffness_estimate_learns_on_a_slalom(scales):
     np.testing.assert_allclose(est.scales, before, rtol=1e-6)
 
 
+def test_the_known_tyres_oracle_takes_over_at_the_first_sample():
+    """``tyres_known`` (a diagnostic, scripts/robustness.py) leaves the nominal model in place
+    until the estimate's first sample, as the estimate would have it, and is the known scales
+    exactly from then on: on a straight nothing is learnt, so nothing is known; the first
+    period of a slalom's steering is the first sample. Bad scales are refused."""
+    from mpc.compensation.compensator import StiffnessEstimator
+    from tests.oracles.compensation import line, one_period
+
+    est = StiffnessEstimator(SAV, 0.1, known=(0.6, 0.7))
+    v, vy, r, d_prev = 1.2, 0.0, 0.0, 0.0
+    for _ in range(10):  # a straight: no sample, the nominal model
+        est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0))
+    assert est.samples == 0 and tuple(est.scales) == (1.0, 1.0)
+    for k in range(1, 20):
+        d = 0.25 * np.sin(2.0 * np.pi * 0.1 * k / 2.0)
+        vy, r = one_period(SAV, vy, r, v, v, line(d_prev, d, 4), 0.1, 4, 0.6, 0.7)
+        est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=r, v_y_mps=vy))
+        d_prev = d
+        assert tuple(est.scales) == ((0.6, 0.7) if est.samples else (1.0, 1.0))
+    assert est.samples > 0
+    for bad in ((0.1, 1.0), (1.0,), 5.0):
+        with pytest.raises(ValueError, match="tyres_known"):
+            StiffnessEstimator(SAV, 0.1, known=bad)
+
+
 def test_the_stiffness_estimate_does_not_walk_on_a_noisy_straight():
     """On a straight with the sensors' noise of ``--perturb noise=1`` (10 mrad/s on the yaw
     rate, 10 mm/s on v_y, 2 mrad on the wheel angle), 60 s of periods carry no information on

@@ -147,6 +147,17 @@ def test_command_line_repeats_the_experiment(exp):
     ({"params": "fast"}, "params: unknown parameter set 'fast'"),
     ({"params_changes": {"horizont": 5}}, "params_changes.horizont: unknown parameter"),
     ({"compensation_changes": {"gain": 2}}, "compensation_changes.gain: unknown compensation"),
+    ({"compensation_changes": {"delay_s": -1}},
+     "compensation_changes.delay_s: -1 is outside [0, 5] (a time in s)"),
+    ({"compensation_changes": {"delay_s": "x"}}, "compensation_changes.delay_s: 'x' is not a"),
+    ({"compensation_changes": {"estimate_delay": 1}},
+     "compensation_changes.estimate_delay: 1 is not true or false"),
+    ({"compensation_changes": {"tyres_known": 5}},
+     "compensation_changes.tyres_known: 5 is not two tyre scales"),
+    ({"compensation_changes": {"tyres_known": [1.4, 9]}},
+     "compensation_changes.tyres_known: [1.4, 9] is not two tyre scales"),
+    ({"compensation_changes": {"vehicle": 1}},
+     "compensation_changes.vehicle: unknown compensation"),
     ({"compensation": "yes"}, "compensation: 'yes' is not true or false"),
     ({"scenario": "moon"}, "scenario: unknown scenario 'moon'"),
     ({"reference_options": {"speed": 1.0}}, "reference_options: a built-in scenario takes none"),
@@ -188,3 +199,31 @@ def test_the_command_line_the_campaign_and_the_record_refuse_alike(tmp_path, cap
                      reference_options={option: int(value) if option == "laps" else value})
     with pytest.raises(InputError, match=f"reference_options.{option}: {why}"):
         exp.check()
+
+
+def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
+    """scripts/robustness.py runs a missed cell again with an oracle in the estimate's place:
+    the true tyre scales from the first sample on (a mass: the scales the run ends with), or
+    the delay known from the start (the nominal delays plus the extra one). Each is a
+    compensation change that an Experiment accepts, so a renamed setting fails here and not
+    an hour into the campaign; friction has no oracle."""
+    import importlib.util
+
+    from mpc.vehicle import SAV_ACTUATORS
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "robustness.py"
+    spec = importlib.util.spec_from_file_location("robustness_script", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    run = {"estimates": {"stiffness_front": 0.74, "stiffness_rear": 0.79}}
+    tyre, _ = mod.Oracles.changes("tyre_stiffness=0.6", run)
+    assert tyre == {"tyres_known": [0.6, 0.6]}
+    mass, _ = mod.Oracles.changes("mass=1.3", run)
+    assert mass == {"tyres_known": [0.74, 0.79]}
+    delay, _ = mod.Oracles.changes("delay_s=0.3", run)
+    assert delay["estimate_delay"] is False
+    assert delay["steer_delay_s"] == pytest.approx(SAV_ACTUATORS.steer_delay_s + 0.3)
+    assert mod.Oracles.changes("friction=0.5", run) is None
+    assert mod.Oracles.changes("mass=1.3", {}) is None
+    for ch in (tyre, mass, delay):
+        assert Experiment(scenario="paper", compensation_changes=ch).problems() == []

@@ -192,8 +192,22 @@ class StiffnessEstimator:
     def __init__(self, vehicle: VehicleParams, ts: float, enabled: bool = True,
                  forget: float = 0.995, prior_var: float = 0.2, vy_weight: float = 10.0,
                  noise_radps: float = 0.01, state_gain: float = 0.3, r_min_radps: float = 0.1,
-                 dd_min_rad: float = 0.01, r_ref_min_radps: float = 0.03) -> None:
+                 dd_min_rad: float = 0.01, r_ref_min_radps: float = 0.03,
+                 known: tuple[float, float] | None = None) -> None:
         self.vehicle, self.ts, self.enabled = vehicle, ts, enabled
+        if known is not None:
+            lo, hi = self.LIMITS
+            try:
+                known = tuple(float(k) for k in known)  # type: ignore[assignment]
+            except (TypeError, ValueError):
+                known = ()  # type: ignore[assignment]
+            if len(known) != 2 or not all(lo <= k <= hi for k in known):
+                raise ValueError(f"tyres_known must be two scales (front, rear) in "
+                                 f"[{lo:.3g}, {hi:g}]")
+        # An oracle for diagnostics: the car's true scales, put in place of the estimate the
+        # first period the estimate learns (before it, the nominal model, as the estimate has
+        # it). What is left of a run's error is set before the car's first answer.
+        self.known = known
         self.state_gain, self.r_min, self.dd_min = state_gain, r_min_radps, dd_min_rad
         self.r_ref_min = r_ref_min_radps
         self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
@@ -209,6 +223,12 @@ class StiffnessEstimator:
         self._cov = np.eye(2) * self.prior_var
         self._last: tuple[float, float, float, float] | None = None
         self.samples = 0
+
+    def _learnt(self) -> None:
+        """A period the estimate learnt from (the oracle's scales from then on, if known)."""
+        self.samples += 1
+        if self.known is not None:
+            self.scales[:] = self.known
 
     @property
     def theta(self) -> float:
@@ -248,7 +268,7 @@ class StiffnessEstimator:
             if compensation_compiled.steady_update(
                     vy, r, v, d, self.scales, self._cov, self.forget, self.noise2,
                     self.vy_weight, self.prior_var, *self.LIMITS, STEADY_ITERATIONS, self._P):
-                self.samples += 1
+                self._learnt()
         if last is None or min(v, last[2]) < v_lo:
             self._last = (vy, r, v, d)
             return
@@ -273,7 +293,7 @@ class StiffnessEstimator:
                 vy0, r0, v0, vy, r, v, path, self.ts, ESTIMATE_STEPS, self.scales, self._cov,
                 self.forget, self.noise2, self.vy_weight, self.prior_var, *self.LIMITS,
                 self._P):
-            self.samples += 1
+            self._learnt()
         # The next period starts from the model's state, with the updated scales, corrected
         # toward the measurement by ``state_gain`` (a fixed-gain observer): the sensors' noise
         # does not enter the next regression's initial state in full.
@@ -375,6 +395,10 @@ class DelayUndersteerCompensator:
     course's lag behind the steering to it (identified tyres only). ``steer_delay_s`` and
     ``servo_tau_s`` are the steering servo's input delay and slow time constant (VEHICLE.md),
     through which the predicted wheel angle follows the set points sent.
+    ``tyres_known`` (front, rear) is an oracle for diagnostics, never the controllers' own
+    knowledge: the plant's true tyre scales take the estimate's place from the first period
+    it learns from, so what a run still misses is set before the car's first answer to the
+    steering (scripts/robustness.py).
     """
 
     def __init__(
@@ -394,6 +418,7 @@ class DelayUndersteerCompensator:
         drive_tau_s: float = SAV_ACTUATORS.drive_tau_s,
         estimate_understeer: bool = False,
         estimate_delay: bool = False,
+        tyres_known: tuple[float, float] | None = None,
     ) -> None:
         if min(delay_s, steer_delay_s, servo_tau_s) < 0.0:
             raise ValueError("delays and time constants must be >= 0")
@@ -425,8 +450,12 @@ class DelayUndersteerCompensator:
         self.steer_delay_s = float(steer_delay_s)
         self.servo_tau_s = float(servo_tau_s)
         self.tyre_lag = tyre_lag and understeer
+        if tyres_known is not None and not (estimate_understeer and understeer):
+            raise ValueError("tyres_known needs estimate_understeer: the oracle takes the "
+                             "estimate's place from its first sample")
         self.estimator = StiffnessEstimator(vehicle, ts,
-                                            enabled=estimate_understeer and understeer)
+                                            enabled=estimate_understeer and understeer,
+                                            known=tyres_known)
         # The servo's input over its memory and the last period, on the tyre estimator's
         # half-step grid, and its two poles (VEHICLE.md's second order: 6.4 and 64.7 ms).
         self._servo_grid = np.empty(
