@@ -350,14 +350,18 @@ def tables(rows: list[dict], refs: list[str], res: dict) -> str:
         kinds = {"out of steering": 0, "friction circle": 0, "the nominal run chatters too": 0,
                  "set before the car's first answer": 0, "more than the delay's estimate": 0,
                  "the estimate": 0}
+        disproved = 0
         for r in missed:
             kind = next((k for k in kinds if r["why"].startswith(k)), None)
-            if kind:
+            if kind and r["better"]:
+                disproved += 1  # another controller meets its own goals: no limit holds
+            elif kind:
                 kinds[kind] += 1
         told = [f"{k} {v}" for k, v in kinds.items() if v]
-        rest = len(missed) - sum(kinds.values())
+        rest = len(missed) - sum(kinds.values()) - disproved
         lines += ["", f"Of the {len(missed)}: " + ", ".join(told)
-                  + (f", unexplained {rest}" if rest else "") + "."]
+                  + (f", where another controller meets its own goals {disproved}"
+                     if disproved else "") + (f", unexplained {rest}" if rest else "") + "."]
     return "\n".join(lines)
 
 

@@ -65,29 +65,38 @@ def test_delay_prediction_uses_the_commands_sent(arc):
     assert seen.x_m == pytest.approx(0.2, abs=2e-3)
 
 
-def test_predicted_wheel_angle_follows_the_servo(arc):
-    """The wheel follows the set point sent, 0.184 s late, through a 65 ms first-order lag.
+@pytest.mark.parametrize("horizon", [0.2, 0.3])
+def test_predicted_wheel_angle_follows_the_servo(arc, horizon):
+    """The wheel follows the set point sent, 0.184 s late, through the servo's second-order
+    response (VEHICLE.md: w_n 49.06 rad/s, zeta 1.744, poles at 6.4 and 64.7 ms), which the
+    prediction models as its slow pole behind the fast pole's 6.4 ms of more delay.
 
     One command of w = 1 rad/s at t = 0 ramps the set point from 0 to 0.1 rad over [0, 0.1] s.
-    Predicted at t = 0.1 over 0.3 s, the wheel angle at t = 0.4 s is the lag's closed-form
-    response to that ramp delayed by 0.184 s, starting from the measured 0 rad.
+    Predicted at t = 0.1 over ``horizon``, the wheel angle is within 1e-4 rad of the exact
+    second-order response (scipy's lsim, on a 10 us grid), where the slow pole alone was 4.2
+    and 0.8 mrad off at 0.3 and 0.4 s (it ran ahead of the wheel by the fast pole's lag). The
+    bound: the two-pole response against the lag-plus-delay one, 6e-5 rad at most over the
+    ramp and after it, and RK4's 25 ms steps across the input's kinks, about 1e-5.
     """
+    from scipy import signal
+
+    from mpc.vehicle import SAV_ACTUATORS as A
+
     spy = Spy(Command(0.0, 1.0))
-    tau, delay = 0.065, 0.184
-    comp = DelayUndersteerCompensator(spy, arc, delay_s=0.3, understeer=False,
-                                      steer_delay_s=delay, servo_tau_s=tau)
+    delay = 0.184
+    comp = DelayUndersteerCompensator(spy, arc, delay_s=horizon, understeer=False,
+                                      steer_delay_s=delay, servo_tau_s=A.servo_tau_s)
     st = State(0.0, 0.0, 0.0, 1.0, 0.0)
     comp.step(0.0, st)
     spy.cmd = Command(0.0, 0.0)
     comp.step(0.1, st)
-    t0, t1, t = delay, delay + 0.1, 0.4  # the ramp reaches the servo over [t0, t1]
-    k = 1.0
-    # Ramp response of y' = (u - y)/tau from y(t0) = 0 (the wheel is still at 0 until t0, as
-    # measured at t = 0.1 < t0), then the decay toward the held 0.1 rad after t1.
-    y1 = k * ((t1 - t0) - tau * (1.0 - np.exp(-(t1 - t0) / tau)))
-    expected = 0.1 + (y1 - 0.1) * np.exp(-(t - t1) / tau)
-    # RK4 in 25 ms steps across the input's two kinks (not on the step grid): 1e-4 rad, 0.1 %.
-    assert spy.seen[-1].delta_rad == pytest.approx(expected, abs=1e-4)
+    t = np.linspace(0.0, 0.6, 60001)
+    u = 0.1 * np.clip((t - delay) / 0.1, 0.0, 1.0)  # the set point, as the servo receives it
+    wn, zeta = A.servo_wn_radps, A.servo_zeta
+    _, y, _ = signal.lsim(signal.TransferFunction([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn]),
+                          u, t)
+    exact = float(np.interp(0.1 + horizon, t, y))
+    assert spy.seen[-1].delta_rad == pytest.approx(exact, abs=1e-4)
 
 
 def _steady_turn(radius: float, speed: float):

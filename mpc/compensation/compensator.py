@@ -10,8 +10,9 @@ the inner controller's command is right when it takes effect:
   seconds later. During that time the car moves under commands already sent, and those are
   known. The wrapper predicts the measured state over ``D(v)`` with them:
   - the wheel angle follows the steering set points already sent, after the servo's input
-    delay (0.184 s, or the delay estimated below), through its slow pole (time constant 65 ms;
-    the fast pole, 6 ms, is neglected);
+    delay (0.184 s, or the delay estimated below), through its slow pole (time constant 65 ms)
+    behind its fast pole's 6.4 ms as that much more delay (within 6e-5 rad of the two poles'
+    response to a 1 rad/s ramp; the slow pole alone ran up to 4 mrad ahead of the wheel);
   - the speed follows the drive's own model (:class:`DriveModel`): the accelerations sent
     integrate into a speed set point, which reaches the wheels 0.134 s later through the speed
     loop's 0.19 s lag; the speed is exact at every RK4 stage (piecewise, not integrated);
@@ -572,9 +573,12 @@ class DelayUndersteerCompensator:
         # The servo's input and the speed on RK4's half-step grid, t + i h / 2, i = 0..2n.
         n_grid = 2 * n + 1
         us, vs = np.empty(n_grid), np.empty(n_grid)
+        # The servo's fast pole (6.4 ms) as that much more delay: its lag behind a ramp, the
+        # slow pole's being the model's own (module docstring).
+        lead = self._servo_taus[0] if self.servo_tau_s > 0.0 else 0.0
         compensation_compiled.ramp_inputs(
             t, h, n_grid, np.array(self._hist, dtype=float).reshape(-1, 3),
-            self.delay_estimator.delay_s, self.ts, -self.delta_max, self.delta_max,
+            self.delay_estimator.delay_s + lead, self.ts, -self.delta_max, self.delta_max,
             float(self._sp or 0.0), us)
         if self.drive is not None:
             # The drive model's speed over the horizon, from the set points already sent, plus
