@@ -42,9 +42,9 @@ sooner; with a delay, the delay known from the start. A miss the oracle still mi
 more error than the online run, is put down to the car's first answer (the information the
 car gives) or, for a delay, to more than its estimate; one the oracle meets, to the
 estimate; where the oracle does worse than the estimate it bounds nothing, and the list says
-so. No limit is an excuse where another
-controller meets its own goals in the same cell. A noise study follows: the estimates and
-max e_y on `paper` at noise 1, 2 and 4, three seeds each.
+so. No limit is an excuse where another controller meets its own goals in the same cell (the
+count by kind leaves those out). A noise study follows: the estimates and max e_y on `paper`
+at noise 1, 2 and 4, three seeds each.
 """
 
 from __future__ import annotations
