@@ -279,17 +279,13 @@ def compensation_problem(name: str, value: object) -> str | None:
     estimate's bounds."""
     import inspect
 
-    from mpc.compensation.compensator import DelayUndersteerCompensator, StiffnessEstimator
+    from mpc.compensation.compensator import DelayUndersteerCompensator, tyres_known_problem
 
     default = inspect.signature(DelayUndersteerCompensator.__init__).parameters[name].default
     if isinstance(default, bool):
         return None if isinstance(value, bool) else f"{value!r} is not true or false"
     if name == "tyres_known":
-        lo, hi = StiffnessEstimator.LIMITS
-        ok = (value is None or (isinstance(value, (list, tuple)) and len(value) == 2
-                                and all(_number(v) and lo <= v <= hi for v in value)))
-        return None if ok else (f"{value!r} is not two tyre scales (front, rear) in "
-                                f"[{lo:.3g}, {hi:g}]")
+        return None if value is None else tyres_known_problem(value)
     if value is None and name == "drive_delay_s":
         return None
     if not _number(value):

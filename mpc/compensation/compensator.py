@@ -159,6 +159,18 @@ class DriveModel:
             self._t = t_s
 
 
+def tyres_known_problem(value: object) -> str | None:
+    """Why ``value`` cannot be the oracle's tyre scales (StiffnessEstimator's ``known``, the
+    compensation's ``tyres_known``), or None: two numbers (front, rear) within the estimate's
+    own bounds, :attr:`StiffnessEstimator.LIMITS`. The one rule the estimator and a recorded
+    experiment's check (testbed.experiment) both apply."""
+    lo, hi = StiffnessEstimator.LIMITS
+    ok = (isinstance(value, (list, tuple)) and len(value) == 2
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) and lo <= v <= hi
+                  for v in value))
+    return None if ok else f"{value!r} is not two tyre scales (front, rear) in [{lo:.3g}, {hi:g}]"
+
+
 class StiffnessEstimator:
     """Online estimate of the car's tyres as one scale per axle, (theta_f, theta_r) on the
     identified stiffness polynomials (the rear's also on the slip stiffness of the
@@ -197,14 +209,10 @@ class StiffnessEstimator:
                  known: tuple[float, float] | None = None) -> None:
         self.vehicle, self.ts, self.enabled = vehicle, ts, enabled
         if known is not None:
-            lo, hi = self.LIMITS
-            try:
-                known = tuple(float(k) for k in known)  # type: ignore[assignment]
-            except (TypeError, ValueError):
-                known = ()  # type: ignore[assignment]
-            if len(known) != 2 or not all(lo <= k <= hi for k in known):
-                raise ValueError(f"tyres_known must be two scales (front, rear) in "
-                                 f"[{lo:.3g}, {hi:g}]")
+            why = tyres_known_problem(known)
+            if why:
+                raise ValueError(f"tyres_known: {why}")
+            known = (float(known[0]), float(known[1]))
         # An oracle for diagnostics: the car's true scales, put in place of the estimate the
         # first period the estimate learns (before it, the nominal model, as the estimate has
         # it). What is left of a run's error is set before the car's first answer.
@@ -464,6 +472,9 @@ class DelayUndersteerCompensator:
         wn, zeta = SAV_ACTUATORS.servo_wn_radps, SAV_ACTUATORS.servo_zeta
         root = math.sqrt(zeta * zeta - 1.0)
         self._servo_taus = (1.0 / (wn * (zeta + root)), 1.0 / (wn * (zeta - root)))
+        # The prediction's servo: its slow pole behind the fast pole's 6.4 ms as that much more
+        # delay (its lag behind a ramp; module docstring), or no servo at all.
+        self._servo_lead_s = self._servo_taus[0] if self.servo_tau_s > 0.0 else 0.0
         self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay)
         # The drive's own model (set point, delay, lag), or with ``drive_delay_s=None`` the
         # prediction in which each acceleration acts ``horizon`` after it was sent.
@@ -573,13 +584,10 @@ class DelayUndersteerCompensator:
         # The servo's input and the speed on RK4's half-step grid, t + i h / 2, i = 0..2n.
         n_grid = 2 * n + 1
         us, vs = np.empty(n_grid), np.empty(n_grid)
-        # The servo's fast pole (6.4 ms) as that much more delay: its lag behind a ramp, the
-        # slow pole's being the model's own (module docstring).
-        lead = self._servo_taus[0] if self.servo_tau_s > 0.0 else 0.0
         compensation_compiled.ramp_inputs(
             t, h, n_grid, np.array(self._hist, dtype=float).reshape(-1, 3),
-            self.delay_estimator.delay_s + lead, self.ts, -self.delta_max, self.delta_max,
-            float(self._sp or 0.0), us)
+            self.delay_estimator.delay_s + self._servo_lead_s, self.ts, -self.delta_max,
+            self.delta_max, float(self._sp or 0.0), us)
         if self.drive is not None:
             # The drive model's speed over the horizon, from the set points already sent, plus
             # the measured speed's offset from the model (its disturbance estimate).
