@@ -453,6 +453,38 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
         assert est.beyond_range
 
 
+def test_the_delay_estimate_waits_for_the_wheel_with_the_least_delay_consistent():
+    """A set point ramping from a held turn, the servo 0.45 s slower than nominal: from the
+    fourth moving period on, while the wheel has not moved, every candidate at least as long
+    as the wait fits it exactly, and the estimate is the shortest of them. It rises with the
+    wait, never past the truth, and reads the truth within 2 ms once the wheel answers (the
+    candidates are 10 ms apart; the parabola through the least-error three refines them, on the
+    plateau's edge by up to one step: the 0.02 s band)."""
+    from mpc.compensation.compensator import DelayEstimator
+    from testbed.plant.lowlevel import ServoParams, SteeringServo
+    from tests.oracles.plant import servo_step
+
+    truth, start = 0.184 + 0.45, 0.0294  # a wheel held in a turn: rounding differs by candidate
+    servo = SteeringServo(ServoParams(49.06, 1.744, 0.184, 0.7, 3.0), 0.002, extra_delay_s=0.45)
+    servo.reset(start)
+    est = DelayEstimator(0.1, 0.184)
+    est.reset(start)
+    sp = start
+    for k in range(10):
+        est.record(0.1 * k, sp, 0.5)
+        for _ in range(50):
+            servo_step(servo, 0.5)
+        sp += 0.05
+        t = 0.1 * (k + 1)
+        est.update(t, servo.delta, 0.7)
+        if k + 1 < est.min_samples:
+            assert est.delay_s == 0.184
+        elif abs(servo.delta - start) < 1e-9:  # still: the wait is the least delay consistent
+            assert t <= est.delay_s <= t + 0.02 and est.delay_s < truth
+    assert servo.delta > start + 0.1
+    assert est.delay_s == pytest.approx(truth, abs=2e-3) and not est.beyond_range
+
+
 def test_the_single_track_kernels_are_the_oracles():
     """mpc.compensation.single_track's kernels against their readable twins
     (tests/oracles/compensation) on random states, tyres and inputs: the model's derivative (through

@@ -103,6 +103,10 @@ STEADY_ITERATIONS = 6
 SERVO_MEMORY_S = 0.4
 # How much longer than nominal the steering delay (and with it the drive's) may be estimated.
 DELAY_RANGE_S = 0.5
+# Two delay candidates whose accumulated squared errors (rad^2) differ by less than this fit
+# the measured wheel alike: (1 urad)^2, far below any sensor's noise and far above the sums'
+# rounding (1e-18 on a still wheel at 0.03 rad).
+DELAY_TIE_RAD2 = 1e-12
 # Step of the drive model's exact lag integration (s): its input is linear over each step.
 DRIVE_STEP_S = 0.005
 _NO_OUT = np.empty(0)  # drive_run without its (time, speed) record
@@ -325,16 +329,22 @@ class DelayEstimator:
     accumulates its squared error to the measured angle with forgetting (``forget`` per period;
     mpc.compensation.compensation_compiled.delay_update); the estimate is the least-error candidate,
     refined by a parabola through its neighbours, and stays the nominal delay until ``min_samples``
-    periods with the set point moving. When the least error is at the longest candidate the
-    delay is at or beyond the range this estimator was built for, and ``beyond_range`` says so
-    (the run's summary reports it). The servo's rate and angle limits are left out, so a
-    rate-limited stretch biases it a little. An extra latency on the command link delays the
-    drive as much, so the compensation adds the same to both.
+    periods with the set point moving. Before the wheel answers, every candidate longer than
+    the wait fits the still wheel alike (their errors tie within ``DELAY_TIE_RAD2``), and the
+    estimate is the shortest of them: the least delay consistent with the wait. Four moving
+    periods adopt it as the wheel is about to move; six (the value before) came a period or
+    two after the answer, when the commands sent for the short delay had piled up (0.3 s more
+    delay on `gipsa-track`: 19.9 against 4.4 cm; docs/tuning.md, section 9). When the least
+    error is at the longest candidate the delay is at or beyond the range this estimator was
+    built for, and ``beyond_range`` says so (the run's summary reports it). The servo's rate
+    and angle limits are left out, so a rate-limited stretch biases it a little. An extra
+    latency on the command link delays the drive as much, so the compensation adds the same to
+    both.
     """
 
     def __init__(self, ts: float, nominal_s: float, wn: float = SAV_ACTUATORS.servo_wn_radps,
                  zeta: float = SAV_ACTUATORS.servo_zeta, enabled: bool = True,
-                 step: float = 0.01, forget: float = 0.98, min_samples: int = 6,
+                 step: float = 0.01, forget: float = 0.98, min_samples: int = 4,
                  memory_s: float = 0.6, range_s: float = DELAY_RANGE_S) -> None:
         self.ts, self.nominal, self.enabled = ts, nominal_s, enabled
         self.forget, self.min_samples, self.step = forget, min_samples, step
@@ -386,7 +396,9 @@ class DelayEstimator:
         self.samples += 1
         if self.samples < self.min_samples:
             return
-        k = int(np.argmin(self._err))
+        # Candidates the wheel cannot tell apart (it has not moved yet where they differ) tie
+        # to the arithmetic's noise: the shortest of them, the least delay consistent.
+        k = int(np.flatnonzero(self._err <= float(np.min(self._err)) + DELAY_TIE_RAD2)[0])
         est = self.candidates[k]
         if 0 < k < len(self._err) - 1:
             e0, e1, e2 = (float(e) for e in self._err[k - 1 : k + 2])
