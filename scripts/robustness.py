@@ -38,13 +38,17 @@ again with an oracle in the estimate's place (``DIR/oracles.json`` keeps them): 
 wrong car, the plant's true tyre scales (for a mass, the scales the estimate ends the run
 with) from the estimate's first sample on (the compensation's ``tyres_known``), so what is
 left was set before the car's first answer to the steering, which no estimate can know
-sooner; with a delay, the delay known from the start. A miss the oracle still misses, with no
-more error than the online run, is put down to the car's first answer (the information the
-car gives) or, for a delay, to more than its estimate; one the oracle meets, to the
-estimate; where the oracle does worse than the estimate it bounds nothing, and the list says
-so. No limit is an excuse where another controller meets its own goals in the same cell (the
-count by kind leaves those out). A noise study follows: the estimates and max e_y on `paper`
-at noise 1, 2 and 4, three seeds each.
+sooner; with a delay, the delay known from the start. Where the tyres' oracle misses the goal
+it runs once more with the same scales from the first step (``tyres_known_from_start``). A
+miss the oracle still misses, with no more error than the online run, is put down to the
+car's first answer (the information the car gives: the oracle from the start meets the goal),
+to the car known (it misses even so: the controller knowing the car), or, for a delay, to
+more than its estimate; one the oracle meets, to the estimate; where the oracle does worse
+than the estimate it bounds nothing, and the list says so, unless from the start it does
+worse too: then to the model (its structure, with the car's own scales, fails where the
+estimate's scales absorb part of it). No limit is an excuse where another controller meets
+its own goals in the same cell (the count by kind leaves those out). A noise study follows:
+the estimates and max e_y on `paper` at noise 1, 2 and 4, three seeds each.
 """
 
 from __future__ import annotations
@@ -285,15 +289,36 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
                 # held to the same goal.
                 known_m = oracles.max_e_y_m(cell["experiment"], ch[0])
                 oracle = {"e_y_cm": 100 * known_m, "meets": known_m <= yardstick}
+                # The tyres' oracle again from the first step, where the first does not meet
+                # the goal: is what is left for want of knowing them before the car answers?
+                start_m = (oracles.max_e_y_m(cell["experiment"],
+                                             {**ch[0], "tyres_known_from_start": True})
+                           if "tyres_known" in ch[0] and known_m > yardstick else None)
+                start = ("" if start_m is None else
+                         f"; known from the start, {100 * start_m:.2f} cm")
+                if start_m is not None:
+                    oracle["from_start_e_y_cm"] = 100 * start_m
                 if known_m > max(ey(c), yardstick):
-                    # Knowing more did worse: the oracle bounds nothing here.
-                    why = ""
-                    misses.append(f"with {ch[1]}, {100 * known_m:.2f} cm: more, so no bound")
+                    # Knowing more did worse: the oracle bounds nothing here, unless known
+                    # from the start it does worse too: then the model, with the car's own
+                    # scales, is what fails (its structure, not what it knows).
+                    if start_m is not None and start_m > max(ey(c), yardstick):
+                        why = (f"the model: with {ch[1]}, {100 * known_m:.2f} cm{start}, "
+                               "more than with its own estimate")
+                    else:
+                        why = ""
+                        misses.append(f"with {ch[1]}, {100 * known_m:.2f} cm{start}: more, "
+                                      "so no bound")
+                elif known_m > yardstick and pert.startswith("delay"):
+                    why = (f"more than the delay's estimate: with {ch[1]}, "
+                           f"{100 * known_m:.2f} cm")
+                elif known_m > yardstick and start_m is not None and start_m > yardstick:
+                    # Known from the first step it still misses: not the knowledge's.
+                    why = (f"the car known: with {ch[1]}, {100 * known_m:.2f} cm{start}, "
+                           "still beyond the goal")
                 elif known_m > yardstick:
                     why = (f"set before the car's first answer: with {ch[1]}, "
-                           f"{100 * known_m:.2f} cm" if not pert.startswith("delay")
-                           else f"more than the delay's estimate: with {ch[1]}, "
-                                f"{100 * known_m:.2f} cm")
+                           f"{100 * known_m:.2f} cm{start}, which meets the goal")
                 else:
                     why = (f"the estimate: with {ch[1]}, {100 * known_m:.2f} cm meets the "
                            "goal")
@@ -349,7 +374,7 @@ def tables(rows: list[dict], refs: list[str], res: dict) -> str:
     else:
         kinds = {"out of steering": 0, "friction circle": 0, "the nominal run chatters too": 0,
                  "set before the car's first answer": 0, "more than the delay's estimate": 0,
-                 "the estimate": 0}
+                 "the estimate": 0, "the car known": 0, "the model": 0}
         disproved = 0
         for r in missed:
             kind = next((k for k in kinds if r["why"].startswith(k)), None)

@@ -115,6 +115,10 @@ class Experiment:
                    else compensation_problem(k, v))
             if why:
                 out.append((f"compensation_changes.{k}", why))
+        if (self.compensation_changes.get("tyres_known_from_start") is True
+                and self.compensation_changes.get("tyres_known") is None):
+            out.append(("compensation_changes.tyres_known_from_start",
+                        "needs tyres_known (the scales it knows from the start)"))
         for k, v in self.perturb.items():
             why = fault_problem(k, v)
             if why:

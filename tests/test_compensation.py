@@ -347,6 +347,29 @@ def test_the_known_tyres_oracle_takes_over_at_the_first_sample():
             StiffnessEstimator(SAV, 0.1, known=bad)
 
 
+def test_the_known_tyres_oracle_from_the_start_is_the_model_from_the_first_step():
+    """``tyres_known_from_start``: the known scales before any sample, on the straight that
+    teaches nothing, and after the samples; without ``tyres_known`` it is refused."""
+    from mpc.compensation.compensator import StiffnessEstimator
+    from tests.oracles.compensation import line, one_period
+
+    est = StiffnessEstimator(SAV, 0.1, known=(0.6, 0.7), known_from_start=True)
+    assert tuple(est.scales) == (0.6, 0.7)
+    v, vy, r, d_prev = 1.2, 0.0, 0.0, 0.0
+    for _ in range(10):
+        est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0))
+    assert est.samples == 0 and tuple(est.scales) == (0.6, 0.7)
+    for k in range(1, 20):
+        d = 0.25 * np.sin(2.0 * np.pi * 0.1 * k / 2.0)
+        vy, r = one_period(SAV, vy, r, v, v, line(d_prev, d, 4), 0.1, 4, 0.6, 0.7)
+        est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=r, v_y_mps=vy))
+        d_prev = d
+        assert tuple(est.scales) == (0.6, 0.7)
+    assert est.samples > 0
+    with pytest.raises(ValueError, match="tyres_known_from_start needs tyres_known"):
+        StiffnessEstimator(SAV, 0.1, known_from_start=True)
+
+
 def test_the_stiffness_estimate_does_not_walk_on_a_noisy_straight():
     """On a straight with the sensors' noise of ``--perturb noise=1`` (10 mrad/s on the yaw
     rate, 10 mm/s on v_y, 2 mrad on the wheel angle), 60 s of periods carry no information on

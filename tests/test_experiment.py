@@ -156,6 +156,10 @@ def test_command_line_repeats_the_experiment(exp):
      "compensation_changes.tyres_known: 5 is not two tyre scales"),
     ({"compensation_changes": {"tyres_known": [1.4, 9]}},
      "compensation_changes.tyres_known: [1.4, 9] is not two tyre scales"),
+    ({"compensation_changes": {"tyres_known_from_start": True}},
+     "compensation_changes.tyres_known_from_start: needs tyres_known"),
+    ({"compensation_changes": {"tyres_known": [0.6, 0.6], "tyres_known_from_start": "yes"}},
+     "compensation_changes.tyres_known_from_start: 'yes' is not true or false"),
     ({"compensation_changes": {"vehicle": 1}},
      "compensation_changes.vehicle: unknown compensation"),
     ({"compensation": "yes"}, "compensation: 'yes' is not true or false"),
@@ -225,5 +229,5 @@ def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
     assert delay["steer_delay_s"] == pytest.approx(SAV_ACTUATORS.steer_delay_s + 0.3)
     assert mod.Oracles.changes("friction=0.5", run) is None
     assert mod.Oracles.changes("mass=1.3", {}) is None
-    for ch in (tyre, mass, delay):
+    for ch in (tyre, mass, delay, {**tyre, "tyres_known_from_start": True}):
         assert Experiment(scenario="paper", compensation_changes=ch).problems() == []

@@ -210,7 +210,8 @@ class StiffnessEstimator:
                  forget: float = 0.995, prior_var: float = 0.2, vy_weight: float = 10.0,
                  noise_radps: float = 0.01, state_gain: float = 0.3, r_min_radps: float = 0.1,
                  dd_min_rad: float = 0.01, r_ref_min_radps: float = 0.03,
-                 known: tuple[float, float] | None = None) -> None:
+                 known: tuple[float, float] | None = None,
+                 known_from_start: bool = False) -> None:
         self.vehicle, self.ts, self.enabled = vehicle, ts, enabled
         if known is not None:
             why = tyres_known_problem(known)
@@ -219,8 +220,12 @@ class StiffnessEstimator:
             known = (float(known[0]), float(known[1]))
         # An oracle for diagnostics: the car's true scales, put in place of the estimate the
         # first period the estimate learns (before it, the nominal model, as the estimate has
-        # it). What is left of a run's error is set before the car's first answer.
-        self.known = known
+        # it). What is left of a run's error is set before the car's first answer. From the
+        # start, they are the model's from the first step: what is left then is not the
+        # knowledge's.
+        if known_from_start and known is None:
+            raise ValueError("tyres_known_from_start needs tyres_known")
+        self.known, self.known_from_start = known, known_from_start
         self.state_gain, self.r_min, self.dd_min = state_gain, r_min_radps, dd_min_rad
         self.r_ref_min = r_ref_min_radps
         self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
@@ -233,6 +238,8 @@ class StiffnessEstimator:
 
     def reset(self) -> None:
         self.scales = np.ones(2)  # (theta_f, theta_r)
+        if self.known is not None and self.known_from_start:
+            self.scales[:] = self.known
         self._cov = np.eye(2) * self.prior_var
         self._last: tuple[float, float, float, float] | None = None
         self.samples = 0
@@ -419,7 +426,8 @@ class DelayUndersteerCompensator:
     ``tyres_known`` (front, rear) is an oracle for diagnostics, never the controllers' own
     knowledge: the plant's true tyre scales take the estimate's place from the first period
     it learns from, so what a run still misses is set before the car's first answer to the
-    steering (scripts/robustness.py).
+    steering (scripts/robustness.py); with ``tyres_known_from_start`` from the first step,
+    so what a run still misses then is not for want of knowing the tyres.
     """
 
     def __init__(
@@ -440,6 +448,7 @@ class DelayUndersteerCompensator:
         estimate_understeer: bool = False,
         estimate_delay: bool = False,
         tyres_known: tuple[float, float] | None = None,
+        tyres_known_from_start: bool = False,
     ) -> None:
         if min(delay_s, steer_delay_s, servo_tau_s) < 0.0:
             raise ValueError("delays and time constants must be >= 0")
@@ -476,7 +485,8 @@ class DelayUndersteerCompensator:
                              "estimate's place from its first sample")
         self.estimator = StiffnessEstimator(vehicle, ts,
                                             enabled=estimate_understeer and understeer,
-                                            known=tyres_known)
+                                            known=tyres_known,
+                                            known_from_start=tyres_known_from_start)
         # The servo's input over its memory and the last period, on the tyre estimator's
         # half-step grid, and its two poles (VEHICLE.md's second order: 6.4 and 64.7 ms).
         self._servo_grid = np.empty(
