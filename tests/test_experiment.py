@@ -211,14 +211,9 @@ def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
     the delay known from the start (the nominal delays plus the extra one). Each is a
     compensation change that an Experiment accepts, so a renamed setting fails here and not
     an hour into the campaign; friction has no oracle."""
-    import importlib.util
-
     from mpc.vehicle import SAV_ACTUATORS
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "robustness.py"
-    spec = importlib.util.spec_from_file_location("robustness_script", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _robustness_script()
     run = {"estimates": {"stiffness_front": 0.74, "stiffness_rear": 0.79}}
     tyre, _ = mod.Oracles.changes("tyre_stiffness=0.6", run)
     assert tyre == {"tyres_known": [0.6, 0.6]}
@@ -231,3 +226,55 @@ def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
     assert mod.Oracles.changes("mass=1.3", {}) is None
     for ch in (tyre, mass, delay, {**tyre, "tyres_known_from_start": True}):
         assert Experiment(scenario="paper", compensation_changes=ch).problems() == []
+
+
+def _robustness_script():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "robustness.py"
+    spec = importlib.util.spec_from_file_location("robustness_script", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("first_cm, start_cm, kind", [
+    (0.7, 0.3, "set before the car's first answer"),  # the start meets the 0.5 cm goal
+    (0.7, 0.6, "the car known"),                       # known from the first step, still over
+    (0.9, 0.9, "the model"),                           # both worse than the online 0.8 cm
+    (0.9, 0.4, ""),                                    # worse, but not from the start: no bound
+    (0.4, None, "the estimate"),                       # the first oracle meets: no second run
+])
+def test_the_campaign_tells_a_miss_by_its_oracles(monkeypatch, first_cm, start_cm, kind):
+    """How scripts/robustness.py reads an LPV miss with tyres x0.6 (goal 2.5 x a 0.2 cm
+    nominal: 0.5 cm; online 0.8 cm, every other controller missing as well) from its two
+    oracles, the tyres known from the first sample on and from the start (the second run
+    only where the first misses the goal). The oracles' runs and the reference's demands are
+    stood in for: this is the reading, not the physics."""
+    mod = _robustness_script()
+    monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
+
+    def rec(cm):
+        return {"status": "completed", "lateral_error_m": {"max": cm / 100},
+                "command_smoothness": {"w_change_rms_max_radps": 0.1,
+                                       "a_change_rms_max_mps2": 0.01}}
+
+    names = ("lpv", "nmpc", "lqr", "pure-pursuit")
+    res = {("r", "nominal"): {"controllers": {n: rec(0.2) for n in names},
+                              "experiment": {"scenario": "r"}},
+           ("r", "tyre_stiffness=0.6"): {"controllers": {n: rec(0.8) for n in names},
+                                         "experiment": {"scenario": "r"}}}
+    runs = []
+
+    class Fake(mod.Oracles):
+        def max_e_y_m(self, exp, changes):
+            runs.append(changes)
+            return (start_cm if changes.get("tyres_known_from_start") else first_cm) / 100
+
+    rows, _ = mod.evaluate(res, Fake(None))
+    row = next(r for r in rows if r["controller"] == "lpv")
+    assert row["misses"] and row["why"].startswith(kind) if kind else not row["why"]
+    assert len(runs) == (1 if start_cm is None else 2)
+    assert runs[0] == {"tyres_known": [0.6, 0.6]}
+    if not kind:
+        assert "so no bound" in row["misses"][-1]
