@@ -281,14 +281,12 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
                 elif nominal_chatters and len(misses) == 1:
                     why = "the nominal run chatters too"
             yardstick = limit_m(goal if goal is not None else "minor", ey(n))
-            oracle = None
             if (name == "lpv" and not why and goal is not None
                     and any(m.endswith("× nominal") for m in misses)
                     and (ch := Oracles.changes(pert, c)) is not None):
                 # Which part of the e_y miss an estimate could have removed: the oracle's run,
                 # held to the same goal.
                 known_m = oracles.max_e_y_m(cell["experiment"], ch[0])
-                oracle = {"e_y_cm": 100 * known_m, "meets": known_m <= yardstick}
                 # The tyres' oracle again from the first step, where the first does not meet
                 # the goal: is what is left for want of knowing them before the car answers?
                 start_m = (oracles.max_e_y_m(cell["experiment"],
@@ -296,8 +294,6 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
                            if "tyres_known" in ch[0] and known_m > yardstick else None)
                 start = ("" if start_m is None else
                          f"; known from the start, {100 * start_m:.2f} cm")
-                if start_m is not None:
-                    oracle["from_start_e_y_cm"] = 100 * start_m
                 if known_m > max(ey(c), yardstick):
                     # Knowing more did worse: the oracle bounds nothing here, unless known
                     # from the start it does worse too: then the model, with the car's own
@@ -328,8 +324,7 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
             out.append({"reference": ref, "perturbation": pert, "controller": name,
                         "ratio": ratio, "e_y_cm": 100 * ey(c), "nominal_cm": 100 * ey(n),
                         "of_goal": ey(c) / yardstick, "status": c["status"],
-                        "misses": misses, "why": why, "better": better,
-                        "oracle": oracle})
+                        "misses": misses, "why": why, "better": better})
     return out, refs
 
 

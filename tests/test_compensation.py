@@ -322,50 +322,34 @@ def test_the_stiffness_estimate_learns_on_a_slalom(scales):
     np.testing.assert_allclose(est.scales, before, rtol=1e-6)
 
 
-def test_the_known_tyres_oracle_takes_over_at_the_first_sample():
+@pytest.mark.parametrize("from_start", [False, True])
+def test_the_known_tyres_oracle_takes_over_at_the_first_sample_or_the_start(from_start):
     """``tyres_known`` (a diagnostic, scripts/robustness.py) leaves the nominal model in place
     until the estimate's first sample, as the estimate would have it, and is the known scales
     exactly from then on: on a straight nothing is learnt, so nothing is known; the first
-    period of a slalom's steering is the first sample. Bad scales are refused."""
+    period of a slalom's steering is the first sample. With ``tyres_known_from_start`` the
+    known scales hold from the first step, on the straight too. Bad scales are refused, and
+    so is the start without the scales."""
     from mpc.compensation.compensator import StiffnessEstimator
     from tests.oracles.compensation import line, one_period
 
-    est = StiffnessEstimator(SAV, 0.1, known=(0.6, 0.7))
+    est = StiffnessEstimator(SAV, 0.1, known=(0.6, 0.7), known_from_start=from_start)
+    before = (0.6, 0.7) if from_start else (1.0, 1.0)
+    assert tuple(est.scales) == before
     v, vy, r, d_prev = 1.2, 0.0, 0.0, 0.0
-    for _ in range(10):  # a straight: no sample, the nominal model
+    for _ in range(10):  # a straight: no sample
         est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0))
-    assert est.samples == 0 and tuple(est.scales) == (1.0, 1.0)
+    assert est.samples == 0 and tuple(est.scales) == before
     for k in range(1, 20):
         d = 0.25 * np.sin(2.0 * np.pi * 0.1 * k / 2.0)
         vy, r = one_period(SAV, vy, r, v, v, line(d_prev, d, 4), 0.1, 4, 0.6, 0.7)
         est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=r, v_y_mps=vy))
         d_prev = d
-        assert tuple(est.scales) == ((0.6, 0.7) if est.samples else (1.0, 1.0))
+        assert tuple(est.scales) == ((0.6, 0.7) if est.samples else before)
     assert est.samples > 0
     for bad in ((0.1, 1.0), (1.0,), 5.0):
         with pytest.raises(ValueError, match="tyres_known"):
-            StiffnessEstimator(SAV, 0.1, known=bad)
-
-
-def test_the_known_tyres_oracle_from_the_start_is_the_model_from_the_first_step():
-    """``tyres_known_from_start``: the known scales before any sample, on the straight that
-    teaches nothing, and after the samples; without ``tyres_known`` it is refused."""
-    from mpc.compensation.compensator import StiffnessEstimator
-    from tests.oracles.compensation import line, one_period
-
-    est = StiffnessEstimator(SAV, 0.1, known=(0.6, 0.7), known_from_start=True)
-    assert tuple(est.scales) == (0.6, 0.7)
-    v, vy, r, d_prev = 1.2, 0.0, 0.0, 0.0
-    for _ in range(10):
-        est.update(State(0.0, 0.0, 0.0, v, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0))
-    assert est.samples == 0 and tuple(est.scales) == (0.6, 0.7)
-    for k in range(1, 20):
-        d = 0.25 * np.sin(2.0 * np.pi * 0.1 * k / 2.0)
-        vy, r = one_period(SAV, vy, r, v, v, line(d_prev, d, 4), 0.1, 4, 0.6, 0.7)
-        est.update(State(0.0, 0.0, 0.0, v, float(d), yaw_rate_radps=r, v_y_mps=vy))
-        d_prev = d
-        assert tuple(est.scales) == (0.6, 0.7)
-    assert est.samples > 0
+            StiffnessEstimator(SAV, 0.1, known=bad, known_from_start=from_start)
     with pytest.raises(ValueError, match="tyres_known_from_start needs tyres_known"):
         StiffnessEstimator(SAV, 0.1, known_from_start=True)
 
