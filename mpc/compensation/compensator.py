@@ -405,7 +405,7 @@ class DelayEstimator:
             return
         # Candidates the wheel cannot tell apart (it has not moved yet where they differ) tie
         # to the arithmetic's noise: the shortest of them, the least delay consistent.
-        k = int(np.flatnonzero(self._err <= float(np.min(self._err)) + DELAY_TIE_RAD2)[0])
+        k = int(np.argmax(self._err <= self._err.min() + DELAY_TIE_RAD2))  # the first True
         est = self.candidates[k]
         if 0 < k < len(self._err) - 1:
             e0, e1, e2 = (float(e) for e in self._err[k - 1 : k + 2])
