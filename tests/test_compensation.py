@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -653,12 +654,17 @@ def test_each_built_in_is_compensated_to_its_own_model():
         assert built[name]._model_steering(2.0) == pytest.approx(want, abs=1e-15), name
 
 
-def _first_turn_estimates(servo_path: bool) -> list[float]:
-    """The tyre estimate after each period of a steering ramp from a straight on the nominal
-    plant (1 m/s, 0.7 rad/s for 0.4 s from t = 1 s, then held), through the compensation;
-    ``servo_path`` False feeds the estimator the straight line between measurements."""
+def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float = 0.4,
+                tyres: float = 1.0, dd_sent_min_rad: float | None = None
+                ) -> list[tuple[float, float, int]]:
+    """The tyre estimate (theta_f, theta_r, samples) after each of 30 periods of a steering
+    ramp from a straight (1 m/s, ``rate_radps`` for ``ramp_s`` from t = 1 s, then held),
+    through the compensation, on the plant with its tyres scaled by ``tyres``.
+    ``servo_path`` False feeds the estimator the straight line between measurements;
+    ``dd_sent_min_rad`` replaces the estimator's gate on the servo's input."""
     from mpc.compensation.compensator import DelayUndersteerCompensator
     from testbed.controllers import COMPENSATION
+    from testbed.perturb import Perturbation
     from testbed.plant import Plant
     from testbed.references.scenarios import scenario
 
@@ -669,7 +675,8 @@ def _first_turn_estimates(servo_path: bool) -> list[float]:
             pass
 
         def step(self, t, state):
-            w = 0.7 if 1.0 <= t - 0.35 < 1.4 else 0.0  # t is the horizon's end: ~0.35 s on
+            # t is the horizon's end: ~0.35 s on.
+            w = rate_radps if 1.0 <= t - 0.35 < 1.0 + ramp_s else 0.0
             return Command(0.0, w), StepResult(Status.OPTIMAL, Fallback.NONE, 0.0, 0.0, 0, 0.0,
                                                0.0, 0.0, 1.0)
 
@@ -677,15 +684,24 @@ def _first_turn_estimates(servo_path: bool) -> list[float]:
                                       **COMPENSATION["sav"])
     if not servo_path:
         comp._servo_inputs = lambda t: None
-    plant = Plant("sav")
+    if dd_sent_min_rad is not None:
+        comp.estimator.dd_sent_min = dd_sent_min_rad
+    plant = Plant("sav", perturbation=Perturbation(tyre_stiffness=tyres))
     st = plant.reset(0.0, 0.0, 0.0, 1.0)
     comp.reset(st)
     out = []
     for k in range(30):
         cmd, _ = comp.step(0.1 * k, st)
         st = plant.step(cmd.a_mps2, cmd.w_delta_radps)
-        out.append(comp.estimator.theta)
+        est = comp.estimator
+        out.append((float(est.scales[0]), float(est.scales[1]), est.samples))
     return out
+
+
+def _first_turn_estimates(servo_path: bool) -> list[float]:
+    """The tyre estimate (one figure, theta) after each period of :func:`_first_turn`'s ramp
+    on the nominal plant."""
+    return [math.sqrt(f * r) for f, r, _ in _first_turn(servo_path)]
 
 
 def test_the_first_turn_from_a_straight_reads_the_nominal_tyres():
@@ -699,3 +715,20 @@ def test_the_first_turn_from_a_straight_reads_the_nominal_tyres():
     shaped = _first_turn_estimates(True)
     assert min(shaped) > 0.97 and max(shaped) < 1.03
     assert min(_first_turn_estimates(False)) < 0.92
+
+
+def test_a_turn_is_learnt_from_the_period_the_servo_is_driven():
+    """A gentle turn's start (a ramp of 0.08 rad/s from a straight, the wheel moving 8 mrad a
+    period, less than the gate's 0.01 rad, and the yaw rate under 0.1 rad/s for half a second)
+    on a car with tyres x0.6. The set points the servo received (noise-free) open the gate the
+    first period they move: the estimate learns at once, and by the period the measurements
+    alone would first have opened the gate it reads both axles within 3 % of 0.6 (measured
+    0.587, 0.607: the plant is not quite the model). With the gate on the set points off, it
+    learns nothing for 5 periods (measured: the first sample at period 18 against 13)."""
+    gated = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6)
+    blind = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dd_sent_min_rad=math.inf)
+    first_gated = next(k for k, (_, _, n) in enumerate(gated) if n)
+    first_blind = next(k for k, (_, _, n) in enumerate(blind) if n)
+    assert first_blind - first_gated >= 4
+    assert all((f, r) == (1.0, 1.0) for f, r, _ in blind[:first_blind])
+    np.testing.assert_allclose(gated[first_blind][:2], (0.6, 0.6), rtol=0.03)

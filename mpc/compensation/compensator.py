@@ -192,10 +192,17 @@ class StiffnessEstimator:
     from the first steering, on a chicane as on a steady turn: a straight carries no information
     (the sensitivities vanish), and the covariance's cap keeps it from running away there.
     A period is a straight's, and skipped, when the measured yaw rate stays below ``r_min``
-    (0.1 rad/s: ten times its noise at ``noise=1``), the wheel angle moves less than ``dd_min``
-    and the reference asks less than ``r_ref_min`` (0.03 rad/s) there: the reference's v kappa
-    is free of the sensors' noise, so the gentle turns of a fast circuit (0.05-0.1 rad/s) are
-    learnt, where the measured yaw rate alone would open the gate on noise. Below the
+    (0.1 rad/s: ten times its noise at ``noise=1``), the wheel angle moves less than ``dd_min``,
+    the servo's input (the set points sent, after the delay) moves less than ``dd_sent_min``
+    over the period and the reference asks less than ``r_ref_min`` (0.03 rad/s) there. The
+    reference's v kappa and the set points are free of the sensors' noise, so the gentle turns
+    of a fast circuit (0.05-0.1 rad/s) are learnt, where the measured yaw rate alone would
+    open the gate on noise, and so is a turn's first period, in which the servo is driven but
+    the wheel, behind its lag, has moved less than ``dd_min`` (0.01 rad: 3.5 times the noise
+    of two wheel readings at ``noise=1``). That period is the car's first answer: learnt, the
+    tyres are known a period sooner (`slalom`, tyres x0.6: 0.46 -> 0.33 cm). ``dd_sent_min``
+    (2 mrad) is the wheel movement whose yaw rate at 1 m/s, v delta / L = 0.011 rad/s, is the
+    gyro's noise at ``noise=1``: a smaller one tells the tyres nothing. Below the
     identified speed range (0.5 m/s) it does not update. The scales stay in [1/3, 3].
 
     Measured on the nominal car: (0.99, 0.97) on the 1:15 Norisring, within a few percent of 1
@@ -210,7 +217,7 @@ class StiffnessEstimator:
                  forget: float = 0.995, prior_var: float = 0.2, vy_weight: float = 10.0,
                  noise_radps: float = 0.01, state_gain: float = 0.3, r_min_radps: float = 0.1,
                  dd_min_rad: float = 0.01, r_ref_min_radps: float = 0.03,
-                 known: tuple[float, float] | None = None,
+                 dd_sent_min_rad: float = 0.002, known: tuple[float, float] | None = None,
                  known_from_start: bool = False) -> None:
         self.vehicle, self.ts, self.enabled = vehicle, ts, enabled
         if known is not None:
@@ -227,7 +234,7 @@ class StiffnessEstimator:
             raise ValueError("tyres_known_from_start needs tyres_known")
         self.known, self.known_from_start = known, known_from_start
         self.state_gain, self.r_min, self.dd_min = state_gain, r_min_radps, dd_min_rad
-        self.r_ref_min = r_ref_min_radps
+        self.r_ref_min, self.dd_sent_min = r_ref_min_radps, dd_sent_min_rad
         self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
         self.noise2 = noise_radps**2
         self._P = single_track.pack(vehicle)
@@ -293,8 +300,11 @@ class StiffnessEstimator:
             self._last = (vy, r, v, d)
             return
         vy0, r0, v0, d0 = last
+        # The servo's input over the period just ended (its last 2 ESTIMATE_STEPS + 1 points).
+        sent = None if servo_inputs is None else servo_inputs[-self._path.size:]
         if (max(abs(r), abs(r0)) < self.r_min and abs(d - d0) < self.dd_min
-                and abs(r_ref_radps) < self.r_ref_min):
+                and abs(r_ref_radps) < self.r_ref_min
+                and (sent is None or float(sent.max() - sent.min()) < self.dd_sent_min)):
             # A straight: no information on the tyres, and the sensors' noise on the
             # regression's inputs (the wheel angle, the initial yaw rate) would walk the
             # estimate away (errors in variables). The covariance forgets all the same, as an
