@@ -115,10 +115,12 @@ class Experiment:
                    else compensation_problem(k, v))
             if why:
                 out.append((f"compensation_changes.{k}", why))
-        if (self.compensation_changes.get("tyres_known_from_start") is True
-                and self.compensation_changes.get("tyres_known") is None):
-            out.append(("compensation_changes.tyres_known_from_start",
-                        "needs tyres_known (the scales it knows from the start)"))
+        from mpc.compensation.compensator import known_from_start_problem
+
+        why = known_from_start_problem(self.compensation_changes.get("tyres_known"),
+                                       self.compensation_changes.get("tyres_known_from_start"))
+        if why:
+            out.append(("compensation_changes.tyres_known_from_start", why))
         for k, v in self.perturb.items():
             why = fault_problem(k, v)
             if why:

@@ -175,6 +175,15 @@ def tyres_known_problem(value: object) -> str | None:
     return None if ok else f"{value!r} is not two tyre scales (front, rear) in [{lo:.3g}, {hi:g}]"
 
 
+def known_from_start_problem(known: object, from_start: object) -> str | None:
+    """Why the oracle cannot start from the first step (``tyres_known_from_start`` true without
+    ``tyres_known``), or None: the rule the estimator and a recorded experiment's check
+    (testbed.experiment) both apply."""
+    if from_start is True and known is None:
+        return "needs tyres_known (the scales it knows from the start)"
+    return None
+
+
 class StiffnessEstimator:
     """Online estimate of the car's tyres as one scale per axle, (theta_f, theta_r) on the
     identified stiffness polynomials (the rear's also on the slip stiffness of the
@@ -200,7 +209,7 @@ class StiffnessEstimator:
     open the gate on noise, and so is a turn's first period, in which the servo is driven but
     the wheel, behind its lag, has moved less than ``dd_min`` (0.01 rad: 3.5 times the noise
     of two wheel readings at ``noise=1``). That period is the car's first answer: learnt, the
-    tyres are known a period sooner (`slalom`, tyres x0.6: 0.46 -> 0.33 cm). ``dd_sent_min``
+    tyres are known a period sooner (`slalom`, tyres x0.6: 0.46 -> 0.31 cm). ``dd_sent_min``
     (2 mrad) is the wheel movement whose yaw rate at 1 m/s, v delta / L = 0.011 rad/s, is the
     gyro's noise at ``noise=1``: a smaller one tells the tyres nothing. Below the
     identified speed range (0.5 m/s) it does not update. The scales stay in [1/3, 3].
@@ -230,8 +239,9 @@ class StiffnessEstimator:
         # it). What is left of a run's error is set before the car's first answer. From the
         # start, they are the model's from the first step: what is left then is not the
         # knowledge's.
-        if known_from_start and known is None:
-            raise ValueError("tyres_known_from_start needs tyres_known")
+        why = known_from_start_problem(known, bool(known_from_start))
+        if why:
+            raise ValueError(f"tyres_known_from_start {why}")
         self.known, self.known_from_start = known, known_from_start
         self.state_gain, self.r_min, self.dd_min = state_gain, r_min_radps, dd_min_rad
         self.r_ref_min, self.dd_sent_min = r_ref_min_radps, dd_sent_min_rad
