@@ -455,7 +455,7 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
         est.update(0.1 * (k + 1), servo.delta, 0.7)
     if extra <= 0.49:
         assert est.delay_s == pytest.approx(0.184 + extra, abs=2e-3)
-        assert not est.beyond_range
+        assert not est.beyond_range and est.settled
     else:
         assert est.delay_s == pytest.approx(max(est.candidates))
         assert est.beyond_range
@@ -467,7 +467,8 @@ def test_the_delay_estimate_waits_for_the_wheel_with_the_least_delay_consistent(
     as the wait fits it exactly, and the estimate is the shortest of them. It rises with the
     wait, never past the truth, and reads the truth within 2 ms once the wheel answers (the
     candidates are 10 ms apart; the parabola through the least-error three refines them, on the
-    plateau's edge by up to one step: the 0.02 s band)."""
+    plateau's edge by up to one step: the 0.02 s band). While it rises it is not ``settled``
+    (the tyre estimate's push trusts the servo's path only when it is)."""
     from mpc.compensation.compensator import DelayEstimator
     from testbed.plant.lowlevel import ServoParams, SteeringServo
     from tests.oracles.plant import servo_step
@@ -486,9 +487,10 @@ def test_the_delay_estimate_waits_for_the_wheel_with_the_least_delay_consistent(
         t = 0.1 * (k + 1)
         est.update(t, servo.delta, 0.7)
         if k + 1 < est.min_samples:
-            assert est.delay_s == 0.184
+            assert est.delay_s == 0.184 and not est.settled
         elif abs(servo.delta - start) < 1e-9:  # still: the wait is the least delay consistent
             assert t <= est.delay_s <= t + 0.02 and est.delay_s < truth
+            assert not est.settled  # it rose by a period's wait: the tyres' push waits
     assert servo.delta > start + 0.1
     assert est.delay_s == pytest.approx(truth, abs=2e-3) and not est.beyond_range
 
@@ -553,7 +555,8 @@ def test_the_compensators_kernels_are_the_oracles():
     """mpc.compensation.compensation_compiled against tests/oracles/compensation on random
     histories: the servo's input on a grid, the drive's lag (to 1e-12: LLVM's exp against libm's),
     the delay estimator's errors, and one RLS update of the two tyre scales (to 1e-10 relative: the
-    2 x 2 algebra in closed form against numpy's, eigenvalues included)."""
+    2 x 2 algebra in closed form against numpy's, eigenvalues included), with its push in
+    closed form against a bisection."""
     from mpc.compensation import compensation_compiled as cc
     from mpc.compensation import single_track as st
     from tests.oracles import compensation as ref
@@ -595,18 +598,32 @@ def test_the_compensators_kernels_are_the_oracles():
                                    rtol=0, atol=1e-9)
     cc.servo_path(path, 0.1, 0.3, 1.0, 0.0, 0.0, path)  # no servo: the line
     np.testing.assert_allclose(path, np.linspace(0.1, 0.3, 9), rtol=1e-15)
-    for _ in range(10):
+    out, shares = np.empty(3), []
+    for k in range(30):
         last = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.2)
         now = (0.01 * rng.normal(), 0.8 * rng.normal(), 1.25)
         ds = np.array(ref.line(*(0.2 * rng.normal(size=2)), 4)) + rng.normal(0, 0.01, 9)
         th, cov = rng.uniform(0.7, 1.3, 2), np.diag(rng.uniform(0.01, 0.3, 2))
         th_ref, cov_ref = th.copy(), cov.copy()
+        # The first ten without the push; then bounds from none to wide, the push on or off
+        # by the covariance's largest eigenvalue against push_var.
+        bounds = (np.full(2, np.inf) if k < 10
+                  else np.array([1.0, 0.1]) * 10.0 ** rng.uniform(-4, -1))
+        push_var = 0.15 if k < 25 else 1.0
         ok = cc.stiffness_update(*last, *now, ds, 0.1, 4, th, cov, 0.995, 1e-4, 10.0, 0.2,
-                                 1 / 3, 3.0, P)
-        assert ok == ref.stiffness_update(last, now, ds, SAV, 0.1, 4, th_ref, cov_ref, 0.995,
-                                          1e-4, 10.0, 0.2, 1 / 3, 3.0)
-        np.testing.assert_allclose(th, th_ref, rtol=1e-10)
+                                 1 / 3, 3.0, P, 1e-6, bounds, push_var, out)
+        ok_ref, s_ref = ref.stiffness_update(last, now, ds, SAV, 0.1, 4, th_ref, cov_ref,
+                                             0.995, 1e-4, 10.0, 0.2, 1 / 3, 3.0, 1e-6, bounds,
+                                             push_var)
+        assert ok == ok_ref
+        # The share to the bisection's 60 halvings, the scales to 1e-10 relative (1e-8 where
+        # the push moved them: a share's rounding moves the scales by it times the step).
+        assert out[2] == pytest.approx(s_ref, abs=1e-12)
+        np.testing.assert_allclose(th, th_ref, rtol=1e-10 if s_ref == 0.0 else 1e-8)
         np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-14)
+        shares.append(s_ref)
+    assert all(s == 0.0 for s in shares[:10] + shares[25:])
+    assert any(0.0 < s < 1.0 for s in shares) and 1.0 in shares and 0.0 in shares[10:25]
     for _ in range(10):
         # A steady turn's sample (the car's state when the compensator starts in a turn):
         # Newton's steady state against scipy's, 1e-12 apart, through six relinearisations.
@@ -655,16 +672,20 @@ def test_each_built_in_is_compensated_to_its_own_model():
 
 
 def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float = 0.4,
-                tyres: float = 1.0, dd_sent_min_rad: float | None = None
-                ) -> list[tuple[float, float, int]]:
-    """The tyre estimate (theta_f, theta_r, samples) after each of 30 periods of a steering
-    ramp from a straight (1 m/s, ``rate_radps`` for ``ramp_s`` from t = 1 s, then held),
-    through the compensation, on the plant with its tyres scaled by ``tyres``.
+                tyres: float = 1.0, dd_sent_min_rad: float | None = None, noise: float = 0.0,
+                push: bool = True, dither_radps: float = 0.0
+                ) -> list[tuple[float, float, int, int]]:
+    """The tyre estimate (theta_f, theta_r, samples, pushes) after each of 30 periods of a
+    steering ramp from a straight (1 m/s, ``rate_radps`` for ``ramp_s`` from t = 1 s, then
+    held), through the compensation, on the plant with its tyres scaled by ``tyres``.
     ``servo_path`` False feeds the estimator the straight line between measurements;
-    ``dd_sent_min_rad`` replaces the estimator's gate on the servo's input."""
+    ``dd_sent_min_rad`` replaces the estimator's gate on the servo's input; ``noise`` is the
+    sensors' (testbed.perturb, seed 0); ``push`` False turns the estimate's push off;
+    ``dither_radps`` adds a steering rate of alternating sign each period (a controller's
+    corrections on the straight, which tell the delay estimate the servo's delay)."""
     from mpc.compensation.compensator import DelayUndersteerCompensator
     from testbed.controllers import COMPENSATION
-    from testbed.perturb import Perturbation
+    from testbed.perturb import Perturbation, add_noise
     from testbed.plant import Plant
     from testbed.references.scenarios import scenario
 
@@ -677,6 +698,7 @@ def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float 
         def step(self, t, state):
             # t is the horizon's end: ~0.35 s on.
             w = rate_radps if 1.0 <= t - 0.35 < 1.0 + ramp_s else 0.0
+            w += dither_radps * (-1.0) ** round(10.0 * t)
             return Command(0.0, w), StepResult(Status.OPTIMAL, Fallback.NONE, 0.0, 0.0, 0, 0.0,
                                                0.0, 0.0, 1.0)
 
@@ -686,22 +708,25 @@ def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float 
         comp._servo_inputs = lambda t: None
     if dd_sent_min_rad is not None:
         comp.estimator.dd_sent_min = dd_sent_min_rad
+    if not push:
+        comp.estimator.push_var = math.inf
     plant = Plant("sav", perturbation=Perturbation(tyre_stiffness=tyres))
+    rng = np.random.default_rng(0)
     st = plant.reset(0.0, 0.0, 0.0, 1.0)
-    comp.reset(st)
+    comp.reset(add_noise(st, noise, rng))
     out = []
     for k in range(30):
-        cmd, _ = comp.step(0.1 * k, st)
+        cmd, _ = comp.step(0.1 * k, add_noise(st, noise, rng))
         st = plant.step(cmd.a_mps2, cmd.w_delta_radps)
         est = comp.estimator
-        out.append((float(est.scales[0]), float(est.scales[1]), est.samples))
+        out.append((float(est.scales[0]), float(est.scales[1]), est.samples, est.pushes))
     return out
 
 
 def _first_turn_estimates(servo_path: bool) -> list[float]:
     """The tyre estimate (one figure, theta) after each period of :func:`_first_turn`'s ramp
     on the nominal plant."""
-    return [math.sqrt(f * r) for f, r, _ in _first_turn(servo_path)]
+    return [math.sqrt(f * r) for f, r, *_ in _first_turn(servo_path)]
 
 
 def test_the_first_turn_from_a_straight_reads_the_nominal_tyres():
@@ -727,8 +752,36 @@ def test_a_turn_is_learnt_from_the_period_the_servo_is_driven():
     learns nothing for 5 periods (measured: the first sample at period 18 against 13)."""
     gated = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6)
     blind = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dd_sent_min_rad=math.inf)
-    first_gated = next(k for k, (_, _, n) in enumerate(gated) if n)
-    first_blind = next(k for k, (_, _, n) in enumerate(blind) if n)
+    first_gated = next(k for k, (_, _, n, _) in enumerate(gated) if n)
+    first_blind = next(k for k, (_, _, n, _) in enumerate(blind) if n)
     assert first_blind - first_gated >= 4
-    assert all((f, r) == (1.0, 1.0) for f, r, _ in blind[:first_blind])
+    assert all((f, r) == (1.0, 1.0) for f, r, *_ in blind[:first_blind])
     np.testing.assert_allclose(gated[first_blind][:2], (0.6, 0.6), rtol=0.03)
+
+
+def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explain():
+    """The gentle ramp of the test above on tyres x0.6, after a straight on which the
+    steering corrects by 0.5 mrad a period (a dither of 5 mrad/s: below the gate's 2 mrad, and
+    enough for the delay estimate to settle on the servo's delay). Its first sample, weighed
+    against the prior alone, moves the front scale only to 0.96: the prior holds it back. The
+    push takes it on until what the model leaves unexplained is within the model's own error
+    (3 % of the period's change) and the floor (0.5 mrad/s, or 3 RMS of the residuals recorded
+    on the straight before): measured 0.616 (the plant is not quite the model: it settles at
+    0.59), so within 0.05 of 0.6, where without the push it is 0.96. On the nominal car's sharp
+    ramp (0.7 rad/s) the first period, its wheel at 0.9 mrad, leaves 0.68 mrad/s of yaw rate
+    unexplained (more than the floor; 85 % of the yaw rate measured) and is pushed: the front
+    reads 0.92 for a period, and the one-figure estimate stays within 4 % of 1 (measured
+    0.966; without the push 0.98). Nothing is pushed with the sensors' noise at ``noise=1``,
+    where the floor is the noise's, nor without the dither, where the servo's delay is not yet
+    known (DelayEstimator.settled) when the turn begins."""
+    pushed = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005)
+    held = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005, push=False)
+    first = next(k for k, (_, _, n, _) in enumerate(pushed) if n)
+    assert next(k for k, (_, _, n, _) in enumerate(held) if n) == first
+    assert pushed[first][3] == 1 and held[-1][3] == 0
+    assert abs(pushed[first][0] - 0.6) < 0.05 and held[first][0] > 0.9
+    nominal = _first_turn(dither_radps=0.005)
+    assert min(math.sqrt(f * r) for f, r, *_ in nominal) > 0.96 and nominal[-1][3] == 1
+    noisy = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, noise=1.0, dither_radps=0.005)
+    assert noisy[-1][2] > 0 and noisy[-1][3] == 0
+    assert _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6)[-1][3] == 0

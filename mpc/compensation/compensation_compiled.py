@@ -11,7 +11,8 @@ mpc.compensation.single_track).
   (DelayEstimator);
 - :func:`servo_path`: the wheel angle's path between two measurements, through the servo's
   slow pole from the inputs it received (StiffnessEstimator's model run);
-- :func:`stiffness_update`: recursive least squares on the two tyre scales
+- :func:`stiffness_update`: recursive least squares on the two tyre scales, pushed on
+  while the prior holds back what a period's residuals say beyond the model's error
   (StiffnessEstimator), and :func:`steady_update` the same from a steady turn (the car's
   state when the compensator starts).
 
@@ -208,22 +209,45 @@ def _posterior(k11, k12, k21, k22, g11, g12, g21, g22, p11, p12, p22, prior_var,
     cov[0, 0], cov[0, 1], cov[1, 0], cov[1, 1] = n11, n12, n12, n22
 
 
+@MPC_KERNELS.kernel()
+def _push_share(a, c, b):
+    """The least share s in [0, 1] of the way from a residual ``a`` to ``c`` (linear in s) that
+    brings it within +-``b``; 1 where ``c`` itself is not within it (the nearest the line
+    gets, when ``c`` is the exact fit)."""
+    if abs(a) <= b:
+        return 0.0
+    if abs(c) > b:
+        return 1.0
+    return (abs(a) - b) / abs(c - a)
+
+
 @MPC_KERNELS.kernel(
     "b1(f8, f8, f8, f8, f8, f8, f8[::1], f8, i8, f8[::1], f8[:, ::1], f8, f8, f8, f8, f8, f8, "
-    "f8[::1])")
+    "f8[::1], f8, f8[::1], f8, f8[::1])")
 def stiffness_update(vy0, r0, v0, vy, r, v, ds, ts, n, th, cov, forget, noise2, vy_weight,
-                     prior_var, lo, hi, P):
+                     prior_var, lo, hi, P, trust2, bounds, push_var, out):
     """StiffnessEstimator.update's arithmetic (mpc.compensation.compensator): recursive least
     squares with forgetting on (theta_f, theta_r) from one period's measurements. The model is run
     from the last measurement (vy0, r0) over the period, along the wheel angle's path ``ds``
     (mpc.compensation.single_track.one_period, :func:`servo_path`);
     its residuals in r and vy_weight v_y, each of variance noise2, against the measured (vy, r) are
-    linear in the two scales through their finite-difference sensitivities. ``th`` and ``cov`` are
-    updated in place: th clipped to [lo, hi], the covariance's eigenvalues to prior_var (which
-    bounds how fast a straight, which carries no information, may let it grow). False if the
-    update was singular (nothing changed)."""
+    linear in the two scales through their finite-difference sensitivities G. ``th`` and ``cov``
+    are updated in place: th clipped to [lo, hi], the covariance's eigenvalues to prior_var
+    (which bounds how fast a straight, which carries no information, may let it grow).
+
+    The push (a dead zone on what the model may leave unexplained): while the covariance
+    P = cov / forget still has an eigenvalue of at least ``push_var`` (a direction of the
+    scales the samples have not yet told), the prior holds the update back from what the
+    period says. When the residuals the update leaves, e - G dth, exceed ``bounds`` (r in
+    rad/s, v_y in m/s: what the model's own error and the sensors' noise may explain), the
+    scales move on toward the update of residual variance ``trust2`` (the sample trusted),
+    along the line between the two, the least share s that brings both residuals within their
+    bounds (linearised; s = 1 where the trusted update cannot). The covariance stays the
+    update's. ``out``: the residuals before the update (r in rad/s, v_y in m/s) and s.
+    False if the update was singular (nothing changed)."""
     thf, thr = th[0], th[1]
     p_vy, p_r = one_period(vy0, r0, v0, v, ds, ts, n, thf, thr, P)
+    out[0], out[1], out[2] = r - p_r, vy - p_vy, 0.0
     eps = 1e-3
     f_vy, f_r = one_period(vy0, r0, v0, v, ds, ts, n, thf * (1.0 + eps), thr, P)
     b_vy, b_r = one_period(vy0, r0, v0, v, ds, ts, n, thf, thr * (1.0 + eps), P)
@@ -235,8 +259,19 @@ def stiffness_update(vy0, r0, v0, vy, r, v, ds, ts, n, th, cov, forget, noise2, 
     k11, k12, k21, k22, ok = _gain(g11, g12, g21, g22, p11, p12, p22, noise2)
     if not ok:
         return False
-    th[0] = min(max(thf + k11 * e1 + k12 * e2, lo), hi)
-    th[1] = min(max(thr + k21 * e1 + k22 * e2, lo), hi)
+    d1, d2 = k11 * e1 + k12 * e2, k21 * e1 + k22 * e2
+    half, diff = 0.5 * (p11 + p22), 0.5 * (p11 - p22)
+    if half + math.sqrt(diff * diff + p12 * p12) >= push_var:
+        t11, t12, t21, t22, tok = _gain(g11, g12, g21, g22, p11, p12, p22, trust2)
+        if tok:
+            h1, h2 = t11 * e1 + t12 * e2, t21 * e1 + t22 * e2
+            s = max(_push_share(e1 - g11 * d1 - g12 * d2, e1 - g11 * h1 - g12 * h2, bounds[0]),
+                    _push_share(e2 - g21 * d1 - g22 * d2, e2 - g21 * h1 - g22 * h2,
+                                vy_weight * bounds[1]))
+            d1, d2 = d1 + s * (h1 - d1), d2 + s * (h2 - d2)
+            out[2] = s
+    th[0] = min(max(thf + d1, lo), hi)
+    th[1] = min(max(thr + d2, lo), hi)
     _posterior(k11, k12, k21, k22, g11, g12, g21, g22, p11, p12, p22, prior_var, cov)
     return True
 

@@ -101,6 +101,13 @@ STEADY_ITERATIONS = 6
 # How far back the servo's path is run before a period, from rest at its input then: its slow
 # pole (65 ms) forgets that start to e^-6 (0.25 %) in 0.4 s.
 SERVO_MEMORY_S = 0.4
+# The tyre estimate's residual record (periods): how well the model has foretold a period,
+# the scale of its push's noise floor (StiffnessEstimator). 5 s; the push waits for 1 s of it.
+RESIDUAL_MEMORY = 50
+RESIDUAL_MIN = 10
+# The push's floor in root mean squares of that record: 3 leaves a push on the sensors' noise
+# alone to 0.3 % of the periods (the normal's 3 sigma).
+RESIDUAL_SIGMAS = 3.0
 # How much longer than nominal the steering delay (and with it the drive's) may be estimated.
 DELAY_RANGE_S = 0.5
 # Two delay candidates whose accumulated squared errors (rad^2) differ by less than this fit
@@ -214,6 +221,25 @@ class StiffnessEstimator:
     gyro's noise at ``noise=1``: a smaller one tells the tyres nothing. Below the
     identified speed range (0.5 m/s) it does not update. The scales stay in [1/3, 3].
 
+    The push. A turn's first samples are weighed against the prior, which holds the update
+    back from what they say (the front scale 0.96 after the first period of a gentle turn on
+    tyres x0.6). While a direction of the scales is as uncertain as ``push_var_share`` of the
+    prior (the covariance's largest eigenvalue), what the update leaves unexplained is compared
+    with what the model's own error and the sensors' noise may explain: ``model_error`` of the
+    period's change of yaw rate and lateral velocity, plus 3 RMS of the residuals recorded over
+    the last 5 s, straights included (the noise, and what the model misses elsewhere), and
+    never less than ``trust_noise_radps`` (0.5 mrad/s: the most the nominal car's first
+    turn-in periods leave unexplained on the 15 references of docs/robustness.md, 0.45 on
+    `hairpin`, where no tyre is wrong). Beyond that the scales move on toward the sample
+    trusted as if its noise were ``trust_noise_radps``, as far as it takes to bring the
+    residuals within (compensation_compiled.stiffness_update). ``model_error`` (3 %) was
+    measured: at 5 % `chicane` with tyres x0.6 kept 0.53 cm of max e_y (its goal 0.51), at 2 %
+    the nominal `hairpin` rose 2 %. Nothing is pushed until 1 s of residuals is recorded,
+    with the sensors' noise at ``noise=1``, or while the delay estimate is not settled (a
+    residual may then be the delay's). A sharp turn-in from a straight can still push the
+    nominal car for a period (0.68 mrad/s left on a 0.7 rad/s ramp's first period:
+    tests/test_compensation.py). ``pushes`` counts the periods pushed.
+
     Measured on the nominal car: (0.99, 0.97) on the 1:15 Norisring, within a few percent of 1
     on every scenario; a steady-turn fit of one scale, which needs quasi-steady samples and so
     learns nothing on a chicane, read 1.10 there with the differential left out of the model
@@ -226,7 +252,9 @@ class StiffnessEstimator:
                  forget: float = 0.995, prior_var: float = 0.2, vy_weight: float = 10.0,
                  noise_radps: float = 0.01, state_gain: float = 0.3, r_min_radps: float = 0.1,
                  dd_min_rad: float = 0.01, r_ref_min_radps: float = 0.03,
-                 dd_sent_min_rad: float = 0.002, known: tuple[float, float] | None = None,
+                 dd_sent_min_rad: float = 0.002, model_error: float = 0.03,
+                 trust_noise_radps: float = 0.0005, push_var_share: float = 0.5,
+                 known: tuple[float, float] | None = None,
                  known_from_start: bool = False) -> None:
         self.vehicle, self.ts, self.enabled = vehicle, ts, enabled
         if known is not None:
@@ -247,6 +275,9 @@ class StiffnessEstimator:
         self.r_ref_min, self.dd_sent_min = r_ref_min_radps, dd_sent_min_rad
         self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
         self.noise2 = noise_radps**2
+        self.model_error, self.trust = model_error, trust_noise_radps
+        self.trust2 = trust_noise_radps**2
+        self.push_var = push_var_share * prior_var
         self._P = single_track.pack(vehicle)
         # The wheel angle's path on the model run's half-step grid.
         self._path = np.empty(2 * ESTIMATE_STEPS + 1)
@@ -260,12 +291,52 @@ class StiffnessEstimator:
         self._cov = np.eye(2) * self.prior_var
         self._last: tuple[float, float, float, float] | None = None
         self.samples = 0
+        # Each period's model run's squared residuals before its update (r in (rad/s)^2, v_y
+        # in (m/s)^2), and their running sums.
+        self._residuals: deque[tuple[float, float]] = deque()
+        self._res_sum = [0.0, 0.0]
+        self._bounds, self._out = np.empty(2), np.zeros(3)
+        self.pushes = 0
 
     def _learnt(self) -> None:
         """A period the estimate learnt from (the oracle's scales from then on, if known)."""
         self.samples += 1
         if self.known is not None:
             self.scales[:] = self.known
+
+    def _push_bounds(self, dr_radps: float, dvy_mps: float, servo_settled: bool) -> None:
+        """What the period's residuals may keep after the update before the push moves the
+        scales on (compensation_compiled.stiffness_update), into ``self._bounds`` (r in rad/s,
+        v_y in m/s): the model's own error, ``model_error`` of the period's change of yaw rate
+        ``dr_radps`` and lateral velocity ``dvy_mps``, plus a floor: RESIDUAL_SIGMAS root mean
+        squares of the residuals recorded over the last RESIDUAL_MEMORY periods (the sensors'
+        noise, and what the model misses on a straight and in the turns before), never below
+        the trusted sample's own noise ``trust_noise_radps`` (in v_y, that over
+        ``vy_weight``, as the regression weighs it). Infinite (no push) until RESIDUAL_MIN
+        periods are recorded (the noise is not known yet), and while the servo's path is not
+        ``servo_settled``."""
+        n = len(self._residuals)
+        if n < RESIDUAL_MIN or not servo_settled:
+            self._bounds[:] = math.inf
+            return
+        rms_r = math.sqrt(max(self._res_sum[0], 0.0) / n)
+        rms_vy = math.sqrt(max(self._res_sum[1], 0.0) / n)
+        self._bounds[0] = (self.model_error * abs(dr_radps)
+                           + max(RESIDUAL_SIGMAS * rms_r, self.trust))
+        self._bounds[1] = (self.model_error * abs(dvy_mps)
+                           + max(RESIDUAL_SIGMAS * rms_vy, self.trust / self.vy_weight))
+
+    def _record(self, e_r_radps: float, e_vy_mps: float) -> None:
+        """A period's residuals into the record of the last RESIDUAL_MEMORY (running sums of
+        their squares: the floor costs no pass over the record)."""
+        sq = (e_r_radps * e_r_radps, e_vy_mps * e_vy_mps)
+        self._residuals.append(sq)
+        self._res_sum[0] += sq[0]
+        self._res_sum[1] += sq[1]
+        if len(self._residuals) > RESIDUAL_MEMORY:
+            old = self._residuals.popleft()
+            self._res_sum[0] -= old[0]
+            self._res_sum[1] -= old[1]
 
     @property
     def theta(self) -> float:
@@ -274,7 +345,8 @@ class StiffnessEstimator:
 
     def update(self, st: MeasuredState, r_ref_radps: float = 0.0,
                servo_inputs: np.ndarray | None = None,
-               servo_taus_s: tuple[float, float] = (0.0, 0.0)) -> None:
+               servo_taus_s: tuple[float, float] = (0.0, 0.0),
+               servo_settled: bool = True) -> None:
         """One period's regression. ``r_ref_radps``: the yaw rate the reference asks where the
         car is (v kappa), which tells a turn from a straight without the sensors' noise.
         ``servo_inputs``: what the steering servo received up to now, on the model run's
@@ -282,7 +354,10 @@ class StiffnessEstimator:
         set points sent and the delay), through which the servo's two poles (time constants
         ``servo_taus_s``, fast and slow) shape the wheel angle's path between the two
         measurements (compensation_compiled.servo_path); without them the path is the
-        straight line between the two.
+        straight line between the two. ``servo_settled`` False (the delay those inputs come
+        from is not yet settled, DelayEstimator.settled) holds the push back: a residual may
+        then be the delay's, not the tyres' (0.3 s more delay on `lane-change` pushed the
+        LQR's front scale to its bound of 1/3, and the car was lost).
 
         Why the path matters: a steering ramp's first period moves the wheel late in the
         period (the servo's lag), and the line puts it half-way at mid-period. The model then
@@ -312,6 +387,12 @@ class StiffnessEstimator:
         vy0, r0, v0, d0 = last
         # The servo's input over the period just ended (its last 2 ESTIMATE_STEPS + 1 points).
         sent = None if servo_inputs is None else servo_inputs[-self._path.size:]
+        path = self._path
+        if servo_inputs is None:
+            compensation_compiled.servo_path(path, d0, d, 1.0, 0.0, 0.0, path)
+        else:
+            compensation_compiled.servo_path(servo_inputs, d0, d, self.ts / (path.size - 1),
+                                             *servo_taus_s, path)
         if (max(abs(r), abs(r0)) < self.r_min and abs(d - d0) < self.dd_min
                 and abs(r_ref_radps) < self.r_ref_min
                 and (sent is None or float(sent.max() - sent.min()) < self.dd_sent_min)):
@@ -319,21 +400,23 @@ class StiffnessEstimator:
             # regression's inputs (the wheel angle, the initial yaw rate) would walk the
             # estimate away (errors in variables). The covariance forgets all the same, as an
             # update would let it (up to its cap): a turn after a straight is learnt as fast.
+            # What the model leaves unexplained here is the sensors' noise: it is recorded.
+            p_vy, p_r = single_track.one_period(vy0, r0, v0, v, path, self.ts, ESTIMATE_STEPS,
+                                                *(float(z) for z in self.scales), self._P)
+            self._record(r - p_r, vy - p_vy)
             self._last = (vy, r, v, d)
             lam, vec = np.linalg.eigh(self._cov / self.forget)
             self._cov = vec @ np.diag(np.minimum(lam, self.prior_var)) @ vec.T
             return
-        path = self._path
-        if servo_inputs is None:
-            compensation_compiled.servo_path(path, d0, d, 1.0, 0.0, 0.0, path)
-        else:
-            compensation_compiled.servo_path(servo_inputs, d0, d, self.ts / (path.size - 1),
-                                             *servo_taus_s, path)
+        self._push_bounds(r - r0, vy - vy0, servo_settled)
         if compensation_compiled.stiffness_update(
                 vy0, r0, v0, vy, r, v, path, self.ts, ESTIMATE_STEPS, self.scales, self._cov,
                 self.forget, self.noise2, self.vy_weight, self.prior_var, *self.LIMITS,
-                self._P):
+                self._P, self.trust2, self._bounds, self.push_var, self._out):
             self._learnt()
+            out = self._out
+            self._record(float(out[0]), float(out[1]))
+            self.pushes += bool(out[2] > 0.0)
         # The next period starts from the model's state, with the updated scales, corrected
         # toward the measurement by ``state_gain`` (a fixed-gain observer): the sensors' noise
         # does not enter the next regression's initial state in full.
@@ -366,7 +449,8 @@ class DelayEstimator:
     built for, and ``beyond_range`` says so (the run's summary reports it). The servo's rate
     and angle limits are left out, so a rate-limited stretch biases it a little. An extra
     latency on the command link delays the drive as much, so the compensation adds the same to
-    both.
+    both. ``settled``: the estimate is adopted and its last moving period moved it by less
+    than a ``step`` (the tyre estimate's push trusts the servo's path only then).
     """
 
     def __init__(self, ts: float, nominal_s: float, wn: float = SAV_ACTUATORS.servo_wn_radps,
@@ -401,6 +485,7 @@ class DelayEstimator:
     def reset(self, delta: float) -> None:
         self.delay_s = self.nominal
         self.beyond_range = False
+        self.settled = False
         self._sp = np.full(self._n, float(delta))  # the set points, newest first
         self._err = np.zeros(len(self.candidates))
         self._next = delta  # the set point at the next period's start
@@ -432,6 +517,7 @@ class DelayEstimator:
             den = e0 - 2.0 * e1 + e2
             if den > 0.0:
                 est += 0.5 * self.step * (e0 - e2) / den
+        self.settled = abs(est - self.delay_s) < self.step
         self.delay_s = est
         self.beyond_range = k == len(self._err) - 1
 
@@ -661,7 +747,8 @@ class DelayUndersteerCompensator:
             out.update(stiffness_scale=self.estimator.theta,
                        stiffness_front=float(self.estimator.scales[0]),
                        stiffness_rear=float(self.estimator.scales[1]),
-                       stiffness_samples=self.estimator.samples)
+                       stiffness_samples=self.estimator.samples,
+                       stiffness_pushes=self.estimator.pushes)
         if self.delay_estimator.enabled:
             out.update(steer_delay_s=self.delay_estimator.delay_s,
                        steer_delay_samples=self.delay_estimator.samples,
@@ -697,8 +784,10 @@ class DelayUndersteerCompensator:
         if not self._hist:
             # Before the first command the set point has been where the wheel is.
             self._hist.append((t_s - self.steer_delay_s - self.ts, self._sp, 0.0))
+        de = self.delay_estimator
         self.estimator.update(state, self._reference_yaw_rate(state),
-                              self._servo_inputs(t_s), self._servo_taus)
+                              self._servo_inputs(t_s), self._servo_taus,
+                              de.settled or not de.enabled)
         self._theta = (float(self.estimator.scales[0]), float(self.estimator.scales[1]))
         if self.delay_estimator.enabled:
             if not self._delay_ready:

@@ -203,10 +203,15 @@ def delay_update(sp: list[float], new: float, w: np.ndarray, err: np.ndarray, fo
 def stiffness_update(vy_r_v0: tuple[float, float, float], vy_r_v: tuple[float, float, float],
                      ds: Sequence[float], vp: VehicleParams, ts: float, n: int,
                      th: np.ndarray, cov: np.ndarray, forget: float, noise2: float,
-                     vy_weight: float, prior_var: float, lo: float, hi: float) -> bool:
+                     vy_weight: float, prior_var: float, lo: float, hi: float,
+                     trust2: float = 1.0, bounds: Sequence[float] = (np.inf, np.inf),
+                     push_var: float = np.inf) -> tuple[bool, float]:
     """mpc.compensation.compensation_compiled.stiffness_update with numpy's linear algebra:
     recursive least squares on (theta_f, theta_r) along the wheel angle's path ``ds``, ``th``
-    and ``cov`` updated in place."""
+    and ``cov`` updated in place, and the push: while P's largest eigenvalue is at least
+    ``push_var``, the least share s of the way on to the update of noise ``trust2`` that
+    leaves the (linearised) residuals within ``bounds`` (r, v_y), found by bisection. Returns
+    (ok, s)."""
     vy0, r0, v0 = vy_r_v0
     vy, r, v = vy_r_v
 
@@ -226,14 +231,32 @@ def stiffness_update(vy_r_v0: tuple[float, float, float], vy_r_v: tuple[float, f
     P = cov / forget
     S = noise2 * np.eye(2) + G @ P @ G.T
     if not np.linalg.det(S) > 0.0:
-        return False
+        return False, 0.0
     K = P @ G.T @ np.linalg.inv(S)
-    th[:] = np.clip(th + K @ e, lo, hi)
+    step = K @ e
+    s = 0.0
+    if np.linalg.eigvalsh(P).max() >= push_var:
+        trusted = P @ G.T @ np.linalg.solve(trust2 * np.eye(2) + G @ P @ G.T, e)
+        b = np.array([1.0, vy_weight]) * np.asarray(bounds, dtype=float)
+
+        def within(x):
+            return bool(np.all(np.abs(e - G @ (step + x * (trusted - step))) <= b * (1 + 1e-12)))
+
+        if not within(0.0):
+            s = 1.0
+            if within(1.0):
+                lo_s, hi_s = 0.0, 1.0
+                for _ in range(60):
+                    mid = 0.5 * (lo_s + hi_s)
+                    lo_s, hi_s = (lo_s, mid) if within(mid) else (mid, hi_s)
+                s = hi_s
+        step = step + s * (trusted - step)
+    th[:] = np.clip(th + step, lo, hi)
     P = P - K @ G @ P
     P = 0.5 * (P + P.T)
     lam, V = np.linalg.eigh(P)
     cov[:] = V @ np.diag(np.minimum(lam, prior_var)) @ V.T
-    return True
+    return True, s
 
 
 def steady_update(vy: float, r: float, v: float, d: float, vp: VehicleParams,
