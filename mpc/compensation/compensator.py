@@ -276,7 +276,6 @@ class StiffnessEstimator:
         self.forget, self.prior_var, self.vy_weight = forget, prior_var, vy_weight
         self.noise2 = noise_radps**2
         self.model_error, self.trust = model_error, trust_noise_radps
-        self.trust2 = trust_noise_radps**2
         self.push_var = push_var_share * prior_var
         self._P = single_track.pack(vehicle)
         # The wheel angle's path on the model run's half-step grid.
@@ -412,7 +411,7 @@ class StiffnessEstimator:
         if compensation_compiled.stiffness_update(
                 vy0, r0, v0, vy, r, v, path, self.ts, ESTIMATE_STEPS, self.scales, self._cov,
                 self.forget, self.noise2, self.vy_weight, self.prior_var, *self.LIMITS,
-                self._P, self.trust2, self._bounds, self.push_var, self._out):
+                self._P, self.trust * self.trust, self._bounds, self.push_var, self._out):
             self._learnt()
             out = self._out
             self._record(float(out[0]), float(out[1]))
