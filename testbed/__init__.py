@@ -7,6 +7,7 @@ The ground floor, one line each:
 - :mod:`testbed.runner`: the lockstep loop, its log rows and statuses.
 - :mod:`testbed.controllers`: controller names and how each is built (with compensation).
 - :mod:`testbed.terminal_cache`: terminal certificates shipped and cached on disk.
+- :mod:`testbed.params_file`: parameter files (TOML), the fields a user may set and their checks.
 - :mod:`testbed.perturb`: seeded faults and changes to the plant (``--perturb``).
 - :mod:`testbed.grip`: the grip and the steering a reference asks of the perturbed plant, and
   the warnings.

@@ -78,6 +78,8 @@ CONTROLLERS: dict[str, tuple[str, bool, _Factory]] = {
     "lqr": ("baseline: LQR on the LPV error model at each period's rho, unconstrained",
             False, _baseline("LQRTracker")),
 }
+# The NMPCs, which a parameter file's [nmpc] table tunes apart (testbed.params_file).
+NMPC_NAMES = ("nmpc", "nmpc-noexpand", "nmpc-rti")
 # The classic trackers (mpc.baselines), in every benchmark table beside the MPCs.
 BASELINES = ("pure-pursuit", "stanley", "lqr")
 
@@ -353,14 +355,16 @@ COMPENSATION = {"sav": {"delay_s": SAV_ACTUATORS.steer_lag_s, "understeer": True
 def build_controllers(
     names: list[str], traj: Trajectory, params: MPCParams = TABLE1, plant: str | None = None,
     solver_max_iter: int | None = None, compensation: dict | None = None,
-    compensate_plugins: bool = False,
+    compensate_plugins: bool = False, nmpc_params: MPCParams | None = None,
 ) -> dict[str, Controller]:
     """Build the named controllers; terminal ingredients are computed once (or cached).
 
     With ``plant`` ("sav" or "ideal"), each built-in controller is wrapped in the compensation
     that plant calls for (:data:`COMPENSATION`), identically for every controller, and so is
     each plug-in when ``compensate_plugins`` (the user's choice: docs/controllers.md).
-    ``compensation`` overrides some of those settings (a scan's delay, say).
+    ``compensation`` overrides some of those settings (a scan's delay, say). ``nmpc_params``
+    are the NMPCs' own (:data:`NMPC_NAMES`; a parameter file's ``[nmpc]`` table), ``params``
+    everyone else's and theirs by default.
     """
     from mpc.lpv.terminal import TerminalSynthesisError
     from testbed.terminal_cache import load_certificate
@@ -385,8 +389,9 @@ def build_controllers(
         if CONTROLLERS[n][1] and no_certificate:
             out[n] = UnbuiltController(n, no_certificate)
             continue
+        own = nmpc_params if n in NMPC_NAMES and nmpc_params is not None else params
         try:
-            ctrl = CONTROLLERS[n][2](traj, params, ing, solver_max_iter)
+            ctrl = CONTROLLERS[n][2](traj, own, ing, solver_max_iter)
         except InconsistentParametersError:
             raise  # the reference is outside the parameters' envelope: the user's input
         except Exception as exc:  # reported as the controller's failure; the others run

@@ -47,6 +47,7 @@ class Experiment:
     controllers: tuple[str, ...] = ("lpv", "nmpc")
     params: str = "tuned"
     params_changes: dict[str, Any] = field(default_factory=dict)
+    nmpc_changes: dict[str, Any] = field(default_factory=dict)
     plant: str = "sav"
     compensation: bool = True
     compensation_changes: dict[str, Any] = field(default_factory=dict)
@@ -59,8 +60,10 @@ class Experiment:
     def __post_init__(self) -> None:
         object.__setattr__(self, "controllers", tuple(self.controllers))
         # JSON has no tuples: parameter vectors (q, r, e_max...) come back as lists.
-        object.__setattr__(self, "params_changes", {
-            k: tuple(v) if isinstance(v, list) else v for k, v in self.params_changes.items()})
+        for name in ("params_changes", "nmpc_changes"):
+            object.__setattr__(self, name, {
+                k: tuple(v) if isinstance(v, list) else v
+                for k, v in getattr(self, name).items()})
         if self.trajectory is not None:
             object.__setattr__(self, "scenario", None)
         unknown = set(self.reference_options) - set(REFERENCE_OPTIONS)
@@ -100,9 +103,20 @@ class Experiment:
         if self.params not in PRESETS:
             out.append(("params", f"unknown parameter set {self.params!r}; choose from "
                                   f"{', '.join(PRESETS)}"))
+        from testbed.params_file import FIELDS, field_problem
+
         names = {f.name for f in dc_fields(MPCParams)}
-        out += [(f"params_changes.{k}", "unknown parameter") for k in self.params_changes
-                if k not in names]
+        for k, v in self.params_changes.items():
+            # A parameter file's fields are checked as the file's are; the others (the period,
+            # the scaling) only by name: diagnostics change them, never a file.
+            why = field_problem(k, v) if k in FIELDS else (
+                None if k in names else "unknown parameter")
+            if why:
+                out.append((f"params_changes.{k}", why))
+        for k, v in self.nmpc_changes.items():
+            why = field_problem(k, v, nmpc=True)
+            if why:
+                out.append((f"nmpc_changes.{k}", why))
         if self.plant not in PLANT_PRESETS:
             out.append(("plant", f"unknown plant {self.plant!r}; choose from "
                                  f"{', '.join(PLANT_PRESETS)}"))
@@ -193,6 +207,7 @@ class Setup:
     steering: dict = field(default_factory=dict)  # testbed.grip.steering_demand of the plant
     # The plant's steady turn the run starts in (testbed.plant.steady_turn), None on a straight.
     start: dict | None = None
+    nmpc_params: MPCParams | None = None  # the NMPC's and its RTI's (None: ``params``)
 
     def runner(self):
         from testbed.runner import Runner
@@ -214,7 +229,9 @@ class Setup:
         for n, c in s["controllers"].items():
             c["description"] = describe(n)
             c["compensated"] = isinstance(self.controllers.get(n), DelayUndersteerCompensator)
-        s["params"] = exp.params
+        s["params"] = self.params.name
+        s["parameters"] = {"mpc": parameters_record(self.params),
+                           "nmpc": parameters_record(self.nmpc_params or self.params)}
         s["perturb"] = Perturbation(**exp.perturb).changes()
         s["compensation"] = exp.plant if exp.compensation else None
         s["grip"] = self.grip
@@ -305,6 +322,12 @@ def _number(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v
 
 
+def parameters_record(params: MPCParams) -> dict[str, Any]:
+    """Every field of a parameter set, as summary.json records it (vectors as lists)."""
+    return {f.name: list(v) if isinstance(v := getattr(params, f.name), tuple) else v
+            for f in fields(params)}
+
+
 def params_changes(params: MPCParams) -> dict[str, Any]:
     """How ``params`` differs from the preset it is named after (for an Experiment)."""
     from mpc.params import PRESETS
@@ -343,6 +366,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     from mpc.params import PRESETS, InconsistentParametersError
     from testbed.controllers import build_controllers, parse_controllers
     from testbed.grip import grip_demand, steering_demand
+    from testbed.params_file import build_params
     from testbed.perturb import Perturbation
     from testbed.plant import Plant
     from testbed.plant.steady_map import steady_map
@@ -354,9 +378,10 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     if exp.params not in PRESETS:
         raise InputError(f"experiment: unknown parameter set {exp.params!r}; choose from "
                          f"{', '.join(PRESETS)}")
-    params = PRESETS[exp.params]
-    if exp.params_changes:
-        params = params.with_(**exp.params_changes)
+    try:
+        params, nmpc_params = build_params(exp.params, exp.params_changes, exp.nmpc_changes)
+    except InputError as exc:
+        raise InputError(f"experiment: params_changes: {exc}") from None
     pert = Perturbation(**exp.perturb)
     # Its limits and periods (a perturbation leaves them alone); the steering the reference
     # asks of the car as perturbed comes from that car's measured steady turns (about a
@@ -368,7 +393,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     try:
         controllers = {} if not build else build_controllers(
             names, traj, params, plant=exp.plant if exp.compensation else None,
-            solver_max_iter=pert.solver_max_iter,
+            solver_max_iter=pert.solver_max_iter, nmpc_params=nmpc_params,
             compensation=exp.compensation_changes or None,
             compensate_plugins=exp.compensate_plugins)
     except InconsistentParametersError as exc:
@@ -393,6 +418,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     v0, kappa0, _ = traj.speed_curvature(0.0)
     turn = probe.steady_turn(float(kappa0), float(v0))
     return Setup(experiment=exp, trajectory=traj, name=name, source=source, params=params,
+                 nmpc_params=nmpc_params,
                  controllers=controllers, config=config, plant_factory=make_plant,
                  physics_timestep_s=probe.dt, control_period_s=probe.control_period_s,
                  grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch),

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from mpc.envelope import envelope_for
 from mpc.lpv.terminal import (
+    SYNTHESIS_FIELDS,
     CertificateError,
     TerminalIngredients,
     certificate_key,
@@ -82,17 +83,29 @@ def read_certificate(path: Path, params: MPCParams, key: str) -> TerminalIngredi
 
 
 def load_certificate(
-    params: MPCParams, warn: Callable[[str], None] | None = _stderr
+    params: MPCParams, warn: Callable[[str], None] | None = _stderr,
+    note: Callable[[str], None] | None = None,
 ) -> tuple[TerminalIngredients, str]:
     """The envelope certificate of ``params`` and where it came from: "shipped", "cache" or
     "computed" (module docstring). Raises :class:`mpc.lpv.terminal.TerminalSynthesisError` only if
-    the LMIs themselves cannot be met."""
+    the LMIs themselves cannot be met. ``note`` hears what a synthesis is doing (it takes
+    15-25 s): before it starts and when it is done."""
+    import time
+
+    from mpc.params import PRESETS
+
     env = envelope_for(params)
     box, room = env.parameter_box(), env.input_room(params)
     key = certificate_key(params, box, room)
     cached = cache_dir() / f"terminal-{key}.json"
-    for source, path in (("shipped", shipped_path(params)), ("cache", cached)):
-        if not path.exists():
+    # The package ships the presets' certificates; a set that differs from a preset only in
+    # what the synthesis does not read (the horizon, the curvature's sampling, the input
+    # change weight) has that preset's, and any other goes to the cache by key.
+    same = [p for p in PRESETS.values()
+            if all(getattr(p, k) == getattr(params, k) for k in SYNTHESIS_FIELDS)]
+    shipped = shipped_path(same[0]) if same else None
+    for source, path in (("shipped", shipped), ("cache", cached)):
+        if path is None or not path.exists():
             continue
         try:
             return read_certificate(path, params, key), source
@@ -100,8 +113,15 @@ def load_certificate(
             if warn is not None:
                 warn(f"warning: terminal certificate {path}: {exc}; "
                      f"{'trying the cache' if source == 'shipped' else 'recomputing it'}")
+    if note is not None:
+        note(f"certifying parameters {params.name}: solving the terminal LMIs over the "
+             f"envelope {env.describe()} (cvxpy + Clarabel, 15-25 s)")
+    t0, c0 = time.perf_counter(), time.process_time()
     ing = synthesize(params, box=box, u_tilde_max=room, envelope=env)
-    write_certificate(cached, ing, warn)
+    written = write_certificate(cached, ing, warn)
+    if note is not None:
+        note(f"certified in {time.perf_counter() - t0:.1f} s ({time.process_time() - c0:.1f} s "
+             f"CPU); key {key}" + (f", cached as {cached}" if written else ""))
     return ing, "computed"
 
 

@@ -119,6 +119,7 @@ FLOORS = {
     "testbed.kernels": 0, "testbed": 1, "testbed.output": 2, "testbed.plant": 3,
     "testbed.references": 3, "testbed.perturb": 3, "testbed.grip": 4,
     "testbed.terminal_cache": 3, "testbed.controllers": 4, "testbed.runner": 5,
+    "testbed.params_file": 5,
     "testbed.figures": 6, "testbed.results": 7, "testbed.experiment": 8,
     "testbed.regression": 9, "testbed.gym_env": 9, "testbed.sweep": 10, "testbed.cli": 11,
 }

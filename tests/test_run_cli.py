@@ -155,7 +155,7 @@ def _key_paths(d: dict, prefix: str = "") -> set[str]:
         # entry each; what is inside a named entry is compared at that entry's level.
         if isinstance(v, dict) and k not in ("packages", "perturb", "estimates",
                                              "reference_options", "params_changes",
-                                             "compensation_changes"):
+                                             "compensation_changes", "nmpc_changes"):
             out |= _key_paths(v, path + ".")
     return out
 

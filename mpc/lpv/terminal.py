@@ -117,6 +117,9 @@ def _model_description(params: MPCParams) -> dict:
 
 
 # The parameters a certificate depends on (the others shape only the MPC's cost and QP).
+# The LMI solves tried in turn, (label, Clarabel settings) (synthesize).
+SOLVER_ATTEMPTS = (("with equilibration", {}),
+                   ("without equilibration", {"equilibrate_enable": False}))
 SYNTHESIS_FIELDS = ("ts", "scaling", "q", "r", "alpha", "gamma", "e_max", "u_max", "du_max",
                     "wheelbase_m", "discretisation")
 
@@ -342,15 +345,34 @@ def synthesize(
         for i in range(n):
             cons.append(yr[i, i] <= shrink**2)
     prob = cp.Problem(cp.Maximize(cp.log_det(Y(centre))), cons)
-    try:
-        with warnings.catch_warnings():
-            # cvxpy warns on "optimal_inaccurate"; the status is kept and verify() decides.
-            warnings.simplefilter("ignore", UserWarning)
-            prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as exc:
-        raise TerminalSynthesisError(f"the LMI solver failed: {exc}") from None
-    if prob.status not in ("optimal", "optimal_inaccurate") or G.value is None:
-        raise TerminalSynthesisError(f"the LMIs are {prob.status}")
+    # Clarabel's equilibration helps most parameter sets and stalls a few ("insufficient
+    # progress": R_w = 20, q_delta = 2 with the tuned set's others); without it those solve and
+    # others stall. So it is tried as set, then without; verify() judges whichever solves.
+    why = []
+    for label, options in SOLVER_ATTEMPTS:
+        try:
+            with warnings.catch_warnings():
+                # cvxpy warns on "optimal_inaccurate"; the status is kept and verify() decides.
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver=cp.CLARABEL, **options)
+        except cp.error.SolverError:
+            why.append(f"{label}: stopped without a solution")
+            continue
+        if prob.status not in ("optimal", "optimal_inaccurate") or G.value is None:
+            why.append(f"{label}: {prob.status}")
+            continue
+        ing = _ingredients(params, box, ut, envelope, Ys, Ws, G, t, centre, half, gam)
+        if ing.checks["passed"]:
+            return ing
+        why.append(f"{label}: the solution ({prob.status}) fails the a-posteriori check: "
+                   f"{ing.checks['failed']}")
+    raise TerminalSynthesisError("no terminal certificate from the LMIs (Clarabel " +
+                                 "; ".join(why) + ")")
+
+
+def _ingredients(params, box, ut, envelope, Ys, Ws, G, t, centre, half, gam
+                 ) -> TerminalIngredients:
+    """The solved LMI variables mapped back to the scaled coordinates and rho, checked."""
     # Back to the scaled coordinates of eq. (13) and to rho itself: Y = T Yn T, G = T Gn T,
     # W = U Wn T, and Y(rho) = Yn0 + sum_i (rho_i - c_i) / h_i Yn_i.
     Tm, Um = np.diag(t), np.diag(ut)
@@ -370,13 +392,7 @@ def synthesize(
         u_tilde_max=ut,
         envelope=envelope,
     )
-    checks = verify(ing)
-    ing = replace(ing, checks=checks)
-    if not checks["passed"]:
-        raise TerminalSynthesisError(
-            f"the LMI solution ({prob.status}) fails the a-posteriori check: {checks['failed']}"
-        )
-    return ing
+    return replace(ing, checks=verify(ing))
 
 
 def verify(ing: TerminalIngredients, grid: int = CHECK_GRID) -> dict:

@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from mpc.controller import Controller, State
-from mpc.params import TUNED
+from mpc.params import TUNED, MPCParams
 from testbed.controllers import BASELINES, build_controllers
 from testbed.experiment import Experiment, run_experiment
 from testbed.stats import time_stats
@@ -98,11 +98,13 @@ def time_on_states(
 
 def bench(
     scenario: str, names: list[str], plant: str, repeats: int, duration_s: float,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str], None] | None = None, params: MPCParams = TUNED,
+    nmpc_params: MPCParams | None = None,
 ) -> tuple[dict, int]:
     """Time the named controllers on the recorded states; returns (results, state count).
     ``results`` has one entry per controller and ``"load"``: the load averages (1, 5, 15
-    minutes) before and after."""
+    minutes) before and after. The states are the tuned LPV MPC's run; the controllers timed
+    on them have ``params`` (the NMPCs ``nmpc_params``, default the same)."""
     import os
 
     from testbed.references.scenarios import scenario as get_scenario
@@ -120,8 +122,9 @@ def bench(
         progress(", ".join(names) + f", interleaved in blocks of {BLOCK} states")
     load_before = list(os.getloadavg())
     out = time_on_states(
-        {n: (lambda n=n: build_controllers([n], traj, TUNED, plant=plant)[n]) for n in names},
-        states, repeats, TUNED.ts)
+        {n: (lambda n=n: build_controllers([n], traj, params, plant=plant,
+                                           nmpc_params=nmpc_params)[n]) for n in names},
+        states, repeats, params.ts)
     out["load"] = {"before": load_before, "after": list(os.getloadavg())}
     return out, len(states)
 

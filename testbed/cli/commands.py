@@ -99,8 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "--scenario or --trajectory, also check that the reference lies in that "
                     "envelope. Exit 0 only if every check passes.",
     )
-    p.add_argument("--params", choices=["tuned", "table1"], default="tuned",
-                   help="the parameter set (default tuned, as testbed run uses)")
+    p.add_argument("--params", default="tuned", metavar="tuned|table1|FILE.toml",
+                   help="the parameter set: a preset (default tuned, as testbed run uses) or "
+                        "a parameter file (docs/tuning.md, 'Your parameters')")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--scenario", choices=list(SCENARIOS), default=None,
                      help="a built-in reference to check against the envelope")
@@ -158,9 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "delay_s (extra actuator delay), noise (sensor noise scale), offset_m "
                         "(initial lateral offset), solver_max_iter (solver budget); see "
                         "docs/testbed.md")
-    p.add_argument("--params", choices=["tuned", "table1"], default="tuned",
-                   help="controller parameters: tuned on the MuJoCo car (default) or the "
-                        "paper's Table 1 as printed (docs/tuning.md)")
+    p.add_argument("--params", default="tuned", metavar="tuned|table1|FILE.toml",
+                   help="controller parameters: tuned on the MuJoCo car (default), the "
+                        "paper's Table 1 as printed, or a parameter file that starts from "
+                        "either and changes the horizon, weights or limits (docs/tuning.md, "
+                        "'Your parameters')")
     p.add_argument("--no-compensation", action="store_true",
                    help="do not wrap the controllers in the plant's delay and understeer "
                         "compensation")
@@ -208,6 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma separated (default: all)")
     p.add_argument("--plant", choices=list(PLANT_PRESETS), default=DEFAULT_PLANT,
                    help=plant_help())
+    p.add_argument("--params", default="tuned", metavar="tuned|table1|FILE.toml",
+                   help="the parameter set timed (default tuned; a parameter file as "
+                        "testbed run takes)")
     p.add_argument("--repeats", type=positive_int, default=3, metavar="N")
     p.add_argument("--duration", type=limited(DURATION_S), default=None, metavar="S")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
@@ -363,18 +369,22 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mpc.lpv.terminal import TerminalSynthesisError
-    from mpc.params import PRESETS
     from mpc.reference.feasibility import check_feasibility
     from testbed.output.outdir import check_output_file
+    from testbed.params_file import build_params, params_option
     from testbed.terminal_cache import load_certificate, write_certificate
 
     check_scenario_options(args)
     if args.out is not None:
         check_output_file(args.out, "--out", args.overwrite, (".json",))
-    params = PRESETS[args.params]
+    pf = params_option(args.params)
+    params, _ = build_params(pf.base, pf.changes, pf.nmpc_changes)
+    if pf.changes:
+        print(f"parameter file {pf.path}: {params.name} (from {pf.base})")
     try:
         ing, source = load_certificate(params, warn=lambda m: print(f"testbed certify: {m}",
-                                                                    file=sys.stderr))
+                                                                    file=sys.stderr),
+                                       note=lambda m: print(m, flush=True))
     except TerminalSynthesisError as exc:
         print(f"testbed certify: parameters {params.name}: {exc}", file=sys.stderr)
         return EXIT_LOST
@@ -483,23 +493,32 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.cli.bench import DEFAULT_CONTROLLERS, bench, table
     from testbed.controllers import parse_controllers
+    from testbed.experiment import parameters_record
     from testbed.output.atomic import write_json
     from testbed.output.outdir import check_output_file
     from testbed.output.provenance import environment
+    from testbed.params_file import build_params, check_before_run, params_option
 
     names = parse_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
     if args.json is not None:
         check_output_file(args.json, "--json", args.overwrite, (".json",))
     traj = scenario(args.scenario).trajectory()
+    pf = params_option(args.params)
+    params, nmpc_params = build_params(pf.base, pf.changes, pf.nmpc_changes)
+    check_before_run(pf, traj, names, note=lambda m: print(m, file=sys.stderr, flush=True))
     duration = args.duration if args.duration is not None else traj.duration_s
     results, n = bench(args.scenario, names, args.plant, args.repeats, duration,
-                       progress=lambda what: print(f"timing {what} ...", file=sys.stderr))
-    print(f"{args.scenario} on the {args.plant} plant: {n} states x {args.repeats} passes, "
-          f"controllers interleaved in blocks, first steps of each pass excluded; times in ms")
+                       progress=lambda what: print(f"timing {what} ...", file=sys.stderr),
+                       params=params, nmpc_params=nmpc_params)
+    print(f"{args.scenario} on the {args.plant} plant, parameters {nmpc_params.name}: {n} "
+          f"states x {args.repeats} passes, controllers interleaved in blocks, first steps of "
+          f"each pass excluded; times in ms")
     print(table(results))
     if args.json is not None:
         load = results.pop("load")
         write_json(args.json, {"scenario": args.scenario, "states": n,
+                               "parameters": {"mpc": parameters_record(params),
+                                              "nmpc": parameters_record(nmpc_params)},
                                "repeats": args.repeats, "controllers": results, "load": load,
                                "environment": environment()})
         print(f"wrote {args.json}")
@@ -520,10 +539,13 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.out is None:
         raise InputError("sweep: --out DIR is required (the campaign folder)")
     from testbed.output.outdir import claim_sweep
-    from testbed.sweep.campaign import load_campaign
+    from testbed.sweep.campaign import certify_cells, load_campaign
     from testbed.sweep.engine import prepare_folder, print_outcome, run_sweep
 
     campaign = load_campaign(args.campaign)  # every mistake is found before anything runs
+    # Each parameter set's terminal certificate, once, here: the workers read it from the
+    # cache instead of each solving the same LMIs (and a set without one stops the campaign).
+    certify_cells(campaign, note=lambda m: print(f"testbed sweep: {m}", flush=True))
     with claim_sweep(args.out, args.overwrite):
         prepare_folder(args.out, campaign, args.overwrite)
         ran, failed, interrupted = run_sweep(

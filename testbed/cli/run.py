@@ -39,12 +39,14 @@ def experiment_from_args(args: argparse.Namespace, run_defaults: dict):
     ``run_defaults``: the command line's defaults of `testbed run`."""
     from testbed.controllers import parse_controllers
     from testbed.experiment import REFERENCE_OPTIONS, Experiment
+    from testbed.params_file import params_option
     from testbed.perturb import parse as parse_perturb
     from testbed.references.options import check_scenario_options
 
     if args.from_dir is not None:
         return experiment_from_folder(args, run_defaults)
     check_scenario_options(args)
+    pf = params_option(args.params)
     pert = parse_perturb(args.perturb)
     ref_opts = {k: getattr(args, k) for k, d in REFERENCE_OPTIONS.items()
                 if getattr(args, k, d) != d}
@@ -52,7 +54,8 @@ def experiment_from_args(args: argparse.Namespace, run_defaults: dict):
         scenario=args.scenario or "paper",
         trajectory=str(args.trajectory) if args.trajectory is not None else None,
         reference_options=ref_opts, controllers=tuple(parse_controllers(args.controllers)),
-        params=args.params, plant=args.plant, compensation=not args.no_compensation,
+        params=pf.base, params_changes=pf.changes, nmpc_changes=pf.nmpc_changes,
+        plant=args.plant, compensation=not args.no_compensation,
         perturb=pert.changes(), latency=args.latency, duration_s=args.duration,
         seed=args.seed, compensate_plugins=args.compensate_plugins)
 
@@ -107,10 +110,18 @@ def run_command(args: argparse.Namespace, run_defaults: dict) -> int:
     from testbed.experiment import build_reference
     from testbed.output.csvio import MAX_FILE_BYTES, read_bounded
     from testbed.output.outdir import claim
+    from testbed.params_file import ParamsFile, check_before_run, params_option
 
     exp = experiment_from_args(args, run_defaults)
     parse_controllers(",".join(exp.controllers))  # an unknown name is exit 2 before the folder
     reference = build_reference(exp)
+    # A parameter file's set is checked against the reference and certified before any
+    # folder exists (testbed.params_file).
+    pf = (params_option(args.params) if args.from_dir is None else
+          ParamsFile(args.from_dir / "summary.json", exp.params, exp.params_changes,
+                     exp.nmpc_changes))
+    check_before_run(pf, reference[0], exp.controllers,
+                     note=lambda m: print(m, flush=True))
     # The reference file is copied into the folder (so that --from can repeat the run); read
     # now, since --overwrite of the folder it came from would remove it.
     source = read_bounded(Path(exp.trajectory), MAX_FILE_BYTES) if exp.trajectory else None
@@ -155,7 +166,7 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> i
     duration = setup.config.duration_s
     latency = exp.latency if isinstance(exp.latency, str) else f"{exp.latency:g} ms"
     perturb = ",".join(f"{k}={v}" for k, v in exp.perturb.items()) or "none"
-    settings = [f"{exp.plant} plant", f"parameters {exp.params}", f"latency {latency}",
+    settings = [f"{exp.plant} plant", f"parameters {setup.params.name}", f"latency {latency}",
                 f"seed {exp.seed}", f"perturb {perturb}"]
     if not exp.compensation:
         settings.append("no compensation")

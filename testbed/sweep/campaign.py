@@ -11,7 +11,9 @@ of values to sweep, and the grid is the product of them all::
                                                   # safety, closed, rest, lower_speed
     controllers = ["lpv", "nmpc"]   # run in lockstep in every cell (one row each)
     plant       = ["sav"]           # presets
-    params      = ["tuned"]         # parameter sets
+    params      = ["tuned", "short.toml"]  # presets, or parameter files (testbed.params_file)
+    [parameters]                    # parameter fields inline, each a value or a list: a grid
+    horizon = [5, 10, 20]           # (a vector field's list of lists: r = [[50, 20], [50, 50]])
     latency     = ["none"]          # none | measured | milliseconds
     duration_s  = [20.0]            # absent: each reference's own duration with slack
     compensation = [true]
@@ -60,7 +62,7 @@ MAX_CELLS = 100_000
 MAX_SAMPLES = 10_000
 TOP_KEYS = {"name", "scenarios", "trajectories", "controllers", "plant", "params", "latency",
             "duration_s", "compensation", "seeds", "repeats", "perturb", "perturbations",
-            "sample", "compensate_plugins"}
+            "sample", "compensate_plugins", "parameters"}
 # A [[trajectories]] table: its file and the options that shape it (the command line's,
 # testbed.references.options.FILE_OPTIONS, with the bounds of testbed.limits).
 TRAJECTORY_KEYS = {"file", *FILE_OPTIONS}
@@ -216,9 +218,7 @@ def load_campaign(path: Path) -> Campaign:
     plants = _typed(where, "plant", _as_list(doc.get("plant", DEFAULT_PLANT)), (str,),
                     check=lambda p: None if p in PLANT_PRESETS else
                     f"choose {' or '.join(PLANT_PRESETS)}")
-    params = _typed(where, "params", _as_list(doc.get("params", "tuned")), (str,),
-                    check=lambda p: None if p in PRESETS else
-                    f"unknown parameter set; choose from {', '.join(PRESETS)}")
+    params = _parameter_sets(where, path, doc, PRESETS)
     latencies = _typed(where, "latency", _as_list(doc.get("latency", "none")), (str, int, float),
                        check=latency_problem)
     durations: list = ["default"]
@@ -298,7 +298,9 @@ def load_campaign(path: Path) -> Campaign:
     swept = [k for k, n in zip(["reference", "plant", "params", "latency", "duration_s",
                                 "compensation", "seed", "sample", "perturbation"], sizes[:9],
                                strict=True)
-             if n > 1] + [k for k, v in grid.items() if len(v) > 1] + sorted(draws)
+             if n > 1 and (k != "params" or len({lab for (lab, _), _ in params}) > 1)]
+    swept += list(dict.fromkeys(k for _, inline in params for k in inline))
+    swept += [k for k, v in grid.items() if len(v) > 1] + sorted(draws)
     set_keys = sorted({k for _, fs in sets for k in fs})
     cells = []
     for (fields_, content, fac, _idx), plant, par, lat, dur, comp, seed, (j, drawn), \
@@ -306,13 +308,14 @@ def load_campaign(path: Path) -> Campaign:
                 references, plants, params, latencies, durations, comps, seeds,
                 enumerate(sampled), sets, *grid.values()):
         faults = {**fset, **dict(zip(grid, vals, strict=True)), **drawn}
-        exp = Experiment(**fields_, controllers=controllers, plant=plant, params=par,
+        (par_label, par_fields), par_inline = par
+        exp = Experiment(**fields_, controllers=controllers, plant=plant, **par_fields,
                          compensation=comp, latency=lat,
                          duration_s=None if dur == "default" else float(dur),
                          perturb={k: v for k, v in faults.items()
                                   if v != getattr(Perturbation(), k)}, seed=seed,
                          compensate_plugins=wrap_plugins)
-        factors = {**fac, "plant": plant, "params": par, "latency": lat,
+        factors = {**fac, "plant": plant, "params": par_label, **par_inline, "latency": lat,
                    "duration_s": "" if dur == "default" else float(dur), "compensation": comp,
                    "seed": seed, "sample": j if draws else "",
                    **({"perturbation": label} if len(sets) > 1 or sets[0][1] else {}),
@@ -321,6 +324,72 @@ def load_campaign(path: Path) -> Campaign:
         cells.append(Cell(exp, factors, cell_hash(exp, content, version,
                                                   j if draws else None), content))
     return Campaign(path, text, cells, controllers, swept, name)
+
+
+def _parameter_sets(where: _Where, path: Path, doc: dict, presets: dict) -> list:
+    """The parameter sets a campaign crosses: each ``params`` entry (a preset, or a parameter
+    file relative to the campaign) with each point of the ``[parameters]`` grid, as
+    ((label, Experiment fields), {swept field: its value for the factors}). A set the file's
+    checks refuse (testbed.params_file) stops the campaign here, naming the key."""
+    from testbed.params_file import (
+        FIELDS,
+        ParamsFile,
+        as_value,
+        build_params,
+        field_problem,
+        load_params_file,
+    )
+
+    bases: list[ParamsFile] = []
+    labels = []
+    for p in _typed(where, "params", _as_list(doc.get("params", "tuned")), (str,)):
+        if p in presets:
+            bases.append(ParamsFile(Path(), p, {}, {}))
+            labels.append(p)
+            continue
+        if not p.endswith(".toml"):
+            raise where.error("params", f"{p!r} is neither a preset ({', '.join(presets)}) "
+                                        "nor a .toml parameter file")
+        f = Path(p) if Path(p).is_absolute() else path.parent / p
+        try:
+            bases.append(load_params_file(f))
+        except InputError as exc:
+            raise where.error("params", str(exc)) from None
+        labels.append(Path(p).stem)
+    table = doc.get("parameters", {})
+    if not isinstance(table, dict):
+        raise where.error("parameters", "must be a table: [parameters] with fields as keys")
+    grid: dict[str, list] = {}
+    for k, v in table.items():
+        if k not in FIELDS:
+            raise where.error(k, f"unknown parameter; the parameters are {', '.join(FIELDS)}",
+                              "parameters")
+        # A vector field's one value is a list of numbers; a list of lists sweeps it.
+        vector = FIELDS[k].kind == "vector"
+        values = v if isinstance(v, list) and (not vector or (v and isinstance(v[0], list))) \
+            else [v]
+        _typed(where, k, values, (int, float, str, bool, list), "parameters",
+               check=lambda x, k=k: field_problem(k, x))
+        grid[k] = [as_value(k, x) for x in values]
+    out = []
+    for pf, label in zip(bases, labels, strict=True):
+        for point in itertools.product(*grid.values()):
+            inline = dict(zip(grid, point, strict=True))
+            # A field at its preset's value is no change: that cell is the preset's own.
+            changes = {k: v for k, v in {**pf.changes, **inline}.items()
+                       if getattr(presets[pf.base], k) != v}
+            try:
+                build_params(pf.base, changes, pf.nmpc_changes)
+            except InputError as exc:
+                key = next(iter(inline), "")
+                raise where.error(key or "params", f"with {label}: {exc}",
+                                  "parameters" if key else "") from None
+            fields_ = {"params": pf.base, "params_changes": changes,
+                       "nmpc_changes": dict(pf.nmpc_changes)}
+            factors = {k: ("/".join(f"{x:g}" for x in v) if isinstance(v, tuple) else v)
+                       for k, v in inline.items() if len(grid[k]) > 1}
+            out.append(((label, fields_), factors))
+    return out
 
 
 def _perturbation_sets(where: _Where, doc: dict, keys: list[str], grid: dict
@@ -358,6 +427,31 @@ def _perturbation_sets(where: _Where, doc: dict, keys: list[str], grid: dict
         seen.add(key)
         out.append((label, fs))
     return out
+
+
+def certify_cells(campaign: Campaign, note=None) -> None:
+    """Load or compute the terminal certificate of every parameter set the campaign's LPV
+    MPCs run, once each (testbed.terminal_cache); an InputError naming the campaign and the
+    set when one has none."""
+    from mpc.lpv.terminal import TerminalSynthesisError
+    from testbed.controllers import CONTROLLERS
+    from testbed.params_file import build_params
+    from testbed.terminal_cache import load_certificate
+
+    if not any(CONTROLLERS[n][1] for n in campaign.controllers if n in CONTROLLERS):
+        return
+    seen = set()
+    for cell in campaign.cells:
+        e = cell.experiment
+        params, _ = build_params(e.params, e.params_changes, e.nmpc_changes)
+        if params in seen:
+            continue
+        seen.add(params)
+        try:
+            load_certificate(params, note=note)
+        except TerminalSynthesisError as exc:
+            raise InputError(f"{campaign.path}: parameters {params.name}: the LPV MPC cannot "
+                             f"run them: {exc}") from None
 
 
 def cell_hash(exp, content: bytes | None, version: str, draw: int | None = None) -> str:

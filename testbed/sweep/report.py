@@ -7,7 +7,7 @@ that ended), written whole each time (testbed.output.atomic):
   its status and every summary figure (units in the column names), the run's wall time, the
   worker, the error, and the `testbed run` command that repeats the cell alone;
 - ``report.md`` with ``figures/``: the success rate per controller, and across each swept
-  factor; max e_y, max e_psi and the median solve time per controller against each factor
+  factor; max e_y, max e_psi and the median solve and step times per controller against each factor
   (box plots); the ten worst runs with their commands; the campaign's wall time, runs per
   minute and workers (``sessions.json``).
 """
@@ -186,7 +186,8 @@ def _fmt(v) -> str:
 def _figures(out: Path, swept: list[str], names: list[str], table: list[list], col: dict
              ) -> list[Path]:
     """One figure per swept factor: completed share, max e_y, max e_psi and the median solve
-    time of each controller against the factor's values."""
+    and step times of each controller against the factor's values (a parameter's trade of
+    tracking against computation in one row)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -200,11 +201,11 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for f in swept or ["controller"]:
         values = sorted({r[col[f]] for r in table}, key=_sort_key) if f != "controller" else [""]
-        fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+        fig, axes = plt.subplots(1, 5, figsize=(18.5, 3.8))
         width = 0.8 / max(len(names), 1)
         for i, n in enumerate(names):
             pos = [k + (i - (len(names) - 1) / 2) * width for k in range(len(values))]
-            share, ey, ep, sv = [], [], [], []
+            share, ey, ep, sv, st = [], [], [], [], []
             for v in values:
                 rs = [r for r in table if r[col["controller"]] == n
                       and (f == "controller" or r[col[f]] == v)]
@@ -214,9 +215,10 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
                 ey.append([100.0 * _num(r[col["e_y_max_m"]]) for r in ok])
                 ep.append([_num(r[col["e_psi_max_rad"]]) for r in ok])
                 sv.append([_num(r[col["solve_median_ms"]]) for r in ok])
+                st.append([_num(r[col["step_median_ms"]]) for r in ok])
             c = colours[i % len(colours)]
             axes[0].bar(pos, share, width=width, color=c, label=n)
-            for ax, data in zip(axes[1:], (ey, ep, sv), strict=True):
+            for ax, data in zip(axes[1:], (ey, ep, sv, st), strict=True):
                 keep = [(p, d) for p, d in zip(pos, data, strict=True) if d]
                 if keep:
                     ax.boxplot([d for _, d in keep], positions=[p for p, _ in keep],
@@ -226,7 +228,8 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
                                manage_ticks=False)
         labels = [_fmt(v) for v in values]
         for ax, title in zip(axes, ("completed (%)", "max e_y (cm)", "max e_ψ (rad)",
-                                    "median solve time (ms)"), strict=True):
+                                    "median solve time (ms)", "median step time (ms)"),
+                            strict=True):
             ax.set_xticks(range(len(values)), labels, rotation=30 if len(values) > 6 else 0)
             ax.set_title(title, fontsize=10)
             ax.set_xlabel(f if f != "controller" else "")
@@ -235,6 +238,7 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
         axes[0].set_ylim(0, 128)
         axes[0].set_yticks(range(0, 101, 20))
         axes[3].set_yscale("log")
+        axes[4].set_yscale("log")
         axes[0].legend(fontsize=8, loc="upper center", ncol=min(len(names), 3),
                        frameon=False)
         fig.suptitle(f"against {f}: completed runs' figures (each box: the runs at that value)",
