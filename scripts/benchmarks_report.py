@@ -57,8 +57,9 @@ def main() -> int:
     lines = ["# Benchmarks", "",
              "Made by `python scripts/benchmarks_report.py --write` in one run on "
              f"{made_on(env)}.",
-             "All runs: `sav` plant, tuned parameters, the plant's delay and understeer "
-             "compensation around every controller (docs/tuning.md). Times in ms, measured "
+             "All runs: `sav` plant, tuned parameters (horizon N = 10), the plant's delay and "
+             "understeer compensation around every controller (docs/tuning.md). Times in ms, "
+             "measured "
              "in-process with `time.perf_counter`; compare ratios, not absolute figures.", "",
              PAPER, ""]
     names = ",".join(DEFAULT_CONTROLLERS)

@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     body = "\n".join([
         f"Made by `python scripts/peers.py --acados-python ACV/bin/python --write` on "
         f"{made_on()}: the "
-        f"{len(problems['P'])} problems `nmpc` met on `paper` (sav plant, inside its delay "
+        f"{len(problems['P'])} problems `nmpc` met on `paper` (sav plant, N = 10, inside its delay "
         "compensator), solved again by acados in its own virtual environment; the first 10 "
         "left out.", "", table(problems, ipopt, peers)])
     print(body)

@@ -281,19 +281,21 @@ def test_backends_agree_on_the_same_qp(paper, ingredients, other, tset, tol, sof
     """The same QP (same terminal set, same error box) on 100 random states, DAQP as the
     reference: first moves within ``tol`` in eq. (11)'s input units wherever both solve. OSQP
     runs at eps 1e-12 on the hard-box QP: the soft box's large slack weights leave ADMM short
-    of that accuracy within its iteration limit."""
+    of that accuracy within its iteration limit. At that accuracy ADMM needs more than its
+    default 20,000 iterations on 14 to 16 of the 100 (which ones moves with the Hessian's last
+    bits); 200,000 solve every one."""
     states = list(_random_states(paper, 100))
     params = TABLE1.with_(soft_error_box=soft)
 
     def make(name):
         return LPVMPC(paper, params, ingredients, backend=name, terminal_set=tset,
-                      backend_options={"eps": 1e-12, "time_limit_s": None}
+                      backend_options={"eps": 1e-12, "time_limit_s": None, "max_iter": 200_000}
                       if name == "osqp" else None)  # accuracy, not the 50 ms real-time cap
 
     ua, ub = _first_moves(make("daqp"), states), _first_moves(make(other), states)
     assert sum(x is not None for x in ua) >= 95  # the states are feasible
     both = [(x, y) for x, y in zip(ua, ub, strict=True) if x is not None and y is not None]
-    assert len(both) >= 85
+    assert len(both) >= 95
     worst = max(np.abs(x - y).max() for x, y in both)
     assert worst <= tol
 

@@ -161,8 +161,11 @@ class LPVMPC:
         n_err = NX * n_h * (2 if self._soft else 1)  # soft: upper and lower rows apart
         m = self._n + n_err + (len(_H24) if terminal_set == "polytope" else 0)
         self._m = m
-        # The error box's rows are rarely active: DAQP leaves them out until one is violated.
-        self._lazy = slice(self._n, self._n + n_err)
+        # The Delta-u and error box rows are rarely active: DAQP leaves them out until one is
+        # violated. Each eager row costs DAQP a row of A R^-1 per solve, O(N^2) each: the
+        # Delta-u rows eager took 1.2 (N = 40) to 1.4 (N = 80) times the CPU of lazy ones
+        # (scripts/horizon_speed.py's states, interleaved), 1.03 times at N = 10.
+        self._lazy = slice(0, self._n + n_err)
         opts = dict(backend_options or {})
         if backend == "osqp":
             # OSQP's wall-clock cap: half the control period, unless the caller sets it (None:

@@ -7,7 +7,8 @@ arrays the controller allocates once:
 
 - ``Phi`` (N, 4, 4), ``G`` (4N, 2N) and ``c`` = Phi z_0 - z_ref,1..N (the errors with U = 0);
 - ``Hu`` = 2 (Gs' diag(q) Gs + Gn' P Gn + diag(R) + D' diag(r_du) D), symmetric, and
-  ``fu`` = 2 (Gs' (q c_s) + Gn' P c_N) - 2 r_du u_prev on the first move;
+  ``fu`` = 2 (Gs' (q c_s) + Gn' P c_N) - 2 r_du u_prev on the first move, both by a backward
+  recursion over the stages in O(N^2) (the oracle forms the products);
 - :func:`terminal_at`, :func:`reference_states` and :func:`qp_rows`: the terminal ingredients
   at rho_N, the reference states and eq. (17)'s rows (the oracle's to 1e-12 relative; P
   through a 4x4 inverse of a matrix whose condition number is about 3e4, so to 1e-10 there);
@@ -66,39 +67,77 @@ def condensed_qp(A, B, z0, zref, qs, P, Rbar, HDu, r_du0, u_prev, Phi, G, c, Hu,
             for m in range(nx):
                 acc += Phi[j, r, m] * z0[m]
             c[j * nx + r] = acc - zref[j + 1, r]
-    ns = (n_h - 1) * nx  # the stage rows; the last nx are the terminal error
-    # Hu = Gs' diag(qs) Gs + Gn' P Gn + diag(Rbar) (+ HDu), then 2 Hu, symmetrised
-    PG = np.zeros((nx, n))
-    for r in range(nx):
-        for q in range(n):
-            acc = 0.0
-            for m in range(nx):
-                acc += P[r, m] * G[ns + m, q]
-            PG[r, q] = acc
-    Pc = np.zeros(nx)
+    # Hu and fu by a backward recursion over the stages, O(N^2) (summed stage by stage, as
+    # Hu = Gs' diag(q) Gs + Gn' P Gn was, they cost O(N^3): 0.8 ms at N = 40, 7.7 at 80).
+    # With T_k,i = A_k ... A_i+1 (identity for k = i) and W_k the weight of block k (diag(q)
+    # at the stages, P at the last), the block of input i and input l <= i is
+    #   H_il = sum_{k>=i} G_ki' W_k G_kl = B_i' S_i G_il,   since G_kl = T_k,i G_il,
+    # where S_i = sum_{k>=i} T_k,i' W_k T_k,i: S_N-1 = P, S_i = W_i + A_i+1' S_i+1 A_i+1;
+    # and fu's block i is 2 B_i' lam_i, lam_N-1 = P c_N-1, lam_i = W_i c_i + A_i+1' lam_i+1.
+    S = np.empty((nx, nx))
+    S2 = np.empty((nx, nx))
+    tmp = np.empty((nx, nx))
+    lam = np.empty(nx)
+    lam2 = np.empty(nx)
+    SG = np.empty((nx, n))
+    last = (n_h - 1) * nx
     for r in range(nx):
         acc = 0.0
-        for m in range(nx):
-            acc += P[r, m] * c[ns + m]
-        Pc[r] = acc
-    for a in range(n):
-        for b in range(a, n):
-            acc = 0.0
-            for r in range(ns):
-                acc += G[r, a] * qs[r] * G[r, b]
+        for q in range(nx):
+            S[r, q] = P[r, q]
+            acc += P[r, q] * c[last + q]
+        lam[r] = acc
+    for i in range(n_h - 1, -1, -1):
+        row = i * nx
+        if i < n_h - 1:
+            Ai = A[i + 1]
+            for r in range(nx):  # tmp = A_i+1' S
+                for q in range(nx):
+                    acc = 0.0
+                    for m in range(nx):
+                        acc += Ai[m, r] * S[m, q]
+                    tmp[r, q] = acc
+            for r in range(nx):  # S = W_i + tmp A_i+1, lam = W_i c_i + A_i+1' lam
+                for q in range(nx):
+                    acc = 0.0
+                    for m in range(nx):
+                        acc += tmp[r, m] * Ai[m, q]
+                    S2[r, q] = acc
+                S2[r, r] += qs[row + r]
+                acc = qs[row + r] * c[row + r]
+                for m in range(nx):
+                    acc += Ai[m, r] * lam[m]
+                lam2[r] = acc
             for r in range(nx):
-                acc += G[ns + r, a] * PG[r, b]
-            if a == b:
-                acc += Rbar[a]
-            acc += HDu[a, b]
-            Hu[a, b] = 2.0 * acc
-            Hu[b, a] = 2.0 * acc
-        acc = 0.0
-        for r in range(ns):
-            acc += G[r, a] * qs[r] * c[r]
+                lam[r] = lam2[r]
+                for q in range(nx):
+                    S[r, q] = S2[r, q]
+        ncol = (i + 1) * nu  # G's block row i reaches inputs 0..i
         for r in range(nx):
-            acc += G[ns + r, a] * Pc[r]
-        fu[a] = 2.0 * acc
+            for q in range(ncol):
+                acc = 0.0
+                for m in range(nx):
+                    acc += S[r, m] * G[row + m, q]
+                SG[r, q] = acc
+        for al in range(nu):
+            a = i * nu + al
+            for q in range(ncol):
+                acc = 0.0
+                for r in range(nx):
+                    acc += B[i, r, al] * SG[r, q]
+                Hu[a, q] = acc
+            acc = 0.0
+            for r in range(nx):
+                acc += B[i, r, al] * lam[r]
+            fu[a] = 2.0 * acc
+    # Hu = 2 (H + diag(R) + HDu), its upper triangle the lower's (symmetric exactly)
+    for a in range(n):
+        for b in range(a + 1):
+            v = Hu[a, b] + HDu[a, b]
+            if a == b:
+                v += Rbar[a]
+            Hu[a, b] = 2.0 * v
+            Hu[b, a] = 2.0 * v
     for q in range(nu):
         fu[q] -= 2.0 * r_du0[q] * u_prev[q]
 

@@ -15,15 +15,15 @@ How each backend takes the ellipsoid:
   e_b' M e <= 1. That cut contains the ellipsoid, so no feasible point is lost. Re-solve, warm
   started, until e' M e <= 1 + 1e-6. Each cut is the tangent of a convex constraint, so this
   is Kelley's method, and it converges to the QP with the ellipsoid.
-  DAQP also leaves out the problem's *lazy* rows (``QPProblem.lazy``: the error box's, which
-  are rarely active): it solves without them, adds any the point violates by more than
-  DAQP's primal tolerance (1e-6) to a pre-allocated slot and re-solves, so its result is
-  the whole QP's optimum. The
-  lazy rows active at one solve start in their slots at the next; more violated rows than
-  the slots left and the most violated go in first; a violated row with every slot (16)
-  taken and the whole problem is solved in a second workspace (``overflows`` counts it). Where
-  the rows are often active, adding them back costs more than it saves: once more than a
-  quarter of the last 20 solves had to, DAQP gets every row from then on (``lazy_rows``).
+  DAQP also leaves out the problem's *lazy* rows (``QPProblem.lazy``: the LPV MPC's
+  Delta-u and error box rows, which are rarely active): it solves without them, adds any the
+  point violates by more than DAQP's primal tolerance (1e-6) to a pre-allocated slot and
+  re-solves, so its result is the whole QP's optimum. The lazy rows active at one solve
+  start in their slots at the next; more violated rows than the slots left and the most
+  violated go in first; a violated row with every slot (16) taken and the whole problem is
+  solved in a second workspace (``overflows`` counts it). Where the rows are often active,
+  adding them back costs more than it saves: once more than a quarter of the last 20 solves
+  had to, DAQP gets every row from then on (``lazy_rows``).
 - **OSQP** cannot take a cone. The MPC gives it a polytope inside the ellipsoid instead, as
   extra rows of C, and reports that it did.
 

@@ -1,0 +1,65 @@
+"""The LPV MPC's step against its horizon N, in one process: CPU time and wall time.
+
+    python scripts/horizon_speed.py [--horizons 10,20,40,80] [--repeats 2] [--duration 40]
+
+Records the states the tuned LPV MPC meets on `paper` (sav plant, as `testbed bench`), then
+replays them through one LPV MPC per horizon (the tuned set with ``horizon = N``; the terminal
+certificate does not depend on N), interleaved in blocks of states so that every horizon sees
+the same machine load (testbed.cli.bench.time_on_states). The controllers run bare, outside
+the delay compensator: the step timed is the MPC's own (projection, horizon, QP build, DAQP,
+plan). Prints per N the medians of the step's CPU time and wall time and of DAQP's solve
+(wall), the rest of the step (the difference of those medians), and each one's ratio to the
+previous N.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def main() -> int:
+    from mpc.params import TUNED
+    from testbed.cli.bench import record_states, time_on_states
+    from testbed.controllers import build_controllers
+    from testbed.output.provenance import made_on
+    from testbed.references.scenarios import scenario
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--horizons", default="10,20,40,80", help="comma separated N")
+    ap.add_argument("--repeats", type=int, default=2, help="passes over the states")
+    ap.add_argument("--duration", type=float, default=40.0, help="seconds of `paper` (40)")
+    args = ap.parse_args()
+    ns = [int(x) for x in args.horizons.split(",")]
+    traj = scenario("paper").trajectory()
+    states = record_states("paper", "sav", args.duration)
+
+    def maker(n: int):
+        return lambda: build_controllers(["lpv"], traj, TUNED.with_(horizon=n), plant=None)["lpv"]
+
+    out = time_on_states({f"N={n}": maker(n) for n in ns}, states, args.repeats, TUNED.ts)
+    print(f"Made by `python scripts/horizon_speed.py --horizons {args.horizons} --repeats "
+          f"{args.repeats} --duration {args.duration:g}` on {made_on()}: {len(states)} states "
+          f"of `paper` x {args.repeats} passes, horizons interleaved in blocks; medians, ms; "
+          "in brackets the ratio to the previous N.")
+    print()
+    print("| N | step CPU | step wall | DAQP solve (wall) | rest of the step (wall) |")
+    print("|---|---|---|---|---|")
+    prev = None
+    for n in ns:
+        v = out[f"N={n}"]
+        cpu = v["step_cpu_ms"]["median"]
+        wall = v["step_time_ms"]["median"]
+        solve = v["solve_time_ms"]["median"]
+        rest = wall - solve  # the medians' difference
+        cur = (cpu, wall, solve, rest)
+        cells = [f"{x:.3f}" + ("" if prev is None else f" ({x / p:.2f}x)")
+                 for x, p in zip(cur, prev or cur, strict=True)]
+        print(f"| {n} | " + " | ".join(cells) + " |")
+        if v["failures"]:
+            print(f"  ({v['failures']} unusable solves at N = {n})")
+        prev = cur
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
