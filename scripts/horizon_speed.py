@@ -1,6 +1,7 @@
 """The LPV MPC's step against its horizon N, in one process: CPU time and wall time.
 
     python scripts/horizon_speed.py [--horizons 10,20,40,80] [--repeats 2] [--duration 40]
+    python scripts/horizon_speed.py --horizons 5,10,20,40,80 --repeats 3 --write   (BENCHMARKS.md)
 
 Records the states the tuned LPV MPC meets on `paper` (sav plant, as `testbed bench`), then
 replays them through one LPV MPC per horizon (the tuned set with ``horizon = N``; the terminal
@@ -15,20 +16,27 @@ previous N.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+OWNER = "scripts/horizon_speed.py"
 
 
 def main() -> int:
     from mpc.params import TUNED
     from testbed.cli.bench import record_states, time_on_states
     from testbed.controllers import build_controllers
-    from testbed.output.provenance import made_on
+    from testbed.output.provenance import made_on, require_pinned
     from testbed.references.scenarios import scenario
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizons", default="10,20,40,80", help="comma separated N")
     ap.add_argument("--repeats", type=int, default=2, help="passes over the states")
     ap.add_argument("--duration", type=float, default=40.0, help="seconds of `paper` (40)")
+    ap.add_argument("--write", action="store_true", help="write the table into BENCHMARKS.md")
     args = ap.parse_args()
+    if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
+        require_pinned("scripts/horizon_speed.py --write")
     ns = [int(x) for x in args.horizons.split(",")]
     traj = scenario("paper").trajectory()
     states = record_states("paper", "sav", args.duration)
@@ -37,13 +45,13 @@ def main() -> int:
         return lambda: build_controllers(["lpv"], traj, TUNED.with_(horizon=n), plant=None)["lpv"]
 
     out = time_on_states({f"N={n}": maker(n) for n in ns}, states, args.repeats, TUNED.ts)
-    print(f"Made by `python scripts/horizon_speed.py --horizons {args.horizons} --repeats "
-          f"{args.repeats} --duration {args.duration:g}` on {made_on()}: {len(states)} states "
-          f"of `paper` x {args.repeats} passes, horizons interleaved in blocks; medians, ms; "
-          "in brackets the ratio to the previous N.")
-    print()
-    print("| N | step CPU | step wall | DAQP solve (wall) | rest of the step (wall) |")
-    print("|---|---|---|---|---|")
+    write = " --write" if args.write else ""
+    lines = [f"Made by `python scripts/horizon_speed.py --horizons {args.horizons} --repeats "
+             f"{args.repeats} --duration {args.duration:g}{write}` on {made_on()}: "
+             f"{len(states)} states of `paper` x {args.repeats} passes, horizons interleaved "
+             "in blocks; medians, ms; in brackets the ratio to the previous N.", "",
+             "| N | step CPU | step wall | DAQP solve (wall) | rest of the step (wall) |",
+             "|---|---|---|---|---|"]
     prev = None
     for n in ns:
         v = out[f"N={n}"]
@@ -54,10 +62,17 @@ def main() -> int:
         cur = (cpu, wall, solve, rest)
         cells = [f"{x:.3f}" + ("" if prev is None else f" ({x / p:.2f}x)")
                  for x, p in zip(cur, prev or cur, strict=True)]
-        print(f"| {n} | " + " | ".join(cells) + " |")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
         if v["failures"]:
-            print(f"  ({v['failures']} unusable solves at N = {n})")
+            lines.append(f"\n{v['failures']} unusable solves at N = {n}.\n")
         prev = cur
+    body = "\n".join(lines)
+    print(body)
+    if args.write:
+        from testbed.output.docblocks import replace_block
+
+        replace_block(REPO / "BENCHMARKS.md", OWNER, body)
+        print(f"wrote the block into {REPO / 'BENCHMARKS.md'}")
     return 0
 
 

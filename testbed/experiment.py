@@ -274,8 +274,12 @@ def command_line(exp: Experiment) -> str:
     if exp.seed:
         argv += ["--seed", str(exp.seed)]
     text = shlex.join(argv)
-    if exp.params_changes or exp.compensation_changes:
-        text += f"  # with {exp.params_changes or ''} {exp.compensation_changes or ''}".rstrip()
+    said = [f"{name} {value}" for name, value in (
+        ("params_changes", exp.params_changes), ("nmpc_changes", exp.nmpc_changes),
+        ("compensation_changes", exp.compensation_changes)) if value]
+    if said:
+        # A parameter file holds the first two (docs/tuning.md, section 10).
+        text += "  # with " + ", ".join(said)
     return text
 
 
@@ -329,12 +333,13 @@ def parameters_record(params: MPCParams) -> dict[str, Any]:
 
 
 def params_changes(params: MPCParams) -> dict[str, Any]:
-    """How ``params`` differs from the preset it is named after (for an Experiment)."""
+    """How ``params`` differs from the preset it is named after (for an Experiment): the
+    preset's name, or a changed set's (``tuned+horizon=20``: testbed.params_file)."""
     from mpc.params import PRESETS
 
-    base = PRESETS[params.name]
+    base = PRESETS[params.name.split("+", 1)[0]]
     return {f.name: getattr(params, f.name) for f in fields(params)
-            if getattr(params, f.name) != getattr(base, f.name)}
+            if f.name != "name" and getattr(params, f.name) != getattr(base, f.name)}
 
 
 def build_reference(exp: Experiment) -> tuple[Trajectory, str, str, tuple[float, float]]:

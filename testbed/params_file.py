@@ -136,6 +136,8 @@ def as_value(name: str, value: Any) -> Any:
 def describe_changes(base: str, changes: dict, nmpc: dict | None = None) -> str:
     """A parameter set's short name: the preset, and what differs from it."""
     def text(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"  # as the file writes it
         return "/".join(f"{x:g}" for x in v) if isinstance(v, (list, tuple)) else (
             f"{v:g}" if isinstance(v, float) else str(v))
     parts = [f"{k}={text(v)}" for k, v in changes.items()]

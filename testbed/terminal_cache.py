@@ -102,7 +102,8 @@ def load_certificate(
     # what the synthesis does not read (the horizon, the curvature's sampling, the input
     # change weight) has that preset's, and any other goes to the cache by key.
     same = [p for p in PRESETS.values()
-            if all(getattr(p, k) == getattr(params, k) for k in SYNTHESIS_FIELDS)]
+            if all(getattr(p, k) == getattr(params, k) for k in SYNTHESIS_FIELDS)
+            and (p == params or _key_of(p) == key)]
     shipped = shipped_path(same[0]) if same else None
     for source, path in (("shipped", shipped), ("cache", cached)):
         if path is None or not path.exists():
@@ -123,6 +124,12 @@ def load_certificate(
         note(f"certified in {time.perf_counter() - t0:.1f} s ({time.process_time() - c0:.1f} s "
              f"CPU); key {key}" + (f", cached as {cached}" if written else ""))
     return ing, "computed"
+
+
+def _key_of(params: MPCParams) -> str:
+    """The certificate key of ``params`` over its own envelope."""
+    env = envelope_for(params)
+    return certificate_key(params, env.parameter_box(), env.input_room(params))
 
 
 def write_certificate(path: Path, ing: TerminalIngredients,

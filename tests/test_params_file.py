@@ -81,6 +81,13 @@ def test_a_file_changes_what_it_names_and_the_nmpc_table_the_nmpcs_alone(tmp_pat
     # everything else is the preset's
     assert params.with_(horizon=TUNED.horizon, r=TUNED.r, name=TUNED.name) == TUNED
     assert params.name == "tuned+horizon=20,r=50/20"
+    # and an experiment made from the set names the same changes (testbed.regression's way)
+    from testbed.experiment import Experiment, command_line, params_changes
+
+    assert params_changes(params) == {"horizon": 20, "r": (50.0, 20.0)}
+    exp = Experiment(scenario="lane-change", params_changes=params_changes(params),
+                     nmpc_changes=pf.nmpc_changes)
+    assert "nmpc_changes {'horizon': 15}" in command_line(exp)
 
 
 def test_a_run_records_its_parameters_in_full_and_from_repeats_it_without_the_file(
