@@ -1,6 +1,6 @@
 """The LPV MPC and the NMPC beside acados (SQP-RTI and SQP) on the same problems.
 
-    python scripts/peers.py --acados-python ACV/bin/python            (print the table)
+    python scripts/peers.py --acados-python ACV/bin/python [--horizon N]   (print the table)
     python scripts/peers.py --acados-python ACV/bin/python --write    (and BENCHMARKS.md)
 
 ACV is a virtual environment of its own with acados: ``python -m venv ACV && ACV/bin/pip
@@ -54,7 +54,7 @@ class _Recorder:
         return self._solver.stats()
 
 
-def record(duration_s: float) -> tuple[dict, dict]:
+def record(duration_s: float, horizon: int = 10) -> tuple[dict, dict]:
     import time
 
     from mpc.nmpc.ipopt import physical_weights
@@ -65,7 +65,8 @@ def record(duration_s: float) -> tuple[dict, dict]:
 
     traj = scenario("paper").trajectory()
     states = record_states("paper", "sav", duration_s)
-    ctrls = build_controllers(["lpv", "nmpc"], traj, TUNED, plant="sav")
+    params = TUNED.with_(horizon=horizon)
+    ctrls = build_controllers(["lpv", "nmpc"], traj, params, plant="sav")
     log: list = []
     nm = ctrls["nmpc"].inner
     nm._solver = _Recorder(nm._solver, log)
@@ -84,8 +85,8 @@ def record(duration_s: float) -> tuple[dict, dict]:
         c.inner.step = timed
     for k, st in enumerate(states):
         for c in ctrls.values():
-            c.step(k * TUNED.ts, st)
-    p = TUNED
+            c.step(k * params.ts, st)
+    p = params
     Q, R = physical_weights(p)
     problems = {
         "N": p.horizon, "ts": p.ts, "L": p.wheelbase_m, "Q": Q, "R": R,
@@ -151,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--acados-python", type=Path, required=True, metavar="PYTHON",
                     help="the python of a virtual environment with comma-deps-acados")
     ap.add_argument("--duration", type=float, default=90.0, help="seconds of `paper` (90)")
+    ap.add_argument("--horizon", type=int, default=10,
+                    help="N of both MPCs and of acados (the tuned set's 10)")
     ap.add_argument("--write", action="store_true", help="write the block into BENCHMARKS.md")
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
@@ -158,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.acados_python.is_file():
         print(f"peers: --acados-python {args.acados_python}: no such file", file=sys.stderr)
         return 2
-    problems, ipopt = record(args.duration)
+    problems, ipopt = record(args.duration, args.horizon)
     with tempfile.TemporaryDirectory() as tmp:
         src, dst = Path(tmp) / "problems.npz", Path(tmp) / "results.npz"
         np.savez(src, **problems)
@@ -172,9 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     body = "\n".join([
         f"Made by `python scripts/peers.py --acados-python ACV/bin/python --write` on "
         f"{made_on()}: the "
-        f"{len(problems['P'])} problems `nmpc` met on `paper` (sav plant, N = 10, inside its delay "
-        "compensator), solved again by acados in its own virtual environment; the first 10 "
-        "left out.", "", table(problems, ipopt, peers)])
+        f"{len(problems['P'])} problems `nmpc` met on `paper` (sav plant, N = {problems['N']}, "
+        "inside its delay compensator), solved again by acados in its own virtual environment; "
+        "the first 10 left out.", "", table(problems, ipopt, peers)])
     print(body)
     if args.write:
         from testbed.output.docblocks import replace_block

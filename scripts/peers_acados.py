@@ -109,7 +109,9 @@ def build(d: dict, kind: str, folder: Path):
 def solve_all(d: dict, kind: str, folder: Path) -> dict:
     solver = build(d, kind, folder)
     n = int(d["N"])
-    P = d["P"]  # per problem: x0 (5), r_0..r_N (5 each), u_prev (2)
+    # per problem: x0 (5), r_0..r_N (5 each), u_prev (2) and the NMPC's steering offset (1),
+    # which this OCP has no steering-room rows to use (mpc/nmpc/ipopt.py's parameter vector)
+    P = d["P"]
     K = len(P)
     first = np.full((K, 2), np.nan)
     plans = np.full((K, n, 2), np.nan)
@@ -118,13 +120,13 @@ def solve_all(d: dict, kind: str, folder: Path) -> dict:
     status = np.zeros(K, dtype=int)
     iters = np.zeros(K, dtype=int)
     for k in range(K):
-        x0 = np.concatenate([P[k, :5], P[k, -2:]])
-        ref = P[k, 5:-2].reshape(n + 1, 5)
+        x0 = np.concatenate([P[k, :5], P[k, -3:-1]])
+        ref = P[k, 5:-3].reshape(n + 1, 5)
         for j in range(n + 1):
             solver.set(j, "p", ref[j])
         if k == 0:
             for j in range(n + 1):
-                solver.set(j, "x", np.concatenate([ref[j], P[k, -2:]]))
+                solver.set(j, "x", np.concatenate([ref[j], P[k, -3:-1]]))
         else:  # the previous plan, shifted
             for j in range(n):
                 solver.set(j, "x", solver.get(min(j + 1, n), "x"))
