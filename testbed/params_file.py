@@ -24,13 +24,13 @@ The same table checks a campaign's inline fields and a recorded experiment's
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mpc.vehicle import SAV_LIMITS
-from testbed.output.csvio import MAX_FILE_BYTES, InputError, read_bounded
+from testbed.output.csvio import InputError
+from testbed.output.tomlio import KeyLines, read_toml
 
 MAX_HORIZON = 200  # periods (20 s at 0.1 s): beyond any reference's look-ahead worth planning
 
@@ -154,33 +154,16 @@ class ParamsFile:
     base: str
     changes: dict[str, Any]
     nmpc_changes: dict[str, Any]
-    lines: dict[str, int] = field(default_factory=dict)
+    lines: KeyLines | None = None
 
     def where(self, key: str | None = None) -> str:
-        """``FILE:LINE: KEY`` (or as much of it as is known) for a message."""
-        n = self.lines.get(key or "")
-        return f"{self.path}:{n}: {key}" if n else (f"{self.path}: {key}" if key
-                                                    else str(self.path))
-
-
-def _key_lines(text: str) -> dict[str, int]:
-    """The line of each key: "name" at the top level, "nmpc.name" in [nmpc], "nmpc" for the
-    table's own header (tomllib gives no positions)."""
-    import re
-
-    out: dict[str, int] = {}
-    table = ""
-    for n, raw in enumerate(text.splitlines(), 1):
-        s = raw.split("#", 1)[0].strip()
-        head = re.match(r"^\[\s*([A-Za-z0-9_\-\.\"']+)\s*\]$", s)
-        if head:
-            table = head.group(1).strip("\"'")
-            out.setdefault(table, n)
-            continue
-        m = re.match(r"^[\"']?([A-Za-z0-9_\-]+)[\"']?\s*=", s)
-        if m:
-            out.setdefault(f"{table}.{m.group(1)}" if table else m.group(1), n)
-    return out
+        """``FILE:LINE: KEY`` (or as much of it as is known) for a message; ``nmpc.KEY`` is
+        the [nmpc] table's."""
+        if not key:
+            return str(self.path)
+        table, _, name = key.rpartition(".")
+        n = self.lines.line(name, table) if self.lines is not None else None
+        return f"{self.path}:{n}: {key}" if n else f"{self.path}: {key}"
 
 
 def load_params_file(path: Path) -> ParamsFile:
@@ -188,16 +171,8 @@ def load_params_file(path: Path) -> ParamsFile:
     from mpc.params import PRESETS
 
     path = Path(path)
-    raw = read_bounded(path, MAX_FILE_BYTES)
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text file") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
-    lines = _key_lines(text)
+    text, doc = read_toml(path)
+    lines = KeyLines(path, text)
     pf = ParamsFile(path, "tuned", {}, {}, lines)
 
     def fail(key: str, why: str) -> InputError:

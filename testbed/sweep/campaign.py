@@ -44,8 +44,6 @@ import hashlib
 import itertools
 import json
 import math
-import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +53,8 @@ import numpy as np
 from testbed import version as project_version
 from testbed.limits import DURATION_S, SEED, latency_problem
 from testbed.output.csvio import MAX_FILE_BYTES, InputError, read_bounded
+from testbed.output.tomlio import KeyLines as _Where
+from testbed.output.tomlio import read_toml
 from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS
 from testbed.references.options import FILE_OPTIONS, reference_option_problem
 
@@ -94,39 +94,6 @@ class Campaign:
     name: str = ""
 
 
-class _Where:
-    """Line numbers of keys in the campaign's text (tomllib gives none)."""
-
-    def __init__(self, path: Path, text: str) -> None:
-        self.path = path
-        self.lines = text.splitlines()
-
-    def line(self, key: str, table: str = "", index: int = 0) -> int | None:
-        """The line of ``key`` in ``table`` ("" the top level; ``index``: which [[table]])."""
-        current, idx, count = "", 0, {}
-        pat = re.compile(r'^\s*["\']?' + re.escape(key) + r'["\']?\s*=')
-        for n, raw in enumerate(self.lines, 1):
-            s = raw.strip()
-            arr = re.match(r"^\[\[\s*([^\]]+?)\s*\]\]", s)
-            tab = None if arr else re.match(r"^\[\s*([^\]]+?)\s*\]", s)
-            if arr:
-                current = arr.group(1)
-                idx = count[current] = count.get(current, -1) + 1
-            elif tab:
-                current, idx = tab.group(1), 0
-            elif current == table and idx == index and pat.match(raw):
-                return n
-        return None
-
-    def error(self, key: str, message: str, table: str = "", index: int = 0) -> InputError:
-        n = self.line(key, table, index)
-        if n is None and table:
-            n = self.line(table.split(".")[0])
-        name = f"{table}.{key}" if table and key else (key or table)
-        at = f"{self.path}:{n}" if n else str(self.path)
-        return InputError(f"{at}: {name}: {message}")
-
-
 def _as_list(v: Any) -> list:
     return list(v) if isinstance(v, list) else [v]
 
@@ -157,15 +124,7 @@ def load_campaign(path: Path) -> Campaign:
     from testbed.references.scenarios import SCENARIOS
 
     path = Path(path)
-    raw = read_bounded(path, MAX_FILE_BYTES)
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text file") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    text, doc = read_toml(path)
     where = _Where(path, text)
     unknown = sorted(set(doc) - TOP_KEYS)
     if unknown:
