@@ -54,7 +54,8 @@ class _Recorder:
         return self._solver.stats()
 
 
-def record(duration_s: float, horizon: int = 10) -> tuple[dict, dict]:
+def record(duration_s: float, horizon: int = 10, states: list | None = None
+           ) -> tuple[dict, dict]:
     import time
 
     from mpc.nmpc.ipopt import physical_weights
@@ -64,7 +65,8 @@ def record(duration_s: float, horizon: int = 10) -> tuple[dict, dict]:
     from testbed.references.scenarios import scenario
 
     traj = scenario("paper").trajectory()
-    states = record_states("paper", "sav", duration_s)
+    if states is None:  # the states `lpv` meets (given: another caller's recording)
+        states = record_states("paper", "sav", duration_s)
     params = TUNED.with_(horizon=horizon)
     ctrls = build_controllers(["lpv", "nmpc"], traj, params, plant="sav")
     log: list = []

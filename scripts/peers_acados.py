@@ -97,6 +97,13 @@ def build(d: dict, kind: str, folder: Path):
     so.hessian_approx = "GAUSS_NEWTON"
     so.qp_solver = "PARTIAL_CONDENSING_HPIPM"  # measured: the fastest here (full
     # condensing with HPIPM or qpOASES: 0.81 and 4.4 ms per SQP-RTI step, and unconverged SQPs)
+    # HPIPM's mode, measured on `paper`'s problems (400 states, SQP-RTI, re-initialised after a
+    # failed solve; failed solves of 400 and CPU medians): the default BALANCE 0 / 23 / 44 / 3
+    # failed at N = 10 / 20 / 40 / 80 in 0.48 / 1.51 / 2.23 / 3.29 ms; SPEED 0 / 1 / 1 / 1 in
+    # 0.17 / 0.65 / 0.99 / 3.05 ms; SPEED_ABS 0 / 6 / 2 / 1 in 0.17 / 0.50 / 0.82 / 1.69 ms.
+    # The huge slack weights (the NMPC's exact penalty) make BALANCE's iterates go NaN. The SQP
+    # to 1e-8 keeps BALANCE: with SPEED_ABS's QPs none of 894 converged (N = 10).
+    so.hpipm_mode = "SPEED_ABS" if kind == "sqp-rti" else "BALANCE"
     so.nlp_solver_type = "SQP_RTI" if kind == "sqp-rti" else "SQP"
     if kind == "sqp":
         so.nlp_solver_max_iter = 100
@@ -120,20 +127,7 @@ def solve_all(d: dict, kind: str, folder: Path) -> dict:
     status = np.zeros(K, dtype=int)
     iters = np.zeros(K, dtype=int)
     for k in range(K):
-        x0 = np.concatenate([P[k, :5], P[k, -3:-1]])
-        ref = P[k, 5:-3].reshape(n + 1, 5)
-        for j in range(n + 1):
-            solver.set(j, "p", ref[j])
-        if k == 0:
-            for j in range(n + 1):
-                solver.set(j, "x", np.concatenate([ref[j], P[k, -3:-1]]))
-        else:  # the previous plan, shifted
-            for j in range(n):
-                solver.set(j, "x", solver.get(min(j + 1, n), "x"))
-                if j < n - 1:
-                    solver.set(j, "u", solver.get(j + 1, "u"))
-        solver.set(0, "lbx", x0)
-        solver.set(0, "ubx", x0)
+        set_problem(solver, P[k], n, first=k == 0 or status[k - 1] != 0)
         t0 = time.perf_counter()
         status[k] = solver.solve()
         wall[k] = 1e3 * (time.perf_counter() - t0)
@@ -145,6 +139,26 @@ def solve_all(d: dict, kind: str, folder: Path) -> dict:
     return {f"{kind}_first": first, f"{kind}_plan": plans, f"{kind}_ms": wall,
             f"{kind}_own_ms": own,
             f"{kind}_status": status, f"{kind}_iters": iters}
+
+
+def set_problem(solver, p: np.ndarray, n: int, first: bool) -> None:
+    """Problem ``p`` (one row of the recorded problems) into ``solver``: the reference, the
+    initial state, and the previous plan shifted as the warm start (the reference itself at
+    the ``first`` problem, and after a failed solve, whose plan may hold NaN)."""
+    x0 = np.concatenate([p[:5], p[-3:-1]])
+    ref = p[5:-3].reshape(n + 1, 5)
+    for j in range(n + 1):
+        solver.set(j, "p", ref[j])
+    if first:
+        for j in range(n + 1):
+            solver.set(j, "x", np.concatenate([ref[j], p[-3:-1]]))
+    else:  # the previous plan, shifted
+        for j in range(n):
+            solver.set(j, "x", solver.get(min(j + 1, n), "x"))
+            if j < n - 1:
+                solver.set(j, "u", solver.get(j + 1, "u"))
+    solver.set(0, "lbx", x0)
+    solver.set(0, "ubx", x0)
 
 
 def _acados_paths() -> None:

@@ -585,6 +585,76 @@ def test_daqp_keeps_the_lazy_rows_where_they_are_rarely_needed(paper, ingredient
     assert ctrl._qp.lazy_rows is True and ctrl._qp.overflows == 0
 
 
+def _staged_qp(t: int, stages: int = 12):
+    """min 0.5 |x|^2 - 5 x_j (j = stages - 1 - t) with the lazy rows x_i <= 1: one active
+    row, one stage earlier at each problem, as a horizon moving on by a period moves its
+    active rows (QPProblem.lazy_shift: row i takes row i + 1's place)."""
+    from mpc.qp.backends import QPProblem
+
+    f = np.zeros(stages)
+    f[stages - 1 - t] = -5.0
+    shift = np.arange(-1, stages - 1, dtype=np.int64)
+    return QPProblem(np.eye(stages), f, np.full(stages, -10.0), np.full(stages, 10.0),
+                     np.eye(stages), np.full(stages, -np.inf), np.ones(stages), None,
+                     slice(0, stages), shift)
+
+
+def test_daqp_starts_from_the_shifted_active_rows():
+    """The row active at one QP, moved one stage on, starts in a slot at the next: after the
+    first QP every solve is one DAQP solve (none added back), where without the shift each
+    re-solves once for the row; both give x_j = 1, the whole QP's optimum."""
+    from dataclasses import replace
+
+    from mpc.qp.backends import DaqpBackend
+
+    for shifted, rounds_after_first in ((True, 1), (False, 2)):
+        b = DaqpBackend(12, 12, False)
+        for t in range(8):
+            qp = _staged_qp(t)
+            qp = qp if shifted else replace(qp, lazy_shift=None)
+            x = b.solve(qp).x
+            expect = np.zeros(12)
+            expect[11 - t] = 1.0
+            np.testing.assert_allclose(x, expect, atol=1e-9)
+            if t:
+                assert b._ws.rounds == rounds_after_first
+
+
+def test_daqp_tries_the_lazy_rows_again():
+    """Given up on random QPs whose lazy rows are active in each, DAQP tries them again after
+    LAZY_WINDOW solves with every row, and keeps them on QPs where no lazy row is active."""
+    from mpc.qp.backends import LAZY_WINDOW, DaqpBackend, QPProblem
+
+    b = DaqpBackend(6, 22, False)
+    for seed in range(LAZY_WINDOW):
+        b.solve(_box_qp(seed, lazy=True))
+    assert b.lazy_rows is False
+    for seed in range(2 * LAZY_WINDOW + 1):
+        qp = _box_qp(seed, lazy=True)
+        loose = QPProblem(qp.H, qp.f, qp.lb, qp.ub, qp.C,
+                          np.concatenate([qp.lo[:2], np.full(20, -1e3)]),
+                          np.concatenate([qp.up[:2], np.full(20, 1e3)]), None, qp.lazy)
+        b.solve(loose)
+        if seed == LAZY_WINDOW - 1:
+            assert b.lazy_rows is True  # tried again after LAZY_WINDOW whole solves
+    assert b.lazy_rows is True and b._ws.rounds == 1
+
+
+def test_daqp_keeps_the_lazy_rows_at_long_horizons(paper):
+    """At N = 40 inside the plant's compensation the steering-rate rows of the first stages
+    are active in most steps; started from the last solves' active rows, DAQP still holds
+    fewer rows than the whole problem would, and keeps leaving them out (it gave them up
+    within 20 steps when it carried only the last solve's rows over)."""
+    from mpc.params import TUNED
+    from testbed.controllers import build_controllers
+
+    c = build_controllers(["lpv"], paper, TUNED.with_(horizon=40), plant="sav")["lpv"]
+    rng = np.random.default_rng(8)
+    for k in range(120):
+        c.step(0.1 * k, pose_at(paper, 1.0 + 0.1 * k, e_y=rng.uniform(-0.005, 0.005)))
+    assert c.inner._qp.lazy_rows is True and c.inner._qp.overflows == 0
+
+
 def test_check_point_refuses_a_point_that_is_not_finite():
     """A backend's NaN or infinite point is refused, not passed on as optimal."""
     from mpc.controller import Status

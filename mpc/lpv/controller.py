@@ -166,6 +166,15 @@ class LPVMPC:
         # Delta-u rows eager took 1.2 (N = 40) to 1.4 (N = 80) times the CPU of lazy ones
         # (scripts/horizon_speed.py's states, interleaved), 1.03 times at N = 10.
         self._lazy = slice(0, self._n + n_err)
+        # Each lazy row's place one period later: the same constraint one stage earlier (NU
+        # Delta-u rows, NX rows of each error bound per stage), none at stage 0; DAQP starts
+        # from the rows active at the last solves and these (mpc.qp.backends).
+        shift = np.full(m, -1, dtype=np.int64)
+        blocks = [(0, NU)] + [(self._n + b * NX * n_h, NX) for b in range(n_err // (NX * n_h))]
+        for start, per in blocks:
+            rows = np.arange(start + per, start + per * n_h)
+            shift[rows] = rows - per
+        self._lazy_shift = shift
         opts = dict(backend_options or {})
         if backend == "osqp":
             # OSQP's wall-clock cap: half the control period, unless the caller sets it (None:
@@ -457,7 +466,8 @@ class LPVMPC:
             Pset = None if Pset is None else Pset.copy()
         plan = Plan(Condensed(Phi, G, c + z_ref[1:].reshape(-1)), z_ref,
                     Pset if self.terminal_set != "none" else None)
-        qp = QPProblem(k["H"], k["f"], self._lb, self._ub, self._C, lo, up, ell, self._lazy)
+        qp = QPProblem(k["H"], k["f"], self._lb, self._ub, self._C, lo, up, ell, self._lazy,
+                       self._lazy_shift)
         return qp, plan
 
     def _build_pieces(self, A: NDArray, B: NDArray, z0: NDArray, sched: Schedule

@@ -18,12 +18,19 @@ How each backend takes the ellipsoid:
   DAQP also leaves out the problem's *lazy* rows (``QPProblem.lazy``: the LPV MPC's
   Delta-u and error box rows, which are rarely active): it solves without them, adds any the
   point violates by more than DAQP's primal tolerance (1e-6) to a pre-allocated slot and
-  re-solves, so its result is the whole QP's optimum. The lazy rows active at one solve
-  start in their slots at the next; more violated rows than the slots left and the most
-  violated go in first; a violated row with every slot (16) taken and the whole problem is
-  solved in a second workspace (``overflows`` counts it). Where the rows are often active,
-  adding them back costs more than it saves: once more than a quarter of the last 20 solves
-  had to, DAQP gets every row from then on (``lazy_rows``).
+  re-solves, so its result is the whole QP's optimum. The slots start each solve with the
+  rows *predicted* active: those active in the last LAZY_MEMORY solves, and, where the problem
+  says which row takes each one's place when the horizon moves on by a period
+  (``QPProblem.lazy_shift``: the same constraint one stage earlier), those rows too. More
+  violated rows than the slots left and the most violated go in first; a violated row with
+  every slot (LAZY_SLOTS) taken and the whole problem is solved in a second workspace
+  (``overflows`` counts it). Leaving rows out pays while it costs DAQP fewer rows than the
+  whole problem: each DAQP update computes one row of A R^-1 (O(n^2)) per row it holds,
+  slots and zero rows alike, and every re-solve repeats it. So once the last LAZY_WINDOW
+  solves held more rows (the lazy workspace's rows times its solves per QP) than the whole
+  problem would have (its rows, times one solve and one per ellipsoid cut), DAQP gets every
+  row (``lazy_rows`` False); after LAZY_WINDOW such solves it tries the lazy rows again.
+  Counted in rows, never timed.
 - **OSQP** cannot take a cone. The MPC gives it a polytope inside the ellipsoid instead, as
   extra rows of C, and reports that it did.
 
@@ -51,16 +58,21 @@ BACKENDS = ("daqp", "osqp", "clarabel")
 DAQP_INF = 1e30
 ELLIPSOID_TOL = 1e-6  # accepted e' M e - 1 for the cutting planes (solver accuracy)
 MAX_CUTS = 8
-# Lazy rows (QPProblem.lazy: the error box's, rarely active) are left out of DAQP's
-# workspace and added back when the point violates one by more than LAZY_TOL: DAQP's own
-# primal tolerance (its default primal_tol), so a row is held as well as DAQP holds the rows
-# it is given, and the result is the whole QP's optimum to the solver's accuracy (far below
-# the 1e-4 that check_point refuses). LAZY_SLOTS of them fit before the whole problem is
-# solved instead.
+# Lazy rows (QPProblem.lazy: the error box's and the Delta-u rows, rarely active) are left
+# out of DAQP's workspace and added back when the point violates one by more than LAZY_TOL:
+# DAQP's own primal tolerance (its default primal_tol), so a row is held as well as DAQP holds
+# the rows it is given, and the result is the whole QP's optimum to the solver's accuracy (far
+# below the 1e-4 that check_point refuses). LAZY_SLOTS of them fit before the whole problem is
+# solved instead. The slots start with the rows active in the last LAZY_MEMORY solves and
+# their shifts (module docstring). Inside the plant's compensation on `paper` (N = 20 to 80)
+# the steering-rate rows of the horizon's first 2 s are active in most steps, and at other
+# stages from one step to the next: with the last solve's active rows alone in 16 slots DAQP
+# solved 1.5-1.7 times per QP (cuts included) and overflowed 6-7 times in 400; with these
+# settings 1.4 times and never (scripts/horizon_speed.py's states).
 LAZY_TOL = 1e-6
-LAZY_SLOTS = 16
+LAZY_SLOTS = 32
+LAZY_MEMORY = 5
 LAZY_WINDOW = 20
-LAZY_GIVE_UP = 0.25
 
 
 @dataclass(frozen=True)
@@ -89,6 +101,10 @@ class QPProblem:
     # Rows of C that are rarely active (the same every problem); a backend may leave them out
     # and add back the violated ones (DAQP does, module docstring), the others take them all.
     lazy: slice | None = None
+    # For each row of C, the row that holds the same constraint one stage earlier in the next
+    # problem (the horizon moved on by one period), -1 where none (stage 0, or not staged):
+    # DAQP predicts the next problem's active lazy rows from it. None: no such structure.
+    lazy_shift: NDArray | None = None
 
 
 @dataclass
@@ -161,11 +177,11 @@ class DaqpBackend(QPBackend):
         self._ws: _DaqpWorkspace | None = None  # set up at the first solve, from its rows
         self._full: _DaqpWorkspace | None = None  # every row: for a lazy-row overflow
         self.overflows = 0  # solves that needed more lazy rows than the slots (then all rows)
-        # Whether the lazy rows pay: once more than LAZY_GIVE_UP of the last LAZY_WINDOW
-        # solves had to add rows back (each addition costs DAQP an update and a re-solve),
-        # every row goes to DAQP from then on. Counted in solves, never timed.
-        self._added: deque[bool] = deque(maxlen=LAZY_WINDOW)
+        # Whether the lazy rows pay (module docstring): the rows DAQP held per QP in the last
+        # LAZY_WINDOW solves, beside the rows the whole problem would have held.
+        self._held: deque[tuple[int, int]] = deque(maxlen=LAZY_WINDOW)
         self.lazy_rows = True
+        self._whole_solves = 0  # solves with every row since the lazy rows were given up
         MPC_KERNELS.load()  # the bookkeeping kernels (mpc.qp.qp_kernels), now, not in a loop
 
     def _solve(self, qp: QPProblem, x_warm: NDArray | None) -> QPSolution:
@@ -174,18 +190,31 @@ class DaqpBackend(QPBackend):
             self._ws = _DaqpWorkspace(self._daqp, self.n, self.m, lazy, self._slots,
                                       self._cuts, self._max_iter)
             self.lazy_rows = self._ws.slots > 0
+        ws = self._ws
         if not self.lazy_rows:
-            return self._whole().solve(qp)[0]
-        sol, spent = self._ws.solve(qp)
-        self._added.append(sol is None or self._ws.added > 0)
-        if (len(self._added) == LAZY_WINDOW
-                and sum(self._added) > LAZY_GIVE_UP * LAZY_WINDOW):
-            self.lazy_rows = False
+            sol = self._whole().solve(qp)[0]
+            # The active lazy rows still go into the prediction, for when they are tried again.
+            ws.remember(qp, sol.x if sol.status.usable else None)
+            self._whole_solves += 1
+            if ws.slots > 0 and self._whole_solves >= LAZY_WINDOW:
+                self.lazy_rows, self._whole_solves = True, 0
+                self._held.clear()
+            return sol
+        sol, spent = ws.solve(qp)
+        held = ws.rounds * ws.rows
         if sol is None:  # more violated lazy rows than slots: the whole problem, exactly
             self.overflows += 1
             sol, _ = self._whole().solve(qp)
+            ws.remember(qp, sol.x if sol.status.usable else None)
+            held += self._whole().rounds * self._whole().rows
             sol.solve_time_s += spent  # both attempts are the solve
             sol.message = (sol.message + "; " if sol.message else "") + "lazy rows overflowed"
+        # The whole problem would have held its rows once per solve, and re-solved as often
+        # for the ellipsoid's cuts (the same in both).
+        self._held.append((held, (1 + sol.cuts) * (self.m + self._cuts)))
+        if (len(self._held) == LAZY_WINDOW
+                and sum(h for h, _ in self._held) > sum(w for _, w in self._held)):
+            self.lazy_rows = False
         return sol
 
     def _whole(self) -> _DaqpWorkspace:
@@ -198,7 +227,7 @@ class DaqpBackend(QPBackend):
 
 class _DaqpWorkspace:
     """One DAQP model and its rows: the problem's eager rows (all but ``lazy``, a range of
-    row indices), ``slots`` rows for violated lazy rows, ``cuts`` rows for ellipsoid cuts."""
+    row indices), ``slots`` rows for lazy rows, ``cuts`` rows for ellipsoid cuts."""
 
     def __init__(self, daqp, n: int, m: int, lazy: slice, slots: int, cuts: int,
                  max_iter: int | None) -> None:
@@ -206,30 +235,59 @@ class _DaqpWorkspace:
         self.lazy = (int(lazy.start or 0), int(lazy.stop or 0))
         n_lazy = max(self.lazy[1] - self.lazy[0], 0)
         self.slots = min(slots, n_lazy)
-        rows = m - n_lazy + self.slots + cuts
+        self.rows = m - n_lazy + self.slots + cuts  # DAQP's rows, each costing every update
         self.model = daqp.Model()
         self.set_up = False
-        self.A = np.zeros((rows, n))
-        self.bu = np.full(n + rows, DAQP_INF)
-        self.bl = np.full(n + rows, -DAQP_INF)
-        self.sense = np.zeros(n + rows, dtype=np.int32)
-        self.in_slots = np.zeros(0, dtype=np.int64)  # lazy rows active at the last solve
+        self.A = np.zeros((self.rows, n))
+        self.bu = np.full(n + self.rows, DAQP_INF)
+        self.bl = np.full(n + self.rows, -DAQP_INF)
+        self.sense = np.zeros(n + self.rows, dtype=np.int32)
+        # The lazy rows active at the last LAZY_MEMORY solves, newest last (the prediction).
+        self.recent: deque[NDArray] = deque(maxlen=LAZY_MEMORY)
         self.added = 0
+        self.rounds = 0  # DAQP solves of the last QP (re-solves after added rows or cuts)
+        self._lazy_all = np.arange(self.lazy[0], self.lazy[1], dtype=np.int64)
         self._found = np.zeros(max(n_lazy, 1), dtype=np.int64)
         self._amount = np.zeros(max(n_lazy, 1))
 
+    def predicted(self, shift: NDArray | None) -> NDArray:
+        """The lazy rows to start in the slots (module docstring): those active at the last
+        LAZY_MEMORY solves, newest first, each followed by the row that takes its place one
+        stage on (``shift``), without repeats, at most ``slots``."""
+        out: list[int] = []
+        seen: set[int] = set()
+        for rows in reversed(self.recent):
+            for r in rows.tolist():
+                cand = (r, int(shift[r])) if shift is not None else (r,)
+                for c in cand:
+                    if c >= 0 and c not in seen:
+                        seen.add(c)
+                        out.append(c)
+        return np.asarray(out[: self.slots], dtype=np.int64)
+
+    def remember(self, qp: QPProblem, x: NDArray | None) -> None:
+        """Record the lazy rows active at ``x`` (a solution with every row; None: none)."""
+        if not len(self._lazy_all):
+            return
+        if x is None:
+            self.recent.append(np.zeros(0, dtype=np.int64))
+            return
+        na = qp_kernels.active_rows(qp.C, qp.lo, qp.up, np.ascontiguousarray(x, dtype=float),
+                                    self._lazy_all, LAZY_TOL, self._found)
+        self.recent.append(self._found[:na].copy())
+
     def solve(self, qp: QPProblem) -> tuple[QPSolution | None, float]:
-        """The eager rows, then any violated lazy row added to a slot and any ellipsoid cut,
-        re-solved until none is violated; and the time spent (s), from the solver's set-up or
-        update on (filling the workspace left out, as before the lazy rows). The solution is
-        None when the violated lazy rows overflow."""
+        """The eager rows, then the predicted lazy rows, any violated lazy row added to a slot
+        and any ellipsoid cut, re-solved until none is violated; and the time spent (s), from
+        the solver's set-up or update on (filling the workspace left out, as before the lazy
+        rows). The solution is None when the violated lazy rows overflow."""
         ell, n = qp.ell, self.n
         A, bu, bl, model = self.A, self.bu, self.bl, self.model
         lo_l, hi_l = self.lazy
         me = qp_kernels.fill_daqp(qp.C, qp.lo, qp.up, qp.lb, qp.ub, lo_l, hi_l, DAQP_INF,
                                   A, bl, bu)
-        # The lazy rows active at the last solve start in their slots (the next QP is close).
-        slotted = self.in_slots
+        # The lazy rows predicted active start in their slots (the next QP is close).
+        slotted = self.predicted(qp.lazy_shift) if self.slots else np.zeros(0, np.int64)
         k = len(slotted)
         if k:
             qp_kernels.put_rows(qp.C, qp.lo, qp.up, slotted, me, DAQP_INF, A, bl, bu)
@@ -251,6 +309,7 @@ class _DaqpWorkspace:
         iters = int(info["iterations"])
         status = _daqp_status(flag)
         cuts = 0
+        self.rounds = 1
         self.added = 0  # lazy rows added back in this solve
         cut_row = me + self.slots
         while status.usable:
@@ -281,7 +340,6 @@ class _DaqpWorkspace:
                         slotted = self._keep_binding(qp, x, slotted, me)
                         k = len(slotted)
                         if k == self.slots:
-                            self.in_slots = np.zeros(0, dtype=np.int64)
                             return None, time.perf_counter() - t0
                         new = new[order[: self.slots - k]]
                     qp_kernels.put_rows(qp.C, qp.lo, qp.up, new, me + k, DAQP_INF, A, bl, bu)
@@ -304,13 +362,16 @@ class _DaqpWorkspace:
                 break
             model.update(A=A, bupper=bu, blower=bl)
             x, _, flag, info = model.solve()
+            self.rounds += 1
             iters += int(info["iterations"])
             status = _daqp_status(flag)
-        if status.usable and k:
-            na = qp_kernels.active_rows(qp.C, qp.lo, qp.up, x, slotted, LAZY_TOL, self._found)
-            self.in_slots = self._found[:na].copy()
-        else:
-            self.in_slots = np.zeros(0, dtype=np.int64)
+        if hi_l > lo_l:
+            if status.usable and k:
+                na = qp_kernels.active_rows(qp.C, qp.lo, qp.up, x, slotted, LAZY_TOL,
+                                            self._found)
+                self.recent.append(self._found[:na].copy())
+            else:
+                self.recent.append(np.zeros(0, dtype=np.int64))
         dt = time.perf_counter() - t0
         sol = QPSolution(np.array(x) if status.usable else None, status, iters, dt, cuts)
         return sol, dt
