@@ -538,19 +538,23 @@ def _box_qp(seed: int, lazy: bool):
                      slice(2, 22) if lazy else None)
 
 
+@pytest.mark.parametrize("form", ["daqp's", "least-distance"])
 @pytest.mark.parametrize("slots", [16, 1])
-def test_daqp_lazy_rows_give_the_whole_problems_optimum(slots):
+def test_daqp_lazy_rows_give_the_whole_problems_optimum(slots, form):
     """DAQP without the lazy rows, adding back the violated ones, returns the optimum of the
     whole QP: the same point as DAQP given every row and as Clarabel (an interior-point
     solver, to its 1e-8 tolerances: 1e-6 on the point), on 20 random QPs whose lazy rows are
     active at the optimum; with one slot the violated rows overflow and the whole problem is
     solved instead (counted); rows added back in most solves and the backend stops leaving
-    them out."""
+    them out. The same in the least-distance form (the Hessian factorised by LAPACK), against
+    DAQP's own factorisation of every row (the same active set: 1e-9)."""
     from mpc.controller import Status
     from mpc.qp.backends import ClarabelBackend, DaqpBackend
 
-    lazy_b = DaqpBackend(6, 22, False, lazy_slots=slots)
-    full_b = DaqpBackend(6, 22, False)
+    ldp = {"ldp_min_vars": 0 if form == "least-distance" else 10**9}
+    lazy_b = DaqpBackend(6, 22, False, lazy_slots=slots, **ldp)
+    assert lazy_b.ldp is (form == "least-distance")
+    full_b = DaqpBackend(6, 22, False, ldp_min_vars=10**9)
     active_lazy = 0
     for seed in range(20):
         qp = _box_qp(seed, lazy=True)
@@ -653,6 +657,37 @@ def test_daqp_keeps_the_lazy_rows_at_long_horizons(paper):
     for k in range(120):
         c.step(0.1 * k, pose_at(paper, 1.0 + 0.1 * k, e_y=rng.uniform(-0.005, 0.005)))
     assert c.inner._qp.lazy_rows is True and c.inner._qp.overflows == 0
+
+
+def test_daqp_least_distance_form_steers_as_daqps_own(paper, ingredients):
+    """Table 1 on eq. 2 (terminal ellipsoid: cuts; lazy rows; the soft box) for 60 steps with
+    DAQP given the least-distance form and with its own factorisation: the same commands to
+    1e-6 (the same active sets; the two factorisations differ by rounding, amplified by the
+    Hessian's condition number), every step optimal."""
+    mpcs = [LPVMPC(paper, TABLE1, ingredients, backend="daqp",
+                   backend_options={"ldp_min_vars": v}) for v in (0, 10**9)]
+    assert [m._qp.ldp for m in mpcs] == [True, False]
+    r = paper.sample(0.0)
+    x = np.array([float(r.x_m), float(r.y_m), float(r.psi_rad), float(r.v_mps), 0.0])
+    for k in range(60):
+        (ca, ra), (cb, rb) = (m.step(0.1 * k, State(*x)) for m in mpcs)
+        assert ra.status is rb.status is Status.OPTIMAL
+        np.testing.assert_allclose([ca.a_mps2, ca.w_delta_radps],
+                                   [cb.a_mps2, cb.w_delta_radps], atol=1e-6)
+        x = kinematic_rk4(x, [cb.a_mps2, cb.w_delta_radps], L, 0.1)
+
+
+def test_daqp_least_distance_form_refuses_an_indefinite_hessian():
+    """A Hessian that is not positive definite is a failed solve with the reason in the
+    least-distance form (LAPACK's Cholesky refuses it), never an exception."""
+    from mpc.controller import Status
+    from mpc.qp.backends import DaqpBackend, QPProblem
+
+    qp = _box_qp(0, lazy=False)
+    bad = QPProblem(-qp.H, qp.f, qp.lb, qp.ub, qp.C, qp.lo, qp.up, None, None)
+    sol = DaqpBackend(6, 22, False, ldp_min_vars=0).solve(bad)
+    assert sol.status is Status.FAILED and sol.x is None
+    assert "positive definite" in sol.message
 
 
 def test_check_point_refuses_a_point_that_is_not_finite():

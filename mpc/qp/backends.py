@@ -31,6 +31,12 @@ How each backend takes the ellipsoid:
   problem would have (its rows, times one solve and one per ellipsoid cut), DAQP gets every
   row (``lazy_rows`` False); after LAZY_WINDOW such solves it tries the lazy rows again.
   Counted in rows, never timed.
+  From LDP_MIN_VARS variables on, DAQP gets the QP in its least-distance form: with H = R'R
+  (LAPACK's Cholesky) and x = R^-1 v, min 1/2 v'v + (R^-T f)'v over the rows of R^-1 (the
+  input box) and C R^-1. DAQP factorises the Hessian itself in plain loops, O(n^3), and
+  computes R^-1 for the box the same way; LAPACK does both several times faster, and with
+  v's Hessian the identity DAQP has nothing left to factorise. The QP and its optimum are
+  the same (tested); only who factorises differs.
 - **OSQP** cannot take a cone. The MPC gives it a polytope inside the ellipsoid instead, as
   extra rows of C, and reports that it did.
 
@@ -48,6 +54,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 from numpy.typing import NDArray
 
 from mpc.controller import Status
@@ -70,6 +77,12 @@ MAX_CUTS = 8
 # solved 1.5-1.7 times per QP (cuts included) and overflowed 6-7 times in 400; with these
 # settings 1.4 times and never (scripts/horizon_speed.py's states).
 LAZY_TOL = 1e-6
+# From this many variables on, DAQP is given the QP in its least-distance form (module
+# docstring): the Hessian factorised by LAPACK here, DAQP's own factorisation skipped. The LPV
+# MPC's step inside the compensator on `paper` (400 states, the two forms interleaved state by
+# state, CPU medians), least-distance over DAQP's own: 1.45 at N = 10 (n = 2 N + 4 = 24), 1.12
+# at N = 40 (84), 0.97 at N = 50 (104), 0.86 at N = 60, 0.79 at N = 80 (164).
+LDP_MIN_VARS = 100
 LAZY_SLOTS = 32
 LAZY_MEMORY = 5
 LAZY_WINDOW = 20
@@ -166,7 +179,7 @@ class DaqpBackend(QPBackend):
     exact_ellipsoid = True
 
     def __init__(self, n: int, m: int, ellipsoid: bool, max_iter: int | None = None,
-                 lazy_slots: int = LAZY_SLOTS) -> None:
+                 lazy_slots: int = LAZY_SLOTS, ldp_min_vars: int = LDP_MIN_VARS) -> None:
         super().__init__(n, m, ellipsoid)
         import daqp
 
@@ -174,6 +187,7 @@ class DaqpBackend(QPBackend):
         self._cuts = MAX_CUTS if ellipsoid else 0
         self._max_iter = max_iter
         self._slots = int(lazy_slots)
+        self.ldp = n >= int(ldp_min_vars)  # DAQP gets the least-distance form (docstring)
         self._ws: _DaqpWorkspace | None = None  # set up at the first solve, from its rows
         self._full: _DaqpWorkspace | None = None  # every row: for a lazy-row overflow
         self.overflows = 0  # solves that needed more lazy rows than the slots (then all rows)
@@ -188,7 +202,7 @@ class DaqpBackend(QPBackend):
         if self._ws is None:
             lazy = qp.lazy if qp.lazy is not None else slice(0, 0)
             self._ws = _DaqpWorkspace(self._daqp, self.n, self.m, lazy, self._slots,
-                                      self._cuts, self._max_iter)
+                                      self._cuts, self._max_iter, self.ldp)
             self.lazy_rows = self._ws.slots > 0
         ws = self._ws
         if not self.lazy_rows:
@@ -202,7 +216,7 @@ class DaqpBackend(QPBackend):
             return sol
         sol, spent = ws.solve(qp)
         held = ws.rounds * ws.rows
-        if sol is None:  # more violated lazy rows than slots: the whole problem, exactly
+        if sol is None:  # lazy rows overflowed (or kept coming back): the whole problem
             self.overflows += 1
             sol, _ = self._whole().solve(qp)
             ws.remember(qp, sol.x if sol.status.usable else None)
@@ -221,7 +235,7 @@ class DaqpBackend(QPBackend):
         """The workspace with every row (set up when first needed)."""
         if self._full is None:
             self._full = _DaqpWorkspace(self._daqp, self.n, self.m, slice(0, 0), 0,
-                                        self._cuts, self._max_iter)
+                                        self._cuts, self._max_iter, self.ldp)
         return self._full
 
 
@@ -230,7 +244,7 @@ class _DaqpWorkspace:
     row indices), ``slots`` rows for lazy rows, ``cuts`` rows for ellipsoid cuts."""
 
     def __init__(self, daqp, n: int, m: int, lazy: slice, slots: int, cuts: int,
-                 max_iter: int | None) -> None:
+                 max_iter: int | None, ldp: bool = False) -> None:
         self.n, self.cuts, self.max_iter = n, cuts, max_iter
         self.lazy = (int(lazy.start or 0), int(lazy.stop or 0))
         n_lazy = max(self.lazy[1] - self.lazy[0], 0)
@@ -242,6 +256,14 @@ class _DaqpWorkspace:
         self.bu = np.full(n + self.rows, DAQP_INF)
         self.bl = np.full(n + self.rows, -DAQP_INF)
         self.sense = np.zeros(n + self.rows, dtype=np.int32)
+        # The least-distance form (module docstring): DAQP's rows are R^-1 (the box, bounds
+        # bl[:n], bu[:n]) and A R^-1, its Hessian the identity.
+        self.ldp = ldp
+        if self.ldp:
+            self.M = np.zeros((n + self.rows, n))
+            self.eye = np.eye(n)
+            self.Rinv = np.eye(n)
+            self.ft = np.zeros(n)
         # The lazy rows active at the last LAZY_MEMORY solves, newest last (the prediction).
         self.recent: deque[NDArray] = deque(maxlen=LAZY_MEMORY)
         self.added = 0
@@ -277,6 +299,16 @@ class _DaqpWorkspace:
         self.recent.append(self._found[:na].copy())
 
     def solve(self, qp: QPProblem) -> tuple[QPSolution | None, float]:
+        """``_solve``, with BLAS held to one thread in the least-distance form: the
+        factorisation is LAPACK's there, and OpenBLAS's threads on matrices this small cost
+        10 times the work (5 ms instead of 0.06 for R^-1 times the rows at n = 164, measured
+        inside the compensator on a 2-core machine)."""
+        if not self.ldp:
+            return self._solve(qp)
+        with _one_blas_thread():
+            return self._solve(qp)
+
+    def _solve(self, qp: QPProblem) -> tuple[QPSolution | None, float]:
         """The eager rows, then the predicted lazy rows, any violated lazy row added to a slot
         and any ellipsoid cut, re-solved until none is violated; and the time spent (s), from
         the solver's set-up or update on (filling the workspace left out, as before the lazy
@@ -292,10 +324,18 @@ class _DaqpWorkspace:
         if k:
             qp_kernels.put_rows(qp.C, qp.lo, qp.up, slotted, me, DAQP_INF, A, bl, bu)
         t0 = time.perf_counter()
+        if self.ldp:
+            if not self._factor(qp):
+                dt = time.perf_counter() - t0
+                return QPSolution(None, Status.FAILED, 0, dt,
+                                  message="the Hessian is not positive definite"), dt
+            H, f, rows = self.eye, self.ft, self.M
+        else:
+            H, f, rows = qp.H, qp.f, A
         if not self.set_up:
             # DAQP's presolve can refuse a problem at setup (an infeasible one, say); the
             # workspace is then not set up, so the next call sets it up again.
-            flag = int(model.setup(qp.H, qp.f, A, bu, bl, self.sense)[0])
+            flag = int(model.setup(H, f, rows, bu, bl, self.sense)[0])
             if flag < 0:
                 dt = time.perf_counter() - t0
                 return QPSolution(None, _daqp_status(flag), 0, dt,
@@ -303,9 +343,12 @@ class _DaqpWorkspace:
             self.set_up = True
             if self.max_iter is not None:
                 model.settings = {"iter_limit": int(self.max_iter)}
+        elif self.ldp:  # the identity stays: nothing for DAQP to factorise
+            model.update(f=f, A=rows, bupper=bu, blower=bl)
         else:
-            model.update(H=qp.H, f=qp.f, A=A, bupper=bu, blower=bl)
+            model.update(H=H, f=f, A=rows, bupper=bu, blower=bl)
         x, _, flag, info = model.solve()
+        x = self._primal(x)
         iters = int(info["iterations"])
         status = _daqp_status(flag)
         cuts = 0
@@ -360,8 +403,13 @@ class _DaqpWorkspace:
                     added = True
             if not added:
                 break
-            model.update(A=A, bupper=bu, blower=bl)
+            if self.rounds > 4 * (self.slots + self.cuts) + 4:
+                # Each round raises the cost, so in exact arithmetic the rounds end; a point
+                # whose rows keep coming back (rounding) goes to the whole problem, counted.
+                return None, time.perf_counter() - t0
+            model.update(A=self._daqp_rows(), bupper=bu, blower=bl)
             x, _, flag, info = model.solve()
+            x = self._primal(x)
             self.rounds += 1
             iters += int(info["iterations"])
             status = _daqp_status(flag)
@@ -376,6 +424,34 @@ class _DaqpWorkspace:
         sol = QPSolution(np.array(x) if status.usable else None, status, iters, dt, cuts)
         return sol, dt
 
+    def _factor(self, qp: QPProblem) -> bool:
+        """The least-distance form of ``qp`` (module docstring): H = R'R, R^-1 and R^-T f,
+        and DAQP's rows from the workspace's. False when H is not positive definite."""
+        try:
+            R = sla.cholesky(qp.H, lower=False, check_finite=False)
+        except np.linalg.LinAlgError:
+            return False
+        Rinv, info = sla.lapack.dtrtri(R, lower=0)
+        if info != 0:
+            return False
+        self.Rinv = Rinv
+        self.ft = sla.solve_triangular(R, qp.f, trans="T", check_finite=False)
+        self.M[: self.n] = Rinv
+        self._daqp_rows()
+        return True
+
+    def _daqp_rows(self) -> NDArray:
+        """The rows DAQP is given: the workspace's, or in the least-distance form theirs
+        times R^-1 (after every change to them)."""
+        if not self.ldp:
+            return self.A
+        np.matmul(self.A, self.Rinv, out=self.M[self.n:])
+        return self.M
+
+    def _primal(self, v: NDArray) -> NDArray:
+        """DAQP's point in the QP's variables (x = R^-1 v in the least-distance form)."""
+        return self.Rinv @ v if self.ldp else v
+
     def _keep_binding(self, qp: QPProblem, x, slotted: NDArray, me: int) -> NDArray:
         """Keep in the slots only the lazy rows binding at x (moved to the first slots), the
         others emptied; returns those kept."""
@@ -387,6 +463,20 @@ class _DaqpWorkspace:
         self.bu[self.n + free.start : self.n + free.stop] = DAQP_INF
         self.bl[self.n + free.start : self.n + free.stop] = -DAQP_INF
         return kept
+
+
+_BLAS = None
+
+
+def _one_blas_thread():
+    """A context holding the BLAS libraries loaded (scipy's LAPACK among them) to one thread;
+    the controller is made once, at the first use (about 11 us per use after that)."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 def _daqp_status(flag: int) -> Status:
