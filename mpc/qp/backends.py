@@ -23,7 +23,7 @@ How each backend takes the ellipsoid:
   says which row takes each one's place when the horizon moves on by a period
   (``QPProblem.lazy_shift``: the same constraint one stage earlier), those rows too. More
   violated rows than the slots left and the most violated go in first; a violated row with
-  every slot (LAZY_SLOTS) taken and the whole problem is solved in a second workspace
+  every slot (16 to LAZY_SLOTS) taken and the whole problem is solved in a second workspace
   (``overflows`` counts it). Leaving rows out pays while it costs DAQP fewer rows than the
   whole problem: each DAQP update computes one row of A R^-1 (O(n^2)) per row it holds,
   slots and zero rows alike, and every re-solve repeats it. So once the last LAZY_WINDOW
@@ -69,13 +69,16 @@ MAX_CUTS = 8
 # out of DAQP's workspace and added back when the point violates one by more than LAZY_TOL:
 # DAQP's own primal tolerance (its default primal_tol), so a row is held as well as DAQP holds
 # the rows it is given, and the result is the whole QP's optimum to the solver's accuracy (far
-# below the 1e-4 that check_point refuses). LAZY_SLOTS of them fit before the whole problem is
-# solved instead. The slots start with the rows active in the last LAZY_MEMORY solves and
-# their shifts (module docstring). Inside the plant's compensation on `paper` (N = 20 to 80)
-# the steering-rate rows of the horizon's first 2 s are active in most steps, and at other
-# stages from one step to the next: with the last solve's active rows alone in 16 slots DAQP
-# solved 1.5-1.7 times per QP (cuts included) and overflowed 6-7 times in 400; with these
-# settings 1.4 times and never (scripts/horizon_speed.py's states).
+# below the 1e-4 that check_point refuses). A sixth of the lazy rows, from LAZY_SLOTS_MIN to
+# LAZY_SLOTS, fit before the whole problem is solved instead. The slots start with the rows
+# active in the last LAZY_MEMORY solves and their shifts (module docstring). Inside the
+# plant's compensation on `paper` (N = 20 to 80) the steering-rate rows of the horizon's first
+# 2 s are active in most steps, and at other stages from one step to the next: with the last
+# solve's active rows alone in 16 slots DAQP solved 1.5-1.7 times per QP (cuts included) and
+# overflowed 6-7 times in 400; with these settings 1.4 times and never
+# (scripts/horizon_speed.py's states). At N = 10 (100 lazy rows) 16 slots: each slot costs
+# every DAQP update a row, and 32 made the step 5 % slower there (CPU medians of alternating
+# runs against 16).
 LAZY_TOL = 1e-6
 # From this many variables on, DAQP is given the QP in its least-distance form (module
 # docstring): the Hessian factorised by LAPACK here, DAQP's own factorisation skipped. The LPV
@@ -84,6 +87,7 @@ LAZY_TOL = 1e-6
 # at N = 40 (84), 0.97 at N = 50 (104), 0.86 at N = 60, 0.79 at N = 80 (164).
 LDP_MIN_VARS = 100
 LAZY_SLOTS = 32
+LAZY_SLOTS_MIN = 16
 LAZY_MEMORY = 5
 LAZY_WINDOW = 20
 
@@ -179,14 +183,14 @@ class DaqpBackend(QPBackend):
     exact_ellipsoid = True
 
     def __init__(self, n: int, m: int, ellipsoid: bool, max_iter: int | None = None,
-                 lazy_slots: int = LAZY_SLOTS, ldp_min_vars: int = LDP_MIN_VARS) -> None:
+                 lazy_slots: int | None = None, ldp_min_vars: int = LDP_MIN_VARS) -> None:
         super().__init__(n, m, ellipsoid)
         import daqp
 
         self._daqp = daqp
         self._cuts = MAX_CUTS if ellipsoid else 0
         self._max_iter = max_iter
-        self._slots = int(lazy_slots)
+        self._slots = None if lazy_slots is None else int(lazy_slots)  # None: by the rows
         self.ldp = n >= int(ldp_min_vars)  # DAQP gets the least-distance form (docstring)
         self._ws: _DaqpWorkspace | None = None  # set up at the first solve, from its rows
         self._full: _DaqpWorkspace | None = None  # every row: for a lazy-row overflow
@@ -194,6 +198,7 @@ class DaqpBackend(QPBackend):
         # Whether the lazy rows pay (module docstring): the rows DAQP held per QP in the last
         # LAZY_WINDOW solves, beside the rows the whole problem would have held.
         self._held: deque[tuple[int, int]] = deque(maxlen=LAZY_WINDOW)
+        self._held_sums = [0, 0]  # the window's sums (kept, not re-summed at every solve)
         self.lazy_rows = True
         self._whole_solves = 0  # solves with every row since the lazy rows were given up
         MPC_KERNELS.load()  # the bookkeeping kernels (mpc.qp.qp_kernels), now, not in a loop
@@ -213,6 +218,7 @@ class DaqpBackend(QPBackend):
             if ws.slots > 0 and self._whole_solves >= LAZY_WINDOW:
                 self.lazy_rows, self._whole_solves = True, 0
                 self._held.clear()
+                self._held_sums = [0, 0]
             return sol
         sol, spent = ws.solve(qp)
         held = ws.rounds * ws.rows
@@ -225,9 +231,16 @@ class DaqpBackend(QPBackend):
             sol.message = (sol.message + "; " if sol.message else "") + "lazy rows overflowed"
         # The whole problem would have held its rows once per solve, and re-solved as often
         # for the ellipsoid's cuts (the same in both).
-        self._held.append((held, (1 + sol.cuts) * (self.m + self._cuts)))
-        if (len(self._held) == LAZY_WINDOW
-                and sum(h for h, _ in self._held) > sum(w for _, w in self._held)):
+        whole = (1 + sol.cuts) * (self.m + self._cuts)
+        sums = self._held_sums
+        if len(self._held) == LAZY_WINDOW:  # the oldest leaves the window
+            old_held, old_whole = self._held[0]
+            sums[0] -= old_held
+            sums[1] -= old_whole
+        self._held.append((held, whole))
+        sums[0] += held
+        sums[1] += whole
+        if len(self._held) == LAZY_WINDOW and sums[0] > sums[1]:
             self.lazy_rows = False
         return sol
 
@@ -243,11 +256,13 @@ class _DaqpWorkspace:
     """One DAQP model and its rows: the problem's eager rows (all but ``lazy``, a range of
     row indices), ``slots`` rows for lazy rows, ``cuts`` rows for ellipsoid cuts."""
 
-    def __init__(self, daqp, n: int, m: int, lazy: slice, slots: int, cuts: int,
+    def __init__(self, daqp, n: int, m: int, lazy: slice, slots: int | None, cuts: int,
                  max_iter: int | None, ldp: bool = False) -> None:
         self.n, self.cuts, self.max_iter = n, cuts, max_iter
         self.lazy = (int(lazy.start or 0), int(lazy.stop or 0))
         n_lazy = max(self.lazy[1] - self.lazy[0], 0)
+        if slots is None:  # a sixth of the lazy rows, within the bounds (constants' comment)
+            slots = min(max(n_lazy // 6, LAZY_SLOTS_MIN), LAZY_SLOTS)
         self.slots = min(slots, n_lazy)
         self.rows = m - n_lazy + self.slots + cuts  # DAQP's rows, each costing every update
         self.model = daqp.Model()
@@ -266,6 +281,7 @@ class _DaqpWorkspace:
             self.ft = np.zeros(n)
         # The lazy rows active at the last LAZY_MEMORY solves, newest last (the prediction).
         self.recent: deque[NDArray] = deque(maxlen=LAZY_MEMORY)
+        self._recent_rows = 0  # how many rows ``recent`` holds (none: nothing predicted)
         self.added = 0
         self.rounds = 0  # DAQP solves of the last QP (re-solves after added rows or cuts)
         self._lazy_all = np.arange(self.lazy[0], self.lazy[1], dtype=np.int64)
@@ -276,6 +292,8 @@ class _DaqpWorkspace:
         """The lazy rows to start in the slots (module docstring): those active at the last
         LAZY_MEMORY solves, newest first, each followed by the row that takes its place one
         stage on (``shift``), without repeats, at most ``slots``."""
+        if not self._recent_rows:
+            return _NO_ROWS
         out: list[int] = []
         seen: set[int] = set()
         for rows in reversed(self.recent):
@@ -287,16 +305,23 @@ class _DaqpWorkspace:
                         out.append(c)
         return np.asarray(out[: self.slots], dtype=np.int64)
 
+    def _record(self, rows: NDArray) -> None:
+        """The lazy rows active at the latest solve, into ``recent``."""
+        if len(self.recent) == self.recent.maxlen:
+            self._recent_rows -= len(self.recent[0])
+        self.recent.append(rows)
+        self._recent_rows += len(rows)
+
     def remember(self, qp: QPProblem, x: NDArray | None) -> None:
         """Record the lazy rows active at ``x`` (a solution with every row; None: none)."""
         if not len(self._lazy_all):
             return
         if x is None:
-            self.recent.append(np.zeros(0, dtype=np.int64))
+            self._record(_NO_ROWS)
             return
         na = qp_kernels.active_rows(qp.C, qp.lo, qp.up, np.ascontiguousarray(x, dtype=float),
                                     self._lazy_all, LAZY_TOL, self._found)
-        self.recent.append(self._found[:na].copy())
+        self._record(self._found[:na].copy())
 
     def solve(self, qp: QPProblem) -> tuple[QPSolution | None, float]:
         """``_solve``, with BLAS held to one thread in the least-distance form: the
@@ -319,7 +344,7 @@ class _DaqpWorkspace:
         me = qp_kernels.fill_daqp(qp.C, qp.lo, qp.up, qp.lb, qp.ub, lo_l, hi_l, DAQP_INF,
                                   A, bl, bu)
         # The lazy rows predicted active start in their slots (the next QP is close).
-        slotted = self.predicted(qp.lazy_shift) if self.slots else np.zeros(0, np.int64)
+        slotted = self.predicted(qp.lazy_shift) if self.slots else _NO_ROWS
         k = len(slotted)
         if k:
             qp_kernels.put_rows(qp.C, qp.lo, qp.up, slotted, me, DAQP_INF, A, bl, bu)
@@ -417,9 +442,9 @@ class _DaqpWorkspace:
             if status.usable and k:
                 na = qp_kernels.active_rows(qp.C, qp.lo, qp.up, x, slotted, LAZY_TOL,
                                             self._found)
-                self.recent.append(self._found[:na].copy())
+                self._record(self._found[:na].copy())
             else:
-                self.recent.append(np.zeros(0, dtype=np.int64))
+                self._record(_NO_ROWS)
         dt = time.perf_counter() - t0
         sol = QPSolution(np.array(x) if status.usable else None, status, iters, dt, cuts)
         return sol, dt
@@ -466,6 +491,8 @@ class _DaqpWorkspace:
 
 
 _BLAS = None
+_NO_ROWS = np.zeros(0, dtype=np.int64)  # no lazy rows (shared, read-only)
+_NO_ROWS.flags.writeable = False
 
 
 def _one_blas_thread():
