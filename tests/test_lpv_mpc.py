@@ -659,8 +659,37 @@ def test_daqp_keeps_the_lazy_rows_at_long_horizons(paper):
     assert c.inner._qp.lazy_rows is True and c.inner._qp.overflows == 0
 
 
+def test_daqp_least_distance_form_cuts_the_ellipsoid_as_daqps_own():
+    """On 10 random QPs whose terminal ellipsoid (4 of 6 variables, an elongated M) mostly
+    cuts off the optimum, DAQP in the least-distance form makes the same cuts as with its own
+    factorisation and returns the same point (1e-8: the same active set, the factorisations
+    differ by rounding), with the ellipsoid held to the cuts' tolerance (ELLIPSOID_TOL)."""
+    from mpc.controller import Status
+    from mpc.qp.backends import ELLIPSOID_TOL, DaqpBackend, Ellipsoid, QPProblem
+
+    rng = np.random.default_rng(3)
+    optimal = 0
+    T = np.hstack([np.eye(4), np.zeros((4, 2))])
+    M = np.diag([1.0, 4.0, 9.0, 0.5])
+    for _ in range(10):
+        A = rng.normal(size=(6, 6))
+        qp = QPProblem(A @ A.T + 6 * np.eye(6), rng.normal(scale=5.0, size=6),
+                       np.full(6, -10.0), np.full(6, 10.0), rng.normal(size=(2, 6)),
+                       np.full(2, -50.0), np.full(2, 50.0),
+                       Ellipsoid(T, rng.normal(scale=0.1, size=4), M))
+        a, b = (DaqpBackend(6, 2, True, ldp_min_vars=v).solve(qp) for v in (0, 10**9))
+        assert a.status is b.status and a.status.usable
+        assert a.cuts == b.cuts
+        np.testing.assert_allclose(a.x, b.x, atol=1e-8)
+        e = qp.ell.c + T @ a.x
+        # Optimal: held to the tolerance (inaccurate: the cut budget, MAX_CUTS, was spent).
+        assert a.status is not Status.OPTIMAL or e @ M @ e <= 1.0 + ELLIPSOID_TOL
+        optimal += a.status is Status.OPTIMAL and a.cuts > 0
+    assert optimal >= 5  # measured: 6 optimal after 2-8 cuts, 1 without, 3 out of budget
+
+
 def test_daqp_least_distance_form_steers_as_daqps_own(paper, ingredients):
-    """Table 1 on eq. 2 (terminal ellipsoid: cuts; lazy rows; the soft box) for 60 steps with
+    """Table 1 on eq. 2 (lazy rows added back in 6 of the 60 solves; the soft box) for 60 steps with
     DAQP given the least-distance form and with its own factorisation: the same commands to
     1e-6 (the same active sets; the two factorisations differ by rounding, amplified by the
     Hessian's condition number), every step optimal."""
