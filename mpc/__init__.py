@@ -17,6 +17,7 @@ The ground floor, one line each (no module here imports a wing, except the two a
   (what a plug-in imports).
 - :mod:`mpc.frenet`: the Frenet tracker a control loop follows a car with (what a plug-in
   imports; it reads :mod:`mpc.reference`).
+- :mod:`mpc.threads`: the numerical libraries' thread pools held to one thread (a run, a solve).
 - :mod:`mpc.baselines`: the classic trackers beside the MPCs: pure pursuit, Stanley, an LQR on
   the LPV model and the MPC's cost (its unconstrained core).
 

@@ -1,5 +1,6 @@
 """Are two result folders the same run? Every controller's CSV compared byte for byte with
-the timing columns left out (solve_time_ms, step_time_ms: the only ones a machine changes).
+the timing columns left out (solve_time_ms, step_time_ms, step_cpu_ms: the only ones a machine
+changes).
 
     python scripts/compare_runs.py RUN_A RUN_B [RUN_A2 RUN_B2 ...]
 

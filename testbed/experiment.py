@@ -208,11 +208,16 @@ class Setup:
     # The plant's steady turn the run starts in (testbed.plant.steady_turn), None on a straight.
     start: dict | None = None
     nmpc_params: MPCParams | None = None  # the NMPC's and its RTI's (None: ``params``)
+    # The machine's load at the start and end of the last runner's run (testbed.runner.
+    # machine_load; that runner updates this record in place), for the summary.
+    load: dict | None = None
 
     def runner(self):
         from testbed.runner import Runner
 
-        return Runner(self.trajectory, self.controllers, self.plant_factory, self.config)
+        runner = Runner(self.trajectory, self.controllers, self.plant_factory, self.config)
+        self.load = runner.load
+        return runner
 
     def summary(self, runs: dict[str, ControllerRun], wall_s: float) -> dict:
         """The contract's summary.json of these runs (docs/contract.md)."""
@@ -223,7 +228,7 @@ class Setup:
         exp = self.experiment
         s = build_summary(self.name, self.trajectory, self.source, runs, self.config, exp.plant,
                           self.physics_timestep_s, self.control_period_s, wall_s, exp.seed,
-                          soft_error_box=self.params.e_max[:3])
+                          soft_error_box=self.params.e_max[:3], load=self.load)
         from mpc.compensation.compensator import DelayUndersteerCompensator
 
         for n, c in s["controllers"].items():

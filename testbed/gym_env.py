@@ -69,6 +69,7 @@ from gymnasium import spaces
 from mpc.controller import Command, Fallback, Status, StepResult
 from mpc.frenet import FrenetError
 from mpc.reference.horizon import path_horizon
+from mpc.threads import one_thread
 from testbed.experiment import Experiment, build_reference, prepare
 from testbed.perturb import Perturbation, add_noise
 from testbed.runner import Runner, RunStatus
@@ -149,11 +150,14 @@ class SAVTrackingEnv(gym.Env):
         self._agent = _Agent()
         self._runner = Runner(self.traj, {AGENT: self._agent}, setup.plant_factory, config)
         self._setup_now = setup
-        self._runner.start()
-        self._k, self._n = 0, self._runner.periods()
-        self._t0 = time.perf_counter()
-        state = self._runner.states[AGENT]
-        obs, _ = self._observe(state)
+        # The environment's own numerics on one thread, as in a run (mpc.threads): the agent's
+        # code runs between the calls, with its own threads.
+        with one_thread(fresh=True):
+            self._runner.start()
+            self._k, self._n = 0, self._runner.periods()
+            self._t0 = time.perf_counter()
+            state = self._runner.states[AGENT]
+            obs, _ = self._observe(state)
         return obs, self._info(state, clipped=False)
 
     def step(self, action):
@@ -168,10 +172,11 @@ class SAVTrackingEnv(gym.Env):
         clipped = bool(np.any(np.abs(u) > self._limits))
         u = np.clip(u, -self._limits, self._limits)
         self._agent.command = Command(float(u[0]), float(u[1]))
-        self._runner.advance(self._k, self._n)
-        self._k += 1
-        state = self._runner.states[AGENT]
-        obs, x_err = self._observe(state)
+        with one_thread():
+            self._runner.advance(self._k, self._n)
+            self._k += 1
+            state = self._runner.states[AGENT]
+            obs, x_err = self._observe(state)
         e = x_err / self._s
         uu = self.params.ts * u
         reward = -float(e @ (self._q * e) + uu @ (self._r * uu))

@@ -21,8 +21,9 @@ import numpy as np
 from mpc.reference.trajectory import Trajectory
 from testbed.output.atomic import WriteError, write_csv
 from testbed.output.provenance import environment
-from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
+from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, machine_load, summarize
 from testbed.smoothness import reference_demand
+from testbed.stats import time_stats
 
 
 class FigureJobs(Protocol):
@@ -38,9 +39,12 @@ def build_summary(
     scenario: str, traj: Trajectory, source: str, runs: dict[str, ControllerRun],
     config: RunConfig, plant: str, physics_timestep_s: float, control_period_s: float,
     wall_s: float, seed: int, soft_error_box: tuple[float, float, float] | None = None,
+    load: dict | None = None,
 ) -> dict:
     """The contract's summary.json (docs/contract.md). ``soft_error_box`` is the MPC's
-    (e_y m, e_psi rad, speed m/s) box, drawn in the figures and the replay."""
+    (e_y m, e_psi rad, speed m/s) box, drawn in the figures and the replay; ``load`` the
+    runner's record of the machine's load (testbed.runner.machine_load; now, if None)."""
+
     soft_box = {} if soft_error_box is None else dict(zip(
         ("soft_e_y_m", "soft_e_psi_rad", "soft_v_mps"), map(float, soft_error_box),
         strict=True))
@@ -58,11 +62,27 @@ def build_summary(
         "bounds": {"lost_e_y_m": config.lost_e_y_m, "lost_e_psi_rad": config.lost_e_psi_rad,
                    **soft_box},
         "reference_demand": reference_demand(traj, control_period_s),
-        "controllers": {n: summarize(r, control_period_s) for n, r in runs.items()},
+        "controllers": {n: _with_latency(summarize(r, control_period_s), config, r)
+                        for n, r in runs.items()},
+        "load": dict(load) if load is not None else machine_load(),
         "environment": environment(),
     }
 
 
+def _with_latency(summary: dict, config: RunConfig, run: ControllerRun) -> dict:
+    """With ``--latency measured`` each command reaches the plant its step's wall time late
+    (testbed.runner): what that added to the plant's delay, and the steps that overran the
+    control period (their commands were applied a period or more later)."""
+    if config.latency == "measured":
+        summary["measured_latency"] = {
+            "overruns": run.deadline_misses,
+            "added_delay_ms": time_stats(r.step_time_ms for r in run.rows),
+        }
+    return summary
+
+
+# The logs of versions before the step's CPU time (testbed.runner.LogRow.step_cpu_ms).
+LEGACY_COLUMNS = tuple(c for c in CSV_COLUMNS if c != "step_cpu_ms")
 USABLE = ("optimal", "inaccurate")  # mpc.controller.Status.usable, as the CSV spells it
 REFERENCE_SPACING_M = 0.02
 MAX_REFERENCE_ROWS = 200_000  # reference.csv is for the replay: a 4 km reference at 2 cm
@@ -112,13 +132,16 @@ def rebuild_summary(folder: Path) -> tuple[dict, list[str]]:
         c = c if isinstance(c, dict) else {}
         csv_path = controller_csv(folder, name, path)
         header, rows = read_rows(csv_path)
-        if tuple(header) != CSV_COLUMNS:
+        legacy = tuple(header) == LEGACY_COLUMNS  # no step_cpu_ms: its statistics are null
+        if tuple(header) != CSV_COLUMNS and not legacy:
             raise InputError(f"{csv_path}: not a controller log (its header is not "
                              f"{','.join(CSV_COLUMNS)})")
         parsed = []
         for lineno, cells in rows:
-            if len(cells) != len(CSV_COLUMNS):
+            if len(cells) != len(header):
                 break  # a row cut by the kill: the ones before it stand
+            if legacy:
+                cells = [*cells[:-1], "nan", cells[-1]]
             try:
                 parsed.append((*(float(x) for x in cells[:-1]), cells[-1]))
             except ValueError:
@@ -161,7 +184,7 @@ def export_reference(path: Path, traj: Trajectory) -> int:
 
 
 # The only columns a machine changes between two runs of the same experiment.
-TIMING_COLUMNS = ("solve_time_ms", "step_time_ms")
+TIMING_COLUMNS = ("solve_time_ms", "step_time_ms", "step_cpu_ms")
 
 
 def _rows_without_timing(path: Path) -> list[list[str]]:

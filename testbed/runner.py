@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import enum
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ import numpy as np
 from mpc.controller import Command, Controller, StepResult
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference.trajectory import Trajectory
+from mpc.threads import one_thread
 from testbed.controllers import ContractError
 from testbed.perturb import add_noise
 from testbed.smoothness import command_smoothness
@@ -44,8 +46,11 @@ from testbed.stats import error_stats, time_stats
 
 class LogRow(NamedTuple):
     """One control period of one controller, as its CSV has it (SI units): the state the
-    controller saw (before noise), the runner's own Frenet errors, the command and the
-    controller's timing and solver status."""
+    controller saw (before noise), the runner's own Frenet errors, the command, the
+    controller's timing and solver status, and the CPU time of the step as the runner measured
+    it (``step_cpu_ms``: the thread's CPU time around the controller's step, with the numerical
+    libraries held to one thread, so that it holds all of the step's work; a busy machine's
+    waits are in ``step_time_ms``, the controller's wall time, only)."""
 
     t_s: float
     x_m: float
@@ -61,6 +66,7 @@ class LogRow(NamedTuple):
     w_delta_radps: float
     solve_time_ms: float
     step_time_ms: float
+    step_cpu_ms: float
     status: str
 
 
@@ -174,6 +180,7 @@ class Runner:
                 self.runs[name].status, self.runs[name].error = RunStatus.FAILED, error
         first = next(iter(self.plants.values()))
         self.ts = float(first.control_period_s)
+        self.load = machine_load()
 
     def start_state(self) -> tuple[float, float, float, float, float, float]:
         """(x, y, psi, v, delta, yaw rate) at the start: on the reference (or ``offset_m`` to its
@@ -200,22 +207,28 @@ class Runner:
         A KeyboardInterrupt stops the run, marks the controllers still running ``interrupted``
         and returns what was logged, so the caller can still write it.
         """
-        self.start()
-        n = self.periods()
+        self.load.update(machine_load())  # in place: a Setup holds this record (testbed.experiment)
         try:
-            for k in range(n):
-                if not self.advance(k, n):
-                    break
-                if progress is not None:
-                    progress(k + 1, n)
+            # One thread for BLAS, LAPACK and OpenMP while the controllers run (mpc.threads):
+            # their matrices are small, and a step's CPU time is then all of its work.
+            with one_thread(fresh=True):
+                self.start()
+                n = self.periods()
+                for k in range(n):
+                    if not self.advance(k, n):
+                        break
+                    if progress is not None:
+                        progress(k + 1, n)
         except KeyboardInterrupt:
             for run in self.runs.values():
                 if run.status is RunStatus.RUNNING:
                     run.status = RunStatus.INTERRUPTED
                     run.error = "interrupted (KeyboardInterrupt)"
             self._collect_estimates()
+            self.load.update(machine_load(self.load))
             return self.runs
         self._collect_estimates()
+        self.load.update(machine_load(self.load))
         for run in self.runs.values():
             if run.status is RunStatus.RUNNING:
                 if self.config.fixed_duration:
@@ -312,7 +325,9 @@ class Runner:
         v_ref = float(self.traj.speed_curvature(fp.s_m)[0])
         seen = add_noise(st, cfg.noise, self._rng[run.name]) if cfg.noise > 0 else st
         try:
+            c0 = time.thread_time()
             cmd, res = ctrl.step(t, seen)
+            cpu_ms = 1e3 * (time.thread_time() - c0)
         except ContractError as exc:  # a plug-in's malformed return (testbed.controllers)
             run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: controller {exc}"
             return st
@@ -333,7 +348,7 @@ class Runner:
         run.rows.append(LogRow(
             t, st.x_m, st.y_m, st.psi_rad, st.v_mps, st.delta_rad, fp.s_m, fp.e_y_m,
             fp.e_psi_rad, v_ref, cmd.a_mps2, cmd.w_delta_radps, res.solve_time_ms,
-            res.step_time_ms, res.csv_status,
+            res.step_time_ms, cpu_ms, res.csv_status,
         ))
         if abs(fp.e_y_m) > cfg.lost_e_y_m or abs(fp.e_psi_rad) > cfg.lost_e_psi_rad:
             run.status = RunStatus.LOST
@@ -398,6 +413,7 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
         "speed_error_mps": error_stats(np.subtract(col["v_mps"], col["v_ref_mps"])),
         "solve_time_ms": time_stats(col["solve_time_ms"]),
         "step_time_ms": time_stats(col["step_time_ms"]),
+        "step_cpu_ms": time_stats(col["step_cpu_ms"]),
         "solver_failures": run.solver_failures,
         "deadline_misses": run.deadline_misses,
         "constraint_violations": run.constraint_violations,
@@ -412,6 +428,36 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
     if run.error:
         out["error"] = run.error
     return out
+
+
+def machine_load(start: dict | None = None) -> dict:
+    """The machine's load where a run starts (``start`` None) or ends (the start's record
+    given): the CPUs this process may use and the load average over 1, 5 and 15 minutes
+    (``os.getloadavg``). A load above the CPUs means that processes wait for a core: wall
+    times, deadline misses and ``--latency measured`` then depend on it, CPU times hardly."""
+    now = [float(x) for x in os.getloadavg()]
+    if start is None:
+        return {"cpus": usable_cpus(), "start": now, "end": None}
+    return {**start, "end": now}
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity where the system says, else all)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def load_note(load: dict) -> str | None:
+    """One line when the 1-minute load average exceeded the CPUs at the start or the end of
+    a run, else None."""
+    worst = max(x[0] for x in (load.get("start"), load.get("end")) if x)
+    if worst <= load["cpus"]:
+        return None
+    return (f"the machine's load average ({worst:.1f}) exceeded its {load['cpus']} CPUs: wall "
+            f"times, deadline misses and --latency measured depend on it; the CPU times "
+            f"(step_cpu_ms) hardly")
 
 
 class Clock:

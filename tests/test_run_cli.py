@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 from pathlib import Path
 
@@ -13,8 +14,8 @@ from testbed.runner import CSV_COLUMNS
 from tests.conftest import run_cli, run_folder
 
 SUMMARY_KEYS = {"status", "steps", "lateral_error_m", "heading_error_rad", "speed_error_mps",
-                "solve_time_ms", "step_time_ms", "solver_failures", "deadline_misses",
-                "constraint_violations", "command_smoothness"}
+                "solve_time_ms", "step_time_ms", "step_cpu_ms", "solver_failures",
+                "deadline_misses", "constraint_violations", "command_smoothness"}
 SMOOTHNESS_KEYS = {"a_change_rms_max_mps2", "w_change_rms_max_radps", "a_hf_share", "w_hf_share"}
 FIGURES = {"paths.png", "inputs.png", "speed_steering.png", "errors.png", "solve_time.png",
            "solve_time_hist.png"}
@@ -100,8 +101,20 @@ def test_bench_json(capsys, tmp_path, monkeypatch, plant):
         assert lpv["inner_step_ms"] is None
     else:
         assert 0.0 < lpv["inner_step_ms"]["median"] < lpv["step_time_ms"]["median"]
-    assert len(d["load"]["before"]) == 3
+    assert len(d["load"]["before"]) == 3 and d["load"]["cpus"] >= 1
     assert d["states"] == 30
+    assert "nmpc / lpv" not in text  # no NMPC timed: no ratio line
+
+
+def test_bench_replays_whole_states():
+    """The bench replays the states as the plant gave them: with the yaw rate and lateral
+    velocity that the compensation's estimators and prediction read (a pose alone times a
+    step that skips them)."""
+    from testbed.cli.bench import record_states
+
+    states = record_states("lane-change", "sav", 1.0)
+    assert len(states) == 10
+    assert all(math.isfinite(s.yaw_rate_radps) and math.isfinite(s.v_y_mps) for s in states)
 
 
 def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monkeypatch):
@@ -133,7 +146,10 @@ def test_run_console_states_its_settings_units_and_ratios(capsys, tmp_path, monk
     assert "(ms)" in table[0] and "(m/s²)" in table[0] and "(rad/s)" in table[0]
     flat = " ".join(out.split())  # the note is wrapped
     assert "miss: steps whose whole controller step took longer than the 100 ms" in flat
-    assert re.search(r"nmpc-rti / lpv time, medians: solve [\d.]+x \(means [\d.]+x\), step", out)
+    line = next(ln for ln in out.splitlines() if ln.startswith("nmpc-rti / lpv time"))
+    assert re.search(r"medians: step CPU [\d.]+x, step wall [\d.]+x \(means [\d.]+x\), "
+                     r"solve wall [\d.]+x \(means [\d.]+x\)$", line), line
+    assert "the paper" not in line  # the paper's 7x is the NMPC's line alone
 
 
 # --------------------------------------------------------------------------- the contract
@@ -199,3 +215,73 @@ def test_contract_bench_file_matches(capsys, tmp_path, monkeypatch):
     real = json.loads(out.read_text())
     assert set(doc) == set(real)
     assert set(doc["controllers"]["lpv"]) == set(real["controllers"]["lpv"])
+
+
+# ---------------------------------------------------------------------- timing (issue 30)
+def _timed(status: str, steps: int, cpu: float, wall: float, solve: float) -> dict:
+    st = {"mean": wall, "median": wall, "p95": wall, "max": wall}
+    return {"status": status, "steps": steps, "step_time_ms": st,
+            "step_cpu_ms": {**st, "median": cpu},
+            "solve_time_ms": {"mean": solve, "median": solve, "p95": solve, "max": solve}}
+
+
+def test_time_ratios_compare_like_with_like_only():
+    """No ratio to a controller that was lost or failed, or that ran 95 % of the other's steps
+    or fewer; the CPU ratio first; the paper's 7x on the nmpc line alone."""
+    from testbed.output.console import ratio_lines
+
+    summary = {"controllers": {
+        "lpv": _timed("completed", 100, 0.5, 0.6, 0.1),
+        "nmpc": _timed("completed", 99, 5.0, 9.0, 3.0),
+        "nmpc-rti": _timed("completed", 100, 1.0, 1.2, 0.2),
+        "lqr": _timed("lost", 16, 1.0, 90.0, 80.0),
+        "stanley": _timed("completed", 90, 0.1, 0.1, 0.01),
+    }}
+    lines = {ln.split(" / ")[0]: ln for ln in ratio_lines(summary)}
+    assert lines["nmpc"] == ("nmpc / lpv time, medians: step CPU 10x, step wall 15x (means 15x), "
+                             "solve wall 30x (means 30x); the paper: NMPC / LPV MPC "
+                             "optimisation time 7x (means)")
+    assert "the paper" not in lines["nmpc-rti"] and "step CPU 2x" in lines["nmpc-rti"]
+    assert lines["lqr"] == "lqr / lpv time: no ratio (lqr lost after 16 steps)"
+    assert lines["stanley"] == "stanley / lpv time: no ratio (stanley ran 90 steps, lpv 100)"
+    summary["controllers"]["lpv"]["status"] = "failed"
+    lines = ratio_lines(summary)
+    assert len(lines) == 4 and all(": no ratio (" in ln for ln in lines)
+    assert "no ratio (lpv failed after 100 steps)" in lines[0]
+
+
+def test_measured_latency_overruns_are_said():
+    """With --latency measured, the controllers whose steps overran the period are named, with
+    how late their commands came; the load note when the load exceeded the CPUs."""
+    from testbed.cli.run import timing_notes
+
+    summary = {"control_period_s": 0.1,
+               "load": {"cpus": 2, "start": [0.5, 0.5, 0.5], "end": [13.0, 4.0, 2.0]},
+               "controllers": {
+                   "lpv": {"steps": 180, "measured_latency": {
+                       "overruns": 0, "added_delay_ms": {"max": 0.9}}},
+                   "nmpc": {"steps": 16, "measured_latency": {
+                       "overruns": 12, "added_delay_ms": {"max": 1500.0}}}}}
+    notes = timing_notes(summary)
+    assert len(notes) == 2 and "exceeded its 2 CPUs" in notes[0]
+    assert notes[1].startswith("nmpc: 12 of 16 steps overran the 100 ms period")
+    assert "up to 1.5 s late" in notes[1]
+
+
+def test_a_run_records_cpu_time_load_and_measured_latency(tmp_path, capsys):
+    """summary.json: step_cpu_ms per controller, finite; the load; with --latency measured,
+    each controller's overruns and added delay (its steps' wall times)."""
+    code, _, _ = run(capsys, "run", "--scenario", "lane-change", "--controllers", "lpv,lqr",
+                     "--plant", "ideal", "--latency", "measured", "--duration", "3",
+                     "--out", str(tmp_path / "o"), "--no-plots", "--no-replay")
+    assert code == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["load"]["cpus"] >= 1 and len(s["load"]["start"]) == len(s["load"]["end"]) == 3
+    for c in s["controllers"].values():
+        cpu = c["step_cpu_ms"]
+        assert all(math.isfinite(cpu[k]) and cpu[k] > 0 for k in ("median", "p95", "max"))
+        lat = c["measured_latency"]
+        assert lat["overruns"] == c["deadline_misses"]
+        assert lat["added_delay_ms"]["median"] == pytest.approx(c["step_time_ms"]["median"])
+    with open(tmp_path / "o" / "lpv.csv") as f:
+        assert "step_cpu_ms" in f.readline().split(",")

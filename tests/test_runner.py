@@ -216,3 +216,65 @@ def test_a_run_that_starts_in_a_curve_starts_in_its_steady_turn():
     assert yaw == pytest.approx(v * kappa)
     r = Runner(circle, {"a": Straight()}, FakePlant, RunConfig(duration_s=0.2))
     assert r.start_state()[4:] == (0.0, 0.0)
+
+
+# ---------------------------------------------------------------------- timing (issue 30)
+class Busy(Straight):
+    """Does real numerical work in its step, timed by its own wall clock from its first line to
+    its last, so that the runner's CPU window around the call holds only the call beyond it;
+    records how many threads the BLAS libraries had while it ran."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.blas_threads: set[int] = set()
+        self.a = np.random.default_rng(0).standard_normal((120, 120))
+
+    def step(self, t, state):
+        import time
+
+        from threadpoolctl import threadpool_info
+
+        t0 = time.perf_counter()
+        self.blas_threads |= {p["num_threads"] for p in threadpool_info()
+                              if p["user_api"] == "blas"}
+        for _ in range(20):
+            np.linalg.solve(self.a + 200.0 * np.eye(120), np.ones(120))
+        cmd, res = super().step(t, state)
+        return cmd, res.with_step_time(1e3 * (time.perf_counter() - t0))
+
+
+def test_each_step_has_its_cpu_time_and_blas_runs_on_one_thread(straight_ref):
+    """The runner's step_cpu_ms (time.thread_time around the step) is finite, positive and at
+    most the step's wall time: one thread cannot use more CPU than the time that passed. The
+    tolerance, 0.05 ms, is the call around the controller's own clock (a Python call, its
+    return and two clock reads: a few microseconds), ten times over. While the controllers
+    run, BLAS has one thread (mpc.threads), whatever it had before."""
+    from threadpoolctl import threadpool_info
+
+    before = {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+    ctrl = Busy()
+    _, runs = run(straight_ref, {"a": ctrl})
+    rows = runs["a"].rows
+    cpu = np.array([r.step_cpu_ms for r in rows])
+    wall = np.array([r.step_time_ms for r in rows])
+    assert np.all(np.isfinite(cpu)) and np.all(cpu > 0.0)
+    assert np.all(cpu <= wall + 0.05), (cpu - wall).max()
+    assert ctrl.blas_threads == {1}
+    after = {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+    assert after == before  # restored when the run ends
+    s = summarize(runs["a"])
+    assert s["step_cpu_ms"]["median"] == pytest.approx(float(np.median(cpu)))
+
+
+def test_the_load_is_recorded_at_the_start_and_the_end(straight_ref):
+    from testbed.runner import load_note
+
+    r, _ = run(straight_ref, {"a": Straight()})
+    assert r.load["cpus"] >= 1
+    for k in ("start", "end"):
+        assert len(r.load[k]) == 3 and all(np.isfinite(r.load[k])) and min(r.load[k]) >= 0.0
+    # The note: only when the 1-minute load exceeded the CPUs, at the start or the end.
+    quiet = {"cpus": 2, "start": [1.9, 5.0, 5.0], "end": [2.0, 9.0, 9.0]}
+    assert load_note(quiet) is None
+    busy = load_note({**quiet, "end": [3.14, 1.0, 1.0]})
+    assert "(3.1) exceeded its 2 CPUs" in busy and "--latency measured" in busy

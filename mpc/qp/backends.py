@@ -60,6 +60,7 @@ from numpy.typing import NDArray
 from mpc.controller import Status
 from mpc.kernels import MPC_KERNELS
 from mpc.qp import qp_kernels
+from mpc.threads import one_thread
 
 BACKENDS = ("daqp", "osqp", "clarabel")
 DAQP_INF = 1e30
@@ -330,7 +331,7 @@ class _DaqpWorkspace:
         inside the compensator on a 2-core machine)."""
         if not self.ldp:
             return self._solve(qp)
-        with _one_blas_thread():
+        with one_thread("blas"):
             return self._solve(qp)
 
     def _solve(self, qp: QPProblem) -> tuple[QPSolution | None, float]:
@@ -490,20 +491,8 @@ class _DaqpWorkspace:
         return kept
 
 
-_BLAS = None
 _NO_ROWS = np.zeros(0, dtype=np.int64)  # no lazy rows (shared, read-only)
 _NO_ROWS.flags.writeable = False
-
-
-def _one_blas_thread():
-    """A context holding the BLAS libraries loaded (scipy's LAPACK among them) to one thread;
-    the controller is made once, at the first use (about 11 us per use after that)."""
-    global _BLAS
-    if _BLAS is None:
-        from threadpoolctl import ThreadpoolController
-
-        _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
 
 
 def _daqp_status(flag: int) -> Status:

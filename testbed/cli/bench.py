@@ -20,10 +20,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from mpc.controller import Controller, State
+from mpc.controller import Controller, MeasuredState
 from mpc.params import TUNED, MPCParams
+from mpc.threads import one_thread
 from testbed.controllers import BASELINES, build_controllers
-from testbed.experiment import Experiment, run_experiment
+from testbed.experiment import Experiment, prepare
+from testbed.runner import usable_cpus
 from testbed.stats import time_stats
 
 WARMUP = 10
@@ -32,19 +34,31 @@ DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "
                        "nmpc", "nmpc-noexpand", "nmpc-rti", *BASELINES)
 
 
-def record_states(scenario: str, plant: str, duration_s: float) -> list[State]:
-    """The states ``lpv`` meets on the scenario, one per control period."""
+def record_states(scenario: str, plant: str, duration_s: float) -> list:
+    """The states ``lpv`` meets on the scenario, one per control period, whole: as the plant
+    gave them, with the measured yaw rate and lateral velocity that the compensation's
+    estimators and prediction read (a pose alone would time a step that skips them)."""
     exp = Experiment(scenario=scenario, controllers=("lpv",), plant=plant,
                      duration_s=duration_s)
-    _, runs = run_experiment(exp)
-    return [State(r.x_m, r.y_m, r.psi_rad, r.v_mps, r.delta_rad) for r in runs["lpv"].rows]
+    setup = prepare(exp)
+    ctrl, seen = setup.controllers["lpv"], []
+    step = ctrl.step
+
+    def recording(t_s, state):
+        seen.append(state)
+        return step(t_s, state)
+
+    ctrl.step = recording
+    setup.runner().run()
+    return seen
 
 
 BLOCK = 50  # states per block of the interleaving
 
 
 def time_on_states(
-    makers: dict[str, Callable[[], Controller]], states: list[State], repeats: int, ts: float,
+    makers: dict[str, Callable[[], Controller]], states: list[MeasuredState], repeats: int,
+    ts: float,
 ) -> dict[str, dict]:
     """Replay ``states`` through fresh controllers from ``makers``, interleaved in blocks,
     ``repeats`` times (module docstring): per controller the solve, step (wall) and step CPU
@@ -67,33 +81,49 @@ def time_on_states(
         return step
 
     for rep in range(repeats):
-        ctrls = {n: makers[n]() for n in names}
-        for n, ctrl in ctrls.items():
-            inner = getattr(ctrl, "inner", None)  # a compensator's own controller
-            if inner is not None:
-                inner.step = clocked(inner.step, acc[n]["inner"])
-        order = names[rep % len(names):] + names[:rep % len(names)]
-        for b0 in range(0, len(states), BLOCK):
-            for n in order:
-                ctrl, a = ctrls[n], acc[n]
-                for k in range(b0, min(b0 + BLOCK, len(states))):
-                    timing[0] = k >= WARMUP
-                    c0 = time.process_time()
-                    _, res = ctrl.step(k * ts, states[k])
-                    cpu = time.process_time() - c0
-                    a["fails"] += not res.status.usable
-                    if k == 0:
-                        a["first"].append(res.step_time_ms)
-                    if k >= WARMUP:
-                        a["solve"].append(res.solve_time_ms)
-                        a["step"].append(res.step_time_ms)
-                        a["cpu"].append(1e3 * cpu)
+        _time_pass(rep, names, makers, states, acc, ts, timing, clocked)
     return {n: {"solve_time_ms": time_stats(a["solve"]), "step_time_ms": time_stats(a["step"]),
                 "step_cpu_ms": time_stats(a["cpu"]),
                 "first_step_ms": time_stats(a["first"]),
                 "inner_step_ms": time_stats(a["inner"]) if a["inner"] else None,
                 "failures": a["fails"]}
             for n, a in acc.items()}
+
+
+def _time_pass(rep: int, names: list[str], makers: dict, states: list, acc: dict, ts: float,
+               timing: list, clocked: Callable) -> None:
+    """One pass of :func:`time_on_states`: fresh controllers, the blocks in rotated order."""
+    ctrls = {n: makers[n]() for n in names}
+    for n, ctrl in ctrls.items():
+        inner = getattr(ctrl, "inner", None)  # a compensator's own controller
+        if inner is not None:
+            inner.step = clocked(inner.step, acc[n]["inner"])
+    order = names[rep % len(names):] + names[:rep % len(names)]
+    # One thread, as in a run (testbed.runner): CPU time is then all of a step's work. Set
+    # after the build, whose solvers may have loaded libraries of their own.
+    with one_thread(fresh=True):
+        _time_blocks(order, ctrls, states, acc, ts, timing)
+
+
+def _time_blocks(order: list[str], ctrls: dict, states: list, acc: dict, ts: float,
+                 timing: list) -> None:
+    import time
+
+    for b0 in range(0, len(states), BLOCK):
+        for n in order:
+            ctrl, a = ctrls[n], acc[n]
+            for k in range(b0, min(b0 + BLOCK, len(states))):
+                timing[0] = k >= WARMUP
+                c0 = time.thread_time()
+                _, res = ctrl.step(k * ts, states[k])
+                cpu = time.thread_time() - c0
+                a["fails"] += not res.status.usable
+                if k == 0:
+                    a["first"].append(res.step_time_ms)
+                if k >= WARMUP:
+                    a["solve"].append(res.solve_time_ms)
+                    a["step"].append(res.step_time_ms)
+                    a["cpu"].append(1e3 * cpu)
 
 
 def bench(
@@ -120,36 +150,51 @@ def bench(
             f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
     if progress:
         progress(", ".join(names) + f", interleaved in blocks of {BLOCK} states")
-    load_before = list(os.getloadavg())
+    load_before = list(os.getloadavg())  # the CPUs and the load: testbed.runner.machine_load
     out = time_on_states(
         {n: (lambda n=n: build_controllers([n], traj, params, plant=plant,
                                            nmpc_params=nmpc_params)[n]) for n in names},
         states, repeats, params.ts)
-    out["load"] = {"before": load_before, "after": list(os.getloadavg())}
+    out["load"] = {"before": load_before, "after": list(os.getloadavg()), "cpus": usable_cpus()}
     return out, len(states)
 
 
 def table(results: dict) -> str:
+    """The bench's table: per controller the solve, step (wall) and step CPU times with each
+    median's ratio to the fastest, the inner controller's step and the first step after a
+    build; then the load and what the columns are."""
     res = {n: v for n, v in results.items() if n != "load"}
     fs = min(v["solve_time_ms"]["median"] for v in res.values())
     ft = min(v["step_time_ms"]["median"] for v in res.values())
+    fc = min(v["step_cpu_ms"]["median"] for v in res.values())
     lines = [f"{'controller':18s} {'solve med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} "
              f"{'step med':>9s} {'p95':>8s} {'max':>8s} {'x fastest':>9s} {'cpu med':>8s} "
-             f"{'inner med':>9s} {'x fastest':>9s} {'1st step':>8s} {'fails':>5s}"]
+             f"{'p95':>8s} {'x fastest':>9s} {'inner med':>9s} {'x fastest':>9s} "
+             f"{'1st step':>8s} {'fails':>5s}"]
     inner = [v["inner_step_ms"]["median"] for v in res.values() if v.get("inner_step_ms")]
     fi = min(inner) if inner else None
     for n, v in res.items():
-        s, t = v["solve_time_ms"], v["step_time_ms"]
+        s, t, c = v["solve_time_ms"], v["step_time_ms"], v["step_cpu_ms"]
         im = v["inner_step_ms"]["median"] if v.get("inner_step_ms") else None
         inner_cols = (f"{im:9.4f} {im / fi:9.1f}" if im is not None else f"{'-':>9s} {'-':>9s}")
         lines.append(f"{n:18s} {s['median']:9.4f} {s['p95']:8.4f} {s['max']:8.3f} "
                      f"{s['median'] / fs:9.1f} {t['median']:9.4f} {t['p95']:8.4f} "
                      f"{t['max']:8.3f} {t['median'] / ft:9.1f} "
-                     f"{v['step_cpu_ms']['median']:8.4f} {inner_cols} "
+                     f"{c['median']:8.4f} {c['p95']:8.4f} {c['median'] / fc:9.1f} {inner_cols} "
                      f"{v['first_step_ms']['median']:8.3f} {v['failures']:5d}")
     if "load" in results:
         lb, la = results["load"]["before"], results["load"]["after"]
-        lines.append(f"load average (1 min) {lb[0]:.2f} before, {la[0]:.2f} after; "
-                     f"cpu: the process's CPU time of a step; inner: the step of the controller "
-                     f"inside the delay compensator; 1st step: the first after a build")
+        cpus = results["load"].get("cpus")
+        lines.append(f"load average (1 min) {lb[0]:.2f} before, {la[0]:.2f} after"
+                     + (f", {cpus} CPUs" if cpus else "")
+                     + "; solve, step: wall time; cpu: the step's CPU time (time.thread_time, "
+                       "the numerical libraries on one thread); inner: the step of the "
+                       "controller inside the delay compensator (wall); 1st step: the first "
+                       "after a build (wall)")
+    if "lpv" in res and "nmpc" in res:
+        def ratio(key: str) -> float:
+            return res["nmpc"][key]["median"] / res["lpv"][key]["median"]
+
+        lines.append(f"nmpc / lpv step: CPU {ratio('step_cpu_ms'):.3g}x, wall "
+                     f"{ratio('step_time_ms'):.3g}x (medians)")
     return "\n".join(lines)

@@ -498,6 +498,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.output.outdir import check_output_file
     from testbed.output.provenance import environment
     from testbed.params_file import build_params, check_before_run, params_option
+    from testbed.runner import load_note
 
     names = parse_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
     if args.json is not None:
@@ -514,6 +515,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
           f"states x {args.repeats} passes, controllers interleaved in blocks, first steps of "
           f"each pass excluded; times in ms")
     print(table(results))
+    ld = results["load"]
+    note = load_note({"cpus": ld["cpus"], "start": ld["before"], "end": ld["after"]})
+    if note:
+        print(f"testbed: note: {note}", file=sys.stderr)
     if args.json is not None:
         load = results.pop("load")
         write_json(args.json, {"scenario": args.scenario, "states": n,
@@ -548,10 +553,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     certify_cells(campaign, note=lambda m: print(f"testbed sweep: {m}", flush=True))
     with claim_sweep(args.out, args.overwrite):
         prepare_folder(args.out, campaign, args.overwrite)
-        ran, failed, interrupted = run_sweep(
+        ran, failed, interrupted, loaded = run_sweep(
             campaign, args.out, workers=args.workers, scheduler=args.scheduler,
             keep_runs=args.keep_runs, retries=args.retries)
-    print_outcome(args.out, ran, failed, interrupted)
+    print_outcome(args.out, ran, failed, interrupted, loaded)
     return EXIT_LOST if interrupted else EXIT_OK
 
 

@@ -34,6 +34,31 @@ def _warn(message: str) -> None:
     print(f"testbed run: warning: {message}", file=sys.stderr)
 
 
+def _note(message: str) -> None:
+    print(f"testbed: note: {message}", file=sys.stderr)
+
+
+def timing_notes(summary: dict) -> list[str]:
+    """What the machine did to the run's times: a load above its CPUs (testbed.runner.
+    load_note), and with ``--latency measured`` the controllers whose steps overran the
+    control period, and how late their commands reached the plant."""
+    from testbed.runner import load_note
+
+    notes = []
+    load = summary.get("load")
+    if load and load_note(load):
+        notes.append(load_note(load))
+    ts_ms = 1e3 * summary.get("control_period_s", 0.1)
+    for n, c in summary["controllers"].items():
+        lat = c.get("measured_latency")
+        if lat and lat["overruns"]:
+            notes.append(f"{n}: {lat['overruns']} of {c['steps']} steps overran the {ts_ms:g} ms "
+                         f"period (--latency measured): its commands reached the plant up to "
+                         f"{lat['added_delay_ms']['max'] / 1e3:.3g} s late, on top of the car's "
+                         f"own delays")
+    return notes
+
+
 def experiment_from_args(args: argparse.Namespace, run_defaults: dict):
     """The Experiment `testbed run`'s options describe (or the one ``--from DIR`` recorded);
     ``run_defaults``: the command line's defaults of `testbed run`."""
@@ -236,6 +261,8 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
         problems.append("figures and replay skipped: the results could not all be written")
     print_run_table(summary)
     print(f"results in {out} ({clock.elapsed_s:.1f} s)")
+    for n in timing_notes(summary):
+        _note(n)
     for p in problems:
         _warn(p)
     bad = [n for n, c in summary["controllers"].items() if c["status"] != "completed"]

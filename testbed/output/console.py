@@ -13,7 +13,7 @@ def _fmt(v, scale=1.0, digits=4):
 
 RUN_COLUMNS = ("controller", "status", "e_y rms/max (cm)", "e_psi rms/max (rad)",
                "v err rms/max (m/s)", "solve med/p95/max (ms)", "step med/p95/max (ms)",
-               "fail", "miss", "da (m/s²), dw (rad/s)")
+               "step cpu med (ms)", "fail", "miss", "da (m/s²), dw (rad/s)")
 
 
 def _ratio_baseline(names: list[str]) -> str | None:
@@ -37,6 +37,7 @@ def print_run_table(summary: dict) -> None:
             f"{_fmt(ev['rms'], 1, 3)}/{_fmt(ev['max'], 1, 3)}",
             f"{_fmt(so['median'], 1, 3)}/{_fmt(so['p95'], 1, 3)}/{_fmt(so['max'], 1, 3)}",
             f"{_fmt(st['median'], 1, 3)}/{_fmt(st['p95'], 1, 3)}/{_fmt(st['max'], 1, 3)}",
+            _fmt(c.get("step_cpu_ms", {}).get("median"), 1, 3),
             str(c["solver_failures"]), str(c["deadline_misses"]),
             f"{_fmt(sm.get('a_change_rms_max_mps2'), 1, 2)}, "
             f"{_fmt(sm.get('w_change_rms_max_radps'), 1, 2)}",
@@ -54,29 +55,62 @@ def print_run_table(summary: dict) -> None:
             print(f"{'':{widths[0]}s}  {c['error']}")
     ts_ms = 1e3 * summary.get("control_period_s", 0.1)
     print(textwrap.fill(
+        f"solve, step: wall time (time.perf_counter, inside the controller); step cpu: the "
+        f"step's CPU time (time.thread_time around it, the numerical libraries on one thread); "
         f"fail: steps whose solve returned no usable solution (a fallback was applied); miss: "
         f"steps whose whole controller step took longer than the {ts_ms:g} ms control period; "
         f"da, dw: the largest RMS over 2 s of the per-period change of a and w_delta", 100))
+    for line_ in ratio_lines(summary):
+        print(line_)
+
+
+def _why_no_ratio(n: str, c: dict, base: str, b: dict) -> str | None:
+    """Why the times of ``n`` and ``base`` do not compare like with like, or None: a controller
+    that was lost or failed, or that ran fewer steps (95 % or less of the other's: a
+    different stretch of the reference, or the fallbacks' steps)."""
+    for name, x in ((n, c), (base, b)):
+        if x["status"] in ("lost", "failed"):
+            return f"{name} {x['status']} after {x['steps']} steps"
+    if not (c["steps"] and b["steps"]):
+        return "no steps"
+    if min(c["steps"], b["steps"]) < 0.95 * max(c["steps"], b["steps"]):
+        return f"{n} ran {c['steps']} steps, {base} {b['steps']}"
+    return None
+
+
+def ratio_lines(summary: dict) -> list[str]:
+    """The time ratios of each controller to the LPV MPC: the step's CPU time (medians) with
+    the wall time beside it, and the optimisation time (wall; medians and means). Only between
+    runs that compare like with like (:func:`_why_no_ratio` says why not); the paper's 7x
+    belongs to the NMPC / LPV MPC line alone."""
     names = list(summary["controllers"])
     base = _ratio_baseline(names)
     if base is None or len(names) < 2:
-        return
+        return []
     b = summary["controllers"][base]
+    out = []
     for n in names:
         if n == base:
             continue
         c = summary["controllers"][n]
+        why = _why_no_ratio(n, c, base, b)
+        if why is not None:
+            out.append(f"{n} / {base} time: no ratio ({why})")
+            continue
         parts = []
-        for key, what in (("solve_time_ms", "solve"), ("step_time_ms", "step")):
+        cpu_n, cpu_b = c.get("step_cpu_ms", {}), b.get("step_cpu_ms", {})
+        if cpu_n.get("median") is not None and cpu_b.get("median"):
+            parts.append(f"step CPU {cpu_n['median'] / cpu_b['median']:.3g}x")
+        for key, what in (("step_time_ms", "step wall"), ("solve_time_ms", "solve wall")):
             num, den = c[key], b[key]
-            if (c["steps"] and b["steps"] and den["median"] and den["mean"]
-                    and num["median"] is not None):
+            if den["median"] and den["mean"] and num["median"] is not None:
                 parts.append(f"{what} {num['median'] / den['median']:.3g}x "
                              f"(means {num['mean'] / den['mean']:.3g}x)")
         if parts:
             paper = ("; the paper: NMPC / LPV MPC optimisation time 7x (means)"
-                     if n.startswith("nmpc") else "")
-            print(f"{n} / {base} time, medians: {', '.join(parts)}{paper}")
+                     if n == "nmpc" and base == "lpv" else "")
+            out.append(f"{n} / {base} time, medians: {', '.join(parts)}{paper}")
+    return out
 
 
 class _Bar:

@@ -36,6 +36,7 @@ from typing import Any
 from testbed.output.atomic import write_json, write_text
 from testbed.output.csvio import InputError
 from testbed.output.outdir import SWEEP_RECORDS as RUNS
+from testbed.runner import load_note
 
 RECORD_VERSION = 1
 DEFAULT_RETRIES = 2
@@ -69,6 +70,7 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
             record.update(error=f"{type(exc).__name__}: {exc}", wall_s=time.perf_counter() - t0)
             return record
     record["status"], record["controllers"] = "done", summary["controllers"]
+    record["load"] = summary["load"]
     record["wall_s"] = time.perf_counter() - t0
     if keep_logs:
         from testbed.runner import CSV_COLUMNS
@@ -169,9 +171,10 @@ def _store(out: Path, cell, record: dict, keep_runs: bool) -> None:
 
 def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str | None = None,
               keep_runs: bool = False, retries: int = DEFAULT_RETRIES,
-              progress: bool = True) -> tuple[int, int, bool]:
+              progress: bool = True) -> tuple[int, int, bool, int]:
     """Run every cell of ``campaign`` that ``out`` has no record of; (ran, failed,
-    interrupted). The folder must be prepared (:func:`prepare_folder`)."""
+    interrupted, loaded: the cells run with the load average above the CPUs). The folder must
+    be prepared (:func:`prepare_folder`)."""
     from distributed import as_completed
 
     from testbed.output.console import sweep_progress
@@ -188,7 +191,7 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
           flush=True)
     if not todo:
         rebuild(out)
-        return 0, 0, False
+        return 0, 0, False, 0
     t0 = time.perf_counter()
     client, cluster = _client(workers, scheduler, retries)
     client.run(_warm_up)  # each worker's imports once, before the runs (in the start-up)
@@ -226,6 +229,8 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
                 c.get("status") != "completed" for c in record["controllers"].values())
             session["ran"] += 1
             session["failed"] += bool(bad)
+            busy = record.get("load") and load_note(record["load"])
+            session["loaded"] = session.get("loaded", 0) + bool(busy)
             if bar is not None:
                 bar.update(1, failed=session["failed"])
             if time.perf_counter() - last_rebuild > REBUILD_EVERY_S:
@@ -248,7 +253,7 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
         session["interrupted"] = interrupted
         _log_session(out, session)
         rebuild(out)
-    return session["ran"], session["failed"], interrupted
+    return session["ran"], session["failed"], interrupted, session.get("loaded", 0)
 
 
 def _worker_memory(client) -> list[float]:
@@ -273,12 +278,17 @@ def _log_session(out: Path, session: dict) -> None:
     write_json(path, [*sessions, session])
 
 
-def print_outcome(out: Path, ran: int, failed: int, interrupted: bool) -> None:
+def print_outcome(out: Path, ran: int, failed: int, interrupted: bool, loaded: int = 0) -> None:
     print(f"testbed sweep: {ran} cells run this time, {failed} with a failed or lost "
           f"controller; results.csv and report.md in {out}")
     if interrupted:
         print("testbed sweep: interrupted; the finished runs are kept, and the same command "
               "completes the campaign", file=sys.stderr)
+    if loaded:
+        print(f"testbed: note: {loaded} of the {ran} cells run this time ran with the machine's "
+              f"load average above its CPUs (results.csv: load_start, load_end, cpus): their "
+              f"wall times (solve, step, deadline misses) depend on it; step_cpu_* hardly",
+              file=sys.stderr)
 
 
 __all__ = ["prepare_folder", "print_outcome", "recorded", "run_cell", "run_sweep"]

@@ -34,6 +34,7 @@ METRICS = (  # results.csv column (its unit in its name), the path in a run's su
     ("solve_median_ms", ("solve_time_ms", "median")), ("solve_p95_ms", ("solve_time_ms", "p95")),
     ("solve_max_ms", ("solve_time_ms", "max")), ("step_median_ms", ("step_time_ms", "median")),
     ("step_p95_ms", ("step_time_ms", "p95")), ("step_max_ms", ("step_time_ms", "max")),
+    ("step_cpu_median_ms", ("step_cpu_ms", "median")), ("step_cpu_p95_ms", ("step_cpu_ms", "p95")),
     ("solver_failures", ("solver_failures",)), ("deadline_misses", ("deadline_misses",)),
     ("steps", ("steps",)),
 )
@@ -45,6 +46,17 @@ def _get(d: dict, path: tuple):
             return ""
         d = d[k]
     return "" if d is None else d
+
+
+def _load_cells(load: object) -> list:
+    """results.csv's ``cpus``, ``load_start`` and ``load_end``: the worker's CPUs and its
+    machine's 1-minute load average where the cell's run started and ended (testbed.runner.
+    machine_load); empty for a record without them (a failed task, an older version)."""
+    if not isinstance(load, dict):
+        return ["", "", ""]
+    ends = [load.get(k) for k in ("start", "end")]
+    return [load.get("cpus", ""),
+            *(round(float(e[0]), 2) if isinstance(e, list) and e else "" for e in ends)]
 
 
 def load(out: Path) -> tuple[dict, list[dict], list[dict]]:
@@ -76,7 +88,7 @@ def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
     order = {h: k for k, h in enumerate(by_hash)}  # the campaign's own order of the cells
     factor_cols = list(cells["cells"][0]["factors"]) if cells["cells"] else []
     header = ["hash", *factor_cols, "controller", "status", *(m for m, _ in METRICS), "wall_s",
-              "worker", "error", "command"]
+              "cpus", "load_start", "load_end", "worker", "error", "command"]
     out = []
     for rec in sorted(records, key=lambda r: order.get(r["hash"], len(order))):
         cell = by_hash.get(rec["hash"])
@@ -90,7 +102,7 @@ def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
             metrics = [_get(c, path) if c else "" for _, path in METRICS]
             out.append([rec["hash"], *(cell["factors"].get(k, "") for k in factor_cols), name,
                         status, *metrics, round(float(rec.get("wall_s", 0.0)), 3),
-                        rec.get("worker", ""), error, cmd])
+                        *_load_cells(rec.get("load")), rec.get("worker", ""), error, cmd])
     return header, out
 
 
