@@ -636,6 +636,17 @@ def test_the_compensators_kernels_are_the_oracles():
                                        0.2, 1 / 3, 3.0, 6)
         np.testing.assert_allclose(th, th_ref, rtol=1e-8)
         np.testing.assert_allclose(cov, cov_ref, rtol=1e-7, atol=1e-14)
+    for k in range(20):
+        # A straight's period: the covariance forgets, its eigenvalues capped (closed form
+        # against numpy's eigh, to 1e-12 of the prior), with both eigenvalues below the cap,
+        # one above or both, and a diagonal one.
+        a = rng.normal(size=(2, 2))
+        cov = np.ascontiguousarray(0.25 * rng.uniform(0.1, 1.5) * (a @ a.T) if k < 19
+                                   else np.diag([0.3, 0.05]))
+        cov_ref = cov.copy()
+        cc.forget_capped(cov, 0.995, 0.2)
+        ref.forget_capped(cov_ref, 0.995, 0.2)
+        np.testing.assert_allclose(cov, cov_ref, rtol=0, atol=1e-12 * 0.2)
 
 
 def test_with_step_time_is_dataclasses_replace():

@@ -14,7 +14,8 @@ mpc.compensation.single_track).
 - :func:`stiffness_update`: recursive least squares on the two tyre scales, pushed on
   while the prior holds back what a period's residuals say beyond the model's error
   (StiffnessEstimator), and :func:`steady_update` the same from a steady turn (the car's
-  state when the compensator starts).
+  state when the compensator starts); :func:`forget_capped` the covariance of a period with
+  nothing to learn.
 
 These are the code that runs; their readable twins are the tests' oracles
 (tests/oracles/compensation.py). Compiled as :mod:`mpc.kernels` kernels, loaded when the compensator
@@ -193,6 +194,13 @@ def _posterior(k11, k12, k21, k22, g11, g12, g21, g22, p11, p12, p22, prior_var,
     n12a = p12 - (k11 * (g11 * p12 + g12 * p22) + k12 * (g21 * p12 + g22 * p22))
     n12b = p12 - (k21 * (g11 * p11 + g12 * p12) + k22 * (g21 * p11 + g22 * p12))
     n12 = 0.5 * (n12a + n12b)
+    _clip_into(n11, n12, n22, prior_var, cov)
+
+
+@MPC_KERNELS.kernel()
+def _clip_into(n11, n12, n22, prior_var, cov):
+    """cov = the symmetric 2 x 2 matrix [[n11, n12], [n12, n22]] with its eigenvalues clipped to
+    prior_var, in closed form."""
     half, diff = 0.5 * (n11 + n22), 0.5 * (n11 - n22)
     rad = math.sqrt(diff * diff + n12 * n12)
     l1, l2 = half + rad, half - rad
@@ -207,6 +215,14 @@ def _posterior(k11, k12, k21, k22, g11, g12, g21, g22, p11, p12, p22, prior_var,
         n22 = l1 * sn * sn + l2 * c * c
         n12 = (l1 - l2) * c * sn
     cov[0, 0], cov[0, 1], cov[1, 0], cov[1, 1] = n11, n12, n12, n22
+
+
+@MPC_KERNELS.kernel("none(f8[:, ::1], f8, f8)")
+def forget_capped(cov, forget, prior_var):
+    """A period without information (StiffnessEstimator's straight): cov = cov / forget, its
+    eigenvalues clipped to prior_var, in place, as an update would leave it."""
+    _clip_into(cov[0, 0] / forget, 0.5 * (cov[0, 1] + cov[1, 0]) / forget, cov[1, 1] / forget,
+               prior_var, cov)
 
 
 @MPC_KERNELS.kernel()

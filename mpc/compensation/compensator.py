@@ -404,8 +404,7 @@ class StiffnessEstimator:
                                                 *(float(z) for z in self.scales), self._P)
             self._record(r - p_r, vy - p_vy)
             self._last = (vy, r, v, d)
-            lam, vec = np.linalg.eigh(self._cov / self.forget)
-            self._cov = vec @ np.diag(np.minimum(lam, self.prior_var)) @ vec.T
+            compensation_compiled.forget_capped(self._cov, self.forget, self.prior_var)
             return
         self._push_bounds(r - r0, vy - vy0, servo_settled)
         if compensation_compiled.stiffness_update(
@@ -627,6 +626,7 @@ class DelayUndersteerCompensator:
         self._pipe: deque[Command] = deque(maxlen=self._n_pipe)
         # (time sent, steering set point then, rate sent): the servo input's history.
         self._hist: deque[tuple[float, float, float]] = deque(maxlen=self._n_hist)
+        self._hist_arr: np.ndarray | None = None  # _hist as an array (_hist_array)
         self._sp: float | None = None if state is None else float(state.delta_rad)
         self.tracker.reset()
         self._drive_ready = False
@@ -668,6 +668,13 @@ class DelayUndersteerCompensator:
             return 0.0  # off the reference: no turn the gate may trust
         return st.v_mps * self._speed_curvature(s)[1]
 
+    def _hist_array(self) -> np.ndarray:
+        """The set points sent (``_hist``: time, set point, rate) as the kernels take them,
+        (n, 3); made once per period (the estimator and the prediction both read it)."""
+        if self._hist_arr is None:
+            self._hist_arr = np.array(self._hist, dtype=float).reshape(-1, 3)
+        return self._hist_arr
+
     def _servo_inputs(self, t_s: float) -> np.ndarray | None:
         """What the steering servo received over the :data:`SERVO_MEMORY_S` and the period
         before ``t_s``, on the tyre estimator's half-step grid (its last points the period's):
@@ -677,7 +684,7 @@ class DelayUndersteerCompensator:
             return None
         n, h = self._servo_grid.size, self.ts / (2 * ESTIMATE_STEPS)
         compensation_compiled.ramp_inputs(
-            t_s - (n - 1) * h, 2.0 * h, n, np.array(self._hist, dtype=float).reshape(-1, 3),
+            t_s - (n - 1) * h, 2.0 * h, n, self._hist_array(),
             self.delay_estimator.delay_s, self.ts, -self.delta_max, self.delta_max,
             float(self._sp or 0.0), self._servo_grid)
         return self._servo_grid
@@ -712,7 +719,7 @@ class DelayUndersteerCompensator:
         n_grid = 2 * n + 1
         us, vs = np.empty(n_grid), np.empty(n_grid)
         compensation_compiled.ramp_inputs(
-            t, h, n_grid, np.array(self._hist, dtype=float).reshape(-1, 3),
+            t, h, n_grid, self._hist_array(),
             self.delay_estimator.delay_s + self._servo_lead_s, self.ts, -self.delta_max,
             self.delta_max, float(self._sp or 0.0), us)
         if self.drive is not None:
@@ -734,7 +741,7 @@ class DelayUndersteerCompensator:
                 vs[i] = v + sum(a * min(max(tau - t0, 0.0), t1 - t0) for t0, t1, a in spans)
         s = single_track.predict(np.array([x, y, psi, v, vy, r, d]), us, vs, n, h,
                                  self.servo_tau_s, dynamic, *self._theta, self._P)
-        x, y, psi, v, vy, r, d = (float(z) for z in s)
+        x, y, psi, v, vy, r, d = s.tolist()
         course = psi + math.atan2(vy - lr * r, max(v, V_DYNAMIC_MIN_MPS)) if dynamic else psi
         d = min(max(d, -self.delta_max), self.delta_max)
         return State(x, y, course, max(v, 0.0), d)
@@ -783,6 +790,7 @@ class DelayUndersteerCompensator:
         if not self._hist:
             # Before the first command the set point has been where the wheel is.
             self._hist.append((t_s - self.steer_delay_s - self.ts, self._sp, 0.0))
+            self._hist_arr = None
         de = self.delay_estimator
         self.estimator.update(state, self._reference_yaw_rate(state),
                               self._servo_inputs(t_s), self._servo_taus,
@@ -830,6 +838,7 @@ class DelayUndersteerCompensator:
         if self.drive is not None:
             self.drive.send(t_s, out.a_mps2)
         self._hist.append((t_s, self._sp, out.w_delta_radps))
+        self._hist_arr = None
         self.delay_estimator.record(t_s, self._sp, out.w_delta_radps)
         # The low level integrates the rate into its set point and clips it to the angle limit.
         self._sp = min(max(self._sp + out.w_delta_radps * self.ts, -self.delta_max),

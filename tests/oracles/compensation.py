@@ -295,3 +295,10 @@ def steady_update(vy: float, r: float, v: float, d: float, vp: VehicleParams,
     lam, V = np.linalg.eigh(P)
     cov[:] = V @ np.diag(np.minimum(lam, prior_var)) @ V.T
     return True
+
+
+def forget_capped(cov: np.ndarray, forget: float, prior_var: float) -> None:
+    """A period with nothing to learn: cov / forget, its eigenvalues clipped to prior_var, in
+    place (compensation_compiled.forget_capped)."""
+    lam, V = np.linalg.eigh(cov / forget)
+    cov[:] = V @ np.diag(np.minimum(lam, prior_var)) @ V.T
