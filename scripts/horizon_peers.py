@@ -74,8 +74,8 @@ def child(folder: Path, site: Path) -> int:
     sys.path.insert(1, str(REPO / "scripts"))
     import peers_acados as pa
 
+    from mpc.controller import State
     from mpc.params import TUNED
-    from testbed.cli.bench import State
     from testbed.controllers import build_controllers
     from testbed.references.scenarios import scenario
 
@@ -178,8 +178,10 @@ def main(argv: list[str] | None = None) -> int:
     states = record_states("paper", "sav", args.duration)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
+        # Whole, with the yaw rate and lateral velocity the compensation's estimators read.
         np.save(folder / "states.npy", np.array(
-            [(s.x_m, s.y_m, s.psi_rad, s.v_mps, s.delta_rad) for s in states], dtype=float))
+            [(s.x_m, s.y_m, s.psi_rad, s.v_mps, s.delta_rad, s.yaw_rate_radps, s.v_y_mps)
+             for s in states], dtype=float))
         for n in horizons:
             problems, _ = record(args.duration, n, states=states)
             np.savez(folder / f"problems_N{n}.npz", **problems)

@@ -103,8 +103,9 @@ def build(d: dict, kind: str, folder: Path):
     # 0.17 / 0.65 / 0.99 / 3.05 ms; SPEED_ABS 0 / 6 / 2 / 1 in 0.17 / 0.50 / 0.82 / 1.69 ms.
     # The huge slack weights (the NMPC's exact penalty) make BALANCE's iterates go NaN. The SQP
     # to 1e-8 keeps BALANCE: with SPEED_ABS's QPs none of 894 converged (N = 10).
+    # ``sqp-rti-default`` is SQP-RTI in acados' default mode, BALANCE, for comparison.
     so.hpipm_mode = "SPEED_ABS" if kind == "sqp-rti" else "BALANCE"
-    so.nlp_solver_type = "SQP_RTI" if kind == "sqp-rti" else "SQP"
+    so.nlp_solver_type = "SQP_RTI" if kind.startswith("sqp-rti") else "SQP"
     if kind == "sqp":
         so.nlp_solver_max_iter = 100
         so.tol = 1e-8

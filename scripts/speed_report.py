@@ -43,11 +43,12 @@ import json, statistics, time
 from testbed.experiment import Experiment, prepare
 setup = prepare(Experiment(scenario="paper", controllers=("lpv",), duration_s=60.0))
 ctrl = setup.controllers["lpv"]
-acc = {"inner": [], "wrapped": []}
+acc = {"inner": [], "wrapped": [], "inner_cpu": [], "wrapped_cpu": []}
 for obj, key in ((ctrl.inner, "inner"), (ctrl, "wrapped")):
     def timed(*a, _f=obj.step, _k=key, **k):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         r = _f(*a, **k)
+        acc[_k + "_cpu"].append(time.thread_time() - c0)
         acc[_k].append(time.perf_counter() - t0)
         return r
     obj.step = timed
@@ -119,6 +120,7 @@ def _bench(tree: Path, cache: Path, cwd: Path, repeats: int) -> dict:
         return (c[name].get(key) or {}).get("median")
 
     return {"lpv_step": med("lpv", "step_time_ms"), "nmpc_step": med("nmpc", "step_time_ms"),
+            "lpv_cpu": med("lpv", "step_cpu_ms"), "nmpc_cpu": med("nmpc", "step_cpu_ms"),
             "rti_step": med("nmpc-rti", "step_time_ms"),
             "lpv_first": med("lpv", "first_step_ms"),
             "lpv_inner": med("lpv", "inner_step_ms"), "nmpc_inner": med("nmpc", "inner_step_ms")}
@@ -160,22 +162,28 @@ def measure(trees: dict[str, Path], runs: int, repeats: int) -> dict[str, dict[s
 
 
 GOALS = [  # key, what, unit, goal, True when lower is better
-    ("inner", "LPV MPC's own step, median on `paper` (sav, inside the compensator)", "ms", 0.08),
-    ("wrapped", "LPV MPC's whole wrapped step, median", "ms", 0.15),
-    ("ratio", "`testbed bench`: NMPC / LPV MPC step median", "x", 20.0),
-    ("inner_ratio", "`testbed bench`: NMPC / LPV MPC inner step median", "x", 40.0),
-    ("lpv_first", "`testbed bench`: LPV MPC's first step after a build", "ms", None),
+    ("inner", "LPV MPC's own step, median on `paper` (sav, inside the compensator), wall",
+     "ms", 0.08),
+    ("inner_cpu", "the same, CPU", "ms", 0.08),
+    ("wrapped", "LPV MPC's whole wrapped step, median, wall", "ms", 0.15),
+    ("wrapped_cpu", "the same, CPU", "ms", 0.15),
+    ("ratio_cpu", "`testbed bench`: NMPC / LPV MPC step median, CPU", "x", 20.0),
+    ("ratio", "the same, wall", "x", 20.0),
+    ("inner_ratio", "`testbed bench`: NMPC / LPV MPC inner step median, wall", "x", 40.0),
+    ("lpv_first", "`testbed bench`: LPV MPC's first step after a build, wall", "ms", None),
     ("rtf", "`sav` plant real-time factor (open loop)", "x", 150.0),
     ("run_bare", "60 s LPV-only `testbed run --no-plots --no-replay`, wall", "s", 1.5),
     ("run_full", "the same with its figures and replay, wall", "s", 3.0),
     ("help", "`testbed --help`, wall", "s", 0.3),
 ]
-HIGHER_IS_BETTER = {"ratio", "inner_ratio", "rtf"}
+HIGHER_IS_BETTER = {"ratio", "ratio_cpu", "inner_ratio", "rtf"}
 
 
 def summary(d: dict[str, list]) -> dict[str, float | None]:
     med = {k: statistics.median(v) for k, v in d.items() if v and v[0] is not None}
     med["ratio"] = med["nmpc_step"] / med["lpv_step"]
+    med["ratio_cpu"] = (med["nmpc_cpu"] / med["lpv_cpu"]  # an older checkout may lack them
+                        if "nmpc_cpu" in med and "lpv_cpu" in med else None)
     med["inner_ratio"] = (med["nmpc_inner"] / med["lpv_inner"]
                           if "nmpc_inner" in med and "lpv_inner" in med else None)
     return med
@@ -208,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.write:  # the tracked numbers are the pinned set's (constraints.txt)
         require_pinned("scripts/speed_report.py --write")
-    if args.baseline is not None and not (args.baseline / "testbed" / "entry.py").is_file():
+    if args.baseline is not None and not any(
+            (args.baseline / "testbed" / f).is_file() for f in ("entry.py", "cli/entry.py")):
         print(f"speed_report: --baseline {args.baseline}: not a checkout of this project",
               file=sys.stderr)
         return 2
@@ -216,12 +225,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.baseline is not None:
         trees[_commit(args.baseline)] = args.baseline.resolve()
     trees[_commit(REPO) + " (this checkout)"] = REPO
+    from testbed.runner import machine_load
+
+    load = machine_load()
     raw = measure(trees, args.runs, args.repeats)
+    load = machine_load(load)
     meds = {n: summary(d) for n, d in raw.items()}
     body = "\n".join([
         f"Made by `python scripts/speed_report.py --baseline DIR --write` on "
-        f"{made_on()}: each quantity measured in fresh processes, alternating between the "
-        f"checkouts, medians over {args.runs} runs (`testbed bench`: {args.repeats} passes).",
+        f"{made_on()}, at a load average (1 min) of {load['start'][0]:.2f} at the start and "
+        f"{load['end'][0]:.2f} at the end on {load['cpus']} CPUs: each quantity measured in "
+        f"fresh processes, alternating between the checkouts, medians over {args.runs} runs "
+        f"(`testbed bench`: {args.repeats} passes); wall is time.perf_counter, CPU the thread's "
+        f"time.thread_time around the same calls.",
         "", table(meds)])
     print(body)
     if args.write:

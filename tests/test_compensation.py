@@ -554,9 +554,9 @@ def test_the_differential_cuts_the_understeer():
 def test_the_compensators_kernels_are_the_oracles():
     """mpc.compensation.compensation_compiled against tests/oracles/compensation on random
     histories: the servo's input on a grid, the drive's lag (to 1e-12: LLVM's exp against libm's),
-    the delay estimator's errors, and one RLS update of the two tyre scales (to 1e-10 relative: the
-    2 x 2 algebra in closed form against numpy's, eigenvalues included), with its push in
-    closed form against a bisection."""
+    the delay estimator's errors and its tie rule, and one RLS update of the two tyre scales (to
+    1e-10 relative: the 2 x 2 algebra in closed form against numpy's, eigenvalues included),
+    with its push in closed form against a bisection; a straight's covariance cap."""
     from mpc.compensation import compensation_compiled as cc
     from mpc.compensation import single_track as st
     from tests.oracles import compensation as ref
@@ -636,6 +636,15 @@ def test_the_compensators_kernels_are_the_oracles():
                                        0.2, 1 / 3, 3.0, 6)
         np.testing.assert_allclose(th, th_ref, rtol=1e-8)
         np.testing.assert_allclose(cov, cov_ref, rtol=1e-7, atol=1e-14)
+    for k in range(20):
+        # The shortest of the tied delays, and a series' range: ties at the start, the middle
+        # and the end, and none.
+        err = rng.uniform(0.0, 1.0, 25)
+        err[[3, 17, 24][k % 3] if k < 15 else 0] = -1.0
+        if k % 4 == 0:
+            err[20] = -1.0 + 1e-13  # within the tie of 1e-12 of the least
+        assert cc.first_least(err, 1e-12) == ref.first_least(err, 1e-12)
+        assert cc.span(err) == ref.span(err)
     for k in range(20):
         # A straight's period: the covariance forgets, its eigenvalues capped (closed form
         # against numpy's eigh, to 1e-12 of the prior), with both eigenvalues below the cap,

@@ -8,7 +8,8 @@ mpc.compensation.single_track).
 - :func:`drive_run`: the drive's lag, the exact response to an input linear over each 5 ms
   step, and :func:`drive_speeds` its speeds read at the grid times (DriveModel);
 - :func:`delay_update`: each candidate delay's squared error to the measured wheel angle
-  (DelayEstimator);
+  (DelayEstimator), and :func:`first_least` the shortest delay among those that tie;
+  :func:`span` a series' range (StiffnessEstimator's gate);
 - :func:`servo_path`: the wheel angle's path between two measurements, through the servo's
   slow pole from the inputs it received (StiffnessEstimator's model run);
 - :func:`stiffness_update`: recursive least squares on the two tyre scales, pushed on
@@ -126,6 +127,28 @@ def delay_update(sp, new, w, err, forget, delta_meas):
         err[k] = err[k] * forget + e * e
     return abs(sp[0] - sp[1]) > 1e-6
 
+
+
+@MPC_KERNELS.kernel("i8(f8[::1], f8)")
+def first_least(err, tie):
+    """The first index whose value is within ``tie`` of the least (DelayEstimator: the shortest
+    of the candidate delays that tie)."""
+    m = err[0]
+    for i in range(1, err.size):
+        m = min(m, err[i])
+    for i in range(err.size):
+        if err[i] <= m + tie:
+            return i
+    return 0
+
+
+@MPC_KERNELS.kernel("f8(f8[::1])")
+def span(a):
+    """max(a) - min(a) (StiffnessEstimator's gate on the set points the servo received)."""
+    lo = hi = a[0]
+    for i in range(1, a.size):
+        lo, hi = min(lo, a[i]), max(hi, a[i])
+    return hi - lo
 
 
 @MPC_KERNELS.kernel("none(f8[::1], f8, f8, f8, f8, f8, f8[::1])")

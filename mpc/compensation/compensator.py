@@ -394,7 +394,7 @@ class StiffnessEstimator:
                                              *servo_taus_s, path)
         if (max(abs(r), abs(r0)) < self.r_min and abs(d - d0) < self.dd_min
                 and abs(r_ref_radps) < self.r_ref_min
-                and (sent is None or float(sent.max() - sent.min()) < self.dd_sent_min)):
+                and (sent is None or compensation_compiled.span(sent) < self.dd_sent_min)):
             # A straight: no information on the tyres, and the sensors' noise on the
             # regression's inputs (the wheel angle, the initial yaw rate) would walk the
             # estimate away (errors in variables). The covariance forgets all the same, as an
@@ -508,10 +508,10 @@ class DelayEstimator:
             return
         # Candidates the wheel cannot tell apart (it has not moved yet where they differ) tie
         # to the arithmetic's noise: the shortest of them, the least delay consistent.
-        k = int(np.argmax(self._err <= self._err.min() + DELAY_TIE_RAD2))  # the first True
+        k = compensation_compiled.first_least(self._err, DELAY_TIE_RAD2)
         est = self.candidates[k]
         if 0 < k < len(self._err) - 1:
-            e0, e1, e2 = (float(e) for e in self._err[k - 1 : k + 2])
+            e0, e1, e2 = self._err[k - 1 : k + 2].tolist()
             den = e0 - 2.0 * e1 + e2
             if den > 0.0:
                 est += 0.5 * self.step * (e0 - e2) / den

@@ -302,3 +302,13 @@ def forget_capped(cov: np.ndarray, forget: float, prior_var: float) -> None:
     place (compensation_compiled.forget_capped)."""
     lam, V = np.linalg.eigh(cov / forget)
     cov[:] = V @ np.diag(np.minimum(lam, prior_var)) @ V.T
+
+
+def first_least(err: Sequence[float], tie: float) -> int:
+    """The first index within ``tie`` of the least (compensation_compiled.first_least)."""
+    return int(np.argmax(np.asarray(err) <= np.min(err) + tie))
+
+
+def span(a: Sequence[float]) -> float:
+    """max - min (compensation_compiled.span)."""
+    return float(np.max(a) - np.min(a))
