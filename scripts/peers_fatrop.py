@@ -1,5 +1,7 @@
 """The NMPC's problems solved by fatrop (through CasADi): a peer of scripts/peers.py.
 
+    python scripts/peers_fatrop.py PROBLEMS.npz    (scripts/peers.py imports it)
+
 The optimal control problem is acados' in scripts/peers_acados.py, which is the NMPC's
 (mpc/nmpc/ipopt.py) with per-stage slacks: eq. (2) with one RK4 step per period; the errors
 about the reference (e_y about its normal, e_psi, e_v, e_delta) weighted by Q at stages 1..N,
@@ -129,3 +131,28 @@ class FatropOCP:
 
     def own_time_ms(self) -> float:
         return 1e3 * float(self._solver.stats().get("t_wall_total", np.nan))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Solve the problems of a PROBLEMS.npz (scripts/peers.py's recording, as
+    scripts/peers_acados.py takes it) in order, warm started, and print fatrop's CPU median."""
+    import argparse
+    import time
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("problems", type=Path, help="the .npz of recorded problems")
+    args = ap.parse_args(argv)
+    d = dict(np.load(args.problems))
+    ocp, status, cpu = FatropOCP(d), 0, []
+    for k, prob in enumerate(d["P"]):
+        ocp.set_problem(prob, first=k == 0 or status != 0)
+        c0 = time.thread_time()
+        status = ocp.solve()
+        cpu.append(1e3 * (time.thread_time() - c0))
+    print(f"fatrop: {len(cpu)} problems, CPU median {np.median(cpu):.3f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
