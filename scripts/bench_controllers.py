@@ -73,6 +73,9 @@ def main() -> int:
     ap.add_argument("--compare-blas-threads", action="store_true",
                     help="also time the default variant with BLAS limited to one thread")
     args = ap.parse_args()
+    from testbed.runner import machine_load
+
+    load = machine_load()
     traj = scenario(args.scenario).trajectory()
     ing, _ = load_certificate(TABLE1)
     states = record_states(traj, ing)
@@ -84,15 +87,21 @@ def main() -> int:
         states, args.repeats, TABLE1.ts)
     base = out["lpv"]["step_time_ms"]["median"]
     base_solve = out["lpv"]["solve_time_ms"]["median"]
+    base_cpu = out["lpv"]["step_cpu_ms"]["median"]
+    load = machine_load(load)
     print(f"{args.scenario}: {len(states)} states x {args.repeats} passes, warm-up {WARMUP} "
-          f"steps per pass excluded; times in ms ({platform.processor() or platform.machine()})")
+          f"steps per pass excluded; times in ms ({platform.processor() or platform.machine()}); "
+          f"solve and step wall time, cpu the step's thread CPU time; load average (1 min) "
+          f"{load['start'][0]:.2f} to {load['end'][0]:.2f} on {load['cpus']} CPUs")
     print(f"{'controller':20s} {'solve med':>9s} {'p95':>7s} {'max':>7s} {'x lpv':>7s} "
-          f"{'step med':>9s} {'p95':>7s} {'max':>7s} {'x lpv':>7s} {'fails':>5s}")
+          f"{'step med':>9s} {'p95':>7s} {'max':>7s} {'x lpv':>7s} {'cpu med':>8s} "
+          f"{'x lpv':>7s} {'fails':>5s}")
     for name, v in out.items():
-        s, t = v["solve_time_ms"], v["step_time_ms"]
+        s, t, c = v["solve_time_ms"], v["step_time_ms"], v["step_cpu_ms"]
         print(f"{name:20s} {s['median']:9.4f} {s['p95']:7.4f} {s['max']:7.3f} "
               f"{s['median'] / base_solve:7.1f} {t['median']:9.4f} {t['p95']:7.4f} "
-              f"{t['max']:7.3f} {t['median'] / base:7.1f} {v['failures']:5d}")
+              f"{t['max']:7.3f} {t['median'] / base:7.1f} {c['median']:8.4f} "
+              f"{c['median'] / base_cpu:7.1f} {v['failures']:5d}")
     if args.json:
         write_json(args.json, {"scenario": args.scenario, "states": len(states),
                                "repeats": args.repeats, "controllers": out,

@@ -59,8 +59,11 @@ def main() -> int:
              f"{made_on(env)}.",
              "All runs: `sav` plant, tuned parameters (horizon N = 10), the plant's delay and "
              "understeer compensation around every controller (docs/tuning.md). Times in ms, "
-             "measured "
-             "in-process with `time.perf_counter`; compare ratios, not absolute figures.", "",
+             "measured in-process: solve and step in wall time (`time.perf_counter`), cpu in "
+             "the thread's CPU time around the same step (`time.thread_time`), with the "
+             "numerical libraries on one thread; each scenario states the machine's load "
+             "average (1 min) where its run and its bench started and ended. Compare ratios, "
+             "and CPU ratios across loads, not absolute figures.", "",
              PAPER, ""]
     names = ",".join(DEFAULT_CONTROLLERS)
     with tempfile.TemporaryDirectory() as tmp:
@@ -80,9 +83,10 @@ def main() -> int:
                       f"{fmt(rd['w_identified_change_rms_max_radps'])} rad/s on the identified "
                       f"car (2 s windowed RMS of the per-period change, testbed.smoothness).", "",
                       "| controller | status | e_y rms / max (cm) | e_psi rms / max (rad) | "
-                      "speed err rms / max (m/s) | solve median / p95 / max | step median / "
-                      "p95 / max | solver failures | Δa, Δw_δ (2 s RMS) |",
-                      "|---|---|---|---|---|---|---|---|---|"]
+                      "speed err rms / max (m/s) | solve median / p95 / max (wall) | step "
+                      "median / p95 / max (wall) | step cpu median / p95 | solver failures | "
+                      "Δa, Δw_δ (2 s RMS) |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
             for n, c in s["controllers"].items():
                 ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
                 so, st = c["solve_time_ms"], c["step_time_ms"]
@@ -92,24 +96,32 @@ def main() -> int:
                     f"{fmt(ep['rms'])} / {fmt(ep['max'])} | {fmt(ev['rms'])} / {fmt(ev['max'])} "
                     f"| {fmt(so['median'])} / {fmt(so['p95'])} / {fmt(so['max'])} | "
                     f"{fmt(st['median'])} / {fmt(st['p95'])} / {fmt(st['max'])} | "
+                    f"{fmt(c['step_cpu_ms']['median'])} / {fmt(c['step_cpu_ms']['p95'])} | "
                     f"{c['solver_failures']} | {fmt(sm['a_change_rms_max_mps2'])}, "
                     f"{fmt(sm['w_change_rms_max_radps'])} |")
             res, n_states = bench(sc, list(DEFAULT_CONTROLLERS), "sav", args.repeats,
                                   default_duration_s(t))
-            res.pop("load")
+            bl = res.pop("load")
             fs = min(v["solve_time_ms"]["median"] for v in res.values())
             ft = min(v["step_time_ms"]["median"] for v in res.values())
-            lines += ["", f"`testbed bench --scenario {sc}`: {n_states} states x {args.repeats} "
+            fc = min(v["step_cpu_ms"]["median"] for v in res.values())
+            rl = s["load"]
+            lines += ["", f"Load average (1 min) on {rl['cpus']} CPUs: the run "
+                      f"{rl['start'][0]:.2f} to {rl['end'][0]:.2f}, the bench "
+                      f"{bl['before'][0]:.2f} to {bl['after'][0]:.2f}.", "",
+                      f"`testbed bench --scenario {sc}`: {n_states} states x {args.repeats} "
                       "passes, controllers interleaved in blocks of 50 states, first 10 steps of "
                       "each pass excluded.", "",
-                      "| controller | solve median | p95 | max | x fastest | step median | p95 | "
-                      "max | x fastest | failures |", "|---|---|---|---|---|---|---|---|---|---|"]
+                      "| controller | solve median (wall) | p95 | max | x fastest | step median "
+                      "(wall) | p95 | max | x fastest | step cpu median | p95 | x fastest | "
+                      "failures |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
             for n, v in res.items():
-                so, st = v["solve_time_ms"], v["step_time_ms"]
+                so, st, cp = v["solve_time_ms"], v["step_time_ms"], v["step_cpu_ms"]
                 lines.append(f"| `{n}` | {fmt(so['median'])} | {fmt(so['p95'])} | "
                              f"{fmt(so['max'])} | {so['median'] / fs:.1f} | {fmt(st['median'])} "
                              f"| {fmt(st['p95'])} | {fmt(st['max'])} | {st['median'] / ft:.1f} | "
-                             f"{v['failures']} |")
+                             f"{fmt(cp['median'])} | {fmt(cp['p95'])} | {cp['median'] / fc:.1f} "
+                             f"| {v['failures']} |")
             lines.append("")
             print(f"{sc} done", file=sys.stderr, flush=True)
     target = REPO / "BENCHMARKS.md" if args.write else args.out
