@@ -21,6 +21,7 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+BLOCK_START = "<!-- begin: scripts/"
 
 PAPER = ("The paper (MATLAB/Simulink, MOSEK, its own machine): mean optimisation time 4 ms for the"
          " LPV MPC, 28 ms for the CasADi NMPC and 109 ms for MATLAB's NMPC; |e_psi| below 0.1 rad;"
@@ -128,10 +129,13 @@ def main() -> int:
     if target is None:
         print("\n".join(lines))
         return 0
-    # Sections other scripts own (between "<!-- begin: scripts/X -->" and its end mark) are
-    # kept as they are: this script does not measure them.
+    # Everything from the first section another script owns (between "<!-- begin: scripts/X
+    # -->" and its end mark) on is kept as it is, with the prose between those sections: this
+    # script measures neither. (It used to keep the sections alone, and dropped that prose.)
     old = target.read_text() if target.exists() else ""
-    write_text(target, "\n".join(lines) + "\n" + "\n\n".join(blocks(old)) + "\n")
+    first = old.find(BLOCK_START)
+    kept = old[first:] if first >= 0 else "\n\n".join(blocks(old)) + "\n"
+    write_text(target, "\n".join(lines) + "\n" + kept)
     print(f"wrote {target}", file=sys.stderr)
     return 0
 

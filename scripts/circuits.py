@@ -72,7 +72,7 @@ def run_one(name: str, out: Path) -> dict:
 def table(rows: list[dict]) -> str:
     lines = ["| reference | length (m) | v_r (m/s) | status, LPV / NMPC | e_y RMS (cm) | "
              "e_y max (cm) | max e_y, LPV / NMPC | e_ψ max (rad) | rear-slip floor (rad) | "
-             "solve median (ms) | solver failures |", "|" + "---|" * 11]
+             "solve median (ms, wall) | solver failures |", "|" + "---|" * 11]
     for r in rows:
         c = r["summary"]["controllers"]
         lp, nm = c["lpv"], c["nmpc"]

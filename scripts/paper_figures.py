@@ -70,8 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         ("solver failures, LPV MPC / NMPC", "not given",
          f"{lpv['solver_failures']} / {nm['solver_failures']}"),
     ]
-    lines = [f"Made by `python scripts/paper_figures.py --write` on {made_on(env)}; the "
-             "figures are in `docs/figures/paper/`.", "",
+    ld = s["load"]
+    lines = [f"Made by `python scripts/paper_figures.py --write` on {made_on(env)}, at a "
+             f"load average (1 min) of {ld['start'][0]:.2f} to {ld['end'][0]:.2f} on "
+             f"{ld['cpus']} CPUs; optimisation times are wall time (in-process "
+             "`time.perf_counter`); the figures are in `docs/figures/paper/`.", "",
              "| quantity | paper (section 5) | this testbed (`paper` scenario, `sav` plant) |",
              "|---|---|---|", *(f"| {r[0]} | {r[1]} | {r[2]} |" for r in rows)]
     text = "\n".join(lines)

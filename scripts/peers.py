@@ -288,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     opt = f" --horizon {args.horizon}" if args.horizon != 10 else ""
     body = "\n".join([
         f"Made by `python scripts/peers.py --acados-python ACV/bin/python{opt} --write` on "
-        f"{made_on()}, {versions}, at a load average of {load['start'][0]:.2f} on "
+        f"{made_on(load=False)}, {versions}, at a load average of {load['start'][0]:.2f} on "
         f"{load['cpus']} CPUs: the {len(states)} states `lpv` met on `paper` (sav plant, "
         f"N = {args.horizon}) and the problems `nmpc` met at them, every solver in one "
         f"process, in blocks of {BLOCK} states in rotating order; ms of the thread's CPU time "

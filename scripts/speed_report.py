@@ -233,8 +233,9 @@ def main(argv: list[str] | None = None) -> int:
     meds = {n: summary(d) for n, d in raw.items()}
     body = "\n".join([
         f"Made by `python scripts/speed_report.py --baseline DIR --write` on "
-        f"{made_on()}, at a load average (1 min) of {load['start'][0]:.2f} at the start and "
-        f"{load['end'][0]:.2f} at the end on {load['cpus']} CPUs: each quantity measured in "
+        f"{made_on(load=False)}, at a load average (1 min) of {load['start'][0]:.2f} at the "
+        f"start and {load['end'][0]:.2f} at the end on {load['cpus']} CPUs: each quantity "
+        f"measured in "
         f"fresh processes, alternating between the checkouts, medians over {args.runs} runs "
         f"(`testbed bench`: {args.repeats} passes); wall is time.perf_counter, CPU the thread's "
         f"time.thread_time around the same calls.",

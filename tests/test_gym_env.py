@@ -117,3 +117,28 @@ def test_html_render_writes_a_replay(tmp_path):
     text = (tmp_path / "ep" / "replay.html").read_text()
     assert "agent" in text and "testbed replay" in text  # the run's own standalone replay
     assert (tmp_path / "ep" / "agent.csv").read_text().count("\n") == 6  # header + 5 rows
+
+
+def test_the_environment_steps_with_one_blas_thread():
+    """The environment's own numerics run with BLAS held to one thread (mpc.threads), in reset
+    and in step, and the limit is lifted between the calls, where the agent's code runs."""
+    from threadpoolctl import threadpool_info
+
+    def blas() -> set[int]:
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    env = make()
+    outside = blas()
+    seen = []
+    env.reset(seed=0)
+    advance = env._runner.advance
+
+    def recording(k, n):
+        seen.append(blas())
+        return advance(k, n)
+
+    env._runner.advance = recording
+    for _ in range(3):
+        env.step(np.zeros(2))
+    assert seen == [{1}] * 3
+    assert blas() == outside

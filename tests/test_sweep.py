@@ -104,6 +104,11 @@ def test_a_small_campaign_completes_with_a_row_per_run(small):
     assert coloured.mean() > 0.05
     sessions = json.loads((small / "sessions.json").read_text())
     assert sessions[-1]["workers"] == 2 and sessions[-1]["ran"] == 8
+    # Each row has its step's CPU time beside the wall time, and the worker's CPUs and load.
+    for r in rows:
+        assert float(r["step_cpu_median_ms"]) > 0.0 and float(r["step_cpu_p95_ms"]) > 0.0
+        assert int(r["cpus"]) >= 1 and float(r["load_start"]) >= 0.0
+        assert float(r["load_end"]) >= 0.0
 
 
 def test_each_row_is_the_single_run_of_its_cell(small):

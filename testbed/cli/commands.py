@@ -204,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="time every controller and LPV backend on the same states",
         description="Run a scenario once with lpv to record the states, then time each "
                     "controller on those same states (warm-up excluded, repeated); print the "
-                    "median, p95 and max of solve and step time and the ratio to the fastest.",
+                    "median, p95 and max of solve and step wall time, the step's CPU time, "
+                    "each one's ratio to the fastest, and the machine's load.",
     )
     p.add_argument("--scenario", choices=list(SCENARIOS), default="paper")
     p.add_argument("--controllers", default=None, metavar="LIST",

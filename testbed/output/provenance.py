@@ -79,14 +79,23 @@ def environment() -> dict:
             "cores": os.cpu_count(), "git_commit": commit, "kernels": kernels}
 
 
-def made_on(env: dict | None = None) -> str:
+def made_on(env: dict | None = None, load: bool = True) -> str:
     """One line naming the machine and versions (of ``env``, an :func:`environment`; by
     default this process's): 'Intel(R) Xeon(R) Processor (2 cores), Python 3.11.7, numpy
-    2.4.6, ...'. Every document a script writes says it."""
+    2.4.6, ...'. Every document a script writes says it. For this process (``env`` None) it
+    ends with the machine's load average (1 min) now, as the script writes its results, and
+    the CPUs (``load`` False leaves it out, for a script that states its own)."""
+    now = env is None
     env = environment() if env is None else env
     named = ", ".join(f"{k} {v}" for k, v in env.get("packages", {}).items() if v)
-    return f"{env.get('cpu', '?')} ({env.get('cores', '?')} cores), Python " \
+    line = f"{env.get('cpu', '?')} ({env.get('cores', '?')} cores), Python " \
            f"{env.get('python', '?')}, {named}"
+    if now and load:
+        from testbed.runner import machine_load
+
+        m = machine_load()
+        line += f", at a load average (1 min) of {m['start'][0]:.2f} on {m['cpus']} CPUs"
+    return line
 
 
 def version_changes(recorded: dict) -> list[str]:
