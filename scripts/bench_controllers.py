@@ -73,7 +73,7 @@ def main() -> int:
     ap.add_argument("--compare-blas-threads", action="store_true",
                     help="also time the default variant with BLAS limited to one thread")
     args = ap.parse_args()
-    from testbed.runner import machine_load
+    from testbed.output.provenance import machine_load
 
     load = machine_load()
     traj = scenario(args.scenario).trajectory()

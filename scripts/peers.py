@@ -282,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             peers, versions = _acados_peers(args.acados_python, problems, Path(tmp))
         peers["fatrop"] = _fatrop_peer(problems)
         acc = time_all(states, problems, peers, args.horizon)
-    from testbed.runner import machine_load
+    from testbed.output.provenance import machine_load
 
     load = machine_load()
     opt = f" --horizon {args.horizon}" if args.horizon != 10 else ""

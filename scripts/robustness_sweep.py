@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         lines, facts = table(out / "results.csv")
         session = json.loads((out / "sessions.json").read_text())[-1]
         cells = session["cells"]
-        head = (f"{cells} cells, {facts['rows']} runs, {session['wall_s']:.0f} s with "
-                f"{session['workers']} workers on {made_on()} (start-up included); "
+        head = (f"{cells} cells, {facts['rows']} runs, {session['wall_s']:.0f} s of wall time "
+                f"with {session['workers']} workers on {made_on()} (start-up included); "
                 f"{facts['completed']} of {facts['rows']} runs completed. The report's main "
                 "figure, `figures/by_tyre_stiffness.png`:")
         body = "\n".join([

@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.baseline is not None:
         trees[_commit(args.baseline)] = args.baseline.resolve()
     trees[_commit(REPO) + " (this checkout)"] = REPO
-    from testbed.runner import machine_load
+    from testbed.output.provenance import machine_load
 
     load = machine_load()
     raw = measure(trees, args.runs, args.repeats)

@@ -208,8 +208,8 @@ class Setup:
     # The plant's steady turn the run starts in (testbed.plant.steady_turn), None on a straight.
     start: dict | None = None
     nmpc_params: MPCParams | None = None  # the NMPC's and its RTI's (None: ``params``)
-    # The machine's load at the start and end of the last runner's run (testbed.runner.
-    # machine_load; that runner updates this record in place), for the summary.
+    # The machine's load at the start and end of the last runner's run
+    # (testbed.output.provenance.machine_load; that runner updates it in place), for the summary.
     load: dict | None = None
 
     def runner(self):

@@ -20,8 +20,8 @@ import numpy as np
 
 from mpc.reference.trajectory import Trajectory
 from testbed.output.atomic import WriteError, write_csv
-from testbed.output.provenance import environment
-from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, machine_load, summarize
+from testbed.output.provenance import environment, machine_load
+from testbed.runner import CSV_COLUMNS, ControllerRun, RunConfig, summarize
 from testbed.smoothness import reference_demand
 from testbed.stats import time_stats
 
@@ -43,7 +43,7 @@ def build_summary(
 ) -> dict:
     """The contract's summary.json (docs/contract.md). ``soft_error_box`` is the MPC's
     (e_y m, e_psi rad, speed m/s) box, drawn in the figures and the replay; ``load`` the
-    runner's record of the machine's load (testbed.runner.machine_load; now, if None)."""
+    runner's record of the machine's load (testbed.output.provenance.machine_load; now, if None)."""
 
     soft_box = {} if soft_error_box is None else dict(zip(
         ("soft_e_y_m", "soft_e_psi_rad", "soft_v_mps"), map(float, soft_error_box),

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import enum
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference.trajectory import Trajectory
 from mpc.threads import one_thread
 from testbed.controllers import ContractError
+from testbed.output.provenance import machine_load
 from testbed.perturb import add_noise
 from testbed.smoothness import command_smoothness
 from testbed.stats import error_stats, time_stats
@@ -428,36 +428,6 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
     if run.error:
         out["error"] = run.error
     return out
-
-
-def machine_load(start: dict | None = None) -> dict:
-    """The machine's load where a run starts (``start`` None) or ends (the start's record
-    given): the CPUs this process may use and the load average over 1, 5 and 15 minutes
-    (``os.getloadavg``). A load above the CPUs means that processes wait for a core: wall
-    times, deadline misses and ``--latency measured`` then depend on it, CPU times hardly."""
-    now = [float(x) for x in os.getloadavg()]
-    if start is None:
-        return {"cpus": usable_cpus(), "start": now, "end": None}
-    return {**start, "end": now}
-
-
-def usable_cpus() -> int:
-    """The CPUs this process may run on (its affinity where the system says, else all)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def load_note(load: dict) -> str | None:
-    """One line when the 1-minute load average exceeded the CPUs at the start or the end of
-    a run, else None."""
-    worst = max(x[0] for x in (load.get("start"), load.get("end")) if x)
-    if worst <= load["cpus"]:
-        return None
-    return (f"the machine's load average ({worst:.1f}) exceeded its {load['cpus']} CPUs: wall "
-            f"times, deadline misses and --latency measured depend on it; the CPU times "
-            f"(step_cpu_ms) hardly")
 
 
 class Clock:

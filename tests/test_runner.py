@@ -267,7 +267,7 @@ def test_each_step_has_its_cpu_time_and_blas_runs_on_one_thread(straight_ref):
 
 
 def test_the_load_is_recorded_at_the_start_and_the_end(straight_ref):
-    from testbed.runner import load_note
+    from testbed.output.provenance import load_note
 
     r, _ = run(straight_ref, {"a": Straight()})
     assert r.load["cpus"] >= 1

@@ -25,7 +25,7 @@ from mpc.params import TUNED, MPCParams
 from mpc.threads import one_thread
 from testbed.controllers import BASELINES, build_controllers
 from testbed.experiment import Experiment, prepare
-from testbed.runner import usable_cpus
+from testbed.output.provenance import usable_cpus
 from testbed.stats import time_stats
 
 WARMUP = 10
@@ -150,7 +150,7 @@ def bench(
             f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
     if progress:
         progress(", ".join(names) + f", interleaved in blocks of {BLOCK} states")
-    load_before = list(os.getloadavg())  # the CPUs and the load: testbed.runner.machine_load
+    load_before = list(os.getloadavg())  # as testbed.output.provenance.machine_load
     out = time_on_states(
         {n: (lambda n=n: build_controllers([n], traj, params, plant=plant,
                                            nmpc_params=nmpc_params)[n]) for n in names},

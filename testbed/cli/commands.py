@@ -497,9 +497,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.experiment import parameters_record
     from testbed.output.atomic import write_json
     from testbed.output.outdir import check_output_file
-    from testbed.output.provenance import environment
+    from testbed.output.provenance import environment, load_note
     from testbed.params_file import build_params, check_before_run, params_option
-    from testbed.runner import load_note
 
     names = parse_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
     if args.json is not None:

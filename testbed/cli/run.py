@@ -39,10 +39,10 @@ def _note(message: str) -> None:
 
 
 def timing_notes(summary: dict) -> list[str]:
-    """What the machine did to the run's times: a load above its CPUs (testbed.runner.
-    load_note), and with ``--latency measured`` the controllers whose steps overran the
-    control period, and how late their commands reached the plant."""
-    from testbed.runner import load_note
+    """What the machine did to the run's times: a load above its CPUs
+    (testbed.output.provenance.load_note), and with ``--latency measured`` the controllers
+    whose steps overran the control period, and how late their commands reached the plant."""
+    from testbed.output.provenance import load_note
 
     notes = []
     load = summary.get("load")

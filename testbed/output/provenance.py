@@ -7,6 +7,9 @@ README's tables, the regression baselines) are made with the exact versions of
 ``constraints.txt``, the pinned set; the scripts that write them refuse any other
 (:func:`require_pinned`). A result depends on the versions: another numpy sums in another order,
 another MuJoCo integrates a contact differently, and a run moves in its last digits or more.
+
+A time depends on the machine's load too: :func:`machine_load` records the CPUs and the load
+average where a run starts and ends, and :func:`load_note` says when it exceeded the CPUs.
 """
 
 from __future__ import annotations
@@ -91,8 +94,6 @@ def made_on(env: dict | None = None, load: bool = True) -> str:
     line = f"{env.get('cpu', '?')} ({env.get('cores', '?')} cores), Python " \
            f"{env.get('python', '?')}, {named}"
     if now and load:
-        from testbed.runner import machine_load
-
         m = machine_load()
         line += f", at a load average (1 min) of {m['start'][0]:.2f} on {m['cpus']} CPUs"
     return line
@@ -171,3 +172,34 @@ def _refuse(message: str) -> None:
 
 __all__ = ["CONSTRAINTS", "PACKAGES", "environment", "made_on", "pinned", "require_pinned",
            "unpinned", "version_changes", "versions"]
+
+
+# ---------------------------------------------------------------------- the machine's load
+def machine_load(start: dict | None = None) -> dict:
+    """The machine's load where a run starts (``start`` None) or ends (the start's record
+    given): the CPUs this process may use and the load average over 1, 5 and 15 minutes
+    (``os.getloadavg``). A load above the CPUs means that processes wait for a core: wall
+    times, deadline misses and ``--latency measured`` then depend on it, CPU times hardly."""
+    now = [float(x) for x in os.getloadavg()]
+    if start is None:
+        return {"cpus": usable_cpus(), "start": now, "end": None}
+    return {**start, "end": now}
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity where the system says, else all)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def load_note(load: dict) -> str | None:
+    """One line when the 1-minute load average exceeded the CPUs at the start or the end of
+    a run, else None."""
+    worst = max(x[0] for x in (load.get("start"), load.get("end")) if x)
+    if worst <= load["cpus"]:
+        return None
+    return (f"the machine's load average ({worst:.1f}) exceeded its {load['cpus']} CPUs: wall "
+            f"times, deadline misses and --latency measured depend on it; the CPU times "
+            f"(step_cpu_ms) hardly")

@@ -36,7 +36,7 @@ from typing import Any
 from testbed.output.atomic import write_json, write_text
 from testbed.output.csvio import InputError
 from testbed.output.outdir import SWEEP_RECORDS as RUNS
-from testbed.runner import load_note
+from testbed.output.provenance import load_note
 
 RECORD_VERSION = 1
 DEFAULT_RETRIES = 2

@@ -50,8 +50,9 @@ def _get(d: dict, path: tuple):
 
 def _load_cells(load: object) -> list:
     """results.csv's ``cpus``, ``load_start`` and ``load_end``: the worker's CPUs and its
-    machine's 1-minute load average where the cell's run started and ended (testbed.runner.
-    machine_load); empty for a record without them (a failed task, an older version)."""
+    machine's 1-minute load average where the cell's run started and ended
+    (testbed.output.provenance.machine_load); empty for a record without them (a failed
+    task, an older version)."""
     if not isinstance(load, dict):
         return ["", "", ""]
     ends = [load.get(k) for k in ("start", "end")]
