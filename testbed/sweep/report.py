@@ -241,7 +241,7 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
                                manage_ticks=False)
         labels = [_fmt(v) for v in values]
         for ax, title in zip(axes, ("completed (%)", "max e_y (cm)", "max e_ψ (rad)",
-                                    "median solve time (ms)", "median step time (ms)"),
+                                    "median solve time, wall (ms)", "median step time, wall (ms)"),
                             strict=True):
             ax.set_xticks(range(len(values)), labels, rotation=30 if len(values) > 6 else 0)
             ax.set_title(title, fontsize=10)
