@@ -12,6 +12,7 @@ import pytest
 
 from testbed.figures.plots import plot_run
 from testbed.references.scenarios import scenario
+from testbed.runner import LogRow
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +29,8 @@ def _rows(traj, offset, steps, drift=0.0):
         e = offset + drift * t * t
         x = float(r.x_m) - e * np.sin(float(r.psi_rad))
         y = float(r.y_m) + e * np.cos(float(r.psi_rad))
-        rows.append((t, x, y, float(r.psi_rad), float(r.v_mps), 0.05, s, e, 0.01,
-                     float(r.v_mps), 0.0, 0.0, 0.1, 1.0, "optimal"))
+        rows.append(LogRow(t, x, y, float(r.psi_rad), float(r.v_mps), 0.05, s, e, 0.01,
+                           float(r.v_mps), 0.0, 0.0, 0.1, 1.0, 1.0, "optimal"))
     return rows
 
 
