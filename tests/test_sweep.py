@@ -144,11 +144,21 @@ def test_a_rerun_skips_what_is_recorded(small, capsys):
     stamps = {p.name: p.stat().st_mtime_ns for p in (small / "runs").glob("*.json")}
     from testbed.cli.commands import main
 
+    report = (small / "report.md").stat().st_mtime_ns
     assert main(["sweep", str(small / "campaign.toml"), "--out", str(small)]) == 0
     out = capsys.readouterr().out
     assert "8 already recorded, 0 to run" in out
     assert {p.name: p.stat().st_mtime_ns for p in (small / "runs").glob("*.json")} == stamps
     assert len(results(small)) == 16
+    # Nothing newer than the tables: nothing is rebuilt (no figure is redrawn).
+    assert "report.md are current" in out
+    assert (small / "report.md").stat().st_mtime_ns == report
+    # A record newer than them (one rewritten by hand, say): the tables are rebuilt.
+    first = sorted((small / "runs").glob("*.json"))[0]
+    os.utime(first, ns=(report + 10**9, report + 10**9))
+    assert main(["sweep", str(small / "campaign.toml"), "--out", str(small)]) == 0
+    assert "are current" not in capsys.readouterr().out
+    assert (small / "report.md").stat().st_mtime_ns > report
 
 
 def test_another_campaign_in_the_same_folder_is_refused(small, tmp_path, capsys):
@@ -163,6 +173,47 @@ def test_report_is_rebuilt_from_the_records(small, capsys):
     code, out, _ = run_cli(capsys, "sweep", "report", str(small))
     assert code == 0 and "rebuilt" in out
     assert len(results(small)) == 16 and (small / "report.md").is_file()
+
+
+def test_a_record_that_does_not_prove_itself_is_named_and_its_cell_run_again(
+        small, tmp_path, capsys):
+    """A record cut short, one that is not an object, one whose experiment is not its cell's,
+    one whose wall time is not a number: none counts, each is named on stderr (by `sweep
+    report`, which leaves it out of the tables, and by `sweep`, which runs its cell again),
+    and no traceback. A damaged cells.json is one line, exit 2."""
+    import shutil
+
+    folder = tmp_path / "copy"
+    shutil.copytree(small, folder)
+    paths = sorted((folder / "runs").glob("*.json"))[:4]
+    text = paths[0].read_text()
+    paths[0].write_text(text[:500])
+    paths[1].write_text("[]")
+    rec = json.loads(paths[2].read_text())
+    rec["experiment"]["seed"] = 99
+    paths[2].write_text(json.dumps(rec))
+    rec = json.loads(paths[3].read_text())
+    rec["wall_s"] = "abc"
+    paths[3].write_text(json.dumps(rec))
+    code, _, err = run_cli(capsys, "sweep", "report", str(folder))
+    assert code == 0, err
+    for p, why in zip(paths, ("not JSON", "not a JSON object", "its experiment is not its cell's",
+                              "wall_s 'abc'"), strict=True):
+        assert f"{p}: {why}" in err, err
+    assert len(results(folder)) == 16 - 4 * 2
+    code, out, err = run_cli(capsys, "sweep", str(folder / "campaign.toml"), "--out",
+                             str(folder), "--workers", "2")
+    assert code == 0, err
+    assert "4 already recorded, 4 to run" in out
+    assert sum("its cell is run again" in line for line in err.splitlines()) == 4
+    assert len(results(folder)) == 16
+    from testbed.sweep.report import read_cells, read_records
+
+    good, bad = read_records(folder, read_cells(folder))
+    assert len(good) == 8 and bad == []  # the four rewritten by their runs
+    (folder / "cells.json").write_text(json.dumps({"cells": 5}))
+    code, _, err = run_cli(capsys, "sweep", "report", str(folder))
+    assert code == 2 and "not a campaign's cells" in err and len(err.strip().splitlines()) == 1
 
 
 # ------------------------------------------------------------------------- reliability

@@ -10,7 +10,10 @@ file, its bytes: a worker needs no shared file system) and returning plain data 
 figures of every controller, and with ``--keep-runs`` the logs). As each task ends, its record
 is written to ``DIR/runs/<hash>.json`` atomically: that file is the campaign's memory.
 
-- **Resume**: the same command on the same folder skips every cell whose record exists.
+- **Resume**: the same command on the same folder skips every cell whose record exists and
+  proves itself (it parses, is named by its hash and repeats its cell's experiment:
+  testbed.sweep.report.read_records); any other record is named on stderr and its cell run
+  again.
 - **Stop**: the first SIGINT, SIGTERM or SIGHUP cancels what is queued; every finished record
   stays, the tables are rebuilt from them, and rerunning the command completes the campaign.
 - **Lost workers**: the scheduler reschedules the task of a worker that died (SIGKILL, out of
@@ -126,18 +129,43 @@ def prepare_folder(out: Path, campaign, overwrite: bool) -> None:
         if copy.read_text(encoding="utf-8") != campaign.text:
             raise InputError(f"--out {out}: holds another campaign (its campaign.toml differs); "
                              "give another --out, or --overwrite to start it again")
-    write_text(copy, campaign.text)
-    write_json(out / "cells.json", {
-        "name": campaign.name, "controllers": list(campaign.controllers),
-        "factors": campaign.factors,
-        "cells": [{"hash": c.hash, "factors": c.factors, "experiment": c.experiment.to_dict()}
-                  for c in campaign.cells]})
+    if not copy.exists() or copy.read_text(encoding="utf-8") != campaign.text:
+        write_text(copy, campaign.text)
+    cells = {"name": campaign.name, "controllers": list(campaign.controllers),
+             "factors": campaign.factors,
+             "cells": [{"hash": c.hash, "factors": c.factors,
+                        "experiment": c.experiment.to_dict()} for c in campaign.cells]}
+    # Rewritten only when it changes: its time says whether the tables are current (run_sweep).
+    if _json_or_none(out / "cells.json") != json.loads(json.dumps(cells)):
+        write_json(out / "cells.json", cells)
     (out / RUNS).mkdir(exist_ok=True)
 
 
+def _json_or_none(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def outputs_current(out: Path) -> bool:
+    """Whether results.csv and report.md are newer than cells.json and every record: a resume
+    with nothing to run then has nothing to rebuild (the figures take a minute at 10,000
+    cells)."""
+    try:
+        made = min((out / f).stat().st_mtime_ns for f in ("results.csv", "report.md"))
+        inputs = [out / "cells.json", *(out / RUNS).glob("*.json")]
+        return all(p.stat().st_mtime_ns <= made for p in inputs)
+    except OSError:  # one of them is missing
+        return False
+
+
 def recorded(out: Path) -> set[str]:
-    """The hashes of the cells with a record (a run that ended, either way)."""
-    return {p.stem for p in (out / RUNS).glob("*.json")}
+    """The hashes of the cells with a record that proves itself (a run that ended, either
+    way: testbed.sweep.report.read_records)."""
+    from testbed.sweep.report import read_cells, read_records
+
+    return {r["hash"] for r in read_records(out, read_cells(out))[0]}
 
 
 def _record(cell_hash: str, experiment: dict, worker: str) -> dict[str, Any]:
@@ -179,9 +207,12 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
 
     from testbed.output.console import sweep_progress
     from testbed.signals import STOP
-    from testbed.sweep.report import rebuild
+    from testbed.sweep.report import read_cells, read_records, rebuild
 
-    done = recorded(out)
+    good, bad = read_records(out, read_cells(out))
+    for p, why in bad:  # not a result: its cell is run again, and its record replaced
+        print(f"testbed sweep: {p}: {why}; its cell is run again", file=sys.stderr)
+    done = {r["hash"] for r in good}
     todo = [c for c in campaign.cells if c.hash not in done]
     skipped = len(campaign.cells) - len(todo)
     session = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -190,7 +221,11 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
           f"controllers; {skipped} already recorded, {len(todo)} to run; results in {out}",
           flush=True)
     if not todo:
-        rebuild(out)
+        if outputs_current(out):
+            print("testbed sweep: results.csv and report.md are current (no record is newer)",
+                  flush=True)
+        else:
+            rebuild(out)
         return 0, 0, False, 0
     t0 = time.perf_counter()
     client, cluster = _client(workers, scheduler, retries)

@@ -61,17 +61,10 @@ def _load_cells(load: object) -> list:
 
 
 def load(out: Path) -> tuple[dict, list[dict], list[dict]]:
-    """(cells.json, the records, the sessions) of a campaign folder."""
-    cells_path = out / "cells.json"
-    if not cells_path.is_file():
-        raise InputError(f"{out}: not a campaign folder (no cells.json)")
-    cells = read_json(cells_path)
-    records = []
-    for p in sorted((out / RUNS).glob("*.json")):
-        try:
-            records.append(json.loads(p.read_text()))
-        except (OSError, ValueError):
-            continue  # a record is written whole or not at all; anything else is not ours
+    """(cells.json, the records that prove themselves (:func:`read_records`), the sessions)
+    of a campaign folder."""
+    cells = read_cells(out)
+    records, _ = read_records(out, cells)
     sessions = []
     if (out / "sessions.json").is_file():
         try:
@@ -79,6 +72,69 @@ def load(out: Path) -> tuple[dict, list[dict], list[dict]]:
         except (OSError, ValueError):
             sessions = []
     return cells, records, sessions
+
+
+def read_cells(out: Path) -> dict:
+    """cells.json, held to its shape (a list of cells, each with its hash, factors and
+    experiment): a damaged one is one line, exit 2."""
+    cells_path = out / "cells.json"
+    if not cells_path.is_file():
+        raise InputError(f"{out}: not a campaign folder (no cells.json)")
+    cells = read_json(cells_path)
+    ok = (isinstance(cells, dict) and isinstance(cells.get("cells"), list)
+          and isinstance(cells.get("controllers"), list)
+          and all(isinstance(c, dict) and isinstance(c.get("hash"), str)
+                  and isinstance(c.get("factors"), dict) and isinstance(c.get("experiment"), dict)
+                  for c in cells["cells"]))
+    if not ok:
+        raise InputError(f"{cells_path}: not a campaign's cells (a list of cells with their "
+                         f"hash, factors and experiment)")
+    return cells
+
+
+def record_problem(rec: object, stem: str, cell: dict | None) -> str | None:
+    """Why a record cannot be trusted, or None: it must be a JSON object named by its own
+    hash, of a cell of this campaign whose experiment it repeats exactly, with a known status,
+    each controller's entry an object with its status, and a finite wall time."""
+    if not isinstance(rec, dict):
+        return "not a JSON object"
+    if rec.get("hash") != stem:
+        return f"its hash {str(rec.get('hash'))[:20]!r} is not its name"
+    if cell is None:
+        return None  # a cell the campaign no longer has: not counted, not corrupt
+    if rec.get("experiment") != cell["experiment"]:
+        return "its experiment is not its cell's"
+    if rec.get("status") not in ("done", "failed"):
+        return f"status {str(rec.get('status'))[:20]!r}"
+    ctrls = rec.get("controllers")
+    if not isinstance(ctrls, dict) or not all(
+            isinstance(c, dict) and isinstance(c.get("status"), str) for c in ctrls.values()):
+        return "its controllers are not entries with a status"
+    wall = rec.get("wall_s", 0.0)
+    if isinstance(wall, bool) or not isinstance(wall, int | float) or not math.isfinite(wall):
+        return f"wall_s {str(wall)[:20]!r} is not a number of seconds"
+    return None
+
+
+def read_records(out: Path, cells: dict) -> tuple[list[dict], list[tuple[Path, str]]]:
+    """The records of ``out`` that prove themselves (:func:`record_problem`), and the others
+    with why: a record that does not parse or does not match its cell is not a result (the
+    sweep reports it and runs its cell again). Records of cells the campaign no longer has are
+    in neither."""
+    by_hash = {c["hash"]: c for c in cells["cells"]}
+    good, bad = [], []
+    for p in sorted((out / RUNS).glob("*.json")):
+        try:
+            rec = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            bad.append((p, f"not JSON ({type(exc).__name__})"))
+            continue
+        why = record_problem(rec, p.stem, by_hash.get(p.stem))
+        if why is not None:
+            bad.append((p, why))
+        elif p.stem in by_hash:
+            good.append(rec)
+    return good, bad
 
 
 def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
@@ -265,10 +321,17 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
 
 
 def rebuild_command(out: Path) -> int:
-    """`testbed sweep report DIR`."""
+    """`testbed sweep report DIR`: the tables and report from the records that prove
+    themselves; each other record is named on stderr, with why."""
+    import sys
+
+    for p, why in read_records(out, read_cells(out))[1]:
+        print(f"testbed sweep: {p}: {why}; left out (the sweep runs its cell again)",
+              file=sys.stderr)
     path = rebuild(out)
     print(f"testbed sweep: {path} and {out / 'results.csv'} rebuilt from {out / RUNS}")
     return 0
 
 
-__all__ = ["METRICS", "load", "rebuild", "rebuild_command", "rows"]
+__all__ = ["METRICS", "load", "read_cells", "read_records", "rebuild", "rebuild_command",
+           "record_problem", "rows"]
