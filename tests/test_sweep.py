@@ -344,6 +344,9 @@ BAD = [
      ":3: perturbations.mass: [1.3] is not a single number"),
     ("a set out of range", 'scenarios = ["paper"]\n[[perturbations]]\n[[perturbations]]\n'
      'delay_s = 9.0\n', ":4: perturbations.delay_s: 9.0 is outside"),
+    ("a trajectory table twice", '[[trajectories]]\nfile = "t.csv"\nspeed = 1.0\n'
+     '[[trajectories]]\nfile = "t.csv"\nspeed = 1.0\n',
+     ":5: trajectories.file: the same reference as [[trajectories]] number 1"),
 ]
 
 

@@ -164,6 +164,11 @@ def load_campaign(path: Path) -> Campaign:
             problem = reference_option_problem(k, v)
             if problem:
                 raise where.error(k, problem, "trajectories", i)
+        for fields_, other, _fac, j in references:
+            if other == content and fields_.get("reference_options") == opts:
+                raise where.error("file", f"the same reference as [[trajectories]] number "
+                                  f"{j + 1} (the same bytes and options): its cells would run "
+                                  "twice", "trajectories", i)
         references.append(({"trajectory": str(f), "reference_options": opts}, content,
                            {"reference": f.stem}, i))
     if not references:
@@ -282,6 +287,14 @@ def load_campaign(path: Path) -> Campaign:
         # The draw's index is part of the cell: two draws clipped to one value are two runs.
         cells.append(Cell(exp, factors, cell_hash(exp, content, version,
                                                   j if draws else None), content))
+    # One run per hash: a factor that lists a value twice would make two cells of one run.
+    seen: dict[str, Cell] = {}
+    for c in cells:
+        if c.hash in seen:
+            what = ", ".join(f"{k} {v}" for k, v in c.factors.items() if v != "")
+            raise InputError(f"{path}: two cells are the same run ({what}): a list gives a "
+                             "value twice")
+        seen[c.hash] = c
     return Campaign(path, text, cells, controllers, swept, name)
 
 
