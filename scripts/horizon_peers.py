@@ -49,16 +49,12 @@ SKIP = 10  # warm-up states left out of the statistics
 def _acados_folder(acados_python: Path, dest: Path) -> tuple[Path, str]:
     """A folder holding links to ACV's ``acados`` and ``casadi`` packages only, and their
     versions."""
-    run = subprocess.run(
-        [str(acados_python), "-c",
-         "import acados, casadi, os; from importlib.metadata import version; "
-         "print(os.path.dirname(acados.__file__)); print(os.path.dirname(casadi.__file__)); "
-         "print(version('comma-deps-acados'), casadi.__version__)"],
-        capture_output=True, text=True)
-    if run.returncode != 0:
-        raise SystemExit(f"horizon_peers: {acados_python} has no acados: "
-                         f"{run.stderr.strip().splitlines()[-1:]}")
-    acados_dir, casadi_dir, wheel, cas = run.stdout.split()
+    sys.path.insert(0, str(REPO / "scripts"))
+    import peers_acados as pa
+
+    found = pa.probe(acados_python, "horizon_peers")
+    acados_dir, casadi_dir, wheel, cas = (found[k] for k in ("acados", "casadi_dir", "wheel",
+                                                              "casadi"))
     dest.mkdir()
     for pkg in (acados_dir, casadi_dir):
         (dest / Path(pkg).name).symlink_to(pkg)

@@ -34,7 +34,6 @@ first 10 states are left out (warm-up).
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 import time
@@ -137,22 +136,15 @@ class _Peer:
 
 def _acados_peers(acados_python: Path, problems: dict, folder: Path) -> tuple[dict, str]:
     """acados' three solvers (module docstring), built in ``folder``; and the wheel's version."""
-    run = subprocess.run(
-        [str(acados_python), "-c",
-         "import acados, os; from importlib.metadata import version; "
-         "print(os.path.dirname(acados.__file__)); print(version('comma-deps-acados'))"],
-        capture_output=True, text=True)
-    if run.returncode != 0:
-        raise SystemExit(f"peers: {acados_python} has no acados: "
-                         f"{run.stderr.strip().splitlines()[-1:]}")
-    pkg, wheel = run.stdout.split()
+    sys.path.insert(0, str(REPO / "scripts"))
+    import peers_acados as pa
+
+    found = pa.probe(acados_python, "peers")
+    pkg, wheel = found["acados"], found["wheel"]
     site = folder / "acados_site"
     site.mkdir()
     (site / "acados").symlink_to(pkg)
     sys.path.insert(0, str(site))
-    sys.path.insert(1, str(REPO / "scripts"))
-    import peers_acados as pa
-
     pa._acados_paths()
     n, P = int(problems["N"]), problems["P"]
     out = {}

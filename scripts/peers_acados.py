@@ -162,6 +162,25 @@ def set_problem(solver, p: np.ndarray, n: int, first: bool) -> None:
     solver.set(0, "ubx", x0)
 
 
+def probe(acados_python, who: str) -> dict:
+    """Where ACV's ``acados`` and ``casadi`` packages are, and their versions (``wheel``: the
+    comma-deps-acados version, ``casadi``: its CasADi's), asked of ACV's own python; ``who``
+    names the script in the error when ACV has no acados."""
+    import subprocess
+
+    run = subprocess.run(
+        [str(acados_python), "-c",
+         "import acados, casadi, os; from importlib.metadata import version; "
+         "print(os.path.dirname(acados.__file__)); print(os.path.dirname(casadi.__file__)); "
+         "print(version('comma-deps-acados'), casadi.__version__)"],
+        capture_output=True, text=True)
+    if run.returncode != 0:
+        raise SystemExit(f"{who}: {acados_python} has no acados: "
+                         f"{run.stderr.strip().splitlines()[-1:]}")
+    acados_dir, casadi_dir, wheel, cas = run.stdout.split()
+    return {"acados": acados_dir, "casadi_dir": casadi_dir, "wheel": wheel, "casadi": cas}
+
+
 def _acados_paths() -> None:
     """Point acados' template at the wheel's own install (it looks for a source tree)."""
     import importlib.util

@@ -25,7 +25,7 @@ from mpc.params import TUNED, MPCParams
 from mpc.threads import one_thread
 from testbed.controllers import BASELINES, build_controllers
 from testbed.experiment import Experiment, prepare
-from testbed.output.provenance import usable_cpus
+from testbed.output.provenance import machine_load
 from testbed.stats import time_stats
 
 WARMUP = 10
@@ -135,7 +135,6 @@ def bench(
     ``results`` has one entry per controller and ``"load"``: the load averages (1, 5, 15
     minutes) before and after. The states are the tuned LPV MPC's run; the controllers timed
     on them have ``params`` (the NMPCs ``nmpc_params``, default the same)."""
-    import os
 
     from testbed.references.scenarios import scenario as get_scenario
 
@@ -150,12 +149,13 @@ def bench(
             f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
     if progress:
         progress(", ".join(names) + f", interleaved in blocks of {BLOCK} states")
-    load_before = list(os.getloadavg())  # as testbed.output.provenance.machine_load
+    load = machine_load()
     out = time_on_states(
         {n: (lambda n=n: build_controllers([n], traj, params, plant=plant,
                                            nmpc_params=nmpc_params)[n]) for n in names},
         states, repeats, params.ts)
-    out["load"] = {"before": load_before, "after": list(os.getloadavg()), "cpus": usable_cpus()}
+    load = machine_load(load)
+    out["load"] = {"before": load["start"], "after": load["end"], "cpus": load["cpus"]}
     return out, len(states)
 
 
