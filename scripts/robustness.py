@@ -43,7 +43,11 @@ it runs once more with the same scales from the first step (``tyres_known_from_s
 miss the oracle still misses, with no more error than the online run, is put down to the
 car's first answer (the information the car gives: the oracle from the start meets the goal),
 to the car known (it misses even so: the controller knowing the car), or, for a delay, to
-more than its estimate; one the oracle meets, to the estimate; where the oracle does worse
+more than its estimate; one the oracle meets, to the estimate, except for a delay whose
+oracle from the car's first answer (the true delay from the moment the nominal car's wheel
+would have answered the first steering, ``delay_known_s``: no controller can tell a longer
+delay sooner) still misses it: that miss was set before the car's first answer, by commands
+that the nominal car and this one would have had alike; where the oracle does worse
 than the estimate it bounds nothing, and the list says so, unless from the start it does
 worse too: then to the model (its structure, with the car's own scales, fails where the
 estimate's scales absorb part of it). No limit is an excuse where another controller meets
@@ -226,6 +230,15 @@ class Oracles:
                     "the delay known from the start")
         return None
 
+    @staticmethod
+    def delay_from_answer(pert: str) -> dict:
+        """The compensation's changes for the delay's oracle from the car's first answer:
+        the plant's steering delay in the estimate's place from the moment the nominal car's
+        wheel would have answered the first steering (DelayEstimator's ``known``)."""
+        from mpc.vehicle import SAV_ACTUATORS as A
+
+        return {"delay_known_s": A.steer_delay_s + float(pert.partition("=")[2])}
+
     def max_e_y_m(self, exp: dict, changes: dict) -> float:
         from testbed.experiment import Experiment, run_experiment
         from testbed.runner import summarize
@@ -315,6 +328,19 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
                 elif known_m > yardstick:
                     why = (f"set before the car's first answer: with {ch[1]}, "
                            f"{100 * known_m:.2f} cm{start}, which meets the goal")
+                elif pert.startswith("delay"):
+                    # Known from the start it meets the goal. Known from the first moment the
+                    # car can show it (the nominal car's wheel would have answered by then)?
+                    answer_m = oracles.max_e_y_m(cell["experiment"],
+                                                 Oracles.delay_from_answer(pert))
+                    known = (f"with {ch[1]}, {100 * known_m:.2f} cm meets the goal; from the "
+                             f"car's first answer, {100 * answer_m:.2f} cm")
+                    if answer_m > max(ey(c), yardstick):
+                        misses.append(f"{known}: more, so no bound")
+                    elif answer_m > yardstick:
+                        why = f"set before the car's first answer: {known}"
+                    else:
+                        why = f"the estimate: {known}, which meets it too"
                 else:
                     why = (f"the estimate: with {ch[1]}, {100 * known_m:.2f} cm meets the "
                            "goal")

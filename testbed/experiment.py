@@ -135,6 +135,10 @@ class Experiment:
                                        self.compensation_changes.get("tyres_known_from_start"))
         if why:
             out.append(("compensation_changes.tyres_known_from_start", why))
+        if (self.compensation_changes.get("delay_known_s") is not None
+                and self.compensation_changes.get("estimate_delay") is False):
+            out.append(("compensation_changes.delay_known_s", "needs estimate_delay: the "
+                        "oracle takes the estimate's place"))
         for k, v in self.perturb.items():
             why = fault_problem(k, v)
             if why:
@@ -307,8 +311,8 @@ COMPENSATION_TIME_MAX_S = 5.0
 def compensation_problem(name: str, value: object) -> str | None:
     """Why ``value`` cannot be the compensation setting ``name`` (a known one), or None:
     the switches are true or false, the delays and time constants (s) in [0, 5] (the drive's
-    delay may be null: no drive model), ``tyres_known`` two scales (front, rear) in the
-    estimate's bounds."""
+    delay may be null: no drive model; ``delay_known_s``, the delay's oracle, null for none),
+    ``tyres_known`` two scales (front, rear) in the estimate's bounds."""
     import inspect
 
     from mpc.compensation.compensator import DelayUndersteerCompensator, tyres_known_problem
@@ -318,7 +322,7 @@ def compensation_problem(name: str, value: object) -> str | None:
         return None if isinstance(value, bool) else f"{value!r} is not true or false"
     if name == "tyres_known":
         return None if value is None else tyres_known_problem(value)
-    if value is None and name == "drive_delay_s":
+    if value is None and name in ("drive_delay_s", "delay_known_s"):
         return None
     if not _number(value):
         return f"{value!r} is not a number (a time in s)"

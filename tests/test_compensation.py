@@ -463,11 +463,12 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
 
 def test_the_delay_estimate_waits_for_the_wheel_with_the_least_delay_consistent():
     """A set point ramping from a held turn, the servo 0.45 s slower than nominal: from the
-    fourth moving period on, while the wheel has not moved, every candidate at least as long
-    as the wait fits it exactly, and the estimate is the shortest of them. It rises with the
-    wait, never past the truth, and reads the truth within 2 ms once the wheel answers (the
-    candidates are 10 ms apart; the parabola through the least-error three refines them, on the
-    plateau's edge by up to one step: the 0.02 s band). While it rises it is not ``settled``
+    second moving period on (``min_samples``), while the wheel has not moved, every candidate
+    at least as long as the wait fits it exactly, and the estimate is the shortest of them.
+    It rises with the wait, never past the truth, and reads the truth within 2 ms once the
+    wheel answers (the candidates are 10 ms apart; the parabola through the least-error three
+    refines them, on the plateau's edge by up to one step: the 0.02 s band). While it rises it
+    is not ``settled``
     (the tyre estimate's push trusts the servo's path only when it is)."""
     from mpc.compensation.compensator import DelayEstimator
     from testbed.plant.lowlevel import ServoParams, SteeringServo
@@ -493,6 +494,37 @@ def test_the_delay_estimate_waits_for_the_wheel_with_the_least_delay_consistent(
             assert not est.settled  # it rose by a period's wait: the tyres' push waits
     assert servo.delta > start + 0.1
     assert est.delay_s == pytest.approx(truth, abs=2e-3) and not est.beyond_range
+
+
+def test_the_delays_oracle_knows_it_from_the_nominal_cars_answer_on():
+    """``known`` (DelayEstimator's oracle for diagnostics, the compensation's
+    ``delay_known_s``): on the ramp of the test above, with the servo 0.3 s slower, the
+    estimate is the estimator's own until the nominal delay (0.184 s) has passed since the set
+    point first moved, the truth from then on (the first period at least 0.184 s after the
+    move: 0.2 s), and settled from the period after."""
+    from mpc.compensation.compensator import DelayEstimator
+    from testbed.plant.lowlevel import ServoParams, SteeringServo
+    from tests.oracles.plant import servo_step
+
+    truth = 0.184 + 0.3
+    servo = SteeringServo(ServoParams(49.06, 1.744, 0.184, 0.7, 3.0), 0.002, extra_delay_s=0.3)
+    own, oracle = DelayEstimator(0.1, 0.184), DelayEstimator(0.1, 0.184, known=truth)
+    for est in (own, oracle):
+        est.reset(0.0)
+    sp, seen = 0.0, []
+    for k in range(8):
+        for est in (own, oracle):
+            est.record(0.1 * k, sp, 0.5)
+        for _ in range(50):
+            servo_step(servo, 0.5)
+        sp += 0.05
+        for est in (own, oracle):
+            est.update(0.1 * (k + 1), servo.delta, 0.7)
+        seen.append((oracle.delay_s, oracle.settled, own.delay_s))
+    assert seen[0][0] == seen[0][2] == 0.184  # 0.1 s after the move: nothing to tell yet
+    assert [d for d, _, _ in seen[1:]] == [truth] * 7
+    assert not seen[1][1] and all(s for _, s, _ in seen[2:])
+    assert seen[1][2] < truth  # the estimator alone knows only the wait then
 
 
 def test_the_single_track_kernels_are_the_oracles():
@@ -593,10 +625,11 @@ def test_the_compensators_kernels_are_the_oracles():
         # (exact for an input linear between its samples): to its integration's 1e-9.
         us = np.cumsum(rng.uniform(-0.02, 0.03, 41))
         d0, d1 = rng.uniform(-0.4, 0.4, 2)
-        cc.servo_path(us, d0, d1, 0.0125, 0.0064, 0.0647, path)
-        np.testing.assert_allclose(path, ref.servo_path(us, d0, d1, 0.0125, 0.0064, 0.0647, 9),
-                                   rtol=0, atol=1e-9)
-    cc.servo_path(path, 0.1, 0.3, 1.0, 0.0, 0.0, path)  # no servo: the line
+        miss = cc.servo_path(us, d0, d1, 0.0125, 0.0064, 0.0647, path)
+        want, want_miss = ref.servo_path(us, d0, d1, 0.0125, 0.0064, 0.0647, 9)
+        np.testing.assert_allclose(path, want, rtol=0, atol=1e-9)
+        assert miss == pytest.approx(want_miss, abs=1e-9)
+    assert cc.servo_path(path, 0.1, 0.3, 1.0, 0.0, 0.0, path) == 0.0  # no servo: the line
     np.testing.assert_allclose(path, np.linspace(0.1, 0.3, 9), rtol=1e-15)
     out, shares = np.empty(3), []
     for k in range(30):
@@ -693,7 +726,7 @@ def test_each_built_in_is_compensated_to_its_own_model():
 
 def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float = 0.4,
                 tyres: float = 1.0, dd_sent_min_rad: float | None = None, noise: float = 0.0,
-                push: bool = True, dither_radps: float = 0.0
+                push: bool = True, dither_radps: float = 0.0, delay_s: float = 0.0
                 ) -> list[tuple[float, float, int, int]]:
     """The tyre estimate (theta_f, theta_r, samples, pushes) after each of 30 periods of a
     steering ramp from a straight (1 m/s, ``rate_radps`` for ``ramp_s`` from t = 1 s, then
@@ -702,7 +735,8 @@ def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float 
     ``dd_sent_min_rad`` replaces the estimator's gate on the servo's input; ``noise`` is the
     sensors' (testbed.perturb, seed 0); ``push`` False turns the estimate's push off;
     ``dither_radps`` adds a steering rate of alternating sign each period (a controller's
-    corrections on the straight, which tell the delay estimate the servo's delay)."""
+    corrections on the straight, which tell the delay estimate the servo's delay);
+    ``delay_s`` the plant's extra actuator delay (testbed.perturb)."""
     from mpc.compensation.compensator import DelayUndersteerCompensator
     from testbed.controllers import COMPENSATION
     from testbed.perturb import Perturbation, add_noise
@@ -730,7 +764,7 @@ def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float 
         comp.estimator.dd_sent_min = dd_sent_min_rad
     if not push:
         comp.estimator.push_var = math.inf
-    plant = Plant("sav", perturbation=Perturbation(tyre_stiffness=tyres))
+    plant = Plant("sav", perturbation=Perturbation(tyre_stiffness=tyres, delay_s=delay_s))
     rng = np.random.default_rng(0)
     st = plant.reset(0.0, 0.0, 0.0, 1.0)
     comp.reset(add_noise(st, noise, rng))
@@ -779,6 +813,33 @@ def test_a_turn_is_learnt_from_the_period_the_servo_is_driven():
     np.testing.assert_allclose(gated[first_blind][:2], (0.6, 0.6), rtol=0.03)
 
 
+def test_no_tyre_is_learnt_from_a_wheel_the_servo_model_does_not_foretell(monkeypatch):
+    """The sharp ramp (0.7 rad/s) on the nominal car with 0.3 s more steering delay than the
+    compensation's model. Until the wheel answers, the set points sent, read with the delay
+    estimated then (the least consistent with the wait), say the wheel should move; it does
+    not, and the model's wheel misses the measured one by 17 mrad a period. Those periods are
+    not learnt (StiffnessEstimator._servo_missed): the one-figure estimate stays within 1 % of
+    1 (measured 0.996), where learning them read 0.78 (the yaw of a wheel that had not moved,
+    taken for soft tyres; on `lemniscate` the steering chattered when the estimate came
+    back). On the car with tyres x0.6 and the same delay the periods after the wheel's answer
+    are learnt: within 2 % of 0.6 by the run's end (measured 0.596, 0.595). Without the delay
+    nothing is left out: the estimate's samples are those of the run without the gate."""
+    import mpc.compensation.compensator as comp
+
+    def theta(run):
+        return [math.sqrt(f * r) for f, r, *_ in run]
+
+    gated = _first_turn(delay_s=0.3)
+    soft = _first_turn(delay_s=0.3, tyres=0.6)
+    plain = _first_turn()
+    monkeypatch.setattr(comp, "SERVO_MISS_MIN_RAD", math.inf)
+    ungated = _first_turn(delay_s=0.3)
+    assert min(theta(gated)) > 0.99
+    assert min(theta(ungated)) < 0.8
+    np.testing.assert_allclose(soft[-1][:2], (0.6, 0.6), rtol=0.02)
+    assert plain[-1][2] == _first_turn()[-1][2] == 18
+
+
 def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explain():
     """The gentle ramp of the test above on tyres x0.6, after a straight on which the
     steering corrects by 0.5 mrad a period (a dither of 5 mrad/s: below the gate's 2 mrad, and
@@ -792,8 +853,10 @@ def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explai
     unexplained (more than the floor; 85 % of the yaw rate measured) and is pushed: the front
     reads 0.92 for a period, and the one-figure estimate stays within 4 % of 1 (measured
     0.966; without the push 0.98). Nothing is pushed with the sensors' noise at ``noise=1``,
-    where the floor is the noise's, nor without the dither, where the servo's delay is not yet
-    known (DelayEstimator.settled) when the turn begins."""
+    where the floor is the noise's, nor while the servo's delay is not settled
+    (DelayEstimator.settled): a residual may then be the delay's. Without the dither the delay
+    estimate settles on the ramp's first periods (two moving periods adopt it), in time for
+    the first sample, which is pushed alike (measured 0.624 against 0.629)."""
     pushed = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005)
     held = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005, push=False)
     first = next(k for k, (_, _, n, _) in enumerate(pushed) if n)
@@ -804,4 +867,15 @@ def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explai
     assert min(math.sqrt(f * r) for f, r, *_ in nominal) > 0.96 and nominal[-1][3] == 1
     noisy = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, noise=1.0, dither_radps=0.005)
     assert noisy[-1][2] > 0 and noisy[-1][3] == 0
-    assert _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6)[-1][3] == 0
+    undithered = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6)
+    assert undithered[first][3] == 1 and abs(undithered[first][0] - 0.6) < 0.05
+    from mpc.compensation.compensator import RESIDUAL_MIN, StiffnessEstimator
+    from mpc.vehicle import SAV
+
+    est = StiffnessEstimator(SAV, 0.1)
+    for _ in range(RESIDUAL_MIN):
+        est._record(1e-4, 1e-5)
+    est._push_bounds(0.1, 0.01, servo_settled=True)
+    assert np.isfinite(est._bounds).all()
+    est._push_bounds(0.1, 0.01, servo_settled=False)
+    assert np.isinf(est._bounds).all()

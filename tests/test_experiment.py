@@ -208,7 +208,8 @@ def test_the_command_line_the_campaign_and_the_record_refuse_alike(tmp_path, cap
 def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
     """scripts/robustness.py runs a missed cell again with an oracle in the estimate's place:
     the true tyre scales from the first sample on (a mass: the scales the run ends with), or
-    the delay known from the start (the nominal delays plus the extra one). Each is a
+    the delay known from the start (the nominal delays plus the extra one) and from the car's
+    first answer (``delay_known_s``, which needs the delay's estimate on). Each is a
     compensation change that an Experiment accepts, so a renamed setting fails here and not
     an hour into the campaign; friction has no oracle."""
     from mpc.vehicle import SAV_ACTUATORS
@@ -224,8 +225,55 @@ def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
     assert delay["steer_delay_s"] == pytest.approx(SAV_ACTUATORS.steer_delay_s + 0.3)
     assert mod.Oracles.changes("friction=0.5", run) is None
     assert mod.Oracles.changes("mass=1.3", {}) is None
-    for ch in (tyre, mass, delay, {**tyre, "tyres_known_from_start": True}):
+    answer = mod.Oracles.delay_from_answer("delay_s=0.3")
+    assert answer == {"delay_known_s": pytest.approx(SAV_ACTUATORS.steer_delay_s + 0.3)}
+    for ch in (tyre, mass, delay, {**tyre, "tyres_known_from_start": True}, answer):
         assert Experiment(scenario="paper", compensation_changes=ch).problems() == []
+    bad = Experiment(scenario="paper",
+                     compensation_changes={**answer, "estimate_delay": False}).problems()
+    assert [k for k, _ in bad] == ["compensation_changes.delay_known_s"]
+
+
+@pytest.mark.parametrize("start_cm, answer_cm, kind", [
+    (1.0, None, "more than the delay's estimate"),    # known from the start, still over 0.9
+    (0.8, 1.2, "set before the car's first answer"),  # from the answer on, over the goal
+    (0.8, 0.5, "the estimate"),                       # from the answer on, it meets the goal
+    (0.8, 1.6, ""),                                   # worse than online 1.5: no bound
+])
+def test_the_campaign_tells_a_delay_miss_by_its_oracles(monkeypatch, start_cm, answer_cm,
+                                                         kind):
+    """How scripts/robustness.py reads an LPV miss with 0.3 s more delay (goal 3 x a 0.3 cm
+    nominal: 0.9 cm; online 1.5 cm, every other controller missing as well) from its two
+    oracles: the delay known from the start, then, where that meets the goal, from the car's
+    first answer (the moment the nominal car's wheel would have answered). Stood-in runs:
+    this is the reading, not the physics."""
+    mod = _robustness_script()
+    monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
+
+    def rec(cm):
+        return {"status": "completed", "lateral_error_m": {"max": cm / 100},
+                "command_smoothness": {"w_change_rms_max_radps": 0.1,
+                                       "a_change_rms_max_mps2": 0.01}}
+
+    names = ("lpv", "nmpc", "lqr", "pure-pursuit")
+    res = {("r", "nominal"): {"controllers": {n: rec(0.3) for n in names},
+                              "experiment": {"scenario": "r"}},
+           ("r", "delay_s=0.3"): {"controllers": {n: rec(1.5) for n in names},
+                                  "experiment": {"scenario": "r"}}}
+    runs = []
+
+    class Fake(mod.Oracles):
+        def max_e_y_m(self, exp, changes):
+            runs.append(changes)
+            return (answer_cm if "delay_known_s" in changes else start_cm) / 100
+
+    rows, _ = mod.evaluate(res, Fake(None))
+    row = next(r for r in rows if r["controller"] == "lpv")
+    assert row["misses"] and row["why"].startswith(kind) if kind else not row["why"]
+    assert len(runs) == (1 if answer_cm is None else 2)
+    assert runs[0]["estimate_delay"] is False
+    if not kind:
+        assert "so no bound" in row["misses"][-1]
 
 
 def _robustness_script():

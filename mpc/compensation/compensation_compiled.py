@@ -151,7 +151,7 @@ def span(a):
     return hi - lo
 
 
-@MPC_KERNELS.kernel("none(f8[::1], f8, f8, f8, f8, f8, f8[::1])")
+@MPC_KERNELS.kernel("f8(f8[::1], f8, f8, f8, f8, f8, f8[::1])")
 def servo_path(us, d0, d1, h, tau_fast, tau_slow, out):
     """The wheel angle between two measurements, d0 at ``out``'s first point and d1 at its
     last, on a grid ``h`` apart: the servo's two real poles in series (time constants
@@ -160,7 +160,9 @@ def servo_path(us, d0, d1, h, tau_fast, tau_slow, out):
     far enough before the period (``out``'s length) for that start to be forgotten; the
     path's last len(out) points are corrected linearly along the period to meet the two
     measurements (the model's own error spread evenly). With ``tau_slow`` 0, the line from d0
-    to d1.
+    to d1. Returns how far the model's path missed the two measurements (rad, the larger of
+    the two corrections; 0 for the line): the servo's model, its input and its delay
+    foretold the wheel that well.
 
     Over a step, with u = u0 + q t: z' = (u - z) / a and y' = (z - y) / b (a the fast time
     constant, b the slow) give z = u - q a + c1 e^(-t/a) and
@@ -169,7 +171,7 @@ def servo_path(us, d0, d1, h, tau_fast, tau_slow, out):
     if tau_slow <= 0.0:
         for i in range(k):
             out[i] = d0 + (d1 - d0) * i / (k - 1)
-        return
+        return 0.0
     a, b = tau_fast, tau_slow
     ea, eb = math.exp(-h / a), math.exp(-h / b)
     g = a / (a - b)
@@ -188,6 +190,7 @@ def servo_path(us, d0, d1, h, tau_fast, tau_slow, out):
     lo, hi = d0 - out[0], d1 - out[k - 1]
     for i in range(k):
         out[i] += lo + (hi - lo) * i / (k - 1)
+    return max(abs(lo), abs(hi))
 
 
 @MPC_KERNELS.kernel()

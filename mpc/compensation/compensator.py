@@ -116,6 +116,13 @@ DELAY_RANGE_S = 0.5
 DELAY_TIE_RAD2 = 1e-12
 # Step of the drive model's exact lag integration (s): its input is linear over each step.
 DRIVE_STEP_S = 0.005
+# The servo's model must foretell the wheel for a period's yaw to tell of the tyres
+# (StiffnessEstimator.update): it may miss the measured wheel angle by at most this (rad), or
+# RESIDUAL_SIGMAS root mean squares of its misses over the last RESIDUAL_MEMORY periods where
+# that is more (the sensors' noise). With the identified servo and the delay right, it missed
+# by at most 1.1 mrad on `paper`, `lane-change` and `hairpin`; a delay 0.15 s longer than the
+# set points were read with missed by 7 to 17 mrad while the wheel had not yet answered.
+SERVO_MISS_MIN_RAD = 0.005
 _NO_OUT = np.empty(0)  # drive_run without its (time, speed) record
 
 
@@ -221,6 +228,14 @@ class StiffnessEstimator:
     gyro's noise at ``noise=1``: a smaller one tells the tyres nothing. Below the
     identified speed range (0.5 m/s) it does not update. The scales stay in [1/3, 3].
 
+    A period is skipped too when the servo's model, fed the set points sent after the delay
+    estimated, misses the measured wheel angle by more than SERVO_MISS_MIN_RAD (5 mrad) and
+    3 RMS of its recent misses (:meth:`_servo_missed`): then the wheel did not do what the
+    model run would make it do, and the yaw it would compare is that of a wrong wheel. This
+    is the wheel's wait for a delay longer than the estimate knows yet (with 0.3 s more, the
+    nominal car read 0.78 before the wheel moved; `unforetold` counts them), or a servo at
+    its rate limit.
+
     The push. A turn's first samples are weighed against the prior, which holds the update
     back from what they say (the front scale 0.96 after the first period of a gentle turn on
     tyres x0.6). While a direction of the scales is as uncertain as ``push_var_share`` of the
@@ -296,6 +311,11 @@ class StiffnessEstimator:
         self._res_sum = [0.0, 0.0]
         self._bounds, self._out = np.empty(2), np.zeros(3)
         self.pushes = 0
+        # The servo model's misses of the wheel angle (rad^2) over the last RESIDUAL_MEMORY
+        # periods, their running sum, and the periods not learnt for a miss.
+        self._misses: deque[float] = deque()
+        self._miss_sum = 0.0
+        self.unforetold = 0
 
     def _learnt(self) -> None:
         """A period the estimate learnt from (the oracle's scales from then on, if known)."""
@@ -336,6 +356,24 @@ class StiffnessEstimator:
             old = self._residuals.popleft()
             self._res_sum[0] -= old[0]
             self._res_sum[1] -= old[1]
+
+    def _servo_missed(self, miss_rad: float) -> bool:
+        """Whether the servo's model missed the measured wheel angle by more than
+        SERVO_MISS_MIN_RAD and, once RESIDUAL_MIN periods are recorded, RESIDUAL_SIGMAS root
+        mean squares of the misses recorded (the sensors' noise). The miss is recorded clipped
+        to that bound, so that one wrong delay does not raise the bound past its own next
+        misses; a servo the model misses for good (more than a ninth of the record) raises it
+        until its periods are learnt again. Running sum: no pass over the record."""
+        n = len(self._misses)
+        bound = SERVO_MISS_MIN_RAD
+        if n >= RESIDUAL_MIN:
+            bound = max(bound, RESIDUAL_SIGMAS * math.sqrt(max(self._miss_sum, 0.0) / n))
+        sq = min(miss_rad, bound) ** 2
+        self._misses.append(sq)
+        self._miss_sum += sq
+        if n + 1 > RESIDUAL_MEMORY:
+            self._miss_sum -= self._misses.popleft()
+        return miss_rad > bound
 
     @property
     def theta(self) -> float:
@@ -388,10 +426,22 @@ class StiffnessEstimator:
         sent = None if servo_inputs is None else servo_inputs[-self._path.size:]
         path = self._path
         if servo_inputs is None:
-            compensation_compiled.servo_path(path, d0, d, 1.0, 0.0, 0.0, path)
+            miss = compensation_compiled.servo_path(path, d0, d, 1.0, 0.0, 0.0, path)
         else:
-            compensation_compiled.servo_path(servo_inputs, d0, d, self.ts / (path.size - 1),
-                                             *servo_taus_s, path)
+            miss = compensation_compiled.servo_path(servo_inputs, d0, d,
+                                                    self.ts / (path.size - 1),
+                                                    *servo_taus_s, path)
+        if self._servo_missed(miss):
+            # The wheel did not move as the set points sent, read with the delay estimated,
+            # say it should: the delay is not what the estimate says yet (the wheel has not
+            # answered a longer one), or the servo met its rate limit. The yaw the model
+            # would compare is then the model's wrong wheel, not the tyres: learnt, 0.3 s
+            # more delay on `lemniscate` read a front scale of 0.82 before the wheel moved,
+            # and the steering chattered when it came back (docs/tuning.md, section 9).
+            self._last = (vy, r, v, d)
+            compensation_compiled.forget_capped(self._cov, self.forget, self.prior_var)
+            self.unforetold += 1
+            return
         if (max(abs(r), abs(r0)) < self.r_min and abs(d - d0) < self.dd_min
                 and abs(r_ref_radps) < self.r_ref_min
                 and (sent is None or compensation_compiled.span(sent) < self.dd_sent_min)):
@@ -439,23 +489,32 @@ class DelayEstimator:
     refined by a parabola through its neighbours, and stays the nominal delay until ``min_samples``
     periods with the set point moving. Before the wheel answers, every candidate longer than
     the wait fits the still wheel alike (their errors tie within ``DELAY_TIE_RAD2``), and the
-    estimate is the shortest of them: the least delay consistent with the wait. Four moving
-    periods adopt it as the wheel is about to move; six (the value before) came a period or
-    two after the answer, when the commands sent for the short delay had piled up (0.3 s more
-    delay on `gipsa-track`: 19.9 against 4.4 cm; docs/tuning.md, section 9). When the least
+    estimate is the shortest of them: the least delay consistent with the wait. Two moving
+    periods adopt it, so that it rises with the wait from the nominal delay's end on; six
+    came a period or two after the answer, when the commands sent for the short delay had
+    piled up (0.3 s more delay on `gipsa-track`: 19.9 against 4.4 cm), and four left
+    `lemniscate` with 0.15 s more delay chattering (docs/tuning.md, section 9). When the least
     error is at the longest candidate the delay is at or beyond the range this estimator was
     built for, and ``beyond_range`` says so (the run's summary reports it). The servo's rate
     and angle limits are left out, so a rate-limited stretch biases it a little. An extra
     latency on the command link delays the drive as much, so the compensation adds the same to
     both. ``settled``: the estimate is adopted and its last moving period moved it by less
     than a ``step`` (the tyre estimate's push trusts the servo's path only then).
+
+    ``known`` is an oracle for diagnostics, never the controllers' own knowledge: the plant's
+    true delay takes the estimate's place from the first period at which the nominal car's
+    wheel would have answered the set point's first move (the nominal delay after it), the
+    first moment the car can tell any controller that its delay is longer. What a run still
+    misses then was set by the commands sent before it (scripts/robustness.py).
     """
 
     def __init__(self, ts: float, nominal_s: float, wn: float = SAV_ACTUATORS.servo_wn_radps,
                  zeta: float = SAV_ACTUATORS.servo_zeta, enabled: bool = True,
-                 step: float = 0.01, forget: float = 0.98, min_samples: int = 4,
-                 memory_s: float = 0.6, range_s: float = DELAY_RANGE_S) -> None:
+                 step: float = 0.01, forget: float = 0.98, min_samples: int = 2,
+                 memory_s: float = 0.6, range_s: float = DELAY_RANGE_S,
+                 known: float | None = None) -> None:
         self.ts, self.nominal, self.enabled = ts, nominal_s, enabled
+        self.known = known
         self.forget, self.min_samples, self.step = forget, min_samples, step
         n_lo = min(4, int(nominal_s / step))
         self.candidates = [nominal_s + step * k for k in range(-n_lo, round(range_s / step) + 1)]
@@ -488,6 +547,7 @@ class DelayEstimator:
         self._err = np.zeros(len(self.candidates))
         self._next = delta  # the set point at the next period's start
         self.samples = 0
+        self._first_move_s: float | None = None  # when the set point first moved
 
     def record(self, t_sent: float, setpoint: float, rate: float) -> None:
         """The command sent at a period's start: the set point then, and the rate it ramps at
@@ -504,6 +564,14 @@ class DelayEstimator:
         if not moving:
             return
         self.samples += 1
+        if self.known is not None:
+            # The oracle: the truth from the nominal car's answer on (class docstring).
+            if self._first_move_s is None:
+                self._first_move_s = t_s - self.ts
+            if t_s - self._first_move_s >= self.nominal - 1e-9:
+                self.settled = self.delay_s == self.known
+                self.delay_s = self.known
+                return
         if self.samples < self.min_samples:
             return
         # Candidates the wheel cannot tell apart (it has not moved yet where they differ) tie
@@ -531,7 +599,9 @@ class DelayUndersteerCompensator:
     knowledge: the plant's true tyre scales take the estimate's place from the first period
     it learns from, so what a run still misses is set before the car's first answer to the
     steering (scripts/robustness.py); with ``tyres_known_from_start`` from the first step,
-    so what a run still misses then is not for want of knowing the tyres.
+    so what a run still misses then is not for want of knowing the tyres. ``delay_known_s``
+    (s) is the same for the steering's input delay (:class:`DelayEstimator`'s ``known``):
+    the truth from the first moment the car can show it.
     """
 
     def __init__(
@@ -553,6 +623,7 @@ class DelayUndersteerCompensator:
         estimate_delay: bool = False,
         tyres_known: tuple[float, float] | None = None,
         tyres_known_from_start: bool = False,
+        delay_known_s: float | None = None,
     ) -> None:
         if min(delay_s, steer_delay_s, servo_tau_s) < 0.0:
             raise ValueError("delays and time constants must be >= 0")
@@ -601,7 +672,11 @@ class DelayUndersteerCompensator:
         # The prediction's servo: its slow pole behind the fast pole's 6.4 ms as that much more
         # delay (its lag behind a ramp; module docstring), or no servo at all.
         self._servo_lead_s = self._servo_taus[0] if self.servo_tau_s > 0.0 else 0.0
-        self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay)
+        if delay_known_s is not None and not estimate_delay:
+            raise ValueError("delay_known_s needs estimate_delay: the oracle takes the "
+                             "estimate's place from the car's first answer")
+        self.delay_estimator = DelayEstimator(ts, self.steer_delay_s, enabled=estimate_delay,
+                                              known=delay_known_s)
         # The drive's own model (set point, delay, lag), or with ``drive_delay_s=None`` the
         # prediction in which each acceleration acts ``horizon`` after it was sent.
         self.drive = None if drive_delay_s is None else DriveModel(ts, drive_delay_s,
@@ -754,7 +829,8 @@ class DelayUndersteerCompensator:
                        stiffness_front=float(self.estimator.scales[0]),
                        stiffness_rear=float(self.estimator.scales[1]),
                        stiffness_samples=self.estimator.samples,
-                       stiffness_pushes=self.estimator.pushes)
+                       stiffness_pushes=self.estimator.pushes,
+                       stiffness_unforetold=self.estimator.unforetold)
         if self.delay_estimator.enabled:
             out.update(steer_delay_s=self.delay_estimator.delay_s,
                        steer_delay_samples=self.delay_estimator.samples,

@@ -94,11 +94,12 @@ def line(d0: float, d1: float, n: int) -> list[float]:
 
 
 def servo_path(us: Sequence[float], d0: float, d1: float, h: float, tau_fast: float,
-               tau_slow: float, k: int) -> list[float]:
+               tau_slow: float, k: int) -> tuple[list[float], float]:
     """mpc.compensation.compensation_compiled.servo_path, written as the servo's transfer
     function 1 / ((1 + tau_fast s)(1 + tau_slow s)) driven from rest by the input linear
     between the grid points (scipy.signal.lsim with its first-order hold, on a grid 20 times
-    finer), its last ``k`` points shifted to meet d0 and d1."""
+    finer), its last ``k`` points shifted to meet d0 and d1; and the larger of the two shifts
+    (how far the model missed the measurements)."""
     from scipy import signal
 
     m = len(us)
@@ -110,7 +111,7 @@ def servo_path(us: Sequence[float], d0: float, d1: float, h: float, tau_fast: fl
     y = y[::20] + us[0]
     y = y[m - k:]
     a, b = d0 - y[0], d1 - y[-1]
-    return [float(y[i] + a + (b - a) * i / (k - 1)) for i in range(k)]
+    return [float(y[i] + a + (b - a) * i / (k - 1)) for i in range(k)], float(max(abs(a), abs(b)))
 
 
 def steady_turn(vp: VehicleParams, kappa: float, v: float, thf: float, thr: float
