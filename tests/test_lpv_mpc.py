@@ -776,3 +776,26 @@ def test_the_steering_room_lets_a_recovery_steer_as_far_as_the_car_can(paper):
     assert abs(lqr.w_delta_radps) == pytest.approx(3.0)
     assert plans[False][1] <= 0.1 + 1e-6 and plans[False][0] < 0.4 * abs(lqr.w_delta_radps)
     assert 0.2 < plans[True][1] <= 0.7 and plans[True][0] > 2.0
+
+
+def test_the_curvature_offsets_are_the_paths_departure_from_the_models_reference():
+    """qp_build.curvature_offsets on a clothoid (kappa = c s, c = 2 1/m^2): with each period's
+    curvature frozen at its mean, the model's reference turns at a constant rate over the
+    period, and the path's heading departs from that line by (c / 2) (s^2 - s ds) within it,
+    so the model's lateral error gains -c ds^3 / 12 a period more than a car's on the path:
+    b_j = -j c ds^3 / 12 at stages 0.1 m apart (1.67 mm after ten), to the heading tables'
+    interpolation (1e-9 m). On an arc of constant curvature, and on a straight, nothing."""
+    from mpc.lpv import qp_build
+    from mpc.reference.trajectory import Trajectory
+
+    c, ds = 2.0, 0.1
+    s = np.arange(11) * ds
+    for kappa, dkappa, want in ((lambda x: c * x, lambda x: c + 0.0 * x,
+                                 -np.arange(11) * c * ds**3 / 12.0),
+                                (lambda x: 0.8 + 0.0 * x, lambda x: 0.0 * x, np.zeros(11)),
+                                (lambda x: 0.0 * x, lambda x: 0.0 * x, np.zeros(11))):
+        t = Trajectory.from_curvature(kappa, dkappa, 3.0, 1.0)
+        zref = np.full((11, 4), np.nan)
+        qp_build.curvature_offsets(s, t.psi, t.kappa, t.ds_m, t.length_m, t.closed, 0.5, zref)
+        np.testing.assert_allclose(0.5 * zref[:, 0], want, rtol=0, atol=1e-9)
+        assert np.isnan(zref[:, 1:]).all()  # the other references are left to eq. (15)

@@ -82,6 +82,7 @@ class Schedule(NamedTuple):
     kappa: NDArray
     rho1: NDArray
     rho2: NDArray
+    s_m: NDArray | None = None  # the arc lengths s_j (m): the curvature offsets' (mean)
 
 
 class TerminalAt(NamedTuple):
@@ -366,8 +367,9 @@ class LPVMPC:
         """Eqs. (22)-(23) over the horizon from s0 (step 3): rho1_j = v_r(s_j) and rho2_j from
         the curvature there, with the errors frozen at the measurement (scalars) or, when
         rescheduling, the first plan's predicted errors (arrays, one per j)."""
-        _s, v_r, kap = self._horizon(s0, speeds)
-        return Schedule(v_r=v_r, kappa=kap, rho1=v_r, rho2=scheduling_rho2(kap, e_y, e_psi))
+        s, v_r, kap = self._horizon(s0, speeds)
+        return Schedule(v_r=v_r, kappa=kap, rho1=v_r, rho2=scheduling_rho2(kap, e_y, e_psi),
+                        s_m=s)
 
     def _solve_once(self, z0: NDArray, sched: Schedule, x_warm: NDArray | None = None,
                     built: tuple[QPProblem, Plan] | None = None) -> tuple[QPSolution, Plan]:
@@ -419,7 +421,7 @@ class LPVMPC:
                 rho2, k["zref"], k["Y"], k["Pset"],
                 k["P"], k["Phi"], k["G"], k["c"], k["Hu"], k["fu"], k["H"], k["f"], self._C,
                 k["lo"], k["up"], k["T"])
-        sched = Schedule(v_r=v_h, kappa=k_h, rho1=v_h, rho2=rho2)
+        sched = Schedule(v_r=v_h, kappa=k_h, rho1=v_h, rho2=rho2, s_m=s_h)
         term = (TerminalAt(P=k["P"], Pset=k["Pset"], Y=k["Y"]) if has_term
                 else TerminalAt(P=k["P"], Pset=None, Y=None))
         records = None
@@ -480,6 +482,11 @@ class LPVMPC:
         z_ref = k["zref"]
         qp_build.reference_states(sched.v_r, sched.kappa, p.wheelbase_m, p.scaling[2],
                                   p.scaling[3], z_ref)
+        if p.curvature == "mean" and sched.s_m is not None:
+            t = self.traj
+            qp_build.curvature_offsets(np.ascontiguousarray(sched.s_m, dtype=float), t.psi,
+                                       t.kappa, t.ds_m, t.length_m, t.closed, p.scaling[0],
+                                       z_ref)
         Pset = Y = None
         if self._terminal_P is not None:
             P = self._terminal_P

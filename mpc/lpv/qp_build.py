@@ -9,8 +9,9 @@ arrays the controller allocates once:
 - ``Hu`` = 2 (Gs' diag(q) Gs + Gn' P Gn + diag(R) + D' diag(r_du) D), symmetric, and
   ``fu`` = 2 (Gs' (q c_s) + Gn' P c_N) - 2 r_du u_prev on the first move, both by a backward
   recursion over the stages in O(N^2) (the oracle forms the products);
-- :func:`terminal_at`, :func:`reference_states` and :func:`qp_rows`: the terminal ingredients
-  at rho_N, the reference states and eq. (17)'s rows (the oracle's to 1e-12 relative; P
+- :func:`terminal_at`, :func:`reference_states` (with :func:`curvature_offsets`) and
+  :func:`qp_rows`: the terminal ingredients at rho_N, the reference states and eq. (17)'s
+  rows (the oracle's to 1e-12 relative; P
   through a 4x4 inverse of a matrix whose condition number is about 3e4, so to 1e-10 there);
 - :func:`lpv_step_qp`: all of one step's QP (horizon, rho, model, the above) in one call, and
   :func:`plan_states`: the plan's states and terminal value from the solution.
@@ -29,6 +30,7 @@ import numpy as np
 from mpc.kernels import MPC_KERNELS
 from mpc.models import lpv_euler, rho2_frozen, zoh_scaled
 from mpc.reference.horizon_compiled import lpv_horizon
+from mpc.reference.tables_compiled import _heading
 
 
 @MPC_KERNELS.kernel(
@@ -217,6 +219,35 @@ def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
         zref[j, 3] = wheelbase * kappa[j] / s_d
 
 
+@MPC_KERNELS.kernel("none(f8[::1], f8[::1], f8[::1], f8, f8, b1, f8, f8[:, ::1])")
+def curvature_offsets(s, psi, kappa, ds, length, closed, s_y, zref):
+    """The lateral error's reference at stages 1..N (zref[j, 0], scaled by ``s_y``) where
+    each period's curvature is frozen at its mean (``MPCParams.curvature == "mean"``): the
+    lateral offset b_j between the model's reference, which turns at a constant rate over
+    each period, and the path, whose curvature changes within it.
+
+    The mean turns the model's reference heading by exactly the path's turn over
+    [s_j, s_j+1], but not along it: the path's heading psi_r(s) departs from the straight
+    line psi_lin(s) between its two ends. The model's lateral error (e_y' = v e_psi) then
+    gains int (psi_r - psi_lin) ds more than the car's over the period, whatever the car
+    does (to first order), and that gain adds up over the stages:
+    b_j = sum_i<j int_[s_i, s_i+1] (psi_r - psi_lin) ds, by Simpson's rule,
+    (2/3) (s_i+1 - s_i) (psi_r(mid) - (psi_r(s_i) + psi_r(s_i+1)) / 2), exact for a
+    curvature linear in s (a clothoid: -(kappa_i+1 - kappa_i) ds^2 / 12 a period, 0.8 mm at
+    a change of 1 1/m over 0.1 m). A car on the path then has the model's e_y_j = b_j, which
+    is the reference the cost and the rows measure it against. Where the curvature is
+    constant b stays 0."""
+    b = 0.0
+    p0 = _heading(s[0], psi, kappa, ds, length, closed)
+    zref[0, 0] = 0.0
+    for j in range(s.shape[0] - 1):
+        p1 = _heading(s[j + 1], psi, kappa, ds, length, closed)
+        pm = _heading(0.5 * (s[j] + s[j + 1]), psi, kappa, ds, length, closed)
+        b += (2.0 / 3.0) * (s[j + 1] - s[j]) * (pm - 0.5 * (p0 + p1))
+        zref[j + 1, 0] = b / s_y
+        p0 = p1
+
+
 @MPC_KERNELS.kernel("none(f8[::1], f8, f8, f8, f8[::1], f8[::1], f8[::1])")
 def stage_box(kappa, wheelbase, room, offset, emax, sc, emax_t):
     """The error box of stages 1..N into ``emax_t`` (scaled, stage after stage): ``emax``, and
@@ -303,6 +334,8 @@ def lpv_step_qp(s0, e_y, e_psi, z0, u_prev,
     else:
         A, B = lpv_euler(v_out[:n_h].copy(), rho2[:n_h].copy(), a0, a1, a2, bz)
     reference_states(v_out, k_out, wheelbase, sc[2], sc[3], zref)
+    if mean:
+        curvature_offsets(s_out, psi, kappa, ds, length, closed, sc[0], zref)
     if has_term:
         if not terminal_at(Ys, gamma, rho_lo, rho_hi, v_out[n_h], rho2[n_h], Y, Pset, P):
             return False
@@ -355,5 +388,5 @@ def plan_states(Phi, G, z0, U, zref, Pset, has_set, sc, z_phys):
 
 
 
-__all__ = ["condensed_qp", "lpv_step_qp", "plan_states", "qp_rows", "reference_states",
-           "spd_inverse", "stage_box", "terminal_at"]
+__all__ = ["condensed_qp", "curvature_offsets", "lpv_step_qp", "plan_states", "qp_rows",
+           "reference_states", "spd_inverse", "stage_box", "terminal_at"]

@@ -88,11 +88,20 @@ def horizon(mpc: LPVMPC, s0: float, speeds: NDArray | None = None
 
 
 def reference(mpc: LPVMPC, sched: Schedule) -> NDArray:
-    """z_ref,0..N = S^-1 (0, 0, v_r, L kappa) (eq. 15)."""
+    """z_ref,0..N = S^-1 (b, 0, v_r, L kappa) (eq. 15), with b the lateral offset between the
+    path and the model's reference, which turns at a constant rate over each period, where the
+    curvature is each period's mean (0 otherwise): the sum over the periods before stage j of
+    int (psi_r - psi_lin) ds by Simpson's rule (qp_build.curvature_offsets)."""
     p = mpc.params
     z_ref = np.zeros((p.horizon + 1, NX))
     z_ref[:, 2] = sched.v_r / p.scaling[2]
     z_ref[:, 3] = p.wheelbase_m * sched.kappa / p.scaling[3]
+    if p.curvature == "mean" and sched.s_m is not None:
+        s = np.asarray(sched.s_m, dtype=float)
+        ends = mpc.traj.heading(s)
+        mids = mpc.traj.heading(0.5 * (s[1:] + s[:-1]))
+        gain = (2.0 / 3.0) * np.diff(s) * (mids - 0.5 * (ends[1:] + ends[:-1]))
+        z_ref[1:, 0] = np.cumsum(gain) / p.scaling[0]
     return z_ref
 
 
@@ -217,8 +226,9 @@ class OracleLPVMPC(LPVMPC):
         return horizon(self, s0, speeds)
 
     def _schedule_build(self, s0, e_y, e_psi, z0):
-        _s, v_r, kap = horizon(self, s0)
-        sched = Schedule(v_r=v_r, kappa=kap, rho1=v_r, rho2=scheduling_rho2(kap, e_y, e_psi))
+        s, v_r, kap = horizon(self, s0)
+        sched = Schedule(v_r=v_r, kappa=kap, rho1=v_r, rho2=scheduling_rho2(kap, e_y, e_psi),
+                         s_m=s)
         return sched, build(self, z0, sched)
 
     def _build(self, z0, sched):
