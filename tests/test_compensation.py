@@ -463,7 +463,7 @@ def test_the_delay_estimate_finds_an_extra_latency(extra):
 
 def test_the_delay_estimate_waits_for_the_wheel_with_the_least_delay_consistent():
     """A set point ramping from a held turn, the servo 0.45 s slower than nominal: from the
-    second moving period on (``min_samples``), while the wheel has not moved, every candidate
+    third moving period on (``min_samples``), while the wheel has not moved, every candidate
     at least as long as the wait fits it exactly, and the estimate is the shortest of them.
     It rises with the wait, never past the truth, and reads the truth within 2 ms once the
     wheel answers (the candidates are 10 ms apart; the parabola through the least-error three
@@ -819,7 +819,7 @@ def test_no_tyre_is_learnt_from_a_wheel_the_servo_model_does_not_foretell(monkey
     estimated then (the least consistent with the wait), say the wheel should move; it does
     not, and the model's wheel misses the measured one by 17 mrad a period. Those periods are
     not learnt (StiffnessEstimator._servo_missed): the one-figure estimate stays within 1 % of
-    1 (measured 0.996), where learning them read 0.78 (the yaw of a wheel that had not moved,
+    1 (measured 0.996), where learning them read 0.82 (the yaw of a wheel that had not moved,
     taken for soft tyres; on `lemniscate` the steering chattered when the estimate came
     back). On the car with tyres x0.6 and the same delay the periods after the wheel's answer
     are learnt: within 2 % of 0.6 by the run's end (measured 0.596, 0.595). Without the delay
@@ -835,7 +835,7 @@ def test_no_tyre_is_learnt_from_a_wheel_the_servo_model_does_not_foretell(monkey
     monkeypatch.setattr(comp, "SERVO_MISS_MIN_RAD", math.inf)
     ungated = _first_turn(delay_s=0.3)
     assert min(theta(gated)) > 0.99
-    assert min(theta(ungated)) < 0.8
+    assert min(theta(ungated)) < 0.85
     np.testing.assert_allclose(soft[-1][:2], (0.6, 0.6), rtol=0.02)
     assert plain[-1][2] == _first_turn()[-1][2] == 18
 
@@ -855,8 +855,8 @@ def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explai
     0.966; without the push 0.98). Nothing is pushed with the sensors' noise at ``noise=1``,
     where the floor is the noise's, nor while the servo's delay is not settled
     (DelayEstimator.settled): a residual may then be the delay's. Without the dither the delay
-    estimate settles on the ramp's first periods (two moving periods adopt it), in time for
-    the first sample, which is pushed alike (measured 0.624 against 0.629)."""
+    estimate is not settled at the turn's first sample, which is not pushed (its front scale
+    0.96); it is pushed once, later, after the estimate has settled."""
     pushed = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005)
     held = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005, push=False)
     first = next(k for k, (_, _, n, _) in enumerate(pushed) if n)
@@ -868,7 +868,8 @@ def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explai
     noisy = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, noise=1.0, dither_radps=0.005)
     assert noisy[-1][2] > 0 and noisy[-1][3] == 0
     undithered = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6)
-    assert undithered[first][3] == 1 and abs(undithered[first][0] - 0.6) < 0.05
+    assert undithered[first][3] == 0 and undithered[first][0] > 0.9
+    assert undithered[-1][3] == 1
     from mpc.compensation.compensator import RESIDUAL_MIN, StiffnessEstimator
     from mpc.vehicle import SAV
 

@@ -489,11 +489,12 @@ class DelayEstimator:
     refined by a parabola through its neighbours, and stays the nominal delay until ``min_samples``
     periods with the set point moving. Before the wheel answers, every candidate longer than
     the wait fits the still wheel alike (their errors tie within ``DELAY_TIE_RAD2``), and the
-    estimate is the shortest of them: the least delay consistent with the wait. Two moving
-    periods adopt it, so that it rises with the wait from the nominal delay's end on; six
-    came a period or two after the answer, when the commands sent for the short delay had
-    piled up (0.3 s more delay on `gipsa-track`: 19.9 against 4.4 cm), and four left
-    `lemniscate` with 0.15 s more delay chattering (docs/tuning.md, section 9). When the least
+    estimate is the shortest of them: the least delay consistent with the wait. Three moving
+    periods adopt it; six came a period or two after the answer, when the commands sent for
+    the short delay had piled up (0.3 s more delay on `gipsa-track`: 19.9 against 4.4 cm);
+    two read the sensors' noise (`chicane` at noise=1, seed 2: 2.05 against 1.41 cm); four
+    came later into `lemniscate` with 0.3 s more delay (1.93 against 1.82 cm;
+    docs/tuning.md, section 9). When the least
     error is at the longest candidate the delay is at or beyond the range this estimator was
     built for, and ``beyond_range`` says so (the run's summary reports it). The servo's rate
     and angle limits are left out, so a rate-limited stretch biases it a little. An extra
@@ -510,7 +511,7 @@ class DelayEstimator:
 
     def __init__(self, ts: float, nominal_s: float, wn: float = SAV_ACTUATORS.servo_wn_radps,
                  zeta: float = SAV_ACTUATORS.servo_zeta, enabled: bool = True,
-                 step: float = 0.01, forget: float = 0.98, min_samples: int = 2,
+                 step: float = 0.01, forget: float = 0.98, min_samples: int = 3,
                  memory_s: float = 0.6, range_s: float = DELAY_RANGE_S,
                  known: float | None = None) -> None:
         self.ts, self.nominal, self.enabled = ts, nominal_s, enabled
