@@ -249,17 +249,7 @@ def test_the_campaign_tells_a_delay_miss_by_its_oracles(monkeypatch, start_cm, a
     this is the reading, not the physics."""
     mod = _robustness_script()
     monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
-
-    def rec(cm):
-        return {"status": "completed", "lateral_error_m": {"max": cm / 100},
-                "command_smoothness": {"w_change_rms_max_radps": 0.1,
-                                       "a_change_rms_max_mps2": 0.01}}
-
-    names = ("lpv", "nmpc", "lqr", "pure-pursuit")
-    res = {("r", "nominal"): {"controllers": {n: rec(0.3) for n in names},
-                              "experiment": {"scenario": "r"}},
-           ("r", "delay_s=0.3"): {"controllers": {n: rec(1.5) for n in names},
-                                  "experiment": {"scenario": "r"}}}
+    res = _stand_in_cell("delay_s=0.3", 0.3, 1.5)
     runs = []
 
     class Fake(mod.Oracles):
@@ -274,6 +264,21 @@ def test_the_campaign_tells_a_delay_miss_by_its_oracles(monkeypatch, start_cm, a
     assert runs[0]["estimate_delay"] is False
     if not kind:
         assert "so no bound" in row["misses"][-1]
+
+
+def _stand_in_cell(pert: str, nominal_cm: float, perturbed_cm: float) -> dict:
+    """A campaign of one reference: its nominal cell and one perturbed cell, every controller
+    completed with the given max e_y and no chatter (scripts/robustness.py's records)."""
+    def rec(cm):
+        return {"status": "completed", "lateral_error_m": {"max": cm / 100},
+                "command_smoothness": {"w_change_rms_max_radps": 0.1,
+                                       "a_change_rms_max_mps2": 0.01}}
+
+    names = ("lpv", "nmpc", "lqr", "pure-pursuit")
+    return {("r", "nominal"): {"controllers": {n: rec(nominal_cm) for n in names},
+                               "experiment": {"scenario": "r"}},
+            ("r", pert): {"controllers": {n: rec(perturbed_cm) for n in names},
+                          "experiment": {"scenario": "r"}}}
 
 
 def _robustness_script():
@@ -301,17 +306,7 @@ def test_the_campaign_tells_a_miss_by_its_oracles(monkeypatch, first_cm, start_c
     stood in for: this is the reading, not the physics."""
     mod = _robustness_script()
     monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
-
-    def rec(cm):
-        return {"status": "completed", "lateral_error_m": {"max": cm / 100},
-                "command_smoothness": {"w_change_rms_max_radps": 0.1,
-                                       "a_change_rms_max_mps2": 0.01}}
-
-    names = ("lpv", "nmpc", "lqr", "pure-pursuit")
-    res = {("r", "nominal"): {"controllers": {n: rec(0.2) for n in names},
-                              "experiment": {"scenario": "r"}},
-           ("r", "tyre_stiffness=0.6"): {"controllers": {n: rec(0.8) for n in names},
-                                         "experiment": {"scenario": "r"}}}
+    res = _stand_in_cell("tyre_stiffness=0.6", 0.2, 0.8)
     runs = []
 
     class Fake(mod.Oracles):

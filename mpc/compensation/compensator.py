@@ -120,8 +120,8 @@ DRIVE_STEP_S = 0.005
 # (StiffnessEstimator.update): it may miss the measured wheel angle by at most this (rad), or
 # RESIDUAL_SIGMAS root mean squares of its misses over the last RESIDUAL_MEMORY periods where
 # that is more (the sensors' noise). With the identified servo and the delay right, it missed
-# by at most 1.1 mrad on `paper`, `lane-change` and `hairpin`; a delay 0.15 s longer than the
-# set points were read with missed by 7 to 17 mrad while the wheel had not yet answered.
+# by at most 1.1 mrad on `paper`, `lane-change` and `hairpin`; a delay 0.05 to 0.3 s longer
+# than the set points were read with missed by 7 to 17 mrad while the wheel had not answered.
 SERVO_MISS_MIN_RAD = 0.005
 _NO_OUT = np.empty(0)  # drive_run without its (time, speed) record
 
@@ -233,7 +233,7 @@ class StiffnessEstimator:
     3 RMS of its recent misses (:meth:`_servo_missed`): then the wheel did not do what the
     model run would make it do, and the yaw it would compare is that of a wrong wheel. This
     is the wheel's wait for a delay longer than the estimate knows yet (with 0.3 s more, the
-    nominal car read 0.78 before the wheel moved; `unforetold` counts them), or a servo at
+    nominal car read 0.82 before the wheel moved; `unforetold` counts them), or a servo at
     its rate limit.
 
     The push. A turn's first samples are weighed against the prior, which holds the update

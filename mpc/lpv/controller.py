@@ -474,7 +474,8 @@ class LPVMPC:
 
     def _build_pieces(self, A: NDArray, B: NDArray, z0: NDArray, sched: Schedule
                       ) -> tuple[QPProblem, Plan]:
-        """The reference z_ref = S^-1 (0, 0, v_r, L kappa) (eq. 15), the terminal ingredients
+        """The reference z_ref = S^-1 (b, 0, v_r, L kappa) (eq. 15, with the lateral offsets b
+        of a period's mean curvature: qp_build.curvature_offsets), the terminal ingredients
         at rho_N (eq. 21, :mod:`mpc.lpv.terminal`), the condensing (eq. 14), the cost (eqs. 18-21)
         and the rows of eq. (17) in the compiled kernels of :mod:`mpc.lpv.qp_build`, written into
         arrays allocated once."""

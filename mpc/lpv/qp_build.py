@@ -211,7 +211,8 @@ def terminal_at(Ys, gamma, rho_lo, rho_hi, rho1, rho2, Y, Pset, P):
 
 @MPC_KERNELS.kernel("none(f8[::1], f8[::1], f8, f8, f8, f8[:, ::1])")
 def reference_states(v_r, kappa, wheelbase, s_v, s_d, zref):
-    """The reference states z_ref,j = S^-1 (0, 0, v_r, L kappa) (eq. 15) into zref."""
+    """The reference states z_ref,j = S^-1 (0, 0, v_r, L kappa) (eq. 15) into zref (with a
+    period's mean curvature, :func:`curvature_offsets` then writes the lateral entries)."""
     for j in range(zref.shape[0]):
         zref[j, 0] = 0.0
         zref[j, 1] = 0.0
