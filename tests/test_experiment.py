@@ -247,23 +247,32 @@ def test_the_campaign_tells_a_delay_miss_by_its_oracles(monkeypatch, start_cm, a
     oracles: the delay known from the start, then, where that meets the goal, from the car's
     first answer (the moment the nominal car's wheel would have answered). Stood-in runs:
     this is the reading, not the physics."""
-    mod = _robustness_script()
-    monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
-    res = _stand_in_cell("delay_s=0.3", 0.3, 1.5)
-    runs = []
-
-    class Fake(mod.Oracles):
-        def max_e_y_m(self, exp, changes):
-            runs.append(changes)
-            return (answer_cm if "delay_known_s" in changes else start_cm) / 100
-
-    rows, _ = mod.evaluate(res, Fake(None))
-    row = next(r for r in rows if r["controller"] == "lpv")
+    row, runs = _read_lpv_miss(
+        monkeypatch, "delay_s=0.3", 0.3, 1.5,
+        lambda changes: answer_cm if "delay_known_s" in changes else start_cm)
     assert row["misses"] and row["why"].startswith(kind) if kind else not row["why"]
     assert len(runs) == (1 if answer_cm is None else 2)
     assert runs[0]["estimate_delay"] is False
     if not kind:
         assert "so no bound" in row["misses"][-1]
+
+
+def _read_lpv_miss(monkeypatch, pert: str, nominal_cm: float, perturbed_cm: float,
+                   oracle_cm) -> tuple[dict, list[dict]]:
+    """scripts/robustness.py's reading of the LPV MPC in a stand-in cell (_stand_in_cell),
+    the reference's demands stood in too, its oracles' runs answered by ``oracle_cm(changes)``
+    (cm): the LPV row and the oracles' changes in the order they were asked."""
+    mod = _robustness_script()
+    monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
+    runs: list[dict] = []
+
+    class Fake(mod.Oracles):
+        def max_e_y_m(self, exp, changes):
+            runs.append(changes)
+            return oracle_cm(changes) / 100
+
+    rows, _ = mod.evaluate(_stand_in_cell(pert, nominal_cm, perturbed_cm), Fake(None))
+    return next(r for r in rows if r["controller"] == "lpv"), runs
 
 
 def _stand_in_cell(pert: str, nominal_cm: float, perturbed_cm: float) -> dict:
@@ -304,18 +313,9 @@ def test_the_campaign_tells_a_miss_by_its_oracles(monkeypatch, first_cm, start_c
     oracles, the tyres known from the first sample on and from the start (the second run
     only where the first misses the goal). The oracles' runs and the reference's demands are
     stood in for: this is the reading, not the physics."""
-    mod = _robustness_script()
-    monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
-    res = _stand_in_cell("tyre_stiffness=0.6", 0.2, 0.8)
-    runs = []
-
-    class Fake(mod.Oracles):
-        def max_e_y_m(self, exp, changes):
-            runs.append(changes)
-            return (start_cm if changes.get("tyres_known_from_start") else first_cm) / 100
-
-    rows, _ = mod.evaluate(res, Fake(None))
-    row = next(r for r in rows if r["controller"] == "lpv")
+    row, runs = _read_lpv_miss(
+        monkeypatch, "tyre_stiffness=0.6", 0.2, 0.8,
+        lambda changes: start_cm if changes.get("tyres_known_from_start") else first_cm)
     assert row["misses"] and row["why"].startswith(kind) if kind else not row["why"]
     assert len(runs) == (1 if start_cm is None else 2)
     assert runs[0] == {"tyres_known": [0.6, 0.6]}
