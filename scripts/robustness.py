@@ -36,8 +36,9 @@ the reference asks more than 80 % of the plant's grip (``grip``), and a chatter 
 reference when the nominal run misses the same goal. Each other miss of the LPV MPC is run
 again with an oracle in the estimate's place (``DIR/oracles.json`` keeps them): with a
 wrong car, the plant's true tyre scales (for a mass, the scales the estimate ends the run
-with) from the estimate's first sample on (the compensation's ``tyres_known``), so what is
-left was set before the car's first answer to the steering, which no estimate can know
+with) from the first period the estimate learns from in which the car answered the steering
+(the wheel moved or the car yawed; the compensation's ``tyres_known``), so what is left was set
+before the car's first answer to the steering, which no estimate can know
 sooner; with a delay, the delay known from the start. Where the tyres' oracle misses the goal
 it runs once more with the same scales from the first step (``tyres_known_from_start``). A
 miss the oracle still misses, with no more error than the online run, is put down to the
@@ -215,14 +216,15 @@ class Oracles:
 
         key, _, value = pert.partition("=")
         if key == "tyre_stiffness":
-            return {"tyres_known": [float(value)] * 2}, "its tyres known from the first sample on"
+            return ({"tyres_known": [float(value)] * 2},
+                    "its tyres known from the car's first answer on")
         if key == "mass":
             est = c.get("estimates") or {}
             if "stiffness_front" not in est:
                 return None
             known = [est["stiffness_front"], est["stiffness_rear"]]
-            return ({"tyres_known": known}, "the tyres it ends with known from the first "
-                                           "sample on")
+            return ({"tyres_known": known}, "the tyres it ends with known from the car's "
+                                           "first answer on")
         if key == "delay_s":
             d = float(value)
             return ({"estimate_delay": False, "steer_delay_s": A.steer_delay_s + d,

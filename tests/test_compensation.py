@@ -726,7 +726,8 @@ def test_each_built_in_is_compensated_to_its_own_model():
 
 def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float = 0.4,
                 tyres: float = 1.0, dd_sent_min_rad: float | None = None, noise: float = 0.0,
-                push: bool = True, dither_radps: float = 0.0, delay_s: float = 0.0
+                push: bool = True, dither_radps: float = 0.0, delay_s: float = 0.0,
+                known: tuple[float, float] | None = None
                 ) -> list[tuple[float, float, int, int]]:
     """The tyre estimate (theta_f, theta_r, samples, pushes) after each of 30 periods of a
     steering ramp from a straight (1 m/s, ``rate_radps`` for ``ramp_s`` from t = 1 s, then
@@ -736,7 +737,8 @@ def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float 
     sensors' (testbed.perturb, seed 0); ``push`` False turns the estimate's push off;
     ``dither_radps`` adds a steering rate of alternating sign each period (a controller's
     corrections on the straight, which tell the delay estimate the servo's delay);
-    ``delay_s`` the plant's extra actuator delay (testbed.perturb)."""
+    ``delay_s`` the plant's extra actuator delay (testbed.perturb); ``known`` the tyres'
+    oracle (the compensation's ``tyres_known``)."""
     from mpc.compensation.compensator import DelayUndersteerCompensator
     from testbed.controllers import COMPENSATION
     from testbed.perturb import Perturbation, add_noise
@@ -757,7 +759,7 @@ def _first_turn(servo_path: bool = True, rate_radps: float = 0.7, ramp_s: float 
                                                0.0, 0.0, 1.0)
 
     comp = DelayUndersteerCompensator(Ramp(), scenario("lane-change").trajectory(),
-                                      **COMPENSATION["sav"])
+                                      **COMPENSATION["sav"], tyres_known=known)
     if not servo_path:
         comp._servo_inputs = lambda t: None
     if dd_sent_min_rad is not None:
@@ -811,6 +813,21 @@ def test_a_turn_is_learnt_from_the_period_the_servo_is_driven():
     assert first_blind - first_gated >= 4
     assert all((f, r) == (1.0, 1.0) for f, r, *_ in blind[:first_blind])
     np.testing.assert_allclose(gated[first_blind][:2], (0.6, 0.6), rtol=0.03)
+
+
+def test_the_known_tyres_oracle_waits_for_the_cars_answer():
+    """The sharp ramp (0.7 rad/s) from a straight on a car with tyres x0.6, the oracle
+    ``tyres_known`` in the estimate's place. The ramp's first sample is a period learnt from
+    the set points alone: the wheel, behind the servo's 0.18 s delay, has not moved, and the car
+    has shown nothing of its tyres. The oracle leaves the estimate's own scales in place there
+    (exactly those of the run without it: 0.99994, 1.00003), and is the known scales exactly
+    from the next period on, the wheel's first move. Knowing the tyres a period before that is
+    knowledge no estimate can have: on `chicane` with tyres x0.6 it made 0.31 cm of max e_y,
+    against 0.47 from the car's answer on (docs/robustness.md)."""
+    run, own = _first_turn(tyres=0.6, known=(0.6, 0.6)), _first_turn(tyres=0.6)
+    first = next(k for k, (_, _, n, _) in enumerate(run) if n)
+    assert run[: first + 1] == own[: first + 1]
+    assert all(tuple(x[:2]) == (0.6, 0.6) for x in run[first + 1:])
 
 
 def test_no_tyre_is_learnt_from_a_wheel_the_servo_model_does_not_foretell(monkeypatch):

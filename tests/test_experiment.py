@@ -207,7 +207,7 @@ def test_the_command_line_the_campaign_and_the_record_refuse_alike(tmp_path, cap
 
 def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
     """scripts/robustness.py runs a missed cell again with an oracle in the estimate's place:
-    the true tyre scales from the first sample on (a mass: the scales the run ends with), or
+    the true tyre scales from the car's first answer on (a mass: the scales the run ends with), or
     the delay known from the start (the nominal delays plus the extra one) and from the car's
     first answer (``delay_known_s``, which needs the delay's estimate on). Each is a
     compensation change that an Experiment accepts, so a renamed setting fails here and not
@@ -310,7 +310,7 @@ def _robustness_script():
 def test_the_campaign_tells_a_miss_by_its_oracles(monkeypatch, first_cm, start_cm, kind):
     """How scripts/robustness.py reads an LPV miss with tyres x0.6 (goal 2.5 x a 0.2 cm
     nominal: 0.5 cm; online 0.8 cm, every other controller missing as well) from its two
-    oracles, the tyres known from the first sample on and from the start (the second run
+    oracles, the tyres known from the car's first answer on and from the start (the second run
     only where the first misses the goal). The oracles' runs and the reference's demands are
     stood in for: this is the reading, not the physics."""
     row, runs = _read_lpv_miss(

@@ -277,11 +277,15 @@ class StiffnessEstimator:
             if why:
                 raise ValueError(f"tyres_known: {why}")
             known = (float(known[0]), float(known[1]))
-        # An oracle for diagnostics: the car's true scales, put in place of the estimate the
-        # first period the estimate learns (before it, the nominal model, as the estimate has
-        # it). What is left of a run's error is set before the car's first answer. From the
-        # start, they are the model's from the first step: what is left then is not the
-        # knowledge's.
+        # An oracle for diagnostics: the car's true scales, put in place of the estimate from
+        # the first period it learns from in which the car answered the steering (the wheel
+        # moved by ``dd_sent_min_rad`` or more, or the car yawed at ``r_min_radps``; before
+        # it, the nominal model, as the estimate has it). A period learnt from the set points
+        # alone, the wheel still behind the servo's delay, has no tyre in it: knowing them
+        # then knew what the car had not shown (`chicane` tyres x0.6: 0.31 cm, against 0.47
+        # from the answer on). What is left of a run's error is set before the car's first
+        # answer. From the start, they are the model's from the first step: what is left then
+        # is not the knowledge's.
         why = known_from_start_problem(known, bool(known_from_start))
         if why:
             raise ValueError(f"tyres_known_from_start {why}")
@@ -305,6 +309,7 @@ class StiffnessEstimator:
         self._cov = np.eye(2) * self.prior_var
         self._last: tuple[float, float, float, float] | None = None
         self.samples = 0
+        self._answered = False  # a period learnt from had the car's answer to the steering
         # Each period's model run's squared residuals before its update (r in (rad/s)^2, v_y
         # in (m/s)^2), and their running sums.
         self._residuals: deque[tuple[float, float]] = deque()
@@ -317,10 +322,12 @@ class StiffnessEstimator:
         self._miss_sum = 0.0
         self.unforetold = 0
 
-    def _learnt(self) -> None:
-        """A period the estimate learnt from (the oracle's scales from then on, if known)."""
+    def _learnt(self, answered: bool) -> None:
+        """A period the estimate learnt from; ``answered``: the car answered the steering in
+        it (the oracle's scales from the first such period on, if known)."""
         self.samples += 1
-        if self.known is not None:
+        self._answered = self._answered or answered
+        if self.known is not None and self._answered:
             self.scales[:] = self.known
 
     def _push_bounds(self, dr_radps: float, dvy_mps: float, servo_settled: bool) -> None:
@@ -417,7 +424,7 @@ class StiffnessEstimator:
             if compensation_compiled.steady_update(
                     vy, r, v, d, self.scales, self._cov, self.forget, self.noise2,
                     self.vy_weight, self.prior_var, *self.LIMITS, STEADY_ITERATIONS, self._P):
-                self._learnt()
+                self._learnt(True)  # a steady turn is the car's answer already
         if last is None or min(v, last[2]) < v_lo:
             self._last = (vy, r, v, d)
             return
@@ -461,7 +468,7 @@ class StiffnessEstimator:
                 vy0, r0, v0, vy, r, v, path, self.ts, ESTIMATE_STEPS, self.scales, self._cov,
                 self.forget, self.noise2, self.vy_weight, self.prior_var, *self.LIMITS,
                 self._P, self.trust * self.trust, self._bounds, self.push_var, self._out):
-            self._learnt()
+            self._learnt(abs(d - d0) >= self.dd_sent_min or max(abs(r), abs(r0)) >= self.r_min)
             out = self._out
             self._record(float(out[0]), float(out[1]))
             self.pushes += bool(out[2] > 0.0)
@@ -598,11 +605,13 @@ class DelayUndersteerCompensator:
     through which the predicted wheel angle follows the set points sent.
     ``tyres_known`` (front, rear) is an oracle for diagnostics, never the controllers' own
     knowledge: the plant's true tyre scales take the estimate's place from the first period
-    it learns from, so what a run still misses is set before the car's first answer to the
-    steering (scripts/robustness.py); with ``tyres_known_from_start`` from the first step,
-    so what a run still misses then is not for want of knowing the tyres. ``delay_known_s``
-    (s) is the same for the steering's input delay (:class:`DelayEstimator`'s ``known``):
-    the truth from the first moment the car can show it.
+    it learns from in which the car answered the steering (the wheel moved, or the car
+    yawed: :class:`StiffnessEstimator`), so what a run still misses is set before the car's
+    first answer to the steering (scripts/robustness.py); with ``tyres_known_from_start``
+    from the first step, so what a run still misses then is not for want of knowing the
+    tyres. ``delay_known_s`` (s) is the same for the steering's input delay
+    (:class:`DelayEstimator`'s ``known``): the truth from the first moment the car can show
+    it.
     """
 
     def __init__(
@@ -658,7 +667,7 @@ class DelayUndersteerCompensator:
         self.tyre_lag = tyre_lag and understeer
         if tyres_known is not None and not (estimate_understeer and understeer):
             raise ValueError("tyres_known needs estimate_understeer: the oracle takes the "
-                             "estimate's place from its first sample")
+                             "estimate's place from the car's first answer")
         self.estimator = StiffnessEstimator(vehicle, ts,
                                             enabled=estimate_understeer and understeer,
                                             known=tyres_known,
