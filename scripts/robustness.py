@@ -44,10 +44,12 @@ it runs once more with the same scales from the first step (``tyres_known_from_s
 miss the oracle still misses, with no more error than the online run, is put down to the
 car's first answer (the information the car gives: the oracle from the start meets the goal),
 to the car known (it misses even so: the controller knowing the car), or, for a delay, to
-more than its estimate; one the oracle meets, to the estimate, except for a delay whose
-oracle from the car's first answer (the true delay from the moment the nominal car's wheel
-would have answered the first steering, ``delay_known_s``: no controller can tell a longer
-delay sooner) still misses it: that miss was set before the car's first answer, by commands
+more than its estimate, or, where the best open-loop start found on the plant itself (the car
+and the reference known: testbed.best_start, over the steering's whole delay and 0.5 s after
+it) misses the goal too, to the start; one the oracle meets, to the estimate, except for a
+delay whose oracle from the car's first answer (the true delay from the moment the nominal
+car's wheel would have answered the first steering, ``delay_known_s``: no controller can tell
+a longer delay sooner) still misses it: that miss was set before the car's first answer, by commands
 that the nominal car and this one would have had alike; where the oracle does worse
 than the estimate it bounds nothing, and the list says so, unless from the start it does
 worse too: then to the model (its structure, with the car's own scales, fails where the
@@ -86,6 +88,9 @@ CHATTER_W, CHATTER_A = 0.5, 0.15
 # what the plant's sensors and 10 Hz resolve): on a reference where a controller's nominal max
 # e_y is 0.1 mm (IMS), a ratio says nothing.
 FLOOR_M = 0.001
+# The best start's search window after the steering's whole delay (s): the commands of the
+# delay's wait and of half a second after it (testbed.best_start).
+START_AFTER_S = 0.5
 NOISE, SEEDS = (1.0, 2.0, 4.0), (0, 1, 2)
 # Each perturbation: its label and goal (the ratio to nominal it may reach, whether it must
 # complete, whether the chatter goal of 0.15 s applies).
@@ -232,6 +237,20 @@ class Oracles:
                     "the delay known from the start")
         return None
 
+    def best_start_m(self, exp: dict, window_s: float) -> float:
+        """The max e_y of the best open-loop start found on the cell's plant over its first
+        ``window_s`` (testbed.best_start: the car and the reference known)."""
+        from testbed.best_start import best_start
+        from testbed.experiment import Experiment, prepare
+
+        key = json.dumps({"best_start_s": window_s, **exp}, sort_keys=True)
+        if key not in self.cache:
+            setup = prepare(Experiment.from_dict(exp), build=False)
+            self.cache[key] = best_start(setup, window_s).e_y_max_m
+            if self.path is not None:
+                self.path.write_text(json.dumps(self.cache, indent=1, sort_keys=True))
+        return self.cache[key]
+
     @staticmethod
     def delay_from_answer(pert: str) -> dict:
         """The compensation's changes for the delay's oracle from the car's first answer:
@@ -321,8 +340,19 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
                         misses.append(f"with {ch[1]}, {100 * known_m:.2f} cm{start}: more, "
                                       "so no bound")
                 elif known_m > yardstick and pert.startswith("delay"):
-                    why = (f"more than the delay's estimate: with {ch[1]}, "
-                           f"{100 * known_m:.2f} cm")
+                    # Known from the start it still misses: is the start itself beyond reach?
+                    # The best open-loop start found on this plant, over the steering's whole
+                    # delay and START_AFTER_S after it (testbed.best_start).
+                    window = START_AFTER_S + ch[0]["steer_delay_s"]
+                    best_m = oracles.best_start_m(cell["experiment"], window)
+                    known = f"with {ch[1]}, {100 * known_m:.2f} cm"
+                    if best_m > yardstick:
+                        why = (f"the start: {known}; the best start found on the plant, "
+                               f"the car and the reference known, {100 * best_m:.2f} cm "
+                               f"within the first {window:.1f} s")
+                    else:
+                        why = (f"more than the delay's estimate: {known}; the best start "
+                               f"found, {100 * best_m:.2f} cm, meets the goal")
                 elif known_m > yardstick and start_m is not None and start_m > yardstick:
                     # Known from the first step it still misses: not the knowledge's.
                     why = (f"the car known: with {ch[1]}, {100 * known_m:.2f} cm{start}, "
@@ -396,6 +426,7 @@ def tables(rows: list[dict], refs: list[str], res: dict) -> str:
         lines.append("- none")
     else:
         kinds = {"out of steering": 0, "friction circle": 0, "the nominal run chatters too": 0,
+                 "the start": 0,
                  "set before the car's first answer": 0, "more than the delay's estimate": 0,
                  "the estimate": 0, "the car known": 0, "the model": 0}
         disproved = 0

@@ -234,34 +234,40 @@ def test_the_campaigns_oracles_are_settings_the_experiment_accepts():
     assert [k for k, _ in bad] == ["compensation_changes.delay_known_s"]
 
 
-@pytest.mark.parametrize("start_cm, answer_cm, kind", [
-    (1.0, None, "more than the delay's estimate"),    # known from the start, still over 0.9
-    (0.8, 1.2, "set before the car's first answer"),  # from the answer on, over the goal
-    (0.8, 0.5, "the estimate"),                       # from the answer on, it meets the goal
-    (0.8, 1.6, ""),                                   # worse than online 1.5: no bound
+@pytest.mark.parametrize("start_cm, answer_cm, best_cm, kind", [
+    (1.0, None, 0.5, "more than the delay's estimate"),  # known from the start, still over 0.9
+    (1.0, None, 1.0, "the start"),                 # and the best start found is over it too
+    (0.8, 1.2, None, "set before the car's first answer"),  # from the answer on, over the goal
+    (0.8, 0.5, None, "the estimate"),              # from the answer on, it meets the goal
+    (0.8, 1.6, None, ""),                          # worse than online 1.5: no bound
 ])
 def test_the_campaign_tells_a_delay_miss_by_its_oracles(monkeypatch, start_cm, answer_cm,
-                                                         kind):
+                                                         best_cm, kind):
     """How scripts/robustness.py reads an LPV miss with 0.3 s more delay (goal 3 x a 0.3 cm
     nominal: 0.9 cm; online 1.5 cm, every other controller missing as well) from its two
     oracles: the delay known from the start, then, where that meets the goal, from the car's
-    first answer (the moment the nominal car's wheel would have answered). Stood-in runs:
-    this is the reading, not the physics."""
+    first answer (the moment the nominal car's wheel would have answered); where the first
+    misses, the best start found on the plant (testbed.best_start) over the steering's whole
+    delay (0.184 + 0.3 s) and 0.5 s after it. Stood-in runs: this is the reading, not the
+    physics."""
     row, runs = _read_lpv_miss(
         monkeypatch, "delay_s=0.3", 0.3, 1.5,
-        lambda changes: answer_cm if "delay_known_s" in changes else start_cm)
+        lambda changes: answer_cm if "delay_known_s" in changes else start_cm, best_cm)
     assert row["misses"] and row["why"].startswith(kind) if kind else not row["why"]
-    assert len(runs) == (1 if answer_cm is None else 2)
+    assert len(runs) == (1 if answer_cm is None and best_cm is None else 2)
     assert runs[0]["estimate_delay"] is False
+    if best_cm is not None:
+        assert runs[1] == {"best_start_s": pytest.approx(0.5 + runs[0]["steer_delay_s"])}
     if not kind:
         assert "so no bound" in row["misses"][-1]
 
 
 def _read_lpv_miss(monkeypatch, pert: str, nominal_cm: float, perturbed_cm: float,
-                   oracle_cm) -> tuple[dict, list[dict]]:
+                   oracle_cm, best_start_cm: float | None = None) -> tuple[dict, list[dict]]:
     """scripts/robustness.py's reading of the LPV MPC in a stand-in cell (_stand_in_cell),
     the reference's demands stood in too, its oracles' runs answered by ``oracle_cm(changes)``
-    (cm): the LPV row and the oracles' changes in the order they were asked."""
+    (cm), the best start's search by ``best_start_cm``: the LPV row and the oracles' changes in
+    the order they were asked (a search as ``{"best_start_s": window}``)."""
     mod = _robustness_script()
     monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
     runs: list[dict] = []
@@ -270,6 +276,11 @@ def _read_lpv_miss(monkeypatch, pert: str, nominal_cm: float, perturbed_cm: floa
         def max_e_y_m(self, exp, changes):
             runs.append(changes)
             return oracle_cm(changes) / 100
+
+        def best_start_m(self, exp, window_s):
+            assert best_start_cm is not None, "no search was expected"
+            runs.append({"best_start_s": window_s})
+            return best_start_cm / 100
 
     rows, _ = mod.evaluate(_stand_in_cell(pert, nominal_cm, perturbed_cm), Fake(None))
     return next(r for r in rows if r["controller"] == "lpv"), runs
@@ -321,3 +332,29 @@ def test_the_campaign_tells_a_miss_by_its_oracles(monkeypatch, first_cm, start_c
     assert runs[0] == {"tyres_known": [0.6, 0.6]}
     if not kind:
         assert "so no bound" in row["misses"][-1]
+
+
+def test_the_campaigns_best_start_is_searched_once(monkeypatch, tmp_path):
+    """scripts/robustness.py's best start (testbed.best_start) of a cell is searched once and
+    kept in DIR/oracles.json: a second call, and a second campaign reading the file, reuse it.
+    The search and the setup are stood in for: this is the bookkeeping, not the physics."""
+    import testbed.best_start
+    import testbed.experiment
+
+    calls = []
+
+    def search(setup, window_s):
+        calls.append(window_s)
+        return testbed.best_start.BestStart(0.0338, window_s, ())
+
+    monkeypatch.setattr(testbed.best_start, "best_start", search)
+    monkeypatch.setattr(testbed.experiment, "prepare", lambda exp, build=True: None)
+    mod = _robustness_script()
+    exp = {"scenario": "gipsa-track", "perturb": {"delay_s": 0.3}}
+    path = tmp_path / "oracles.json"
+    first = mod.Oracles(path)
+    assert first.best_start_m(exp, 0.984) == 0.0338
+    assert first.best_start_m(exp, 0.984) == 0.0338
+    assert mod.Oracles(path).best_start_m(exp, 0.984) == 0.0338
+    assert calls == [0.984]
+    assert mod.Oracles(path).best_start_m(exp, 0.5) == 0.0338 and calls == [0.984, 0.5]
