@@ -11,6 +11,8 @@ The ground floor, one line each:
 - :mod:`testbed.perturb`: seeded faults and changes to the plant (``--perturb``).
 - :mod:`testbed.grip`: the grip and the steering a reference asks of the perturbed plant, and
   the warnings.
+- :mod:`testbed.best_start`: the best open-loop start a search finds on the plant, what any
+  controller could do in a run's first seconds.
 - :mod:`testbed.limits`: the bounds of an experiment's options, the one table of them.
 - :mod:`testbed.plant_names`: the plant presets' names and descriptions, the one table of them.
 - :mod:`testbed.smoothness`: how smooth the commands are.
