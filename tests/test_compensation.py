@@ -815,6 +815,40 @@ def test_a_turn_is_learnt_from_the_period_the_servo_is_driven():
     np.testing.assert_allclose(gated[first_blind][:2], (0.6, 0.6), rtol=0.03)
 
 
+def test_the_push_floor_is_the_records_robust_sigma():
+    """The push's floor (StiffnessEstimator._push_bounds) is RESIDUAL_SIGMAS robust standard
+    deviations of the residual record, ROBUST_SIGMA (a normal's sigma over its median absolute
+    value) times the median |residual|, plus ``model_error`` of the period's change, never below
+    the trusted noise. Five periods of 40 mrad/s among 45 of 2 mrad/s (a wrong car's gentle
+    steering, recorded as a straight's, among the noise) leave it at the noise's: the RMS would
+    have been 12.8 mrad/s, and the floor 38. The record forgets after RESIDUAL_MEMORY periods."""
+    from mpc.compensation.compensator import (
+        RESIDUAL_MEMORY,
+        RESIDUAL_SIGMAS,
+        ROBUST_SIGMA,
+        StiffnessEstimator,
+    )
+
+    est = StiffnessEstimator(SAV, 0.1)
+    for k in range(45):
+        est._record((-1) ** k * 0.002, (-1) ** k * 0.0002)
+    for _ in range(5):
+        est._record(0.04, 0.004)
+    est._push_bounds(0.1, 0.01, servo_settled=True)
+    np.testing.assert_allclose(est._bounds, (0.03 * 0.1 + RESIDUAL_SIGMAS * ROBUST_SIGMA * 0.002,
+                                             0.03 * 0.01 + RESIDUAL_SIGMAS * ROBUST_SIGMA * 2e-4),
+                               rtol=1e-12)
+    for _ in range(RESIDUAL_MEMORY):
+        est._record(1e-3, 1e-4)
+    est._push_bounds(0.0, 0.0, servo_settled=True)
+    np.testing.assert_allclose(est._bounds, (RESIDUAL_SIGMAS * ROBUST_SIGMA * 1e-3,
+                                             RESIDUAL_SIGMAS * ROBUST_SIGMA * 1e-4), rtol=1e-12)
+    for _ in range(RESIDUAL_MEMORY):
+        est._record(0.0, 0.0)
+    est._push_bounds(0.0, 0.0, servo_settled=True)  # a still record: the trusted noise
+    np.testing.assert_allclose(est._bounds, (est.trust, est.trust / est.vy_weight), rtol=1e-12)
+
+
 def test_the_known_tyres_oracle_waits_for_the_cars_answer():
     """The sharp ramp (0.7 rad/s) from a straight on a car with tyres x0.6, the oracle
     ``tyres_known`` in the estimate's place. The ramp's first sample is a period learnt from
@@ -858,22 +892,24 @@ def test_no_tyre_is_learnt_from_a_wheel_the_servo_model_does_not_foretell(monkey
 
 
 def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explain():
-    """The gentle ramp of the test above on tyres x0.6, after a straight on which the
-    steering corrects by 0.5 mrad a period (a dither of 5 mrad/s: below the gate's 2 mrad, and
-    enough for the delay estimate to settle on the servo's delay). Its first sample, weighed
-    against the prior alone, moves the front scale only to 0.96: the prior holds it back. The
-    push takes it on until what the model leaves unexplained is within the model's own error
-    (3 % of the period's change) and the floor (0.5 mrad/s, or 3 RMS of the residuals recorded
-    on the straight before): measured 0.616 (the plant is not quite the model: it settles at
-    0.59), so within 0.05 of 0.6, where without the push it is 0.96. On the nominal car's sharp
-    ramp (0.7 rad/s) the first period, its wheel at 0.9 mrad, leaves 0.68 mrad/s of yaw rate
+    """The gentle ramp of the test above on tyres x0.6, after a straight on which the steering
+    corrects by 0.5 mrad a period (a dither of 5 mrad/s: below the gate's 2 mrad, and enough for
+    the delay estimate to settle on the servo's delay). Its first sample, weighed against the
+    prior alone, moves the front scale only to 0.96: the prior holds it back. The push takes it
+    on until what the model leaves unexplained is within the model's own error (3 % of the
+    period's change) and the floor (0.5 mrad/s, or 3 robust sigmas of the residuals recorded on
+    the straight before): measured 0.616 (the plant is not quite the model: it settles at 0.59),
+    so within 0.05 of 0.6, where without the push it is 0.96. On the nominal car's sharp ramp
+    (0.7 rad/s) the first period, its wheel at 0.9 mrad, leaves 0.68 mrad/s of yaw rate
     unexplained (more than the floor; 85 % of the yaw rate measured) and is pushed: the front
-    reads 0.92 for a period, and the one-figure estimate stays within 4 % of 1 (measured
-    0.966; without the push 0.98). Nothing is pushed with the sensors' noise at ``noise=1``,
-    where the floor is the noise's, nor while the servo's delay is not settled
-    (DelayEstimator.settled): a residual may then be the delay's. Without the dither the delay
-    estimate is not settled at the turn's first sample, which is not pushed (its front scale
-    0.96); it is pushed once, later, after the estimate has settled."""
+    reads 0.92 for a period, and the one-figure estimate stays within 4 % of 1 (measured 0.966;
+    without the push 0.98). Nothing is pushed with the sensors' noise at ``noise=1``, where the
+    floor is the noise's, nor while the servo's delay is not settled (DelayEstimator.settled): a
+    residual may then be the delay's. Without the dither the delay estimate is not settled at
+    the turn's first sample, which is not pushed (its front scale 0.96); it is pushed later,
+    after the estimate has settled: twice (the first push's residuals do not raise the robust
+    floor; with the RMS, they held the second back), and both scales are within 2 % of the
+    plant's by the end (measured 0.596, 0.600)."""
     pushed = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005)
     held = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6, dither_radps=0.005, push=False)
     first = next(k for k, (_, _, n, _) in enumerate(pushed) if n)
@@ -886,7 +922,8 @@ def test_a_first_sample_is_pushed_past_its_prior_by_what_the_model_cannot_explai
     assert noisy[-1][2] > 0 and noisy[-1][3] == 0
     undithered = _first_turn(rate_radps=0.08, ramp_s=2.0, tyres=0.6)
     assert undithered[first][3] == 0 and undithered[first][0] > 0.9
-    assert undithered[-1][3] == 1
+    assert undithered[-1][3] >= 1
+    np.testing.assert_allclose(undithered[-1][:2], (0.6, 0.6), rtol=0.02)
     from mpc.compensation.compensator import RESIDUAL_MIN, StiffnessEstimator
     from mpc.vehicle import SAV
 

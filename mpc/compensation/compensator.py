@@ -105,9 +105,16 @@ SERVO_MEMORY_S = 0.4
 # the scale of its push's noise floor (StiffnessEstimator). 5 s; the push waits for 1 s of it.
 RESIDUAL_MEMORY = 50
 RESIDUAL_MIN = 10
-# The push's floor in root mean squares of that record: 3 leaves a push on the sensors' noise
-# alone to 0.3 % of the periods (the normal's 3 sigma).
+# The push's floor in standard deviations of that record: 3 leaves a push on the sensors' noise
+# alone to 0.3 % of the periods (the normal's 3 sigma). The servo's misses' bound uses it too.
 RESIDUAL_SIGMAS = 3.0
+# A normal's standard deviation over the median of its absolute values: the push's floor takes
+# the record's scale as this times the median |residual| (a robust sigma), not its root mean
+# square. A few periods of a wrong car's gentle steering, too small for the gate and recorded
+# as a straight's, raised the RMS floor from 1.5 to 3.6 mrad/s at Oschersleben's first real
+# turn-in with tyres x0.6, and held the push back there (0.55 cm against 0.31 with the median);
+# the median is the sensors' noise still, which is what the floor is for.
+ROBUST_SIGMA = 1.4826
 # How much longer than nominal the steering delay (and with it the drive's) may be estimated.
 DELAY_RANGE_S = 0.5
 # Two delay candidates whose accumulated squared errors (rad^2) differ by less than this fit
@@ -241,9 +248,11 @@ class StiffnessEstimator:
     tyres x0.6). While a direction of the scales is as uncertain as ``push_var_share`` of the
     prior (the covariance's largest eigenvalue), what the update leaves unexplained is compared
     with what the model's own error and the sensors' noise may explain: ``model_error`` of the
-    period's change of yaw rate and lateral velocity, plus 3 RMS of the residuals recorded over
-    the last 5 s, straights included (the noise, and what the model misses elsewhere), and
-    never less than ``trust_noise_radps`` (0.5 mrad/s: the most the nominal car's first
+    period's change of yaw rate and lateral velocity, plus 3 robust standard deviations
+    (ROBUST_SIGMA times the median |residual|) of the residuals recorded over the last 5 s,
+    straights included (the noise, and what the model misses elsewhere, but not the few periods
+    of a wrong car's gentle steering that the gate records as a straight's), and never less
+    than ``trust_noise_radps`` (0.5 mrad/s: the most the nominal car's first
     turn-in periods leave unexplained on the 15 references of docs/robustness.md, 0.45 on
     `hairpin`, where no tyre is wrong). Beyond that the scales move on toward the sample
     trusted as if its noise were ``trust_noise_radps``, as far as it takes to bring the
@@ -310,10 +319,9 @@ class StiffnessEstimator:
         self._last: tuple[float, float, float, float] | None = None
         self.samples = 0
         self._answered = False  # a period learnt from had the car's answer to the steering
-        # Each period's model run's squared residuals before its update (r in (rad/s)^2, v_y
-        # in (m/s)^2), and their running sums.
-        self._residuals: deque[tuple[float, float]] = deque()
-        self._res_sum = [0.0, 0.0]
+        # Each period's model run's absolute residuals before its update (r in rad/s, v_y in
+        # m/s), the last RESIDUAL_MEMORY of them.
+        self._residuals: deque[tuple[float, float]] = deque(maxlen=RESIDUAL_MEMORY)
         self._bounds, self._out = np.empty(2), np.zeros(3)
         self.pushes = 0
         # The servo model's misses of the wheel angle (rad^2) over the last RESIDUAL_MEMORY
@@ -334,9 +342,10 @@ class StiffnessEstimator:
         """What the period's residuals may keep after the update before the push moves the
         scales on (compensation_compiled.stiffness_update), into ``self._bounds`` (r in rad/s,
         v_y in m/s): the model's own error, ``model_error`` of the period's change of yaw rate
-        ``dr_radps`` and lateral velocity ``dvy_mps``, plus a floor: RESIDUAL_SIGMAS root mean
-        squares of the residuals recorded over the last RESIDUAL_MEMORY periods (the sensors'
-        noise, and what the model misses on a straight and in the turns before), never below
+        ``dr_radps`` and lateral velocity ``dvy_mps``, plus a floor: RESIDUAL_SIGMAS robust
+        standard deviations (ROBUST_SIGMA times the median |residual|) of the residuals
+        recorded over the last RESIDUAL_MEMORY periods (the sensors' noise, and what the model
+        misses on a straight and in the turns before), never below
         the trusted sample's own noise ``trust_noise_radps`` (in v_y, that over
         ``vy_weight``, as the regression weighs it). Infinite (no push) until RESIDUAL_MIN
         periods are recorded (the noise is not known yet), and while the servo's path is not
@@ -345,24 +354,16 @@ class StiffnessEstimator:
         if n < RESIDUAL_MIN or not servo_settled:
             self._bounds[:] = math.inf
             return
-        rms_r = math.sqrt(max(self._res_sum[0], 0.0) / n)
-        rms_vy = math.sqrt(max(self._res_sum[1], 0.0) / n)
+        # 50 pairs: a median's sort costs what the running sums of an RMS saved.
+        sigma_r, sigma_vy = ROBUST_SIGMA * np.median(np.asarray(self._residuals), axis=0)
         self._bounds[0] = (self.model_error * abs(dr_radps)
-                           + max(RESIDUAL_SIGMAS * rms_r, self.trust))
+                           + max(RESIDUAL_SIGMAS * float(sigma_r), self.trust))
         self._bounds[1] = (self.model_error * abs(dvy_mps)
-                           + max(RESIDUAL_SIGMAS * rms_vy, self.trust / self.vy_weight))
+                           + max(RESIDUAL_SIGMAS * float(sigma_vy), self.trust / self.vy_weight))
 
     def _record(self, e_r_radps: float, e_vy_mps: float) -> None:
-        """A period's residuals into the record of the last RESIDUAL_MEMORY (running sums of
-        their squares: the floor costs no pass over the record)."""
-        sq = (e_r_radps * e_r_radps, e_vy_mps * e_vy_mps)
-        self._residuals.append(sq)
-        self._res_sum[0] += sq[0]
-        self._res_sum[1] += sq[1]
-        if len(self._residuals) > RESIDUAL_MEMORY:
-            old = self._residuals.popleft()
-            self._res_sum[0] -= old[0]
-            self._res_sum[1] -= old[1]
+        """A period's residuals into the record of the last RESIDUAL_MEMORY."""
+        self._residuals.append((abs(e_r_radps), abs(e_vy_mps)))
 
     def _servo_missed(self, miss_rad: float) -> bool:
         """Whether the servo's model missed the measured wheel angle by more than
