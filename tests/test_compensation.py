@@ -678,6 +678,9 @@ def test_the_compensators_kernels_are_the_oracles():
             err[20] = -1.0 + 1e-13  # within the tie of 1e-12 of the least
         assert cc.first_least(err, 1e-12) == ref.first_least(err, 1e-12)
         assert cc.span(err) == ref.span(err)
+        # A record's median: odd and even counts (the record filling up), ties, one value.
+        rec = np.round(err[: [1, 2, 9, 24, 25][k % 5]], 1 if k % 2 else 12)
+        assert cc.median(np.ascontiguousarray(rec)) == ref.median(rec)
     for k in range(20):
         # A straight's period: the covariance forgets, its eigenvalues capped (closed form
         # against numpy's eigh, to 1e-12 of the prior), with both eigenvalues below the cap,

@@ -9,7 +9,8 @@ mpc.compensation.single_track).
   step, and :func:`drive_speeds` its speeds read at the grid times (DriveModel);
 - :func:`delay_update`: each candidate delay's squared error to the measured wheel angle
   (DelayEstimator), and :func:`first_least` the shortest delay among those that tie;
-  :func:`span` a series' range (StiffnessEstimator's gate);
+  :func:`span` a series' range (StiffnessEstimator's gate), and :func:`median` a record's
+  median (the push's robust floor);
 - :func:`servo_path`: the wheel angle's path between two measurements, through the servo's
   slow pole from the inputs it received (StiffnessEstimator's model run);
 - :func:`stiffness_update`: recursive least squares on the two tyre scales, pushed on
@@ -149,6 +150,23 @@ def span(a):
     for i in range(1, a.size):
         lo, hi = min(lo, a[i]), max(hi, a[i])
     return hi - lo
+
+
+@MPC_KERNELS.kernel("f8(f8[::1])")
+def median(a):
+    """The median of ``a``, the mean of the two middle values of an even count
+    (StiffnessEstimator's robust floor, on its record of at most RESIDUAL_MEMORY residuals):
+    an insertion sort of a copy, which at 50 values costs less than numpy's call."""
+    b = a.copy()
+    for i in range(1, b.size):
+        x = b[i]
+        j = i - 1
+        while j >= 0 and b[j] > x:
+            b[j + 1] = b[j]
+            j -= 1
+        b[j + 1] = x
+    m = b.size // 2
+    return b[m] if b.size % 2 else 0.5 * (b[m - 1] + b[m])
 
 
 @MPC_KERNELS.kernel("f8(f8[::1], f8, f8, f8, f8, f8, f8[::1])")

@@ -320,8 +320,10 @@ class StiffnessEstimator:
         self.samples = 0
         self._answered = False  # a period learnt from had the car's answer to the steering
         # Each period's model run's absolute residuals before its update (r in rad/s, v_y in
-        # m/s), the last RESIDUAL_MEMORY of them.
-        self._residuals: deque[tuple[float, float]] = deque(maxlen=RESIDUAL_MEMORY)
+        # m/s), the last RESIDUAL_MEMORY of them: a ring (``_n`` filled, ``_next`` the slot the
+        # next one takes), one row per signal for the median kernel.
+        self._residuals = np.zeros((2, RESIDUAL_MEMORY))
+        self._n, self._next = 0, 0
         self._bounds, self._out = np.empty(2), np.zeros(3)
         self.pushes = 0
         # The servo model's misses of the wheel angle (rad^2) over the last RESIDUAL_MEMORY
@@ -350,20 +352,24 @@ class StiffnessEstimator:
         ``vy_weight``, as the regression weighs it). Infinite (no push) until RESIDUAL_MIN
         periods are recorded (the noise is not known yet), and while the servo's path is not
         ``servo_settled``."""
-        n = len(self._residuals)
+        n = self._n
         if n < RESIDUAL_MIN or not servo_settled:
             self._bounds[:] = math.inf
             return
-        # 50 pairs: a median's sort costs what the running sums of an RMS saved.
-        sigma_r, sigma_vy = ROBUST_SIGMA * np.median(np.asarray(self._residuals), axis=0)
+        res = self._residuals
+        sigma_r = ROBUST_SIGMA * compensation_compiled.median(res[0, :n])
+        sigma_vy = ROBUST_SIGMA * compensation_compiled.median(res[1, :n])
         self._bounds[0] = (self.model_error * abs(dr_radps)
-                           + max(RESIDUAL_SIGMAS * float(sigma_r), self.trust))
+                           + max(RESIDUAL_SIGMAS * sigma_r, self.trust))
         self._bounds[1] = (self.model_error * abs(dvy_mps)
-                           + max(RESIDUAL_SIGMAS * float(sigma_vy), self.trust / self.vy_weight))
+                           + max(RESIDUAL_SIGMAS * sigma_vy, self.trust / self.vy_weight))
 
     def _record(self, e_r_radps: float, e_vy_mps: float) -> None:
         """A period's residuals into the record of the last RESIDUAL_MEMORY."""
-        self._residuals.append((abs(e_r_radps), abs(e_vy_mps)))
+        k = self._next
+        self._residuals[0, k], self._residuals[1, k] = abs(e_r_radps), abs(e_vy_mps)
+        self._next = (k + 1) % RESIDUAL_MEMORY
+        self._n = min(self._n + 1, RESIDUAL_MEMORY)
 
     def _servo_missed(self, miss_rad: float) -> bool:
         """Whether the servo's model missed the measured wheel angle by more than

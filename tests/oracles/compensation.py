@@ -313,3 +313,8 @@ def first_least(err: Sequence[float], tie: float) -> int:
 def span(a: Sequence[float]) -> float:
     """max - min (compensation_compiled.span)."""
     return float(np.max(a) - np.min(a))
+
+
+def median(a: Sequence[float]) -> float:
+    """The median (compensation_compiled.median)."""
+    return float(np.median(a))
