@@ -3,8 +3,9 @@
     python scripts/fault_matrix.py [--scenario lane-change]    (print the table)
     python scripts/fault_matrix.py --write                     (and put it in docs/robustness.md)
 
-Prints a Markdown table of each controller's status, lateral error and solver failures per
-fault; the runs' own output goes to stderr.
+Prints a Markdown table of each controller's status, lateral error, steering chatter (the
+largest 2 s RMS of the per-period change of w_delta, testbed.smoothness; the chatter goal is
+0.5 rad/s) and solver failures per fault; the runs' own output goes to stderr.
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     lines = [f"One fault-matrix run (`python scripts/fault_matrix.py`), on `{args.scenario}` "
              "with the `sav` plant and seed 0; each row is `testbed run --perturb FAULT "
              "--controllers lpv,nmpc`:", "",
-             "| fault | lpv: status, e_y rms / max (cm), solver failures | nmpc: status, e_y rms "
-             "/ max (cm), solver failures |", "|---|---|---|"]
+             "| fault | lpv: status, e_y rms / max (cm), Δw (rad/s), solver failures | nmpc: "
+             "status, e_y rms / max (cm), Δw (rad/s), solver failures |", "|---|---|---|"]
     with tempfile.TemporaryDirectory() as tmp:
         for i, f in enumerate(faults):
             out = Path(tmp) / str(i)
@@ -55,8 +56,9 @@ def main(argv: list[str] | None = None) -> int:
             for n in ("lpv", "nmpc"):
                 c = s["controllers"][n]
                 e = c["lateral_error_m"]
+                dw = (c.get("command_smoothness") or {}).get("w_change_rms_max_radps")
                 cell = (f"{c['status']}, {100 * e['rms']:.2f} / {100 * e['max']:.2f}, "
-                        f"{c['solver_failures']}")
+                        f"{'-' if dw is None else f'{dw:.2f}'}, {c['solver_failures']}")
                 if c.get("error"):
                     cell += f" ({c['error']})"
                 cells.append(cell)
