@@ -11,12 +11,13 @@ open loop by a sequence of commands, one per control period, and the largest |e_
 runner's Frenet error of the true pose) over ``window_s`` is minimised over the sequence by
 differential evolution (scipy.optimize), then polished by Nelder-Mead.
 
-What a result is: the max e_y of the best sequence *found*, an upper bound on the least any
-controller can reach over that window (and so on its whole run: a run's max is at least its
-max over its first ``window_s``). A search is not a proof: where it finds more than a goal
-allows, it says that no sequence it tried meets it, with the car, the reference and every
-future known, which no controller has. scripts/robustness.py uses it for a delay's miss that
-the delay known from the start does not remove.
+What a result is: the max e_y of the best sequence *found*. The least that any command
+sequence reaches over the window is at most that (a search may miss a better one), and any
+controller's run has at least its own max over its first ``window_s``. So a search is not a
+proof: where it finds more than a goal allows, it says that no sequence it tried meets the
+goal, with the car, the reference and every future known, which no controller has.
+scripts/robustness.py uses it for a delay's miss that the delay known from the start does not
+remove.
 """
 
 from __future__ import annotations
