@@ -408,7 +408,7 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
         "status": str(run.status if run.status is not RunStatus.RUNNING
                       else RunStatus.INTERRUPTED),
         "steps": len(rows),
-        "lateral_error_m": error_stats(col["e_y_m"]),
+        "lateral_error_m": {**error_stats(col["e_y_m"]), **_where_max(col)},
         "heading_error_rad": error_stats(col["e_psi_rad"]),
         "speed_error_mps": error_stats(np.subtract(col["v_mps"], col["v_ref_mps"])),
         "solve_time_ms": time_stats(col["solve_time_ms"]),
@@ -428,6 +428,16 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
     if run.error:
         out["error"] = run.error
     return out
+
+
+def _where_max(col: dict) -> dict:
+    """Where the largest |e_y| was: the time (s) and the car's arc length along the reference
+    (m, the logged s_m). A campaign asks what the reference demanded there: a limit put forward
+    for a miss must hold where the miss is, not somewhere else on the lap."""
+    if not col["e_y_m"]:
+        return {"at_t_s": None, "at_s_m": None}
+    i = int(np.argmax(np.abs(np.asarray(col["e_y_m"], dtype=float))))
+    return {"at_t_s": float(col["t_s"][i]), "at_s_m": float(col["s_m"][i])}
 
 
 class Clock:

@@ -50,11 +50,17 @@ def test_result_folder_matches_the_contract(result_dir):
         assert SUMMARY_KEYS <= set(c), name
         assert c["status"] == "completed" and c["steps"] == 30
         assert set(c["solve_time_ms"]) == {"mean", "median", "p95", "max"}
-        assert set(c["lateral_error_m"]) == {"rms", "max"}
+        assert set(c["lateral_error_m"]) == {"rms", "max", "at_t_s", "at_s_m"}
         assert set(c["command_smoothness"]) == SMOOTHNESS_KEYS
         with open(result_dir / f"{name}.csv") as f:
             rows = list(csv.reader(f))
         assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 31
+        # Where the max was: the logged row of the largest |e_y|, to the digits the CSV keeps.
+        col = {k: [float(r[i]) for r in rows[1:]] for i, k in enumerate(rows[0])
+               if k in ("t_s", "s_m", "e_y_m")}
+        i = max(range(30), key=lambda j: abs(col["e_y_m"][j]))
+        assert c["lateral_error_m"]["at_t_s"] == pytest.approx(col["t_s"][i], abs=1e-9)
+        assert c["lateral_error_m"]["at_s_m"] == pytest.approx(col["s_m"][i], rel=1e-6)
     assert {p.name for p in (result_dir / "figures").iterdir()} == FIGURES
 
 
