@@ -28,10 +28,12 @@ nominal run on the same reference (its max e_y):
   (testbed.grip's ``w_change_rms_max_radps``), where that is more: the kinematic car needs no
   understeer angle, the identified one does.
 
-A miss is put down to the steering when the car's perturbation takes the reference to at
-least 90 % of the tightest steady turn this car holds at the reference's speed (the summary's
-``steering``, testbed.grip, measured on the perturbed plant itself: testbed.plant.steady_map;
-a delay leaves the car's steady turns as they are), to the friction circle when
+A miss is put down to the steering when the car's perturbation takes the reference, near
+where the run had its max e_y (from 2 s of the reference's time before that point to 1 s
+after it, the MPCs' preview: the summary's ``lateral_error_m.at_s_m``), to at least 90 % of
+the tightest steady turn this car holds at the reference's speed (testbed.grip.steering_share,
+measured on the perturbed plant itself: testbed.plant.steady_map; a delay leaves the car's
+steady turns as they are), to the friction circle when
 the reference asks more than 80 % of the plant's grip (``grip``), and a chatter miss to the
 reference when the nominal run misses the same goal. Each other miss of the LPV MPC is run
 again with an oracle in the estimate's place (``DIR/oracles.json`` keeps them): with a
@@ -84,6 +86,12 @@ CHATTER_W, CHATTER_A = 0.5, 0.15
 # reference's speed. (Measured on this campaign: in every such cell from 92 % up no controller
 # met its e_y goal, at 90 % all four did. A delay leaves the car's steady turns alone: its
 # cells share their nominal run's share, at which the nominal run met its own.)
+# Where a miss is (issue 27): the steering share is read on the reference near the run's max
+# e_y, from BEFORE_S before it (the turn whose shortfall the error builds over; the car runs
+# wide after the tightest point) to AHEAD_S after (the MPCs' preview, 10 periods: a controller
+# may leave the line early for a turn ahead). Read over the whole lap, MoscowRaceway tyres x0.8
+# was put down to a 90 % turn at s = 262 m, while its max e_y is at a 65 % kink at 165 m.
+BEFORE_S, AHEAD_S = 2.0, 1.0
 # Errors are compared above the regression's floor of 1 mm (testbed.regression.FLOORS: about
 # what the plant's sensors and 10 Hz resolve): on a reference where a controller's nominal max
 # e_y is 0.1 mm (IMS), a ratio says nothing.
@@ -136,6 +144,35 @@ def load(out: Path) -> dict:
 def ey(c: dict) -> float:
     v = c["lateral_error_m"]["max"]
     return float("nan") if v is None else float(v)
+
+
+def share_near(exp: dict, c: dict) -> float:
+    """The largest share of the tightest steady turn the perturbed car holds that the cell's
+    reference asks near where controller run ``c`` had its max e_y (testbed.grip.steering_share):
+    from :data:`BEFORE_S` of the reference's time before that point to :data:`AHEAD_S` after."""
+    at = c["lateral_error_m"].get("at_s_m")
+    if at is None:
+        raise SystemExit("robustness.py: the campaign's records do not say where each max e_y "
+                         "was (summary.json's lateral_error_m.at_s_m): run it into a fresh "
+                         "--out folder")
+    return _share_near(json.dumps(exp, sort_keys=True), round(float(at), 3))
+
+
+@functools.cache
+def _share_near(exp_json: str, at_s_m: float) -> float:
+    from testbed.experiment import Experiment, prepare
+    from testbed.grip import steering_share
+    from testbed.perturb import Perturbation
+    from testbed.plant.steady_map import steady_map
+
+    exp = json.loads(exp_json)
+    traj = prepare(Experiment.from_dict(exp), build=False).trajectory
+    pert = Perturbation(**exp["perturb"])
+    steady = steady_map(exp["plant"], pert if pert.any else None)
+    t = float(traj.time_at(at_s_m))
+    lo, hi = (float(traj.s_at_time(max(t - BEFORE_S, 0.0))),
+              float(traj.s_at_time(t + AHEAD_S)))
+    return steering_share(traj, steady, lo, hi)[0]
 
 
 def demands(exp: dict) -> tuple[float, float, float]:
@@ -303,8 +340,10 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
                         misses.append(f"{ey(c) / ey(cs[other]):.2f}× {other}")
             why = ""
             if misses:
-                grip, steer, _ = demands(cell["experiment"])
-                nominal_steer = demands(res[(ref, "nominal")]["experiment"])[1]
+                grip = demands(cell["experiment"])[0]
+                # Where this run's max e_y was: a limit must hold there, not elsewhere on it.
+                steer = share_near(cell["experiment"], c)
+                nominal_steer = share_near(res[(ref, "nominal")]["experiment"], c)
                 # The perturbed car's own authority: a delay or the sensors leave the car's
                 # steady turns, and the share its nominal run drives at, as they are.
                 if steer >= STEER_WARN_SHARE and steer > nominal_steer + 0.005:

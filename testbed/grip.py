@@ -160,4 +160,20 @@ def steering_demand(traj: Trajectory, steady: SteadyMap, limit_rad: float,
     return out
 
 
-__all__ = ["SAFE_SHARE", "STEER_WARN_SHARE", "WARN_SHARE", "grip_demand", "steering_demand"]
+def steering_share(traj: Trajectory, steady: SteadyMap, lo_m: float, hi_m: float
+                   ) -> tuple[float, float]:
+    """The largest share of the tightest steady turn (:func:`steering_demand`'s ``share``) the
+    reference asks on [lo_m, hi_m] of its arc length (m, clipped to the reference), and where
+    (m); (0, lo) where the plant held no steady turn at those speeds."""
+    lo, hi = max(float(lo_m), 0.0), min(float(hi_m), traj.total_length_m)
+    s, r = _samples(traj, lo, max(hi, lo))
+    share, _ = authority(steady, np.asarray(r.kappa_1pm, dtype=float),
+                         np.asarray(r.v_mps, dtype=float))
+    if not np.isfinite(share).any():
+        return 0.0, lo
+    i = int(np.nanargmax(share))
+    return float(share[i]), float(s[i])
+
+
+__all__ = ["SAFE_SHARE", "STEER_WARN_SHARE", "WARN_SHARE", "grip_demand", "steering_demand",
+           "steering_share"]

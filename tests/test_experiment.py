@@ -270,6 +270,7 @@ def _read_lpv_miss(monkeypatch, pert: str, nominal_cm: float, perturbed_cm: floa
     the order they were asked (a search as ``{"best_start_s": window}``)."""
     mod = _robustness_script()
     monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
+    monkeypatch.setattr(mod, "share_near", lambda exp, c: 0.1)
     runs: list[dict] = []
 
     class Fake(mod.Oracles):
@@ -286,19 +287,52 @@ def _read_lpv_miss(monkeypatch, pert: str, nominal_cm: float, perturbed_cm: floa
     return next(r for r in rows if r["controller"] == "lpv"), runs
 
 
-def _stand_in_cell(pert: str, nominal_cm: float, perturbed_cm: float) -> dict:
+def _stand_in_cell(pert: str, nominal_cm: float, perturbed_cm: float,
+                   at_s_m: float = 10.0) -> dict:
     """A campaign of one reference: its nominal cell and one perturbed cell, every controller
-    completed with the given max e_y and no chatter (scripts/robustness.py's records)."""
-    def rec(cm):
-        return {"status": "completed", "lateral_error_m": {"max": cm / 100},
+    completed with the given max e_y (the perturbed ones' at ``at_s_m``) and no chatter
+    (scripts/robustness.py's records)."""
+    def rec(cm, at):
+        return {"status": "completed", "lateral_error_m": {"max": cm / 100, "at_s_m": at},
                 "command_smoothness": {"w_change_rms_max_radps": 0.1,
                                        "a_change_rms_max_mps2": 0.01}}
 
     names = ("lpv", "nmpc", "lqr", "pure-pursuit")
-    return {("r", "nominal"): {"controllers": {n: rec(nominal_cm) for n in names},
-                               "experiment": {"scenario": "r"}},
-            ("r", pert): {"controllers": {n: rec(perturbed_cm) for n in names},
-                          "experiment": {"scenario": "r"}}}
+    key, _, value = pert.partition("=")
+    return {("r", "nominal"): {"controllers": {n: rec(nominal_cm, 5.0) for n in names},
+                               "experiment": {"scenario": "r", "perturb": {}}},
+            ("r", pert): {"controllers": {n: rec(perturbed_cm, at_s_m) for n in names},
+                          "experiment": {"scenario": "r", "perturb": {key: float(value)}}}}
+
+
+@pytest.mark.parametrize("at_s_m, kind", [(10.0, "out of steering"), (30.0, "the estimate")])
+def test_the_campaign_puts_a_miss_down_to_the_steering_only_where_it_is(monkeypatch, at_s_m,
+                                                                        kind):
+    """A miss is out of steering only where the perturbed car's reference asks 90 % or more
+    of its tightest steady turn near the run's max e_y (share_near, from the record's
+    ``at_s_m``): here 95 % near s = 10 m and 50 % elsewhere, against the nominal car's 80 %.
+    A max e_y at 30 m falls to the oracles (stood in to meet the 0.8 cm goal: the estimate)."""
+    mod = _robustness_script()
+    monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.95, 0.0))
+    asked = []
+
+    def share_near(exp, c):
+        asked.append((bool(exp["perturb"]), c["lateral_error_m"]["at_s_m"]))
+        if not exp["perturb"]:
+            return 0.8
+        return 0.95 if c["lateral_error_m"]["at_s_m"] == 10.0 else 0.5
+
+    monkeypatch.setattr(mod, "share_near", share_near)
+
+    class Fake(mod.Oracles):
+        def max_e_y_m(self, exp, changes):
+            return 0.004
+
+    rows, _ = mod.evaluate(_stand_in_cell("tyre_stiffness=0.8", 0.3, 1.5, at_s_m), Fake(None))
+    row = next(r for r in rows if r["controller"] == "lpv")
+    assert row["misses"] and row["why"].startswith(kind)
+    # Both shares are read where this run's max was: the perturbed car's and the nominal's.
+    assert (True, at_s_m) in asked and (False, at_s_m) in asked
 
 
 def _robustness_script():

@@ -98,6 +98,23 @@ def test_softer_tyres_and_more_mass_ask_more_of_the_steering():
     assert share(Perturbation(mass=1.3)) > nominal > share(Perturbation(tyre_stiffness=1.4))
 
 
+def test_the_share_on_a_stretch_is_that_stretch_s():
+    """steering_share on part of `paper`: over the whole reference, steering_demand's share
+    and where (the same samples: exact); on a stretch, the largest there, found inside it and
+    never more than the whole's; beyond the ends, clipped to the reference."""
+    from testbed.grip import steering_demand, steering_share
+    from testbed.plant.steady_map import steady_map
+
+    traj = scenario("paper").trajectory()
+    m = steady_map("sav")
+    whole = steering_demand(traj, m, 0.7, 0.1)
+    assert steering_share(traj, m, 0.0, traj.total_length_m) == (whole["share"], whole["at_m"])
+    assert steering_share(traj, m, -5.0, traj.total_length_m + 5.0)[0] == whole["share"]
+    lo, hi = whole["at_m"] + 2.0, whole["at_m"] + 4.0  # after the tightest turn
+    share, at = steering_share(traj, m, lo, hi)
+    assert lo <= at <= hi and share < whole["share"]
+
+
 def test_the_steering_rate_it_asks_follows_the_car():
     """The windowed change of the steady steering's rate along `gipsa-track`: on `ideal` the
     kinematic reference_demand's (1 %: the map's linear interpolation between angles 0.1 rad
