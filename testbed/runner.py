@@ -139,6 +139,9 @@ class ControllerRun:
     deadline_misses: int = 0
     constraint_violations: int = 0
     saturated_steps: int = 0  # commands at an actuator limit (a or w_delta), within 1e-6
+    # The plant's drive: the time (s) a rear motor has spent at its supply voltage, at each row
+    # (cumulative; testbed.plant.lowlevel.DriveESC.limited_s).
+    drive_limited_s: list[float] = field(default_factory=list)
     estimates: dict = field(default_factory=dict)  # what the controller estimated, at the end
     tracker: FrenetTracker | None = None  # the plant's true pose, for the log (mpc.frenet)
     _pending: list[tuple[float, Command]] = field(default_factory=list)
@@ -350,6 +353,8 @@ class Runner:
             fp.e_psi_rad, v_ref, cmd.a_mps2, cmd.w_delta_radps, res.solve_time_ms,
             res.step_time_ms, cpu_ms, res.csv_status,
         ))
+        drive = getattr(plant, "drive", None)
+        run.drive_limited_s.append(drive.limited_s if drive is not None else 0.0)
         if abs(fp.e_y_m) > cfg.lost_e_y_m or abs(fp.e_psi_rad) > cfg.lost_e_psi_rad:
             run.status = RunStatus.LOST
             run.error = (f"t = {t:.1f} s: e_y {fp.e_y_m:.3f} m, e_psi {fp.e_psi_rad:.3f} rad "
@@ -408,7 +413,7 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
         "status": str(run.status if run.status is not RunStatus.RUNNING
                       else RunStatus.INTERRUPTED),
         "steps": len(rows),
-        "lateral_error_m": {**error_stats(col["e_y_m"]), **_where_max(col)},
+        "lateral_error_m": {**error_stats(col["e_y_m"]), **_where_max(col, run)},
         "heading_error_rad": error_stats(col["e_psi_rad"]),
         "speed_error_mps": error_stats(np.subtract(col["v_mps"], col["v_ref_mps"])),
         "solve_time_ms": time_stats(col["solve_time_ms"]),
@@ -418,6 +423,9 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
         "deadline_misses": run.deadline_misses,
         "constraint_violations": run.constraint_violations,
         "saturated_steps": run.saturated_steps,
+        # How long a rear motor was at its supply voltage (s): its torque then falls short of
+        # what its speed loop asks, and the differential's yaw moment with it.
+        "drive_limited_s": run.drive_limited_s[-1] if run.drive_limited_s else 0.0,
         # How close the car came to its steering limit (0.7 rad): a run that reached it was
         # out of steering, whatever the controller.
         "steering_max_rad": float(np.max(np.abs(col["delta_rad"]))) if rows else None,
@@ -430,14 +438,24 @@ def summarize(run: ControllerRun, ts: float = 0.1) -> dict:
     return out
 
 
-def _where_max(col: dict) -> dict:
+# The stretch before the largest |e_y| over which the drive's limit is said (s): a turn's
+# length at the campaign's speeds, over which a shortfall of yaw builds into that error.
+BEFORE_MAX_S = 2.0
+
+
+def _where_max(col: dict, run: ControllerRun) -> dict:
     """Where the largest |e_y| was: the time (s) and the car's arc length along the reference
-    (m, the logged s_m). A campaign asks what the reference demanded there: a limit put forward
-    for a miss must hold where the miss is, not somewhere else on the lap."""
+    (m, the logged s_m), and how long a rear motor was at its supply voltage in the
+    BEFORE_MAX_S before it (s). A campaign asks what the car was asked there: a limit put
+    forward for a miss must hold where the miss is, not somewhere else on the lap."""
     if not col["e_y_m"]:
-        return {"at_t_s": None, "at_s_m": None}
+        return {"at_t_s": None, "at_s_m": None, "drive_limited_s": None}
     i = int(np.argmax(np.abs(np.asarray(col["e_y_m"], dtype=float))))
-    return {"at_t_s": float(col["t_s"][i]), "at_s_m": float(col["s_m"][i])}
+    t = col["t_s"]
+    lim = run.drive_limited_s
+    j = int(np.searchsorted(np.asarray(t, dtype=float), t[i] - BEFORE_MAX_S))
+    before = (lim[i] - lim[j]) if len(lim) == len(t) else None
+    return {"at_t_s": float(t[i]), "at_s_m": float(col["s_m"][i]), "drive_limited_s": before}
 
 
 class Clock:

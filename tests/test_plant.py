@@ -351,6 +351,36 @@ def test_drive_has_torque_and_speed_limits_and_no_reverse(sav):
     assert tl <= esc.p.stall_torque_nm + 1e-12
 
 
+def test_the_drive_at_its_limit_costs_the_differential_s_yaw(sav):
+    """The outer rear motor of a turn reaches the supply voltage first (it turns 1 + t_r
+    kappa_delta faster). Accelerating at 0.4 m/s^2 from a steady 0.9 1/m turn at 1.7 m/s, it
+    is there within 0.3 s (DriveESC.limited_s counts it); its torque then falls short, and the
+    car yaws less than the single-track model of the compensation says (the differential's
+    yaw moment lost): its one-period error grows past 0.05 rad/s, against less than 0.01 from
+    1.0 m/s, where the motor keeps its loop (measured: 0.2 and 0.004 rad/s after 1.5 s)."""
+    from mpc.compensation import single_track as st
+    from mpc.vehicle import SAV
+
+    P = st.pack(SAV)
+
+    def accelerate(v0):
+        s = sav.reset_turn(0.0, 0.0, 0.0, sav.steady_turn(0.9, v0))
+        assert sav.drive.limited_s == 0.0
+        worst = 0.0
+        for _ in range(15):
+            prev, s = s, sav.step(0.4, 0.0)
+            path = np.linspace(prev.delta_rad, s.delta_rad, 9)
+            _, r = st.one_period(prev.v_y_mps, prev.yaw_rate_radps, prev.v_mps, s.v_mps, path,
+                                 0.1, 4, 1.0, 1.0, P)
+            worst = max(worst, r - s.yaw_rate_radps)
+        return sav.drive.limited_s, worst
+
+    limited, yaw_short = accelerate(1.7)
+    assert limited > 1.0 and yaw_short > 0.05
+    limited, yaw_short = accelerate(1.0)
+    assert limited == 0.0 and yaw_short < 0.01
+
+
 def test_divergence_is_reported(sav):
     sav.reset(v=1.0)
     sav.data.qvel[0] = np.nan
@@ -398,6 +428,9 @@ def test_the_compiled_kernels_are_their_oracle(preset):
             np.testing.assert_allclose(compiled, ref, rtol=1e-12, atol=1e-15)
     a, b = np.array(traj[0]), np.array(traj[1])
     assert np.abs(a - b).max() < 1e-9
+    # The drive's time at its supply voltage, counted alike (to a physics step, 2 ms).
+    assert plants[0].drive.limited_s == pytest.approx(plants[1].drive.limited_s, abs=0.0021)
+    assert plants[0].drive.limited_s > 0.1  # the 3 s of 0.8 m/s^2 from rest reach it
     assert a[:, 3].max() > 1.0 and a[0, 3] < 0.1  # it started from rest and drove
     assert np.abs(a[:, 4]).max() > 0.69  # and the steering reached its 0.7 rad limit
 

@@ -15,7 +15,8 @@ from tests.conftest import run_cli, run_folder
 
 SUMMARY_KEYS = {"status", "steps", "lateral_error_m", "heading_error_rad", "speed_error_mps",
                 "solve_time_ms", "step_time_ms", "step_cpu_ms", "solver_failures",
-                "deadline_misses", "constraint_violations", "command_smoothness"}
+                "deadline_misses", "constraint_violations", "command_smoothness",
+                "drive_limited_s"}
 SMOOTHNESS_KEYS = {"a_change_rms_max_mps2", "w_change_rms_max_radps", "a_hf_share", "w_hf_share"}
 FIGURES = {"paths.png", "inputs.png", "speed_steering.png", "errors.png", "solve_time.png",
            "solve_time_hist.png"}
@@ -50,7 +51,10 @@ def test_result_folder_matches_the_contract(result_dir):
         assert SUMMARY_KEYS <= set(c), name
         assert c["status"] == "completed" and c["steps"] == 30
         assert set(c["solve_time_ms"]) == {"mean", "median", "p95", "max"}
-        assert set(c["lateral_error_m"]) == {"rms", "max", "at_t_s", "at_s_m"}
+        assert set(c["lateral_error_m"]) == {"rms", "max", "at_t_s", "at_s_m",
+                                             "drive_limited_s"}
+        # lane-change at 1 m/s keeps the drive within its supply voltage.
+        assert c["drive_limited_s"] == 0.0 == c["lateral_error_m"]["drive_limited_s"]
         assert set(c["command_smoothness"]) == SMOOTHNESS_KEYS
         with open(result_dir / f"{name}.csv") as f:
             rows = list(csv.reader(f))

@@ -434,6 +434,7 @@ class Plant:
         self.servo.x[:] = s["servo"]
         self.servo._delay.buf[:] = s["servo"][0]
         self.drive.x[:] = s["drive"]
+        self.drive.x[3] = 0.0  # the drive's time at its limit counts from here
         self.drive._delay.buf[:] = s["drive"][0]
         self._cmd = s["cmd"]
         mujoco.mj_forward(m, d)

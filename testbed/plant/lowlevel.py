@@ -13,7 +13,10 @@ a (m/s^2) and a steering rate w_delta (rad/s). Between ticks, at every physics s
   the rear wheels as omega_sp = v_sp/R (1 -/+ (w/2) kappa), with kappa = tan(delta)/L. Each wheel
   has a PI speed loop with feed-forward that drives a DC motor. The wheel torque is
   tau = G K (V - K G omega) / R_a, with |V| <= V_supply. That bounds both the torque and the
-  speed. There is no reverse: once a wheel stops, the ESC gives no negative current.
+  speed. There is no reverse: once a wheel stops, the ESC gives no negative current. The time
+  a motor spends at the supply voltage is counted (:attr:`DriveESC.limited_s`): in a turn at
+  speed the outer wheel, which the differential spins faster, gets there first, and its
+  torque falls short; the differential's yaw moment goes with it (tests/test_plant.py).
 
 The ``ideal`` preset keeps the limits but has no delays and no servo dynamics: the wheels follow
 delta_sp at once.
@@ -175,14 +178,22 @@ class DriveESC:
         self._ff = self._gk + p.wheel_viscous_nms * p.motor_R_ohm / self._gk
         self._v_top = p.top_speed_mps
         self._delay = DelayLine(round(((p.delay_s if delay else 0.0) + extra_delay_s) / dt))
-        self.x = np.zeros(3)  # set point (m/s), the two PI integrators (V): one array, shared
+        # Set point (m/s), the two PI integrators (V), and the time (s) since the reset in
+        # which a motor was at the supply voltage (its torque short of what its loop asks: at
+        # speed, the outer wheel of a turn first): one array, shared with the kernel.
+        self.x = np.zeros(4)
         self.reset(0.0)
 
     setpoint = property(lambda self: float(self.x[0]))
 
     def reset(self, v: float) -> None:
-        self.x[:] = (float(v), 0.0, 0.0)
+        self.x[:] = (float(v), 0.0, 0.0, 0.0)
         self._delay.reset(v)
+
+    @property
+    def limited_s(self) -> float:
+        """The time (s) since the reset in which a motor was at the supply voltage."""
+        return float(self.x[3])
 
     def kernel_params(self) -> np.ndarray:
         """The numbers the compiled kernel needs (testbed.plant.lowlevel_compiled)."""

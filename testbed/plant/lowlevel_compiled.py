@@ -77,6 +77,7 @@ def lowlevel_step(a_cmd, w_cmd, omega_l, omega_r, sx, sbuf, sidx, sp, dx, dbuf, 
     k = math.tan(d_new) / L
     half = 0.5 * tr * k
     w0 = v_sp / rad
+    limited = False
     for j in range(2):
         w_sp = w0 * (1.0 - half) if j == 0 else w0 * (1.0 + half)
         om = omega_l if j == 0 else omega_r
@@ -85,9 +86,13 @@ def lowlevel_step(a_cmd, w_cmd, omega_l, omega_r, sx, sbuf, sidx, sp, dx, dbuf, 
         volt = min(max(v_unsat, -supply), supply)
         if volt == v_unsat:
             dx[1 + j] += ki * err * ddt
+        else:
+            limited = True
         if om <= 0.0:
             volt = max(volt, gk * om)
         ctrl[act[4 + j]] = gk * (volt - gk * om) / r_ohm
+    if limited:  # the time a motor spent at the supply voltage (DriveESC.x[3])
+        dx[3] += ddt
     return d_new
 
 

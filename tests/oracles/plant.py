@@ -134,15 +134,20 @@ def drive_step(dr: DriveESC, a_cmd: float, omega_l: float, omega_r: float, delta
     half = 0.5 * p.track_m * k
     w0 = v_sp / p.wheel_radius_m
     out = []
+    limited = False
     for j, (w_sp, w) in enumerate(((w0 * (1.0 - half), omega_l), (w0 * (1.0 + half), omega_r))):
         err = w_sp - w
         v_unsat = dr._ff * w_sp + p.kp_vs * err + float(x[1 + j])
         volt = min(max(v_unsat, -p.supply_V), p.supply_V)
         if volt == v_unsat:  # anti-windup
             x[1 + j] += p.ki_v * err * dt
+        else:
+            limited = True
         if w <= 0.0:  # no reverse
             volt = max(volt, dr._gk * w)
         out.append(dr._gk * (volt - dr._gk * w) / p.motor_R_ohm)
+    if limited:  # a motor at the supply voltage: its time (x[3])
+        x[3] += dt
     return out[0], out[1]
 
 
