@@ -83,15 +83,22 @@ CONTROLLERS = ("lpv", "nmpc", "lqr", "pure-pursuit")
 CHATTER_W, CHATTER_A = 0.5, 0.15
 # Out of steering: a perturbation of the car (its tyres, its mass) takes the reference to at
 # least testbed.grip's warning share (90 %) of the tightest steady turn the car holds at the
-# reference's speed. (Measured on this campaign: in every such cell from 92 % up no controller
-# met its e_y goal, at 90 % all four did. A delay leaves the car's steady turns alone: its
-# cells share their nominal run's share, at which the nominal run met its own.)
+# reference's speed, near the run's max e_y (below). (Measured on this campaign: no cell falls
+# between 84 and 98 %; from 98 % up every controller missed its e_y goal in every cell but
+# `hairpin` tyres x0.8, where the two MPCs met it. A delay leaves the car's steady turns
+# alone: its cells share their nominal run's share, at which the nominal run met its own.)
 # Where a miss is (issue 27): the steering share is read on the reference near the run's max
 # e_y, from BEFORE_S before it (the turn whose shortfall the error builds over; the car runs
 # wide after the tightest point) to AHEAD_S after (the MPCs' preview, 10 periods: a controller
 # may leave the line early for a turn ahead). Read over the whole lap, MoscowRaceway tyres x0.8
 # was put down to a 90 % turn at s = 262 m, while its max e_y is at a 65 % kink at 165 m.
 BEFORE_S, AHEAD_S = 2.0, 1.0
+# The drive at its limit before a miss's max e_y (summary.json's lateral_error_m
+# drive_limited_s): said from a control period of it on. There the outer rear motor's torque
+# falls short and the car yaws up to 9 % less than the compensation's model
+# (tests/test_plant.py): a limit of the car, but one a speed loop that knew the drive's
+# torque-speed line could keep off, so the listing says it and counts no miss by it.
+DRIVE_NOTE_S = 0.1
 # Errors are compared above the regression's floor of 1 mm (testbed.regression.FLOORS: about
 # what the plant's sensors and 10 Hz resolve): on a reference where a controller's nominal max
 # e_y is 0.1 mm (IMS), a ratio says nothing.
@@ -421,7 +428,8 @@ def evaluate(res: dict, oracles: Oracles | None = None) -> tuple[list[dict], lis
             out.append({"reference": ref, "perturbation": pert, "controller": name,
                         "ratio": ratio, "e_y_cm": 100 * ey(c), "nominal_cm": 100 * ey(n),
                         "of_goal": ey(c) / yardstick, "status": c["status"],
-                        "misses": misses, "why": why, "better": better})
+                        "misses": misses, "why": why, "better": better,
+                        "drive_s": c["lateral_error_m"].get("drive_limited_s")})
     return out, refs
 
 
@@ -459,7 +467,7 @@ def tables(rows: list[dict], refs: list[str], res: dict) -> str:
             lines.append(f"- {GOALS[r['perturbation']][0]}, {r['reference']}: "
                          f"{r['e_y_cm']:.2f} cm against {r['nominal_cm']:.2f} nominal; "
                          + "; ".join(r["misses"]) + (f" ({r['why']})" if r["why"] else "")
-                         + met)
+                         + met + _drive_note(r))
     missed = [r for r in rows if r["controller"] == "lpv" and r["misses"]]
     if not missed:
         lines.append("- none")
@@ -477,10 +485,24 @@ def tables(rows: list[dict], refs: list[str], res: dict) -> str:
                 kinds[kind] += 1
         told = [f"{k} {v}" for k, v in kinds.items() if v]
         rest = len(missed) - sum(kinds.values()) - disproved
+        drive = sum(bool(_drive_note(r)) for r in missed)
         lines += ["", f"Of the {len(missed)}: " + ", ".join(told)
                   + (f", where another controller meets its own goals {disproved}"
-                     if disproved else "") + (f", unexplained {rest}" if rest else "") + "."]
+                     if disproved else "") + (f", unexplained {rest}" if rest else "") + "."
+                  + (f" In {drive} of them the drive was at its limit before the max (a "
+                     "limit of the car the compensation's model does not have: it explains, "
+                     "it is not counted as one)." if drive else "")]
     return "\n".join(lines)
+
+
+def _drive_note(r: dict) -> str:
+    """What the listing says of a miss whose run had its drive at the limit before the max:
+    at least DRIVE_NOTE_S of a rear motor at its supply voltage in the 2 s before it."""
+    s = r.get("drive_s")
+    if s is None or s < DRIVE_NOTE_S:
+        return ""
+    return (f"; the drive at its limit for {s:.1f} s of the 2 s before it (a rear motor at its "
+            "supply voltage: the car yaws less than the model then)")
 
 
 def figure(rows: list[dict], path: Path) -> None:

@@ -28,8 +28,10 @@ compared with the tightest steady turn the plant holds at the reference's speed 
 ``share``, as the grip's is the acceleration over mu g). Above :data:`STEER_WARN_SHARE` of it
 the run is flagged (``steering.warning``) and run all the same: entering a turn takes more
 than the steady turn (the servo's lag, the yaw's). In the model-error campaign
-(docs/robustness.md), wherever softer tyres or more mass took a reference to 92 % or more of
-the car's, no controller met its e_y goal, and at 90 % all four did. Above 100 % no
+(docs/robustness.md), read near each run's max e_y (:func:`steering_share`), no cell fell
+between 84 % and 98 %; from 98 % up, where softer tyres or more mass took the reference there,
+every controller missed its e_y goal in every cell but one (`hairpin` tyres x0.8 at 98 %, where
+the two MPCs met it and the LQR and pure pursuit did not). Above 100 % no
 steady turn of the car follows the curve at that speed, whatever the controller: a short
 peak can still be followed in part (the yaw overshoots its steady value for a moment), a
 long one cannot.

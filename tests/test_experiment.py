@@ -335,6 +335,30 @@ def test_the_campaign_puts_a_miss_down_to_the_steering_only_where_it_is(monkeypa
     assert (True, at_s_m) in asked and (False, at_s_m) in asked
 
 
+@pytest.mark.parametrize("drive_s, said", [(1.02, True), (0.05, False), (None, False)])
+def test_the_campaign_says_where_the_drive_was_at_its_limit(monkeypatch, drive_s, said):
+    """An LPV miss whose run had a rear motor at its supply voltage for a control period or
+    more of the 2 s before its max e_y (the record's lateral_error_m.drive_limited_s) is
+    listed with it, and the sentence under the list counts it, without taking it as a limit:
+    the kind the oracles give stays the kind (here the estimate's: they meet the goal)."""
+    mod = _robustness_script()
+    monkeypatch.setattr(mod, "demands", lambda exp: (0.1, 0.1, 0.0))
+    monkeypatch.setattr(mod, "share_near", lambda exp, c: 0.1)
+
+    class Fake(mod.Oracles):
+        def max_e_y_m(self, exp, changes):
+            return 0.004
+
+    res = _stand_in_cell("tyre_stiffness=0.8", 0.3, 1.5)
+    for c in res[("r", "tyre_stiffness=0.8")]["controllers"].values():
+        c["lateral_error_m"]["drive_limited_s"] = drive_s
+    rows, refs = mod.evaluate(res, Fake(None))
+    text = mod.tables(rows, refs, res)
+    assert ("the drive at its limit for 1.0 s of the 2 s before it" in text) == said
+    assert ("In 1 of them the drive was at its limit" in text) == said
+    assert "the estimate 1." in text  # counted by its kind all the same
+
+
 def _robustness_script():
     import importlib.util
 
