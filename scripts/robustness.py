@@ -507,8 +507,8 @@ def _drive_note(r: dict) -> str:
 
 def figure(rows: list[dict], path: Path) -> None:
     """Each cell's max e_y as a share of what its goal allows (1: the goal), per perturbation
-    and controller; hollow: out of steering (the car reached its limit, on a reference that asks
-    at least 85 % of this car's steering)."""
+    and controller; hollow: out of steering (near the run's max e_y, the reference asks at
+    least 90 % of this car's steering)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -538,10 +538,10 @@ def figure(rows: list[dict], path: Path) -> None:
         fontsize=8)
     ax.set_ylabel("max e_y / what the goal allows")
     ax.set_title("A car the controllers do not know: each dot one reference; below the dashed "
-                 "line the goal is met.\nHollow: out of steering (its tyres or mass take the "
-                 "reference to ≥ 90 % of the tightest steady turn the car holds). Where the "
-                 "goal is to complete, the yardstick is\nmax(1.5×, +0.5 cm) of the nominal "
-                 "max e_y.", fontsize=9)
+                 "line the goal is met.\nHollow: out of steering near the run's max e_y (its "
+                 "tyres or mass take the reference there to ≥ 90 % of the tightest steady turn "
+                 "the car holds).\nWhere the goal is to complete, the yardstick is "
+                 "max(1.5×, +0.5 cm) of the nominal max e_y.", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="upper left", ncols=4, fontsize=9)
     fig.tight_layout()
