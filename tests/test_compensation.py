@@ -241,6 +241,26 @@ def test_every_command_within_the_horizon_acts_at_low_speed():
     assert spy.seen[-1].v_mps == pytest.approx(0.5 + horizon, abs=1e-9)
 
 
+def test_the_drive_set_point_stops_at_the_reference_s_speed_ahead():
+    """An inner controller that asks 1 m/s^2 for ever, the car held at 0.5 m/s (a drive that
+    gives nothing: the motors at their supply): on a 1 m/s straight the set point rises 0.1 m/s
+    a period until it meets the reference's highest speed ahead plus SETPOINT_LEAD_MPS, and
+    stays there; the rest of the command passes. Braking passes as the inner asks it."""
+    from mpc.compensation.compensator import SETPOINT_LEAD_MPS
+    from mpc.vehicle import SAV_ACTUATORS
+
+    spy = Spy(Command(1.0, 0.2))
+    straight = from_segments([Segment.straight(20.0, 1.0)])
+    comp = DelayUndersteerCompensator(spy, straight, drive_delay_s=SAV_ACTUATORS.drive_delay_s)
+    st = State(1.0, 0.0, 0.0, 0.5, 0.0, yaw_rate_radps=0.0, v_y_mps=0.0)
+    sent = [comp.step(0.1 * k, st)[0] for k in range(12)]
+    assert [c.a_mps2 for c in sent[:5]] == [1.0] * 5  # 0.5 -> 1.0 m/s
+    assert comp.drive.setpoint == pytest.approx(1.0 + SETPOINT_LEAD_MPS, abs=1e-12)
+    assert all(c.a_mps2 == 0.0 for c in sent[6:]) and all(c.w_delta_radps > 0 for c in sent)
+    spy.cmd = Command(-0.5, 0.0)
+    assert comp.step(1.2, st)[0].a_mps2 == -0.5
+
+
 # --------------------------------------------------------- issue 13: drive, estimate, smoothness
 def _lag(t, u, tau=0.19):
     """A first-order lag's output for input u on the fine grid t (exact for u linear between

@@ -339,6 +339,30 @@ def test_speed_curvature_is_its_oracle_to_the_bit(name):
         assert traj.speed_curvature(float(s)) == oracle(traj, float(s))
 
 
+@pytest.mark.parametrize("name", ["closed", "open", "rest"])
+def test_speed_max_is_its_oracle_and_the_dense_max(name):
+    """mpc.reference.tables_compiled.speed_max against its twin (tests/oracles/reference.py),
+    to the bit, on random stretches over laps and past an open path's ends; and against the
+    largest of 50 samples per table cell, which it may miss by the interpolant's departure
+    between two table points: at most ds^2 max|v''| / 8, v'' measured on those samples (the
+    reference from rest has its largest near the start, where v = sqrt(2 a s) bends)."""
+    from mpc.reference.tables_compiled import speed_max
+    from tests.oracles.reference import speed_max as oracle
+
+    tt = np.linspace(0.0, 8.0, 81)
+    traj = {"closed": circle(laps=2), "open": s_bend(),
+            "rest": from_timed_path(tt, tt**2 / 8, 0.3 * np.sin(tt**2 / 8))}[name]
+    rng = np.random.default_rng(3)
+    for s0 in rng.uniform(-0.5, traj.total_length_m + 0.5, 40):
+        s1 = s0 + float(rng.uniform(0.0, 1.0))
+        got = speed_max(traj, s0, s1)
+        assert got == oracle(traj, s0, s1)
+        ss = np.linspace(s0, s1, max(int(50 * (s1 - s0) / traj.ds_m), 3))
+        vs = np.array([traj.speed_curvature(float(s))[0] for s in ss])
+        curv = np.abs(np.gradient(np.gradient(vs, ss), ss)).max() if ss[1] > ss[0] else 0.0
+        assert vs.max() - (traj.ds_m**2 * curv / 8 + 1e-12) <= got <= vs.max() + 1e-12
+
+
 def _kinds() -> dict[str, Trajectory]:
     """References of every kind the tables take: closed over laps, open, from rest and
     braking to rest (a time law with zero speeds), and a built-in circuit."""

@@ -33,7 +33,11 @@ the inner controller's command is right when it takes effect:
   model's (a disturbance estimate, which makes the speed loop offset-free), corrected by the
   reference's own change between the time the wheels will follow the set point and the
   horizon. ``drive_delay_s=None`` predicts the speed instead with each acceleration acting
-  D(v) after it was sent (no drive model).
+  D(v) after it was sent (no drive model). The set point never rises above the reference's
+  highest speed between now and when it reaches the wheels by more than SETPOINT_LEAD_MPS
+  (an anti-windup: where the drive falls short, a motor at its supply voltage in a turn at
+  speed, a set point run on ahead of the car overshoots the reference's speed as the turn
+  ends, and the car runs wide of its exit).
 - **Understeer.** The model needs delta_ss(kappa, v)
   (:func:`mpc.compensation.single_track.steady_turn`) to hold a curvature; the inner
   controller's model expects its own steady steering delta_m(kappa): atan(L kappa) for eq. (2)
@@ -108,6 +112,13 @@ RESIDUAL_MIN = 10
 # The push's floor in standard deviations of that record: 3 leaves a push on the sensors' noise
 # alone to 0.3 % of the periods (the normal's 3 sigma). The servo's misses' bound uses it too.
 RESIDUAL_SIGMAS = 3.0
+# The drive's set point may lead the reference's highest speed over the time a set point
+# takes to reach the wheels by this much (m/s), and no more (DelayUndersteerCompensator.step):
+# the lead the nominal car's set point takes at cruise (0.04 m/s on MexicoCity at 1:15), and
+# no less: at 0.02 the nominal MexicoCity's windowed change of a rises to 0.17 m/s^2, past its
+# 0.15 goal; at 0.08 tyres x0.8 there keep 1.02 cm of max e_y, against 0.90 (docs/tuning.md,
+# section 9).
+SETPOINT_LEAD_MPS = 0.05
 # A normal's standard deviation over the median of its absolute values: the push's floor takes
 # the record's scale as this times the median |residual| (a robust sigma), not its root mean
 # square. A few periods of a wrong car's gentle steering, too small for the gate and recorded
@@ -875,6 +886,19 @@ class DelayUndersteerCompensator:
             v_seen += self._speed_curvature(s)[0] - v_lead
         return max(v_seen, 0.0)
 
+    def _setpoint_ceiling(self) -> float:
+        """The highest drive set point (m/s) the wrapper sends: the reference's highest speed
+        from where the car is to where the reference will be when a set point sent now has
+        reached the wheels (the drive's delay and lag, and a period), plus
+        SETPOINT_LEAD_MPS. Without a position on the reference yet, no ceiling."""
+        s_now = self.measured_tracker.s_m
+        if s_now is None:
+            return math.inf
+        dr = self.drive
+        t0 = tables_compiled.time_at(self.traj, s_now)
+        s1 = tables_compiled.s_at_time(self.traj, t0 + dr.delay_s + dr.tau_s + self.ts)
+        return tables_compiled.speed_max(self.traj, s_now, s1) + SETPOINT_LEAD_MPS
+
     # ------------------------------------------------------------------ step
     def step(self, t_s: float, state: MeasuredState) -> tuple[Command, StepResult]:
         t0 = time.perf_counter()
@@ -921,12 +945,21 @@ class DelayUndersteerCompensator:
         if self._tells_offset:  # the steering the inner controller must leave for it
             self.inner.steering_offset_rad = off
         cmd, res = self.inner.step(t_s + horizon, seen)
-        w = cmd.w_delta_radps
+        a, w = cmd.a_mps2, cmd.w_delta_radps
+        if self.drive is not None and a > 0.0:
+            # No set point above what the reference will ask when it reaches the wheels: where
+            # the drive falls short (a motor at its supply voltage, in a turn at speed: the
+            # differential spins the outer wheel faster) the Smith predictor's set point would
+            # run on ahead of the car, and the car overshoots the reference's speed once the
+            # motor comes free, where the turn ends (MexicoCity, tyres x0.8: set point 2.0
+            # m/s, the car at 1.92 on a 1.8 reference, e_y 2.07 cm; with the ceiling, 0.90).
+            # It only stops the set point rising: it never brakes on its own.
+            a = min(a, max((self._setpoint_ceiling() - self.drive.setpoint) / self.ts, 0.0))
         if s is not None:
             v_r = self._speed_curvature(s)[0]
             w += (self._offset(s + v_r * self.ts) - off) / self.ts
         # The feed-forward must not push the command past the steering-rate limit.
-        out = Command(cmd.a_mps2, min(max(w, -self.w_max), self.w_max))
+        out = Command(a, min(max(w, -self.w_max), self.w_max))
         self._pipe.append(out)
         if self.drive is not None:
             self.drive.send(t_s, out.a_mps2)

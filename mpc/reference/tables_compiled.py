@@ -15,7 +15,7 @@ tests' oracle (tests/oracles/reference.py), held to the bit.
 - ``_time_at``, ``_s_at_time``: the time law t(s) and its exact inverse s(t), one value
   (constant acceleration over each cell, finite at rest), and :func:`s_at_times_into`;
 - ``_speed_curvature``: v, kappa and dkappa/ds at one arc length (zero curvature and the end
-  speed past an open path's ends).
+  speed past an open path's ends); ``_speed_max``: the highest speed on a stretch.
 
 The Python functions at the end take a :class:`Trajectory` and hand the kernels its tables.
 A NaN arc length or time, or an infinite one on a closed path (which has no cell), is refused
@@ -129,6 +129,21 @@ def _speed_curvature(s, v, dv, kappa, dkappa, ds, length, closed):
             (1.0 - tau) * dk0 + tau * dk1)
 
 
+@MPC_KERNELS.kernel("f8(f8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, b1)")
+def _speed_max(s0, s1, v, dv, kappa, dkappa, ds, length, closed):
+    """The reference's highest speed on [s0, s1] of its arc length: at both ends and at every
+    table point between (the interpolant between two table points departs from them by at
+    most ds^2 max|v''| / 8: 1e-5 m/s at 5 mm and the campaign's accelerations, more near a
+    start from rest, where v = sqrt(2 a s) bends)."""
+    best = _speed_curvature(s0, v, dv, kappa, dkappa, ds, length, closed)[0]
+    best = max(best, _speed_curvature(s1, v, dv, kappa, dkappa, ds, length, closed)[0])
+    k = math.ceil(s0 / ds)
+    while k * ds < s1:
+        best = max(best, _speed_curvature(k * ds, v, dv, kappa, dkappa, ds, length, closed)[0])
+        k += 1
+    return best
+
+
 @MPC_KERNELS.kernel(
     "none(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
     "f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, b1, f8[:, ::1])")
@@ -233,6 +248,13 @@ def speed_curvature(traj, s: float) -> tuple[float, float, float]:
                             traj.length_m, traj.closed)
 
 
+def speed_max(traj, s0: float, s1: float) -> float:
+    """The reference's highest speed (m/s) on [s0, s1] of its arc length (m), in one compiled
+    call (the compensator's set-point ceiling)."""
+    return _speed_max(float(s0), float(s1), traj.v, traj.dv, traj.kappa, traj.dkappa,
+                      traj.ds_m, traj.length_m, traj.closed)
+
+
 def time_at(traj, s: float) -> float:
     """Trajectory.time_at for one arc length (m), in one compiled call (the compensator's)."""
     return _time_at(float(s), traj.t, traj.v, traj.dv, traj._cell_acc, traj.ds_m,
@@ -246,4 +268,4 @@ def s_at_time(traj, t: float) -> float:
 
 
 __all__ = ["headings", "headings_into", "s_at_time", "s_at_times", "s_at_times_into", "sample",
-           "sample_into", "speed_curvature", "time_at"]
+           "sample_into", "speed_curvature", "speed_max", "time_at"]

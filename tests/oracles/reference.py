@@ -10,6 +10,8 @@ path's ends aside, which may differ from libm's in the last bit).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -138,3 +140,13 @@ def speed_curvature(traj: Trajectory, s: float) -> tuple[float, float, float]:
     dk0, dk1 = float(traj.dkappa[i]), float(traj.dkappa[i + 1])
     k = h00 * traj.kappa[i] + h10 * dk0 + h01 * traj.kappa[i + 1] + h11 * dk1
     return float(v), float(k), (1.0 - tau) * dk0 + tau * dk1
+
+
+def speed_max(traj: Trajectory, s0: float, s1: float) -> float:
+    """The highest v_r (m/s) on [s0, s1] (m): at both ends and every table point between."""
+    points = [s0, s1]
+    k = math.ceil(s0 / traj.ds_m)
+    while k * traj.ds_m < s1:
+        points.append(k * traj.ds_m)
+        k += 1
+    return max(speed_curvature(traj, p)[0] for p in points)
