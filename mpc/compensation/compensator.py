@@ -116,7 +116,7 @@ RESIDUAL_SIGMAS = 3.0
 # takes to reach the wheels by this much (m/s), and no more (DelayUndersteerCompensator.step):
 # the lead the nominal car's set point takes at cruise (0.04 m/s on MexicoCity at 1:15), and
 # no less: at 0.02 the nominal MexicoCity's windowed change of a rises to 0.17 m/s^2, past its
-# 0.15 goal; at 0.08 tyres x0.8 there keep 1.02 cm of max e_y, against 0.90 (docs/tuning.md,
+# 0.15 goal; at 0.08 tyres x0.8 there keep 1.02 cm of max e_y, against 0.89 (docs/tuning.md,
 # section 9).
 SETPOINT_LEAD_MPS = 0.05
 # A normal's standard deviation over the median of its absolute values: the push's floor takes
@@ -952,7 +952,7 @@ class DelayUndersteerCompensator:
             # differential spins the outer wheel faster) the Smith predictor's set point would
             # run on ahead of the car, and the car overshoots the reference's speed once the
             # motor comes free, where the turn ends (MexicoCity, tyres x0.8: set point 2.0
-            # m/s, the car at 1.92 on a 1.8 reference, e_y 2.07 cm; with the ceiling, 0.90).
+            # m/s, the car at 1.92 on a 1.8 reference, e_y 2.07 cm; with the ceiling, 0.89).
             # It only stops the set point rising: it never brakes on its own.
             a = min(a, max((self._setpoint_ceiling() - self.drive.setpoint) / self.ts, 0.0))
         if s is not None:
