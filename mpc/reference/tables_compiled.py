@@ -132,15 +132,17 @@ def _speed_curvature(s, v, dv, kappa, dkappa, ds, length, closed):
 @MPC_KERNELS.kernel("f8(f8, f8, f8[::1], f8[::1], f8[::1], f8[::1], f8, f8, b1)")
 def _speed_max(s0, s1, v, dv, kappa, dkappa, ds, length, closed):
     """The reference's highest speed on [s0, s1] of its arc length: at both ends and at every
-    table point between (the interpolant between two table points departs from them by at
-    most ds^2 max|v''| / 8: 1e-5 m/s at 5 mm and the campaign's accelerations, more near a
-    start from rest, where v = sqrt(2 a s) bends)."""
-    best = _speed_curvature(s0, v, dv, kappa, dkappa, ds, length, closed)[0]
-    best = max(best, _speed_curvature(s1, v, dv, kappa, dkappa, ds, length, closed)[0])
-    k = math.ceil(s0 / ds)
-    while k * ds < s1:
-        best = max(best, _speed_curvature(k * ds, v, dv, kappa, dkappa, ds, length, closed)[0])
-        k += 1
+    table point between, read from the table (the interpolant between two table points
+    departs from them by at most ds^2 max|v''| / 8: 1e-5 m/s at 5 mm and the campaign's
+    accelerations, more near a start from rest, where v = sqrt(2 a s) bends)."""
+    best = max(_speed_curvature(s0, v, dv, kappa, dkappa, ds, length, closed)[0],
+               _speed_curvature(s1, v, dv, kappa, dkappa, ds, length, closed)[0])
+    n = len(v) - 1
+    k0, k1 = math.ceil(s0 / ds), math.floor(s1 / ds)
+    if not closed:
+        k0, k1 = max(k0, 0), min(k1, n)
+    for k in range(k0, k1 + 1):
+        best = max(best, v[k % n] if closed else v[k])
     return best
 
 

@@ -143,10 +143,11 @@ def speed_curvature(traj: Trajectory, s: float) -> tuple[float, float, float]:
 
 
 def speed_max(traj: Trajectory, s0: float, s1: float) -> float:
-    """The highest v_r (m/s) on [s0, s1] (m): at both ends and every table point between."""
-    points = [s0, s1]
-    k = math.ceil(s0 / traj.ds_m)
-    while k * traj.ds_m < s1:
-        points.append(k * traj.ds_m)
-        k += 1
-    return max(speed_curvature(traj, p)[0] for p in points)
+    """The highest v_r (m/s) on [s0, s1] (m): at both ends and every table point between (on a
+    closed path the points lap; past an open one's ends there are none)."""
+    n = len(traj.v) - 1
+    k0, k1 = math.ceil(s0 / traj.ds_m), math.floor(s1 / traj.ds_m)
+    if not traj.closed:
+        k0, k1 = max(k0, 0), min(k1, n)
+    knots = [float(traj.v[k % n] if traj.closed else traj.v[k]) for k in range(k0, k1 + 1)]
+    return max([speed_curvature(traj, s0)[0], speed_curvature(traj, s1)[0], *knots])
