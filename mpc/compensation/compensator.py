@@ -737,6 +737,7 @@ class DelayUndersteerCompensator:
         self.estimator.reset()
         self._theta = (1.0, 1.0)
         self._delay_ready = False
+        self._time_at_s, self._time_at_t = math.nan, math.nan  # _time_at's last answer
         self.inner.reset(state)
 
     # ------------------------------------------------------------------ reference terms
@@ -880,11 +881,18 @@ class DelayUndersteerCompensator:
             # the set point must meet the reference ``delay + lag`` after now.
             lead = dr.delay_s + dr.tau_s
             s_now = self.measured_tracker.s_m if self.measured_tracker.s_m is not None else s
-            t0 = tables_compiled.time_at(self.traj, s_now)  # Trajectory.time_at, compiled
+            t0 = self._time_at(s_now)
             v_lead = self._speed_curvature(
                 tables_compiled.s_at_time(self.traj, t0 + lead))[0]
             v_seen += self._speed_curvature(s)[0] - v_lead
         return max(v_seen, 0.0)
+
+    def _time_at(self, s_m: float) -> float:
+        """Trajectory.time_at (compiled) of the arc length the speed terms read, once a step:
+        the Smith predictor and the set point's ceiling both ask it of the car's position."""
+        if s_m != self._time_at_s:
+            self._time_at_s, self._time_at_t = s_m, tables_compiled.time_at(self.traj, s_m)
+        return self._time_at_t
 
     def _setpoint_ceiling(self) -> float:
         """The highest drive set point (m/s) the wrapper sends: the reference's highest speed
@@ -895,8 +903,8 @@ class DelayUndersteerCompensator:
         if s_now is None:
             return math.inf
         dr = self.drive
-        t0 = tables_compiled.time_at(self.traj, s_now)
-        s1 = tables_compiled.s_at_time(self.traj, t0 + dr.delay_s + dr.tau_s + self.ts)
+        s1 = tables_compiled.s_at_time(self.traj,
+                                       self._time_at(s_now) + dr.delay_s + dr.tau_s + self.ts)
         return tables_compiled.speed_max(self.traj, s_now, s1) + SETPOINT_LEAD_MPS
 
     # ------------------------------------------------------------------ step
