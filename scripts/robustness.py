@@ -143,8 +143,10 @@ def load(out: Path) -> dict:
         if cell is None or rec.get("status") != "done":
             continue
         f = cell["factors"]
-        res[(f["reference"], f["perturbation"])] = {"controllers": rec["controllers"],
-                                                    "experiment": cell["experiment"]}
+        # A reference file's factor is its path and options; its short label is its name.
+        ref = cells.get("labels", {}).get("reference", {}).get(f["reference"], f["reference"])
+        res[(ref, f["perturbation"])] = {"controllers": rec["controllers"],
+                                         "experiment": cell["experiment"]}
     return res
 
 

@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         out = (Path(tmp) if args.write else args.out) / "robustness"
         with contextlib.redirect_stdout(io.StringIO()):
             code = testbed(["sweep", str(CAMPAIGN), "--out", str(out)])
-        if code != 0:
+        if code not in (0, 1):  # 1: a cell lost a controller, which the table shows
             print(f"robustness_sweep: testbed sweep exited {code}", file=sys.stderr)
             return 1
         lines, facts = table(out / "results.csv")

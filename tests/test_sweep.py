@@ -207,7 +207,8 @@ def test_a_record_that_does_not_prove_itself_is_named_and_its_cell_run_again(
     assert "4 already recorded, 4 to run" in out
     assert sum("its cell is run again" in line for line in err.splitlines()) == 4
     assert len(results(folder)) == 16
-    from testbed.sweep.report import read_cells, read_records
+    from testbed.sweep.records import read_records
+    from testbed.sweep.report import read_cells
 
     good, bad = read_records(folder, read_cells(folder))
     assert len(good) == 8 and bad == []  # the four rewritten by their runs
@@ -254,7 +255,8 @@ def test_a_killed_worker_costs_a_retry_not_the_campaign(tmp_path, retries):
     victim = workers[0].pid
     os.kill(victim, signal.SIGKILL)  # in the middle of a run: both workers are busy
     _, err = proc.communicate(timeout=HANG_GUARD_S)
-    assert proc.returncode == 0, err
+    # As `testbed run`: exit 1 when a cell failed (here: with no retry allowed).
+    assert proc.returncode == (0 if retries else 1), err
     rows = results(out)
     assert len(rows) == 16 and len({(r["hash"], r["controller"]) for r in rows}) == 16
     recs = records(out)

@@ -18,6 +18,7 @@ from testbed.argtypes import (
     limited,
     non_negative_float,
     non_negative_int,
+    positive_float,
     positive_int,
 )
 from testbed.controllers import UnknownControllerError
@@ -28,6 +29,7 @@ from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS, plant_help
 from testbed.references.options import add_reference_options, check_scenario_options, load
 from testbed.references.scenarios import SCENARIOS, UnknownScenarioError, scenario
 from testbed.signals import handling
+from testbed.sweep.watchdog import CELL_S, IDLE_S
 
 # Only what the parser needs is imported here: `testbed --help` must answer at once. Each
 # command imports its own numerics (mpc, mujoco, matplotlib, the solvers).
@@ -244,6 +246,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--retries", type=bounded(non_negative_int, 0, 100, "retries"),
                    default=2, metavar="N",
                    help="times a run is retried when its worker dies (default 2)")
+    p.add_argument("--idle-s", type=bounded(positive_float, 1.0, 86400.0, "idle-s"),
+                   default=IDLE_S, metavar="S",
+                   help=f"stop when no worker is alive for S seconds (default {IDLE_S:g})")
+    p.add_argument("--cell-timeout-s", type=bounded(positive_float, 1.0, 604800.0,
+                                                    "cell-timeout-s"),
+                   default=CELL_S, metavar="S",
+                   help="a cell running longer is recorded failed and its worker restarted "
+                        f"(default {CELL_S:g})")
+    p.add_argument("--rerun-stale", action="store_true",
+                   help="run again the cells whose records other code made (else refused)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run again the cells recorded failed (a lost worker, the time limit)")
     p.add_argument("--overwrite", action="store_true",
                    help="start the campaign again in a folder that holds it")
 
@@ -536,7 +550,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
         if args.dir is None:
             raise InputError("sweep report: give the campaign folder (testbed sweep report DIR)")
-        if args.out is not None or args.overwrite or args.keep_runs:
+        if (args.out is not None or args.overwrite or args.keep_runs or args.rerun_stale
+                or args.retry_failed):
             raise InputError("sweep report: takes the folder only")
         return rebuild_command(args.dir)
     if args.dir is not None:
@@ -553,11 +568,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     certify_cells(campaign, note=lambda m: print(f"testbed sweep: {m}", flush=True))
     with claim_sweep(args.out, args.overwrite):
         prepare_folder(args.out, campaign, args.overwrite)
-        ran, failed, interrupted, loaded = run_sweep(
+        outcome = run_sweep(
             campaign, args.out, workers=args.workers, scheduler=args.scheduler,
-            keep_runs=args.keep_runs, retries=args.retries)
-    print_outcome(args.out, ran, failed, interrupted, loaded)
-    return EXIT_LOST if interrupted else EXIT_OK
+            keep_runs=args.keep_runs, retries=args.retries, idle_s=args.idle_s,
+            cell_timeout_s=args.cell_timeout_s, rerun_stale=args.rerun_stale,
+            retry_failed=args.retry_failed)
+    print_outcome(args.out, outcome)
+    # As `testbed run`: 1 when a run failed or was lost (in any session), or the sweep stopped.
+    bad = outcome.interrupted or outcome.stopped or outcome.failed_in_folder
+    return EXIT_LOST if bad else EXIT_OK
 
 
 def _cmd_build_kernels(_: argparse.Namespace) -> int:

@@ -34,8 +34,11 @@ that cannot be read or a reference the car cannot drive) is an InputError of one
 the file, the line and the key, before any run starts.
 
 Each cell is an :class:`~testbed.experiment.Experiment` and its factors (the columns of
-``results.csv``); its hash covers the experiment, the reference file's content and the
-project's version, so that a resumed campaign recognises the runs it has.
+``results.csv``); its hash covers the experiment, the reference file's content and the Monte
+Carlo draw, so that a resumed campaign recognises the runs it has (the code that made a record
+is the record's own: testbed.sweep.identity). A reference file's ``reference`` factor is its
+path as the campaign gives it with its options, and a short label unique among them names it
+in the figures.
 """
 
 from __future__ import annotations
@@ -50,7 +53,6 @@ from typing import Any
 
 import numpy as np
 
-from testbed import version as project_version
 from testbed.limits import DURATION_S, SEED, latency_problem
 from testbed.output.csvio import MAX_FILE_BYTES, InputError, read_bounded
 from testbed.output.tomlio import KeyLines as _Where
@@ -59,6 +61,7 @@ from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS
 from testbed.references.options import FILE_OPTIONS, reference_option_problem
 
 MAX_CELLS = 100_000
+CELLS_JSON_BYTES = MAX_CELLS * 4096  # cells.json's reader bound: a cell is under 1 KB there
 MAX_SAMPLES = 10_000
 TOP_KEYS = {"name", "scenarios", "trajectories", "controllers", "plant", "params", "latency",
             "duration_s", "compensation", "seeds", "repeats", "perturb", "perturbations",
@@ -79,9 +82,12 @@ class Cell:
     reference_bytes: bytes | None = None
 
     def payload(self) -> dict:
-        """What a worker needs (plain data: it crosses process and machine boundaries)."""
+        """What a worker needs (plain data: it crosses process and machine boundaries). A
+        reference file is named by its SHA-256: its bytes reach each worker once
+        (testbed.sweep.cluster.ReferenceStore)."""
         return {"experiment": self.experiment.to_dict(), "hash": self.hash,
-                "reference_bytes": self.reference_bytes}
+                "reference_sha256": None if self.reference_bytes is None
+                else hashlib.sha256(self.reference_bytes).hexdigest()}
 
 
 @dataclass
@@ -92,6 +98,7 @@ class Campaign:
     controllers: tuple[str, ...]
     factors: list[str] = field(default_factory=list)  # the swept ones (more than one value)
     name: str = ""
+    labels: dict[str, dict[str, str]] = field(default_factory=dict)  # factor: value: short
 
 
 def _as_list(v: Any) -> list:
@@ -170,7 +177,7 @@ def load_campaign(path: Path) -> Campaign:
                                   f"{j + 1} (the same bytes and options): its cells would run "
                                   "twice", "trajectories", i)
         references.append(({"trajectory": str(f), "reference_options": opts}, content,
-                           {"reference": f.stem}, i))
+                           {"reference": reference_name(t["file"], opts)}, i))
     if not references:
         raise where.error("scenarios", "give scenarios = [...] and/or [[trajectories]]")
     # ---------------------------------------------------------------- other factors
@@ -258,7 +265,6 @@ def load_campaign(path: Path) -> Campaign:
             raise where.error("file", str(exc), "trajectories", idx) from None
     rng = np.random.default_rng(draw_seed)
     sampled = [{k: _draw(rng, d, LIMITS[k]) for k, d in draws.items()} for _ in range(n_draws)]
-    version = project_version()
     swept = [k for k, n in zip(["reference", "plant", "params", "latency", "duration_s",
                                 "compensation", "seed", "sample", "perturbation"], sizes[:9],
                                strict=True)
@@ -285,8 +291,8 @@ def load_campaign(path: Path) -> Campaign:
                    **({"perturbation": label} if len(sets) > 1 or sets[0][1] else {}),
                    **{k: faults.get(k, "") for k in [*set_keys, *grid, *sorted(draws)]}}
         # The draw's index is part of the cell: two draws clipped to one value are two runs.
-        cells.append(Cell(exp, factors, cell_hash(exp, content, version,
-                                                  j if draws else None), content))
+        cells.append(Cell(exp, factors, cell_hash(exp, content, j if draws else None),
+                          content))
     # One run per hash: a factor that lists a value twice would make two cells of one run.
     seen: dict[str, Cell] = {}
     for c in cells:
@@ -295,7 +301,56 @@ def load_campaign(path: Path) -> Campaign:
             raise InputError(f"{path}: two cells are the same run ({what}): a list gives a "
                              "value twice")
         seen[c.hash] = c
-    return Campaign(path, text, cells, controllers, swept, name)
+    labels = short_labels([fac["reference"] for _, _, fac, _ in references])
+    return Campaign(path, text, cells, controllers, swept, name,
+                    {"reference": labels} if any(k != v for k, v in labels.items()) else {})
+
+
+def reference_name(file: str, options: dict) -> str:
+    """A reference file's ``reference`` factor: its path as the campaign gives it (relative to
+    the campaign file) and its options, so that two files of one name, or one file with other
+    options, are two values (``tracks/chicane.csv speed=1.2 speed_profile=true``)."""
+    opts = " ".join(f"{k}={_option_text(v)}" for k, v in sorted(options.items()))
+    return f"{Path(file).as_posix()}{' ' + opts if opts else ''}"
+
+
+def _option_text(v: Any) -> str:
+    return str(v).lower() if isinstance(v, bool) else str(number_text(v))
+
+
+def number_text(v: Any) -> Any:
+    """A float as the campaign's tables write it: 9 significant digits, and its point kept
+    (``1.0``, not ``%g``'s ``1``), so that a column of floats reads as floats; anything else
+    as it is."""
+    if isinstance(v, float) and math.isfinite(v):
+        t = f"{v:.9g}"
+        return t if any(ch in t for ch in ".e") else t + ".0"
+    return v
+
+
+def short_labels(names: list[str]) -> dict[str, str]:
+    """A short label per ``reference`` value for the figures, unique among them: a file's stem
+    and, where stems repeat, its options, then its folder."""
+    def stem(n: str) -> tuple[str, str, str]:
+        path, _, opts = n.partition(" ")
+        p = Path(path)
+        return (p.stem if p.suffix else path), opts, p.parent.as_posix()
+
+    out = {}
+    parts = {n: stem(n) for n in names}
+    for n, (st, opts, folder) in parts.items():
+        same = [m for m, q in parts.items() if q[0] == st]
+        if len(same) == 1:
+            out[n] = st
+            continue
+        with_opts = f"{st} {opts}".strip()
+        if sum(f"{q[0]} {q[1]}".strip() == with_opts for q in parts.values()) == 1:
+            out[n] = with_opts
+        else:
+            out[n] = f"{folder}/{with_opts}" if folder not in ("", ".") else n
+    if len(set(out.values())) < len(out):  # still not unique: the full names
+        out = {n: n for n in names}
+    return out
 
 
 def _parameter_sets(where: _Where, path: Path, doc: dict, presets: dict) -> list:
@@ -426,13 +481,14 @@ def certify_cells(campaign: Campaign, note=None) -> None:
                              f"run them: {exc}") from None
 
 
-def cell_hash(exp, content: bytes | None, version: str, draw: int | None = None) -> str:
-    """A content hash of a cell's full description (the reference file by its bytes, not its
-    path, and the Monte Carlo draw's index) and the project's version."""
+def cell_hash(exp, content: bytes | None, draw: int | None = None) -> str:
+    """A content hash of a cell's full description: the experiment, the reference file by its
+    bytes (not its path) and the Monte Carlo draw's index. The code that ran it is its
+    record's (testbed.sweep.identity): a stale record keeps its cell's hash."""
     d = exp.to_dict()
     if content is not None:
         d["trajectory"] = hashlib.sha256(content).hexdigest()
-    blob = json.dumps({"experiment": d, "version": version, "draw": draw}, sort_keys=True)
+    blob = json.dumps({"experiment": d, "draw": draw}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -461,4 +517,5 @@ def _draw(rng: np.random.Generator, d: tuple[str, float, float], limits: tuple) 
     return float(min(max(x, limits[0]), limits[1]))
 
 
-__all__ = ["Campaign", "Cell", "cell_hash", "load_campaign"]
+__all__ = ["Campaign", "Cell", "cell_hash", "load_campaign", "number_text", "reference_name",
+           "short_labels"]

@@ -1,38 +1,45 @@
 """`testbed sweep`: a campaign's cells run on Dask, recorded one by one, resumable.
 
-Dask's ``distributed`` does the scheduling: by default a ``LocalCluster`` on 127.0.0.1 with one
-single-threaded worker process per core (``--workers N`` for another count), or a running
-cluster (``--scheduler ADDRESS`` or a scheduler file: one started with ``dask scheduler`` and
-``dask worker``, or by dask-jobqueue on SLURM or PBS).
+Dask's ``distributed`` does the scheduling, on a private local cluster or a running one
+(testbed.sweep.cluster). Each cell is one task, :func:`run_cell`, given plain data (the
+Experiment, and a reference file by its SHA-256: its bytes reach each worker once) and
+returning plain data (the summary figures of every controller, the code that ran it, and with
+``--keep-runs`` the logs).
 
-Each cell is one task, :func:`run_cell`, given plain data (the Experiment and, for a reference
-file, its bytes: a worker needs no shared file system) and returning plain data (the summary
-figures of every controller, and with ``--keep-runs`` the logs). As each task ends, its record
-is written to ``DIR/runs/<hash>.json`` atomically: that file is the campaign's memory.
-
-- **Resume**: the same command on the same folder skips every cell whose record exists and
-  proves itself (it parses, is named by its hash and repeats its cell's experiment:
-  testbed.sweep.report.read_records); any other record is named on stderr and its cell run
-  again.
-- **Stop**: the first SIGINT, SIGTERM or SIGHUP cancels what is queued; every finished record
-  stays, the tables are rebuilt from them, and rerunning the command completes the campaign.
-- **Lost workers**: the scheduler reschedules the task of a worker that died (SIGKILL, out of
+- **Bounded and streamed.** One cell per worker thread is submitted at a time; as each ends
+  its record is written to ``DIR/runs/<hash>.json`` atomically, its rows appended to
+  ``results.csv``, and its future released, so a worker that dies loses only the cell it was
+  running (never a finished one), and the client holds a window of cells, not the campaign.
+- **Resume**: the same command on the same folder skips every cell whose record proves itself
+  (testbed.sweep.records) and was made by this code; any other record is named on stderr and
+  its cell run again. Records of other code (stale) stop the command unless
+  ``--rerun-stale``; failed cells are kept unless ``--retry-failed``. With nothing to run no
+  cluster starts.
+- **Stop**: the first SIGINT, SIGTERM or SIGHUP cancels what is queued (one call); every
+  finished record stays, the tables are rebuilt from them, and rerunning the command
+  completes the campaign.
+- **The watchdog** (testbed.sweep.watchdog): no worker alive for ``--idle-s``, or nothing
+  started or finished for long, stops the sweep with one line; a cell past
+  ``--cell-timeout-s`` is recorded failed and its worker restarted.
+- **Lost workers**: the scheduler reschedules the cell of a worker that died (SIGKILL, out of
   memory) on another one, up to ``--retries`` times (Dask's ``allowed-failures``); after that
   the cell is recorded ``failed`` with the reason.
 - **A run that fails** (a controller raises, the plant diverges) is recorded with its status
   and error, as `testbed run` reports it.
 
-``results.csv`` and ``report.md`` are rebuilt from the records (testbed.sweep.report), so no
-row is ever duplicated or half-written.
+At the end of a session ``results.csv`` is rewritten in the campaign's order and ``report.md``
+(with its figures) rebuilt from the records (testbed.sweep.report).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,10 +47,12 @@ from testbed.output.atomic import write_json, write_text
 from testbed.output.csvio import InputError
 from testbed.output.outdir import SWEEP_RECORDS as RUNS
 from testbed.output.provenance import load_note
+from testbed.sweep.records import RECORD_VERSION, failed, inventory
+from testbed.sweep.watchdog import CELL_S, IDLE_S, Watchdog
 
-RECORD_VERSION = 1
 DEFAULT_RETRIES = 2
-REBUILD_EVERY_S = 10.0  # results.csv is rebuilt this often while the campaign runs
+POLL_S = 0.5          # the loop's wait for a finished cell (and its reaction to a signal)
+CHECK_S = 1.0         # the watchdog asks the scheduler this often
 SUMMARY_FIGURES = ("lateral_error_m", "heading_error_rad", "speed_error_mps")
 
 
@@ -54,18 +63,22 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
     import tempfile
 
     from testbed.experiment import Experiment, prepare
+    from testbed.sweep.identity import code_identity
 
     t0 = time.perf_counter()
     record = _record(payload["hash"], payload["experiment"],
                      f"{socket.gethostname()}:{os.getpid()}")
+    record["code"] = code_identity()
     exp = Experiment.from_dict(payload["experiment"])
     with tempfile.TemporaryDirectory(prefix="testbed-cell-") as tmp:
-        if payload.get("reference_bytes") is not None:
-            # The reference file travels with the task: write it where this worker can read it.
-            local = Path(tmp) / Path(exp.trajectory or "reference.csv").name
-            local.write_bytes(payload["reference_bytes"])
-            exp = exp.with_(trajectory=str(local))
         try:
+            if payload.get("reference_sha256"):
+                from testbed.sweep.cluster import reference_file
+
+                # Written where this worker can read it: no shared file system needed.
+                local = Path(tmp) / Path(exp.trajectory or "reference.csv").name
+                local.write_bytes(reference_file(payload["reference_sha256"], exp.trajectory))
+                exp = exp.with_(trajectory=str(local))
             setup = prepare(exp)
             runs = setup.runner().run()
             summary = setup.summary(runs, time.perf_counter() - t0)
@@ -85,41 +98,17 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
 
 
 def _warm_up() -> None:
-    """Import what every run needs, once per worker process."""
+    """Import what every run needs, once per worker process, and the code's identity."""
     import mpc.lpv.controller
     import mpc.nmpc.ipopt  # noqa: F401
     import testbed.experiment
     import testbed.plant  # noqa: F401
+    from testbed.sweep.identity import code_identity
+
+    code_identity()
 
 
-# ---------------------------------------------------------------------- the campaign
-def _client(workers: int | None, scheduler: str | None, retries: int):
-    """A Dask client: of a running cluster (``scheduler``: an address or a scheduler file), or
-    of a LocalCluster on loopback with ``workers`` single-threaded worker processes."""
-    import logging
-
-    import dask
-    from distributed import Client, LocalCluster
-
-    dask.config.set({"distributed.scheduler.allowed-failures": int(retries),
-                     # The workers' statistical profiler samples every thread's stack every
-                     # 10 ms (measured: the runs' median wall time 0.51 s with it, 0.48 s
-                     # without, against 0.43 s in a plain loop).
-                     "distributed.worker.profile.enabled": False})
-    if scheduler is not None:
-        try:
-            if Path(scheduler).is_file():
-                return Client(scheduler_file=scheduler, timeout="20s"), None
-            return Client(scheduler, timeout="20s"), None
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise InputError(f"--scheduler {scheduler}: cannot reach it ({exc})") from None
-    n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None,
-                           silence_logs=logging.CRITICAL)
-    return Client(cluster), cluster
-
-
+# ---------------------------------------------------------------------- the folder
 def prepare_folder(out: Path, campaign, overwrite: bool) -> None:
     """Write the campaign's copy and its cells into ``out`` (claimed by
     testbed.output.outdir.claim_sweep). A folder of another campaign is refused unless
@@ -132,7 +121,7 @@ def prepare_folder(out: Path, campaign, overwrite: bool) -> None:
     if not copy.exists() or copy.read_text(encoding="utf-8") != campaign.text:
         write_text(copy, campaign.text)
     cells = {"name": campaign.name, "controllers": list(campaign.controllers),
-             "factors": campaign.factors,
+             "factors": campaign.factors, "labels": campaign.labels,
              "cells": [{"hash": c.hash, "factors": c.factors,
                         "experiment": c.experiment.to_dict()} for c in campaign.cells]}
     # Rewritten only when it changes: its time says whether the tables are current (run_sweep).
@@ -143,7 +132,7 @@ def prepare_folder(out: Path, campaign, overwrite: bool) -> None:
 
 def _json_or_none(path: Path):
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_bytes())
     except (OSError, ValueError):
         return None
 
@@ -160,14 +149,6 @@ def outputs_current(out: Path) -> bool:
         return False
 
 
-def recorded(out: Path) -> set[str]:
-    """The hashes of the cells with a record that proves itself (a run that ended, either
-    way: testbed.sweep.report.read_records)."""
-    from testbed.sweep.report import read_cells, read_records
-
-    return {r["hash"] for r in read_records(out, read_cells(out))[0]}
-
-
 def _record(cell_hash: str, experiment: dict, worker: str) -> dict[str, Any]:
     """A cell's record, as it stands before its run ends: failed, with no controller."""
     return {"hash": cell_hash, "version": RECORD_VERSION, "worker": worker,
@@ -175,8 +156,8 @@ def _record(cell_hash: str, experiment: dict, worker: str) -> dict[str, Any]:
             "wall_s": 0.0}
 
 
-def _failed_record(cell, reason: str) -> dict:
-    return {**_record(cell.hash, cell.experiment.to_dict(), ""), "error": reason}
+def _failed_record(cell, reason: str, code: dict) -> dict:
+    return {**_record(cell.hash, cell.experiment.to_dict(), ""), "error": reason, "code": code}
 
 
 def _store(out: Path, cell, record: dict, keep_runs: bool) -> None:
@@ -197,98 +178,281 @@ def _store(out: Path, cell, record: dict, keep_runs: bool) -> None:
     write_json(out / RUNS / f"{cell.hash}.json", record, allow_nan=True)
 
 
-def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str | None = None,
-              keep_runs: bool = False, retries: int = DEFAULT_RETRIES,
-              progress: bool = True) -> tuple[int, int, bool, int]:
-    """Run every cell of ``campaign`` that ``out`` has no record of; (ran, failed,
-    interrupted, loaded: the cells run with the load average above the CPUs). The folder must
-    be prepared (:func:`prepare_folder`)."""
-    from distributed import as_completed
+# ---------------------------------------------------------------------- the plan
+@dataclass
+class Outcome:
+    """What a session did: cells run and failed this time, whether it was interrupted, why the
+    watchdog stopped it ("" if it did not), cells left unfinished, the cells run with the load
+    above the CPUs, and the folder's cells that failed or lost a controller (all sessions)."""
 
-    from testbed.output.console import sweep_progress
-    from testbed.signals import STOP
-    from testbed.sweep.report import read_cells, read_records, rebuild
+    ran: int = 0
+    failed: int = 0
+    interrupted: bool = False
+    stopped: str = ""
+    unfinished: int = 0
+    loaded: int = 0
+    failed_in_folder: int = 0
 
-    good, bad = read_records(out, read_cells(out))
-    for p, why in bad:  # not a result: its cell is run again, and its record replaced
+
+def plan(campaign, out: Path, *, rerun_stale: bool = False, retry_failed: bool = False):
+    """(cells to run, cells kept, the kept records): every cell without a current record that
+    proves itself, with the stale (``rerun_stale``) and failed (``retry_failed``) ones; an
+    InputError when records of other code are found and not to be rerun."""
+    from testbed.sweep.identity import code_identity
+    from testbed.sweep.report import read_cells
+
+    inv = inventory(out, read_cells(out), code_identity()["source"])
+    for p, why in inv.bad:  # not a result: its cell is run again, and its record replaced
         print(f"testbed sweep: {p}: {why}; its cell is run again", file=sys.stderr)
-    done = {r["hash"] for r in good}
-    todo = [c for c in campaign.cells if c.hash not in done]
+    if inv.stale and not rerun_stale:
+        raise InputError(
+            f"--out {out}: {len(inv.stale)} of the records were made by other code than this "
+            f"(the project's sources changed since); --rerun-stale runs their cells again, or "
+            f"give another --out")
+    keep = [r for r in inv.current if not (retry_failed and r.get("status") == "failed")]
+    if inv.stale:
+        print(f"testbed sweep: {len(inv.stale)} stale records (other code): their cells are "
+              "run again (--rerun-stale)", flush=True)
+    kept = {r["hash"] for r in keep}
+    return [c for c in campaign.cells if c.hash not in kept], keep
+
+
+# ---------------------------------------------------------------------- the session
+def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str | None = None,
+              keep_runs: bool = False, retries: int = DEFAULT_RETRIES, progress: bool = True,
+              idle_s: float = IDLE_S, cell_timeout_s: float = CELL_S,
+              rerun_stale: bool = False, retry_failed: bool = False) -> Outcome:
+    """Run every cell of ``campaign`` that ``out`` has no current record of (:func:`plan`).
+    The folder must be prepared (:func:`prepare_folder`)."""
+    from testbed.sweep.report import ResultsLog, read_cells, rebuild
+
+    todo, keep = plan(campaign, out, rerun_stale=rerun_stale, retry_failed=retry_failed)
+    n_failed_kept = sum(failed(r) for r in keep)
     skipped = len(campaign.cells) - len(todo)
+    outcome = Outcome(failed_in_folder=n_failed_kept)
     session = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                "cells": len(campaign.cells), "skipped": skipped, "ran": 0, "failed": 0}
     print(f"testbed sweep: {len(campaign.cells)} cells x {len(campaign.controllers)} "
           f"controllers; {skipped} already recorded, {len(todo)} to run; results in {out}",
           flush=True)
+    failed_kept = sum(r.get("status") == "failed" for r in keep)
+    if failed_kept and not retry_failed:
+        print(f"testbed sweep: {failed_kept} cells are recorded failed (their task did not "
+              "end); --retry-failed runs them again", flush=True)
     if not todo:
         if outputs_current(out):
             print("testbed sweep: results.csv and report.md are current (no record is newer)",
                   flush=True)
         else:
             rebuild(out)
-        return 0, 0, False, 0
+        return outcome
+    log = ResultsLog(out, read_cells(out), keep)
     t0 = time.perf_counter()
-    client, cluster = _client(workers, scheduler, retries)
-    client.run(_warm_up)  # each worker's imports once, before the runs (in the start-up)
-    session["startup_s"] = time.perf_counter() - t0
-    n_workers = len(client.scheduler_info().get("workers", {})) or (workers or 0)
-    session["workers"] = n_workers
-    print(f"testbed sweep: {n_workers} workers "
-          f"({'scheduler ' + scheduler if scheduler else 'local cluster on 127.0.0.1'})",
-          flush=True)
-    by_key = {}
-    futures = []
-    interrupted = False
-    bar = sweep_progress(len(todo), max(n_workers, 1)) if progress else None
-    last_rebuild = time.perf_counter()
     try:
-        for c in todo:
-            f = client.submit(run_cell, c.payload(), keep_runs, key=f"cell-{c.hash}",
-                              pure=False)
-            by_key[f.key] = c
-            futures.append(f)
-        for f in as_completed(futures):
+        _Session(out, todo, log, outcome, session, keep_runs=keep_runs, retries=retries,
+                 idle_s=idle_s, cell_timeout_s=cell_timeout_s).run(workers, scheduler, progress)
+    finally:
+        session["wall_s"] = time.perf_counter() - t0
+        session["interrupted"] = outcome.interrupted
+        if outcome.stopped:
+            session["stopped"] = outcome.stopped
+        # Each step on its own: a failure here must not replace the one that ended the loop.
+        with _said("the session's log"):
+            _log_session(out, session)
+        with _said("the tables"):
+            rebuild(out)
+    return outcome
+
+
+@contextlib.contextmanager
+def _said(what: str):
+    """Run a clean-up step; if it fails, say so on stderr in one line and go on."""
+    try:
+        yield
+    except Exception as exc:  # reported, not raised: the first error is the one that counts
+        print(f"testbed sweep: could not write {what} ({type(exc).__name__}: {exc})",
+              file=sys.stderr)
+
+
+class _Session:
+    """One invocation's run of the cells to do: the client, the window of cells in flight,
+    the watchdog and the counts (:func:`run_sweep`)."""
+
+    def __init__(self, out: Path, todo: list, log, outcome: Outcome, session: dict, *,
+                 keep_runs: bool, retries: int, idle_s: float, cell_timeout_s: float) -> None:
+        from testbed.sweep.identity import code_identity
+
+        self.out, self.todo, self.log = out, todo, log
+        self.outcome, self.session = outcome, session
+        self.keep_runs, self.retries = keep_runs, retries
+        self.idle_s, self.cell_timeout_s = idle_s, cell_timeout_s
+        self.code = code_identity()
+        self.dog = Watchdog(idle_s=idle_s, cell_s=cell_timeout_s)
+        self.in_flight: dict[str, tuple[Any, Any]] = {}  # task key: (future, cell)
+        self.queue = iter(todo)
+        self.bar = None
+        self.others: set[str] = set()  # workers seen running other code
+        self.window = 1  # cells in flight: one per worker thread (_loop)
+
+    def run(self, workers: int | None, scheduler: str | None, progress: bool) -> None:
+        from testbed.signals import STOP
+        from testbed.sweep import cluster as cl
+
+        cl.configure(self.retries)
+        t0 = time.perf_counter()
+        if scheduler is None:
+            n, note = cl.local_workers(workers)
+            if note:
+                print(f"testbed sweep: {note}", file=sys.stderr)
+            client, cluster = cl.local_client(n)
+        else:
+            client, cluster = cl.remote_client(scheduler), None
+        self.client = client
+        try:
+            files = {c.payload()["reference_sha256"]: c.reference_bytes for c in self.todo
+                     if c.reference_bytes is not None}
+            client.register_plugin(cl.ReferenceStore(files))
+            try:
+                client.wait_for_workers(1, timeout=self.idle_s)
+            except TimeoutError:
+                self.outcome.stopped = f"no worker joined in {self.idle_s:.0f} s (--idle-s)"
+            else:
+                client.run(_warm_up)  # each worker's imports once, before the runs
+                self.session["startup_s"] = time.perf_counter() - t0
+                n_workers = len(client.nthreads())
+                self.session["workers"] = n_workers
+                where = (f"scheduler {scheduler}" if scheduler
+                         else "local cluster on 127.0.0.1, TLS")
+                print(f"testbed sweep: {n_workers} worker{'s' if n_workers != 1 else ''} "
+                      f"({where})", flush=True)
+                if progress:
+                    from testbed.output.console import sweep_progress
+
+                    self.bar = sweep_progress(len(self.todo), max(n_workers, 1))
+                self.window = max(sum(client.nthreads().values()), 1)
+                self._loop()
+        except KeyboardInterrupt:
+            self.outcome.interrupted = True
+        finally:
+            STOP.hold()
+            self.outcome.unfinished = len(self.in_flight) + sum(1 for _ in self.queue)
+            if self.bar is not None:
+                self.bar.close()
+            with _said("the cancellation of the queued cells"):
+                if self.in_flight:  # one call for them all
+                    client.cancel([f for f, _ in self.in_flight.values()])
+            if cluster is not None:
+                with _said("the workers' memory"):
+                    self.session["worker_rss_mb"] = _worker_memory(client)
+            with _said("the cluster's shutdown"):
+                client.close(timeout=10)
+                if cluster is not None:
+                    cluster.close(timeout=10)
+        if self.outcome.stopped:
+            print(f"testbed sweep: stopped: {self.outcome.stopped}; {self.outcome.unfinished} "
+                  "cells unfinished, not recorded (the same command runs them)",
+                  file=sys.stderr)
+
+    def _loop(self) -> None:
+        """Keep one cell submitted per worker thread, store each as it ends, and let the
+        watchdog look once a second (module docstring). One per thread, not more: a worker
+        starts its next cell only after this client has taken the last one's result, so a
+        worker that dies loses only the cell it was running, never a finished one."""
+        from distributed import wait
+
+        from testbed.signals import STOP
+
+        exhausted, last_check = False, 0.0
+        while True:
+            while not exhausted and len(self.in_flight) < self.window:
+                c = next(self.queue, None)
+                if c is None:
+                    exhausted = True
+                    break
+                f = self.client.submit(run_cell, c.payload(), self.keep_runs,
+                                       key=f"cell-{c.hash}", pure=False)
+                self.in_flight[f.key] = (f, c)
+            if not self.in_flight:
+                return
             if STOP.requested:
                 raise KeyboardInterrupt
-            cell = by_key[f.key]
-            if f.status == "finished":
-                record = f.result()
-            else:
-                exc = f.exception()
-                reason = (f"the workers running it died {retries + 1} times "
-                          f"({type(exc).__name__})" if type(exc).__name__ == "KilledWorker"
-                          else f"{type(exc).__name__}: {exc}")
-                record = _failed_record(cell, reason)
-            _store(out, cell, record, keep_runs)
-            bad = record["status"] != "done" or any(
-                c.get("status") != "completed" for c in record["controllers"].values())
-            session["ran"] += 1
-            session["failed"] += bool(bad)
-            busy = record.get("load") and load_note(record["load"])
-            session["loaded"] = session.get("loaded", 0) + bool(busy)
-            if bar is not None:
-                bar.update(1, failed=session["failed"])
-            if time.perf_counter() - last_rebuild > REBUILD_EVERY_S:
-                rebuild(out, figures=False)  # the figures once, at the end
-                last_rebuild = time.perf_counter()
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        STOP.hold()
-        if bar is not None:
-            bar.close()
-        for f in futures:
-            f.cancel()
-        if cluster is not None:
-            session["worker_rss_mb"] = _worker_memory(client)
-        client.close()
-        if cluster is not None:
-            cluster.close()
-        session["wall_s"] = time.perf_counter() - t0
-        session["interrupted"] = interrupted
-        _log_session(out, session)
-        rebuild(out)
-    return session["ran"], session["failed"], interrupted, session.get("loaded", 0)
+            try:
+                done, _ = wait([f for f, _ in self.in_flight.values()], timeout=POLL_S,
+                               return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            for f in done:
+                _, cell = self.in_flight.pop(f.key)
+                self._finish(cell, self._result(f, cell))
+                f.release()  # the result leaves the worker's memory now
+                self.dog.finished(f.key)
+            now = time.perf_counter()
+            if now - last_check >= CHECK_S:
+                last_check = now
+                why = self._check()
+                if why:
+                    self.outcome.stopped = why
+                    return
+
+    def _result(self, f, cell) -> dict:
+        """A finished task's record: its result, or a failed record with why."""
+        if f.status == "finished":
+            record = f.result()
+            source = record.get("code", {}).get("source")
+            worker = record.get("worker")
+            if source != self.code["source"] and worker not in self.others:
+                self.others.add(worker)
+                print(f"testbed sweep: worker {worker} runs other code than this command "
+                      f"(source {str(source)[:12]}, here {self.code['source'][:12]}): its "
+                      "records will be stale", file=sys.stderr)
+            return record
+        exc = f.exception()
+        name = type(exc).__name__
+        reason = (f"the workers running it died {self.retries + 1} times ({name})"
+                  if name == "KilledWorker" else f"{name}: {exc}")
+        return _failed_record(cell, reason, self.code)
+
+    def _finish(self, cell, record: dict) -> None:
+        """Store a finished cell: its record, then its rows; count it."""
+        _store(self.out, cell, record, self.keep_runs)
+        self.log.add(record)
+        o = self.outcome
+        bad = failed(record)
+        o.ran += 1
+        o.failed += bad
+        o.failed_in_folder += bad
+        o.loaded += bool(record.get("load") and load_note(record["load"]))
+        self.session.update(ran=o.ran, failed=o.failed, loaded=o.loaded)
+        if self.bar is not None:
+            self.bar.update(1, failed=o.failed)
+
+    def _check(self) -> str:
+        """The watchdog's round: why to stop (or ""); a cell past its limit is recorded
+        failed and its worker restarted."""
+        try:
+            threads = self.client.nthreads()
+            why = self.dog.workers(len(threads))
+            if why:
+                return why
+            self.window = max(sum(threads.values()), 1)  # a cluster may grow or shrink
+            late = self.dog.processing(self.client.processing())
+        except OSError as exc:  # the scheduler itself is gone
+            return f"the scheduler does not answer ({type(exc).__name__})"
+        for key, worker in late:
+            if key not in self.in_flight:
+                continue
+            f, cell = self.in_flight.pop(key)
+            self.client.cancel([f])
+            self._finish(cell, _failed_record(
+                cell, f"ran past the per-cell time limit of {self.cell_timeout_s:g} s "
+                "(--cell-timeout-s); its worker was restarted", self.code))
+            self.dog.finished(key)
+            try:  # the stuck run holds the worker's only thread: only a restart frees it
+                self.client.restart_workers([worker], timeout=60, raise_for_error=False)
+            except Exception as exc:  # a worker without a nanny cannot be restarted
+                print(f"testbed sweep: worker {worker} could not be restarted "
+                      f"({type(exc).__name__}); it stays busy", file=sys.stderr)
+        return self.dog.stalled() or ""
 
 
 def _worker_memory(client) -> list[float]:
@@ -298,10 +462,8 @@ def _worker_memory(client) -> list[float]:
 
         return psutil.Process().memory_info().rss / 2**20
 
-    try:
-        return sorted(round(v, 1) for v in client.run(rss).values())
-    except Exception:  # reporting must not cost the campaign
-        return []
+    return sorted(round(v, 1) for v in client.run(rss, on_error="return").values()
+                  if isinstance(v, int | float))
 
 
 def _log_session(out: Path, session: dict) -> None:
@@ -313,17 +475,17 @@ def _log_session(out: Path, session: dict) -> None:
     write_json(path, [*sessions, session])
 
 
-def print_outcome(out: Path, ran: int, failed: int, interrupted: bool, loaded: int = 0) -> None:
-    print(f"testbed sweep: {ran} cells run this time, {failed} with a failed or lost "
-          f"controller; results.csv and report.md in {out}")
-    if interrupted:
+def print_outcome(out: Path, o: Outcome) -> None:
+    print(f"testbed sweep: {o.ran} cells run this time, {o.failed} with a failed or lost "
+          f"controller ({o.failed_in_folder} in the folder); results.csv and report.md in {out}")
+    if o.interrupted:
         print("testbed sweep: interrupted; the finished runs are kept, and the same command "
               "completes the campaign", file=sys.stderr)
-    if loaded:
-        print(f"testbed: note: {loaded} of the {ran} cells run this time ran with the machine's "
-              f"load average above its CPUs (results.csv: load_start, load_end, cpus): their "
-              f"wall times (solve, step, deadline misses) depend on it; step_cpu_* hardly",
-              file=sys.stderr)
+    if o.loaded:
+        print(f"testbed: note: {o.loaded} of the {o.ran} cells run this time ran with the "
+              f"machine's load average above its CPUs (results.csv: load_start, load_end, "
+              f"cpus): their wall times (solve, step, deadline misses) depend on it; "
+              f"step_cpu_* hardly", file=sys.stderr)
 
 
-__all__ = ["prepare_folder", "print_outcome", "recorded", "run_cell", "run_sweep"]
+__all__ = ["Outcome", "plan", "prepare_folder", "print_outcome", "run_cell", "run_sweep"]

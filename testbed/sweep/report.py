@@ -21,6 +21,7 @@ from pathlib import Path
 from testbed.output.atomic import write_csv, write_text
 from testbed.output.csvio import InputError, read_json
 from testbed.output.outdir import SWEEP_RECORDS as RUNS
+from testbed.sweep.records import read_records
 
 METRICS = (  # results.csv column (its unit in its name), the path in a run's summary
     ("e_y_rms_m", ("lateral_error_m", "rms")), ("e_y_max_m", ("lateral_error_m", "max")),
@@ -80,7 +81,9 @@ def read_cells(out: Path) -> dict:
     cells_path = out / "cells.json"
     if not cells_path.is_file():
         raise InputError(f"{out}: not a campaign folder (no cells.json)")
-    cells = read_json(cells_path)
+    from testbed.sweep.campaign import CELLS_JSON_BYTES
+
+    cells = read_json(cells_path, CELLS_JSON_BYTES)
     ok = (isinstance(cells, dict) and isinstance(cells.get("cells"), list)
           and isinstance(cells.get("controllers"), list)
           and all(isinstance(c, dict) and isinstance(c.get("hash"), str)
@@ -92,83 +95,127 @@ def read_cells(out: Path) -> dict:
     return cells
 
 
-def record_problem(rec: object, stem: str, cell: dict | None) -> str | None:
-    """Why a record cannot be trusted, or None: it must be a JSON object named by its own
-    hash, of a cell of this campaign whose experiment it repeats exactly, with a known status,
-    each controller's entry an object with its status, and a finite wall time."""
-    if not isinstance(rec, dict):
-        return "not a JSON object"
-    if rec.get("hash") != stem:
-        return f"its hash {str(rec.get('hash'))[:20]!r} is not its name"
-    if cell is None:
-        return None  # a cell the campaign no longer has: not counted, not corrupt
-    if rec.get("experiment") != cell["experiment"]:
-        return "its experiment is not its cell's"
-    if rec.get("status") not in ("done", "failed"):
-        return f"status {str(rec.get('status'))[:20]!r}"
-    ctrls = rec.get("controllers")
-    if not isinstance(ctrls, dict) or not all(
-            isinstance(c, dict) and isinstance(c.get("status"), str) for c in ctrls.values()):
-        return "its controllers are not entries with a status"
-    wall = rec.get("wall_s", 0.0)
-    if isinstance(wall, bool) or not isinstance(wall, int | float) or not math.isfinite(wall):
-        return f"wall_s {str(wall)[:20]!r} is not a number of seconds"
-    return None
+def header(cells: dict) -> list[str]:
+    """results.csv's header (module docstring)."""
+    factor_cols = list(cells["cells"][0]["factors"]) if cells["cells"] else []
+    return ["hash", *factor_cols, "controller", "status", *(m for m, _ in METRICS), "wall_s",
+            "cpus", "load_start", "load_end", "worker", "code", "error", "command"]
 
 
-def read_records(out: Path, cells: dict) -> tuple[list[dict], list[tuple[Path, str]]]:
-    """The records of ``out`` that prove themselves (:func:`record_problem`), and the others
-    with why: a record that does not parse or does not match its cell is not a result (the
-    sweep reports it and runs its cell again). Records of cells the campaign no longer has are
-    in neither."""
-    by_hash = {c["hash"]: c for c in cells["cells"]}
-    good, bad = [], []
-    for p in sorted((out / RUNS).glob("*.json")):
-        try:
-            rec = json.loads(p.read_text())
-        except (OSError, ValueError) as exc:
-            bad.append((p, f"not JSON ({type(exc).__name__})"))
-            continue
-        why = record_problem(rec, p.stem, by_hash.get(p.stem))
-        if why is not None:
-            bad.append((p, why))
-        elif p.stem in by_hash:
-            good.append(rec)
-    return good, bad
+def cell_rows(cell: dict, rec: dict, names: list[str], command: str) -> list[list]:
+    """The rows of one cell's record: one per controller (module docstring)."""
+    from testbed.sweep.campaign import number_text
+    from testbed.sweep.records import record_source
+
+    factors = [number_text(v) for v in cell["factors"].values()]
+    out = []
+    for name in names:
+        c = rec.get("controllers", {}).get(name)
+        status = c["status"] if c else "failed"
+        error = (c.get("error", "") if c else rec.get("error", "")) or ""
+        metrics = [_get(c, path) if c else "" for _, path in METRICS]
+        out.append([rec["hash"], *factors, name, status, *metrics,
+                    round(float(rec.get("wall_s", 0.0)), 3), *_load_cells(rec.get("load")),
+                    rec.get("worker", ""), record_source(rec)[:12], error, command])
+    return out
+
+
+def command_of(cell: dict) -> str:
+    """The `testbed run` line that repeats a cell alone."""
+    from testbed.experiment import Experiment, command_line
+
+    return command_line(Experiment.from_dict(cell["experiment"]))
 
 
 def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
-    """results.csv's header and rows (module docstring)."""
-    from testbed.experiment import Experiment, command_line
-
+    """results.csv's header and rows, in the campaign's order of the cells."""
     by_hash = {c["hash"]: c for c in cells["cells"]}
-    order = {h: k for k, h in enumerate(by_hash)}  # the campaign's own order of the cells
-    factor_cols = list(cells["cells"][0]["factors"]) if cells["cells"] else []
-    header = ["hash", *factor_cols, "controller", "status", *(m for m, _ in METRICS), "wall_s",
-              "cpus", "load_start", "load_end", "worker", "error", "command"]
+    order = {h: k for k, h in enumerate(by_hash)}
     out = []
     for rec in sorted(records, key=lambda r: order.get(r["hash"], len(order))):
         cell = by_hash.get(rec["hash"])
-        if cell is None:
-            continue  # a record of a cell the campaign no longer has
-        cmd = command_line(Experiment.from_dict(cell["experiment"]))
-        for name in cells["controllers"]:
-            c = rec.get("controllers", {}).get(name)
-            status = c["status"] if c else "failed"
-            error = (c.get("error", "") if c else rec.get("error", "")) or ""
-            metrics = [_get(c, path) if c else "" for _, path in METRICS]
-            out.append([rec["hash"], *(cell["factors"].get(k, "") for k in factor_cols), name,
-                        status, *metrics, round(float(rec.get("wall_s", 0.0)), 3),
-                        *_load_cells(rec.get("load")), rec.get("worker", ""), error, cmd])
-    return header, out
+        if cell is not None:  # else a record of a cell the campaign no longer has
+            out += cell_rows(cell, rec, cells["controllers"], command_of(cell))
+    return header(cells), out
+
+
+def write_results(out: Path, cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
+    """results.csv (and results.parquet where pyarrow is installed) from ``records``."""
+    head, table = rows(cells, records)
+    write_csv(out / "results.csv", head, table)
+    _parquet(out / "results.parquet", head, table)
+    return head, table
+
+
+class ResultsLog:
+    """results.csv appended a record at a time while a campaign runs: each finished cell's
+    rows are on disk as it is stored (the end of the session rewrites the file in the
+    campaign's order, testbed.sweep.engine)."""
+
+    def __init__(self, out: Path, cells: dict, kept: list[dict]) -> None:
+        """Start from a results.csv that holds exactly ``kept`` (the records the session
+        keeps): the file is rewritten from them unless it already does."""
+        self.path = out / "results.csv"
+        self.cells = cells
+        self.by_hash = {c["hash"]: c for c in cells["cells"]}
+        if not self._holds(header(cells), {r["hash"] for r in kept}):
+            write_csv(self.path, *rows(cells, kept))
+
+    def _holds(self, head: list[str], hashes: set[str]) -> bool:
+        import csv
+
+        try:
+            raw = self.path.read_bytes()
+        except OSError:
+            return False
+        if not raw.endswith(b"\n"):
+            return False  # cut in the middle of a row (the last session was killed)
+        reader = csv.reader(raw.decode("utf-8", "replace").splitlines())
+        if next(reader, None) != head:
+            return False
+        seen = [r[0] for r in reader if r]
+        n = len(self.cells["controllers"])
+        return len(seen) == n * len(hashes) and set(seen) == hashes
+
+    def add(self, rec: dict) -> None:
+        import csv
+
+        cell = self.by_hash[rec["hash"]]
+        table = cell_rows(cell, rec, self.cells["controllers"], command_of(cell))
+        with open(self.path, "a", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            for r in table:
+                w.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in r])
+
+
+def _parquet(path: Path, head: list[str], table: list[list]) -> None:
+    """results.csv's table as Parquet, for pandas and polars (only with pyarrow, the
+    ``parquet`` extra; a column of numbers is float64 with nulls for the empty cells, any
+    other a string column)."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return
+    cols = {}
+    for j, name in enumerate(head):
+        vals = [r[j] for r in table]
+        nums = [v for v in vals if v != ""]
+        if nums and all(isinstance(v, int | float) and not isinstance(v, bool) for v in nums):
+            cols[name] = pa.array([None if v == "" else float(v) for v in vals], pa.float64())
+        else:
+            cols[name] = pa.array(["" if v is None else str(v) for v in vals], pa.string())
+    from testbed.output.atomic import atomic_open
+
+    with atomic_open(path, "wb") as f:
+        pq.write_table(pa.table(cols), f)
 
 
 def rebuild(out: Path, figures: bool = True) -> Path:
     """Write results.csv and report.md (with figures) from what is on disk; the report."""
     cells, records, sessions = load(out)
-    header, table = rows(cells, records)
-    write_csv(out / "results.csv", header, table)
-    return _report(out, cells, header, table, sessions, figures)
+    head, table = write_results(out, cells, records)
+    return _report(out, cells, head, table, sessions, figures)
 
 
 # ---------------------------------------------------------------------- the report
@@ -216,7 +263,7 @@ def _report(out: Path, cells: dict, header: list[str], table: list[list], sessio
                 cells_v.append(f"{sum(s == 'completed' for s in st)}/{len(st)}")
             lines.append(f"| {_fmt(v)} | " + " | ".join(cells_v) + " |")
     if figures and table:
-        figs = _figures(out, swept, names, table, col)
+        figs = _figures(out, swept, names, table, col, cells.get("labels", {}))
         if figs:
             lines += ["", "## Figures", ""]
             lines += [f"![{p.stem}](figures/{p.name})" for p in figs]
@@ -244,16 +291,18 @@ def _report(out: Path, cells: dict, header: list[str], table: list[list], sessio
 
 
 def _sort_key(v):
+    """Words before numbers (latency ``none`` and ``measured`` before ``60``), numbers by
+    value."""
     x = _num(v)
-    return (0, x, "") if not math.isnan(x) else (1, 0.0, str(v))
+    return (1, x, "") if not math.isnan(x) else (0, 0.0, str(v))
 
 
 def _fmt(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def _figures(out: Path, swept: list[str], names: list[str], table: list[list], col: dict
-             ) -> list[Path]:
+def _figures(out: Path, swept: list[str], names: list[str], table: list[list], col: dict,
+             short: dict | None = None) -> list[Path]:
     """One figure per swept factor: completed share, max e_y, max e_psi and the median solve
     and step times of each controller against the factor's values (a parameter's trade of
     tracking against computation in one row)."""
@@ -270,14 +319,17 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for f in swept or ["controller"]:
         values = sorted({r[col[f]] for r in table}, key=_sort_key) if f != "controller" else [""]
+        groups: dict[tuple, list] = {}  # (controller, value): its rows, grouped once
+        for r in table:
+            groups.setdefault((r[col["controller"]], r[col[f]] if f != "controller" else ""),
+                              []).append(r)
         fig, axes = plt.subplots(1, 5, figsize=(18.5, 3.8))
         width = 0.8 / max(len(names), 1)
         for i, n in enumerate(names):
             pos = [k + (i - (len(names) - 1) / 2) * width for k in range(len(values))]
             share, ey, ep, sv, st = [], [], [], [], []
             for v in values:
-                rs = [r for r in table if r[col["controller"]] == n
-                      and (f == "controller" or r[col[f]] == v)]
+                rs = groups.get((n, v), [])
                 share.append(100.0 * sum(r[col["status"]] == "completed" for r in rs)
                              / max(len(rs), 1))
                 ok = [r for r in rs if r[col["status"]] == "completed"]
@@ -295,11 +347,15 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
                                boxprops={"facecolor": c, "alpha": 0.5}, medianprops={"color": c},
                                flierprops={"markeredgecolor": c, "markersize": 3},
                                manage_ticks=False)
-        labels = [_fmt(v) for v in values]
+        # A factor's short labels where the campaign has them (a reference file's path and
+        # options shortened, testbed.sweep.campaign), slanted when long or many.
+        labels = [str((short or {}).get(f, {}).get(str(v), _fmt(v))) for v in values]
+        slant = len(values) > 6 or sum(len(t) for t in labels) > 60
         for ax, title in zip(axes, ("completed (%)", "max e_y (cm)", "max e_ψ (rad)",
                                     "median solve time, wall (ms)", "median step time, wall (ms)"),
                             strict=True):
-            ax.set_xticks(range(len(values)), labels, rotation=30 if len(values) > 6 else 0)
+            ax.set_xticks(range(len(values)), labels, rotation=35 if slant else 0,
+                          ha="right" if slant else "center", fontsize=8 if slant else 10)
             ax.set_title(title, fontsize=10)
             ax.set_xlabel(f if f != "controller" else "")
             ax.grid(axis="y", alpha=0.3)
@@ -333,5 +389,5 @@ def rebuild_command(out: Path) -> int:
     return 0
 
 
-__all__ = ["METRICS", "load", "read_cells", "read_records", "rebuild", "rebuild_command",
-           "record_problem", "rows"]
+__all__ = ["METRICS", "ResultsLog", "cell_rows", "command_of", "header", "load", "read_cells",
+           "rebuild", "rebuild_command", "rows", "write_results"]
