@@ -6,10 +6,12 @@ Experiment, and a reference file by its SHA-256: its bytes reach each worker onc
 returning plain data (the summary figures of every controller, the code that ran it, and with
 ``--keep-runs`` the logs).
 
-- **Bounded and streamed.** One cell per worker thread is submitted at a time; as each ends
-  its record is written to ``DIR/runs/<hash>.json`` atomically, its rows appended to
-  ``results.csv``, and its future released, so a worker that dies loses only the cell it was
-  running (never a finished one), and the client holds a window of cells, not the campaign.
+- **Bounded and streamed.** Two cells per worker thread are submitted at a time (the second
+  waits in the scheduler's queue, not on a worker); as each ends its record is written to
+  ``DIR/runs/<hash>.json`` atomically, its rows appended to ``results.csv``, and its future
+  released, so a worker that dies loses the cell it was running (and a result it finished in
+  the milliseconds before this client took it), and the client holds a window of cells, not
+  the campaign.
 - **Resume**: the same command on the same folder skips every cell whose record proves itself
   (testbed.sweep.records) and was made by this code; any other record is named on stderr and
   its cell run again. Records of other code (stale) stop the command unless
@@ -51,7 +53,10 @@ from testbed.sweep.records import RECORD_VERSION, failed, inventory
 from testbed.sweep.watchdog import CELL_S, IDLE_S, Watchdog
 
 DEFAULT_RETRIES = 2
-POLL_S = 0.5          # the loop's wait for a finished cell (and its reaction to a signal)
+AHEAD_PER_THREAD = 2  # tasks in flight per worker thread: Dask's scheduler queues the second
+TASK_S = 1.0          # a task runs cells for about this long (its cells' measured wall time)
+MAX_CHUNK = 64        # and never more cells than this
+POLL_S = 0.5          # the loop's wait for news (and its reaction to a signal)
 CHECK_S = 1.0         # the watchdog asks the scheduler this often
 SUMMARY_FIGURES = ("lateral_error_m", "heading_error_rad", "speed_error_mps")
 
@@ -88,6 +93,7 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
     record["status"], record["controllers"] = "done", summary["controllers"]
     record["load"] = summary["load"]
     record["wall_s"] = time.perf_counter() - t0
+    record["ended_unix"] = time.time()  # on the worker's clock
     if keep_logs:
         from testbed.runner import CSV_COLUMNS
 
@@ -95,6 +101,24 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
         record["logs"] = {n: {"columns": list(CSV_COLUMNS), "rows": [list(r) for r in r_.rows]}
                           for n, r_ in runs.items()}
     return record
+
+
+def run_chunk(payloads: list[dict], keep_logs: bool, topic: str) -> dict:
+    """Run cells one after another on a worker. Each record is sent to the client the moment
+    its cell ends (a Dask event on ``topic``), so a worker that dies takes only the cell it was
+    running; with ``keep_logs`` the records, logs included, are the task's result instead
+    ({hash: record})."""
+    from distributed import get_worker
+
+    worker = None if keep_logs else get_worker()
+    out = {}
+    for p in payloads:
+        rec = run_cell(p, keep_logs)
+        if worker is None:
+            out[p["hash"]] = rec
+        else:
+            worker.log_event(topic, {"record": rec})  # wrapped: Dask adds its own keys
+    return out
 
 
 def _warm_up() -> None:
@@ -274,31 +298,62 @@ def _said(what: str):
               file=sys.stderr)
 
 
+@dataclass
+class _Chunk:
+    """A task in flight: its cells, in the order it runs them, and those already recorded."""
+
+    future: Any
+    cells: list
+    recorded: set
+
+
 class _Session:
-    """One invocation's run of the cells to do: the client, the window of cells in flight,
-    the watchdog and the counts (:func:`run_sweep`)."""
+    """One invocation's run of the cells to do: the client, the tasks in flight, the
+    watchdog and the counts (:func:`run_sweep`).
+
+    Cells go out in chunks sized to run about ``TASK_S`` (from the walls measured so far), so
+    that Dask's cost per task (a few milliseconds of the scheduler's and this client's CPU,
+    on the cores the runs need) is paid once per second, not once per cell. The records come
+    back one by one as Dask events, so a worker that dies loses only the cell it was running:
+    the first of its chunk without a record. That cell is charged the death; the rest of the
+    chunk is sent again. Dask's own retries are off on the local cluster (allowed-failures 0):
+    the engine counts deaths per cell, not per chunk.
+    """
 
     def __init__(self, out: Path, todo: list, log, outcome: Outcome, session: dict, *,
                  keep_runs: bool, retries: int, idle_s: float, cell_timeout_s: float) -> None:
+        import collections
+        import queue
+        import uuid
+
         from testbed.sweep.identity import code_identity
 
-        self.out, self.todo, self.log = out, todo, log
+        self.out, self.log = out, log
         self.outcome, self.session = outcome, session
         self.keep_runs, self.retries = keep_runs, retries
         self.idle_s, self.cell_timeout_s = idle_s, cell_timeout_s
         self.code = code_identity()
         self.dog = Watchdog(idle_s=idle_s, cell_s=cell_timeout_s)
-        self.in_flight: dict[str, tuple[Any, Any]] = {}  # task key: (future, cell)
-        self.queue = iter(todo)
+        self.pending = collections.deque(todo)
+        self.in_flight: dict[str, _Chunk] = {}  # task key: its chunk
+        self.chunk_of: dict[str, str] = {}      # a cell in flight: its task key
+        self.deaths: collections.Counter = collections.Counter()  # cell hash: workers lost
+        self.stored: set[str] = set()
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()  # from Dask's thread
+        self.topic = f"testbed-sweep-{uuid.uuid4().hex[:12]}"
+        self.walls: collections.deque = collections.deque(maxlen=50)
         self.bar = None
         self.others: set[str] = set()  # workers seen running other code
-        self.window = 1  # cells in flight: one per worker thread (_loop)
+        self.window = AHEAD_PER_THREAD  # tasks in flight (_loop)
+        self.deaths_per_error = 1       # worker deaths behind one KilledWorker (run)
+        self.total = len(todo)
+        self.submitted = 0  # tasks submitted (part of their keys)
 
     def run(self, workers: int | None, scheduler: str | None, progress: bool) -> None:
         from testbed.signals import STOP
         from testbed.sweep import cluster as cl
 
-        cl.configure(self.retries)
+        cl.configure(0 if scheduler is None else self.retries)
         t0 = time.perf_counter()
         if scheduler is None:
             n, note = cl.local_workers(workers)
@@ -309,9 +364,13 @@ class _Session:
             client, cluster = cl.remote_client(scheduler), None
         self.client = client
         try:
-            files = {c.payload()["reference_sha256"]: c.reference_bytes for c in self.todo
+            files = {c.payload()["reference_sha256"]: c.reference_bytes for c in self.pending
                      if c.reference_bytes is not None}
             client.register_plugin(cl.ReferenceStore(files))
+            if scheduler is not None:  # its own retries: each KilledWorker is that many deaths
+                self.deaths_per_error = 1 + int(client.run_on_scheduler(_allowed_failures))
+            client.subscribe_topic(self.topic, lambda event: self.inbox.put(
+                ("record", event[1]["record"])))
             try:
                 client.wait_for_workers(1, timeout=self.idle_s)
             except TimeoutError:
@@ -328,19 +387,22 @@ class _Session:
                 if progress:
                     from testbed.output.console import sweep_progress
 
-                    self.bar = sweep_progress(len(self.todo), max(n_workers, 1))
-                self.window = max(sum(client.nthreads().values()), 1)
+                    self.bar = sweep_progress(self.total, max(n_workers, 1))
+                self.window = AHEAD_PER_THREAD * max(sum(client.nthreads().values()), 1)
                 self._loop()
         except KeyboardInterrupt:
             self.outcome.interrupted = True
         finally:
             STOP.hold()
-            self.outcome.unfinished = len(self.in_flight) + sum(1 for _ in self.queue)
+            with _said("the records that arrived last"):
+                self._drain()
+            self.outcome.unfinished = len(self.pending) + sum(
+                len(ch.cells) - len(ch.recorded) for ch in self.in_flight.values())
             if self.bar is not None:
                 self.bar.close()
             with _said("the cancellation of the queued cells"):
                 if self.in_flight:  # one call for them all
-                    client.cancel([f for f, _ in self.in_flight.values()])
+                    client.cancel([ch.future for ch in self.in_flight.values()])
             if cluster is not None:
                 with _said("the workers' memory"):
                     self.session["worker_rss_mb"] = _worker_memory(client)
@@ -353,39 +415,51 @@ class _Session:
                   "cells unfinished, not recorded (the same command runs them)",
                   file=sys.stderr)
 
+    # ------------------------------------------------------------------ the loop
+    def _chunk_size(self) -> int:
+        if self.keep_runs or not self.walls:
+            return 1  # the logs travel in the result; the first cells measure the wall
+        import statistics
+
+        per = max(statistics.median(self.walls), 1e-3)
+        # Never so large that the last chunks leave a worker idle while another runs long.
+        share = len(self.pending) // max(self.window, 1)
+        return max(1, min(MAX_CHUNK, round(TASK_S / per), max(share, 1)))
+
+    def _submit(self) -> None:
+        while self.pending and len(self.in_flight) < self.window:
+            k = self._chunk_size()
+            cells = [self.pending.popleft() for _ in range(min(k, len(self.pending)))]
+            f = self.client.submit(run_chunk, [c.payload() for c in cells], self.keep_runs,
+                                   self.topic, pure=False,
+                                   # A new key each time: a key Dask saw fail stays failed.
+                                   key=f"cells-{cells[0].hash}-{len(cells)}-{self.submitted}")
+            self.submitted += 1
+            self.in_flight[f.key] = _Chunk(f, cells, set())
+            for c in cells:
+                self.chunk_of[c.hash] = f.key
+            f.add_done_callback(lambda fut: self.inbox.put(("done", fut.key)))
+
     def _loop(self) -> None:
-        """Keep one cell submitted per worker thread, store each as it ends, and let the
-        watchdog look once a second (module docstring). One per thread, not more: a worker
-        starts its next cell only after this client has taken the last one's result, so a
-        worker that dies loses only the cell it was running, never a finished one."""
-        from distributed import wait
+        """Keep two tasks per worker thread submitted (the second waits in the scheduler's
+        queue, worker saturation 1.0), store each record as it arrives, settle each task as
+        it ends, and let the watchdog look once a second."""
+        import queue
 
         from testbed.signals import STOP
 
-        exhausted, last_check = False, 0.0
+        last_check = 0.0
         while True:
-            while not exhausted and len(self.in_flight) < self.window:
-                c = next(self.queue, None)
-                if c is None:
-                    exhausted = True
-                    break
-                f = self.client.submit(run_cell, c.payload(), self.keep_runs,
-                                       key=f"cell-{c.hash}", pure=False)
-                self.in_flight[f.key] = (f, c)
+            self._submit()
             if not self.in_flight:
                 return
             if STOP.requested:
                 raise KeyboardInterrupt
             try:
-                done, _ = wait([f for f, _ in self.in_flight.values()], timeout=POLL_S,
-                               return_when="FIRST_COMPLETED")
-            except TimeoutError:
-                done = set()
-            for f in done:
-                _, cell = self.in_flight.pop(f.key)
-                self._finish(cell, self._result(f, cell))
-                f.release()  # the result leaves the worker's memory now
-                self.dog.finished(f.key)
+                self._handle(self.inbox.get(timeout=POLL_S))
+                self._drain()
+            except queue.Empty:
+                pass
             now = time.perf_counter()
             if now - last_check >= CHECK_S:
                 last_check = now
@@ -394,28 +468,85 @@ class _Session:
                     self.outcome.stopped = why
                     return
 
-    def _result(self, f, cell) -> dict:
-        """A finished task's record: its result, or a failed record with why."""
+    def _drain(self) -> None:
+        import queue
+
+        while True:
+            try:
+                self._handle(self.inbox.get_nowait())
+            except queue.Empty:
+                return
+
+    def _handle(self, item: tuple) -> None:
+        kind, what = item
+        if kind == "record":
+            self._arrived(what)
+        elif what in self.in_flight:
+            self._settle(what)
+
+    def _arrived(self, record: dict) -> None:
+        """A cell's record, from its worker: stored at once (once, if Dask ran it again)."""
+        h = record.get("hash")
+        key = self.chunk_of.get(h)
+        if key is None or h in self.stored:
+            return
+        chunk = self.in_flight[key]
+        cell = next(c for c in chunk.cells if c.hash == h)
+        chunk.recorded.add(h)
+        self.dog.advanced(key)
+        self._check_code(record)
+        self._finish(cell, record)
+
+    def _settle(self, key: str) -> None:
+        """A task ended: its cells without a record go back to the queue, the one that was
+        running when its worker died charged with the death."""
+        chunk = self.in_flight.pop(key)
+        f = chunk.future
+        self.dog.finished(key)
+        left = [c for c in chunk.cells if c.hash not in chunk.recorded]
+        for c in chunk.cells:
+            self.chunk_of.pop(c.hash, None)
         if f.status == "finished":
-            record = f.result()
-            source = record.get("code", {}).get("source")
-            worker = record.get("worker")
-            if source != self.code["source"] and worker not in self.others:
-                self.others.add(worker)
-                print(f"testbed sweep: worker {worker} runs other code than this command "
-                      f"(source {str(source)[:12]}, here {self.code['source'][:12]}): its "
-                      "records will be stale", file=sys.stderr)
-            return record
-        exc = f.exception()
-        name = type(exc).__name__
-        reason = (f"the workers running it died {self.retries + 1} times ({name})"
-                  if name == "KilledWorker" else f"{name}: {exc}")
-        return _failed_record(cell, reason, self.code)
+            for h, record in f.result().items():  # keep_runs: the records come here
+                cell = next(c for c in chunk.cells if c.hash == h)
+                self._check_code(record)
+                self._finish(cell, record)
+            left = [c for c in left if c.hash not in self.stored]
+            self.pending.extendleft(reversed(left))  # an event lost: run them again
+        elif f.status == "error":
+            exc = f.exception()
+            name = type(exc).__name__
+            if left and name == "KilledWorker":
+                culprit, rest = left[0], left[1:]
+                self.deaths[culprit.hash] += self.deaths_per_error
+                if self.deaths[culprit.hash] > self.retries:
+                    self._finish(culprit, _failed_record(
+                        culprit, f"the workers running it died {self.deaths[culprit.hash]} "
+                        f"times (KilledWorker)", self.code))
+                else:
+                    rest = left
+                self.pending.extendleft(reversed(rest))
+            else:  # the task itself failed: its cells say why
+                for c in left:
+                    self._finish(c, _failed_record(c, f"{name}: {exc}", self.code))
+        f.release()
+
+    def _check_code(self, record: dict) -> None:
+        source = record.get("code", {}).get("source")
+        worker = record.get("worker")
+        if source != self.code["source"] and worker not in self.others:
+            self.others.add(worker)
+            print(f"testbed sweep: worker {worker} runs other code than this command "
+                  f"(source {str(source)[:12]}, here {self.code['source'][:12]}): its "
+                  "records will be stale", file=sys.stderr)
 
     def _finish(self, cell, record: dict) -> None:
         """Store a finished cell: its record, then its rows; count it."""
         _store(self.out, cell, record, self.keep_runs)
         self.log.add(record)
+        self.stored.add(cell.hash)
+        if isinstance(record.get("wall_s"), float) and record.get("status") == "done":
+            self.walls.append(record["wall_s"])
         o = self.outcome
         bad = failed(record)
         o.ran += 1
@@ -434,25 +565,38 @@ class _Session:
             why = self.dog.workers(len(threads))
             if why:
                 return why
-            self.window = max(sum(threads.values()), 1)  # a cluster may grow or shrink
+            # A cluster may grow or shrink.
+            self.window = AHEAD_PER_THREAD * max(sum(threads.values()), 1)
             late = self.dog.processing(self.client.processing())
         except OSError as exc:  # the scheduler itself is gone
             return f"the scheduler does not answer ({type(exc).__name__})"
         for key, worker in late:
             if key not in self.in_flight:
                 continue
-            f, cell = self.in_flight.pop(key)
-            self.client.cancel([f])
-            self._finish(cell, _failed_record(
-                cell, f"ran past the per-cell time limit of {self.cell_timeout_s:g} s "
-                "(--cell-timeout-s); its worker was restarted", self.code))
+            chunk = self.in_flight.pop(key)
+            self.client.cancel([chunk.future])
             self.dog.finished(key)
+            self._drain()  # a record that arrived meanwhile
+            left = [c for c in chunk.cells if c.hash not in chunk.recorded
+                    and c.hash not in self.stored]
+            for c in chunk.cells:
+                self.chunk_of.pop(c.hash, None)
+            if left:  # the cell it was running: the first without a record
+                self._finish(left[0], _failed_record(
+                    left[0], f"ran past the per-cell time limit of {self.cell_timeout_s:g} s "
+                    "(--cell-timeout-s); its worker was restarted", self.code))
+                self.pending.extendleft(reversed(left[1:]))
             try:  # the stuck run holds the worker's only thread: only a restart frees it
                 self.client.restart_workers([worker], timeout=60, raise_for_error=False)
             except Exception as exc:  # a worker without a nanny cannot be restarted
                 print(f"testbed sweep: worker {worker} could not be restarted "
                       f"({type(exc).__name__}); it stays busy", file=sys.stderr)
         return self.dog.stalled() or ""
+
+
+def _allowed_failures(dask_scheduler) -> int:
+    """A running scheduler's Dask retries (run there)."""
+    return int(getattr(dask_scheduler, "allowed_failures", 3))
 
 
 def _worker_memory(client) -> list[float]:
@@ -488,4 +632,5 @@ def print_outcome(out: Path, o: Outcome) -> None:
               f"step_cpu_* hardly", file=sys.stderr)
 
 
-__all__ = ["Outcome", "plan", "prepare_folder", "print_outcome", "run_cell", "run_sweep"]
+__all__ = ["Outcome", "plan", "prepare_folder", "print_outcome", "run_cell", "run_chunk",
+           "run_sweep"]

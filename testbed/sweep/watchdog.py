@@ -6,9 +6,11 @@ engine once a second with what the scheduler says (testbed.sweep.engine):
 - **No worker** for ``idle_s`` in a row: the cluster cannot run the campaign (its workers all
   died, or a scheduler has none). The sweep stops; unfinished cells stay unrecorded.
 - **No progress** for ``stall_s``: no cell started or finished. The sweep stops the same way.
-- **A cell past ``cell_s``** on its worker (from when the scheduler first lists it there): its
-  worker is restarted and the cell recorded failed with the reason (a stuck plug-in, a run that
-  cannot end). No other cell is blamed: a worker holds one cell (testbed.sweep.cluster).
+- **A cell past ``cell_s``** on its worker (from when the scheduler first lists its task there,
+  or from its task's last cell done: a task runs several cells in turn): its worker is
+  restarted and the cell recorded failed with the reason (a stuck plug-in, a run that cannot
+  end). No other cell is blamed: a worker holds one task (testbed.sweep.cluster), and the
+  cell is the first of its task without a record.
 """
 
 from __future__ import annotations
@@ -40,6 +42,14 @@ class Watchdog:
         """A cell ended (either way): progress, and it is no longer timed."""
         self._running.pop(key, None)
         self._progress_at = self.now()
+
+    def advanced(self, key: str) -> None:
+        """A task reported a cell done: progress, and its next cell is timed from now (a task
+        runs several cells in turn, each held to the limit)."""
+        t = self.now()
+        if key in self._running:
+            self._running[key] = (self._running[key][0], t)
+        self._progress_at = t
 
     def workers(self, n: int) -> str | None:
         """The number of live workers now; why to stop, or None."""
