@@ -419,3 +419,19 @@ def test_factor_values_sort_words_first_and_floats_keep_their_point():
         "measured", "none", 30.0, "60", 120]
     assert number_text(1.0) == "1.0" and number_text(0.15) == "0.15"
     assert number_text(1e-20) == "1e-20" and number_text("none") == "none"
+
+
+def test_a_factor_of_many_values_is_grouped_or_left_out():
+    """Beyond 24 values, numbers are grouped into 10 ranges of as many rows each (Monte Carlo
+    draws), seeds are left out (their order means nothing): a campaign of 2,000 seeds once
+    drew 8,000 boxes in a minute."""
+    from testbed.sweep.report import _view
+
+    table = [[0.9 + 0.2 * k / 99] for k in range(100)]
+    values, group = _view("mass", table, 0)
+    assert len(values) == 10 and values[0].startswith("0.9")
+    assert [sum(group(r) == v for r in table) for v in values] == [10] * 10
+    assert _view("seed", [[k] for k in range(100)], 0) is None
+    assert _view("reference", [[f"r{k}"] for k in range(30)], 0) is None
+    values, group = _view("mass", table[:5], 0)
+    assert values == [r[0] for r in table[:5]] and group(table[3]) == table[3][0]

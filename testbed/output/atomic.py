@@ -73,10 +73,14 @@ def _jsonable(x: Any) -> Any:
 
 
 def write_json(path: Path, data: Any, default: Callable | None = _jsonable,
-               allow_nan: bool = False) -> Path:
-    """JSON with one-space indents; NaN refused unless ``allow_nan`` (strict JSON readers
-    reject it)."""
-    text = json.dumps(data, indent=1, allow_nan=allow_nan, default=default)
+               allow_nan: bool = False, compact: bool = False) -> Path:
+    """JSON with one-space indents, or on one line when ``compact`` (json's C encoder: about
+    ten times as fast, for files written by the thousand); NaN refused unless ``allow_nan``
+    (strict JSON readers reject it)."""
+    if compact:
+        text = json.dumps(data, separators=(",", ":"), allow_nan=allow_nan, default=default)
+    else:
+        text = json.dumps(data, indent=1, allow_nan=allow_nan, default=default)
     return write_text(path, text)
 
 

@@ -74,6 +74,7 @@ def configure(retries: int) -> None:
     """Dask's settings for a campaign (the client's process; a LocalCluster's workers inherit
     them)."""
     import dask
+    import distributed  # noqa: F401 - its defaults in dask.config, read below
 
     dask.config.set({
         "distributed.scheduler.allowed-failures": int(retries),
@@ -84,6 +85,16 @@ def configure(retries: int) -> None:
         # (measured: the runs' median wall time 0.51 s with it, 0.48 s without, against 0.43 s
         # in a plain loop).
         "distributed.worker.profile.enabled": False,
+        # The nanny sets MALLOC_TRIM_THRESHOLD_=65536 in each worker, which makes glibc hand
+        # memory back after every run's arrays (measured on a plain loop of 1 s lpv cells:
+        # 0.63 s of system time for 300 cells without it, 2.26 s with it, wall +20 %). The
+        # rest of its settings (one BLAS thread) stay.
+        "distributed.nanny.pre-spawn-environ": {
+            k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+            if k != "MALLOC_TRIM_THRESHOLD_"},
+        # No sampling of the GIL's contention or the disk's counters beside the runs.
+        "distributed.admin.system-monitor.gil.enabled": False,
+        "distributed.admin.system-monitor.disk": False,
         # Dask starts an HTTP listener in every scheduler and worker, dashboard or not: none
         # of its pages (metrics, health, the dashboard's JSON) are served.
         "distributed.scheduler.http.routes": [],

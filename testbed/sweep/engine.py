@@ -118,7 +118,18 @@ def run_chunk(payloads: list[dict], keep_logs: bool, topic: str) -> dict:
             out[p["hash"]] = rec
         else:
             worker.log_event(topic, {"record": rec})  # wrapped: Dask adds its own keys
+            _flushed(worker)
     return out
+
+
+def _flushed(worker, limit_s: float = 0.1) -> None:
+    """Wait (a fraction of a millisecond, sleeping so that the worker's event loop runs)
+    until the record just logged has left for the scheduler: a worker killed during the
+    next cell must not take this one's record with it."""
+    stream = getattr(worker, "batched_stream", None)
+    deadline = time.monotonic() + limit_s
+    while stream is not None and getattr(stream, "buffer", None) and time.monotonic() < deadline:
+        time.sleep(0.0002)
 
 
 def _warm_up() -> None:
@@ -198,8 +209,9 @@ def _store(out: Path, cell, record: dict, keep_runs: bool) -> None:
             with atomic_open(folder / "input.csv", "wb") as f:
                 f.write(cell.reference_bytes)
         write_json(folder / "summary.json", summary)
-    # The record last: it is what says the cell is done.
-    write_json(out / RUNS / f"{cell.hash}.json", record, allow_nan=True)
+    # The record last: it is what says the cell is done. On one line: a campaign writes
+    # thousands (the indented form costs the client half a millisecond each).
+    write_json(out / RUNS / f"{cell.hash}.json", record, allow_nan=True, compact=True)
 
 
 # ---------------------------------------------------------------------- the plan
@@ -542,8 +554,10 @@ class _Session:
 
     def _finish(self, cell, record: dict) -> None:
         """Store a finished cell: its record, then its rows; count it."""
+        from testbed.experiment import command_line
+
         _store(self.out, cell, record, self.keep_runs)
-        self.log.add(record)
+        self.log.add(record, command_line(cell.experiment))
         self.stored.add(cell.hash)
         if isinstance(record.get("wall_s"), float) and record.get("status") == "done":
             self.walls.append(record["wall_s"])

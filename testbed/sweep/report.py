@@ -177,11 +177,13 @@ class ResultsLog:
         n = len(self.cells["controllers"])
         return len(seen) == n * len(hashes) and set(seen) == hashes
 
-    def add(self, rec: dict) -> None:
+    def add(self, rec: dict, command: str | None = None) -> None:
+        """Append a record's rows; ``command`` is its cell's `testbed run` line when the
+        caller has it (else made from cells.json)."""
         import csv
 
         cell = self.by_hash[rec["hash"]]
-        table = cell_rows(cell, rec, self.cells["controllers"], command_of(cell))
+        table = cell_rows(cell, rec, self.cells["controllers"], command or command_of(cell))
         with open(self.path, "a", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
             for r in table:
@@ -250,20 +252,30 @@ def _report(out: Path, cells: dict, header: list[str], table: list[list], sessio
         lines.append(f"| {n} | " + " | ".join(f"{c} ({100.0 * c / k:.0f} %)" for c in
                                               [*counts, other]) + " |")
     swept = [f for f in cells.get("factors", []) if f in col]
+    views = {}
     for f in swept:
-        values = sorted({r[col[f]] for r in table}, key=_sort_key)
+        view = _view(f, table, col[f])
+        if view is None:
+            n_values = len({r[col[f]] for r in table})
+            lines += ["", f"### {f}", "", f"{n_values} values: no table or figure against it "
+                      f"(more than {MAX_VALUES}, and not numbers to group)."]
+            continue
+        views[f] = view
+        values, group = view
         lines += ["", f"### Completed share against {f}", "",
                   "| " + f + " | " + " | ".join(names) + " |",
                   "|---" * (len(names) + 1) + "|"]
+        counts: dict[tuple, list[int]] = {}
+        for r in table:
+            c = counts.setdefault((r[col["controller"]], group(r)), [0, 0])
+            c[0] += r[col["status"]] == "completed"
+            c[1] += 1
         for v in values:
-            cells_v = []
-            for n in names:
-                st = [r[col["status"]] for r in table
-                      if r[col["controller"]] == n and r[col[f]] == v]
-                cells_v.append(f"{sum(s == 'completed' for s in st)}/{len(st)}")
+            cells_v = [f"{counts.get((n, v), [0, 0])[0]}/{counts.get((n, v), [0, 0])[1]}"
+                       for n in names]
             lines.append(f"| {_fmt(v)} | " + " | ".join(cells_v) + " |")
     if figures and table:
-        figs = _figures(out, swept, names, table, col, cells.get("labels", {}))
+        figs = _figures(out, views, names, table, col, cells.get("labels", {}))
         if figs:
             lines += ["", "## Figures", ""]
             lines += [f"![{p.stem}](figures/{p.name})" for p in figs]
@@ -290,6 +302,33 @@ def _report(out: Path, cells: dict, header: list[str], table: list[list], sessio
     return path
 
 
+MAX_VALUES = 24  # a factor with more values is grouped (numbers) or left out of the figures
+GROUPS = 10
+
+
+def _view(f: str, table: list[list], j: int):
+    """(the values to show, the value of a row) of a factor in the tables and figures: its
+    own values, up to MAX_VALUES; beyond, numbers grouped into GROUPS ranges of as many rows
+    each (Monte Carlo draws); None for many values that are not numbers, or seeds and draw
+    indices, whose order means nothing."""
+    values = sorted({r[j] for r in table}, key=_sort_key)
+    if len(values) <= MAX_VALUES:
+        return values, lambda r: r[j]
+    nums = [_num(v) for v in values]
+    if f in ("seed", "sample") or any(math.isnan(x) for x in nums):
+        return None
+    edges = [nums[min(len(nums) - 1, (k * len(nums)) // GROUPS)] for k in range(GROUPS)]
+    edges.append(nums[-1])
+    labels = [f"{edges[k]:.3g}–{edges[k + 1]:.3g}" for k in range(GROUPS)]
+
+    def group(r):
+        x = _num(r[j])
+        k = max(i for i in range(GROUPS) if edges[i] <= x) if x >= edges[0] else 0
+        return labels[k]
+
+    return labels, group
+
+
 def _sort_key(v):
     """Words before numbers (latency ``none`` and ``measured`` before ``60``), numbers by
     value."""
@@ -301,7 +340,7 @@ def _fmt(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def _figures(out: Path, swept: list[str], names: list[str], table: list[list], col: dict,
+def _figures(out: Path, views: dict, names: list[str], table: list[list], col: dict,
              short: dict | None = None) -> list[Path]:
     """One figure per swept factor: completed share, max e_y, max e_psi and the median solve
     and step times of each controller against the factor's values (a parameter's trade of
@@ -317,12 +356,11 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
     folder.mkdir(exist_ok=True)
     paths = []
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for f in swept or ["controller"]:
-        values = sorted({r[col[f]] for r in table}, key=_sort_key) if f != "controller" else [""]
+    for f in views or ["controller"]:
+        values, group = views[f] if f != "controller" else ([""], lambda r: "")
         groups: dict[tuple, list] = {}  # (controller, value): its rows, grouped once
         for r in table:
-            groups.setdefault((r[col["controller"]], r[col[f]] if f != "controller" else ""),
-                              []).append(r)
+            groups.setdefault((r[col["controller"]], group(r)), []).append(r)
         fig, axes = plt.subplots(1, 5, figsize=(18.5, 3.8))
         width = 0.8 / max(len(names), 1)
         for i, n in enumerate(names):
@@ -373,6 +411,8 @@ def _figures(out: Path, swept: list[str], names: list[str], table: list[list], c
         save_figure(fig, path, dpi=110)
         plt.close(fig)
         paths.append(path)
+    for old in set(folder.glob("by_*.png")) - set(paths):  # a factor no longer drawn
+        old.unlink(missing_ok=True)
     return paths
 
 
