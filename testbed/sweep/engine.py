@@ -1,17 +1,17 @@
 """`testbed sweep`: a campaign's cells run on Dask, recorded one by one, resumable.
 
 Dask's ``distributed`` does the scheduling, on a private local cluster or a running one
-(testbed.sweep.cluster). Each cell is one task, :func:`run_cell`, given plain data (the
-Experiment, and a reference file by its SHA-256: its bytes reach each worker once) and
-returning plain data (the summary figures of every controller, the code that ran it, and with
-``--keep-runs`` the logs).
+(testbed.sweep.cluster). A task, :func:`run_chunk`, runs a chunk of cells one after another
+(:func:`run_cell` each), given plain data (the Experiments, and a reference file by its
+SHA-256: its bytes reach each worker once) and sending each cell's record (the summary figures
+of every controller and the code that ran it) to this client as a Dask event the moment the
+cell ends.
 
-- **Bounded and streamed.** Two cells per worker thread are submitted at a time (the second
-  waits in the scheduler's queue, not on a worker); as each ends its record is written to
-  ``DIR/runs/<hash>.json`` atomically, its rows appended to ``results.csv``, and its future
-  released, so a worker that dies loses the cell it was running (and a result it finished in
-  the milliseconds before this client took it), and the client holds a window of cells, not
-  the campaign.
+- **Bounded and streamed.** Chunks are sized to run about a second (``TASK_S``), two per
+  worker thread in flight (the second waits in the scheduler's queue, not on a worker); as
+  each record arrives it is written to ``DIR/runs/<hash>.json`` atomically and its rows
+  appended to ``results.csv``, so a worker that dies loses only the cell it was running, and
+  the client holds a window of cells, not the campaign (:class:`_Session`).
 - **Resume**: the same command on the same folder skips every cell whose record proves itself
   (testbed.sweep.records) and was made by this code; any other record is named on stderr and
   its cell run again. Records of other code (stale) stop the command unless
@@ -23,9 +23,9 @@ returning plain data (the summary figures of every controller, the code that ran
 - **The watchdog** (testbed.sweep.watchdog): no worker alive for ``--idle-s``, or nothing
   started or finished for long, stops the sweep with one line; a cell past
   ``--cell-timeout-s`` is recorded failed and its worker restarted.
-- **Lost workers**: the scheduler reschedules the cell of a worker that died (SIGKILL, out of
-  memory) on another one, up to ``--retries`` times (Dask's ``allowed-failures``); after that
-  the cell is recorded ``failed`` with the reason.
+- **Lost workers**: the cell a dead worker (SIGKILL, out of memory) was running is charged
+  the death and run again with the rest of its chunk, up to ``--retries`` times; after that
+  it is recorded ``failed`` with the reason.
 - **A run that fails** (a controller raises, the plant diverges) is recorded with its status
   and error, as `testbed run` reports it.
 
@@ -103,18 +103,32 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
     return record
 
 
-def run_chunk(payloads: list[dict], keep_logs: bool, topic: str) -> dict:
-    """Run cells one after another on a worker. Each record is sent to the client the moment
-    its cell ends (a Dask event on ``topic``), so a worker that dies takes only the cell it was
-    running; with ``keep_logs`` the records, logs included, are the task's result instead
-    ({hash: record})."""
-    from distributed import get_worker
+def run_chunk(payloads: list[dict], keep_logs: bool, topic: str,
+              folder: str | None = None) -> dict:
+    """Run cells one after another on a worker, each record leaving the worker before the next
+    cell starts, so that a worker that dies takes only the cell it was running:
 
-    worker = None if keep_logs else get_worker()
-    out = {}
+    - ``folder`` given (the local cluster: this machine's campaign folder): the worker writes
+      each record (and with ``keep_logs`` its run's folder) there itself, atomically, and the
+      client finds it on disk; nothing else is returned;
+    - else the record is sent to the client as a Dask event on ``topic`` (with ``keep_logs``
+      the records, logs included, are the task's result instead: {hash: record})."""
+    out: dict = {}
+    worker = None
+    if folder is None and not keep_logs:
+        from distributed import get_worker
+
+        worker = get_worker()
     for p in payloads:
         rec = run_cell(p, keep_logs)
-        if worker is None:
+        if folder is not None:
+            ref = None
+            if keep_logs and p.get("reference_sha256"):
+                from testbed.sweep.cluster import reference_file
+
+                ref = reference_file(p["reference_sha256"], p["experiment"].get("trajectory"))
+            _store(Path(folder), p["hash"], ref, rec, keep_logs)
+        elif worker is None:
             out[p["hash"]] = rec
         else:
             worker.log_event(topic, {"record": rec})  # wrapped: Dask adds its own keys
@@ -195,23 +209,26 @@ def _failed_record(cell, reason: str, code: dict) -> dict:
     return {**_record(cell.hash, cell.experiment.to_dict(), ""), "error": reason, "code": code}
 
 
-def _store(out: Path, cell, record: dict, keep_runs: bool) -> None:
+def _store(out: Path, cell_hash: str, reference: bytes | None, record: dict,
+           keep_runs: bool) -> None:
+    """Write a cell's record (and with ``keep_runs`` its run's folder: the logs, summary.json
+    and the reference file's bytes) into the campaign folder ``out``."""
     logs = record.pop("logs", None)
     summary = record.pop("summary", None)
     if keep_runs and logs is not None:
         from testbed.output.atomic import atomic_open, write_csv
 
-        folder = out / RUNS / cell.hash
+        folder = out / RUNS / cell_hash
         folder.mkdir(exist_ok=True)
         for name, log in logs.items():
             write_csv(folder / f"{name}.csv", log["columns"], log["rows"])
-        if cell.reference_bytes is not None:  # so that `testbed run --from` repeats it
+        if reference is not None:  # so that `testbed run --from` repeats it
             with atomic_open(folder / "input.csv", "wb") as f:
-                f.write(cell.reference_bytes)
+                f.write(reference)
         write_json(folder / "summary.json", summary)
     # The record last: it is what says the cell is done. On one line: a campaign writes
-    # thousands (the indented form costs the client half a millisecond each).
-    write_json(out / RUNS / f"{cell.hash}.json", record, allow_nan=True, compact=True)
+    # thousands (the indented form costs half a millisecond each).
+    write_json(out / RUNS / f"{cell_hash}.json", record, allow_nan=True, compact=True)
 
 
 # ---------------------------------------------------------------------- the plan
@@ -283,6 +300,8 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
             rebuild(out)
         return outcome
     log = ResultsLog(out, read_cells(out), keep)
+    for c in todo:  # a record to be replaced (bad, stale, failed) must not pass for the new one
+        (out / RUNS / f"{c.hash}.json").unlink(missing_ok=True)
     t0 = time.perf_counter()
     try:
         _Session(out, todo, log, outcome, session, keep_runs=keep_runs, retries=retries,
@@ -358,6 +377,9 @@ class _Session:
         self.others: set[str] = set()  # workers seen running other code
         self.window = AHEAD_PER_THREAD  # tasks in flight (_loop)
         self.deaths_per_error = 1       # worker deaths behind one KilledWorker (run)
+        # On the local cluster the workers write the records into the folder themselves and
+        # this client reads them there (run_chunk): no record crosses Dask.
+        self.shared = False
         self.total = len(todo)
         self.submitted = 0  # tasks submitted (part of their keys)
 
@@ -366,6 +388,7 @@ class _Session:
         from testbed.sweep import cluster as cl
 
         cl.configure(0 if scheduler is None else self.retries)
+        self.shared = scheduler is None
         t0 = time.perf_counter()
         if scheduler is None:
             n, note = cl.local_workers(workers)
@@ -429,7 +452,7 @@ class _Session:
 
     # ------------------------------------------------------------------ the loop
     def _chunk_size(self) -> int:
-        if self.keep_runs or not self.walls:
+        if (self.keep_runs and not self.shared) or not self.walls:
             return 1  # the logs travel in the result; the first cells measure the wall
         import statistics
 
@@ -443,7 +466,8 @@ class _Session:
             k = self._chunk_size()
             cells = [self.pending.popleft() for _ in range(min(k, len(self.pending)))]
             f = self.client.submit(run_chunk, [c.payload() for c in cells], self.keep_runs,
-                                   self.topic, pure=False,
+                                   self.topic, str(self.out) if self.shared else None,
+                                   pure=False,
                                    # A new key each time: a key Dask saw fail stays failed.
                                    key=f"cells-{cells[0].hash}-{len(cells)}-{self.submitted}")
             self.submitted += 1
@@ -472,6 +496,8 @@ class _Session:
                 self._drain()
             except queue.Empty:
                 pass
+            if self.shared:
+                self._found()
             now = time.perf_counter()
             if now - last_check >= CHECK_S:
                 last_check = now
@@ -479,6 +505,31 @@ class _Session:
                 if why:
                     self.outcome.stopped = why
                     return
+
+    def _found(self) -> None:
+        """The records the workers wrote since the last look: each chunk's cells end in
+        order, so only the first without a record is looked for (a few stat calls a round)."""
+        for chunk in list(self.in_flight.values()):
+            for c in chunk.cells:
+                if c.hash in chunk.recorded:
+                    continue
+                rec = self._on_disk(c)
+                if rec is None:
+                    break
+                self._arrived(rec, written=True)
+
+    def _on_disk(self, cell) -> dict | None:
+        """A cell's record as its worker wrote it, if it is there and proves itself."""
+        from testbed.sweep.records import record_problem
+
+        p = self.out / RUNS / f"{cell.hash}.json"
+        try:
+            rec = json.loads(p.read_bytes())
+        except (OSError, ValueError):
+            return None
+        if record_problem(rec, cell.hash, {"experiment": cell.experiment.to_dict()}):
+            return None
+        return rec
 
     def _drain(self) -> None:
         import queue
@@ -496,8 +547,9 @@ class _Session:
         elif what in self.in_flight:
             self._settle(what)
 
-    def _arrived(self, record: dict) -> None:
-        """A cell's record, from its worker: stored at once (once, if Dask ran it again)."""
+    def _arrived(self, record: dict, written: bool = False) -> None:
+        """A cell's record, from its worker (``written``: already in the folder): stored at
+        once (once, if Dask ran it again)."""
         h = record.get("hash")
         key = self.chunk_of.get(h)
         if key is None or h in self.stored:
@@ -507,11 +559,13 @@ class _Session:
         chunk.recorded.add(h)
         self.dog.advanced(key)
         self._check_code(record)
-        self._finish(cell, record)
+        self._finish(cell, record, written)
 
     def _settle(self, key: str) -> None:
         """A task ended: its cells without a record go back to the queue, the one that was
         running when its worker died charged with the death."""
+        if self.shared:
+            self._found()  # the records its worker wrote, up to the last
         chunk = self.in_flight.pop(key)
         f = chunk.future
         self.dog.finished(key)
@@ -552,11 +606,13 @@ class _Session:
                   f"(source {str(source)[:12]}, here {self.code['source'][:12]}): its "
                   "records will be stale", file=sys.stderr)
 
-    def _finish(self, cell, record: dict) -> None:
-        """Store a finished cell: its record, then its rows; count it."""
+    def _finish(self, cell, record: dict, written: bool = False) -> None:
+        """Store a finished cell: its record (unless its worker ``written`` it), then its
+        rows; count it."""
         from testbed.experiment import command_line
 
-        _store(self.out, cell, record, self.keep_runs)
+        if not written:
+            _store(self.out, cell.hash, cell.reference_bytes, record, self.keep_runs)
         self.log.add(record, command_line(cell.experiment))
         self.stored.add(cell.hash)
         if isinstance(record.get("wall_s"), float) and record.get("status") == "done":
@@ -591,6 +647,10 @@ class _Session:
             self.client.cancel([chunk.future])
             self.dog.finished(key)
             self._drain()  # a record that arrived meanwhile
+            if self.shared:
+                self.in_flight[key] = chunk
+                self._found()
+                self.in_flight.pop(key)
             left = [c for c in chunk.cells if c.hash not in chunk.recorded
                     and c.hash not in self.stored]
             for c in chunk.cells:
