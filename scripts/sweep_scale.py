@@ -14,8 +14,9 @@ session on this machine, each part a fresh process as a user runs it:
    LocalCluster's scheduler lives too, polled every 0.1 s), and how long after the last cell
    ended on its worker (``ended_unix``) results.csv held its row.
 2. **A resume with nothing to run**: its wall time, and whether a cluster started.
-3. **SIGKILL of one worker** after half the cells of a campaign whose controller is the LPV
-   MPC as a plug-in that counts its runs: runs started against cells.
+3. **SIGKILL of one worker** after 5,000 cells (half the cells asked for) of a campaign 10 %
+   longer, whose controller is the LPV MPC as a plug-in that counts its runs: runs started
+   against cells.
 4. **SIGKILL of the sweep** (its process group) after half the cells, then the same command:
    cells rerun, rows duplicated, records that do not prove themselves.
 5. **Two cells that kill their workers** each time (2 workers, --retries 2) among six others:
@@ -203,7 +204,7 @@ def overhead(folder: Path, n: int) -> dict:
             "resume_cluster": "workers" in res.stdout}
 
 
-def kill_worker(folder: Path, n: int) -> dict:
+def kill_worker(folder: Path, n: int, at: int) -> dict:
     import psutil
 
     _write(folder, "counter.py", COUNTER)
@@ -215,7 +216,7 @@ def kill_worker(folder: Path, n: int) -> dict:
         if "killed" in seen:
             return
         runs = folder / "k" / "runs"
-        if runs.is_dir() and sum(1 for _ in runs.glob("*.json")) >= n // 2:
+        if runs.is_dir() and sum(1 for _ in runs.glob("*.json")) >= at:
             workers = [p for p in psutil.Process(proc.pid).children(recursive=True)
                        if "spawn_main" in " ".join(p.cmdline())]
             os.kill(workers[0].pid, signal.SIGKILL)
@@ -305,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
                   f" MB, session {ov['session']}")
             return 0
         print("sweep_scale: a worker killed ...", file=sys.stderr, flush=True)
-        kw = kill_worker(folder, max(n // 2, 200))
+        kw = kill_worker(folder, max(n // 2 + n // 20, 200), max(n // 2, 100))
         print("sweep_scale: the sweep killed ...", file=sys.stderr, flush=True)
         ks = kill_sweep(folder, max(n // 5, 200))
         print("sweep_scale: two killer cells ...", file=sys.stderr, flush=True)

@@ -467,9 +467,13 @@ def certify_cells(campaign: Campaign, note=None) -> None:
 
     if not any(CONTROLLERS[n][1] for n in campaign.controllers if n in CONTROLLERS):
         return
-    seen = set()
+    seen, asked = set(), set()
     for cell in campaign.cells:
         e = cell.experiment
+        key = json.dumps([e.params, e.params_changes, e.nmpc_changes], sort_keys=True)
+        if key in asked:  # 10,000 cells of one parameter set: built once
+            continue
+        asked.add(key)
         params, _ = build_params(e.params, e.params_changes, e.nmpc_changes)
         if params in seen:
             continue

@@ -174,16 +174,15 @@ def prepare_folder(out: Path, campaign, overwrite: bool) -> None:
              "cells": [{"hash": c.hash, "factors": c.factors,
                         "experiment": c.experiment.to_dict()} for c in campaign.cells]}
     # Rewritten only when it changes: its time says whether the tables are current (run_sweep).
-    if _json_or_none(out / "cells.json") != json.loads(json.dumps(cells)):
-        write_json(out / "cells.json", cells)
-    (out / RUNS).mkdir(exist_ok=True)
-
-
-def _json_or_none(path: Path):
+    # On one line, compared as text: 10,000 cells are 7 MB.
+    text = json.dumps(cells, separators=(",", ":"), allow_nan=False)
     try:
-        return json.loads(path.read_bytes())
-    except (OSError, ValueError):
-        return None
+        same = (out / "cells.json").read_text(encoding="utf-8") == text
+    except (OSError, UnicodeDecodeError):
+        same = False
+    if not same:
+        write_text(out / "cells.json", text)
+    (out / RUNS).mkdir(exist_ok=True)
 
 
 def outputs_current(out: Path) -> bool:
@@ -280,7 +279,7 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
     from testbed.sweep.report import ResultsLog, read_cells, rebuild
 
     todo, keep = plan(campaign, out, rerun_stale=rerun_stale, retry_failed=retry_failed)
-    n_failed_kept = sum(failed(r) for r in keep)
+    n_failed_kept = sum(r["failed"] for r in keep)
     skipped = len(campaign.cells) - len(todo)
     outcome = Outcome(failed_in_folder=n_failed_kept)
     session = {"started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -299,7 +298,7 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
         else:
             rebuild(out)
         return outcome
-    log = ResultsLog(out, read_cells(out), keep)
+    log = ResultsLog(out, read_cells(out), {r["hash"] for r in keep})
     for c in todo:  # a record to be replaced (bad, stale, failed) must not pass for the new one
         (out / RUNS / f"{c.hash}.json").unlink(missing_ok=True)
     t0 = time.perf_counter()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,22 +58,37 @@ def record_problem(rec: object, stem: str, cell: dict | None) -> str | None:
     return None
 
 
-def read_records(out: Path, cells: dict) -> tuple[list[dict], list[tuple[Path, str]]]:
-    """The records of ``out`` that prove themselves (:func:`record_problem`), and the others
-    with why. Records of cells the campaign no longer has are in neither."""
-    by_hash = {c["hash"]: c for c in cells["cells"]}
-    good, bad = [], []
-    for p in sorted((out / RUNS).glob("*.json")):
+def iter_records(out: Path, cells: dict) -> Iterator[tuple[dict, Path, dict | None, str]]:
+    """(cell, path, record or None, why not) for each cell of ``cells`` with a record file,
+    in the campaign's order, one record in memory at a time: ``why`` is "" for a record that
+    proves itself (:func:`record_problem`)."""
+    for cell in cells["cells"]:
+        p = out / RUNS / f"{cell['hash']}.json"
         try:
-            rec = json.loads(p.read_bytes())
-        except (OSError, ValueError) as exc:
-            bad.append((p, f"not JSON ({type(exc).__name__})"))
+            raw = p.read_bytes()
+        except FileNotFoundError:
             continue
-        why = record_problem(rec, p.stem, by_hash.get(p.stem))
-        if why is not None:
-            bad.append((p, why))
-        elif p.stem in by_hash:
+        except OSError as exc:
+            yield cell, p, None, f"unreadable ({type(exc).__name__})"
+            continue
+        try:
+            rec = json.loads(raw)
+        except ValueError as exc:
+            yield cell, p, None, f"not JSON ({type(exc).__name__})"
+            continue
+        why = record_problem(rec, cell["hash"], cell)
+        yield cell, p, (rec if why is None else None), why or ""
+
+
+def read_records(out: Path, cells: dict) -> tuple[list[dict], list[tuple[Path, str]]]:
+    """The records of ``out``'s cells that prove themselves (:func:`record_problem`), and the
+    others with why. Files of cells the campaign no longer has are in neither."""
+    good, bad = [], []
+    for _, p, rec, why in iter_records(out, cells):
+        if rec is not None:
             good.append(rec)
+        else:
+            bad.append((p, why))
     return good, bad
 
 
@@ -91,7 +107,8 @@ def failed(rec: dict) -> bool:
 
 @dataclass
 class Inventory:
-    """A campaign folder's records against the code running now."""
+    """A campaign folder's records against the code running now, as light entries (hash,
+    status, whether it failed): a campaign of 10,000 records is not held in memory."""
 
     current: list[dict] = field(default_factory=list)  # prove themselves, this code's
     stale: list[dict] = field(default_factory=list)    # prove themselves, other code's
@@ -99,12 +116,15 @@ class Inventory:
 
 
 def inventory(out: Path, cells: dict, source: str) -> Inventory:
-    good, bad = read_records(out, cells)
-    inv = Inventory(bad=bad)
-    for r in good:
-        (inv.current if record_source(r) == source else inv.stale).append(r)
+    inv = Inventory()
+    for _, p, rec, why in iter_records(out, cells):
+        if rec is None:
+            inv.bad.append((p, why))
+            continue
+        entry = {"hash": rec["hash"], "status": rec["status"], "failed": failed(rec)}
+        (inv.current if record_source(rec) == source else inv.stale).append(entry)
     return inv
 
 
-__all__ = ["RECORD_VERSION", "Inventory", "failed", "inventory", "read_records",
-           "record_problem", "record_source"]
+__all__ = ["RECORD_VERSION", "Inventory", "failed", "inventory", "iter_records",
+           "read_records", "record_problem", "record_source"]

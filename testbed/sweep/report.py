@@ -66,13 +66,16 @@ def load(out: Path) -> tuple[dict, list[dict], list[dict]]:
     of a campaign folder."""
     cells = read_cells(out)
     records, _ = read_records(out, cells)
-    sessions = []
+    return cells, records, _sessions(out)
+
+
+def _sessions(out: Path) -> list:
     if (out / "sessions.json").is_file():
         try:
-            sessions = json.loads((out / "sessions.json").read_text())
+            return json.loads((out / "sessions.json").read_text())
         except (OSError, ValueError):
-            sessions = []
-    return cells, records, sessions
+            pass
+    return []
 
 
 def read_cells(out: Path) -> dict:
@@ -128,7 +131,7 @@ def command_of(cell: dict) -> str:
 
 
 def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
-    """results.csv's header and rows, in the campaign's order of the cells."""
+    """results.csv's header and rows of ``records``, in the campaign's order of the cells."""
     by_hash = {c["hash"]: c for c in cells["cells"]}
     order = {h: k for k, h in enumerate(by_hash)}
     out = []
@@ -139,9 +142,22 @@ def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
     return header(cells), out
 
 
-def write_results(out: Path, cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
-    """results.csv (and results.parquet where pyarrow is installed) from ``records``."""
-    head, table = rows(cells, records)
+def rows_on_disk(out: Path, cells: dict, only: set[str] | None = None
+                 ) -> tuple[list[str], list[list]]:
+    """results.csv's header and rows from the records on disk that prove themselves (of the
+    cells ``only``, if given), in the campaign's order, reading one record at a time."""
+    from testbed.sweep.records import iter_records
+
+    table = []
+    for cell, _, rec, _ in iter_records(out, cells):
+        if rec is not None and (only is None or cell["hash"] in only):
+            table += cell_rows(cell, rec, cells["controllers"], command_of(cell))
+    return header(cells), table
+
+
+def write_results(out: Path, cells: dict) -> tuple[list[str], list[list]]:
+    """results.csv (and results.parquet where pyarrow is installed) from the records."""
+    head, table = rows_on_disk(out, cells)
     write_csv(out / "results.csv", head, table)
     _parquet(out / "results.parquet", head, table)
     return head, table
@@ -152,14 +168,14 @@ class ResultsLog:
     rows are on disk as it is stored (the end of the session rewrites the file in the
     campaign's order, testbed.sweep.engine)."""
 
-    def __init__(self, out: Path, cells: dict, kept: list[dict]) -> None:
-        """Start from a results.csv that holds exactly ``kept`` (the records the session
-        keeps): the file is rewritten from them unless it already does."""
+    def __init__(self, out: Path, cells: dict, kept: set[str]) -> None:
+        """Start from a results.csv that holds exactly the records ``kept`` (the hashes the
+        session keeps): the file is rewritten from them unless it already does."""
         self.path = out / "results.csv"
         self.cells = cells
         self.by_hash = {c["hash"]: c for c in cells["cells"]}
-        if not self._holds(header(cells), {r["hash"] for r in kept}):
-            write_csv(self.path, *rows(cells, kept))
+        if not self._holds(header(cells), kept):
+            write_csv(self.path, *rows_on_disk(out, cells, kept))
 
     def _holds(self, head: list[str], hashes: set[str]) -> bool:
         import csv
@@ -215,9 +231,9 @@ def _parquet(path: Path, head: list[str], table: list[list]) -> None:
 
 def rebuild(out: Path, figures: bool = True) -> Path:
     """Write results.csv and report.md (with figures) from what is on disk; the report."""
-    cells, records, sessions = load(out)
-    head, table = write_results(out, cells, records)
-    return _report(out, cells, head, table, sessions, figures)
+    cells = read_cells(out)
+    head, table = write_results(out, cells)
+    return _report(out, cells, head, table, _sessions(out), figures)
 
 
 # ---------------------------------------------------------------------- the report
@@ -430,4 +446,4 @@ def rebuild_command(out: Path) -> int:
 
 
 __all__ = ["METRICS", "ResultsLog", "cell_rows", "command_of", "header", "load", "read_cells",
-           "rebuild", "rebuild_command", "rows", "write_results"]
+           "rebuild", "rebuild_command", "rows", "rows_on_disk", "write_results"]
