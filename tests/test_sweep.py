@@ -168,11 +168,15 @@ def test_another_campaign_in_the_same_folder_is_refused(small, tmp_path, capsys)
 
 
 def test_report_is_rebuilt_from_the_records(small, capsys):
+    """The session's own results.csv (appended as cells ended, then put in order) and report
+    are what the records make, to the byte."""
+    made = {f: (small / f).read_bytes() for f in ("results.csv", "report.md")}
     (small / "results.csv").unlink()
     (small / "report.md").unlink()
     code, out, _ = run_cli(capsys, "sweep", "report", str(small))
     assert code == 0 and "rebuilt" in out
     assert len(results(small)) == 16 and (small / "report.md").is_file()
+    assert {f: (small / f).read_bytes() for f in made} == made
 
 
 def test_a_record_that_does_not_prove_itself_is_named_and_its_cell_run_again(
@@ -230,6 +234,8 @@ def test_a_stopped_campaign_keeps_its_runs_and_a_rerun_completes_it(tmp_path):
     assert 2 <= kept < 10
     rows = results(out)
     assert len(rows) == 2 * kept  # the table holds the finished runs, whole
+    session = json.loads((out / "sessions.json").read_text())[-1]
+    assert session["interrupted"] and len(session["worker_rss_mb"]) == 1  # said, even so
     proc = sweep_process(str(c), "--out", str(out), "--workers", "2", cwd=tmp_path)
     stdout, err = proc.communicate(timeout=HANG_GUARD_S)
     assert proc.returncode == 0, err

@@ -299,12 +299,15 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
             rebuild(out)
         return outcome
     log = ResultsLog(out, read_cells(out), {r["hash"] for r in keep})
+    session_stored: set[str] = set()
     for c in todo:  # a record to be replaced (bad, stale, failed) must not pass for the new one
         (out / RUNS / f"{c.hash}.json").unlink(missing_ok=True)
     t0 = time.perf_counter()
     try:
-        _Session(out, todo, log, outcome, session, keep_runs=keep_runs, retries=retries,
-                 idle_s=idle_s, cell_timeout_s=cell_timeout_s).run(workers, scheduler, progress)
+        runner = _Session(out, todo, log, outcome, session, keep_runs=keep_runs,
+                          retries=retries, idle_s=idle_s, cell_timeout_s=cell_timeout_s)
+        session_stored = runner.stored
+        runner.run(workers, scheduler, progress)
     finally:
         session["wall_s"] = time.perf_counter() - t0
         session["interrupted"] = outcome.interrupted
@@ -314,7 +317,8 @@ def run_sweep(campaign, out: Path, *, workers: int | None = None, scheduler: str
         with _said("the session's log"):
             _log_session(out, session)
         with _said("the tables"):
-            rebuild(out)
+            done = {r["hash"] for r in keep} | session_stored
+            rebuild(out, rows_=log.finish(done))
     return outcome
 
 
@@ -428,10 +432,6 @@ class _Session:
             self.outcome.interrupted = True
         finally:
             STOP.hold()
-            with _said("the records that arrived last"):
-                self._drain()
-            self.outcome.unfinished = len(self.pending) + sum(
-                len(ch.cells) - len(ch.recorded) for ch in self.in_flight.values())
             if self.bar is not None:
                 self.bar.close()
             with _said("the cancellation of the queued cells"):
@@ -444,6 +444,14 @@ class _Session:
                 client.close(timeout=10)
                 if cluster is not None:
                     cluster.close(timeout=10)
+            # The records that arrived last, and on the local cluster those a worker wrote
+            # before it was stopped: they are results like any other.
+            with _said("the records that arrived last"):
+                self._drain(records_only=True)  # the tasks are cancelled: no more to settle
+                if self.shared:
+                    self._found()
+            self.outcome.unfinished = len(self.pending) + sum(
+                len(ch.cells) - len(ch.recorded) for ch in self.in_flight.values())
         if self.outcome.stopped:
             print(f"testbed sweep: stopped: {self.outcome.stopped}; {self.outcome.unfinished} "
                   "cells unfinished, not recorded (the same command runs them)",
@@ -530,14 +538,16 @@ class _Session:
             return None
         return rec
 
-    def _drain(self) -> None:
+    def _drain(self, records_only: bool = False) -> None:
         import queue
 
         while True:
             try:
-                self._handle(self.inbox.get_nowait())
+                item = self.inbox.get_nowait()
             except queue.Empty:
                 return
+            if not records_only or item[0] == "record":
+                self._handle(item)
 
     def _handle(self, item: tuple) -> None:
         kind, what = item

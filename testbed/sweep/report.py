@@ -193,6 +193,33 @@ class ResultsLog:
         n = len(self.cells["controllers"])
         return len(seen) == n * len(hashes) and set(seen) == hashes
 
+    def finish(self, recorded: set[str]) -> tuple[list[str], list[list]] | None:
+        """At the session's end: results.csv's rows put in the campaign's order, when the file
+        holds exactly the rows of ``recorded`` (every record kept and stored); its header and
+        rows (as text), or None when it does not (then it is made from the records,
+        :func:`rebuild`). Sorting the rows it has costs a fraction of remaking them."""
+        import csv
+
+        head = header(self.cells)
+        try:
+            with open(self.path, newline="", encoding="utf-8") as f:
+                reader = csv.reader(f)
+                if next(reader, None) != head:
+                    return None
+                table = [r for r in reader if r]
+        except (OSError, UnicodeDecodeError, csv.Error):
+            return None
+        n = len(self.cells["controllers"])
+        if len(table) != n * len(recorded) or {r[0] for r in table} != recorded:
+            return None
+        order = {h: k for k, h in enumerate(self.by_hash)}
+        names = {c: k for k, c in enumerate(self.cells["controllers"])}
+        j = head.index("controller")
+        table.sort(key=lambda r: (order.get(r[0], len(order)), names.get(r[j], n)))
+        write_csv(self.path, head, table)  # the same bytes as made from the records
+        _parquet(self.path.with_suffix(".parquet"), head, table)
+        return head, table
+
     def add(self, rec: dict, command: str | None = None) -> None:
         """Append a record's rows; ``command`` is its cell's `testbed run` line when the
         caller has it (else made from cells.json)."""
@@ -204,6 +231,20 @@ class ResultsLog:
             w = csv.writer(f)
             for r in table:
                 w.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in r])
+
+
+def _number(v) -> float | None:
+    """A table cell as a number (a float, an int, or text that reads as one), or None (words,
+    booleans: a column of them stays text)."""
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, int | float):
+        return float(v)
+    try:
+        return float(v) if str(v).strip().lower() not in ("true", "false", "nan", "inf",
+                                                            "-inf", "infinity") else None
+    except ValueError:
+        return None
 
 
 def _parquet(path: Path, head: list[str], table: list[list]) -> None:
@@ -218,9 +259,9 @@ def _parquet(path: Path, head: list[str], table: list[list]) -> None:
     cols = {}
     for j, name in enumerate(head):
         vals = [r[j] for r in table]
-        nums = [v for v in vals if v != ""]
-        if nums and all(isinstance(v, int | float) and not isinstance(v, bool) for v in nums):
-            cols[name] = pa.array([None if v == "" else float(v) for v in vals], pa.float64())
+        nums = [_number(v) for v in vals if v != ""]
+        if nums and all(x is not None for x in nums):
+            cols[name] = pa.array([None if v == "" else _number(v) for v in vals], pa.float64())
         else:
             cols[name] = pa.array(["" if v is None else str(v) for v in vals], pa.string())
     from testbed.output.atomic import atomic_open
@@ -229,10 +270,11 @@ def _parquet(path: Path, head: list[str], table: list[list]) -> None:
         pq.write_table(pa.table(cols), f)
 
 
-def rebuild(out: Path, figures: bool = True) -> Path:
-    """Write results.csv and report.md (with figures) from what is on disk; the report."""
+def rebuild(out: Path, figures: bool = True, rows_: tuple | None = None) -> Path:
+    """Write results.csv and report.md (with figures) from what is on disk (or from the rows
+    ``rows_`` a session has just put in order, ResultsLog.finish); the report."""
     cells = read_cells(out)
-    head, table = write_results(out, cells)
+    head, table = rows_ if rows_ is not None else write_results(out, cells)
     return _report(out, cells, head, table, _sessions(out), figures)
 
 
@@ -353,7 +395,9 @@ def _sort_key(v):
 
 
 def _fmt(v) -> str:
-    return f"{v:g}" if isinstance(v, float) else str(v)
+    from testbed.sweep.campaign import number_text
+
+    return str(number_text(v))  # as results.csv writes it: 1.0, not 1
 
 
 def _figures(out: Path, views: dict, names: list[str], table: list[list], col: dict,
