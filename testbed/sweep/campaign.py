@@ -343,8 +343,11 @@ def short_labels(names: list[str]) -> dict[str, str]:
         if len(same) == 1:
             out[n] = st
             continue
-        with_opts = f"{st} {opts}".strip()
-        if sum(f"{q[0]} {q[1]}".strip() == with_opts for q in parts.values()) == 1:
+        # Only the options in which the references of this stem differ.
+        common = set.intersection(*(set(parts[m][1].split()) for m in same))
+        with_opts = " ".join([st, *(t for t in opts.split() if t not in common)])
+        if sum(" ".join([q[0], *(t for t in q[1].split() if t not in common)]) == with_opts
+               for q in parts.values() if q[0] == st) == 1:
             out[n] = with_opts
         else:
             out[n] = f"{folder}/{with_opts}" if folder not in ("", ".") else n
