@@ -268,10 +268,13 @@ def test_failed_cells_are_kept_until_asked_to_retry(done, tmp_path):
 def test_a_resume_with_nothing_to_run_starts_no_cluster(done, tmp_path, capsys, monkeypatch):
     folder = _copy(done, tmp_path)
     monkeypatch.syspath_prepend(str(folder))  # the plug-in
+    # A record of no cell of the campaign (an older version's hash): said, and left aside.
+    (folder / "o" / "runs" / "0123456789abcdef.json").write_text("{}")
     code, out, err = run_cli(capsys, "sweep", str(folder / "bomb.toml"), "--out",
                              str(folder / "o"))
     assert code == 0, err
     assert "4 already recorded, 0 to run" in out and "workers" not in out
+    assert "1 records in" in err and "of no cell of this campaign" in err
 
 
 def test_results_csv_is_appended_as_cells_finish(done):

@@ -253,9 +253,15 @@ def plan(campaign, out: Path, *, rerun_stale: bool = False, retry_failed: bool =
     from testbed.sweep.identity import code_identity
     from testbed.sweep.report import read_cells
 
-    inv = inventory(out, read_cells(out), code_identity()["source"])
+    cells = read_cells(out)
+    inv = inventory(out, cells, code_identity()["source"])
     for p, why in inv.bad:  # not a result: its cell is run again, and its record replaced
         print(f"testbed sweep: {p}: {why}; its cell is run again", file=sys.stderr)
+    known = {c["hash"] for c in cells["cells"]}
+    stray = sum(1 for p in (out / RUNS).glob("*.json") if p.stem not in known)
+    if stray:  # a cell the campaign no longer has, or a record of before version 2's hashes
+        print(f"testbed sweep: {stray} records in {out / RUNS} are of no cell of this campaign "
+              "(an older version of it, or of the project); left aside", file=sys.stderr)
     if inv.stale and not rerun_stale:
         raise InputError(
             f"--out {out}: {len(inv.stale)} of the records were made by other code than this "
