@@ -123,7 +123,9 @@ def local_client(n: int):
     # 8787, which another cluster may hold), with no routes (configure).
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                            dashboard_address="127.0.0.1:0",
-                           worker_dashboard_address="127.0.0.1:0", security=security,
+                           worker_dashboard_address=None, security=security,
+                           # No dashboard (nor its stand-in page when bokeh is missing).
+                           scheduler_kwargs={"dashboard": False},
                            silence_logs=logging.CRITICAL)
     try:
         return Client(cluster, security=security), cluster
