@@ -130,18 +130,6 @@ def command_of(cell: dict) -> str:
     return command_line(Experiment.from_dict(cell["experiment"]))
 
 
-def rows(cells: dict, records: list[dict]) -> tuple[list[str], list[list]]:
-    """results.csv's header and rows of ``records``, in the campaign's order of the cells."""
-    by_hash = {c["hash"]: c for c in cells["cells"]}
-    order = {h: k for k, h in enumerate(by_hash)}
-    out = []
-    for rec in sorted(records, key=lambda r: order.get(r["hash"], len(order))):
-        cell = by_hash.get(rec["hash"])
-        if cell is not None:  # else a record of a cell the campaign no longer has
-            out += cell_rows(cell, rec, cells["controllers"], command_of(cell))
-    return header(cells), out
-
-
 def rows_on_disk(out: Path, cells: dict, only: set[str] | None = None
                  ) -> tuple[list[str], list[list]]:
     """results.csv's header and rows from the records on disk that prove themselves (of the
@@ -490,4 +478,4 @@ def rebuild_command(out: Path) -> int:
 
 
 __all__ = ["METRICS", "ResultsLog", "cell_rows", "command_of", "header", "load", "read_cells",
-           "rebuild", "rebuild_command", "rows", "rows_on_disk", "write_results"]
+           "rebuild", "rebuild_command", "rows_on_disk", "write_results"]
