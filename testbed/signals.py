@@ -1,9 +1,16 @@
 """How the command line stops: SIGINT (Ctrl-C), SIGTERM (a scheduler, `kill`) and SIGHUP (a
 closed terminal, a dropped ssh session) all mean "stop, and keep what you have".
 
-The first signal raises KeyboardInterrupt where the program is (the run's loop catches it and
-ends its period); every later one only sets the flag. A run that is writing its folder is thus
-never interrupted a second time: a second Ctrl-C cannot cost ``summary.json``.
+Three phases, each with its own answer to a signal:
+
+- **loading** (the default): the first signal raises KeyboardInterrupt where the program is;
+- **running** (:meth:`Stop.defer`, a run's loop): the first signal only sets the flag, and the
+  loop ends at the end of the current period. Nothing is raised inside a solver: CasADi would
+  report the KeyboardInterrupt as a failed solve, with a warning on the console. A second
+  signal raises, for a step that never ends;
+- **writing** (:meth:`Stop.hold`): every signal only sets the flag, so that a run writing its
+  folder is never cut short; :attr:`Stop.since_hold` says whether one came then (the figures
+  and the replay may be skipped for it, never for a signal that only ended the driving).
 """
 
 from __future__ import annotations
@@ -17,23 +24,39 @@ class Stop:
     """The stop flag, shared by the command line and the run's progress callback."""
 
     def __init__(self) -> None:
-        self.requested = False
-        self.signal_name = ""
-        self._raised = False
+        self.reset()
 
     def reset(self) -> None:
-        self.requested, self.signal_name, self._raised = False, "", False
+        self.requested, self.signal_name = False, ""
+        self.count = 0  # signals received
+        self._mode = "raise"
+        self._deferred_at = self._held_at = 0
+        self._raised = False
 
     def handler(self, signum, frame) -> None:
         self.requested = True
         self.signal_name = signal.Signals(signum).name
-        if not self._raised:
-            self._raised = True
-            raise KeyboardInterrupt
+        self.count += 1
+        if self._raised or self._mode == "hold":
+            return
+        if self._mode == "defer" and self.count - self._deferred_at < 2:
+            return
+        self._raised = True
+        raise KeyboardInterrupt
+
+    def defer(self) -> None:
+        """From now on, the first signal only sets the flag (a run's loop polls it); a second
+        one raises."""
+        self._mode, self._deferred_at = "defer", self.count
 
     def hold(self) -> None:
         """From now on, signals only set the flag (the folder is being written)."""
-        self._raised = True
+        self._mode, self._held_at = "hold", self.count
+
+    @property
+    def since_hold(self) -> bool:
+        """A signal came after :meth:`hold`."""
+        return self._mode == "hold" and self.count > self._held_at
 
 
 STOP = Stop()

@@ -3,16 +3,17 @@
 In order, so that nothing is lost and nothing is clobbered:
 
 1. the reference is loaded and checked (exit 2 on anything wrong with it);
-2. the result folder is claimed and probed (testbed.output.outdir: exit 2 if it cannot be used, or
-is
-   another run's);
+2. the result folder is claimed and probed (testbed.output.outdir: exit 2 if it cannot be used,
+   or is another run's; a folder it made and left empty, say after a Ctrl-C while loading, is
+   removed);
 3. the controllers and plants are built; ``summary.json`` is written at once, saying the run
    has not finished, and each controller's CSV is appended to as the run goes
    (testbed.output.livelog), so that even a killed run leaves its rows;
-4. the run; the first signal (SIGINT, SIGTERM, SIGHUP) ends it at the current period, any later
-   one only sets a flag (testbed.signals);
-5. ``summary.json`` first, then the CSVs and ``reference.csv``, then the figures and the replay.
-   Each file is written whole or not at all (testbed.output.atomic); a file that cannot be written
+4. the run; the first signal (SIGINT, SIGTERM, SIGHUP) ends it at the end of the current period,
+   a second one at once (testbed.signals);
+5. ``summary.json`` first, then the CSVs and ``reference.csv``, then the figures and the replay
+   (skipped only for a signal that comes while the folder is written, never for the one that
+   ended the driving). Each file is written whole or not at all (testbed.output.atomic); a file that cannot be written
    is reported in one line and the others are still written.
 """
 
@@ -212,6 +213,7 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> i
             bar.update(k)
 
     try:
+        STOP.defer()  # a first signal ends the run at its period's end, not inside a solver
         runs = runner.run(progress=progress)
     except Exception as exc:  # a bug in the loop itself: keep what was logged, say what failed
         runs = runner.runs
@@ -249,7 +251,7 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
     except WriteError as exc:
         problems.append(str(exc))
     problems += write_logs(out, runs)
-    if STOP.requested:
+    if STOP.since_hold:  # a signal that only ended the driving costs no figure
         problems.append("figures and replay skipped: stopped while the results were written")
     elif not problems:
         problems += write_figures_and_replay(out, setup.trajectory, runs,

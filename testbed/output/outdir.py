@@ -79,17 +79,23 @@ def in_use(folder: Path) -> str:
 
 
 class OutputFolder:
-    """A claimed result folder; ``release()`` (or leaving a ``with`` block) frees it."""
+    """A claimed result folder; ``release()`` (or leaving a ``with`` block) frees it. A folder
+    the claim made (``made``) that is still empty then is removed: a run stopped before it
+    wrote anything (a Ctrl-C while loading, a reference refused late) leaves no trace."""
 
-    def __init__(self, path: Path, lock: Path | None) -> None:
+    def __init__(self, path: Path, lock: Path | None, made: bool = False) -> None:
         self.path = path
         self._lock = lock
+        self.made = made
 
     def release(self) -> None:
         if self._lock is not None:
             with contextlib.suppress(OSError):
                 self._lock.unlink()
             self._lock = None
+            if self.made:
+                with contextlib.suppress(OSError):  # not empty (or gone): it stays
+                    self.path.rmdir()
 
     def __enter__(self) -> OutputFolder:
         return self
@@ -261,12 +267,12 @@ def claim(out: Path | None, stem: str, overwrite: bool, base: Path = Path("resul
             if _mkdir(path, what, exist_ok=False):
                 lock = _lock(path, what)
                 _probe(path, what)
-                return OutputFolder(path, lock)
+                return OutputFolder(path, lock, made=True)
         raise InputError(f"{what}: no free folder name under {base}")
     path = Path(out)
     if _kind(path, what) == "file":
         raise InputError(f"{what} {path}: exists and is not a folder")
-    _mkdir(path, what, exist_ok=True)
+    made = _mkdir(path, what, exist_ok=True)
     lock = _lock(path, what)
     try:
         others = [e for e in path.iterdir() if e.name != LOCK_NAME]
@@ -277,10 +283,9 @@ def claim(out: Path | None, stem: str, overwrite: bool, base: Path = Path("resul
             _clear_previous_run(path, what)
         _probe(path, what)
     except BaseException:
-        with contextlib.suppress(OSError):
-            lock.unlink()
+        OutputFolder(path, lock, made=made).release()
         raise
-    return OutputFolder(path, lock)
+    return OutputFolder(path, lock, made=made)
 
 
 __all__ = ["CONTROLLER_NAME", "LOCK_NAME", "OutputFolder", "check_output_file", "claim",

@@ -1,0 +1,141 @@
+"""What a new user tripped on in the first hour (issue 32): a Ctrl-C that cost the figures, a
+folder left empty, a solver interrupted inside CasADi, figures that could not be redrawn."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import textwrap
+
+import pytest
+
+from testbed import controllers as C
+from testbed.signals import STOP, handling
+from tests.conftest import run_cli
+
+SELF_SIGNAL = '''
+import os, signal
+from mpc.controller import Command, Fallback, Status, StepResult
+
+class Signals:
+    """Holds the car and sends its own process SIGINT at its 15th step, as a Ctrl-C would."""
+    def __init__(self, reference, params):
+        self.k = 0
+    def reset(self, state):
+        self.k = 0
+    def step(self, t_s, state):
+        self.k += 1
+        if self.k == 15:
+            os.kill(os.getpid(), signal.SIGINT)
+        return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
+                                             0.0, 0.0, 0.0, 1.0)
+
+def make(reference, params):
+    return Signals(reference, params)
+'''
+
+
+@pytest.fixture
+def ctrl_c(tmp_path, monkeypatch):
+    """A plug-in `ctrlc:make` that interrupts its own run at its 15th period."""
+    (tmp_path / "ctrlc.py").write_text(textwrap.dedent(SELF_SIGNAL))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    monkeypatch.delitem(sys.modules, "ctrlc", raising=False)
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    C._resolved.clear()
+    yield tmp_path
+    C._resolved.clear()
+    sys.modules.pop("ctrlc", None)
+
+
+def test_one_ctrl_c_while_driving_keeps_the_figures_and_the_replay(ctrl_c, capfd):
+    """fd4635c skipped both on any first signal; only a signal during the writing may."""
+    out = ctrl_c / "out"
+    code, _, _ = run_cli(capfd, "run", "--scenario", "lane-change", "--controllers",
+                         "lpv,nmpc,ctrlc:make", "--out", str(out))
+    assert code == 1  # interrupted
+    s = json.loads((out / "summary.json").read_text())
+    assert {c["status"] for c in s["controllers"].values()} == {"interrupted"}
+    # It stopped at the end of the period the signal came in (the 15th), not in a solver:
+    # no controller counts a failed solve for it.
+    for c in s["controllers"].values():
+        assert c["steps"] == 15 and c["solver_failures"] == 0
+    figures = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert len(figures) == 6, figures
+    assert (out / "replay.html").stat().st_size > 0
+
+
+def test_a_signal_inside_a_casadi_solve_while_driving_costs_no_solve(capfd):
+    """A signal that lands while IPOPT runs (here sent from the objective's own evaluation):
+    in the run's phase it only sets the flag, so CasADi neither fails the solve nor prints
+    its KeyboardInterruptException warning; before the run (the loading phase) it still
+    stops the program."""
+    import casadi as ca
+
+    class Kick(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.sent = False
+            self.construct("kick", {"enable_fd": True})
+
+        def eval(self, arg):
+            if not self.sent:
+                self.sent = True
+                os.kill(os.getpid(), signal.SIGINT)
+            return [arg[0] ** 2]
+
+    kick = Kick()
+    x = ca.MX.sym("x")
+    solver = ca.nlpsol("s", "ipopt", {"x": x, "f": kick(x - 1.0)},
+                       {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+                        "ipopt.hessian_approximation": "limited-memory"})
+    with handling():
+        STOP.defer()
+        solver(x0=3.0)
+        stats = solver.stats()
+        assert STOP.requested
+    assert stats["success"], stats["return_status"]
+    assert "KeyboardInterrupt" not in capfd.readouterr().err
+    with handling():  # the loading phase (fd4635c's only one): the same signal fails the solve
+        kick.sent = False
+        try:
+            solver(x0=3.0)
+            failed = not solver.stats()["success"]
+        except (KeyboardInterrupt, RuntimeError):
+            failed = True
+    assert failed
+    capfd.readouterr()
+
+
+def test_a_second_signal_while_driving_stops_at_once_and_one_while_writing_is_only_noted():
+    with handling():
+        STOP.defer()
+        os.kill(os.getpid(), signal.SIGINT)  # the first: noted only
+        assert STOP.requested and not STOP.since_hold
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)  # the second: a step that never ends
+        STOP.hold()
+        assert not STOP.since_hold
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert STOP.since_hold
+
+
+def test_a_folder_made_for_a_run_that_wrote_nothing_is_removed(tmp_path):
+    from testbed.output.outdir import claim
+
+    made = tmp_path / "new" / "run"
+    with pytest.raises(KeyboardInterrupt), claim(made, "x", False):
+        raise KeyboardInterrupt  # a Ctrl-C while the controllers were built
+    assert not made.exists() and made.parent.exists()
+    given = tmp_path / "empty"
+    given.mkdir()  # the user's own folder stays, empty as it was
+    with claim(given, "x", False):
+        pass
+    assert given.is_dir() and not list(given.iterdir())
+    kept = tmp_path / "kept"
+    with claim(kept, "x", False) as folder:
+        (folder.path / "summary.json").write_text("{}")
+    assert (kept / "summary.json").exists()
