@@ -20,6 +20,7 @@ The ground floor, one line each:
 - :mod:`testbed.argtypes`: argparse types with one-line errors (the command line, reference
   options).
 - :mod:`testbed.signals`: how SIGINT, SIGTERM and SIGHUP stop a run or a campaign.
+- :mod:`testbed.suggest`: "did you mean" for a misspelt option, scenario, controller or fault.
 - :mod:`testbed.regression`: the tracking and smoothness baselines the tests hold.
 - :mod:`testbed.gym_env`: the Gymnasium environment ``testbed/SAVTracking-v0`` (the ``gym``
   extra).

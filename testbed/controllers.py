@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 from mpc.controller import Command, Status, StepResult
 from mpc.params import TABLE1, InconsistentParametersError, MPCParams
 from mpc.vehicle import SAV_ACTUATORS
+from testbed.suggest import unknown
 
 if TYPE_CHECKING:
     from mpc.controller import Controller
@@ -191,8 +192,8 @@ def plugin_factory(name: str) -> Callable:
         if ep is None:
             known = [*CONTROLLERS, *plugin_entry_points()]
             raise UnknownControllerError(
-                f"--controllers: unknown controller {name!r}; choose from {', '.join(known)}, "
-                f"or give a plug-in as module:callable")
+                f"--controllers: {unknown('controller', name, known)}, or give a plug-in as "
+                "module:callable")
         try:
             factory = ep.load()
         except (Exception, SystemExit) as exc:

@@ -32,6 +32,7 @@ import numpy as np
 
 from mpc.controller import State
 from testbed.output.csvio import InputError
+from testbed.suggest import unknown
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ def fault_problem(key: str, value: object) -> str | None:
     """Why ``value`` is not a value of the fault ``key`` (unknown, not a number, outside
     :data:`LIMITS`), or None: the check of a campaign's faults and of Experiment.check."""
     if key not in LIMITS:
-        return f"unknown fault; choose from {', '.join(LIMITS)}"
+        return unknown("fault", key, LIMITS)
     whole = key == "solver_max_iter"
     if isinstance(value, bool) or not isinstance(value, int if whole else (int, float)):
         return f"{value!r} is not {'a whole number' if whole else 'a number'}"
@@ -90,7 +91,7 @@ def parse(text: str | None) -> Perturbation:
             raise InputError(f"--perturb: {item!r} is not KEY=VALUE (keys: {', '.join(names)})")
         key, val = (s.strip() for s in item.split("=", 1))
         if key not in names:
-            raise InputError(f"--perturb: unknown key {key!r}; choose from {', '.join(names)}")
+            raise InputError(f"--perturb: {unknown('key', key, sorted(names))}")
         if key in values:
             raise InputError(f"--perturb: {key} is given twice")
         try:

@@ -111,12 +111,61 @@ def write_logs(out: Path, runs: dict[str, ControllerRun]) -> list[str]:
     return problems
 
 
+def as_logged(rows: list[tuple]) -> list[tuple]:
+    """``rows`` as a controller's CSV holds them: each float rounded as
+    testbed.output.atomic.write_csv writes it (9 significant digits)."""
+    return [tuple(float(f"{x:.9g}") if isinstance(x, float) else x for x in r) for r in rows]
+
+
+def read_log(csv_path: Path) -> list[tuple]:
+    """A controller's CSV as the run's log rows (testbed.runner.CSV_COLUMNS: the numbers as
+    floats, the status as text); a last row cut by a kill is left out, the ones before it
+    stand. A log of before the ``step_cpu_ms`` column gets NaN there."""
+    from testbed.output.csvio import InputError, read_rows
+
+    header, rows = read_rows(csv_path)
+    legacy = tuple(header) == LEGACY_COLUMNS  # no step_cpu_ms: its statistics are null
+    if tuple(header) != CSV_COLUMNS and not legacy:
+        raise InputError(f"{csv_path}: not a controller log (its header is not "
+                         f"{','.join(CSV_COLUMNS)})")
+    parsed = []
+    for lineno, cells in rows:
+        if len(cells) != len(header):
+            break  # a row cut by the kill: the ones before it stand
+        if legacy:
+            cells = [*cells[:-1], "nan", cells[-1]]
+        try:
+            parsed.append((*(float(x) for x in cells[:-1]), cells[-1]))
+        except ValueError:
+            raise InputError(f"{csv_path}:{lineno}: not a number in the row") from None
+    return parsed
+
+
+def run_title(summary: dict) -> str:
+    """The figures' title of a run: its reference and plant, and what else makes it not the
+    nominal run (a perturbation with its seed, a latency, no compensation), as the console's
+    header says them."""
+    parts = [f"{summary.get('scenario', '?')}, {summary.get('plant', '?')} plant"]
+    perturb = summary.get("perturb") or {}
+    if perturb:
+        parts.append("perturb " + ",".join(f"{k}={v:g}" if isinstance(v, int | float) else
+                                           f"{k}={v}" for k, v in perturb.items())
+                     + f", seed {summary.get('seed', 0)}")
+    latency = summary.get("latency", "none")
+    if latency not in ("none", 0, 0.0, None):
+        parts.append(f"latency {latency:g} ms" if isinstance(latency, int | float) else
+                     f"latency {latency}")
+    if "compensation" in summary and summary["compensation"] is None:
+        parts.append("no compensation")
+    return "; ".join(parts)
+
+
 def rebuild_summary(folder: Path) -> tuple[dict, list[str]]:
     """summary.json rebuilt from a result folder's CSVs (a run that was killed leaves the
     summary it wrote at its start and the rows it flushed): the statistics of each controller
     recomputed from its rows; the settings kept from the old summary. Returns the summary and
     the controllers whose status was changed."""
-    from testbed.output.csvio import InputError, read_json, read_rows
+    from testbed.output.csvio import InputError, read_json
     from testbed.output.outdir import controller_csv
 
     path = folder / "summary.json"
@@ -131,21 +180,7 @@ def rebuild_summary(folder: Path) -> tuple[dict, list[str]]:
     for name, c in old["controllers"].items():
         c = c if isinstance(c, dict) else {}
         csv_path = controller_csv(folder, name, path)
-        header, rows = read_rows(csv_path)
-        legacy = tuple(header) == LEGACY_COLUMNS  # no step_cpu_ms: its statistics are null
-        if tuple(header) != CSV_COLUMNS and not legacy:
-            raise InputError(f"{csv_path}: not a controller log (its header is not "
-                             f"{','.join(CSV_COLUMNS)})")
-        parsed = []
-        for lineno, cells in rows:
-            if len(cells) != len(header):
-                break  # a row cut by the kill: the ones before it stand
-            if legacy:
-                cells = [*cells[:-1], "nan", cells[-1]]
-            try:
-                parsed.append((*(float(x) for x in cells[:-1]), cells[-1]))
-            except ValueError:
-                raise InputError(f"{csv_path}:{lineno}: not a number in the row") from None
+        parsed = read_log(csv_path)
         status = str(c.get("status", "interrupted"))
         error = str(c.get("error", ""))
         if status not in ("completed", "lost", "failed"):
@@ -229,7 +264,9 @@ def write_figures_and_replay(
     processes that draw the figures while this one writes the replay
     (:mod:`testbed.cli.figure_workers`), started on the experiment whose reference ``traj`` is."""
     problems = []
-    rows = {n: r.rows for n, r in runs.items()}
+    # The figures are drawn from the rows as the CSVs hold them (9 significant digits), so
+    # that `testbed plot DIR` redraws them byte for byte from the folder.
+    rows = {n: as_logged(r.rows) for n, r in runs.items()}
     statuses = {n: (r.status, r.error) for n, r in runs.items()}
     helped = plots and workers is not None
     if helped:
@@ -260,7 +297,9 @@ __all__ = [
     "build_summary",
     "environment",
     "export_reference",
+    "read_log",
     "rebuild_summary",
+    "run_title",
     "write_figures_and_replay",
     "write_logs",
     "write_reference",

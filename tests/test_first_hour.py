@@ -139,3 +139,73 @@ def test_a_folder_made_for_a_run_that_wrote_nothing_is_removed(tmp_path):
     with claim(kept, "x", False) as folder:
         (folder.path / "summary.json").write_text("{}")
     assert (kept / "summary.json").exists()
+
+
+# ---------------------------------------------------------------- testbed plot, titles
+def test_plot_redraws_a_folder_byte_for_byte_with_the_perturbation_in_the_title(
+        tmp_path, monkeypatch, capsys):
+    """`testbed plot DIR` draws from the folder alone what the run drew (fd4635c had no such
+    command); the title says the run was perturbed, and with which seed."""
+    from testbed.figures.plots import FIGURES
+
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "run"
+    code, _, _ = run_cli(capsys, "run", "--scenario", "lane-change", "--duration", "4",
+                         "--controllers", "lpv,stanley", "--perturb",
+                         "tyre_stiffness=0.6,noise=1", "--seed", "2", "--no-replay", "--out",
+                         str(out))
+    assert code == 0
+    drawn = {f: (out / "figures" / f"{f}.png").read_bytes() for f in FIGURES}
+    for f in FIGURES:
+        (out / "figures" / f"{f}.png").unlink()
+    code, text, _ = run_cli(capsys, "plot", str(out), "--only", "paths,errors")
+    assert code == 0 and text.count("wrote") == 2
+    assert sorted(p.stem for p in (out / "figures").glob("*.png")) == ["errors", "paths"]
+    code, _, _ = run_cli(capsys, "plot", str(out))
+    assert code == 0
+    for f in FIGURES:
+        assert (out / "figures" / f"{f}.png").read_bytes() == drawn[f], f
+    from testbed.results import run_title
+
+    title = run_title(json.loads((out / "summary.json").read_text()))
+    assert title == "lane-change, sav plant; perturb tyre_stiffness=0.6,noise=1, seed 2"
+
+
+@pytest.mark.parametrize("argv, line", [
+    (["plot", "nowhere"], "nowhere: not a result folder"),
+    (["plot", ".", "--only", "pths"], "unknown figure 'pths' (did you mean 'paths'"),
+    (["plot", ".", "--only", ","], "--only: give one or more figure names"),
+])
+def test_plot_refuses_in_one_line(capsys, tmp_path, monkeypatch, argv, line):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2 and line in err and len(err.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------- did you mean
+@pytest.mark.parametrize("argv, usage, hint", [
+    (["run", "--sceanrio", "paper"], "usage: testbed run", "did you mean '--scenario'?"),
+    (["run", "--scenario", "pape"], "usage: testbed run", "did you mean 'paper'?"),
+    (["rnu"], "usage: testbed [-h]", "did you mean 'run'?"),
+    (["sweep", "c.toml", "--workres", "2"], "usage: testbed sweep", "did you mean '--workers'?"),
+])
+def test_a_misspelt_option_gets_its_commands_usage_and_a_guess(capsys, argv, usage, hint):
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2 and err.startswith(usage) and hint in err.splitlines()[-1]
+
+
+@pytest.mark.parametrize("argv, hint", [
+    (["run", "--controllers", "lvp"], "did you mean 'lpv'?"),
+    (["run", "--controllers", "lpv,stanly"], "did you mean 'stanley'?"),
+    (["run", "--perturb", "tyre=0.8"], "did you mean 'tyre_stiffness'?"),
+    (["run", "--perturb", "mas=1.2"], "did you mean 'mass'?"),
+])
+def test_a_misspelt_value_gets_a_guess(capsys, argv, hint):
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2 and hint in err and len(err.strip().splitlines()) == 1
+
+
+def test_no_guess_for_a_name_like_nothing_known():
+    from testbed.suggest import did_you_mean
+
+    assert did_you_mean("zzzz", ["paper", "circle"]) == ""

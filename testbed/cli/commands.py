@@ -29,6 +29,7 @@ from testbed.plant_names import DEFAULT_PLANT, PLANT_PRESETS, plant_help
 from testbed.references.options import add_reference_options, check_scenario_options, load
 from testbed.references.scenarios import SCENARIOS, UnknownScenarioError, scenario
 from testbed.signals import handling
+from testbed.suggest import did_you_mean
 from testbed.sweep.watchdog import CELL_S, IDLE_S
 
 # Only what the parser needs is imported here: `testbed --help` must answer at once. Each
@@ -45,7 +46,31 @@ def one_line(text: str) -> str:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse prints the usage line and one error line, and exits 2: as the contract says."""
+    """argparse prints the usage line and one error line, and exits 2: as the contract says.
+    Two things added: a misspelt option or value gets "did you mean" (testbed.suggest), and an
+    option a command does not know is reported with that command's usage, not the top
+    level's."""
+
+    subcommands: argparse._SubParsersAction | None = None
+
+    def _check_value(self, action, value):
+        if action.choices is not None and value not in action.choices:
+            choices = [str(c) for c in action.choices]
+            raise argparse.ArgumentError(
+                action, f"invalid choice: {value!r}{did_you_mean(str(value), choices)}; "
+                        f"choose from {', '.join(choices)}")
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            command = getattr(ns, "command", None)
+            target = (self.subcommands.choices.get(command, self)
+                      if self.subcommands is not None and command else self)
+            options = [o for a in target._actions for o in a.option_strings]
+            hints = "".join(did_you_mean(e.split("=", 1)[0], options) for e in extras
+                            if e.startswith("-"))
+            target.error(f"unrecognized arguments: {' '.join(extras)}{hints}")
+        return ns
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser.subcommands = sub
     sub.add_parser("scenarios", help="list the built-in scenarios",
                    description="List the built-in scenarios: name, length, duration, description.")
     p = sub.add_parser(
@@ -191,6 +217,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, metavar="N",
                    help="port on 127.0.0.1 (default: the first free one from 7000; 0: any)")
     p.add_argument("--open", action="store_true", help="open the page in the web browser")
+
+    p = sub.add_parser(
+        "plot",
+        help="draw a result folder's figures again, from its files",
+        description="Draw DIR/figures/ again from the folder alone (the controllers' CSVs, "
+                    "summary.json and the reference's copy): after a run stopped while it "
+                    "wrote, a run with --no-plots, or a change to a figure's code. The "
+                    "figures are those the run draws.",
+    )
+    p.add_argument("dir", type=Path, metavar="DIR", help="a result folder of testbed run")
+    p.add_argument("--only", metavar="LIST",
+                   help="comma separated figure names (default all: paths, inputs, "
+                        "speed_steering, errors, solve_time, solve_time_hist)")
 
     p = sub.add_parser(
         "summarize",
@@ -505,6 +544,16 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from testbed.cli.plot import figure_names, redraw
+
+    only = figure_names(args.only)  # checked before the folder is read
+    files = redraw(args.dir, only)
+    for f in files:
+        print(f"wrote {f}")
+    return EXIT_OK
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from testbed.cli.bench import DEFAULT_CONTROLLERS, bench, table
     from testbed.controllers import parse_controllers
@@ -599,6 +648,7 @@ COMMANDS = {
     "replay": _cmd_replay,
     "bench": _cmd_bench,
     "summarize": _cmd_summarize,
+    "plot": _cmd_plot,
     "certify": _cmd_certify,
     "scenarios": _cmd_scenarios,
     "trajectory": _cmd_trajectory,

@@ -13,8 +13,8 @@ In order, so that nothing is lost and nothing is clobbered:
    a second one at once (testbed.signals);
 5. ``summary.json`` first, then the CSVs and ``reference.csv``, then the figures and the replay
    (skipped only for a signal that comes while the folder is written, never for the one that
-   ended the driving). Each file is written whole or not at all (testbed.output.atomic); a file that cannot be written
-   is reported in one line and the others are still written.
+   ended the driving). Each file is written whole or not at all (testbed.output.atomic); a
+   file that cannot be written is reported in one line and the others are still written.
 """
 
 from __future__ import annotations
@@ -242,7 +242,7 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
     """The results, most precious first; every file is attempted."""
     from testbed.output.atomic import write_json
     from testbed.output.console import print_run_table
-    from testbed.results import write_figures_and_replay, write_logs
+    from testbed.results import run_title, write_figures_and_replay, write_logs
     from testbed.signals import STOP
 
     problems: list[str] = []
@@ -255,7 +255,7 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
         problems.append("figures and replay skipped: stopped while the results were written")
     elif not problems:
         problems += write_figures_and_replay(out, setup.trajectory, runs,
-                                             title=f"{setup.name}, {setup.experiment.plant} plant",
+                                             title=run_title(summary),
                                              plots=not args.no_plots,
                                              replay=not args.no_replay,
                                              bounds=summary["bounds"], workers=workers)

@@ -15,6 +15,8 @@ from functools import cache
 from importlib import resources
 from typing import TYPE_CHECKING
 
+from testbed.suggest import unknown
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -260,7 +262,7 @@ def scenario(name: str) -> Scenario:
         return SCENARIOS[name]
     except KeyError:
         raise UnknownScenarioError(
-            f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIOS)}"
+            unknown("scenario", name, SCENARIOS)
         ) from None
 
 
