@@ -209,3 +209,46 @@ def test_no_guess_for_a_name_like_nothing_known():
     from testbed.suggest import did_you_mean
 
     assert did_you_mean("zzzz", ["paper", "circle"]) == ""
+
+
+# ---------------------------------------------------------------- silent waits, help
+def test_every_option_of_every_command_says_what_it_does():
+    """fd4635c's `bench --help` had no text for --scenario, --repeats, --duration."""
+    from testbed.cli.commands import build_parser
+
+    parser = build_parser()
+    sub = parser.subcommands
+    missing = [f"{name} {'/'.join(a.option_strings) or a.dest}"
+               for name, p in sub.choices.items() for a in p._actions
+               if a.help is None and a.dest != "help"]
+    assert not missing, missing
+
+
+def test_the_bench_timing_ticks_every_step_it_times():
+    """The bench's progress bar counts the steps: repeats x states x controllers."""
+    from mpc.controller import Command, Fallback, State, Status, StepResult
+    from testbed.cli.bench import time_on_states
+
+    class Hold:
+        def reset(self, state):
+            pass
+
+        def step(self, t_s, state):
+            return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
+                                                 0.0, 0.0, 0.0, 1.0)
+
+    states = [State(0.0, 0.0, 0.0, 1.0, 0.0)] * 73  # a block and a part of one
+    ticks: list[int] = []
+    time_on_states({"a": Hold, "b": Hold}, states, 2, 0.1, tick=ticks.append)
+    assert sum(ticks) == 2 * 73 * 2 and max(ticks) == 50
+
+
+def test_the_sweep_bar_has_no_stray_comma():
+    import io
+
+    from testbed.output.console import _SweepBar
+
+    bar = _SweepBar(10, 2, file=io.StringIO())
+    bar.update(3, 1)
+    line = bar.line()
+    assert "| 1 failed, 2 running [" in line and "| ," not in line

@@ -23,21 +23,22 @@ from collections.abc import Callable
 from mpc.controller import Controller, MeasuredState
 from mpc.params import TUNED, MPCParams
 from mpc.threads import one_thread
-from testbed.controllers import BASELINES, build_controllers
+from testbed.controllers import CONTROLLERS, build_controllers
 from testbed.experiment import Experiment, prepare
 from testbed.output.provenance import machine_load
 from testbed.stats import time_stats
 
 WARMUP = 10
 MIN_TIMED = 10  # fewer timed steps per pass make no statistics
-DEFAULT_CONTROLLERS = ("lpv", "lpv-daqp-polytope", "lpv-clarabel", "lpv-osqp", "lpv-resched",
-                       "nmpc", "nmpc-noexpand", "nmpc-rti", *BASELINES)
+DEFAULT_CONTROLLERS = tuple(CONTROLLERS)  # every built-in one
 
 
-def record_states(scenario: str, plant: str, duration_s: float) -> list:
+def record_states(scenario: str, plant: str, duration_s: float,
+                  progress: Callable[[int, int], None] | None = None) -> list:
     """The states ``lpv`` meets on the scenario, one per control period, whole: as the plant
     gave them, with the measured yaw rate and lateral velocity that the compensation's
-    estimators and prediction read (a pose alone would time a step that skips them)."""
+    estimators and prediction read (a pose alone would time a step that skips them).
+    ``progress(k, n)``: called after each of the run's n periods."""
     exp = Experiment(scenario=scenario, controllers=("lpv",), plant=plant,
                      duration_s=duration_s)
     setup = prepare(exp)
@@ -49,7 +50,7 @@ def record_states(scenario: str, plant: str, duration_s: float) -> list:
         return step(t_s, state)
 
     ctrl.step = recording
-    setup.runner().run()
+    setup.runner().run(progress=progress)
     return seen
 
 
@@ -58,12 +59,13 @@ BLOCK = 50  # states per block of the interleaving
 
 def time_on_states(
     makers: dict[str, Callable[[], Controller]], states: list[MeasuredState], repeats: int,
-    ts: float,
+    ts: float, tick: Callable[[int], None] | None = None,
 ) -> dict[str, dict]:
     """Replay ``states`` through fresh controllers from ``makers``, interleaved in blocks,
     ``repeats`` times (module docstring): per controller the solve, step (wall) and step CPU
     time statistics (the first WARMUP steps of each pass left out), the first step's time after
-    a build, and the count of unusable solves."""
+    a build, and the count of unusable solves. ``tick(n)``: called after each block with its
+    n steps (of ``repeats * len(states) * len(makers)``)."""
     import time
 
     names = list(makers)
@@ -81,7 +83,7 @@ def time_on_states(
         return step
 
     for rep in range(repeats):
-        _time_pass(rep, names, makers, states, acc, ts, timing, clocked)
+        _time_pass(rep, names, makers, states, acc, ts, timing, clocked, tick)
     return {n: {"solve_time_ms": time_stats(a["solve"]), "step_time_ms": time_stats(a["step"]),
                 "step_cpu_ms": time_stats(a["cpu"]),
                 "first_step_ms": time_stats(a["first"]),
@@ -91,7 +93,7 @@ def time_on_states(
 
 
 def _time_pass(rep: int, names: list[str], makers: dict, states: list, acc: dict, ts: float,
-               timing: list, clocked: Callable) -> None:
+               timing: list, clocked: Callable, tick: Callable[[int], None] | None) -> None:
     """One pass of :func:`time_on_states`: fresh controllers, the blocks in rotated order."""
     ctrls = {n: makers[n]() for n in names}
     for n, ctrl in ctrls.items():
@@ -102,11 +104,11 @@ def _time_pass(rep: int, names: list[str], makers: dict, states: list, acc: dict
     # One thread, as in a run (testbed.runner): CPU time is then all of a step's work. Set
     # after the build, whose solvers may have loaded libraries of their own.
     with one_thread(fresh=True):
-        _time_blocks(order, ctrls, states, acc, ts, timing)
+        _time_blocks(order, ctrls, states, acc, ts, timing, tick)
 
 
 def _time_blocks(order: list[str], ctrls: dict, states: list, acc: dict, ts: float,
-                 timing: list) -> None:
+                 timing: list, tick: Callable[[int], None] | None) -> None:
     import time
 
     for b0 in range(0, len(states), BLOCK):
@@ -124,22 +126,34 @@ def _time_blocks(order: list[str], ctrls: dict, states: list, acc: dict, ts: flo
                     a["solve"].append(res.solve_time_ms)
                     a["step"].append(res.step_time_ms)
                     a["cpu"].append(1e3 * cpu)
+            if tick is not None:  # outside the timed steps
+                tick(min(b0 + BLOCK, len(states)) - b0)
 
 
 def bench(
     scenario: str, names: list[str], plant: str, repeats: int, duration_s: float,
     progress: Callable[[str], None] | None = None, params: MPCParams = TUNED,
-    nmpc_params: MPCParams | None = None,
+    nmpc_params: MPCParams | None = None, bars: bool = False,
 ) -> tuple[dict, int]:
     """Time the named controllers on the recorded states; returns (results, state count).
     ``results`` has one entry per controller and ``"load"``: the load averages (1, 5, 15
     minutes) before and after. The states are the tuned LPV MPC's run; the controllers timed
-    on them have ``params`` (the NMPCs ``nmpc_params``, default the same)."""
-
+    on them have ``params`` (the NMPCs ``nmpc_params``, default the same). ``progress``: told
+    each phase in a line; ``bars``: progress bars on stderr (off on a pipe) while the states
+    are recorded and while they are timed."""
+    from testbed.output.console import steps_progress
     from testbed.references.scenarios import scenario as get_scenario
 
     traj = get_scenario(scenario).trajectory()
-    states = record_states(scenario, plant, duration_s)
+    if progress:
+        progress(f"recording the states: lpv on {scenario}, {duration_s:.1f} s simulated")
+    bar = steps_progress(round(duration_s / params.ts), "recording", "periods") if bars else None
+    try:
+        states = record_states(scenario, plant, duration_s,
+                               progress=(lambda k, n: bar.update(1)) if bar else None)
+    finally:
+        if bar:
+            bar.close()
     if len(states) < WARMUP + MIN_TIMED:
         from testbed.output.csvio import InputError
 
@@ -148,12 +162,19 @@ def bench(
             f"{WARMUP + MIN_TIMED} ({WARMUP} warm-up steps and {MIN_TIMED} timed ones, "
             f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
     if progress:
-        progress(", ".join(names) + f", interleaved in blocks of {BLOCK} states")
+        progress(f"timing {', '.join(names)} on {len(states)} states x {repeats} passes, "
+                 f"interleaved in blocks of {BLOCK} states")
     load = machine_load()
-    out = time_on_states(
-        {n: (lambda n=n: build_controllers([n], traj, params, plant=plant,
-                                           nmpc_params=nmpc_params)[n]) for n in names},
-        states, repeats, params.ts)
+    bar = (steps_progress(repeats * len(states) * len(names), "timing", "steps") if bars
+           else None)
+    try:
+        out = time_on_states(
+            {n: (lambda n=n: build_controllers([n], traj, params, plant=plant,
+                                               nmpc_params=nmpc_params)[n]) for n in names},
+            states, repeats, params.ts, tick=bar.update if bar else None)
+    finally:
+        if bar:
+            bar.close()
     load = machine_load(load)
     out["load"] = {"before": load["start"], "after": load["end"], "cpus": load["cpus"]}
     return out, len(states)

@@ -110,8 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "t_s,x_m,y_m,psi_rad,v_mps,delta_rad,yaw_rate_radps,v_y_mps once per "
                     "period.",
     )
-    p.add_argument("--inputs", type=Path, required=True, metavar="FILE")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE")
+    p.add_argument("--inputs", type=Path, required=True, metavar="FILE",
+                   help="the commands: CSV t_s,a_mps2,w_delta_radps")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE",
+                   help="the CSV of the states written, one row per 0.1 s period")
     p.add_argument("--plant", choices=list(PLANT_PRESETS), default=DEFAULT_PLANT,
                    help=plant_help())
     p.add_argument("--speed", type=non_negative_float, default=0.0, metavar="MPS",
@@ -248,16 +250,20 @@ def build_parser() -> argparse.ArgumentParser:
                     "median, p95 and max of solve and step wall time, the step's CPU time, "
                     "each one's ratio to the fastest, and the machine's load.",
     )
-    p.add_argument("--scenario", choices=list(SCENARIOS), default="paper")
+    p.add_argument("--scenario", choices=list(SCENARIOS), default="paper",
+                   help="the scenario whose states are recorded and timed (default paper)")
     p.add_argument("--controllers", default=None, metavar="LIST",
-                   help="comma separated (default: all)")
+                   help=f"comma separated (default: all {len(CONTROLLERS)} built-in ones: "
+                        f"{', '.join(CONTROLLERS)})")
     p.add_argument("--plant", choices=list(PLANT_PRESETS), default=DEFAULT_PLANT,
                    help=plant_help())
     p.add_argument("--params", default="tuned", metavar="tuned|table1|FILE.toml",
                    help="the parameter set timed (default tuned; a parameter file as "
                         "testbed run takes)")
-    p.add_argument("--repeats", type=positive_int, default=3, metavar="N")
-    p.add_argument("--duration", type=limited(DURATION_S), default=None, metavar="S")
+    p.add_argument("--repeats", type=positive_int, default=3, metavar="N",
+                   help="passes over the states, each with fresh controllers (default 3)")
+    p.add_argument("--duration", type=limited(DURATION_S), default=None, metavar="S",
+                   help="seconds of the scenario recorded (default: all of it)")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
 
@@ -572,8 +578,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     check_before_run(pf, traj, names, note=lambda m: print(m, file=sys.stderr, flush=True))
     duration = args.duration if args.duration is not None else traj.duration_s
     results, n = bench(args.scenario, names, args.plant, args.repeats, duration,
-                       progress=lambda what: print(f"timing {what} ...", file=sys.stderr),
-                       params=params, nmpc_params=nmpc_params)
+                       progress=lambda what: print(f"testbed bench: {what}", file=sys.stderr,
+                                                   flush=True),
+                       params=params, nmpc_params=nmpc_params, bars=True)
     print(f"{args.scenario} on the {args.plant} plant, parameters {nmpc_params.name}: {n} "
           f"states x {args.repeats} passes, controllers interleaved in blocks, first steps of "
           f"each pass excluded; times in ms")

@@ -143,26 +143,55 @@ def progress_bar(total_s: float, names: list[str], ts: float):
 
 
 class _SweepBar:
-    """Runs of a campaign: done, failed, running and the time left, on stderr (off on a pipe)."""
+    """Runs of a campaign: done, failed, running and the time left, on stderr (off on a pipe).
+    The counts are the bar's description: tqdm's ``{postfix}`` field starts with a comma of
+    its own."""
 
-    def __init__(self, total: int, running: int) -> None:
+    def __init__(self, total: int, running: int, file=None) -> None:
         from tqdm import tqdm
 
         self._running = running
-        self._t = tqdm(total=total, desc="runs", unit="run", file=sys.stderr, disable=None,
-                       mininterval=0.5, smoothing=0.1,
-                       bar_format="{desc}: {n}/{total} done |{bar}| {postfix} "
+        self._t = tqdm(total=total, unit="run", file=file or sys.stderr,
+                       disable=None if file is None else False, mininterval=0.5, smoothing=0.1,
+                       bar_format="runs: {n}/{total} done |{bar}| {desc} "
                                   "[{elapsed}<{remaining}, {rate_fmt}]")
         self.update(0, 0)
 
     def update(self, n: int, failed: int) -> None:
         self._t.update(n)
         left = self._t.total - self._t.n
-        self._t.set_postfix_str(f"{failed} failed, {min(left, self._running)} running",
-                                refresh=False)
+        self._t.set_description_str(f"{failed} failed, {min(left, self._running)} running",
+                                    refresh=False)
+
+    def line(self) -> str:
+        """The bar as it is drawn now."""
+        return str(self._t)
 
     def close(self) -> None:
         self._t.close()
+
+
+class _StepsBar:
+    """Steps done out of a known number, with the time left, on stderr (off on a pipe)."""
+
+    def __init__(self, total: int, desc: str, unit: str) -> None:
+        from tqdm import tqdm
+
+        self._t = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=None,
+                       mininterval=0.5, leave=False,
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n}/{total} {unit} "
+                                  "[{elapsed}<{remaining}]")
+
+    def update(self, n: int = 1) -> None:
+        self._t.update(n)
+
+    def close(self) -> None:
+        self._t.close()
+
+
+def steps_progress(total: int, desc: str, unit: str = "steps"):
+    """A progress bar of ``total`` steps (`testbed bench`'s recording and timing)."""
+    return _StepsBar(total, desc, unit)
 
 
 def sweep_progress(total: int, running: int):
@@ -170,4 +199,5 @@ def sweep_progress(total: int, running: int):
     return _SweepBar(total, running)
 
 
-__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar", "sweep_progress"]
+__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar", "steps_progress",
+           "sweep_progress"]
