@@ -238,9 +238,10 @@ class SAVTrackingEnv(gym.Env):
 
     def _info(self, state, clipped: bool) -> dict[str, Any]:
         run = self._runner.runs[AGENT]
-        return {"t_s": self._k * self._runner.ts, "state": state, "status": str(run.status),
-                "error": run.error, "s_m": run.rows[-1].s_m if run.rows else 0.0,
-                "clipped": clipped}
+        # k periods of ts, to the nanosecond: 73 * 0.1 is 7.300000000000001 in floats.
+        return {"t_s": round(self._k * self._runner.ts, 9), "state": state,
+                "status": str(run.status), "error": run.error,
+                "s_m": run.rows[-1].s_m if run.rows else 0.0, "clipped": clipped}
 
 
 def register() -> None:

@@ -252,3 +252,43 @@ def test_the_sweep_bar_has_no_stray_comma():
     bar.update(3, 1)
     line = bar.line()
     assert "| 1 failed, 2 running [" in line and "| ," not in line
+
+
+# ---------------------------------------------------------------- float noise
+def test_a_value_at_the_floats_noise_prints_as_zero(capsys):
+    """fd4635c printed 4.81e-21 cm of lateral error on the ideal plant."""
+    from testbed.output.console import _fmt
+
+    assert _fmt(4.81e-21, 100, 3) == "0" and _fmt(-3e-12, 100, 3) == "0"
+    assert _fmt(1.6e-5, 100, 3) == "0.0016"  # 16 µm is a measurement: kept
+
+
+def test_the_replays_readout_never_says_minus_zero():
+    import re
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed (the replay's own formatting is JavaScript)")
+    js = (Path(__file__).parents[1] / "testbed/figures/replay_assets/replay.js").read_text()
+    fmt = re.search(r"  function fmt\(x, digits\) \{.*?\n  \}\n", js, re.S).group(0)
+    out = subprocess.run(
+        [node, "-e", fmt + "console.log([fmt(-0.001, 2), fmt(-0.0, 3), fmt(-0.006, 2), "
+                           "fmt(0.004, 2), fmt(NaN, 2), fmt(-0.0004, 0)].join(' '))"],
+        capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["0.00", "0.000", "-0.01", "0.00", "-", "0"]
+
+
+def test_the_gym_time_is_a_whole_number_of_periods():
+    gym = pytest.importorskip("gymnasium")
+    from testbed.gym_env import register
+
+    register()
+    env = gym.make("testbed/SAVTracking-v0", scenario="lane-change")
+    env.reset(seed=0)
+    for _ in range(3):
+        *_, info = env.step(env.action_space.sample() * 0)
+    assert info["t_s"] == 0.3  # 3 * 0.1 is 0.30000000000000004 in floats
+    env.close()

@@ -6,9 +6,19 @@ from __future__ import annotations
 import sys
 import textwrap
 
+# Below a nanometre, a nanoradian or a nano-whatever in SI units a value is the floats' noise
+# (4.81e-21 m of lateral error on the ideal plant), not a measurement: it prints as 0.
+NOISE_FLOOR_SI = 1e-9
+
 
 def _fmt(v, scale=1.0, digits=4):
-    return "-" if v is None else f"{v * scale:.{digits}g}"
+    """``v`` (SI) times ``scale`` to ``digits`` significant digits; "-" for None, "0" under
+    :data:`NOISE_FLOOR_SI`."""
+    if v is None:
+        return "-"
+    if abs(v) < NOISE_FLOOR_SI:
+        return "0"
+    return f"{v * scale:.{digits}g}"
 
 
 RUN_COLUMNS = ("controller", "status", "e_y rms/max (cm)", "e_psi rms/max (rad)",

@@ -297,7 +297,12 @@
   }
 
   let t = t0, playing = true, speed = 1.0, lastFrame = null;
-  function fmt(x, digits) { return Number.isFinite(x) ? x.toFixed(digits) : "-"; }
+  // A value that rounds to zero reads 0.00, never -0.00.
+  function fmt(x, digits) {
+    if (!Number.isFinite(x)) return "-";
+    const text = x.toFixed(digits);
+    return /^-0\.?0*$/.test(text) ? text.slice(1) : text;
+  }
   function update() {
     let dist;
     const states = cars.map((car) => sample(car.data, t));
