@@ -418,3 +418,89 @@ def test_a_nan_arc_length_is_refused_not_read_out_of_the_tables():
         with pytest.raises(ValueError, match="finite number"):
             traj.s_at_time(bad)
     assert np.isinf(s_bend().sample(np.inf).t_s)  # an open path runs on along its end tangent
+
+
+# ------------------------------------------------- time-stamped files nobody here wrote
+def _timed_file(path, phases, lead_rest_s=0.0, radius_m=8.0, noise_m=0.0, seed=0):
+    """A time-stamped CSV of a car that follows ``phases`` of (seconds, v from, v to) with
+    cosine speed ramps along an arc, every 0.1 s, written to micrometres (as a logger would),
+    after ``lead_rest_s`` at rest; returns the samples' arc lengths."""
+    dt, fine = 0.1, 1e-3
+    tf, vf, t0 = [], [], 0.0
+    for span, va, vb in phases:
+        t = np.arange(0.0, span, fine)
+        tf.append(t + t0)
+        vf.append(va + (vb - va) * 0.5 * (1 - np.cos(np.pi * t / span)))
+        t0 += span
+    tf, vf = np.concatenate(tf), np.concatenate(vf)
+    sf = np.concatenate([[0.0], np.cumsum(0.5 * (vf[1:] + vf[:-1]) * fine)])
+    t = np.arange(0.0, t0 - dt / 2, dt)
+    s = np.interp(t, tf, sf)
+    n_rest = round(lead_rest_s / dt)
+    s = np.concatenate([np.zeros(n_rest), s])
+    t = np.arange(len(s)) * dt
+    x, y = radius_m * np.sin(s / radius_m), radius_m * (1 - np.cos(s / radius_m))
+    moving = np.concatenate([[False] * n_rest, np.ones(len(s) - n_rest, bool)])
+    if noise_m:
+        x = x + np.random.default_rng(seed).normal(0, noise_m, len(x)) * moving
+        y = y + np.random.default_rng(seed + 1).normal(0, noise_m, len(y)) * moving
+    path.write_text("t_s,x_m,y_m\n" + "".join(f"{a:.6f},{b:.6f},{c:.6f}\n"
+                                             for a, b, c in zip(t, x, y, strict=True)))
+    return t, s
+
+
+def _per_period_da(t, v):
+    a = np.diff(v) / np.diff(t)
+    return np.abs(np.diff(a))
+
+
+STOP_AND_GO = {
+    "stop-and-go": ([(2, 0.6, 0.6), (4, 0.6, 1.2), (5, 1.2, 1.2), (4, 1.2, 0.6), (3, 0.6, 0.6),
+                     (4, 0.6, 1.2), (4, 1.2, 1.2)], 0.0),
+    "rest to rest": ([(4, 0.0, 1.0), (6, 1.0, 1.0), (4, 1.0, 0.0)], 0.0),
+    "waits, then goes": ([(4, 0.0, 1.2), (5, 1.2, 1.2), (4, 1.2, 0.6), (3, 0.6, 0.6),
+                          (4, 0.6, 1.2), (5, 1.2, 0.0)], 0.7),
+    "slow creep": ([(6, 0.0, 0.8), (8, 0.8, 0.8), (6, 0.8, 0.0)], 1.3),
+}
+
+
+@pytest.mark.parametrize("name", list(STOP_AND_GO))
+def test_a_smooth_time_stamped_file_gets_no_jerk_it_does_not_have(tmp_path, name):
+    """Issue 32: a stop-and-go file changing its acceleration by 0.04 m/s^2 per 0.1 s at most
+    was refused for 0.316 m/s^2 per period: the GCV cubic law, clipped to the samples'
+    speeds, stepped the acceleration where the speed settled. The law is now the
+    jerk-penalised quintic through the samples within their noise. Measured: the law's
+    change of acceleration per period at the file's own stamps is within 4 % of the
+    samples' finite differences (1.01-1.04); 1.1 leaves room for the difference between a
+    chord's mean speed and the law's speed at a stamp. The first and last table cells of a
+    rest are left out: a 5 mm cell from rest is driven at one constant acceleration
+    (mpc.reference.trajectory's time law), its size set by the table, not by the law."""
+    from testbed.references.from_file import load_reference
+
+    phases, lead = STOP_AND_GO[name]
+    t_file, s_file = _timed_file(tmp_path / "f.csv", phases, lead)
+    ref = load_reference(tmp_path / "f.csv")  # refused before
+    traj = ref.trajectory
+    moving = np.concatenate([[True], np.diff(s_file) > 0])
+    data = _per_period_da(t_file[moving][1:], np.diff(s_file[moving]) / 0.1)
+    lo = traj.t[1] if traj.v[0] == 0.0 else 0.0
+    hi = traj.t[-2] if traj.v[-1] == 0.0 else traj.t[-1]
+    tt = np.arange(lo, hi, 0.1)
+    law = _per_period_da(tt, np.interp(tt, traj.t, traj.v))
+    assert law.max() <= 1.1 * data.max(), (law.max(), data.max())
+    rests = [phases[0][1] == 0.0, phases[-1][2] == 0.0]
+    assert [traj.v[0] == 0.0, traj.v[-1] == 0.0] == rests  # exactly 0 where it rests
+    assert traj.v[1:-1].min() > 0.0
+
+
+def test_a_logged_stop_and_go_file_is_smoothed_within_its_noise(tmp_path):
+    """The same file with 2 mm of position noise (finite differences of 2.6 m/s^2 per
+    period): the law is smoothed to the noise, within the envelope's 0.2 m/s^2 per period."""
+    from testbed.references.from_file import load_reference
+
+    phases, lead = STOP_AND_GO["stop-and-go"]
+    _timed_file(tmp_path / "f.csv", phases, lead, noise_m=0.002, seed=3)
+    traj = load_reference(tmp_path / "f.csv").trajectory
+    tt = np.arange(0.0, traj.t[-1], 0.1)
+    assert _per_period_da(tt, np.interp(tt, traj.t, traj.v)).max() < 0.05
+    assert traj.timing_deviation_s < 0.05

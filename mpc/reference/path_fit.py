@@ -1,8 +1,7 @@
 """From path points to a reference's tables: checks, the smoothing spline, arc-length tables.
 
-:func:`from_path` and :func:`from_timed_path` build a :class:`mpc.reference.trajectory.Trajectory`
-from
-points (their docstrings say what they do):
+:func:`from_path` and :func:`from_timed_path` build a
+:class:`mpc.reference.trajectory.Trajectory` from points (their docstrings say what they do):
 
 1. :func:`fit_path` checks the points (finite, no repeats, at least 6, at least
    :data:`MIN_PATH_LENGTH_M` and at most :data:`MAX_PATH_LENGTH_M` long), closes the path only
@@ -11,7 +10,7 @@ points (their docstrings say what they do):
 2. :func:`tables_from_spline` tabulates the spline on a uniform arc-length grid (position,
    heading, curvature and its derivative from the spline's derivatives), refusing cusps;
 3. the speed: per point, carried by arc length (:func:`from_path`), or the time law of
-   time-stamped samples, smoothed and kept within the data's speeds
+   time-stamped samples, a jerk-penalised quintic within their noise
    (:func:`from_timed_path`, checked against the stamps to :data:`TIMING_TOL_S`).
 """
 
@@ -22,9 +21,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import cumulative_simpson
-from scipy.interpolate import make_smoothing_spline, splev
+from scipy.interpolate import splev
 
-from mpc.reference.smoothing import SmoothingError, smooth_path
+from mpc.reference.smoothing import SmoothingError, smooth_law, smooth_path
 from mpc.reference.trajectory import DEFAULT_DS_M, Trajectory, TrajectoryError
 
 # The ends of a path coincide (it is a loop) when they are this close, m: a repeated first point,
@@ -196,12 +195,9 @@ def tables_from_spline(
     return traj, u_grid
 
 
-def _deviation(tck: tuple, u: NDArray, x: NDArray, y: NDArray) -> float:
-    """Largest distance from the given points to the smoothed path, m.
-
-    Each point is compared with the closest point of the spline near its own parameter (a
-    local Newton refinement of the parameter), not merely with the spline at that parameter.
-    """
+def _closest(tck: tuple, u: NDArray, x: NDArray, y: NDArray) -> tuple[NDArray, NDArray]:
+    """Each point's parameter on the spline, refined from its own (a local Newton search of
+    the closest point), and its distance to the spline there, m."""
     uu = u[: len(x)].copy()
     for _ in range(5):
         sx, sy = (np.asarray(c) for c in splev(uu, tck))
@@ -211,7 +207,16 @@ def _deviation(tck: tuple, u: NDArray, x: NDArray, y: NDArray) -> float:
         hss = dx * dx + dy * dy + ex * ddx + ey * ddy
         uu = uu - g / np.where(hss > 1e-12, hss, 1e-12)
     sx, sy = (np.asarray(c) for c in splev(uu, tck))
-    return float(np.max(np.hypot(sx - x, sy - y)))
+    return uu, np.hypot(sx - x, sy - y)
+
+
+def _deviation(tck: tuple, u: NDArray, x: NDArray, y: NDArray) -> float:
+    """Largest distance from the given points to the smoothed path, m.
+
+    Each point is compared with the closest point of the spline near its own parameter (a
+    local Newton refinement of the parameter), not merely with the spline at that parameter.
+    """
+    return float(np.max(_closest(tck, u, x, y)[1]))
 
 
 def from_path(x: ArrayLike, y: ArrayLike, v: ArrayLike | float | None = None, *,
@@ -242,6 +247,42 @@ def from_path(x: ArrayLike, y: ArrayLike, v: ArrayLike | float | None = None, *,
     return out.with_speed_profile(v_grid)
 
 
+LAW_BOUND_FLOOR_M = 1e-6  # a file's positions in micrometres: its rounding, not its noise
+
+
+def _law_bound(s: NDArray, smoothing_m: float) -> float:
+    """The RMS distance (m) the time law may keep from the samples' arc lengths ``s``: their
+    own noise, as the third differences show it (robust: the median absolute third
+    difference / 0.6745 / sqrt(20), since the third difference of white noise of deviation
+    sigma has deviation sqrt(20) sigma), between LAW_BOUND_FLOOR_M and ``smoothing_m``. A
+    clean file keeps its law (and its jerk) within micrometres; a logged one is smoothed
+    within its noise, never more than the path."""
+    d3 = np.diff(s, 3)
+    if len(d3) == 0:
+        return smoothing_m
+    sigma = float(np.median(np.abs(d3))) / 0.6745 / np.sqrt(20.0)
+    return float(np.clip(sigma, LAW_BOUND_FLOOR_M, smoothing_m))
+
+
+def _leaves_rest(d: NDArray) -> int:
+    """The sample at which a car waiting at its first position leaves it, from each sample's
+    distance ``d`` to that position (m): the waiting samples are within CLOSE_TOL_M of it
+    (a logged car at rest jitters), and the car leaves at the last of them from which the
+    distance only grows. A smooth start creeps less than CLOSE_TOL_M in its first stamps:
+    those are already its law, not a wait (the law would otherwise start late, and make up
+    for it with a step of acceleration). 0 when the first sample already moves."""
+    near = d <= CLOSE_TOL_M
+    if near.all():
+        return 0
+    k = int(np.argmin(near))  # the first sample beyond the tolerance
+    if k == 0:
+        return 0
+    k -= 1
+    while k > 0 and d[k - 1] < d[k]:
+        k -= 1
+    return k
+
+
 def from_timed_path(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: float = 0.005,
                     source: str = "timed path", ds_m: float = DEFAULT_DS_M) -> Trajectory:
     """Build from time-stamped samples (t, x, y) (s, m, m): the paper's eq. (1).
@@ -250,11 +291,10 @@ def from_timed_path(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: fl
     the car waits there: the reference starts from rest; trailing samples at the last
     position mean it stops at the end. The moving samples' path is smoothed as in
     :func:`from_path` (always open); each sample's arc length s_i is its parameter on the
-    smoothed path, and the time law s(t) is a cubic smoothing spline through (t_i, s_i).
-    Its speed ds/dt is then kept within the data: in each interval, within the range of
-    the mean speeds (s_i+1 - s_i) / (t_i+1 - t_i) of that interval and its neighbours, so
-    smoothing never invents a dip or an overshoot (down to 0 in the first or last interval
-    of a rest end, where it is 0 at the end itself).
+    smoothed path, and the time law s(t) is the jerk-penalised quintic spline through
+    (t_i, s_i) of :func:`mpc.reference.smoothing.smooth_law`, within ``smoothing_m`` RMS of
+    them: its speed is exactly 0 at a rest end, and it adds no jerk the samples do not have
+    (tests/test_reference.py compares it with the samples' finite differences).
     """
     t_arr = np.asarray(t, dtype=float).ravel()
     xa = np.asarray(x, dtype=float).ravel()
@@ -266,58 +306,68 @@ def from_timed_path(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: fl
     if np.any(np.diff(t_arr) <= 0):
         i = int(np.argmax(np.diff(t_arr) <= 0)) + 1
         raise TrajectoryError(f"time is not increasing at sample {i}")
-    first = np.hypot(xa - xa[0], ya - ya[0]) <= CLOSE_TOL_M
-    last = np.hypot(xa - xa[-1], ya - ya[-1]) <= CLOSE_TOL_M
-    i0 = int(np.argmin(first)) - 1 if not first.all() else 0  # last sample still waiting
-    i1 = len(xa) - int(np.argmin(last[::-1])) + 1 if not last.all() else len(xa)
+    i0 = _leaves_rest(np.hypot(xa - xa[0], ya - ya[0]))
+    i1 = len(xa) - _leaves_rest(np.hypot(xa - xa[-1], ya - ya[-1])[::-1])
     rest_start, rest_end = i0 > 0, i1 < len(xa)
     t_m, x_m, y_m = t_arr[i0:i1], xa[i0:i1], ya[i0:i1]
     fit = fit_path(x_m, y_m, None, False, smoothing_m)
     traj, u_grid = tables_from_spline(fit.tck, fit.u[-1], False, ds_m)
     s_grid = np.arange(len(traj.x)) * traj.ds_m
-    s_pts = np.interp(fit.u, u_grid, s_grid)
+    # Each sample's arc length is that of its closest point on the smoothed path: the
+    # spline's parameter at a sample drifts along the path by millimetres where the path is
+    # smoothed, which a time law would read as centimetres per second of speed.
+    u_near = np.clip(_closest(fit.tck, fit.u, fit.x, fit.y)[0], 0.0, fit.u[-1])
+    u_near[0], u_near[-1] = 0.0, fit.u[-1]
+    s_pts = np.maximum.accumulate(np.interp(u_near, u_grid, s_grid))
     t0 = t_m - t_m[0]
     if not (t0[-1] < 1e9 and np.min(np.diff(t0)) > 1e-9 * t0[-1]):
         raise TrajectoryError(
             f"the time stamps span {t0[-1]:.3g} s with gaps down to {np.min(np.diff(t0)):.3g} "
             f"s: too ill-posed to smooth (give seconds, from 1e-9 of the span to 1e9 s)")
-    try:
-        law = make_smoothing_spline(t0, s_pts, lam=None)
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        raise TrajectoryError(f"the time law cannot be smoothed: {exc}") from None
     tf = np.linspace(0.0, t0[-1], max(20 * len(t0), 2000))
-    vf = law.derivative()(tf)
-    # The data's own speeds: the mean over each interval, and around each interval the
-    # range of its own and its neighbours' (module docstring of from_timed_path).
     vd = np.diff(fit.u) / np.diff(t0)  # the points' own chord speeds
-    pad = np.concatenate([[vd[0]], vd, [vd[-1]]])
-    lo = np.minimum(np.minimum(pad[:-2], pad[1:-1]), pad[2:])
-    hi = np.maximum(np.maximum(pad[:-2], pad[1:-1]), pad[2:])
-    if rest_start:
-        lo[0] = 0.0
-    if rest_end:
-        lo[-1] = 0.0
-    cell = np.clip(np.searchsorted(t0, tf, side="right") - 1, 0, len(vd) - 1)
-    vf = np.clip(vf, lo[cell], hi[cell])
-    if rest_start:
-        vf[0] = 0.0
-    if rest_end:
-        vf[-1] = 0.0
-    # The arc length at each fine time, from the clipped speed (so that s and v agree).
-    sf = np.concatenate([[0.0], np.cumsum(0.5 * (vf[1:] + vf[:-1]) * np.diff(tf))])
-    sf *= s_pts[-1] / sf[-1] if sf[-1] > 0 else 1.0
-    inner = vf[1:-1] if len(vf) > 2 else vf
-    if np.any(inner <= 0.0):
-        k = int(np.argmax(inner <= 0.0)) + 1
+    try:
+        bound = _law_bound(s_pts, smoothing_m)
+        law = smooth_law(t0, s_pts, rest_start, rest_end, bound)
+        vf = law.derivative()(tf)
+        # A free end whose law reaches 0 or below is a start from (or stop at) rest without
+        # waiting samples (s = a t^2 / 2 from the first stamp): it is held at rest there.
+        start0, end0 = not rest_start and vf[0] <= 0.0, not rest_end and vf[-1] <= 0.0
+        if start0 or end0:
+            rest_start, rest_end = rest_start or start0, rest_end or end0
+            law = smooth_law(t0, s_pts, rest_start, rest_end, bound)
+            vf = law.derivative()(tf)
+    except SmoothingError as exc:
+        raise TrajectoryError(f"the time law cannot be smoothed: {exc}") from None
+    sf = law(tf)
+    # Within the samples' own speed range (0 at a rest end): at a step of the samples'
+    # acceleration, which a law with a continuous one cannot follow, it rings by a hair
+    # (0.9 mm/s below a 0.5 m/s hold before a ramp, which the identified range would
+    # refuse). Cut there only: elsewhere the law stays inside by itself.
+    vf = np.clip(vf, 0.0 if rest_start or rest_end else vd.min(), vd.max())
+    sf = np.maximum.accumulate(np.clip(sf, 0.0, s_pts[-1]))  # s(t), never back
+    # Leaving a rest as gently as the samples do, the law may touch 0 within its first
+    # interval (a hair below, clipped): that is still the rest. Anywhere else 0 is a stop.
+    inner = (tf > (t0[1] if rest_start else 0.0)) & (tf < (t0[-2] if rest_end else t0[-1]))
+    inner[[0, -1]] = False
+    if np.any(inner & (vf <= 0.0)):
+        k = int(np.argmax(inner & (vf <= 0.0)))
         raise TrajectoryError(
             f"the time law stops or reverses near t = {tf[k] + t_m[0]:.3f} s "
             f"(speed {vf[k]:.3f} m/s); the reference speed must stay positive but at a "
             f"start from rest or a stop at the end")
     v_grid = np.interp(s_grid, sf, vf)
-    v_grid[0] = 0.0 if rest_start else max(v_grid[0], inner.min())
-    v_grid[-1] = 0.0 if rest_end else max(v_grid[-1], inner.min())
+    if rest_start:
+        v_grid[0] = 0.0
+    if rest_end:
+        v_grid[-1] = 0.0
     out = replace(traj, source=source, smoothing_deviation_m=fit.deviation())
     out = out.with_speed_profile(v_grid)
+    # The table's time from the law itself: where the law leaves a rest with no step of
+    # acceleration, v ~ s^(2/3) there, and the table's own rule (constant acceleration per
+    # cell) would misplace the first cells' times by a third.
+    moving = np.concatenate([[True], np.diff(sf) > 0.0])
+    out = replace(out, t=np.interp(s_grid, sf[moving], tf[moving]))
     # How far the law is from each sample at its stamp: the law is smoothed and kept
     # within the data's speeds, and the rescaling above may stretch it; a law that strays
     # is refused, not silently driven. The gap is measured along the path and expressed

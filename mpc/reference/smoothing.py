@@ -36,6 +36,7 @@ from scipy.sparse.linalg import splu
 
 DEGREE = 5
 MAX_INTERVALS = 4000  # knot intervals of a fitted coordinate (the fit costs O(intervals))
+REST_PAD = 5  # samples at rest beyond a rest end of a time law (smooth_law)
 
 
 class SmoothingError(ValueError):
@@ -141,6 +142,28 @@ def _end_rows(t: NDArray, n: int, u_e: float, at_start: bool, ec: EndCondition
     return sparse.csr_matrix(rows), rhs
 
 
+def _largest_lambda(fit, target: float) -> tuple[tuple, float]:
+    """The fit of the largest lambda (log10, in [-15, 35]) whose RMS residual, the last item
+    of ``fit(log_lam)``, stays within ``target``: bisection on log10 lambda, the residual
+    growing monotonically with it. Returns (the fit, its log10 lambda)."""
+    lo, hi = -15.0, 35.0
+    best = fit(lo)
+    if best[-1] < target:
+        top = fit(hi)
+        if top[-1] <= target:
+            return top, hi
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            cand = fit(mid)
+            if cand[-1] <= target:
+                lo, best = mid, cand
+            else:
+                hi = mid
+            if hi - lo < 0.02:
+                break
+    return best, lo
+
+
 def smooth_path(x: NDArray, y: NDArray, u: NDArray, closed: bool, rms_bound_m: float
                 ) -> SmoothedPath:
     """Fit the penalised quintic spline of the module docstring through (x_i, y_i) at u_i.
@@ -184,27 +207,73 @@ def smooth_path(x: NDArray, y: NDArray, u: NDArray, closed: bool, rms_bound_m: f
         rx, ry = b @ cx - xd, b @ cy - yd
         return cx, cy, float(np.sqrt(np.mean(rx * rx + ry * ry)))
 
-    target = rms_bound_m
-    lo, hi = -15.0, 35.0
-    cx, cy, rms = fit(lo)
-    if rms < target:
-        # Bisection on log10 lambda: the residual grows monotonically with lambda.
-        top = fit(hi)
-        if top[2] <= target:
-            lo, (cx, cy, rms) = hi, top
-        else:
-            best = (cx, cy, rms, lo)
-            for _ in range(40):
-                mid = 0.5 * (lo + hi)
-                cand = fit(mid)
-                if cand[2] <= target:
-                    lo, best = mid, (*cand, mid)
-                else:
-                    hi = mid
-                if hi - lo < 0.02:
-                    break
-            cx, cy, rms, lo = best
+    (cx, cy, rms), lo = _largest_lambda(fit, rms_bound_m)
     if closed:
         cx = np.concatenate([cx, cx[:DEGREE]])
         cy = np.concatenate([cy, cy[:DEGREE]])
     return SmoothedPath((t, [cx, cy], DEGREE), u0, u1, closed, rms, 10.0**lo * unit)
+
+
+def smooth_law(t: NDArray, s: NDArray, rest_start: bool, rest_end: bool, rms_bound_m: float
+               ) -> BSpline:
+    """The time law s(t) (s, m) through time-stamped arc lengths: the penalised quintic spline
+    of the module docstring in one dimension, its penalty the discrete integral of the
+    jerk's square (the third derivative of s).
+
+    The first and last samples are held exactly (the path's ends), and a rest end has speed
+    0 there exactly: the law starts from or stops at rest where the file does, and it is
+    fitted as if at rest for a few samples beyond (``REST_PAD``), so that its penalty covers
+    the step from rest too. A moving end is free: the penalty leaves it the speed and
+    acceleration its samples have.
+
+    lambda is the largest whose RMS distance to the samples stays within ``rms_bound_m``, as
+    for the path: the law is as smooth as the samples allow, and adds no jerk that the
+    samples do not have (a clipped or a natural cubic law steps the acceleration where the
+    speed settles). Raises :class:`SmoothingError` for fewer than six samples.
+    """
+    t = np.asarray(t, dtype=float)
+    s = np.asarray(s, dtype=float)
+    t0, t1 = float(t[0]), float(t[-1])
+    if not (t1 > t0) or len(t) < DEGREE + 1:
+        raise SmoothingError(f"at least {DEGREE + 1} time-stamped samples are needed")
+    # A rest end continues at rest beyond it (REST_PAD samples at the median spacing), so
+    # that the jerk penalty sees the law leave the rest too: it leaves it as gently as the
+    # samples allow, not with a step of acceleration at the first stamp.
+    dt = float(np.median(np.diff(t)))
+    pad = dt * np.arange(1, REST_PAD + 1)
+    if rest_start:
+        t, s = np.concatenate([t0 - pad[::-1], t]), np.concatenate([np.full(REST_PAD, s[0]), s])
+    if rest_end:
+        t, s = np.concatenate([t, t1 + pad]), np.concatenate([s, np.full(REST_PAD, s[-1])])
+    m = int(min(max(len(t) - 1, DEGREE + 1), MAX_INTERVALS))
+    knots, b, n = _basis(t, float(t[0]), float(t[-1]), m, False)
+    btb = (b.T @ b).tocsc()
+    pen = _penalty(n, False)
+    unit = float(btb.diagonal().mean()) / float(pen.diagonal().mean())
+    rhs = b.T @ s
+    rows, vals = [], []
+    for te, value, rest in ((t0, s[0], rest_start), (t1, s[-1], rest_end)):
+        for nu in (0, 1) if rest else (0,):
+            rows.append(_basis_row(knots, n, te, nu))
+            vals.append(value if nu == 0 else 0.0)
+
+    def fit(log_lam: float) -> tuple[NDArray, float]:
+        cons = sparse.csr_matrix(np.array(rows))
+        kkt = sparse.bmat([[btb + (unit * 10.0**log_lam) * pen, cons.T], [cons, None]])
+        c = splu(kkt.tocsc()).solve(np.concatenate([rhs, vals]))[:n]
+        r = b @ c - s
+        return c, float(np.sqrt(np.mean(r * r)))
+
+    (c, _), _ = _largest_lambda(fit, rms_bound_m)
+    return BSpline(knots, c, DEGREE, extrapolate=False)
+
+
+def _basis_row(knots: NDArray, n: int, x: float, nu: int) -> NDArray:
+    """The ``nu``-th derivative at ``x`` of each of the n B-splines of degree DEGREE on
+    ``knots`` (only the DEGREE + 1 alive at x are not zero)."""
+    j = int(np.clip(np.searchsorted(knots, x, side="right") - 1, DEGREE, n - 1))
+    local = BSpline(knots[j - DEGREE : j + DEGREE + 2], np.eye(DEGREE + 1), DEGREE,
+                    extrapolate=True)
+    row = np.zeros(n)
+    row[j - DEGREE : j + 1] = np.asarray(local(x, nu))
+    return row
