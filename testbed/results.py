@@ -143,8 +143,8 @@ def read_log(csv_path: Path) -> list[tuple]:
 
 def run_title(summary: dict) -> str:
     """The figures' title of a run: its reference and plant, and what else makes it not the
-    nominal run (a perturbation with its seed, a latency, no compensation), as the console's
-    header says them."""
+    nominal run (a perturbation with its seed, a latency, no compensation, a reference beyond
+    the plant's grip or steering), as the console's header says them."""
     parts = [f"{summary.get('scenario', '?')}, {summary.get('plant', '?')} plant"]
     perturb = summary.get("perturb") or {}
     if perturb:
@@ -157,6 +157,10 @@ def run_title(summary: dict) -> str:
                      f"latency {latency}")
     if "compensation" in summary and summary["compensation"] is None:
         parts.append("no compensation")
+    # A reference that asks more than the plant gives (testbed.grip): every status shown is
+    # on a reference it cannot follow.
+    parts += [f"beyond this plant's {k}" for k in ("grip", "steering")
+              if isinstance(summary.get(k), dict) and summary[k].get("warning")]
     return "; ".join(parts)
 
 

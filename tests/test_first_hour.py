@@ -292,3 +292,34 @@ def test_the_gym_time_is_a_whole_number_of_periods():
         *_, info = env.step(env.action_space.sample() * 0)
     assert info["t_s"] == 0.3  # 3 * 0.1 is 0.30000000000000004 in floats
     env.close()
+
+
+# ---------------------------------------------------------------- beyond the plant
+def test_a_reference_beyond_the_steering_marks_every_status(tmp_path, monkeypatch, capsys):
+    """A circle of 0.42 m at 1 m/s asks 117 % of the tightest steady turn this car holds at
+    that speed (testbed.grip, measured on the plant): fd4635c warned before the run, then
+    printed "completed" for a car 11-18 cm off. Every status now carries the caveat, in the
+    table, after it, in the figures' title and the replay's subtitle."""
+    import numpy as np
+
+    from testbed.figures.replay import load_run
+    from testbed.results import run_title
+
+    th = np.linspace(0.0, 2.0 * np.pi, 200)[:-1]
+    ref = tmp_path / "tight.csv"
+    ref.write_text("x_m,y_m\n" + "".join(f"{0.42 * np.sin(a):.6f},{0.42 * (1 - np.cos(a)):.6f}\n"
+                                         for a in th))
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "run"
+    code, text, err = run_cli(capsys, "run", "--trajectory", str(ref), "--closed", "--laps", "2",
+                              "--speed", "1.0", "--duration", "3", "--controllers",
+                              "pure-pursuit", "--no-plots", "--out", str(out))
+    s = json.loads((out / "summary.json").read_text())
+    assert s["steering"]["share"] > 1.0 and s["steering"]["warning"]
+    status = s["controllers"]["pure-pursuit"]["status"]
+    assert f"{status}*" in text and "*: every status is on a reference beyond this plant" in text
+    assert err.strip().splitlines()[-1].startswith(
+        "testbed run: warning: the statuses above are on a reference beyond this plant")
+    assert run_title(s).endswith("beyond this plant's steering")
+    assert "beyond this plant's steering" in load_run(out).subtitle
+    assert code in (0, 1)  # completed or lost: the caveat is the point, not the verdict

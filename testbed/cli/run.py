@@ -241,7 +241,7 @@ def _helper_experiment(out: Path, exp) -> dict:
 def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=None) -> int:
     """The results, most precious first; every file is attempted."""
     from testbed.output.atomic import write_json
-    from testbed.output.console import print_run_table
+    from testbed.output.console import print_run_table, reference_caveats
     from testbed.results import run_title, write_figures_and_replay, write_logs
     from testbed.signals import STOP
 
@@ -267,6 +267,8 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
         _note(n)
     for p in problems:
         _warn(p)
+    for w in reference_caveats(summary):  # said before the run, and again beside its verdict
+        _warn(f"the statuses above are on a reference beyond this plant: {w}")
     bad = [n for n, c in summary["controllers"].items() if c["status"] != "completed"]
     if any(c["status"] == "interrupted" for c in summary["controllers"].values()):
         print("testbed run: interrupted; the results so far are written", file=sys.stderr)

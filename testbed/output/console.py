@@ -33,16 +33,28 @@ def _ratio_baseline(names: list[str]) -> str | None:
     return next((n for n in names if n.startswith("lpv")), None)
 
 
+def reference_caveats(summary: dict) -> list[str]:
+    """What the plant cannot give that the run's reference asks (summary.json's ``grip`` and
+    ``steering`` warnings, testbed.grip): every status of the run is read against them."""
+    return [w for w in (summary.get(k, {}).get("warning") for k in ("grip", "steering")
+                        if isinstance(summary.get(k), dict)) if w]
+
+
 def print_run_table(summary: dict) -> None:
     """The run's table (every column with its unit), what the counters count, and the time
-    ratios to the LPV MPC (the paper's headline figure is the NMPC / LPV MPC ratio)."""
+    ratios to the LPV MPC (the paper's headline figure is the NMPC / LPV MPC ratio). On a
+    reference that asks more than the plant gives (:func:`reference_caveats`), every status
+    carries a ``*`` and the table says why: a car that "completed" a turn no steady turn of
+    it follows did not track that reference."""
+    caveats = reference_caveats(summary)
+    mark = "*" if caveats else ""
     rows = []
     for n, c in summary["controllers"].items():
         ey, ep, ev = c["lateral_error_m"], c["heading_error_rad"], c["speed_error_mps"]
         so, st = c["solve_time_ms"], c["step_time_ms"]
         sm = c.get("command_smoothness", {})
         rows.append([
-            n, c["status"], f"{_fmt(ey['rms'], 100, 3)}/{_fmt(ey['max'], 100, 3)}",
+            n, c["status"] + mark, f"{_fmt(ey['rms'], 100, 3)}/{_fmt(ey['max'], 100, 3)}",
             f"{_fmt(ep['rms'], 1, 3)}/{_fmt(ep['max'], 1, 3)}",
             f"{_fmt(ev['rms'], 1, 3)}/{_fmt(ev['max'], 1, 3)}",
             f"{_fmt(so['median'], 1, 3)}/{_fmt(so['p95'], 1, 3)}/{_fmt(so['max'], 1, 3)}",
@@ -72,6 +84,8 @@ def print_run_table(summary: dict) -> None:
         f"da, dw: the largest RMS over 2 s of the per-period change of a and w_delta", 100))
     for line_ in ratio_lines(summary):
         print(line_)
+    for w in caveats:
+        print(textwrap.fill(f"*: every status is on a reference beyond this plant: {w}", 100))
 
 
 def _why_no_ratio(n: str, c: dict, base: str, b: dict) -> str | None:
@@ -209,5 +223,5 @@ def sweep_progress(total: int, running: int):
     return _SweepBar(total, running)
 
 
-__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar", "steps_progress",
-           "sweep_progress"]
+__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar", "reference_caveats",
+           "steps_progress", "sweep_progress"]
