@@ -1,7 +1,8 @@
 """Regenerate the terminal certificates shipped with the package (testbed/data/certificates/).
 
     python scripts/make_certificates.py            (check the shipped ones; write nothing)
-    python scripts/make_certificates.py --write    (solve the LMIs again and write them)
+    python scripts/make_certificates.py --write    (solve the LMIs again and write them, and
+                                                    docs/lpv_mpc.md's `testbed certify` block)
 
 One certificate per parameter preset (`table1`, `tuned`), for its whole operating envelope
 (mpc.envelope). `testbed` loads them, verifies them again and uses them; a stale one (whose key no
@@ -13,12 +14,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
 from mpc.envelope import envelope_for
 from mpc.lpv.terminal import CertificateError, certificate_key, synthesize
 from mpc.params import PRESETS
+from testbed.output.docblocks import replace_block
 from testbed.terminal_cache import read_certificate, shipped_path, write_certificate
 
 
@@ -60,7 +63,32 @@ def main(argv: list[str] | None = None) -> int:
               f"{half[2]:.4f} m/s, delta {half[3]:.4f} rad; decrease {c['max_decrease_eig']:.2e}, "
               f"input use {c['max_input_ratio']:.4f}, state use {c['max_state_ratio']:.4f}, cond P "
               f"up to {c['max_cond_P']:.3g}")
+    doc = Path(__file__).resolve().parents[1] / "docs" / "lpv_mpc.md"
+    if args.write:
+        replace_block(doc, OWNER, certify_block(), append=False)
+        print(f"written {doc}'s `testbed certify` block")
+    elif certify_block() not in doc.read_text(encoding="utf-8"):
+        print(f"{doc}: its `testbed certify` block is not what the command prints (--write)")
+        stale += 1
     return 1 if stale else 0
+
+
+OWNER = "scripts/make_certificates.py"
+
+
+def certify_block() -> str:
+    """What `testbed certify` prints, as docs/lpv_mpc.md shows it (a fenced block)."""
+    import contextlib
+    import io
+
+    from testbed.cli.commands import main as cli
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = cli(["certify"])
+    if code != 0:
+        raise SystemExit(f"testbed certify exited {code}:\n{out.getvalue()}")
+    return f"```\n$ testbed certify\n{out.getvalue().rstrip()}\n```"
 
 
 if __name__ == "__main__":

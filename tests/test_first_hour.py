@@ -323,3 +323,19 @@ def test_a_reference_beyond_the_steering_marks_every_status(tmp_path, monkeypatc
     assert run_title(s).endswith("beyond this plant's steering")
     assert "beyond this plant's steering" in load_run(out).subtitle
     assert code in (0, 1)  # completed or lost: the caveat is the point, not the verdict
+
+
+# ---------------------------------------------------------------- generated docs
+def test_the_certify_block_of_the_docs_is_what_certify_prints(capsys):
+    """docs/lpv_mpc.md showed a key the shipped certificate no longer had: the block is now
+    written by scripts/make_certificates.py --write, and held here to the command."""
+    from pathlib import Path
+
+    from testbed.output.docblocks import BLOCK
+
+    doc = (Path(__file__).parents[1] / "docs" / "lpv_mpc.md").read_text(encoding="utf-8")
+    blocks = {m.group(1): m.group(0) for m in BLOCK.finditer(doc)}
+    code, out, _ = run_cli(capsys, "certify")
+    assert code == 0
+    expected = f"```\n$ testbed certify\n{out.rstrip()}\n```"
+    assert expected in blocks["scripts/make_certificates.py"], "run make_certificates --write"
