@@ -32,12 +32,26 @@ from it, T_s apart (the MPC's horizon, mpc.reference.horizon.path_horizon). With
 the observation is computed from the noisy measurement, seeded by ``reset(seed=...)``.
 
 Action: (a, w_delta) in m/s^2 and rad/s, a float64 box at the car's limits (|a| <= 1,
-|w_delta| <= 3); an action outside it is clipped (``info["clipped"]``).
+|w_delta| <= 3); an action outside it is clipped (``info["clipped"]``). With
+``normalize_actions=True`` the box is [-1, 1]^2 (what Gymnasium's checker and most RL libraries
+ask for), each entry a fraction of its limit.
 
-Reward: minus the LPV MPC's stage cost (eq. 17) of the state the action led to and of the
-action, -(e' Q e + u' R u), with e = S^-1 (x - x_ref) the scaled error of x = (e_y, e_psi, v,
-delta) from x_ref = (0, 0, v_r, L kappa), u = T_s (a, w_delta) in eq. (11) units, and Q, R, S
-those of the parameter set (``params``, default the tuned one).
+Reward (``reward="share"``, the default): the stage cost J = e' Q e + u' R u of the LPV MPC
+(eq. 17), of the state the action led to and of the action, with e = S^-1 (x - x_ref) the
+scaled error of x = (e_y, e_psi, v, delta) from x_ref = (0, 0, v_r, L kappa), u = T_s (a,
+w_delta) in eq. (11) units, and Q, R, S those of the parameter set (``params``, default the
+tuned one), made a share of the reference:
+
+    r = 1 / (1 + J / J_box) / n_ref
+
+J_box is the stage cost of an error at the edge of the MPC's error box (``params.e_max``:
+10 cm, 0.5 rad, 0.1 m/s, 0.1 rad), so a step's 1 / (1 + J / J_box) is in (0, 1], 1/2 at the
+box's edge; n_ref the reference's periods (its duration over T_s). Every step's reward is in
+(0, 1 / n_ref], and an episode's return is the share of the reference driven well: about 1 for
+a car that tracks the whole reference to millimetres, whatever its length, and less for a car
+that is lost early or far off. ``reward="cost"`` gives -J itself (the paper's units, before
+issue 32 the only reward: -32,000 for a few small random actions). ``info["stage_cost"]``
+always holds J.
 
 Episode end: ``terminated`` when the runner says the car completed the reference, was lost
 (beyond the scenario's error bounds, or no projection) or its plant failed (``info["status"]``,
@@ -76,6 +90,7 @@ from testbed.runner import Runner, RunStatus
 
 ENV_ID = "testbed/SAVTracking-v0"
 AGENT = "agent"  # the agent's name in the runner, its CSV and the replay
+REWARDS = ("share", "cost")  # the rewards on offer (module docstring)
 
 
 class _Agent:
@@ -105,12 +120,16 @@ class SAVTrackingEnv(gym.Env):
                  plant: str = "sav", params: str = "tuned", preview: int = 10,
                  perturb: dict | None = None, duration_s: float | None = None,
                  random_offset_m: float = 0.0, render_mode: str | None = None,
-                 render_dir: str | None = None) -> None:
+                 render_dir: str | None = None, reward: str = "share",
+                 normalize_actions: bool = False) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}: choose from "
                              f"{self.metadata['render_modes']} or None")
         if preview < 1:
             raise ValueError(f"preview {preview}: at least 1 point")
+        if reward not in REWARDS:
+            raise ValueError(f"reward {reward!r}: choose from {', '.join(REWARDS)}")
+        self.reward_kind, self.normalize_actions = reward, bool(normalize_actions)
         pert = dict(perturb or {})
         self._noise = Perturbation(**pert).noise
         # The runner sees the true state; the environment adds the noise to what it observes.
@@ -125,11 +144,15 @@ class SAVTrackingEnv(gym.Env):
         self.random_offset_m = float(random_offset_m)
         cfg = self._setup.config
         self._limits = np.array([cfg.a_max_mps2, cfg.w_max_radps])
-        self.action_space = spaces.Box(-self._limits, self._limits, dtype=np.float64)
+        box = np.ones(2) if self.normalize_actions else self._limits
+        self.action_space = spaces.Box(-box, box, dtype=np.float64)
         n_obs = 6 + 2 * self.preview
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float64)
         self._q, self._r = np.asarray(p.q), np.asarray(p.r)
         self._s = np.asarray(p.scaling)
+        edge = np.asarray(p.e_max[:4]) / self._s
+        self.stage_cost_box = float(edge @ (self._q * edge))  # J_box (module docstring)
+        self.reference_periods = max(1, math.ceil(self.traj.duration_s / p.ts - 1e-9))
         self.render_mode = render_mode
         self._render_dir = render_dir
         self._runner: Runner | None = None
@@ -169,8 +192,11 @@ class SAVTrackingEnv(gym.Env):
         u = np.asarray(action, dtype=np.float64).reshape(2)
         if not np.all(np.isfinite(u)):
             raise ValueError(f"action {u}: not finite")
-        clipped = bool(np.any(np.abs(u) > self._limits))
-        u = np.clip(u, -self._limits, self._limits)
+        box = np.ones(2) if self.normalize_actions else self._limits
+        clipped = bool(np.any(np.abs(u) > box))
+        u = np.clip(u, -box, box)
+        if self.normalize_actions:
+            u = u * self._limits
         self._agent.command = Command(float(u[0]), float(u[1]))
         with one_thread():
             self._runner.advance(self._k, self._n)
@@ -179,10 +205,14 @@ class SAVTrackingEnv(gym.Env):
             obs, x_err = self._observe(state)
         e = x_err / self._s
         uu = self.params.ts * u
-        reward = -float(e @ (self._q * e) + uu @ (self._r * uu))
+        cost = float(e @ (self._q * e) + uu @ (self._r * uu))
+        reward = (-cost if self.reward_kind == "cost" else
+                  1.0 / (1.0 + cost / self.stage_cost_box) / self.reference_periods)
         terminated = run.status is not RunStatus.RUNNING
         truncated = not terminated and self._k >= self._n
-        return obs, reward, terminated, truncated, self._info(state, clipped)
+        info = self._info(state, clipped)
+        info["stage_cost"] = cost
+        return obs, reward, terminated, truncated, info
 
     def render(self) -> str | None:
         """``render_mode="html"``: the episode so far as a result folder with its replay;

@@ -289,7 +289,9 @@ class Runner:
     def advance(self, k: int, n: int) -> bool:
         """Control period ``k`` of ``n`` (after :meth:`start`) for every controller still
         running: False, and nothing done, when none is."""
-        t = k * self.ts
+        # k periods, to the nanosecond: the time every controller and log row is given
+        # (73 * 0.1 is 7.300000000000001 in floats; the Gymnasium environment says the same).
+        t = round(k * self.ts, 9)
         active = [r for r in self.runs.values() if r.status is RunStatus.RUNNING]
         if not active:
             return False

@@ -86,7 +86,10 @@ def test_lpv_actions_track_as_testbed_run():
     assert len(got) == len(ref)
     for g, e in zip(got, ref, strict=True):
         assert g[:12] == e[:12]  # state, errors and command (not the timing and status)
-    assert steps == len(ref) and np.isfinite(total) and total < 0.0
+    # The return is the share of the reference driven well (module docstring): the LPV MPC
+    # tracks to millimetres, each step's reward is then within 0.1 % of 1 / n_ref, and it
+    # may take a period or two of the runner's slack beyond the reference's duration.
+    assert steps == len(ref) and 0.99 < total <= (steps / env.reference_periods)
 
 
 def test_clipping_and_ended_episode():
@@ -142,3 +145,56 @@ def test_the_environment_steps_with_one_blas_thread():
         env.step(np.zeros(2))
     assert seen == [{1}] * 3
     assert blas() == outside
+
+
+def test_rewards_are_bounded_shares_comparable_across_references():
+    """Issue 32: the reward reached -32,000 per step within 20 steps of small random actions.
+    Each step is now in (0, 1 / n_ref]; the LPV MPC's return is about 1 on references of 128
+    and 252 periods (measured 1.0076 and 0.9996), small random actions' far below (0.08,
+    0.04: lost early and far off)."""
+    for scenario in ("lane-change", "hairpin"):
+        env = gym.make("testbed/SAVTracking-v0", scenario=scenario,
+                       normalize_actions=True).unwrapped
+        env.reset(seed=1)
+        env.action_space.seed(1)
+        total, bound = 0.0, 1.0 / env.reference_periods
+        while True:
+            _, r, te, tr, info = env.step(0.2 * env.action_space.sample())
+            assert 0.0 < r <= bound and info["stage_cost"] >= 0.0
+            total += r
+            if te or tr:
+                break
+        assert total < 0.2
+
+
+def test_the_cost_reward_is_the_stage_cost():
+    env = make(reward="cost")
+    env.reset(seed=0)
+    _, r, *_, info = env.step([0.1, 0.2])
+    assert r == -info["stage_cost"] and r < 0.0
+    with pytest.raises(ValueError, match="reward 'bogus'"):
+        make(reward="bogus")
+
+
+def test_normalised_actions_pass_the_checker_without_its_advice():
+    """The checker's advice on an unnormalised box is gone with normalize_actions=True; one
+    unit of action is the car's limit."""
+    env = make(normalize_actions=True)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*symmetric and normalized.*")
+        warnings.filterwarnings("ignore", message=".*infinity.*")
+        check_env(env, skip_render_check=True)
+    env.reset(seed=0)
+    *_, info = env.step([1.0, -1.0])
+    cmd = env._runner.runs["agent"].rows[-1]
+    assert not info["clipped"] and cmd is not None
+    np.testing.assert_array_equal(env.action_space.high, [1.0, 1.0])
+
+
+def test_stable_baselines3_accepts_the_environment():
+    """RL users check an environment with Stable-Baselines3's own checker (when installed)."""
+    sb3_env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = make(normalize_actions=True)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*infinity.*")
+        sb3_env_checker.check_env(env, warn=True)
