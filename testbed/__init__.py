@@ -22,6 +22,8 @@ The ground floor, one line each:
 - :mod:`testbed.signals`: how SIGINT, SIGTERM and SIGHUP stop a run or a campaign.
 - :mod:`testbed.suggest`: "did you mean" for a misspelt option, scenario, controller or fault.
 - :mod:`testbed.regression`: the tracking and smoothness baselines the tests hold.
+- :mod:`testbed.check`: ``testbed.check_controller``, the plug-in interface's rules checked on
+  a factory.
 - :mod:`testbed.gym_env`: the Gymnasium environment ``testbed/SAVTracking-v0`` (the ``gym``
   extra).
 
@@ -53,3 +55,11 @@ def version() -> str:
         return _installed("lpv-mpc-testbed")
     except PackageNotFoundError:  # run from a checkout that is not installed
         return "unknown (not installed)"
+
+
+def check_controller(factory, *args, **kwargs) -> list[str]:
+    """Check a plug-in controller's factory against the interface's rules
+    (:func:`testbed.check.check_controller`: its arguments, what it checks, what it raises)."""
+    from testbed.check import check_controller as check
+
+    return check(factory, *args, **kwargs)

@@ -338,3 +338,120 @@ def test_a_plugins_own_steady_steering_reaches_the_compensation(plug, capsys):
     bad = s["myplug:bad_steering"]
     assert bad["status"] == "failed" and "model_steering_rad(" in bad["error"], bad["error"]
     assert "not a finite angle" in bad["error"], bad["error"]
+
+
+# ------------------------------------------------------------ testbed.check_controller
+BROKEN = '''
+import math, random, time
+import numpy as np
+from mpc.controller import Command, Fallback, Status, StepResult
+
+def _res():
+    return StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0, 0.0, 0.0, 0.0, 1.0)
+
+class Base:
+    def __init__(self, reference, params):
+        self.reference = reference
+        self.k = 0
+    def reset(self, state):
+        self.k = 0
+    def command(self, t_s, state):
+        return -0.5 * state.delta_rad, 0.1 * math.sin(t_s)
+    def step(self, t_s, state):
+        self.k += 1
+        a, w = self.command(t_s, state)
+        return Command(a, w), _res()
+
+class NoStep:
+    def reset(self, state):
+        pass
+
+class ResetOnce(Base):
+    done = False
+    def reset(self, state):
+        if getattr(self, "was_reset", False):
+            raise RuntimeError("already reset")
+        self.was_reset = True
+
+class NotFinite(Base):
+    def command(self, t_s, state):
+        return (math.nan if self.k == 7 else 0.0), 0.0
+
+class Dice(Base):
+    def command(self, t_s, state):
+        return random.random(), 0.0
+
+class Clocked(Base):
+    def command(self, t_s, state):
+        return 0.1 * math.sin(time.perf_counter()), 0.0
+
+SHARED = [0.0]
+class Shared(Base):
+    def reset(self, state):
+        SHARED[0] = 0.0
+    def command(self, t_s, state):
+        SHARED[0] += 0.01
+        return SHARED[0], 0.0
+
+class Vandal(Base):
+    def command(self, t_s, state):
+        if self.k == 3:
+            self.reference.x[:] = 0.0
+        return 0.0, 0.0
+
+def good(r, p): return Base(r, p)
+def no_step(r, p): return NoStep()
+def reset_once(r, p): return ResetOnce(r, p)
+def not_finite(r, p): return NotFinite(r, p)
+def dice(r, p): return Dice(r, p)
+def clocked(r, p): return Clocked(r, p)
+def shared(r, p): return Shared(r, p)
+def vandal(r, p): return Vandal(r, p)
+'''
+
+
+@pytest.fixture
+def broken(tmp_path, monkeypatch):
+    (tmp_path / "brokenplug.py").write_text(textwrap.dedent(BROKEN))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "brokenplug", raising=False)
+    C._resolved.clear()
+    yield
+    C._resolved.clear()
+    sys.modules.pop("brokenplug", None)
+
+
+@pytest.mark.parametrize("factory, rule", [
+    ("no_step", "factory"),
+    ("reset_once", "reset twice"),
+    ("not_finite", "contract"),
+    ("dice", "repeatable"),
+    ("clocked", "no clock"),
+    ("shared", "own state"),
+    ("vandal", "inputs untouched"),
+])
+def test_check_controller_names_the_rule_broken(broken, factory, rule):
+    """Issue 32: the project's own checks as a public function. Each plug-in here breaks one
+    rule (and keeps the ones before it), and the check names that rule."""
+    import testbed
+    from testbed.check import ControllerCheckError
+
+    with pytest.raises(ControllerCheckError) as err:
+        testbed.check_controller(f"brokenplug:{factory}", references=("lane-change",),
+                                 duration_s=2.0)
+    assert err.value.rule == rule, str(err.value)
+    assert str(err.value).startswith(f"rule {rule!r}: ")
+
+
+def test_check_controller_passes_a_good_one_and_the_example(broken, monkeypatch):
+    import testbed
+    from testbed.check import RULES
+
+    assert testbed.check_controller("brokenplug:good", duration_s=2.0) == list(RULES)
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    sys.modules.pop("sav_plugin_example", None)
+    sys.modules.pop("sav_plugin_example.controller", None)
+    import runpy
+
+    tests = runpy.run_path(str(EXAMPLE / "tests" / "test_controller.py"))
+    tests["test_it_keeps_the_interface"]()  # the example's own test, as its author runs it
