@@ -9,6 +9,7 @@ import signal
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from testbed import controllers as C
@@ -300,7 +301,6 @@ def test_a_reference_beyond_the_steering_marks_every_status(tmp_path, monkeypatc
     that speed (testbed.grip, measured on the plant): fd4635c warned before the run, then
     printed "completed" for a car 11-18 cm off. Every status now carries the caveat, in the
     table, after it, in the figures' title and the replay's subtitle."""
-    import numpy as np
 
     from testbed.figures.replay import load_run
     from testbed.results import run_title
@@ -339,3 +339,98 @@ def test_the_certify_block_of_the_docs_is_what_certify_prints(capsys):
     assert code == 0
     expected = f"```\n$ testbed certify\n{out.rstrip()}\n```"
     assert expected in blocks["scripts/make_certificates.py"], "run make_certificates --write"
+
+
+# ---------------------------------------------------------------- figures a user reads
+@pytest.fixture
+def drawn(monkeypatch):
+    """The figures plot_run and plot_reference draw, kept open (not saved) for a look."""
+    import testbed.figures.plots as plots
+
+    figs: dict[str, object] = {}
+    close = plots.plt.close
+
+    def keep(fig, path, **kw):
+        figs[path.name if hasattr(path, "name") else str(path)] = fig
+
+    monkeypatch.setattr(plots, "save_figure", keep)
+    monkeypatch.setattr(plots.plt, "close", lambda fig: None)
+    yield figs
+    for f in figs.values():
+        close(f)
+
+
+def _run_rows(n_controllers: int, offset_m: float = 0.0):
+    """Log rows of ``n_controllers`` cars on lane-change, the later ones ``offset_m`` apart."""
+    from testbed.experiment import Experiment, run_experiment
+
+    setup, runs = run_experiment(Experiment(scenario="lane-change", controllers=("lpv",),
+                                            plant="ideal", duration_s=4.0))
+    rows = runs["lpv"].rows
+    out = {}
+    for k in range(n_controllers):
+        out[f"c{k}"] = [(*r[:1], r[1], r[2] + k * offset_m, *r[3:]) for r in rows]
+    return setup.trajectory, out
+
+
+def test_run_figures_label_zooms_keep_legends_off_the_data_and_tell_cars_apart(drawn, tmp_path):
+    """fd4635c: the zooms had no axis labels, their dashed reference was in no legend, the
+    legends sat on the data (the 0.3 rad steering peak on paper), two cars on one line hid
+    each other, and the 4th and 6th colours (tab10's red and brown) were alike."""
+    from testbed.figures.plots import plot_run
+
+    traj, rows = _run_rows(6, offset_m=0.0)  # six cars exactly on one line
+    plot_run(traj, rows, tmp_path, title="t")
+    paths = drawn["paths.png"]
+    zooms = [a for a in paths.axes if a.get_title().startswith(("A:", "B:"))]
+    assert zooms and all(a.get_xlabel() == "x (m)" and a.get_ylabel() == "y (m)" for a in zooms)
+    labels = [t.get_text() for leg in paths.legends for t in leg.get_texts()]
+    assert "reference, in the zooms" in labels
+    for name in ("speed_steering.png", "errors.png", "inputs.png", "solve_time.png"):
+        fig = drawn[name]
+        fig.canvas.draw()
+        for a in fig.axes:
+            leg = a.get_legend()
+            if leg is not None:  # beside the axis, never over its data
+                assert leg.get_window_extent().x0 >= a.get_window_extent().x1 - 1, name
+    lines = [ln for ln in drawn["errors.png"].axes[0].get_lines() if ln.get_label() in rows]
+    styles = [(ln.get_linestyle(), ln.get_color()) for ln in lines]
+    assert len(set(styles)) == 6  # each car its own colour and dash: one over another shows
+    lab = [_cie_lab(c) for _, c in styles]
+    delta = {(i, j): float(np.linalg.norm(lab[i] - lab[j])) for i in range(6) for j in range(i)}
+    # CIE76 colour differences: tab10's closest pair among its first five (blue and purple)
+    # is 38.2 apart, its red and brown (the 4th and 6th, reported alike as thin lines) 52.7;
+    # the 6th is now tab10's cyan, 119 from the red.
+    assert min(delta.values()) >= 38.0 and delta[(5, 3)] > 100.0, delta
+
+
+def _cie_lab(colour: str) -> np.ndarray:
+    """sRGB to CIE L*a*b* (D65), for colour differences as people see them."""
+    import matplotlib.colors as mcolors
+
+    rgb = np.array(mcolors.to_rgb(colour))
+    lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722],
+                  [0.0193, 0.1192, 0.9505]])
+    xyz = m @ lin / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
+
+
+def test_the_reference_figure_has_one_unit_per_axis_and_every_limit_in_a_legend(drawn, tmp_path):
+    """fd4635c's `trajectory --plot` drew m/s and m/s^2 on one axis, and its envelope lines
+    and ±0.7 rad bands were in no legend."""
+    from mpc.reference.feasibility import check_feasibility
+    from testbed.figures.plots import plot_reference
+    from testbed.references.scenarios import scenario
+
+    traj = scenario("paper").trajectory()
+    plot_reference(traj, check_feasibility(traj), tmp_path / "ref.png")
+    fig = drawn["ref.png"]
+    units = [a.get_ylabel() for a in fig.axes if a.get_legend() is not None]
+    assert units == ["κ (1/m)", "v (m/s)", "a (m/s²)", "δ (rad)", "w_δ (rad/s)"]
+    text = " ".join(t.get_text() for a in fig.axes if a.get_legend()
+                    for t in a.get_legend().get_texts())
+    for limit in ("envelope |κ|", "identified range", "|a| ≤", "|v² κ| ≤",
+                  "beyond the steering limit ±0.7 rad", "envelope |w_δ|"):
+        assert limit in text, limit

@@ -28,11 +28,13 @@ def plot_reference(
     points: tuple[np.ndarray, np.ndarray] | None = None,
     limits: ActuatorLimits = SAV_LIMITS,
 ) -> Path:
-    """Path coloured by speed, and curvature, speed, steering demand along s, with the limits."""
+    """Path coloured by speed, and along s the curvature, speed, accelerations, steering and
+    steering rate, one unit per axis, each with the limits it is checked against (the
+    operating envelope, mpc.envelope) in its legend."""
     d = demand(traj)
     s = d.s_m
-    fig = plt.figure(figsize=(12, 7.5), constrained_layout=True)
-    gs = fig.add_gridspec(3, 2, width_ratios=[1.1, 1.0])
+    fig = plt.figure(figsize=(15, 9), constrained_layout=True)
+    gs = fig.add_gridspec(5, 2, width_ratios=[1.0, 1.15])
     ax_path = fig.add_subplot(gs[:, 0])
     xy = np.column_stack([traj.x, traj.y])
     segs = np.stack([xy[:-1], xy[1:]], axis=1)
@@ -51,35 +53,56 @@ def plot_reference(
     fig.colorbar(lc, ax=ax_path, label="reference speed v_r (m/s)", shrink=0.6)
     ax_path.set_title(textwrap.fill(title or traj.source, 60), fontsize=10)
 
+    # One quantity's unit per axis, each line and limit in its legend.
+    from mpc.reference.feasibility import DEFAULT_ENVELOPE as env
+
     ax_k = fig.add_subplot(gs[0, 1])
-    ax_k.plot(s, traj.kappa, color="tab:blue")
-    ax_k.set_ylabel("curvature κ (1/m)")
-    ax_k.grid(alpha=0.3)
+    ax_k.plot(s, traj.kappa, color="tab:blue", label="curvature κ")
+    ax_k.axhline(env.kappa_max_1pm, color="tab:blue", ls=":", lw=1,
+                 label=f"envelope |κ| ≤ {env.kappa_max_1pm:.3g} 1/m")
+    ax_k.axhline(-env.kappa_max_1pm, color="tab:blue", ls=":", lw=1)
+    ax_k.set_ylabel("κ (1/m)")
 
     ax_v = fig.add_subplot(gs[1, 1], sharex=ax_k)
-    ax_v.plot(s, d.v_mps, color="tab:green", label="speed v_r (m/s)")
-    ax_v.plot(s, d.a_mps2, color="tab:orange", label="acceleration (m/s²)")
-    ax_v.plot(s, d.a_lat_mps2, color="tab:purple", alpha=0.7, label="lateral acc. (m/s²)")
-    for lim in (limits.v_min_mps, limits.v_max_mps):
-        ax_v.axhline(lim, color="tab:green", ls=":", lw=1)
-    ax_v.set_ylabel("speed, accelerations")
-    ax_v.legend(fontsize=8, loc="upper right")
-    ax_v.grid(alpha=0.3)
+    ax_v.plot(s, d.v_mps, color="tab:green", label="speed v_r")
+    ax_v.axhspan(limits.v_min_mps, limits.v_max_mps, color="tab:green", alpha=0.08,
+                 label=f"identified range {limits.v_min_mps:g}-{limits.v_max_mps:g} m/s")
+    ax_v.set_ylabel("v (m/s)")
 
-    ax_d = fig.add_subplot(gs[2, 1], sharex=ax_k)
-    ax_d.plot(s, d.delta_rad, color="tab:red", label="steering atan(Lκ) (rad)")
+    ax_a = fig.add_subplot(gs[2, 1], sharex=ax_k)
+    ax_a.plot(s, d.a_mps2, color="tab:orange", label="acceleration a")
+    ax_a.plot(s, d.a_lat_mps2, color="tab:purple", alpha=0.7, label="lateral v² κ")
+    ax_a.axhline(env.a_max_mps2, color="tab:orange", ls=":", lw=1,
+                 label=f"|a| ≤ {env.a_max_mps2:g} m/s²")
+    ax_a.axhline(-env.a_max_mps2, color="tab:orange", ls=":", lw=1)
+    for sign in (1, -1):
+        ax_a.axhline(sign * env.a_lat_max_mps2, color="tab:purple", ls="--", lw=0.9,
+                     label=f"|v² κ| ≤ {env.a_lat_max_mps2:g} m/s²" if sign > 0 else None)
+    ax_a.set_ylabel("a (m/s²)")
+
+    ax_d = fig.add_subplot(gs[3, 1], sharex=ax_k)
+    ax_d.plot(s, d.delta_rad, color="tab:red", label="atan(Lκ), kinematic")
     ax_d.plot(s, d.delta_identified_rad, color="tab:red", ls="--", alpha=0.6,
-              label="identified steady-state steering (rad)")
-    ax_d.plot(s, d.w_delta_radps, color="tab:brown", alpha=0.7, label="steering rate (rad/s)")
+              label="identified steady steering")
     lim = limits.delta_max_rad
-    ax_d.axhspan(lim, max(lim * 1.2, np.abs(d.delta_identified_rad).max() * 1.05),
-                 color="tab:red", alpha=0.1)
-    ax_d.axhspan(-max(lim * 1.2, np.abs(d.delta_identified_rad).max() * 1.05), -lim,
-                 color="tab:red", alpha=0.1)
-    ax_d.set_ylabel("steering demand")
-    ax_d.set_xlabel("arc length s (m)")
-    ax_d.legend(fontsize=8, loc="upper right")
-    ax_d.grid(alpha=0.3)
+    edge = max(lim * 1.2, np.abs(d.delta_identified_rad).max() * 1.05)
+    ax_d.axhspan(lim, edge, color="tab:red", alpha=0.1,
+                 label=f"beyond the steering limit ±{lim:g} rad")
+    ax_d.axhspan(-edge, -lim, color="tab:red", alpha=0.1)
+    ax_d.set_ylabel("δ (rad)")
+
+    ax_w = fig.add_subplot(gs[4, 1], sharex=ax_k)
+    ax_w.plot(s, d.w_delta_radps, color="tab:brown", label="steering rate w_δ")
+    ax_w.axhline(env.w_max_radps, color="tab:brown", ls=":", lw=1,
+                 label=f"envelope |w_δ| ≤ {env.w_max_radps:g} rad/s")
+    ax_w.axhline(-env.w_max_radps, color="tab:brown", ls=":", lw=1)
+    ax_w.set_ylabel("w_δ (rad/s)")
+    ax_w.set_xlabel("arc length s (m)")
+    for a in (ax_k, ax_v, ax_a, ax_d, ax_w):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    for a in (ax_k, ax_v, ax_a, ax_d):
+        a.tick_params(labelbottom=False)
     verdict = "feasible" if report.feasible else "INFEASIBLE: " + report.violations[0].quantity
     laps = f" ({traj.laps} laps; one lap drawn)" if traj.laps > 1 else ""
     fig.suptitle(
@@ -102,7 +125,22 @@ ENDED_BADLY = ("lost", "failed")
 
 
 def _colour(i: int) -> str:
-    return f"C{i % 10}"
+    """Controller ``i``'s colour, the replay's too (testbed.figures.replay.CAR_COLOURS)."""
+    from testbed.figures.replay import CAR_COLOURS
+
+    return CAR_COLOURS[i % len(CAR_COLOURS)]
+
+
+#: Controller i's line style: a controller that lies exactly on another still shows, as
+#: dashes over its line (lpv and nmpc often agree to a millimetre).
+LINE_STYLES = ("-", (0, (5, 2)), (0, (1, 1.5)), "-.", (0, (8, 2, 1, 2, 1, 2)))
+
+
+def _style(i: int) -> dict:
+    """Colour, line style and width of controller ``i``: the later ones a little thinner, so
+    that the first shows around them."""
+    return {"color": _colour(i), "ls": LINE_STYLES[i % len(LINE_STYLES)],
+            "lw": max(1.3 - 0.12 * i, 0.8)}
 
 
 def _cols(rows: list[tuple]) -> dict[str, np.ndarray]:
@@ -180,9 +218,17 @@ def _finish_stack(ax, ylabels: tuple[str, ...], title: str, data: dict, statuses
     ax[-1].set_xlabel("t (s)")
     for a in ax:
         a.grid(alpha=0.3)
-        a.legend(fontsize=7.5, loc="upper right")
+        _outside_legend(a)
         _mark_ends(a, data, statuses)
-    ax[0].set_title(title)
+    # The figure's title, not the top axis's: with the legends beside the axes, a long title
+    # (a perturbed run's) centred on the axis ran off the figure's left edge.
+    ax[0].figure.suptitle(title, fontsize=11)
+
+
+def _outside_legend(a) -> None:
+    """The axis's legend beside it, on the right: inside, it hid data (the 0.3 rad steering
+    peak at 68-72 s on `paper`)."""
+    a.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
 
 #: The run's figures, each ``figures/<name>.png``, in the order plot_run draws them.
@@ -253,7 +299,7 @@ def plot_run(
                 a.plot(r.x_m, r.y_m, color="0.55", lw=lw_ref, alpha=0.5, solid_capstyle="butt",
                        label="reference")
             for i, (n, d) in enumerate(data.items()):
-                a.plot(d["x_m"], d["y_m"], color=_colour(i), lw=lw, label=n)
+                a.plot(d["x_m"], d["y_m"], label=n, **{**_style(i), "lw": lw * _style(i)["lw"]})
                 st = statuses.get(n, ("completed", ""))[0]
                 if len(d["x_m"]):
                     if st in ENDED_BADLY:
@@ -269,6 +315,8 @@ def plot_run(
         ax.plot(r.x_m[-1], r.y_m[-1], "o", mfc="white", mec="k", ms=8, zorder=6,
                 label="end of the reference")
         ax.plot([], [], "s", color="0.5", mec="k", mew=0.5, ms=5, label="where each car ended")
+        if zooms:
+            ax.plot([], [], color="k", lw=1.0, ls="--", label="reference, in the zooms")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_title("paths over the reference (paper fig. 5A)" + suffix, fontsize=10)
@@ -283,6 +331,8 @@ def plot_run(
             za.set_title(f"{label}: {what} |e_y|, {100 * e:.2f} cm ({200 * half:.0f} cm window)",
                          fontsize=9)
             za.tick_params(labelsize=7)
+            za.set_xlabel("x (m)", fontsize=8)
+            za.set_ylabel("y (m)", fontsize=8)
             za.xaxis.set_major_locator(MaxNLocator(4))
             za.yaxis.set_major_locator(MaxNLocator(5))
             za.grid(alpha=0.3)
@@ -301,8 +351,8 @@ def plot_run(
         # Fig. 3A-B: inputs
         fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
         for i, (n, d) in enumerate(data.items()):
-            ax[0].step(d["t_s"], d["a_mps2"], where="post", color=_colour(i), lw=1, label=n)
-            ax[1].step(d["t_s"], d["w_delta_radps"], where="post", color=_colour(i), lw=1, label=n)
+            ax[0].step(d["t_s"], d["a_mps2"], where="post", label=n, **_style(i))
+            ax[1].step(d["t_s"], d["w_delta_radps"], where="post", label=n, **_style(i))
         for a, lim in ((ax[0], limits.a_max_mps2), (ax[1], limits.w_delta_max_radps)):
             a.axhline(lim, color="k", ls=":", lw=0.8)
             a.axhline(-lim, color="k", ls=":", lw=0.8)
@@ -311,16 +361,17 @@ def plot_run(
         ax[0].set_ylabel("acceleration a (m/s²)")
         ax[1].set_ylabel("steering rate w_δ (rad/s)")
         ax[1].set_xlabel("t (s)")
-        ax[0].set_title("inputs (paper fig. 3A-B); dotted: limits" + suffix)
-        ax[0].legend(fontsize=8, loc="upper right")
+        fig.suptitle("inputs (paper fig. 3A-B); dotted: limits" + suffix, fontsize=11)
+        ax[0].plot([], [], color="k", ls=":", lw=0.8, label="limits")
+        _outside_legend(ax[0])
         save(fig, "inputs.png")
 
     def fig_speed_steering() -> None:
         # Fig. 3C-D: speed and steering against their references and limits
         fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
         for i, (n, d) in enumerate(data.items()):
-            ax[0].plot(d["t_s"], d["v_mps"], color=_colour(i), lw=1, label=n)
-            ax[1].plot(d["t_s"], d["delta_rad"], color=_colour(i), lw=1, label=n)
+            ax[0].plot(d["t_s"], d["v_mps"], label=n, **_style(i))
+            ax[1].plot(d["t_s"], d["delta_rad"], label=n, **_style(i))
         if data:
             d0 = next(iter(data.values()))
             ax[0].plot(d0["t_s"], d0["v_ref_mps"], "k--", lw=1, label="reference v_r")
@@ -349,9 +400,9 @@ def plot_run(
         # Fig. 4: errors, with the soft error box and the lost-track bounds
         fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True, constrained_layout=True)
         for i, (n, d) in enumerate(data.items()):
-            ax[0].plot(d["t_s"], 100 * d["e_y_m"], color=_colour(i), lw=1, label=n)
-            ax[1].plot(d["t_s"], d["e_psi_rad"], color=_colour(i), lw=1, label=n)
-            ax[2].plot(d["t_s"], d["v_mps"] - d["v_ref_mps"], color=_colour(i), lw=1, label=n)
+            ax[0].plot(d["t_s"], 100 * d["e_y_m"], label=n, **_style(i))
+            ax[1].plot(d["t_s"], d["e_psi_rad"], label=n, **_style(i))
+            ax[2].plot(d["t_s"], d["v_mps"] - d["v_ref_mps"], label=n, **_style(i))
 
         def peak(key, f=lambda d, k: d[k]):
             return max([0.0] + [float(np.abs(f(d, key)).max()) for d in data.values()
@@ -373,15 +424,15 @@ def plot_run(
         # Fig. 5B: solve time per step, and its histogram
         fig, ax = plt.subplots(figsize=(10, 4), constrained_layout=True)
         for i, (n, d) in enumerate(data.items()):
-            ax.plot(d["t_s"], d["solve_time_ms"], color=_colour(i), lw=0.8, label=n)
+            ax.plot(d["t_s"], d["solve_time_ms"], label=n, **{**_style(i), "lw": 0.8})
         ax.set_yscale("log")
         _plain_log(ax.yaxis)
         ax.set_ylabel("solve time, wall (ms, log)")
         ax.set_xlabel("t (s)")
         ax.axhline(1e3 * 0.1, color="k", ls=":", lw=0.8, label="control period 100 ms")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8, loc="upper right")
-        ax.set_title("optimisation time per step (paper fig. 5B)" + suffix)
+        _outside_legend(ax)
+        fig.suptitle("optimisation time per step (paper fig. 5B)" + suffix, fontsize=11)
         save(fig, "solve_time.png")
 
     def fig_solve_time_hist() -> None:

@@ -33,9 +33,11 @@ from mpc.vehicle import SAV
 from testbed.output.csvio import InputError, numeric_columns, read_json, read_rows
 
 ASSETS = Path(__file__).with_name("replay_assets")
-# matplotlib's default cycle (tab10), so that a car has the same colour in the figures.
-CAR_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
-               "#7f7f7f", "#bcbd22", "#17becf"]
+# The cars' colours, the figures' too (testbed.figures.plots): matplotlib's tab10 reordered so
+# that no two of the first six are alike (its red and brown were the 4th and 6th: lpv-osqp and
+# pure pursuit in a six-controller run), and its grey, the reference's, last.
+CAR_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#17becf", "#bcbd22",
+               "#e377c2", "#8c564b", "#7f7f7f"]
 # The SAV's geometry in metres: the identified figures from mpc.vehicle; the body's, for
 # drawing only, about the MJCF's chassis box (0.25 m by 0.09 m).
 GEOMETRY = {"wheelbase_m": SAV.wheelbase_m, "track_m": SAV.track_m,
