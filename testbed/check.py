@@ -21,7 +21,8 @@ rule                   what is checked
 ``own state``          two instances stepped in turn give the commands one instance gives alone
                        (no global or class-level state shared between them)
 ``inputs untouched``   neither the reference's arrays, the parameters nor the states given to
-                       ``step`` are changed
+                       ``step`` are changed (the plug-in is given copies: a check never
+                       changes the process's own reference)
 =====================  ===========================================================================
 
 The states are those a pure-pursuit car meets on short stretches of built-in references (the
@@ -94,7 +95,10 @@ def _states(scenario: str, duration_s: float) -> tuple:
     return setup.trajectory, seen
 
 
-def _check_reference(make: Callable, traj, params, states: list, where: str) -> None:
+def _check_reference(make: Callable, shared_traj, params, states: list, where: str) -> None:
+    # The plug-in gets its own copies: the scenario's reference is shared by the process
+    # (cached), and a plug-in that writes into it would change every later run's.
+    traj, params = copy.deepcopy(shared_traj), copy.deepcopy(params)
     before = _fingerprint(traj), _fingerprint(params)
     first = _build(make, traj, params, where)
     for _ in range(2):

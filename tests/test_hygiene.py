@@ -121,7 +121,8 @@ FLOORS = {
     "testbed.terminal_cache": 3, "testbed.controllers": 4, "testbed.runner": 5,
     "testbed.params_file": 5,
     "testbed.figures": 6, "testbed.results": 7, "testbed.experiment": 8,
-    "testbed.regression": 9, "testbed.gym_env": 9, "testbed.best_start": 9, "testbed.sweep": 10,
+    "testbed.regression": 9, "testbed.gym_env": 9, "testbed.best_start": 9, "testbed.check": 9,
+    "testbed.sweep": 10,
     "testbed.cli": 11,
 }
 

@@ -37,6 +37,9 @@ MAX_PATH_LENGTH_M = 2000.0
 # A time law may differ from the stamps it is fitted to by at most one control period: more,
 # and it is not the reference the file asked for (it was re-timed to stay smooth).
 TIMING_TOL_S = 0.1
+# Faster than this between two samples is a broken file, not a car (50 times the identified
+# range's top): a jump of the stamps, refused before any law is fitted through it.
+MAX_SAMPLE_SPEED_MPS = 100.0
 TIMING_V_FLOOR_MPS = 0.5  # the identified speed range's lower end
 # Largest mismatch (rad) between the heading's change over one table cell and the curvature's
 # integral over it, far above the interpolation's error (1e-9 rad) and far below a reversal.
@@ -290,11 +293,12 @@ def from_timed_path(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: fl
     Leading samples at the first position (within :data:`mpc.reference.path_fit.CLOSE_TOL_M`) mean
     the car waits there: the reference starts from rest; trailing samples at the last
     position mean it stops at the end. The moving samples' path is smoothed as in
-    :func:`from_path` (always open); each sample's arc length s_i is its parameter on the
-    smoothed path, and the time law s(t) is the jerk-penalised quintic spline through
-    (t_i, s_i) of :func:`mpc.reference.smoothing.smooth_law`, within ``smoothing_m`` RMS of
-    them: its speed is exactly 0 at a rest end, and it adds no jerk the samples do not have
-    (tests/test_reference.py compares it with the samples' finite differences).
+    :func:`from_path` (always open); each sample's arc length s_i is that of its closest
+    point on the smoothed path, and the time law s(t) is the jerk-penalised quintic spline
+    through (t_i, s_i) of :func:`mpc.reference.smoothing.smooth_law`, within the samples' own
+    noise (:func:`_law_bound`, at most ``smoothing_m`` RMS): its speed is exactly 0 at a rest
+    end, within the samples' speed range elsewhere, and it adds no jerk the samples do not
+    have (tests/test_reference.py compares it with the samples' finite differences).
     """
     t_arr = np.asarray(t, dtype=float).ravel()
     xa = np.asarray(x, dtype=float).ravel()
@@ -326,13 +330,24 @@ def from_timed_path(t: ArrayLike, x: ArrayLike, y: ArrayLike, *, smoothing_m: fl
             f"s: too ill-posed to smooth (give seconds, from 1e-9 of the span to 1e9 s)")
     tf = np.linspace(0.0, t0[-1], max(20 * len(t0), 2000))
     vd = np.diff(fit.u) / np.diff(t0)  # the points' own chord speeds
+    if vd.max() > MAX_SAMPLE_SPEED_MPS:
+        k = int(np.argmax(vd))
+        jump_m, gap_s = fit.u[k + 1] - fit.u[k], t0[k + 1] - t0[k]
+        raise TrajectoryError(
+            f"the time stamps cannot be followed: after t = {t_m[k]:.7g} s they ask for "
+            f"{vd[k]:.3g} m/s (a jump of {jump_m:.3g} m in {gap_s:.3g} s); at most "
+            f"{MAX_SAMPLE_SPEED_MPS:g} m/s is taken for a time law")
     try:
         bound = _law_bound(s_pts, smoothing_m)
         law = smooth_law(t0, s_pts, rest_start, rest_end, bound)
         vf = law.derivative()(tf)
         # A free end whose law reaches 0 or below is a start from (or stop at) rest without
-        # waiting samples (s = a t^2 / 2 from the first stamp): it is held at rest there.
-        start0, end0 = not rest_start and vf[0] <= 0.0, not rest_end and vf[-1] <= 0.0
+        # waiting samples (s = a t^2 / 2 from the first stamp), if the samples there are
+        # slow: its first chord speed is a third of the next one's, not a law ringing at a
+        # jump of the stamps elsewhere.
+        slow = 0.5 * float(np.median(vd))
+        start0 = not rest_start and vf[0] <= 0.0 and vd[0] < slow
+        end0 = not rest_end and vf[-1] <= 0.0 and vd[-1] < slow
         if start0 or end0:
             rest_start, rest_end = rest_start or start0, rest_end or end0
             law = smooth_law(t0, s_pts, rest_start, rest_end, bound)

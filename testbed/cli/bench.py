@@ -145,6 +145,7 @@ def bench(
     from testbed.references.scenarios import scenario as get_scenario
 
     traj = get_scenario(scenario).trajectory()
+    _enough_states(round(duration_s / params.ts), duration_s)  # before any work is done
     if progress:
         progress(f"recording the states: lpv on {scenario}, {duration_s:.1f} s simulated")
     bar = steps_progress(round(duration_s / params.ts), "recording", "periods") if bars else None
@@ -154,13 +155,7 @@ def bench(
     finally:
         if bar:
             bar.close()
-    if len(states) < WARMUP + MIN_TIMED:
-        from testbed.output.csvio import InputError
-
-        raise InputError(
-            f"--duration {duration_s:g}: {len(states)} states recorded; the bench needs at least "
-            f"{WARMUP + MIN_TIMED} ({WARMUP} warm-up steps and {MIN_TIMED} timed ones, "
-            f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
+    _enough_states(len(states), duration_s)  # a car lost early records fewer
     if progress:
         progress(f"timing {', '.join(names)} on {len(states)} states x {repeats} passes, "
                  f"interleaved in blocks of {BLOCK} states")
@@ -178,6 +173,17 @@ def bench(
     load = machine_load(load)
     out["load"] = {"before": load["start"], "after": load["end"], "cpus": load["cpus"]}
     return out, len(states)
+
+
+def _enough_states(n: int, duration_s: float) -> None:
+    """InputError unless ``n`` states make statistics (WARMUP + MIN_TIMED)."""
+    if n < WARMUP + MIN_TIMED:
+        from testbed.output.csvio import InputError
+
+        raise InputError(
+            f"--duration {duration_s:g}: {n} states; the bench needs at least "
+            f"{WARMUP + MIN_TIMED} ({WARMUP} warm-up steps and {MIN_TIMED} timed ones, "
+            f"{(WARMUP + MIN_TIMED) * TUNED.ts:g} s)")
 
 
 def table(results: dict) -> str:
