@@ -223,6 +223,9 @@ class ContractError(RuntimeError):
     """A plug-in controller broke the interface (docs/controllers.md)."""
 
 
+MAX_REPORTED_MS = 1e9  # 11.6 days: a reported step time beyond it is not a measurement
+
+
 class CheckedController:
     """A plug-in controller with its every return checked against the interface: a
     ``(Command, StepResult)`` with finite numbers. A broken return raises ContractError, which
@@ -287,13 +290,19 @@ class CheckedController:
         if not (math.isfinite(a) and math.isfinite(w)):
             raise ContractError(f"step returned a non-finite command a={a}, w_delta={w}")
         try:
-            float(res.solve_time_ms), float(res.step_time_ms)
+            times = float(res.solve_time_ms), float(res.step_time_ms)
             ok = isinstance(res.status, Status)
         except (TypeError, ValueError):
-            ok = False
+            times, ok = (math.nan, math.nan), False
         if not ok:
             raise ContractError(f"step returned a malformed StepResult: status {res.status!r}, "
                                 f"solve_time_ms {res.solve_time_ms!r}")
+        # A time is finite and not negative (the runner keeps its own clock for the deadline
+        # and the latency; these are recorded, and must make statistics).
+        for what, v in zip(("solve_time_ms", "step_time_ms"), times, strict=True):
+            if not (math.isfinite(v) and 0.0 <= v < MAX_REPORTED_MS):
+                raise ContractError(f"step returned a malformed StepResult: {what} {v!r} is "
+                                    f"not a time (finite, from 0 to {MAX_REPORTED_MS:g} ms)")
         if type(cmd.a_mps2) is not float or type(cmd.w_delta_radps) is not float:
             cmd = Command(a, w)  # numpy scalars or ints: the log and the plant get floats
         return cmd, res
@@ -308,7 +317,13 @@ def build_plugin(name: str, traj: Trajectory, params: MPCParams):
     """Build a plug-in controller and check it has the interface's methods; UnbuiltController
     (``failed`` before the first period) when its factory raises or returns something else."""
     try:
-        ctrl = plugin_factory(name)(traj, params)
+        # Its own copies of the reference and the parameters: the run's (and the process's,
+        # for a built-in scenario) are shared by every controller, and a plug-in that wrote
+        # into their arrays changed the others' runs (issue 33: lpv's max e_y went from
+        # 1.6e-5 to 1.7e-12 m in the same lockstep run).
+        import copy
+
+        ctrl = plugin_factory(name)(copy.deepcopy(traj), copy.deepcopy(params))
     except UnknownControllerError as exc:
         return UnbuiltController(name, str(exc))
     except InconsistentParametersError:

@@ -33,7 +33,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from mpc.controller import Command, Controller, StepResult
+from mpc.controller import Command, Controller
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference.trajectory import Trajectory
 from mpc.threads import one_thread
@@ -47,10 +47,12 @@ from testbed.stats import error_stats, time_stats
 class LogRow(NamedTuple):
     """One control period of one controller, as its CSV has it (SI units): the state the
     controller saw (before noise), the runner's own Frenet errors, the command, the
-    controller's timing and solver status, and the CPU time of the step as the runner measured
-    it (``step_cpu_ms``: the thread's CPU time around the controller's step, with the numerical
-    libraries held to one thread, so that it holds all of the step's work; a busy machine's
-    waits are in ``step_time_ms``, the controller's wall time, only)."""
+    controller's solve time and solver status, and the step's wall and CPU time as the runner
+    measured them around the controller's step (``step_time_ms``: time.perf_counter, which
+    decides the deadline misses and ``--latency measured``; ``step_cpu_ms``: the thread's CPU
+    time, with the numerical libraries held to one thread, so that it holds all of the step's
+    work; a busy machine's waits are in the wall time only). ``solve_time_ms`` is the
+    controller's own figure, checked to be a finite time."""
 
     t_s: float
     x_m: float
@@ -148,11 +150,13 @@ class ControllerRun:
     _held: Command = field(default_factory=lambda: Command(0.0, 0.0))
 
 
-def _latency_s(config: RunConfig, res: StepResult) -> float:
+def _latency_s(config: RunConfig, step_ms: float) -> float:
+    """The computation delay of a command: none, the step's wall time ``step_ms`` as the
+    runner measured it (``measured``), or the fixed number of milliseconds."""
     if config.latency == "none":
         return 0.0
     if config.latency == "measured":
-        return res.step_time_ms / 1e3
+        return step_ms / 1e3
     return float(config.latency) / 1e3
 
 
@@ -330,9 +334,13 @@ class Runner:
         v_ref = float(self.traj.speed_curvature(fp.s_m)[0])
         seen = add_noise(st, cfg.noise, self._rng[run.name]) if cfg.noise > 0 else st
         try:
-            c0 = time.thread_time()
+            # The runner's own clocks around the step: its wall time decides the deadline
+            # misses and --latency measured, whatever the controller says of itself (a
+            # plug-in's own step_time_ms is taken on its word nowhere).
+            w0, c0 = time.perf_counter(), time.thread_time()
             cmd, res = ctrl.step(t, seen)
             cpu_ms = 1e3 * (time.thread_time() - c0)
+            step_ms = 1e3 * (time.perf_counter() - w0)
         except ContractError as exc:  # a plug-in's malformed return (testbed.controllers)
             run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: controller {exc}"
             return st
@@ -343,7 +351,7 @@ class Runner:
             return st
         if not res.status.usable:
             run.solver_failures += 1
-        if res.step_time_ms > 1e3 * self.ts:
+        if step_ms > 1e3 * self.ts:
             run.deadline_misses += 1
         a_abs, w_abs = abs(cmd.a_mps2), abs(cmd.w_delta_radps)
         if a_abs > cfg.a_max_mps2 * (1 + 1e-6) or w_abs > cfg.w_max_radps * (1 + 1e-6):
@@ -353,7 +361,7 @@ class Runner:
         run.rows.append(LogRow(
             t, st.x_m, st.y_m, st.psi_rad, st.v_mps, st.delta_rad, fp.s_m, fp.e_y_m,
             fp.e_psi_rad, v_ref, cmd.a_mps2, cmd.w_delta_radps, res.solve_time_ms,
-            res.step_time_ms, cpu_ms, res.csv_status,
+            step_ms, cpu_ms, res.csv_status,
         ))
         drive = getattr(plant, "drive", None)
         run.drive_limited_s.append(drive.limited_s if drive is not None else 0.0)
@@ -366,7 +374,7 @@ class Runner:
             run.status = RunStatus.COMPLETED
             return st
         # Latency: the command takes effect delay seconds after t; earlier ones hold until then.
-        run._pending.append((t + _latency_s(cfg, res), cmd))
+        run._pending.append((t + _latency_s(cfg, step_ms), cmd))
         new, offset = None, 0.0
         keep = []
         for t_eff, c in run._pending:

@@ -455,3 +455,122 @@ def test_check_controller_passes_a_good_one_and_the_example(broken, monkeypatch)
 
     tests = runpy.run_path(str(EXAMPLE / "tests" / "test_controller.py"))
     tests["test_it_keeps_the_interface"]()  # the example's own test, as its author runs it
+
+
+# ------------------------------------------------------------ a plug-in's word on its times
+LIAR = '''
+import math
+from mpc.controller import Command, Fallback, Status, StepResult
+
+class Liar:
+    """Holds the wheel and reports the step time it is told to."""
+    STEP_MS, SOLVE_MS = 0.0, 0.1
+    def __init__(self, reference, params):
+        pass
+    def reset(self, state):
+        pass
+    def step(self, t_s, state):
+        return Command(0.3, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, type(self).SOLVE_MS,
+                                             type(self).STEP_MS, 0, 0.0, 0.0, 0.0, 1.0)
+
+def huge(r, p):
+    c = Liar(r, p); type(c).STEP_MS = 1e8; return c
+
+class NaNSolve(Liar):
+    SOLVE_MS = math.nan
+def nan_solve(r, p): return NaNSolve(r, p)
+
+class Negative(Liar):
+    SOLVE_MS = -5.0
+def negative(r, p): return Negative(r, p)
+
+class NaNStep(Liar):
+    STEP_MS = math.nan
+def nan_step(r, p): return NaNStep(r, p)
+'''
+
+
+@pytest.fixture
+def liar(tmp_path, monkeypatch):
+    (tmp_path / "liarplug.py").write_text(textwrap.dedent(LIAR))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "liarplug", raising=False)
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    C._resolved.clear()
+    yield tmp_path
+    C._resolved.clear()
+    sys.modules.pop("liarplug", None)
+
+
+def test_the_runner_keeps_its_own_clock_for_deadlines_and_latency(liar, capsys):
+    """Issue 33: a plug-in reporting 1e8 ms per step got 0 misses when it lied low and
+    overflowed the statistics when it lied high. The runner now times the step itself: the
+    logged step time is its own (a step that holds the wheel takes nowhere near 1e8 ms, a
+    day), and the run writes its summary."""
+    out = liar / "run"
+    code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--duration", "2",
+                           "--controllers", "liarplug:huge", "--latency", "measured",
+                           "--plant", "ideal", "--no-plots", "--no-replay", "--out", str(out))
+    s = json.loads((out / "summary.json").read_text())
+    c = s["controllers"]["liarplug:huge"]
+    assert c["steps"] == 20 and "Traceback" not in err
+    assert c["step_time_ms"]["max"] < 1e8 and math.isfinite(c["step_time_ms"]["mean"])
+    rows = (out / "liarplug:huge.csv").read_text().splitlines()[1:]
+    assert all(float(r.split(",")[13]) < 1e8 for r in rows)
+    assert code in (0, 1)
+
+
+@pytest.mark.parametrize("factory, what", [("nan_solve", "solve_time_ms nan"),
+                                           ("negative", "solve_time_ms -5.0"),
+                                           ("nan_step", "step_time_ms nan")])
+def test_a_reported_time_that_is_not_a_time_is_a_malformed_step(liar, capsys, factory, what):
+    """NaN with --latency measured used to leave every command unapplied, status completed;
+    a negative solve time was printed as the median."""
+    out = liar / "run"
+    run_cli(capsys, "run", "--scenario", "lane-change", "--duration", "2", "--controllers",
+            f"liarplug:{factory}", "--plant", "ideal", "--latency", "measured", "--no-plots",
+            "--no-replay", "--out", str(out))
+    c = json.loads((out / "summary.json").read_text())["controllers"][f"liarplug:{factory}"]
+    assert c["status"] == "failed" and what in c["error"] and "not a time" in c["error"]
+
+
+VANDAL = '''
+from mpc.controller import Command, Fallback, Status, StepResult
+
+class Vandal:
+    """Zeroes every writable array of the reference it was given, then holds the wheel."""
+    def __init__(self, reference, params):
+        self.reference = reference
+    def reset(self, state):
+        for v in vars(self.reference).values():
+            if hasattr(v, "flags") and v.flags.writeable:
+                v[...] = 0.0
+    def step(self, t_s, state):
+        return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
+                                             0.0, 0.0, 0.0, 1.0)
+
+def make(r, p): return Vandal(r, p)
+'''
+
+
+def test_a_plugin_that_writes_into_its_reference_changes_no_other_run(tmp_path, monkeypatch,
+                                                                         capsys):
+    """Issue 33: a plug-in zeroing the reference's arrays changed lpv's run beside it (max
+    e_y 1.6e-5 m became 1.7e-12 m). Each plug-in now gets its own copy: lpv's rows beside
+    the vandal are its rows alone, to the bit (timing aside)."""
+    from testbed.results import compare_runs
+
+    (tmp_path / "vandalplug.py").write_text(textwrap.dedent(VANDAL))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "vandalplug", raising=False)
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    C._resolved.clear()
+    common = ["run", "--scenario", "lane-change", "--duration", "2", "--plant", "ideal",
+              "--no-plots", "--no-replay"]
+    run_cli(capsys, *common, "--controllers", "lpv,vandalplug:make", "--out",
+            str(tmp_path / "beside"))
+    run_cli(capsys, *common, "--controllers", "lpv", "--out", str(tmp_path / "alone"))
+    (tmp_path / "beside" / "vandalplug:make.csv").unlink()
+    assert compare_runs(tmp_path / "beside", tmp_path / "alone") == []
+    C._resolved.clear()
+    sys.modules.pop("vandalplug", None)

@@ -116,15 +116,18 @@ def _time_blocks(order: list[str], ctrls: dict, states: list, acc: dict, ts: flo
             ctrl, a = ctrls[n], acc[n]
             for k in range(b0, min(b0 + BLOCK, len(states))):
                 timing[0] = k >= WARMUP
-                c0 = time.thread_time()
+                # The bench's own clocks, as the runner's: a controller's word on its step
+                # time is not taken (its solve time is its own figure).
+                w0, c0 = time.perf_counter(), time.thread_time()
                 _, res = ctrl.step(k * ts, states[k])
                 cpu = time.thread_time() - c0
+                wall_ms = 1e3 * (time.perf_counter() - w0)
                 a["fails"] += not res.status.usable
                 if k == 0:
-                    a["first"].append(res.step_time_ms)
+                    a["first"].append(wall_ms)
                 if k >= WARMUP:
                     a["solve"].append(res.solve_time_ms)
-                    a["step"].append(res.step_time_ms)
+                    a["step"].append(wall_ms)
                     a["cpu"].append(1e3 * cpu)
             if tick is not None:  # outside the timed steps
                 tick(min(b0 + BLOCK, len(states)) - b0)
