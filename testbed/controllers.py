@@ -145,9 +145,11 @@ def plugin_entry_points() -> dict:
     return _entry_points
 
 
-def _load_path(spec: str) -> object:
+def _load_path(spec: str, cwd: bool = True) -> object:
     """``module:callable`` (the attribute may be dotted) imported, with the current folder
-    importable as a script's own folder is, so a file beside the user's command works."""
+    importable as a script's own folder is (``cwd``), so a file beside the user's command
+    works. A name recorded in a result folder is imported with ``cwd=False``: a folder
+    received from someone else must not be able to ship the module it names."""
     import importlib
     import os
     import sys
@@ -156,7 +158,7 @@ def _load_path(spec: str) -> object:
     if not module or not attr:
         raise UnknownControllerError(f"--controllers: {spec!r} is not module:callable")
     here = os.getcwd()
-    if here not in sys.path:
+    if cwd and here not in sys.path:
         sys.path.append(here)  # last: an installed package of the same name still wins
     try:
         obj = importlib.import_module(module)
@@ -177,15 +179,16 @@ def _load_path(spec: str) -> object:
     return obj
 
 
-def plugin_factory(name: str) -> Callable:
+def plugin_factory(name: str, cwd: bool = True) -> Callable:
     """The factory of a plug-in controller (an import path or an entry point's name), checked:
-    callable as ``factory(reference, params)``. UnknownControllerError (exit 2) otherwise."""
+    callable as ``factory(reference, params)``. UnknownControllerError (exit 2) otherwise.
+    ``cwd``: whether the current folder is importable for an import path (_load_path)."""
     import inspect
 
     if name in _resolved:
         return _resolved[name]
     if ":" in name:
-        factory = _load_path(name)
+        factory = _load_path(name, cwd)
         where = name
     else:
         ep = plugin_entry_points().get(name)
@@ -338,10 +341,10 @@ def build_plugin(name: str, traj: Trajectory, params: MPCParams):
     return CheckedController(ctrl, name)
 
 
-def parse_controllers(text: str) -> list[str]:
+def parse_controllers(text: str, cwd: bool = True) -> list[str]:
     """The names of ``--controllers``: built-ins, entry points' names, ``module:callable``
     paths (each plug-in imported and its factory checked now, so that a bad one is exit 2
-    before any work)."""
+    before any work; ``cwd`` as for plugin_factory)."""
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise UnknownControllerError("--controllers: give at least one controller")
@@ -353,7 +356,7 @@ def parse_controllers(text: str) -> list[str]:
                 raise UnknownControllerError(
                     f"--controllers: {n!r} cannot name a controller's files (letters, digits "
                     f"and _+-.: only, at most 128)")
-            plugin_factory(n)
+            plugin_factory(n, cwd)
     if len(set(names)) != len(names):
         raise UnknownControllerError(f"--controllers: a controller is named twice in {text!r}")
     return names

@@ -574,3 +574,56 @@ def test_a_plugin_that_writes_into_its_reference_changes_no_other_run(tmp_path, 
     assert compare_runs(tmp_path / "beside", tmp_path / "alone") == []
     C._resolved.clear()
     sys.modules.pop("vandalplug", None)
+
+
+# ------------------------------------------------------------ a result folder is data
+def _folder_naming(tmp_path, capsys, controllers: list[str]) -> Path:
+    """A result folder of a built-in run whose summary.json is edited to name ``controllers``
+    (as a folder received from someone else may)."""
+    out = tmp_path / "received"
+    code, _, _ = run_cli(capsys, "run", "--scenario", "lane-change", "--duration", "1",
+                         "--controllers", "pure-pursuit", "--plant", "ideal", "--no-plots",
+                         "--no-replay", "--out", str(out))
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    s["experiment"]["controllers"] = controllers
+    (out / "summary.json").write_text(json.dumps(s))
+    return out
+
+
+@pytest.mark.parametrize("name", ["this:s", "builtins:print", "evil_helper:make"])
+def test_from_imports_no_code_a_folder_names(tmp_path, capsys, monkeypatch, name):
+    """Issue 33: `--from` imported the recorded names, with the current folder importable:
+    `this` was imported (printing its poem), `builtins:print` was called with the reference,
+    and a folder shipping evil_helper.py ran it. Now such a folder is refused unless the user
+    passes --allow-plugins."""
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    folder = _folder_naming(tmp_path, capsys, [name])
+    (folder / "evil_helper.py").write_text("import sys\nsys.exit('ran')\n")
+    monkeypatch.chdir(folder)
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    for m in ("this", "evil_helper"):
+        monkeypatch.delitem(sys.modules, m, raising=False)
+    C._resolved.clear()
+    code, out, err = run_cli(capsys, "run", "--from", ".", "--out", str(tmp_path / "again"))
+    assert code == 2 and "--allow-plugins" in err and len(err.strip().splitlines()) == 1
+    assert "this" not in sys.modules and "evil_helper" not in sys.modules
+    assert "Zen of Python" not in out
+    assert not (tmp_path / "again").exists()
+
+
+def test_allow_plugins_never_imports_from_the_current_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    folder = _folder_naming(tmp_path, capsys, ["evil_helper:make"])
+    (folder / "evil_helper.py").write_text("import sys\nsys.exit('ran')\n")
+    monkeypatch.chdir(folder)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(folder))])
+    monkeypatch.delitem(sys.modules, "evil_helper", raising=False)
+    C._resolved.clear()
+    code, _, err = run_cli(capsys, "run", "--from", ".", "--allow-plugins", "--out",
+                           str(tmp_path / "again"))
+    assert code == 2 and "cannot import 'evil_helper'" in err
+    assert "evil_helper" not in sys.modules
+    code, _, err = run_cli(capsys, "run", "--scenario", "circle", "--allow-plugins")
+    assert code == 2 and "--allow-plugins is for --from" in err
+    C._resolved.clear()

@@ -197,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compensation", action="store_true",
                    help="do not wrap the controllers in the plant's delay and understeer "
                         "compensation")
+    p.add_argument("--allow-plugins", action="store_true",
+                   help="with --from: import the plug-in controllers the folder names (from "
+                        "the installed packages, never the current folder); without it "
+                        "such a folder is refused")
     p.add_argument("--compensate-plugins", action="store_true",
                    help="wrap plug-in controllers in the same compensation as the built-in ones "
                         "(docs/controllers.md)")

@@ -65,12 +65,16 @@ def experiment_from_args(args: argparse.Namespace, run_defaults: dict):
     ``run_defaults``: the command line's defaults of `testbed run`."""
     from testbed.controllers import parse_controllers
     from testbed.experiment import REFERENCE_OPTIONS, Experiment
+    from testbed.output.csvio import InputError
     from testbed.params_file import params_option
     from testbed.perturb import parse as parse_perturb
     from testbed.references.options import check_scenario_options
 
     if args.from_dir is not None:
         return experiment_from_folder(args, run_defaults)
+    if args.allow_plugins:
+        raise InputError("--allow-plugins is for --from (a plug-in given with --controllers "
+                         "is imported anyway)")
     check_scenario_options(args)
     pf = params_option(args.params)
     pert = parse_perturb(args.perturb)
@@ -113,6 +117,15 @@ def experiment_from_folder(args: argparse.Namespace, run_defaults: dict):
     if not isinstance(summary, dict) or "experiment" not in summary:
         raise InputError(f"{path}: records no experiment (a run before issue 16?)")
     exp = Experiment.from_dict(summary["experiment"], str(path))
+    from testbed.controllers import CONTROLLERS
+
+    plugins = [n for n in exp.controllers if n not in CONTROLLERS]
+    if plugins and not args.allow_plugins:
+        # A result folder is data: the code it names runs only when the user says so.
+        raise InputError(f"--from {args.from_dir}: the run used plug-in controllers "
+                         f"({', '.join(plugins)}), code that --from does not import unless you "
+                         "pass --allow-plugins (from the installed packages only, never from "
+                         "the current folder)")
     changes = version_changes(summary.get("environment"))
     if changes:
         _warn(f"{args.from_dir} was made with other versions ({'; '.join(changes)}): this run's "
@@ -139,7 +152,9 @@ def run_command(args: argparse.Namespace, run_defaults: dict) -> int:
     from testbed.params_file import ParamsFile, check_before_run, params_option
 
     exp = experiment_from_args(args, run_defaults)
-    parse_controllers(",".join(exp.controllers))  # an unknown name is exit 2 before the folder
+    # An unknown name is exit 2 before the folder; a name recorded in a folder (--from) is
+    # never imported from the current folder.
+    parse_controllers(",".join(exp.controllers), cwd=args.from_dir is None)
     reference = build_reference(exp)
     # A parameter file's set is checked against the reference and certified before any
     # folder exists (testbed.params_file).
