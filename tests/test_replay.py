@@ -234,3 +234,28 @@ def test_missing_meshcat_bundle_is_a_clear_error(result_dir, monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
     with pytest.raises(replay.ReplayError, match="meshcat"):
         render_html(load_run(result_dir))
+
+
+@needs_browser
+def test_no_string_from_outside_is_parsed_as_html(result_dir, tmp_path):
+    """Issue 33: the readout was built with innerHTML from the cars' names and descriptions,
+    so a plug-in's description or a hand-edited summary.json ran in a colleague's browser.
+    Every string is now text: a <script> description and an <img onerror> name show as
+    written, and no element of theirs exists in the page."""
+    out = tmp_path / "hostile"
+    out.mkdir()
+    for f in result_dir.iterdir():
+        if f.is_file():
+            (out / f.name).write_bytes(f.read_bytes())
+    s = json.loads((out / "summary.json").read_text())
+    s["controllers"][NAMES[0]]["description"] = '<script>document.title="pwned"</script>"q'
+    s["scenario"] = '<img src=x onerror="document.title=\'pwned\'">'
+    (out / "summary.json").write_text(json.dumps(s))
+    write_html(out / "replay.html", load_run(out))
+    dom = rendered_dom(out / "replay.html", 1.0)
+    # The embedded data (an inert application/json script) holds the strings as written.
+    page = re.sub(r'<script type="application/json" id="replay-data">.*?</script>', "", dom,
+                  flags=re.S)
+    assert "pwned</title>" not in page and "<title>pwned" not in page
+    assert "&lt;script&gt;document.title" in page  # the description, shown as text
+    assert "<script>document.title" not in page and "<img" not in page

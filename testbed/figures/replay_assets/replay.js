@@ -267,10 +267,24 @@
     $("sub").textContent = DATA.subtitle;
     const tbody = $("readout").querySelector("tbody");
     DATA.cars.forEach((c, i) => {
+      // Built from nodes, every string as text: a name or a description from a plug-in or
+      // a hand-edited summary.json is never parsed as HTML.
       const tr = document.createElement("tr");
-      tr.innerHTML = `<td class="name"><span class="swatch" style="background:${c.colour}">` +
-        `</span>${c.name}</td><td class="name desc">${c.description}</td>` +
-        `<td class="v"></td><td class="ey"></td><td class="epsi"></td><td class="st"></td>`;
+      const cell = (cls, text) => {
+        const td = document.createElement("td");
+        td.className = cls;
+        if (text !== undefined) td.textContent = text;
+        tr.appendChild(td);
+        return td;
+      };
+      const name = cell("name");
+      const swatch = document.createElement("span");
+      swatch.className = "swatch";
+      swatch.style.background = String(c.colour);
+      name.appendChild(swatch);
+      name.appendChild(document.createTextNode(c.name));
+      cell("name desc", c.description);
+      for (const cls of ["v", "ey", "epsi", "st"]) cell(cls);
       tr.addEventListener("click", () => select(i));
       tbody.appendChild(tr);
       rows.push(tr);
