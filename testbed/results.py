@@ -13,6 +13,7 @@ removed if writing fails, so a crash or a full disk never leaves a half-written 
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 from typing import Protocol
 
@@ -121,7 +122,7 @@ def read_log(csv_path: Path) -> list[tuple]:
     """A controller's CSV as the run's log rows (testbed.runner.CSV_COLUMNS: the numbers as
     floats, the status as text); a last row cut by a kill is left out, the ones before it
     stand. A log of before the ``step_cpu_ms`` column gets NaN there."""
-    from testbed.output.csvio import InputError, read_rows
+    from testbed.output.csvio import InputError, checked_float, read_rows
 
     header, rows = read_rows(csv_path)
     legacy = tuple(header) == LEGACY_COLUMNS  # no step_cpu_ms: its statistics are null
@@ -132,12 +133,11 @@ def read_log(csv_path: Path) -> list[tuple]:
     for lineno, cells in rows:
         if len(cells) != len(header):
             break  # a row cut by the kill: the ones before it stand
+        values = [checked_float(csv_path, lineno, c, x)
+                  for c, x in zip(header[:-1], cells[:-1], strict=True)]
         if legacy:
-            cells = [*cells[:-1], "nan", cells[-1]]
-        try:
-            parsed.append((*(float(x) for x in cells[:-1]), cells[-1]))
-        except ValueError:
-            raise InputError(f"{csv_path}:{lineno}: not a number in the row") from None
+            values.append(math.nan)  # no step_cpu_ms logged: its statistics are null
+        parsed.append((*values, cells[-1]))
     return parsed
 
 

@@ -540,3 +540,30 @@ def test_sigkill_keeps_the_rows_and_summarize_rebuilds_the_summary(tmp_path):
     c = s["controllers"]["lpv"]
     assert c["status"] == "interrupted" and c["steps"] >= 40 and "summarize" in c["error"]
     assert cli("replay", str(out), "--html", str(tmp_path / "r.html")).returncode == 0
+
+
+@pytest.mark.parametrize("column, cell, said", [
+    (13, "inf", "step_time_ms is not finite: 'inf'"),
+    (13, "nan", "step_time_ms is not finite: 'nan'"),
+    (1, "1e308", "x_m 1e308: at most 1e+15 in magnitude"),
+])
+def test_d20_a_log_cell_no_run_writes_is_refused_with_its_line(tmp_path, capsys, column, cell,
+                                                                said):
+    """Issue 33: `summarize` on a CSV holding inf, nan or 1e308 step times, and `replay` of
+    one holding x_m = 1e308: a traceback from the strict JSON writer. Both now name the file,
+    the line and the column, exit 2."""
+    out = tmp_path / "run"
+    assert main(["run", *SHORT, "--out", str(out)]) == 0
+    lines = (out / "lpv.csv").read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[column] = cell
+    lines[5] = ",".join(cells)
+    (out / "lpv.csv").write_text("\n".join(lines) + "\n")
+    capsys.readouterr()
+    commands = [["summarize", str(out)]]
+    if column == 1:  # the replay reads the pose, not the timing
+        commands.append(["replay", str(out), "--html", str(tmp_path / "r.html")])
+    for argv in commands:
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2 and f"lpv.csv:6: {said}" in err and len(err.strip().splitlines()) == 1

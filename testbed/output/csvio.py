@@ -121,12 +121,26 @@ def numeric_columns(
                 f"{path}:{lineno}: {len(cells)} cells where the header has {len(header)}"
             )
         for c in wanted:
-            cell = cells[idx[c]]
-            try:
-                val = float(cell)
-            except ValueError:
-                raise InputError(f"{path}:{lineno}: {c} is not a number: {cell!r}") from None
-            if not math.isfinite(val):
-                raise InputError(f"{path}:{lineno}: {c} is not finite: {cell!r}")
-            out[c][k] = val
+            out[c][k] = checked_float(path, lineno, c, cells[idx[c]])
     return out, np.array([ln for ln, _ in rows])
+
+
+# Beyond this a number in a file is no quantity of this testbed in SI units (a path is at most
+# 20 km, a time at most 1e9 ms): a few of them summed overflow, and the JSON written from them
+# could not be (issue 33: two 1e308 step times took `summarize` down).
+MAX_MAGNITUDE = 1e15
+
+
+def checked_float(path: Path, lineno: int, column: str, cell: str) -> float:
+    """A file's numeric cell: a finite number within MAX_MAGNITUDE, or an InputError naming
+    the file, the line and the column."""
+    try:
+        val = float(cell)
+    except ValueError:
+        raise InputError(f"{path}:{lineno}: {column} is not a number: {cell!r}") from None
+    if not math.isfinite(val):
+        raise InputError(f"{path}:{lineno}: {column} is not finite: {cell!r}")
+    if abs(val) > MAX_MAGNITUDE:
+        raise InputError(f"{path}:{lineno}: {column} {cell}: at most {MAX_MAGNITUDE:g} in "
+                         "magnitude (no quantity of a run or a reference in SI units is more)")
+    return val
