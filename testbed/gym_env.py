@@ -141,6 +141,12 @@ class SAVTrackingEnv(gym.Env):
         self._setup = prepare(self._exp, self._reference, build=False)
         self.traj, p = self._setup.trajectory, self._setup.params
         self.params, self.preview = p, int(preview)
+        from testbed.perturb import LIMITS
+
+        lo, hi = 0.0, LIMITS["offset_m"][1]  # --perturb offset_m's bound, as a half-width
+        if not (isinstance(random_offset_m, int | float) and lo <= random_offset_m <= hi):
+            raise ValueError(f"random_offset_m {random_offset_m!r}: a half-width in m from "
+                             f"{lo:g} to {hi:g}")
         self.random_offset_m = float(random_offset_m)
         cfg = self._setup.config
         self._limits = np.array([cfg.a_max_mps2, cfg.w_max_radps])
@@ -189,6 +195,8 @@ class SAVTrackingEnv(gym.Env):
         run = self._runner.runs[AGENT]
         if run.status is not RunStatus.RUNNING:
             raise RuntimeError(f"the episode has ended ({run.status}); call reset()")
+        if self._k >= self._n:  # truncated: time does not run past the duration
+            raise RuntimeError("the episode was truncated at its duration; call reset()")
         u = np.asarray(action, dtype=np.float64).reshape(2)
         if not np.all(np.isfinite(u)):
             raise ValueError(f"action {u}: not finite")

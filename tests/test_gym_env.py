@@ -3,6 +3,7 @@ and the LPV MPC driving it exactly as `testbed run` drives the plant."""
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import gymnasium as gym
@@ -198,3 +199,17 @@ def test_stable_baselines3_accepts_the_environment():
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*infinity.*")
         sb3_env_checker.check_env(env, warn=True)
+
+
+def test_a_truncated_episode_takes_no_more_actions_and_bad_offsets_are_refused():
+    """Issue 33: after truncated=True, step still took actions and time ran past the
+    duration; random_offset_m=nan silently meant 0."""
+    env = make(duration_s=0.3)
+    env.reset(seed=0)
+    truncated = [env.step([0.0, 0.0])[3] for _ in range(3)]
+    assert truncated == [False, False, True]
+    with pytest.raises(RuntimeError, match="truncated"):
+        env.step([0.0, 0.0])
+    for bad in (math.nan, -0.1, 0.6, "0.1"):
+        with pytest.raises(ValueError, match="random_offset_m"):
+            make(random_offset_m=bad)
