@@ -567,3 +567,47 @@ def test_d20_a_log_cell_no_run_writes_is_refused_with_its_line(tmp_path, capsys,
         code = main(argv)
         err = capsys.readouterr().err
         assert code == 2 and f"lpv.csv:6: {said}" in err and len(err.strip().splitlines()) == 1
+
+
+def _claimant(folder, start, hold, owned):
+    """One of the racing processes: claim ``folder`` at the start signal, hold it until all
+    have tried, and say whether it owned it."""
+    from testbed.output.csvio import InputError
+    from testbed.output.outdir import claim
+
+    start.wait()
+    try:
+        with claim(folder, "x", False):
+            owned.put(1)
+            hold.wait()
+    except InputError:  # "in use": this one lost, as it should
+        owned.put(0)
+        hold.wait()
+
+
+def test_d21_three_processes_on_a_stale_lock_never_both_own_the_folder(tmp_path):
+    """Issue 33: a process that found a dead owner's lock unlinked it and retried O_EXCL; two
+    doing so at once could both own the folder (2 of 40 trials with 3 processes). The lock is
+    now an flock held for the owner's life. 200 trials of 3 processes started together on a
+    folder with a stale lock (the pid of a process that has ended): exactly one owner each."""
+    import multiprocessing as mp
+
+    from testbed.output.outdir import LOCK_NAME
+
+    ctx = mp.get_context("fork")
+    dead = ctx.Process(target=lambda: None)
+    dead.start()
+    dead.join()
+    for trial in range(200):
+        folder = tmp_path / f"t{trial}"
+        folder.mkdir()
+        (folder / LOCK_NAME).write_text(f"{dead.pid}\n")  # a killed run's lock
+        start, hold, owned = ctx.Barrier(3), ctx.Barrier(3), ctx.Queue()
+        procs = [ctx.Process(target=_claimant, args=(folder, start, hold, owned))
+                 for _ in range(3)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join(HANG_GUARD_S)
+        results = [owned.get(timeout=HANG_GUARD_S) for _ in range(3)]
+        assert sum(results) == 1, (trial, results)

@@ -6,8 +6,9 @@ atomically, and checked to be writable, before anything is built:
 - no ``--out``: ``results/<name>-<UTC time>``, made with ``mkdir`` that fails if the folder
   exists, trying ``-2``, ``-3``... until one is free: two runs in the same second get two
   folders;
-- ``--out DIR``: made if missing; then a lock file made with ``O_EXCL`` (the first run to make
-  it owns the folder; another gets "in use", unless the owner's process is gone); then the
+- ``--out DIR``: made if missing; then a lock file whose ``flock`` the run holds for its life
+  (another run gets "in use"; a killed owner's lock is let go by the kernel, so there is no
+  take-over to race; POSIX only: without ``fcntl`` the folder is not guarded); then the
   folder must hold nothing but the lock, or, with ``--overwrite``, be a result folder, whose
   previous run's files are removed (the folder then holds the new run only).
 
@@ -54,28 +55,55 @@ def controller_csv(folder: Path, name: object, where: Path) -> Path:
     return path
 
 
-def _owner_alive(lock: Path) -> tuple[bool, str]:
-    try:
-        text = lock.read_text().strip()
-        pid = int(text.split()[0])
-    except (OSError, ValueError, IndexError):
-        return True, "unknown"  # unreadable: assume someone holds it
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False, str(pid)
-    except PermissionError:
-        return True, str(pid)
-    return True, str(pid)
-
-
 def in_use(folder: Path) -> str:
-    """The process id of the run that holds ``folder``, or "" if none (or it is gone)."""
+    """The process id of the run that holds ``folder`` ("unknown" if its lock says none), or
+    "" if none does: the lock file's ``flock`` is held for exactly the holder's life."""
     lock = Path(folder) / LOCK_NAME
-    if not lock.exists():
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
         return ""
-    alive, pid = _owner_alive(lock)
-    return pid if alive else ""
+    try:
+        if _try_flock(fd):
+            return ""  # nobody holds it (a file left by a killed run)
+        return _pid_in(fd)
+    finally:
+        os.close(fd)  # closing releases a lock this probe took
+
+
+def _try_flock(fd: int) -> bool:
+    """Take the exclusive lock on ``fd`` without waiting; False if another process holds it."""
+    try:
+        import fcntl
+    except ImportError:  # no flock (Windows): no lock at all, the folder is not guarded
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def _pid_in(fd: int) -> str:
+    try:
+        return os.pread(fd, 64, 0).decode(errors="replace").split()[0]
+    except (OSError, IndexError):
+        return "unknown"
+
+
+class _HeldLock:
+    """A lock file whose ``flock`` this process holds (its descriptor open) until released."""
+
+    def __init__(self, path: Path, fd: int) -> None:
+        self.path, self.fd = path, fd
+
+    def release(self) -> None:
+        # Unlinked before it is let go: a process that opened this file meanwhile finds,
+        # once it has the lock, that the path no longer names it, and starts again.
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+        with contextlib.suppress(OSError):
+            os.close(self.fd)
 
 
 class OutputFolder:
@@ -83,15 +111,14 @@ class OutputFolder:
     the claim made (``made``) that is still empty then is removed: a run stopped before it
     wrote anything (a Ctrl-C while loading, a reference refused late) leaves no trace."""
 
-    def __init__(self, path: Path, lock: Path | None, made: bool = False) -> None:
+    def __init__(self, path: Path, lock: _HeldLock | None, made: bool = False) -> None:
         self.path = path
         self._lock = lock
         self.made = made
 
     def release(self) -> None:
         if self._lock is not None:
-            with contextlib.suppress(OSError):
-                self._lock.unlink()
+            self._lock.release()
             self._lock = None
             if self.made:
                 with contextlib.suppress(OSError):  # not empty (or gone): it stays
@@ -147,24 +174,31 @@ def _probe(path: Path, what: str) -> None:
         raise InputError(f"{what} {path}: cannot write there ({describe(exc)})") from None
 
 
-def _lock(path: Path, what: str, name: str = LOCK_NAME, owner: str = "run") -> Path:
+def _lock(path: Path, what: str, name: str = LOCK_NAME, owner: str = "run") -> _HeldLock:
+    """Own ``path`` for this process's life: an exclusive ``flock`` on ``path/name``, held
+    while the file at that path is the one locked. A dead owner's lock is gone with it (the
+    kernel lets it go), so there is no take-over to race: before issue 33 two processes that
+    found the same stale lock could both own the folder (2 of 40 trials with 3 processes)."""
     lock = path / name
-    for _ in range(2):
+    for _ in range(100):
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            alive, pid = _owner_alive(lock)
-            if alive:
-                raise InputError(f"{what} {path}: in use by another {owner} (process {pid}; if "
-                                 f"it is gone, remove {lock})") from None
-            with contextlib.suppress(OSError):
-                lock.unlink()  # its owner died: take the folder over
-            continue
+            fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
         except OSError as exc:
             raise InputError(f"{what} {path}: cannot write there ({describe(exc)})") from None
-        with os.fdopen(fd, "w") as f:
-            f.write(f"{os.getpid()}\n")
-        return lock
+        if not _try_flock(fd):
+            pid = _pid_in(fd)
+            os.close(fd)
+            raise InputError(f"{what} {path}: in use by another {owner} (process {pid})")
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:  # its owner released it (unlinked) while this one waited: again
+            os.close(fd)
+            continue
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return _HeldLock(lock, fd)
     raise InputError(f"{what} {path}: in use by another {owner}")
 
 
