@@ -266,16 +266,22 @@ class CheckedController:
         return d
 
     def reset(self, state=None) -> None:
+        handlers = _stop_handlers()
         try:
             self.inner.reset(state)
         except SystemExit as exc:  # a plug-in must not end the run for everyone
             raise ContractError(f"reset called sys.exit({exc.code!r})") from None
+        finally:
+            _restore(handlers)
 
     def step(self, t_s, state):
+        handlers = _stop_handlers()
         try:
             out = self.inner.step(t_s, state)
         except SystemExit as exc:
             raise ContractError(f"step called sys.exit({exc.code!r})") from None
+        finally:
+            _restore(handlers)
         if not (isinstance(out, tuple) and len(out) == 2):
             raise ContractError(f"step returned {type(out).__name__} {_short(out)}, "
                                 f"not (Command, StepResult)")
@@ -309,6 +315,28 @@ class CheckedController:
         if type(cmd.a_mps2) is not float or type(cmd.w_delta_radps) is not float:
             cmd = Command(a, w)  # numpy scalars or ints: the log and the plant get floats
         return cmd, res
+
+
+def _stop_handlers() -> list:
+    """The handlers of the signals that stop a run (testbed.signals), as they are now."""
+    import signal
+
+    from testbed.signals import SIGNALS
+
+    return [(sig, signal.getsignal(sig)) for sig in SIGNALS]
+
+
+def _restore(handlers: list) -> None:
+    """Put back the stop signals' handlers a plug-in may have changed (one that set SIGINT and
+    SIGTERM to SIG_IGN in its reset made the run unstoppable). Only the main thread may."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig, handler in handlers:
+        if handler is not None and signal.getsignal(sig) is not handler:
+            signal.signal(sig, handler)
 
 
 def _short(x: object) -> str:

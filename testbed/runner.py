@@ -188,6 +188,9 @@ class Runner:
         first = next(iter(self.plants.values()))
         self.ts = float(first.control_period_s)
         self.load = machine_load()
+        # The wall clock of each step (s): what decides deadline misses and --latency
+        # measured. A test may put a scripted clock here.
+        self.clock: Callable[[], float] = time.perf_counter
 
     def start_state(self) -> tuple[float, float, float, float, float, float]:
         """(x, y, psi, v, delta, yaw rate) at the start: on the reference (or ``offset_m`` to its
@@ -337,10 +340,10 @@ class Runner:
             # The runner's own clocks around the step: its wall time decides the deadline
             # misses and --latency measured, whatever the controller says of itself (a
             # plug-in's own step_time_ms is taken on its word nowhere).
-            w0, c0 = time.perf_counter(), time.thread_time()
+            w0, c0 = self.clock(), time.thread_time()
             cmd, res = ctrl.step(t, seen)
             cpu_ms = 1e3 * (time.thread_time() - c0)
-            step_ms = 1e3 * (time.perf_counter() - w0)
+            step_ms = 1e3 * (self.clock() - w0)
         except ContractError as exc:  # a plug-in's malformed return (testbed.controllers)
             run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: controller {exc}"
             return st

@@ -151,7 +151,9 @@ def test_d05_a_signal_while_the_folder_is_written_costs_nothing(tmp_path, monkey
     monkeypatch.setattr(results, "write_logs", write_logs_with_a_signal)
     out = tmp_path / "out"
     code = main(["run", *SHORT, "--out", str(out)])
-    assert code == 0  # the run had completed: the signal came after
+    # The run had completed and is all written; the command was stopped all the same: exit 1
+    # (issue 33: a SIGTERM while the figures were drawn gave 0).
+    assert code == 1
     s = json.loads((out / "summary.json").read_text())
     assert s["controllers"]["lpv"]["status"] == "completed"
     assert len((out / "lpv.csv").read_text().splitlines()) == 21

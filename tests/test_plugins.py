@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -627,3 +628,55 @@ def test_allow_plugins_never_imports_from_the_current_folder(tmp_path, capsys, m
     code, _, err = run_cli(capsys, "run", "--scenario", "circle", "--allow-plugins")
     assert code == 2 and "--allow-plugins is for --from" in err
     C._resolved.clear()
+
+
+SIGNALS_AND_THREADS = '''
+import pathlib, signal, threading
+from mpc.controller import Command, Fallback, Status, StepResult
+
+class Deaf:
+    """Ignores the stop signals in reset, and leaves a thread that never ends; says when it
+    has stepped (a file)."""
+    def __init__(self, reference, params):
+        self.k = 0
+    def reset(self, state):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        threading.Thread(target=lambda: threading.Event().wait(), name="plugin-forever").start()
+    def step(self, t_s, state):
+        self.k += 1
+        if self.k == 3:
+            pathlib.Path("stepped").touch()
+        return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
+                                             0.0, 0.0, 0.0, 1.0)
+
+def make(r, p): return Deaf(r, p)
+'''
+
+
+def test_a_plugin_can_neither_deafen_the_run_nor_keep_it_alive(tmp_path):
+    """Issue 33: a plug-in that set SIGINT and SIGTERM to SIG_IGN in reset made the run
+    unstoppable, and a non-daemon thread it left kept the command from ever exiting. The
+    handlers are put back after each of its calls, and the command exits, saying so, without
+    waiting for the thread. Here the run is stopped by SIGTERM once it has begun."""
+    (tmp_path / "deafplug.py").write_text(textwrap.dedent(SIGNALS_AND_THREADS))
+    env = {**os.environ, "LPV_TESTBED_CACHE": str(tmp_path / "cache"),
+           "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "testbed.cli.entry", "run", "--scenario", "paper",
+         "--controllers", "deafplug:make,lpv", "--plant", "ideal", "--no-plots", "--no-replay",
+         "--out", str(tmp_path / "run")],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().startswith("running")
+    import time
+
+    t0 = time.monotonic()
+    while not (tmp_path / "stepped").exists():  # reset done, three steps taken
+        assert proc.poll() is None and time.monotonic() - t0 < HANG_GUARD_S
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert proc.returncode == 1, err
+    assert {c["status"] for c in s["controllers"].values()} == {"interrupted"}
+    assert "plugin-forever" in err and "exiting without waiting" in err

@@ -41,10 +41,23 @@ def _result(step_ms: float = 1.0, status: Status = Status.OPTIMAL) -> StepResult
     return StepResult(status, Fallback.NONE, 0.5, step_ms, 3, 0.0, 0.0, 0.0, 1.0)
 
 
+class ScriptedClock:
+    """The runner's clock in these tests: it moves only when a controller says its step took
+    so long (Straight.step_ms), so deadlines and measured latency do not depend on this
+    machine."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
 class Straight:
-    """Holds the wheel straight; a = 0."""
+    """Holds the wheel straight; a = 0. Its step takes ``step_ms`` on the scripted clock."""
 
     name = "straight"
+    clock: ScriptedClock | None = None
 
     def __init__(self, step_ms: float = 1.0, fail_from: int | None = None,
                  raise_at: int | None = None, steer: float = 0.0) -> None:
@@ -57,6 +70,8 @@ class Straight:
 
     def step(self, t, state):
         self.k += 1
+        if self.clock is not None:
+            self.clock.now += self.step_ms / 1e3
         if self.raise_at is not None and self.k >= self.raise_at:
             raise RuntimeError("boom")
         bad = self.fail_from is not None and self.k >= self.fail_from
@@ -72,6 +87,10 @@ def straight_ref():
 def run(traj, controllers, **cfg):
     config = RunConfig(duration_s=cfg.pop("duration_s", 5.0), **cfg)
     r = Runner(traj, controllers, FakePlant, config)
+    if all(type(c) is Straight for c in controllers.values()):  # their steps' times
+        r.clock = ScriptedClock()
+        for c in controllers.values():
+            c.clock = r.clock
     return r, r.run()
 
 
@@ -245,13 +264,13 @@ class Busy(Straight):
 
 def test_each_step_has_its_cpu_time_and_blas_runs_on_one_thread(straight_ref):
     """The runner's step_cpu_ms (time.thread_time around the step) is finite, positive and at
-    most the step's wall time: one thread cannot use more CPU than the time that passed. The
-    tolerance, 0.05 ms, is the call around the controller's own clock (a Python call, its
-    return and two clock reads: a few microseconds), ten times over. A step in which the
-    thread was preempted between the two clocks is charged the switch as well (0.068 ms over,
-    in one run of the suite with two CPU hogs beside it), so the rule is held in 90 % of the
-    steps and at the median. While the controllers run, BLAS has one thread (mpc.threads),
-    whatever it had before."""
+    most the step's wall time (since issue 33 the runner's own perf_counter, read around the
+    CPU clock's window): one thread cannot use more CPU than the time that passed. The
+    tolerance, 0.05 ms, is the clocks' granularity and a clock read, ten times over; a step
+    in which the thread was preempted between the two clocks may be charged a switch (0.068
+    ms, in one run with two CPU hogs beside it, when the wall time was the controller's), so
+    the rule is held in 90 % of the steps and at the median. While the controllers run, BLAS
+    has one thread (mpc.threads), whatever it had before."""
     from threadpoolctl import threadpool_info
 
     before = {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}

@@ -440,3 +440,20 @@ def test_an_undrivable_file_is_named_by_its_own_table(tmp_path):
     text = ('[[trajectories]]\nfile = "a/t.csv"\n\n[[trajectories]]\nfile = "b/t.csv"\n')
     with pytest.raises(InputError, match=re.escape(":5: trajectories.file:")):
         load_campaign(campaign(tmp_path, text))
+
+
+@pytest.mark.parametrize("text, line", [
+    ('controllers = []\nscenarios = ["circle"]\n', "c.toml:1: controllers: an empty list "
+                                                  "sweeps nothing"),
+    ('controllers = ["lpv"]\nseeds = [1.5]\nscenarios = ["circle"]\n',
+     "c.toml:2: seeds: 1.5 is not a whole number"),
+])
+def test_campaign_messages_say_it_once_in_words(tmp_path, text, line):
+    """Issue 33: "controllers: controllers: an empty list sweeps nothing" and "'a' is not a
+    int"."""
+    from testbed.sweep.campaign import load_campaign
+
+    (tmp_path / "c.toml").write_text(text)
+    with pytest.raises(InputError) as err:
+        load_campaign(tmp_path / "c.toml")
+    assert str(err.value).endswith(line)

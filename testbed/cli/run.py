@@ -267,7 +267,8 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
         problems.append(str(exc))
     problems += write_logs(out, runs)
     if STOP.since_hold:  # a signal that only ended the driving costs no figure
-        problems.append("figures and replay skipped: stopped while the results were written")
+        problems.append("figures and replay skipped: stopped while the results were written "
+                        f"(`testbed plot {out}` draws the figures)")
     elif not problems:
         problems += write_figures_and_replay(out, setup.trajectory, runs,
                                              title=run_title(summary),
@@ -288,7 +289,8 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
     if any(c["status"] == "interrupted" for c in summary["controllers"].values()):
         print("testbed run: interrupted; the results so far are written", file=sys.stderr)
     write_failed = any(not p.startswith(("figures", "replay")) for p in problems)
-    return EXIT_LOST if bad or write_failed else EXIT_OK
+    # Stopped while it wrote: the results are on disk, the command was stopped all the same.
+    return EXIT_LOST if bad or write_failed or STOP.since_hold else EXIT_OK
 
 
 __all__ = ["run_command"]

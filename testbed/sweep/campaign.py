@@ -105,6 +105,11 @@ def _as_list(v: Any) -> list:
     return list(v) if isinstance(v, list) else [v]
 
 
+# What a TOML value of each type is called in a message ("1.5 is not a whole number").
+KIND_WORDS = {int: "a whole number", float: "a number", str: "a text", bool: "true or false",
+              dict: "a table", list: "a list"}
+
+
 def _typed(where: _Where, key: str, values: list, kinds: tuple, table: str = "",
            check=None) -> list:
     if not values:
@@ -113,8 +118,8 @@ def _typed(where: _Where, key: str, values: list, kinds: tuple, table: str = "",
         raise where.error(key, "a value is given twice (the cell would run twice)", table)
     for v in values:
         if (isinstance(v, bool) and bool not in kinds) or not isinstance(v, kinds):
-            names = " or ".join(k.__name__ for k in kinds)
-            raise where.error(key, f"{v!r} is not a {names}", table)
+            names = " or ".join(KIND_WORDS.get(k, k.__name__) for k in kinds)
+            raise where.error(key, f"{v!r} is not {names}", table)
         if check is not None:
             problem = check(v)
             if problem:
@@ -125,7 +130,7 @@ def _typed(where: _Where, key: str, values: list, kinds: tuple, table: str = "",
 def load_campaign(path: Path) -> Campaign:
     """Read, check and expand a campaign file (module docstring); an InputError on any mistake."""
     from mpc.params import PRESETS
-    from testbed.controllers import parse_controllers
+    from testbed.controllers import UnknownControllerError, parse_controllers
     from testbed.experiment import Experiment, build_reference
     from testbed.perturb import LIMITS, Perturbation, fault_problem
     from testbed.references.scenarios import SCENARIOS
@@ -181,11 +186,12 @@ def load_campaign(path: Path) -> Campaign:
     if not references:
         raise where.error("scenarios", "give scenarios = [...] and/or [[trajectories]]")
     # ---------------------------------------------------------------- other factors
+    names = _typed(where, "controllers", _as_list(doc.get("controllers", ["lpv", "nmpc"])),
+                   (str,))
     try:
-        controllers = tuple(parse_controllers(",".join(_typed(
-            where, "controllers", _as_list(doc.get("controllers", ["lpv", "nmpc"])), (str,)))))
-    except Exception as exc:  # an unknown or repeated name
-        raise where.error("controllers", str(exc).split(": ", 1)[-1]) from None
+        controllers = tuple(parse_controllers(",".join(names)))
+    except UnknownControllerError as exc:  # an unknown or repeated name
+        raise where.error("controllers", str(exc.args[0]).split(": ", 1)[-1]) from None
     plants = _typed(where, "plant", _as_list(doc.get("plant", DEFAULT_PLANT)), (str,),
                     check=lambda p: None if p in PLANT_PRESETS else
                     f"choose {' or '.join(PLANT_PRESETS)}")
