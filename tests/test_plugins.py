@@ -670,10 +670,12 @@ def test_a_plugin_can_neither_deafen_the_run_nor_keep_it_alive(tmp_path):
     assert proc.stdout.readline().startswith("running")
     import time
 
-    t0 = time.monotonic()
+    guard = time.monotonic() + HANG_GUARD_S  # against a hang only
     while not (tmp_path / "stepped").exists():  # reset done, three steps taken
-        assert proc.poll() is None and time.monotonic() - t0 < HANG_GUARD_S
+        if proc.poll() is not None or time.monotonic() > guard:
+            break
         time.sleep(0.05)
+    assert (tmp_path / "stepped").exists() and proc.poll() is None
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=HANG_GUARD_S)
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
