@@ -680,5 +680,8 @@ def test_a_plugin_can_neither_deafen_the_run_nor_keep_it_alive(tmp_path):
     _, err = proc.communicate(timeout=HANG_GUARD_S)
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert proc.returncode == 1, err
-    assert {c["status"] for c in s["controllers"].values()} == {"interrupted"}
+    # lpv was stopped by the signal; the plug-in, which holds the wheel, may have been lost
+    # on the first bend before it came.
+    assert s["controllers"]["lpv"]["status"] == "interrupted"
+    assert s["controllers"]["deafplug:make"]["status"] in ("interrupted", "lost")
     assert "plugin-forever" in err and "exiting without waiting" in err
