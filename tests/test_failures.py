@@ -613,3 +613,27 @@ def test_d21_three_processes_on_a_stale_lock_never_both_own_the_folder(tmp_path)
             p.join(HANG_GUARD_S)
         results = [owned.get(timeout=HANG_GUARD_S) for _ in range(3)]
         assert sum(results) == 1, (trial, results)
+
+
+def test_d22_old_mac_line_endings_read_as_lines(tmp_path):
+    """Issue 33: a file with CR-only line endings was refused as "not a CSV line". It now
+    reads as the same file with LF endings: the same exported reference, byte for byte."""
+    pts = "".join(f"{x:.3f},{0.2 * np.sin(x):.4f}{{nl}}" for x in np.linspace(0, 6, 61))
+    for name, nl in (("lf", "\n"), ("cr", "\r"), ("crlf", "\r\n")):
+        (tmp_path / f"{name}.csv").write_bytes(("x_m,y_m" + nl + pts.replace("{nl}", nl))
+                                               .encode())
+        res = cli("trajectory", str(tmp_path / f"{name}.csv"), "--speed", "1", "--export",
+                  str(tmp_path / f"{name}.out.csv"))
+        assert res.returncode == 0, res.stderr
+    ref = (tmp_path / "lf.out.csv").read_bytes()
+    assert (tmp_path / "cr.out.csv").read_bytes() == ref == (tmp_path / "crlf.out.csv").read_bytes()
+
+
+def test_d23_a_toml_nested_thousands_deep_is_one_line(tmp_path):
+    """Issue 33: a TOML nested 5,000 deep was a RecursionError traceback."""
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    res = cli("sweep", str(deep), "--out", str(tmp_path / "out"))
+    assert res.returncode == 2 and "nested too deep" in one_error_line(res.stderr)
+    res = cli("run", "--params", str(deep))
+    assert res.returncode == 2 and "nested too deep" in one_error_line(res.stderr)

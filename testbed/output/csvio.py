@@ -72,7 +72,8 @@ def read_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
         raise InputError(f"{path}: not a UTF-8 text file") from None
     header: list[str] | None = None
     rows: list[tuple[int, list[str]]] = []
-    for lineno, line in enumerate(io.StringIO(text), start=1):
+    # Universal newlines: a line ends at \n, \r\n or a lone \r (old Mac files).
+    for lineno, line in enumerate(io.StringIO(text, newline=None), start=1):
         if len(line) > MAX_LINE_CHARS:
             raise InputError(f"{path}:{lineno}: a line of {len(line)} characters (at most "
                              f"{MAX_LINE_CHARS})")

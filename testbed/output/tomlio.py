@@ -12,7 +12,7 @@ from testbed.output.csvio import MAX_FILE_BYTES, InputError, read_bounded
 
 def read_toml(path: Path) -> tuple[str, dict]:
     """(the text, the document) of a TOML file; an InputError naming it when it is too large,
-    unreadable, not UTF-8 or not TOML."""
+    unreadable, not UTF-8, not TOML or nested too deep for the parser."""
     raw = read_bounded(path, MAX_FILE_BYTES)
     try:
         text = raw.decode("utf-8-sig")
@@ -22,6 +22,9 @@ def read_toml(path: Path) -> tuple[str, dict]:
         return text, tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:  # arrays or tables nested thousands deep: no campaign or set is
+        raise InputError(f"{path}: nested too deep to read (arrays or inline tables within "
+                         "each other, thousands deep)") from None
 
 
 class KeyLines:
