@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import os
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
 
 # The compiled kernels check every call's arguments against their declared signatures in the
 # tests (testbed/kernels/loader.py: the extension module's own wrappers do not), unless told
@@ -19,14 +24,36 @@ HANG_GUARD_S = 900
 def run_folder(tmp_path_factory, *argv: str):
     """A result folder of `testbed run ARGV --out DIR` (with a fresh terminal cache); the run
     must exit 0."""
-    import pytest
-
     out = tmp_path_factory.mktemp("run") / "out"
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("LPV_TESTBED_CACHE", str(tmp_path_factory.mktemp("cache")))
         code = main(["run", *argv, "--out", str(out)])
     assert code == 0
     return out
+
+
+@pytest.fixture
+def plugin_module(tmp_path, monkeypatch):
+    """A writer of plug-in modules: ``plugin_module(name, text)`` puts ``name.py`` in
+    ``tmp_path``, importable (and not yet imported), and returns ``tmp_path``. The terminal
+    cache is the test's own; every module written and the factory cache are forgotten after."""
+    from testbed import controllers
+
+    written: list[str] = []
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    controllers._resolved.clear()
+
+    def write(name: str, text: str) -> Path:
+        (tmp_path / f"{name}.py").write_text(textwrap.dedent(text))
+        sys.modules.pop(name, None)
+        written.append(name)
+        return tmp_path
+
+    yield write
+    controllers._resolved.clear()
+    for name in written:
+        sys.modules.pop(name, None)
 
 
 def run_cli(capsys, *argv: str) -> tuple[int, str, str]:

@@ -6,13 +6,11 @@ from __future__ import annotations
 import json
 import os
 import signal
-import sys
 import textwrap
 
 import numpy as np
 import pytest
 
-from testbed import controllers as C
 from testbed.signals import STOP, handling
 from tests.conftest import run_cli
 
@@ -39,17 +37,9 @@ def make(reference, params):
 
 
 @pytest.fixture
-def ctrl_c(tmp_path, monkeypatch):
+def ctrl_c(plugin_module):
     """A plug-in `ctrlc:make` that interrupts its own run at its 15th period."""
-    (tmp_path / "ctrlc.py").write_text(textwrap.dedent(SELF_SIGNAL))
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "path", list(sys.path))
-    monkeypatch.delitem(sys.modules, "ctrlc", raising=False)
-    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
-    C._resolved.clear()
-    yield tmp_path
-    C._resolved.clear()
-    sys.modules.pop("ctrlc", None)
+    return plugin_module("ctrlc", SELF_SIGNAL)
 
 
 def test_one_ctrl_c_while_driving_keeps_the_figures_and_the_replay(ctrl_c, capfd):
@@ -227,20 +217,19 @@ def test_every_option_of_every_command_says_what_it_does():
 
 def test_the_bench_timing_ticks_every_step_it_times():
     """The bench's progress bar counts the steps: repeats x states x controllers."""
-    from mpc.controller import Command, Fallback, State, Status, StepResult
+    from mpc.controller import State
     from testbed.cli.bench import time_on_states
+    from tests.test_plugins import GOOD
 
-    class Hold:
-        def reset(self, state):
-            pass
+    plugin: dict = {}
+    exec(textwrap.dedent(GOOD), plugin)  # the plug-in tests' wheel-holding controller
 
-        def step(self, t_s, state):
-            return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
-                                                 0.0, 0.0, 0.0, 1.0)
+    def hold():
+        return plugin["make"](None, None)
 
     states = [State(0.0, 0.0, 0.0, 1.0, 0.0)] * 73  # a block and a part of one
     ticks: list[int] = []
-    time_on_states({"a": Hold, "b": Hold}, states, 2, 0.1, tick=ticks.append)
+    time_on_states({"a": hold, "b": hold}, states, 2, 0.1, tick=ticks.append)
     assert sum(ticks) == 2 * 73 * 2 and max(ticks) == 50
 
 
@@ -360,17 +349,14 @@ def drawn(monkeypatch):
         close(f)
 
 
-def _run_rows(n_controllers: int, offset_m: float = 0.0):
-    """Log rows of ``n_controllers`` cars on lane-change, the later ones ``offset_m`` apart."""
+def _run_rows(n_controllers: int):
+    """Log rows of ``n_controllers`` cars on lane-change, all on one line."""
     from testbed.experiment import Experiment, run_experiment
 
     setup, runs = run_experiment(Experiment(scenario="lane-change", controllers=("lpv",),
                                             plant="ideal", duration_s=4.0))
     rows = runs["lpv"].rows
-    out = {}
-    for k in range(n_controllers):
-        out[f"c{k}"] = [(*r[:1], r[1], r[2] + k * offset_m, *r[3:]) for r in rows]
-    return setup.trajectory, out
+    return setup.trajectory, {f"c{k}": list(rows) for k in range(n_controllers)}
 
 
 def test_run_figures_label_zooms_keep_legends_off_the_data_and_tell_cars_apart(drawn, tmp_path):
@@ -379,7 +365,7 @@ def test_run_figures_label_zooms_keep_legends_off_the_data_and_tell_cars_apart(d
     each other, and the 4th and 6th colours (tab10's red and brown) were alike."""
     from testbed.figures.plots import plot_run
 
-    traj, rows = _run_rows(6, offset_m=0.0)  # six cars exactly on one line
+    traj, rows = _run_rows(6)  # six cars exactly on one line
     plot_run(traj, rows, tmp_path, title="t")
     paths = drawn["paths.png"]
     zooms = [a for a in paths.axes if a.get_title().startswith(("A:", "B:"))]

@@ -412,14 +412,8 @@ def vandal(r, p): return Vandal(r, p)
 
 
 @pytest.fixture
-def broken(tmp_path, monkeypatch):
-    (tmp_path / "brokenplug.py").write_text(textwrap.dedent(BROKEN))
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.delitem(sys.modules, "brokenplug", raising=False)
-    C._resolved.clear()
-    yield
-    C._resolved.clear()
-    sys.modules.pop("brokenplug", None)
+def broken(plugin_module):
+    return plugin_module("brokenplug", BROKEN)
 
 
 @pytest.mark.parametrize("factory, rule", [
@@ -492,15 +486,8 @@ def nan_step(r, p): return NaNStep(r, p)
 
 
 @pytest.fixture
-def liar(tmp_path, monkeypatch):
-    (tmp_path / "liarplug.py").write_text(textwrap.dedent(LIAR))
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.delitem(sys.modules, "liarplug", raising=False)
-    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
-    C._resolved.clear()
-    yield tmp_path
-    C._resolved.clear()
-    sys.modules.pop("liarplug", None)
+def liar(plugin_module):
+    return plugin_module("liarplug", LIAR)
 
 
 def test_the_runner_keeps_its_own_clock_for_deadlines_and_latency(liar, capsys):
@@ -554,18 +541,13 @@ def make(r, p): return Vandal(r, p)
 '''
 
 
-def test_a_plugin_that_writes_into_its_reference_changes_no_other_run(tmp_path, monkeypatch,
-                                                                         capsys):
+def test_a_plugin_that_writes_into_its_reference_changes_no_other_run(plugin_module, capsys):
     """Issue 33: a plug-in zeroing the reference's arrays changed lpv's run beside it (max
     e_y 1.6e-5 m became 1.7e-12 m). Each plug-in now gets its own copy: lpv's rows beside
     the vandal are its rows alone, to the bit (timing aside)."""
     from testbed.results import compare_runs
 
-    (tmp_path / "vandalplug.py").write_text(textwrap.dedent(VANDAL))
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.delitem(sys.modules, "vandalplug", raising=False)
-    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
-    C._resolved.clear()
+    tmp_path = plugin_module("vandalplug", VANDAL)
     common = ["run", "--scenario", "lane-change", "--duration", "2", "--plant", "ideal",
               "--no-plots", "--no-replay"]
     run_cli(capsys, *common, "--controllers", "lpv,vandalplug:make", "--out",
@@ -573,8 +555,6 @@ def test_a_plugin_that_writes_into_its_reference_changes_no_other_run(tmp_path, 
     run_cli(capsys, *common, "--controllers", "lpv", "--out", str(tmp_path / "alone"))
     (tmp_path / "beside" / "vandalplug:make.csv").unlink()
     assert compare_runs(tmp_path / "beside", tmp_path / "alone") == []
-    C._resolved.clear()
-    sys.modules.pop("vandalplug", None)
 
 
 # ------------------------------------------------------------ a result folder is data
