@@ -6,6 +6,7 @@ The ground floor, one line each:
 - :mod:`testbed.results`: the result folder's summary, logs, figures and replay.
 - :mod:`testbed.runner`: the lockstep loop, its log rows and statuses.
 - :mod:`testbed.controllers`: controller names and how each is built (with compensation).
+- :mod:`testbed.isolation`: a plug-in controller in a process of its own (``--isolate-plugins``).
 - :mod:`testbed.terminal_cache`: terminal certificates shipped and cached on disk.
 - :mod:`testbed.params_file`: parameter files (TOML), the fields a user may set and their checks.
 - :mod:`testbed.perturb`: seeded faults and changes to the plant (``--perturb``).

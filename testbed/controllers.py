@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING
 from mpc.controller import Command, Status, StepResult
 from mpc.params import TABLE1, InconsistentParametersError, MPCParams
 from mpc.vehicle import SAV_ACTUATORS
+from testbed.isolation import PluginProcessEnded
+from testbed.isolation import short_repr as _short
 from testbed.suggest import unknown
 
 if TYPE_CHECKING:
@@ -250,11 +252,26 @@ class CheckedController:
         if callable(getattr(inner, "model_steering_rad", None)):
             self.model_steering_rad = self._model_steering
 
+    @property
+    def isolated(self) -> bool:
+        """Whether the plug-in runs in a process of its own (testbed.isolation)."""
+        from testbed.isolation import IsolatedController
+
+        return isinstance(self.inner, IsolatedController)
+
+    def end_process(self) -> None:
+        """End the plug-in's own process, if it runs in one: the runner does at the end of a
+        run. A plug-in in this process is left as it is."""
+        if self.isolated:
+            self.inner.close()
+
     def _model_steering(self, kappa_1pm: float) -> float:
         try:
             out = self.inner.model_steering_rad(kappa_1pm)
         except SystemExit as exc:
             raise ContractError(f"model_steering_rad called sys.exit({exc.code!r})") from None
+        except PluginProcessEnded as exc:
+            raise ContractError(str(exc)) from None
         try:
             d = float(out)
         except (TypeError, ValueError):
@@ -271,6 +288,8 @@ class CheckedController:
             self.inner.reset(state)
         except SystemExit as exc:  # a plug-in must not end the run for everyone
             raise ContractError(f"reset called sys.exit({exc.code!r})") from None
+        except PluginProcessEnded as exc:
+            raise ContractError(str(exc)) from None
         finally:
             _restore(handlers)
 
@@ -280,6 +299,8 @@ class CheckedController:
             out = self.inner.step(t_s, state)
         except SystemExit as exc:
             raise ContractError(f"step called sys.exit({exc.code!r})") from None
+        except PluginProcessEnded as exc:
+            raise ContractError(str(exc)) from None
         finally:
             _restore(handlers)
         if not (isinstance(out, tuple) and len(out) == 2):
@@ -317,6 +338,16 @@ class CheckedController:
         return cmd, res
 
 
+def checked_plugin(ctrl: object) -> CheckedController | None:
+    """The checked plug-in ``ctrl`` is or holds (inside the compensation), or None: a
+    built-in controller."""
+    for _ in range(3):  # the controller, its compensation's inner one, and so on
+        if isinstance(ctrl, CheckedController):
+            return ctrl
+        ctrl = getattr(ctrl, "inner", None)
+    return None
+
+
 def _stop_handlers() -> list:
     """The handlers of the signals that stop a run (testbed.signals), as they are now."""
     import signal
@@ -339,33 +370,44 @@ def _restore(handlers: list) -> None:
             signal.signal(sig, handler)
 
 
-def _short(x: object) -> str:
-    text = repr(x)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
-def build_plugin(name: str, traj: Trajectory, params: MPCParams):
+def build_plugin(name: str, traj: Trajectory, params: MPCParams, isolate: bool = False):
     """Build a plug-in controller and check it has the interface's methods; UnbuiltController
-    (``failed`` before the first period) when its factory raises or returns something else."""
+    (``failed`` before the first period) when its factory raises or returns something else.
+    ``isolate``: build it in a process of its own (testbed.isolation)."""
     try:
-        # Its own copies of the reference and the parameters: the run's (and the process's,
-        # for a built-in scenario) are shared by every controller, and a plug-in that wrote
-        # into their arrays changed the others' runs (issue 33: lpv's max e_y went from
-        # 1.6e-5 to 1.7e-12 m in the same lockstep run).
-        import copy
+        if isolate:
+            from testbed.isolation import IsolatedController
 
-        ctrl = plugin_factory(name)(copy.deepcopy(traj), copy.deepcopy(params))
+            # Pickled to the child: its own copies of the reference and the parameters.
+            ctrl = IsolatedController(name, plugin_factory(name), traj, params)
+            missing, kind = ctrl.missing, ctrl.kind
+        else:
+            # Its own copies of the reference and the parameters: the run's (and the
+            # process's, for a built-in scenario) are shared by every controller, and a
+            # plug-in that wrote into their arrays changed the others' runs (issue 33: lpv's
+            # max e_y went from 1.6e-5 to 1.7e-12 m in the same lockstep run).
+            import copy
+
+            ctrl = plugin_factory(name)(copy.deepcopy(traj), copy.deepcopy(params))
+            missing = [m for m in ("reset", "step") if not callable(getattr(ctrl, m, None))]
+            kind = f"{type(ctrl).__name__} {_short(ctrl)}"
     except UnknownControllerError as exc:
         return UnbuiltController(name, str(exc))
     except InconsistentParametersError:
         raise
+    except PluginProcessEnded as exc:  # its process ended while it was built
+        return UnbuiltController(name, f"could not be built: {exc}")
     except (Exception, SystemExit) as exc:
         return UnbuiltController(name, f"could not be built: {type(exc).__name__}: {exc}")
-    missing = [m for m in ("reset", "step") if not callable(getattr(ctrl, m, None))]
     if missing:
+        close = getattr(ctrl, "close", None)
+        if close is not None:
+            close()
         return UnbuiltController(
-            name, f"could not be built: its factory returned {type(ctrl).__name__} "
-                  f"{_short(ctrl)}, which has no {' or '.join(missing)} method")
+            name, f"could not be built: its factory returned {kind}, which has no "
+                  f"{' or '.join(missing)} method")
     return CheckedController(ctrl, name)
 
 
@@ -403,6 +445,7 @@ def build_controllers(
     names: list[str], traj: Trajectory, params: MPCParams = TABLE1, plant: str | None = None,
     solver_max_iter: int | None = None, compensation: dict | None = None,
     compensate_plugins: bool = False, nmpc_params: MPCParams | None = None,
+    isolate_plugins: bool = False,
 ) -> dict[str, Controller]:
     """Build the named controllers; terminal ingredients are computed once (or cached).
 
@@ -411,7 +454,8 @@ def build_controllers(
     each plug-in when ``compensate_plugins`` (the user's choice: docs/controllers.md).
     ``compensation`` overrides some of those settings (a scan's delay, say). ``nmpc_params``
     are the NMPCs' own (:data:`NMPC_NAMES`; a parameter file's ``[nmpc]`` table), ``params``
-    everyone else's and theirs by default.
+    everyone else's and theirs by default. ``isolate_plugins``: each plug-in in a process of
+    its own (testbed.isolation).
     """
     from mpc.lpv.terminal import TerminalSynthesisError
     from testbed.terminal_cache import load_certificate
@@ -428,7 +472,7 @@ def build_controllers(
     out: dict[str, Controller] = {}
     for n in names:
         if n not in CONTROLLERS:
-            ctrl = build_plugin(n, traj, params)
+            ctrl = build_plugin(n, traj, params, isolate=isolate_plugins)
             if comp and compensate_plugins and not isinstance(ctrl, UnbuiltController):
                 ctrl = wrap(ctrl, traj, params, comp)
             out[n] = ctrl

@@ -225,6 +225,7 @@ class Setup:
     # The plant's steady turn the run starts in (testbed.plant.steady_turn), None on a straight.
     start: dict | None = None
     nmpc_params: MPCParams | None = None  # the NMPC's and its RTI's (None: ``params``)
+    isolate_plugins: bool = False  # plug-ins built in processes of their own (prepare)
     # The machine's load at the start and end of the last runner's run
     # (testbed.output.provenance.machine_load; that runner updates it in place), for the summary.
     load: dict | None = None
@@ -247,10 +248,13 @@ class Setup:
                           self.physics_timestep_s, self.control_period_s, wall_s, exp.seed,
                           soft_error_box=self.params.e_max[:3], load=self.load)
         from mpc.compensation.compensator import DelayUndersteerCompensator
+        from testbed.controllers import CONTROLLERS
 
         for n, c in s["controllers"].items():
             c["description"] = describe(n)
             c["compensated"] = isinstance(self.controllers.get(n), DelayUndersteerCompensator)
+            if n not in CONTROLLERS:  # a plug-in: in a process of its own or in the run's
+                c["isolated"] = self.isolate_plugins
         s["params"] = self.params.name
         s["parameters"] = {"mpc": parameters_record(self.params),
                            "nmpc": parameters_record(self.nmpc_params or self.params)}
@@ -384,10 +388,13 @@ def build_reference(exp: Experiment) -> tuple[Trajectory, str, str, tuple[float,
     return sc.trajectory(), sc.name, sc.name, (sc.lost_e_y_m, sc.lost_e_psi_rad)
 
 
-def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True) -> Setup:
+def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True,
+            isolate_plugins: bool = False) -> Setup:
     """Build everything the run needs; ``reference`` (build_reference's result) if already
     built; ``build=False`` leaves the controllers out (the Gymnasium environment's agent
-    is the controller). An InputError if the experiment cannot be run as given."""
+    is the controller); ``isolate_plugins`` builds each plug-in in a process of its own
+    (testbed.isolation: how the run runs, not what it is, so not an Experiment field). An
+    InputError if the experiment cannot be run as given."""
     import numpy as np
 
     from mpc.params import PRESETS, InconsistentParametersError
@@ -422,7 +429,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
             names, traj, params, plant=exp.plant if exp.compensation else None,
             solver_max_iter=pert.solver_max_iter, nmpc_params=nmpc_params,
             compensation=exp.compensation_changes or None,
-            compensate_plugins=exp.compensate_plugins)
+            compensate_plugins=exp.compensate_plugins, isolate_plugins=isolate_plugins)
     except InconsistentParametersError as exc:
         raise InputError(f"{source}: {exc}") from None
     duration = exp.duration_s if exp.duration_s is not None else default_duration_s(traj)
@@ -445,7 +452,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True)
     v0, kappa0, _ = traj.speed_curvature(0.0)
     turn = probe.steady_turn(float(kappa0), float(v0))
     return Setup(experiment=exp, trajectory=traj, name=name, source=source, params=params,
-                 nmpc_params=nmpc_params,
+                 nmpc_params=nmpc_params, isolate_plugins=isolate_plugins and build,
                  controllers=controllers, config=config, plant_factory=make_plant,
                  physics_timestep_s=probe.dt, control_period_s=probe.control_period_s,
                  grip=grip_demand(traj, probe.tyres.mu, pert.friction, pert.patch),

@@ -37,7 +37,7 @@ from mpc.controller import Command, Controller
 from mpc.frenet import FrenetError, FrenetTracker
 from mpc.reference.trajectory import Trajectory
 from mpc.threads import one_thread
-from testbed.controllers import ContractError
+from testbed.controllers import ContractError, checked_plugin
 from testbed.output.provenance import machine_load
 from testbed.perturb import add_noise
 from testbed.smoothness import command_smoothness
@@ -185,6 +185,10 @@ class Runner:
             error = getattr(ctrl, "build_error", None)  # testbed.controllers.UnbuiltController
             if error:
                 self.runs[name].status, self.runs[name].error = RunStatus.FAILED, error
+        # Plug-ins in processes of their own (testbed.isolation): a step's CPU time is also
+        # the child's.
+        self._isolated = {name: plugin.inner for name, ctrl in controllers.items()
+                          if (plugin := checked_plugin(ctrl)) is not None and plugin.isolated}
         first = next(iter(self.plants.values()))
         self.ts = float(first.control_period_s)
         self.load = machine_load()
@@ -217,6 +221,12 @@ class Runner:
         A KeyboardInterrupt stops the run, marks the controllers still running ``interrupted``
         and returns what was logged, so the caller can still write it.
         """
+        try:
+            return self._run(progress)
+        finally:
+            end_processes(self.controllers)
+
+    def _run(self, progress: Callable[[int, int], None] | None) -> dict[str, ControllerRun]:
         self.load.update(machine_load())  # in place: a Setup holds this record (testbed.experiment)
         try:
             # One thread for BLAS, LAPACK and OpenMP while the controllers run (mpc.threads):
@@ -340,10 +350,14 @@ class Runner:
             # The runner's own clocks around the step: its wall time decides the deadline
             # misses and --latency measured, whatever the controller says of itself (a
             # plug-in's own step_time_ms is taken on its word nowhere).
+            child = self._isolated.get(run.name)
+            c_child = child.cpu_s if child is not None else 0.0
             w0, c0 = self.clock(), time.thread_time()
             cmd, res = ctrl.step(t, seen)
             cpu_ms = 1e3 * (time.thread_time() - c0)
             step_ms = 1e3 * (self.clock() - w0)
+            if child is not None:
+                cpu_ms += 1e3 * (child.cpu_s - c_child)
         except ContractError as exc:  # a plug-in's malformed return (testbed.controllers)
             run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: controller {exc}"
             return st
@@ -399,6 +413,15 @@ class Runner:
             _reraise_interrupt(exc)
             run.status, run.error = RunStatus.FAILED, f"t = {t:.1f} s: plant: {exc}"
         return st
+
+
+def end_processes(controllers: dict[str, Controller]) -> None:
+    """End the processes of plug-ins that run in one (testbed.isolation), inside the
+    compensation or not: their threads must not outlive the run."""
+    for ctrl in controllers.values():
+        plugin = checked_plugin(ctrl)
+        if plugin is not None:
+            plugin.end_process()
 
 
 def _reraise_interrupt(exc: BaseException) -> None:

@@ -665,3 +665,129 @@ def test_a_plugin_can_neither_deafen_the_run_nor_keep_it_alive(tmp_path):
     assert s["controllers"]["lpv"]["status"] == "interrupted"
     assert s["controllers"]["deafplug:make"]["status"] in ("interrupted", "lost")
     assert "plugin-forever" in err and "exiting without waiting" in err
+
+
+# ------------------------------------------------------------ a plug-in in its own process
+# Every way a plug-in of GOOD can break: its factory, its reset, its step, its returns.
+EVERY_WAY = ("myplug:make,myplug:raises,myplug:no_step,myplug:bad,myplug:bad_reset,"
+             "myplug:quits,myplug:quits_early")
+
+
+def test_an_isolated_plugin_runs_as_it_does_in_process(plug, capsys):
+    """--isolate-plugins (testbed.isolation) changes how a plug-in runs, not what it does:
+    the same rows to the bit (timing aside) and the same status and reason for every way a
+    plug-in can break, each imported in its child from the current folder as in-process."""
+    (plug / "myplug.py").write_text((plug / "myplug.py").read_text() + "\nBad.RETURNS = None\n")
+    common = ["run", "--scenario", "lane-change", "--controllers", f"lpv,{EVERY_WAY}",
+              "--no-plots", "--no-replay", "--duration", "2"]
+    code_in, _, _ = run_cli(capsys, *common, "--out", str(plug / "in"))
+    code_iso, _, err = run_cli(capsys, *common, "--isolate-plugins", "--out", str(plug / "iso"))
+    assert code_in == code_iso == 1 and "Traceback" not in err
+    from testbed.results import compare_runs
+
+    assert compare_runs(plug / "in", plug / "iso") == []
+    s_in = json.loads((plug / "in" / "summary.json").read_text())["controllers"]
+    s_iso = json.loads((plug / "iso" / "summary.json").read_text())["controllers"]
+    import re
+
+    def outcome(c: dict) -> tuple:  # an object's address is the process's own
+        return c["status"], re.sub(r"0x[0-9a-f]+", "0x?", c.get("error") or ""), c["steps"]
+
+    for name, c in s_iso.items():
+        assert outcome(c) == outcome(s_in[name]), name
+        if name != "lpv":
+            assert c["isolated"] is True and s_in[name]["isolated"] is False
+    assert "isolated" not in s_iso["lpv"]
+
+
+def test_the_example_compensated_runs_isolated_as_in_process(tmp_path, capsys, monkeypatch):
+    """The example plug-in inside the compensation: its model_steering_rad crosses to its
+    process and back, and the rows are the in-process run's to the bit."""
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    monkeypatch.setenv("LPV_TESTBED_CACHE", str(tmp_path / "cache"))
+    C._resolved.clear()
+    common = ["run", "--scenario", "lane-change", "--controllers",
+              "sav_plugin_example.controller:make", "--compensate-plugins", "--no-plots",
+              "--no-replay", "--duration", "3"]
+    assert run_cli(capsys, *common, "--out", str(tmp_path / "in"))[0] == 0
+    assert run_cli(capsys, *common, "--isolate-plugins", "--out", str(tmp_path / "iso"))[0] == 0
+    from testbed.results import compare_runs
+
+    assert compare_runs(tmp_path / "in", tmp_path / "iso") == []
+    C._resolved.clear()
+
+
+KILLERS = '''
+import os, threading, time
+from mpc.controller import Command, Fallback, Status, StepResult
+
+class Hold:
+    def __init__(self, reference, params):
+        self.k = 0
+    def reset(self, state):
+        self.k = 0
+    def step(self, t_s, state):
+        self.k += 1
+        if self.k == 5 and type(self).EXIT:
+            os._exit(7)
+        return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
+                                             0.0, 0.0, 0.0, 1.0)
+
+class Exits(Hold):
+    EXIT = True
+
+class Threads(Hold):
+    """Leaves a thread that would keep a process alive for an hour."""
+    EXIT = False
+    def reset(self, state):
+        super().reset(state)
+        threading.Thread(target=time.sleep, args=(3600,)).start()
+
+def exits(r, p): return Exits(r, p)
+def threads(r, p): return Threads(r, p)
+'''
+
+
+def test_an_isolated_plugin_that_exits_or_leaves_threads_fails_alone(plugin_module, capsys,
+                                                                    monkeypatch):
+    """Issue 33: os._exit(7) in a step ended `testbed run` with exit 7 and lpv's log cut at
+    its last flush; a thread left running kept the command from exiting. Isolated, the exiting
+    plug-in fails with how its process ended, lpv runs to the end, the exit code is the
+    contract's, and every plug-in process has ended when the run returns."""
+    from testbed import isolation
+
+    started: list = []
+    init = isolation.IsolatedController.__init__
+
+    def keep(self, *args, **kw):
+        init(self, *args, **kw)
+        started.append(self)
+
+    monkeypatch.setattr(isolation.IsolatedController, "__init__", keep)
+    tmp = plugin_module("killers", KILLERS)
+    code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                           "lpv,killers:exits,killers:threads", "--isolate-plugins",
+                           "--plant", "ideal", "--duration", "2", "--no-plots", "--no-replay",
+                           "--out", str(tmp / "o"))
+    assert code == 1 and "Traceback" not in err
+    s = json.loads((tmp / "o" / "summary.json").read_text())["controllers"]
+    assert s["killers:exits"]["status"] == "failed" and s["killers:exits"]["steps"] == 4
+    assert s["killers:exits"]["error"] == ("t = 0.4 s: controller process ended with exit "
+                                           "code 7 during step")
+    assert s["lpv"]["status"] == s["killers:threads"]["status"] == "completed"
+    assert len((tmp / "o" / "lpv.csv").read_text().splitlines()) == 1 + 20  # every period
+    assert [c.process.returncode for c in started] == [7, 0]  # the thread held nothing
+
+
+def test_an_isolated_plugins_exception_comes_back_as_itself_or_as_text():
+    """An exception the child cannot pickle comes back as a RuntimeError with its type and
+    text; one it can, as itself (the in-process run reports the same repr)."""
+    from testbed.isolation import _picklable
+
+    class Local(Exception):  # a class pickle cannot find by name
+        pass
+
+    err = _picklable(Local("no map"))
+    assert type(err) is RuntimeError and str(err) == "Local: no map"
+    same = ValueError("no map loaded")
+    assert _picklable(same) is same

@@ -320,6 +320,8 @@ BAD = [
     ("unknown controller", 'scenarios = ["paper"]\ncontrollers = ["lpv", "pid"]\n',
      ":2: controllers:"),
     ("bad plant", 'scenarios = ["paper"]\nplant = ["sav", "real"]\n', ":2: plant: choose"),
+    ("isolate_plugins not a bool", 'scenarios = ["paper"]\nisolate_plugins = "yes"\n',
+     ":2: isolate_plugins: must be true or false"),
     ("negative duration", 'scenarios = ["paper"]\nduration_s = -1\n',
      ":2: duration_s: -1 is outside (0, 86400]"),
     ("fault out of range", 'scenarios = ["paper"]\n[perturb]\nmass = [1.0, 50.0]\n',

@@ -56,12 +56,15 @@ def make(reference, params):
 
 
 def bomb_campaign(tmp_path: Path, horizons: list[int], seeds: int = 2,
-                  duration_s: float = 2.0) -> Path:
+                  duration_s: float = 2.0, isolate: bool = True) -> Path:
+    """``isolate``: the campaign's default, the plug-in in a process of its own; without it, a
+    bomb that kills its process kills the worker."""
     (tmp_path / "cellbomb.py").write_text(CELLBOMB)
     p = tmp_path / "bomb.toml"
     p.write_text(f'scenarios = ["lane-change"]\ncontrollers = ["pure-pursuit", "cellbomb:make"]\n'
                  f'plant = "ideal"\nduration_s = {duration_s}\nrepeats = {seeds}\n'
-                 f'[parameters]\nhorizon = {horizons}\n')
+                 + ("" if isolate else "isolate_plugins = false\n")
+                 + f'[parameters]\nhorizon = {horizons}\n')
     return p
 
 
@@ -96,7 +99,7 @@ def test_cells_that_kill_their_workers_fail_alone_and_the_sweep_ends(tmp_path):
     """Two cells kill their worker each time they run (on 2 workers, retries 2): each fails
     alone with the reason after 3 deaths, the two innocent cells complete and are blamed for
     nothing, and the sweep ends with exit 1 (a failed cell, as `testbed run` exits)."""
-    c = bomb_campaign(tmp_path, [10, 11])
+    c = bomb_campaign(tmp_path, [10, 11], isolate=False)
     code, out, err = sweep(tmp_path, str(c), "--out", "o", "--workers", "2", "--retries", "2")
     assert code == 1, err
     recs = {(r["experiment"]["params_changes"].get("horizon", 10), r["experiment"]["seed"]): r
@@ -116,6 +119,31 @@ def test_cells_that_kill_their_workers_fail_alone_and_the_sweep_ends(tmp_path):
     assert "2 with a failed or lost controller" in out
 
 
+def _ended(pid: int) -> bool:
+    """Whether process ``pid`` has ended (a zombie nobody reaped has)."""
+    try:
+        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def test_an_isolated_plugin_that_kills_its_process_fails_alone_in_its_cell(tmp_path):
+    """Issue 33: the campaign's default runs a plug-in in a process of its own
+    (testbed.isolation), so the same bomb costs its controller, not the worker: each cell
+    runs once, its record is done, the bomb failed with how its process ended and the
+    controller beside it completed."""
+    c = bomb_campaign(tmp_path, [11], seeds=1)
+    code, out, err = sweep(tmp_path, str(c), "--out", "o", "--workers", "1")
+    assert code == 1, err  # a failed controller, as `testbed run` exits
+    (rec,) = records(tmp_path / "o")
+    assert rec["status"] == "done", rec.get("error")
+    bomb, other = rec["controllers"]["cellbomb:make"], rec["controllers"]["pure-pursuit"]
+    assert bomb["status"] == "failed" and bomb["isolated"] is True
+    assert "process was killed by SIGKILL during step" in bomb["error"], bomb["error"]
+    assert other["status"] == "completed" and "isolated" not in other
+    assert len(runs_started(tmp_path)) == 1 and "KilledWorker" not in out + err
+
+
 def test_a_cell_past_its_time_limit_fails_and_its_worker_is_restarted(tmp_path):
     """A plug-in that sleeps an hour in a step: the cell is recorded failed with the limit,
     its worker restarted, and the cell after it on that worker completes."""
@@ -128,6 +156,16 @@ def test_a_cell_past_its_time_limit_fails_and_its_worker_is_restarted(tmp_path):
     assert "per-cell time limit of 5 s" in recs[12]["error"]
     assert recs[10]["status"] == "done" and all(
         c["status"] == "completed" for c in recs[10]["controllers"].values())
+    # The sleeper ran in a process of its own (the log has its pid): it ended with its
+    # worker instead of sleeping on for the hour (testbed.isolation.ORPHAN_POLL_S; the bound
+    # below only guards against a hang).
+    (sleeper,) = [int(line.split()[1]) for line in runs_started(tmp_path)
+                  if line.startswith("12 ")]
+    for _ in range(10 * HANG_GUARD_S):
+        if _ended(sleeper):
+            break
+        time.sleep(0.1)
+    assert _ended(sleeper)
 
 
 def _dask_cli() -> Path:

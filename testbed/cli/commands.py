@@ -204,6 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compensate-plugins", action="store_true",
                    help="wrap plug-in controllers in the same compensation as the built-in ones "
                         "(docs/controllers.md)")
+    p.add_argument("--isolate-plugins", action="store_true",
+                   help="run each plug-in controller in a process of its own, so that one that "
+                        "exits or leaves threads fails alone (campaigns do by default; "
+                        "docs/controllers.md)")
     p.add_argument("--no-replay", action="store_true", help="skip replay.html")
     p.add_argument("--no-plots", action="store_true", help="skip figures/")
 

@@ -185,7 +185,7 @@ def _run_in(out: Path, args, exp, reference, source: bytes | None, workers) -> i
     from testbed.runner import CSV_COLUMNS, Clock, RunStatus
     from testbed.signals import STOP
 
-    setup = prepare(exp, reference)
+    setup = prepare(exp, reference, isolate_plugins=args.isolate_plugins)
     for demand in (setup.grip, setup.steering):
         if demand.get("warning"):
             _warn(demand["warning"])

@@ -65,7 +65,7 @@ CELLS_JSON_BYTES = MAX_CELLS * 4096  # cells.json's reader bound: a cell is unde
 MAX_SAMPLES = 10_000
 TOP_KEYS = {"name", "scenarios", "trajectories", "controllers", "plant", "params", "latency",
             "duration_s", "compensation", "seeds", "repeats", "perturb", "perturbations",
-            "sample", "compensate_plugins", "parameters"}
+            "sample", "compensate_plugins", "isolate_plugins", "parameters"}
 # A [[trajectories]] table: its file and the options that shape it (the command line's,
 # testbed.references.options.FILE_OPTIONS, with the bounds of testbed.limits).
 TRAJECTORY_KEYS = {"file", *FILE_OPTIONS}
@@ -80,6 +80,7 @@ class Cell:
     factors: dict[str, Any]
     hash: str
     reference_bytes: bytes | None = None
+    isolate_plugins: bool = True  # plug-ins in processes of their own (testbed.isolation)
 
     def payload(self) -> dict:
         """What a worker needs (plain data: it crosses process and machine boundaries). A
@@ -87,7 +88,8 @@ class Cell:
         (testbed.sweep.cluster.ReferenceStore)."""
         return {"experiment": self.experiment.to_dict(), "hash": self.hash,
                 "reference_sha256": None if self.reference_bytes is None
-                else hashlib.sha256(self.reference_bytes).hexdigest()}
+                else hashlib.sha256(self.reference_bytes).hexdigest(),
+                "isolate_plugins": self.isolate_plugins}
 
 
 @dataclass
@@ -206,6 +208,10 @@ def load_campaign(path: Path) -> Campaign:
     wrap_plugins = doc.get("compensate_plugins", False)  # docs/controllers.md; not a factor
     if not isinstance(wrap_plugins, bool):
         raise where.error("compensate_plugins", "must be true or false")
+    # How a plug-in runs, not what the cell is: not in the cell's hash (testbed.isolation).
+    isolate = doc.get("isolate_plugins", True)
+    if not isinstance(isolate, bool):
+        raise where.error("isolate_plugins", "must be true or false")
     if "seeds" in doc and "repeats" in doc:
         raise where.error("repeats", "give seeds or repeats, not both")
     if "repeats" in doc:
@@ -298,7 +304,7 @@ def load_campaign(path: Path) -> Campaign:
                    **{k: faults.get(k, "") for k in [*set_keys, *grid, *sorted(draws)]}}
         # The draw's index is part of the cell: two draws clipped to one value are two runs.
         cells.append(Cell(exp, factors, cell_hash(exp, content, j if draws else None),
-                          content))
+                          content, isolate_plugins=isolate))
     # One run per hash: a factor that lists a value twice would make two cells of one run.
     seen: dict[str, Cell] = {}
     for c in cells:

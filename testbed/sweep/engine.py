@@ -84,7 +84,9 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
                 local = Path(tmp) / Path(exp.trajectory or "reference.csv").name
                 local.write_bytes(reference_file(payload["reference_sha256"], exp.trajectory))
                 exp = exp.with_(trajectory=str(local))
-            setup = prepare(exp)
+            # A plug-in in a process of its own unless the campaign says otherwise
+            # (testbed.isolation): one that calls os._exit must cost its cell, not the worker.
+            setup = prepare(exp, isolate_plugins=payload.get("isolate_plugins", True))
             runs = setup.runner().run()
             summary = setup.summary(runs, time.perf_counter() - t0)
         except Exception as exc:  # a refused reference, a plant that cannot be built...
