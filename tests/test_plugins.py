@@ -717,28 +717,17 @@ def test_the_example_compensated_runs_isolated_as_in_process(tmp_path, capsys, m
     C._resolved.clear()
 
 
-KILLERS = '''
+KILLERS = GOOD + '''
 import os, threading, time
-from mpc.controller import Command, Fallback, Status, StepResult
-
-class Hold:
-    def __init__(self, reference, params):
-        self.k = 0
-    def reset(self, state):
-        self.k = 0
-    def step(self, t_s, state):
-        self.k += 1
-        if self.k == 5 and type(self).EXIT:
-            os._exit(7)
-        return Command(0.0, 0.0), StepResult(Status.OPTIMAL, Fallback.NONE, 0.1, 0.2, 0,
-                                             0.0, 0.0, 0.0, 1.0)
 
 class Exits(Hold):
-    EXIT = True
+    def step(self, t_s, state):
+        if self.k == 4:  # in its 5th period
+            os._exit(7)
+        return super().step(t_s, state)
 
 class Threads(Hold):
     """Leaves a thread that would keep a process alive for an hour."""
-    EXIT = False
     def reset(self, state):
         super().reset(state)
         threading.Thread(target=time.sleep, args=(3600,)).start()
