@@ -345,3 +345,142 @@ def test_mpc_alone_runs_its_kernels_as_python_and_says_so(tmp_path):
     np.testing.assert_allclose(r["a"], a, rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(r["p"], [fp.s_m, fp.e_y_m, fp.e_psi_rad], rtol=1e-13,
                                atol=1e-15)
+
+
+# ------------------------------------------------------------ the kernel folder, not trusted
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """The demo library built once: (its module's name, its folder, the kernel folder)."""
+    tmp = tmp_path_factory.mktemp("trust")
+    mod, path = _demo(tmp, "g")
+    kdir = tmp / "kernels"
+    assert _probe(mod, _env(kdir, "native", path))["mode"] == "native"
+    return mod, path, kdir
+
+
+def _files(kdir: Path) -> tuple[Path, Path, Path]:
+    """The built module, its checksum and its lock in ``kdir``."""
+    import importlib.machinery
+
+    so = next(kdir.glob(f"_demog_*{importlib.machinery.EXTENSION_SUFFIXES[0]}"))
+    return so, decl.checksum_path(so), so.with_suffix(".lock")
+
+
+def _jit_saying(built, kdir: Path, *words: str) -> dict:
+    """The probe on ``kdir`` ran the JIT with the demo's numbers and one warning holding
+    ``words``; nothing was recorded as a failed build."""
+    mod, path, _ = built
+    r = _probe(mod, _env(kdir, "native", path))
+    assert r["mode"] == "jit" and len(r["warnings"]) == 1, r
+    assert all(w in r["warnings"][0] for w in words), r["warnings"][0]
+    assert "Traceback" not in r["stderr"] and not list(kdir.glob("*.failed"))
+    return r
+
+
+def test_a_kernel_folder_or_module_others_may_write_is_refused(built, tmp_path):
+    """Issue 33: whoever can write the kernel folder runs code in every testbed process (the
+    SHA-256 guards against torn files, not tampering). As ssh does with its keys, a folder or
+    module writable by its group or others is refused, with how to mend it, and the JIT runs."""
+    import shutil
+
+    kdir = tmp_path / "kernels"
+    shutil.copytree(built[2], kdir)
+    kdir.chmod(0o777)
+    _jit_saying(built, kdir, str(kdir), "writable by its group and others (mode 777)",
+                f"chmod go-w {kdir}", "JIT")
+    kdir.chmod(0o700)
+    so, _, _ = _files(kdir)
+    so.chmod(0o646)
+    _jit_saying(built, kdir, str(so), "writable by others (mode 646)")
+    so.chmod(0o755)
+    assert _probe(built[0], _env(kdir, "native", built[1]))["mode"] == "native"  # mended
+
+
+def test_a_kernel_file_owned_by_someone_else_is_refused():
+    """The owner rule on its own (a test cannot give a file away without root)."""
+    st = os.stat_result((0o100644, 0, 0, 1, 4242, 0, 10, 0, 0, 0))
+    why = native.trust_problem(Path("/k/_mpc_x.so"), st, uid=1000)
+    assert why.startswith("/k/_mpc_x.so is owned by uid 4242, not by you (uid 1000)")
+    assert native.trust_problem(Path("/k/_mpc_x.so"), st, uid=4242) is None
+
+
+@pytest.mark.parametrize("which, kind", [("module", "a FIFO"), ("checksum", "a FIFO"),
+                                         ("checksum", "a character device"),
+                                         ("lock", "a FIFO")])
+def test_a_fifo_or_device_in_the_kernel_folder_is_refused_not_waited_on(built, tmp_path,
+                                                                       which, kind):
+    """A module or checksum that was a FIFO hung the run for ever, one that was a symlink to
+    /dev/zero read until memory ran out, and a lock that could not be opened was a traceback.
+    Each is refused with what it is, and the JIT runs; for the lock, the folder has no module
+    yet (the case of a folder that exists, is empty and cannot be written)."""
+    import shutil
+
+    kdir = tmp_path / "kernels"
+    shutil.copytree(built[2], kdir)
+    so, digest, lock = _files(kdir)
+    target = {"module": so, "checksum": digest, "lock": lock}[which]
+    if which == "lock":
+        so.unlink()
+        digest.unlink()
+    target.unlink(missing_ok=True)
+    if kind == "a FIFO":
+        os.mkfifo(target, 0o600)
+    else:
+        target.symlink_to("/dev/zero")
+    _jit_saying(built, kdir, str(target), f"is {kind}, not a file: refused")
+
+
+def test_a_build_killed_from_outside_is_not_remembered(tmp_path, monkeypatch):
+    """A build killed by a signal (the OOM killer, a CI's time limit) was recorded as a
+    failure for good; now it is said as killed and the next run builds again. A build that
+    fails by itself is still recorded (a 20 s build is not retried at every run)."""
+    lib = decl.KernelLibrary("killed", (), "no_such_module_here:LIB")
+    real = native.subprocess.Popen
+
+    def killed(argv, **kw):
+        return real([sys.executable, "-c", "import os, signal; "
+                     "os.kill(os.getpid(), signal.SIGKILL)"], **kw)
+
+    monkeypatch.setattr(native.subprocess, "Popen", killed)
+    path = tmp_path / "k" / "x.so"
+    with pytest.raises(native.BuildKilled, match=r"killed by SIGKILL .*the next run builds"):
+        native._build_recorded(lib, path)
+    assert not path.with_suffix(".failed").exists()
+    monkeypatch.setattr(native.subprocess, "Popen", real)
+    with pytest.raises(decl.KernelError, match="build failed"):
+        native._build_recorded(lib, path)
+    assert "no_such_module_here" in path.with_suffix(".failed").read_text()
+    decl._LIBRARIES.remove(lib)
+
+
+def test_a_wait_on_another_build_is_said_once_with_what_it_waits_for(tmp_path, capsys):
+    """Processes that found a library missing waited on the lock for minutes without a word:
+    the waiter now says once whom it waits for (the holder's pid and task, from the lock
+    file), and goes on when the lock is let go."""
+    import threading
+    import time
+
+    lock = tmp_path / "x.lock"
+    entered = threading.Event()
+
+    def waiter():
+        with native._lock(lock, "compiling the demo kernels"):
+            entered.set()
+
+    said = ""
+    with native._lock(lock, "compiling the mpc kernels"):
+        t = threading.Thread(target=waiter)
+        t.start()
+        for _ in range(10 * HANG_GUARD_S):  # until the waiter has said it waits
+            said += capsys.readouterr().err
+            if said:
+                break
+            time.sleep(0.1)
+        assert not entered.is_set()
+    t.join(HANG_GUARD_S)
+    said += capsys.readouterr().err
+    assert entered.is_set()
+    assert said.count("waiting for") == 1, said
+    assert (f"waiting for process {os.getpid()}, compiling the mpc kernels since " in said
+            and "; compiling the demo kernels after it" in said), said
+    assert lock.read_text() == ""  # let go: nobody holds it

@@ -115,6 +115,8 @@ def build(lib: Any, target: Path) -> None:
         # The checksum first, then the module: a reader that finds the module finds its sum.
         digest = tmp / "sha256"
         digest.write_text(hashlib.sha256(built[0].read_bytes()).hexdigest() + "\n")
+        for f in (digest, built[0]):  # writable by the user alone, whatever the umask: the
+            f.chmod(f.stat().st_mode & 0o755)  # loader refuses a module others may write
         os.replace(digest, checksum_path(target))
         os.replace(built[0], target)
     finally:

@@ -34,6 +34,8 @@ import importlib
 import importlib.machinery
 import importlib.util
 import os
+import signal
+import stat
 import subprocess
 import sys
 import time
@@ -47,6 +49,18 @@ MODE_ENV = "LPV_TESTBED_KERNELS"
 DIR_ENV = "LPV_TESTBED_KERNEL_DIR"
 MODES = ("native", "jit", "checked")
 KEEP_BUILDS = 4  # extension modules kept per library in the kernel folder
+MAX_MODULE_BYTES = 256 * 2**20  # a built module is about 1.2 MB; one past this is not ours
+MAX_NOTE_BYTES = 64 * 2**10  # a checksum, a failure note or a lock's holder
+
+
+class Refused(KernelError):
+    """A kernel file or folder the loader will not use or write (its kind, owner or mode):
+    not a property of the build, so not remembered as its failure."""
+
+
+class BuildKilled(KernelError):
+    """The build's subprocess was killed from outside (the OOM killer, a CI's time limit):
+    not a property of the build, so not remembered as its failure."""
 
 
 class NativeKernelsWarning(UserWarning):
@@ -85,6 +99,86 @@ def _cpu_tag() -> str:
     except OSError:
         pass
     return tag
+
+
+# -- the folder and its files, trusted or refused (docs/native.md, "Who may write it") ------
+
+_KINDS = {stat.S_IFIFO: "a FIFO", stat.S_IFCHR: "a character device",
+          stat.S_IFBLK: "a block device", stat.S_IFSOCK: "a socket", stat.S_IFDIR: "a folder"}
+
+
+def trust_problem(path: Path, st: os.stat_result, uid: int | None = None) -> str | None:
+    """Why ``path`` (its ``st``) must not be loaded from, or None. A module in the kernel
+    folder runs in every testbed process: like ssh with its keys, the folder and its files
+    must be the user's own (``uid``, default this process's) and writable by nobody else.
+    The SHA-256 beside a module guards against torn files, not against tampering."""
+    if uid is None:
+        uid = os.getuid() if hasattr(os, "getuid") else st.st_uid
+    if st.st_uid != uid:
+        return (f"{path} is owned by uid {st.st_uid}, not by you (uid {uid}): its code would "
+                f"run in every testbed process; use a folder of your own (${DIR_ENV})")
+    others = [w for bit, w in ((stat.S_IWGRP, "its group"), (stat.S_IWOTH, "others"))
+              if st.st_mode & bit]
+    if others:
+        return (f"{path} is writable by {' and '.join(others)} (mode "
+                f"{stat.S_IMODE(st.st_mode):o}): its code would run in every testbed "
+                f"process; chmod go-w {path}, or use a folder of your own (${DIR_ENV})")
+    return None
+
+
+def _trusted_folder(folder: Path) -> None:
+    """KernelError unless ``folder`` is a folder the user owns that nobody else can write."""
+    try:
+        st = folder.stat()
+    except OSError as exc:
+        raise Refused(f"{folder}: cannot be read ({exc.strerror})") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise Refused(f"{folder}: not a folder")
+    problem = trust_problem(folder, st)
+    if problem:
+        raise Refused(problem)
+
+
+def _open_regular(path: Path, flags: int, limit: int) -> int:
+    """A descriptor of ``path`` opened with ``flags``, never blocking: KernelError unless it
+    is a regular file the user owns, writable by nobody else, of at most ``limit`` bytes (a
+    FIFO would hang the run for ever, ``/dev/zero`` read until memory runs out)."""
+    try:
+        fd = os.open(path, flags | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0), 0o600)
+    except OSError as exc:
+        raise Refused(f"{path}: cannot be opened ({exc.strerror})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = _KINDS.get(stat.S_IFMT(st.st_mode), "not a regular file")
+            raise Refused(f"{path} is {kind}, not a file: refused")
+        problem = trust_problem(path, st)
+        if problem:
+            raise Refused(problem)
+        if st.st_size > limit:
+            raise Refused(f"{path}: {st.st_size} bytes, more than a kernel file has "
+                              f"({limit}): refused")
+        os.set_blocking(fd, True)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def read_file(path: Path, limit: int) -> bytes:
+    """The bytes of ``path``, read as :func:`_open_regular` allows."""
+    with os.fdopen(_open_regular(path, os.O_RDONLY, limit), "rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:  # it grew since it was looked at
+        raise Refused(f"{path}: more than {limit} bytes: refused")
+    return data
+
+
+def write_note(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` (a failure note), as :func:`_open_regular` allows."""
+    with os.fdopen(_open_regular(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, MAX_NOTE_BYTES),
+                   "w") as f:
+        f.write(text)
 
 
 # -- what identifies one build -------------------------------------------------------
@@ -157,10 +251,13 @@ def _bind_jit(lib: KernelLibrary) -> None:
 
 def _native_module(lib: KernelLibrary):
     path = module_path(lib)
+    if path.parent.exists():
+        _trusted_folder(path.parent)
     failed = path.with_suffix(".failed")
-    if failed.exists():  # this very build failed before: not tried again at every run
-        raise KernelError(f"{failed.read_text().strip()} (delete {failed} to try again)")
-    if not path.exists():
+    if os.path.lexists(failed):  # this very build failed before: not tried again at every run
+        note = read_file(failed, MAX_NOTE_BYTES).decode(errors="replace").strip()
+        raise KernelError(f"{note} (delete {failed} to try again)")
+    if not os.path.lexists(path):
         _build_recorded(lib, path)
     module, why = _import(lib, path)
     if module is None:
@@ -184,11 +281,12 @@ def _import(lib: KernelLibrary, path: Path):
     """(the extension module at ``path``, None), or (None, why it cannot be used). Its
     SHA-256 is checked against the one its build wrote first: loading a torn or altered
     file could crash the process (a cut ELF file is a SIGBUS, not an ImportError)."""
-    try:
-        want = checksum_path(path).read_text().strip()
-        got = hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError as exc:
-        return None, f"its checksum cannot be read ({exc.strerror})"
+    # A FIFO, a device or a file someone else may write is refused, not rebuilt over.
+    module_bytes = read_file(path, MAX_MODULE_BYTES)
+    if not os.path.lexists(checksum_path(path)):
+        return None, "its checksum cannot be read (No such file or directory)"
+    want = read_file(checksum_path(path), MAX_NOTE_BYTES).decode(errors="replace").strip()
+    got = hashlib.sha256(module_bytes).hexdigest()
     if got != want:
         return None, "its checksum does not match its build's"
     spec = importlib.util.spec_from_file_location(module_name(lib), path)
@@ -205,13 +303,16 @@ def _import(lib: KernelLibrary, path: Path):
 
 
 def _build_recorded(lib: KernelLibrary, path: Path) -> None:
-    """:func:`build_module`, a failure recorded beside ``path`` (not retried at every run)."""
+    """:func:`build_module`, a failure recorded beside ``path`` (not retried at every run);
+    a build killed from outside is not recorded: the next run tries again."""
     try:
         build_module(lib, path)
+    except (BuildKilled, Refused):
+        raise
     except KernelError as exc:
         try:
-            path.with_suffix(".failed").write_text(str(exc) + "\n")
-        except OSError:
+            write_note(path.with_suffix(".failed"), str(exc) + "\n")
+        except (OSError, KernelError):
             pass
         raise
 
@@ -220,11 +321,14 @@ def build_module(lib: KernelLibrary, path: Path) -> None:
     """Build the extension module into ``path`` in a subprocess (numba and the C compiler
     stay out of this process), one process at a time per folder."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        # The user's alone (docs/native.md): the folder is checked before every load.
+        path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError as exc:
         raise KernelError(f"{path.parent}: cannot be created ({exc.strerror})") from None
-    with _lock(path.with_suffix(".lock")):
-        if path.exists():  # another process built it meanwhile
+    _trusted_folder(path.parent)
+    what = f"compiling the {lib.name} kernels"
+    with _lock(path.with_suffix(".lock"), what):
+        if os.path.lexists(path):  # another process built it meanwhile
             return
         print(f"testbed: compiling the {lib.name} kernels once into {path.parent} "
               f"(about 15 s on a quiet machine; once per source, numpy, Python and CPU)",
@@ -235,7 +339,15 @@ def build_module(lib: KernelLibrary, path: Path) -> None:
             [sys.executable, "-c", "import sys; from testbed.kernels.build import main; "
              "sys.exit(main(sys.argv[1:]))", lib.spec, str(path)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        out, err = _wait_saying(proc, f"compiling the {lib.name} kernels", t0)
+        out, err = _wait_saying(proc, what, t0)
+        if proc.returncode < 0:  # a signal from outside: the OOM killer, a time limit
+            try:
+                name = f"{signal.Signals(-proc.returncode).name}"
+            except ValueError:
+                name = f"signal {-proc.returncode}"
+            raise BuildKilled(f"the ahead-of-time build was killed by {name} after "
+                              f"{time.monotonic() - t0:.0f} s (not remembered: the next run "
+                              f"builds again)")
         if proc.returncode != 0 or not path.exists():
             lines = [ln for ln in (err or out).splitlines() if ln.strip()]
             raise KernelError("the ahead-of-time build failed: "
@@ -273,24 +385,39 @@ def _wait_saying(proc: subprocess.Popen, what: str, t0: float, every_s: float = 
 
 
 class _lock:
-    """An exclusive lock on a file (POSIX ``flock``; elsewhere none, the rename is atomic)."""
+    """An exclusive lock on a file (POSIX ``flock``; elsewhere none, the rename is atomic),
+    held while ``what`` is done. A process that has to wait says so once, with what the
+    holder wrote in the file (its pid and what it does, since when)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, what: str = "building") -> None:
         self.path = path
-        self.fh = None
+        self.what = what
+        self.fd: int | None = None
 
     def __enter__(self):
         try:
             import fcntl
         except ImportError:
             return self
-        self.fh = open(self.path, "w")
-        fcntl.flock(self.fh, fcntl.LOCK_EX)
+        self.fd = _open_regular(self.path, os.O_RDWR | os.O_CREAT, MAX_NOTE_BYTES)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(self.fd, MAX_NOTE_BYTES, 0).decode(errors="replace").strip()
+            print(f"testbed: waiting for {holder or 'another process'} to finish (lock "
+                  f"{self.path}); {self.what} after it", file=sys.stderr, flush=True)
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, f"process {os.getpid()}, {self.what} since "
+                           f"{time.strftime('%H:%M:%S')}\n".encode(), 0)
         return self
 
     def __exit__(self, *exc) -> None:
-        if self.fh is not None:
-            self.fh.close()
+        if self.fd is not None:
+            try:
+                os.ftruncate(self.fd, 0)  # nobody holds it now
+            finally:
+                os.close(self.fd)
 
 
 def install() -> None:
@@ -315,6 +442,6 @@ def build_all(libraries: list[KernelLibrary]) -> list[tuple[str, str, str | None
     return out
 
 
-__all__ = ["DIR_ENV", "KEEP_BUILDS", "MODES", "MODE_ENV", "NativeKernelsWarning", "bind",
-           "build_all", "build_module", "install", "kernel_dir", "key", "mode", "module_path",
-           "prune"]
+__all__ = ["DIR_ENV", "KEEP_BUILDS", "MODES", "MODE_ENV", "BuildKilled", "NativeKernelsWarning",
+           "Refused", "bind", "build_all", "build_module", "install", "kernel_dir", "key",
+           "mode", "module_path", "prune", "read_file", "trust_problem", "write_note"]
