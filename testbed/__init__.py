@@ -42,6 +42,11 @@ Importing the package installs its kernel loader as mpc's binder (mpc.kernels.se
 that every kernel library the testbed uses runs compiled code.
 """
 
+from testbed import signals as _signals
+
+if _signals.started_as_command():  # a Ctrl-C while this package loads: one line, exit 1
+    _signals.stop_while_loading()
+
 from testbed.kernels import loader as _kernel_loader
 
 _kernel_loader.install()

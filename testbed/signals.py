@@ -15,7 +15,9 @@ Three phases, each with its own answer to a signal:
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -78,4 +80,25 @@ def handling() -> Iterator[Stop]:
             signal.signal(s, h)
 
 
-__all__ = ["SIGNALS", "STOP", "Stop", "handling"]
+def started_as_command() -> bool:
+    """Whether this process is the `testbed` console script (its argv[0] is the script)."""
+    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return name in ("testbed", "testbed.exe", "testbed-script.py")
+
+
+def _interrupted_while_loading(signum, frame) -> None:
+    os.write(2, b"testbed: interrupted\n")
+    os._exit(1)
+
+
+def stop_while_loading() -> None:
+    """From the package's first line, for the `testbed` console script only: a signal that
+    comes before the command line's own handlers (:func:`handling`) ends the process with one
+    line and exit 1. Nothing is made yet (no folder, no file), so nothing is lost; Python's
+    default would print a KeyboardInterrupt traceback from whatever module was importing and
+    exit -2. The interpreter's own start-up, before any testbed code, stays Python's."""
+    for s in SIGNALS:
+        signal.signal(s, _interrupted_while_loading)
+
+
+__all__ = ["SIGNALS", "STOP", "Stop", "handling", "started_as_command", "stop_while_loading"]

@@ -422,6 +422,50 @@ def test_d10_ctrl_c_while_the_command_line_loads(monkeypatch, capsys):
     assert capsys.readouterr().err.strip() == "testbed: interrupted"
 
 
+# A process that is the console script (argv[0] named testbed) gets a signal while the package
+# is still importing: sent from within, after `import testbed`, so no timing is involved.
+LOADING = """
+import os, signal, sys, time
+sys.argv[0] = os.path.join("somewhere", "bin", {name!r})
+import testbed
+print(signal.getsignal(signal.SIGINT) is signal.default_int_handler, flush=True)
+os.kill(os.getpid(), signal.SIGINT)
+time.sleep(60)
+"""
+
+
+def test_d10_ctrl_c_while_the_package_itself_loads_is_one_line():
+    """Issue 33: a SIGINT in the first 0.3 s of `testbed run` was a KeyboardInterrupt
+    traceback from whatever module was importing, exit -2. The console script's process now
+    answers from the package's first line: one line, exit 1 (nothing is made yet). A program
+    that imports testbed as a library keeps Python's own handler."""
+    cmd = subprocess.run([sys.executable, "-c", LOADING.format(name="testbed")],
+                         capture_output=True, text=True, timeout=HANG_GUARD_S, check=False)
+    assert (cmd.returncode, cmd.stdout, cmd.stderr) == (1, "False\n", "testbed: interrupted\n")
+    lib = subprocess.run([sys.executable, "-c", LOADING.format(name="myscript.py")],
+                         capture_output=True, text=True, timeout=HANG_GUARD_S, check=False)
+    assert lib.stdout == "True\n" and "KeyboardInterrupt" in lib.stderr
+
+
+def test_d10_an_interrupt_a_library_turned_into_its_error_is_still_an_interrupt(monkeypatch,
+                                                                             capsys):
+    """A SIGINT while `import mujoco` initialised its extension came out as "ImportError:
+    initialization failed", with a traceback: after a signal, any error on the way out is
+    the interrupt, said in one line with what it became."""
+    from testbed.cli import commands
+
+    def interrupted_import(args):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)  # the run's handler raises here (loading)
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None
+
+    monkeypatch.setitem(commands.COMMANDS, "scenarios", interrupted_import)
+    assert main(["scenarios"]) == 1
+    assert capsys.readouterr().err == ("testbed scenarios: interrupted (SIGINT; on the way: "
+                                       "ImportError: initialization failed)\n")
+
+
 def test_d11_replay_and_bench_outputs_are_not_clobbered(tmp_path):
     out = tmp_path / "run"
     assert main(["run", *SHORT, "--out", str(out)]) == 0

@@ -760,4 +760,14 @@ def _dispatch(args: argparse.Namespace) -> int:
     except WriteError as exc:
         print(f"testbed {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_LOST
+    except Exception as exc:
+        from testbed.signals import STOP
+
+        if not STOP.requested:
+            raise
+        # A signal's KeyboardInterrupt that a library turned into its own error on the way
+        # out (an extension module's import gives "ImportError: initialization failed").
+        print(f"testbed {args.command}: interrupted ({STOP.signal_name}; on the way: "
+              f"{type(exc).__name__}: {one_line(str(exc))})", file=sys.stderr)
+        return EXIT_LOST
 
