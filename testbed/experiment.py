@@ -400,6 +400,7 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True,
     from mpc.params import PRESETS, InconsistentParametersError
     from testbed.controllers import build_controllers, parse_controllers
     from testbed.grip import grip_demand, steering_demand
+    from testbed.limits import DURATION_S
     from testbed.params_file import build_params
     from testbed.perturb import Perturbation
     from testbed.plant import Plant
@@ -408,6 +409,10 @@ def prepare(exp: Experiment, reference: tuple | None = None, build: bool = True,
 
     exp.check()
     traj, name, source, (lost_y, lost_psi) = reference or build_reference(exp)
+    if exp.duration_s is None and default_duration_s(traj) > DURATION_S.hi:
+        # A run as long as the reference (one at 1e-6 m/s, say): said before any work.
+        raise InputError(f"{source}: the reference takes {traj.duration_s:.4g} s, longer than "
+                         f"a run may last ({DURATION_S.hi:g} s); give --duration")
     names = parse_controllers(",".join(exp.controllers)) if build else []
     if exp.params not in PRESETS:
         raise InputError(f"experiment: unknown parameter set {exp.params!r}; choose from "

@@ -681,3 +681,32 @@ def test_d23_a_toml_nested_thousands_deep_is_one_line(tmp_path):
     assert res.returncode == 2 and "nested too deep" in one_error_line(res.stderr)
     res = cli("run", "--params", str(deep))
     assert res.returncode == 2 and "nested too deep" in one_error_line(res.stderr)
+
+
+def test_d24_a_speed_too_small_to_be_one_is_infeasible_not_a_rest(tmp_path):
+    """Issue 33: a file at 1e-300 m/s everywhere was accepted as feasible (taken for a rest
+    phase that never ends, with a 1e300 s duration, and `testbed run` then a traceback). A
+    rest phase must lead to the identified range; a path that never reaches it is too slow."""
+    (tmp_path / "slow.csv").write_text("x_m,y_m,v_mps\n" + "".join(
+        f"{0.2 * k:.1f},0,1e-300\n" for k in range(50)))
+    for argv in (["trajectory", str(tmp_path / "slow.csv")],
+                 ["run", "--trajectory", str(tmp_path / "slow.csv"), "--out", str(tmp_path / "o")]):
+        res = cli(*argv)
+        line = one_error_line(res.stderr)
+        assert res.returncode == 2 and "speed 1e-300 m/s" in line and "below the limit" in line
+
+
+def test_d24_a_reference_longer_than_a_run_may_last_is_one_line():
+    """A reference the envelope would take (through the API, which bypasses the file's
+    feasibility check) whose run would outlast the longest one (86400 s): refused before any
+    work, where the steering's table of 1e300 s was a ValueError traceback."""
+    from mpc.reference.path_fit import from_path
+    from testbed.experiment import Experiment, prepare
+    from testbed.output.csvio import InputError
+
+    x = np.linspace(0.0, 10.0, 50)
+    traj = from_path(x, np.zeros_like(x), 1e-4)
+    with pytest.raises(InputError, match=r"slow: the reference takes 1e\+05 s, longer than a "
+                                         r"run may last \(86400 s\); give --duration"):
+        prepare(Experiment(controllers=("pure-pursuit",), plant="ideal"),
+                reference=(traj, "slow", "slow", (0.5, 1.0)))

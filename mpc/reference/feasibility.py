@@ -126,9 +126,9 @@ def rest_phases(traj: Trajectory, v_min: float) -> NDArray:
     is at rest (v = 0) there."""
     v = traj.v
     rest = np.zeros(len(v), dtype=bool)
-    if traj.closed:
-        return rest
     fast = v >= v_min
+    if traj.closed or not fast.any():  # a reference that never reaches v_min has no rest
+        return rest  # phase: it is too slow (1e-300 m/s everywhere was taken for a rest)
     if v[0] <= REST_MPS:
         k = int(np.argmax(fast)) if fast.any() else len(v)
         rest[:k] = True
