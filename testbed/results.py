@@ -130,9 +130,13 @@ def read_log(csv_path: Path) -> list[tuple]:
         raise InputError(f"{csv_path}: not a controller log (its header is not "
                          f"{','.join(CSV_COLUMNS)})")
     parsed = []
-    for lineno, cells in rows:
+    for k, (lineno, cells) in enumerate(rows):
         if len(cells) != len(header):
-            break  # a row cut by the kill: the ones before it stand
+            if k == len(rows) - 1 and len(cells) < len(header):
+                break  # the last row, cut by a kill: the ones before it stand
+            # Anywhere else it is not a cut: the rows after it would be lost without a word.
+            raise InputError(f"{csv_path}:{lineno}: {len(cells)} cells where the header has "
+                             f"{len(header)} (only the last row may be cut short, by a kill)")
         values = [checked_float(csv_path, lineno, c, x)
                   for c, x in zip(header[:-1], cells[:-1], strict=True)]
         if legacy:

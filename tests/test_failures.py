@@ -615,6 +615,28 @@ def test_d20_a_log_cell_no_run_writes_is_refused_with_its_line(tmp_path, capsys,
         assert code == 2 and f"lpv.csv:6: {said}" in err and len(err.strip().splitlines()) == 1
 
 
+def test_d20_a_malformed_row_mid_log_is_named_a_cut_last_row_stands(tmp_path, capsys):
+    """Issue 33: `summarize` silently ended the rows at a malformed one in the middle of a
+    CSV (the rest were lost and the summary rebuilt from 9 rows). Only the last row may be
+    cut short (by a kill); any other row of the wrong length is named, exit 2."""
+    out = tmp_path / "run"
+    assert main(["run", *SHORT, "--out", str(out)]) == 0
+    whole = (out / "lpv.csv").read_text().splitlines()
+    n = len(whole) - 1
+    for lines, code, said in (
+            (whole[:10] + [whole[10] + ",1.0"] + whole[11:], 2,
+             "lpv.csv:11: 17 cells where the header has 16 (only the last row may be cut"),
+            (whole[:10] + [whole[10].rsplit(",", 3)[0]] + whole[11:], 2, "lpv.csv:11: 13 cells"),
+            (whole[:-1] + [whole[-1].rsplit(",", 3)[0]], 0, "")):  # a kill's cut last row
+        (out / "lpv.csv").write_text("\n".join(lines) + "\n")
+        capsys.readouterr()
+        assert main(["summarize", str(out)]) == code
+        err = capsys.readouterr().err
+        assert (said in err and len(err.strip().splitlines()) == 1) if code else err == ""
+    steps = json.loads((out / "summary.json").read_text())["controllers"]["lpv"]["steps"]
+    assert steps == n - 1  # every row but the cut one
+
+
 def _claimant(folder, start, hold, owned):
     """One of the racing processes: claim ``folder`` at the start signal, hold it until all
     have tried, and say whether it owned it."""
