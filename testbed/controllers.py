@@ -124,6 +124,7 @@ class UnknownControllerError(KeyError):
 # ------------------------------------------------------------------ plug-ins (docs/controllers.md)
 ENTRY_POINT_GROUP = "testbed.controllers"
 _entry_points: dict | None = None
+_left_out: dict[str, str] = {}  # installed names that cannot be used, with why
 _resolved: dict[str, Callable] = {}
 
 
@@ -134,17 +135,33 @@ def _dist_name(ep) -> str:
 
 def plugin_entry_points() -> dict:
     """The installed packages' controllers (entry-point group ``testbed.controllers``) by
-    name; a name a built-in controller has is not theirs to take and is left out."""
+    name. Left out (:func:`left_out_entry_points` says why): a name a built-in controller has
+    (not theirs to take), and one that cannot name a controller's files or reads as
+    ``module:callable``, which ``--controllers`` would refuse or import instead."""
     global _entry_points
     if _entry_points is None:
         from importlib.metadata import entry_points
 
+        from testbed.output.outdir import CONTROLLER_NAME
+
         eps = {}
+        _left_out.clear()
         for ep in entry_points(group=ENTRY_POINT_GROUP):
-            if ep.name not in CONTROLLERS and ep.name not in eps:
+            if ep.name in CONTROLLERS:
+                _left_out[ep.name] = "a built-in controller's name"
+            elif not CONTROLLER_NAME.match(ep.name) or ":" in ep.name:
+                _left_out[ep.name] = ("not a name --controllers takes (letters, digits and "
+                                      "_+-. only, at most 128)")
+            elif ep.name not in eps:
                 eps[ep.name] = ep
         _entry_points = eps
     return _entry_points
+
+
+def left_out_entry_points() -> dict[str, str]:
+    """The installed entry points :func:`plugin_entry_points` leaves out, with why."""
+    plugin_entry_points()
+    return dict(_left_out)
 
 
 def _load_path(spec: str, cwd: bool = True) -> object:

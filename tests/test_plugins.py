@@ -281,7 +281,7 @@ def test_an_installed_entry_point_is_listed_and_runs(tmp_path):
     assert "entry point of sav-plugin-example" in s["example-feedback"]["description"]
 
 
-def test_an_entry_point_cannot_take_a_builtin_name(monkeypatch):
+def test_an_entry_point_cannot_take_a_builtin_name(monkeypatch, capsys):
     import importlib.metadata as md
 
     class EP:
@@ -290,9 +290,25 @@ def test_an_entry_point_cannot_take_a_builtin_name(monkeypatch):
     class Other(EP):
         name = "mine"
 
-    monkeypatch.setattr(md, "entry_points", lambda group: [EP(), Other()])
+    class Spaced(EP):
+        name = "my tracker"
+
+    class Colon(EP):
+        name = "pkg:make"
+
+    monkeypatch.setattr(md, "entry_points", lambda group: [EP(), Other(), Spaced(), Colon()])
     monkeypatch.setattr(C, "_entry_points", None)
     assert list(C.plugin_entry_points()) == ["mine"]
+    # Issue 33: `run --help` listed names that --controllers then refused; now what it lists
+    # runs, and the rest are said with why.
+    assert set(C.left_out_entry_points()) == {"lpv", "my tracker", "pkg:make"}
+    code, out, _ = run_cli(capsys, "run", "--help")
+    helptext = " ".join(out.split())
+    assert code == 0
+    listed = helptext.split("installed plug-ins: ")[1].split("; installed but left out")[0]
+    assert "mine: evil:make" in listed and "my tracker" not in listed
+    assert "installed but left out: 'lpv' (a built-in controller's name)" in helptext
+    monkeypatch.setattr(C, "_entry_points", None)
 
 
 STEERING = '''

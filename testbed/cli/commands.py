@@ -140,13 +140,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, metavar="FILE", help="write the ingredients as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
-    from testbed.controllers import CONTROLLERS, plugin_entry_points
+    from testbed.controllers import CONTROLLERS, left_out_entry_points, plugin_entry_points
 
     ctrl_help = "; ".join(f"{n}: {d[0]}" for n, d in CONTROLLERS.items())
     eps = plugin_entry_points()
     if eps:
         ctrl_help += "; installed plug-ins: " + "; ".join(f"{n}: {ep.value}"
                                                           for n, ep in eps.items())
+    skipped = left_out_entry_points()
+    if skipped:  # listed with why, so that a missing name is not a mystery
+        ctrl_help += "; installed but left out: " + "; ".join(f"{n!r} ({why})"
+                                                             for n, why in skipped.items())
     ctrl_help += ("; or a plug-in as module:callable, a factory(reference, params) "
                   "(docs/controllers.md)")
     p = sub.add_parser(
