@@ -243,7 +243,7 @@ class Runner:
             for run in self.runs.values():
                 if run.status is RunStatus.RUNNING:
                     run.status = RunStatus.INTERRUPTED
-                    run.error = "interrupted (KeyboardInterrupt)"
+                    run.error = f"interrupted ({_stop_name()})"
             self._collect_estimates()
             self.load.update(machine_load(self.load))
             return self.runs
@@ -422,6 +422,14 @@ def end_processes(controllers: dict[str, Controller]) -> None:
         plugin = checked_plugin(ctrl)
         if plugin is not None:
             plugin.end_process()
+
+
+def _stop_name() -> str:
+    """What stopped the run: the signal the command line received (SIGINT, SIGTERM, SIGHUP),
+    or a KeyboardInterrupt raised otherwise (a program's own, Ctrl-C in a Python session)."""
+    from testbed.signals import STOP
+
+    return STOP.named().strip(" ()") or "KeyboardInterrupt"
 
 
 def _reraise_interrupt(exc: BaseException) -> None:

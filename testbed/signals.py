@@ -55,6 +55,11 @@ class Stop:
         """From now on, signals only set the flag (the folder is being written)."""
         self._mode, self._held_at = "hold", self.count
 
+    def named(self) -> str:
+        """The signal that stopped the command, to follow "interrupted": " (SIGTERM)", or ""
+        when none came (a KeyboardInterrupt raised otherwise)."""
+        return f" ({self.signal_name})" if self.requested and self.signal_name else ""
+
     @property
     def since_hold(self) -> bool:
         """A signal came after :meth:`hold`."""

@@ -103,6 +103,12 @@ def test_an_interrupted_run_leaves_a_readable_summary(tmp_path, sig):
     s = json.loads((out / "summary.json").read_text())
     statuses = {c["status"] for c in s["controllers"].values()}
     assert statuses <= {"interrupted", "completed", "lost"} and "interrupted" in statuses
+    # The signal by its name, in the summary and on the console (issue 33: it always said
+    # KeyboardInterrupt, whatever stopped the run).
+    name = signal.Signals(sig).name
+    assert all(c["error"] == f"interrupted ({name})" for c in s["controllers"].values()
+               if c["status"] == "interrupted")
+    assert f"testbed run: interrupted ({name}); the results so far are written" in err
     for name, c in s["controllers"].items():
         rows = (out / f"{name}.csv").read_text().strip().splitlines()
         assert len(rows) == 1 + c["steps"] and c["steps"] > 0

@@ -756,7 +756,9 @@ def _dispatch(args: argparse.Namespace) -> int:
     try:
         return COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        print(f"testbed {args.command}: interrupted", file=sys.stderr)
+        from testbed.signals import STOP
+
+        print(f"testbed {args.command}: interrupted{STOP.named()}", file=sys.stderr)
         return EXIT_LOST
     except (InputError, UnknownScenarioError, UnknownControllerError) as exc:
         print(f"testbed {args.command}: error: {one_line(str(exc))}", file=sys.stderr)

@@ -287,7 +287,10 @@ def _write_folder(out: Path, args, runs, setup, summary: dict, clock, workers=No
         _warn(f"the statuses above are on a reference beyond this plant: {w}")
     bad = [n for n, c in summary["controllers"].items() if c["status"] != "completed"]
     if any(c["status"] == "interrupted" for c in summary["controllers"].values()):
-        print("testbed run: interrupted; the results so far are written", file=sys.stderr)
+        from testbed.signals import STOP
+
+        print(f"testbed run: interrupted{STOP.named()}; the results so far are written",
+              file=sys.stderr)
     write_failed = any(not p.startswith(("figures", "replay")) for p in problems)
     # Stopped while it wrote: the results are on disk, the command was stopped all the same.
     return EXIT_LOST if bad or write_failed or STOP.since_hold else EXIT_OK
