@@ -111,6 +111,26 @@ def test_a_small_campaign_completes_with_a_row_per_run(small):
         assert float(r["load_end"]) >= 0.0
 
 
+def test_a_cell_beyond_the_plant_is_marked_in_its_record_rows_and_report(tmp_path):
+    """Issue 33: `testbed run` marks a reference that asks more than the plant gives, but a
+    campaign's records, results.csv and report said nothing of it. The cell at friction 0.1
+    (lane-change asks 115 % of its grip) is marked; the nominal one is not."""
+    from testbed.cli.commands import main
+
+    text = ('scenarios = ["lane-change"]\ncontrollers = ["pure-pursuit"]\nplant = "ideal"\n'
+            'duration_s = 1.0\n[perturb]\nfriction = [1.0, 0.1]\n')
+    assert main(["sweep", str(campaign(tmp_path, text)), "--out", str(tmp_path / "o"),
+                 "--workers", "1"]) == 0
+    recs = {r["experiment"]["perturb"].get("friction", 1.0): r for r in records(tmp_path / "o")}
+    assert recs[0.1]["beyond_plant"] == ["grip"] and "grip" in recs[0.1]["caveats"][0]
+    assert recs[1.0]["beyond_plant"] == [] and recs[1.0]["caveats"] == []
+    rows = {r["friction"]: r for r in results(tmp_path / "o")}
+    assert rows["0.1"]["beyond_plant"] == "grip" and rows["1.0"]["beyond_plant"] == ""
+    report = (tmp_path / "o" / "report.md").read_text()
+    assert "1 of these cells ask more than the plant gives" in report
+    assert "| pure-pursuit | completed* |" in report and "| pure-pursuit | completed |" in report
+
+
 def test_each_row_is_the_single_run_of_its_cell(small):
     """Seeded, so a cell gives the same figures on any worker as alone in this process: the
     records' summaries equal run_experiment's to the last bit (JSON keeps every digit)."""

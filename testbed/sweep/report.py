@@ -4,7 +4,8 @@ From ``cells.json`` (the cells and their factors) and ``runs/<hash>.json`` (one 
 that ended), written whole each time (testbed.output.atomic):
 
 - ``results.csv``: a row per cell and controller: the cell's hash and factors, the controller,
-  its status and every summary figure (units in the column names), the run's wall time, the
+  its status, what the reference asks beyond the plant (``beyond_plant``: grip, steering) and
+  every summary figure (units in the column names), the run's wall time, the
   worker, the error, and the `testbed run` command that repeats the cell alone;
 - ``report.md`` with ``figures/``: the success rate per controller, and across each swept
   factor; max e_y, max e_psi and the median solve and step times per controller against each factor
@@ -101,8 +102,9 @@ def read_cells(out: Path) -> dict:
 def header(cells: dict) -> list[str]:
     """results.csv's header (module docstring)."""
     factor_cols = list(cells["cells"][0]["factors"]) if cells["cells"] else []
-    return ["hash", *factor_cols, "controller", "status", *(m for m, _ in METRICS), "wall_s",
-            "cpus", "load_start", "load_end", "worker", "code", "error", "command"]
+    return ["hash", *factor_cols, "controller", "status", "beyond_plant",
+            *(m for m, _ in METRICS), "wall_s", "cpus", "load_start", "load_end", "worker",
+            "code", "error", "command"]
 
 
 def cell_rows(cell: dict, rec: dict, names: list[str], command: str) -> list[list]:
@@ -117,7 +119,8 @@ def cell_rows(cell: dict, rec: dict, names: list[str], command: str) -> list[lis
         status = c["status"] if c else "failed"
         error = (c.get("error", "") if c else rec.get("error", "")) or ""
         metrics = [_get(c, path) if c else "" for _, path in METRICS]
-        out.append([rec["hash"], *factors, name, status, *metrics,
+        beyond = "+".join(rec.get("beyond_plant", []))  # "grip", "steering", "grip+steering"
+        out.append([rec["hash"], *factors, name, status, beyond, *metrics,
                     round(float(rec.get("wall_s", 0.0)), 3), *_load_cells(rec.get("load")),
                     rec.get("worker", ""), record_source(rec)[:12], error, command])
     return out
@@ -288,6 +291,12 @@ def _report(out: Path, cells: dict, header: list[str], table: list[list], sessio
                  f"{', '.join(names)} in lockstep); {len(sessions)} session(s), {wall:.1f} s "
                  f"of wall time, {60.0 * ran / wall if wall else 0.0:.1f} cells per minute, "
                  f"workers {', '.join(map(str, workers)) or 'none'}.")
+    beyond = {r[0] for r in table if r[col["beyond_plant"]]}
+    if beyond:
+        lines += ["", f"{len(beyond)} of these cells ask more than the plant gives (its grip or "
+                  f"steering, testbed.grip; column `beyond_plant`): their statuses in the "
+                  f"worst runs carry a `*`, and a car that \"completed\" one did not track "
+                  f"that reference."]
     lines += ["", "## Success rate", "", "| controller | completed | lost | failed | other |",
               "|---|---|---|---|---|"]
     for n in names:
@@ -338,7 +347,8 @@ def _report(out: Path, cells: dict, header: list[str], table: list[list], sessio
         ey = _num(r[col["e_y_max_m"]])
         fac = ", ".join(f"{h}={_fmt(r[col[h]])}" for h in fcols if r[col[h]] != "")
         err = str(r[col["error"]]).replace("|", "/")[:120]
-        lines.append(f"| {r[col['controller']]} | {r[col['status']]} | "
+        mark = "*" if r[col["beyond_plant"]] else ""
+        lines.append(f"| {r[col['controller']]} | {r[col['status']]}{mark} | "
                      f"{'' if math.isnan(ey) else f'{100 * ey:.2f}'} | {fac} | {err} |")
         commands.append(r[col["command"]])
     if commands:
