@@ -16,8 +16,9 @@ worker is a daemonic process, which :mod:`multiprocessing` refuses children), an
   the child is told to go and ends with ``os._exit(0)``: threads it left do not hold it; one
   that does not answer within :data:`CLOSE_WAIT_S` is killed.
 - A child whose parent is gone (killed, say) ends within :data:`ORPHAN_POLL_S`.
-- The child ignores SIGINT: a Ctrl-C reaches the whole process group, and the run, not the
-  plug-in, decides what it stops (testbed.signals).
+- The child is in a session of its own and ignores SIGINT: a terminal's Ctrl-C or hang-up
+  reaches the run alone, and the run, not the plug-in, decides what it stops
+  (testbed.signals).
 - What crosses is pickled: the plug-in gets its own reference and parameters (as in-process
   it gets deep copies), and its returns come back as values, checked by the same
   testbed.controllers.CheckedController as in-process. An exception it raises comes back as
@@ -119,7 +120,7 @@ class IsolatedController:
                 # holding a testbed/ of its own cannot stand in for this module.
                 [sys.executable, "-P", "-m", "testbed.isolation", str(theirs.fileno())],
                 pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, close_fds=True,
-                env=env)
+                env=env, start_new_session=True)  # a terminal's Ctrl-C reaches the run alone
         finally:
             theirs.close()
         self._conn = Connection(ours.detach())
