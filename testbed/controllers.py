@@ -245,6 +245,45 @@ class ContractError(RuntimeError):
     """A plug-in controller broke the interface (docs/controllers.md)."""
 
 
+class _ExitCalled(BaseException):
+    """``os._exit`` called by a plug-in running in this process (a BaseException, so that
+    its own ``except Exception`` does not take it)."""
+
+    def __init__(self, code: object) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+def _refuse_exit(code: object = 0) -> None:
+    raise _ExitCalled(code)
+
+
+def _guarded(what: str, call, *args, sys_exit_raises: bool = False):
+    """``call(*args)`` of a plug-in in this process: sys.exit and os._exit become a
+    ContractError (a plug-in must not end the run for everyone; os._exit ended the command
+    with the plug-in's code, outside the 0/1/2 contract), and the stop signals' handlers are
+    put back after it (``sys_exit_raises``: SystemExit goes on, for the factory's caller to
+    say). A crash in C code still ends the process: --isolate-plugins survives that too
+    (testbed.isolation)."""
+    import os
+
+    handlers = _stop_handlers()
+    real_exit, os._exit = os._exit, _refuse_exit
+    try:
+        return call(*args)
+    except SystemExit as exc:
+        if sys_exit_raises:
+            raise
+        raise ContractError(f"{what} called sys.exit({exc.code!r})") from None
+    except _ExitCalled as exc:
+        raise ContractError(f"{what} called os._exit({exc.code!r})") from None
+    except PluginProcessEnded as exc:
+        raise ContractError(str(exc)) from None
+    finally:
+        os._exit = real_exit
+        _restore(handlers)
+
+
 MAX_REPORTED_MS = 1e9  # 11.6 days: a reported step time beyond it is not a measurement
 
 
@@ -283,12 +322,7 @@ class CheckedController:
             self.inner.close()
 
     def _model_steering(self, kappa_1pm: float) -> float:
-        try:
-            out = self.inner.model_steering_rad(kappa_1pm)
-        except SystemExit as exc:
-            raise ContractError(f"model_steering_rad called sys.exit({exc.code!r})") from None
-        except PluginProcessEnded as exc:
-            raise ContractError(str(exc)) from None
+        out = _guarded("model_steering_rad", self.inner.model_steering_rad, kappa_1pm)
         try:
             d = float(out)
         except (TypeError, ValueError):
@@ -300,26 +334,10 @@ class CheckedController:
         return d
 
     def reset(self, state=None) -> None:
-        handlers = _stop_handlers()
-        try:
-            self.inner.reset(state)
-        except SystemExit as exc:  # a plug-in must not end the run for everyone
-            raise ContractError(f"reset called sys.exit({exc.code!r})") from None
-        except PluginProcessEnded as exc:
-            raise ContractError(str(exc)) from None
-        finally:
-            _restore(handlers)
+        _guarded("reset", self.inner.reset, state)
 
     def step(self, t_s, state):
-        handlers = _stop_handlers()
-        try:
-            out = self.inner.step(t_s, state)
-        except SystemExit as exc:
-            raise ContractError(f"step called sys.exit({exc.code!r})") from None
-        except PluginProcessEnded as exc:
-            raise ContractError(str(exc)) from None
-        finally:
-            _restore(handlers)
+        out = _guarded("step", self.inner.step, t_s, state)
         if not (isinstance(out, tuple) and len(out) == 2):
             raise ContractError(f"step returned {type(out).__name__} {_short(out)}, "
                                 f"not (Command, StepResult)")
@@ -407,14 +425,15 @@ def build_plugin(name: str, traj: Trajectory, params: MPCParams, isolate: bool =
             # max e_y went from 1.6e-5 to 1.7e-12 m in the same lockstep run).
             import copy
 
-            ctrl = plugin_factory(name)(copy.deepcopy(traj), copy.deepcopy(params))
+            ctrl = _guarded("its factory", plugin_factory(name), copy.deepcopy(traj),
+                            copy.deepcopy(params), sys_exit_raises=True)
             missing = [m for m in ("reset", "step") if not callable(getattr(ctrl, m, None))]
             kind = f"{type(ctrl).__name__} {_short(ctrl)}"
     except UnknownControllerError as exc:
         return UnbuiltController(name, str(exc))
     except InconsistentParametersError:
         raise
-    except PluginProcessEnded as exc:  # its process ended while it was built
+    except (PluginProcessEnded, ContractError) as exc:  # its process ended, or os._exit
         return UnbuiltController(name, f"could not be built: {exc}")
     except (Exception, SystemExit) as exc:
         return UnbuiltController(name, f"could not be built: {type(exc).__name__}: {exc}")

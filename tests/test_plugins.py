@@ -748,8 +748,14 @@ class Threads(Hold):
         super().reset(state)
         threading.Thread(target=time.sleep, args=(3600,)).start()
 
+class ExitsInReset(Hold):
+    def reset(self, state):
+        os._exit(5)
+
 def exits(r, p): return Exits(r, p)
 def threads(r, p): return Threads(r, p)
+def exits_in_reset(r, p): return ExitsInReset(r, p)
+def exits_when_built(r, p): os._exit(3)
 '''
 
 
@@ -782,6 +788,26 @@ def test_an_isolated_plugin_that_exits_or_leaves_threads_fails_alone(plugin_modu
     assert s["lpv"]["status"] == s["killers:threads"]["status"] == "completed"
     assert len((tmp / "o" / "lpv.csv").read_text().splitlines()) == 1 + 20  # every period
     assert [c.process.returncode for c in started] == [7, 0]  # the thread held nothing
+
+
+def test_a_plugin_in_the_runs_process_cannot_end_it_with_os_exit(plugin_module, capsys):
+    """Issue 33: os._exit(7) in a step ended `testbed run` with exit 7, outside the 0/1/2
+    contract, and the others' logs cut at their last flush. In the run's own process os._exit
+    is refused while a plug-in runs (its factory, reset and step): that controller fails with
+    what it called, and the others run to the end."""
+    tmp = plugin_module("killers", KILLERS)
+    code, _, err = run_cli(capsys, "run", "--scenario", "lane-change", "--controllers",
+                           "lpv,killers:exits,killers:exits_in_reset,killers:exits_when_built",
+                           "--plant", "ideal", "--duration", "2", "--no-plots", "--no-replay",
+                           "--out", str(tmp / "o"))
+    assert code == 1 and "Traceback" not in err
+    s = json.loads((tmp / "o" / "summary.json").read_text())["controllers"]
+    assert s["lpv"]["status"] == "completed"
+    assert s["killers:exits"]["error"] == "t = 0.4 s: controller step called os._exit(7)"
+    assert s["killers:exits_in_reset"]["error"] == "controller reset called os._exit(5)"
+    assert s["killers:exits_when_built"]["error"] == ("could not be built: its factory called "
+                                                      "os._exit(3)")
+    assert os._exit.__name__ == "_exit"  # the real one, put back
 
 
 def test_an_isolated_plugins_exception_comes_back_as_itself_or_as_text():
