@@ -3,8 +3,9 @@
 In the run's own process a plug-in can end everything: ``os._exit(7)`` in ``step`` ended
 `testbed run` with exit 7 and the other controllers' logs cut at their last flush, and a
 thread it left running kept the command from exiting. Here the plug-in lives in a child
-Python process (``python -P -m testbed.isolation FD``, started with :mod:`subprocess`: a Dask
-worker is a daemonic process, which :mod:`multiprocessing` refuses children), and
+Python process (``python -P -m testbed.isolation FD PARENT_PID``, started with
+:mod:`subprocess`: a Dask worker is a daemonic process, which :mod:`multiprocessing` refuses
+children), and
 :class:`IsolatedController` stands in for it in the run: each ``reset``, ``step``,
 ``model_steering_rad`` and ``estimates`` call is sent over a pipe and its return sent back.
 
@@ -15,7 +16,8 @@ worker is a daemonic process, which :mod:`multiprocessing` refuses children), an
 - At the end of the run (:meth:`IsolatedController.close`), or when the stand-in is dropped,
   the child is told to go and ends with ``os._exit(0)``: threads it left do not hold it; one
   that does not answer within :data:`CLOSE_WAIT_S` is killed.
-- A child whose parent is gone (killed, say) ends within :data:`ORPHAN_POLL_S`.
+- A child whose parent is gone (killed, say) ends with it: at once on Linux, within
+  :data:`ORPHAN_POLL_S` elsewhere.
 - The child is in a session of its own and ignores SIGINT: a terminal's Ctrl-C or hang-up
   reaches the run alone, and the run, not the plug-in, decides what it stops
   (testbed.signals).
@@ -118,7 +120,8 @@ class IsolatedController:
             self.process = subprocess.Popen(
                 # -P: the current folder is not put first on the child's path, so a folder
                 # holding a testbed/ of its own cannot stand in for this module.
-                [sys.executable, "-P", "-m", "testbed.isolation", str(theirs.fileno())],
+                [sys.executable, "-P", "-m", "testbed.isolation", str(theirs.fileno()),
+                 str(os.getpid())],
                 pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, close_fds=True,
                 env=env, start_new_session=True)  # a terminal's Ctrl-C reaches the run alone
         finally:
@@ -228,11 +231,24 @@ def _answer(conn: Connection, call, args: tuple, sent=lambda value: value) -> ob
 
 
 def _end_with(parent: int) -> None:
-    """End this process within :data:`ORPHAN_POLL_S` of its parent's end, even in the middle
-    of a plug-in's step (a campaign's worker killed for a cell past its time limit would
-    otherwise leave a plug-in that sleeps an hour sleeping)."""
+    """End this process with its parent, even in the middle of a plug-in's step (a campaign's
+    worker killed for a cell past its time limit would otherwise leave a plug-in that sleeps
+    an hour sleeping; one killed with its sweep would go on building the plug-in, unseen).
+    On Linux the kernel kills it the moment the parent's thread that started it ends
+    (PR_SET_PDEATHSIG: that thread runs the whole run); elsewhere, and as a second guard, it
+    ends within :data:`ORPHAN_POLL_S`."""
     import threading
     import time
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass  # the poll below still holds
+    if os.getppid() != parent:  # the parent went before the guard was set
+        os._exit(0)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -242,11 +258,12 @@ def _end_with(parent: int) -> None:
     threading.Thread(target=watch, name="testbed-isolation-parent", daemon=True).start()
 
 
-def serve(conn: Connection) -> None:
+def serve(conn: Connection, parent: int) -> None:
     """Build the plug-in the first message names, then answer calls until told to close or
-    the parent goes (then end at once: threads the plug-in left must not hold the process)."""
+    the parent (pid ``parent``) goes; then end at once: threads the plug-in left must not
+    hold the process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _end_with(os.getppid())
+    _end_with(parent)
     ctrl: Any = None
     while True:
         try:
@@ -263,4 +280,4 @@ def serve(conn: Connection) -> None:
 
 
 if __name__ == "__main__":
-    serve(Connection(int(sys.argv[1])))
+    serve(Connection(int(sys.argv[1])), int(sys.argv[2]))

@@ -426,6 +426,7 @@ def test_d10_ctrl_c_while_the_command_line_loads(monkeypatch, capsys):
 # is still importing: sent from within, after `import testbed`, so no timing is involved.
 LOADING = """
 import os, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)  # whatever this process inherited
 sys.argv[0] = os.path.join("somewhere", "bin", {name!r})
 import testbed
 print(signal.getsignal(signal.SIGINT) is signal.default_int_handler, flush=True)
