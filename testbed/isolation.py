@@ -30,8 +30,8 @@ children), and
 - Not carried over: the plug-in's ``tracker`` (the compensation then projects the pose with its
   own).
 
-The cost is a pickled round trip per call (about 0.2-0.3 ms) and a child's start per run
-(about 0.13 s): ``scripts/isolation_cost.py`` measures both (docs/controllers.md).
+The cost is a pickled round trip per call (about 0.3 ms) and a child's start per run (about
+0.15 s): ``scripts/isolation_cost.py`` measures both (docs/controllers.md).
 """
 
 from __future__ import annotations
@@ -43,12 +43,10 @@ import subprocess
 import sys
 import weakref
 from multiprocessing.connection import Connection
-from pathlib import Path
 from typing import Any
 
 CLOSE_WAIT_S = 5.0  # a child told to go that has not ended by then is killed
 ORPHAN_POLL_S = 0.5  # how often the child looks whether its parent is still there
-START_WAIT_S = 120.0  # a child that has not built the plug-in by then is taken as hung
 # What the stand-in carries over when the plug-in has it (docs/controllers.md).
 OPTIONAL = ("model_steering_rad", "estimates")
 
@@ -111,15 +109,15 @@ class IsolatedController:
         self.name = name
         self.cpu_s = 0.0  # the CPU time (s) the calls took in the child, in total
         ours, theirs = socket.socketpair()
-        # The folder this package is in, first: the child finds this testbed whether it is
-        # installed or run from a checkout (-P leaves the current folder out).
-        here = str(Path(__file__).resolve().parents[1])
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-            [here, *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))])}
+        # This process's import path, in its order (as the kernels' build gets it): the child
+        # finds this very testbed, installed or run from a checkout, and nothing ahead of
+        # the standard library that this process does not have there.
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
         try:
             self.process = subprocess.Popen(
-                # -P: the current folder is not put first on the child's path, so a folder
-                # holding a testbed/ of its own cannot stand in for this module.
+                # -P: the current folder is not put first on the child's path (unless this
+                # process has it), so a folder holding a testbed/ of its own cannot stand in
+                # for this module.
                 [sys.executable, "-P", "-m", "testbed.isolation", str(theirs.fileno()),
                  str(os.getpid())],
                 pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, close_fds=True,
@@ -128,8 +126,9 @@ class IsolatedController:
             theirs.close()
         self._conn = Connection(ours.detach())
         self._finalizer = weakref.finalize(self, _shutdown, self.process, self._conn)
-        caps = self._call("build", (list(sys.path), by_name, reference, params),
-                          wait_s=START_WAIT_S)
+        # No time limit: a factory may take as long as in this process (a campaign's
+        # --cell-timeout-s bounds a cell); a child that dies starting is an EOF, said.
+        caps = self._call("build", (list(sys.path), by_name, reference, params))
         for method in OPTIONAL:
             if method in caps:
                 setattr(self, method, self._method(method))
@@ -151,14 +150,11 @@ class IsolatedController:
         self._finalizer()
         return PluginProcessEnded(f"process {_how_it_ended(code)} during {during}")
 
-    def _call(self, method: str, args: tuple, wait_s: float | None = None) -> Any:
+    def _call(self, method: str, args: tuple) -> Any:
         if not self._finalizer.alive:
             raise PluginProcessEnded(f"process was closed before {method}")
         try:
             self._conn.send((method, args))
-            if wait_s is not None and not self._conn.poll(wait_s):
-                self.process.kill()
-                raise self._ended(f"{method} (no answer in {wait_s:g} s)")
             message = self._conn.recv_bytes()
         except (EOFError, OSError):
             raise self._ended(method) from None
