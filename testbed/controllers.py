@@ -405,8 +405,6 @@ def _restore(handlers: list) -> None:
             signal.signal(sig, handler)
 
 
-
-
 def build_plugin(name: str, traj: Trajectory, params: MPCParams, isolate: bool = False):
     """Build a plug-in controller and check it has the interface's methods; UnbuiltController
     (``failed`` before the first period) when its factory raises or returns something else.
@@ -438,9 +436,8 @@ def build_plugin(name: str, traj: Trajectory, params: MPCParams, isolate: bool =
     except (Exception, SystemExit) as exc:
         return UnbuiltController(name, f"could not be built: {type(exc).__name__}: {exc}")
     if missing:
-        close = getattr(ctrl, "close", None)
-        if close is not None:
-            close()
+        if isolate:  # its process goes; a plug-in's own close() is not the interface's
+            ctrl.close()
         return UnbuiltController(
             name, f"could not be built: its factory returned {kind}, which has no "
                   f"{' or '.join(missing)} method")

@@ -163,8 +163,9 @@ def run_title(summary: dict) -> str:
         parts.append("no compensation")
     # A reference that asks more than the plant gives (testbed.grip): every status shown is
     # on a reference it cannot follow.
-    parts += [f"beyond this plant's {k}" for k in ("grip", "steering")
-              if isinstance(summary.get(k), dict) and summary[k].get("warning")]
+    from testbed.output.console import beyond_plant
+
+    parts += [f"beyond this plant's {k}" for k in beyond_plant(summary)]
     return "; ".join(parts)
 
 

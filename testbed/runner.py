@@ -429,7 +429,7 @@ def _stop_name() -> str:
     or a KeyboardInterrupt raised otherwise (a program's own, Ctrl-C in a Python session)."""
     from testbed.signals import STOP
 
-    return STOP.named().strip(" ()") or "KeyboardInterrupt"
+    return STOP.signal_seen or "KeyboardInterrupt"
 
 
 def _reraise_interrupt(exc: BaseException) -> None:

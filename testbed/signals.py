@@ -55,10 +55,15 @@ class Stop:
         """From now on, signals only set the flag (the folder is being written)."""
         self._mode, self._held_at = "hold", self.count
 
+    @property
+    def signal_seen(self) -> str:
+        """The name of the signal that stopped the command ("SIGTERM"), or "" when none came
+        (a KeyboardInterrupt raised otherwise)."""
+        return self.signal_name if self.requested else ""
+
     def named(self) -> str:
-        """The signal that stopped the command, to follow "interrupted": " (SIGTERM)", or ""
-        when none came (a KeyboardInterrupt raised otherwise)."""
-        return f" ({self.signal_name})" if self.requested and self.signal_name else ""
+        """:attr:`signal_seen` to follow "interrupted": " (SIGTERM)", or "" when none came."""
+        return f" ({self.signal_seen})" if self.signal_seen else ""
 
     @property
     def since_hold(self) -> bool:

@@ -810,6 +810,34 @@ def test_a_plugin_in_the_runs_process_cannot_end_it_with_os_exit(plugin_module, 
     assert os._exit.__name__ == "_exit"  # the real one, put back
 
 
+CLOSER = '''
+import os
+
+class Closer:
+    """No reset or step; a close of its own that must not be called by the testbed."""
+    def close(self):
+        open(os.environ["CLOSER_MARK"], "w").close()
+
+def make(r, p): return Closer()
+'''
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_an_unbuilt_plugins_own_close_is_not_called(plugin_module, capsys, monkeypatch,
+                                                    isolate):
+    """A factory that returns an object without reset and step is `failed`; the testbed
+    ends the isolated child it built, but never calls a method the interface does not name
+    (the first version of the isolation closed any object with a `close`)."""
+    tmp = plugin_module("closer", CLOSER)
+    monkeypatch.setenv("CLOSER_MARK", str(tmp / "closed"))
+    run_cli(capsys, "run", "--scenario", "lane-change", "--controllers", "closer:make",
+            *(["--isolate-plugins"] if isolate else []), "--plant", "ideal", "--duration",
+            "1", "--no-plots", "--no-replay", "--out", str(tmp / "o"))
+    c = json.loads((tmp / "o" / "summary.json").read_text())["controllers"]["closer:make"]
+    assert c["status"] == "failed" and "has no reset or step method" in c["error"]
+    assert not (tmp / "closed").exists()
+
+
 def test_an_isolated_plugins_exception_comes_back_as_itself_or_as_text():
     """An exception the child cannot pickle comes back as a RuntimeError with its type and
     text; one it can, as itself (the in-process run reports the same repr)."""

@@ -209,8 +209,9 @@ def load_run(run_dir: Path) -> Replay:
         bits.append(f"latency {summary['latency']}")
     if isinstance(summary.get("perturb"), dict) and summary["perturb"]:
         bits.append(f"seed {summary.get('seed', 0)}")
-    bits += [f"beyond this plant's {k}" for k in ("grip", "steering")
-             if isinstance(summary.get(k), dict) and summary[k].get("warning")]
+    from testbed.output.console import beyond_plant
+
+    bits += [f"beyond this plant's {k}" for k in beyond_plant(summary)]
     closed = bool(np.hypot(*(ref[-1] - ref[0])) < 1e-3)
     return Replay(title=f"{scenario}: {names} (testbed replay)", subtitle="; ".join(bits),
                   reference_xy=ref, closed=closed, bounds=bounds, cars=cars)

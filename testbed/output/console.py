@@ -33,11 +33,21 @@ def _ratio_baseline(names: list[str]) -> str | None:
     return next((n for n in names if n.startswith("lpv")), None)
 
 
+def beyond_plant(summary: dict) -> dict[str, str]:
+    """What the plant cannot give that the run's reference asks, by kind ("grip",
+    "steering"): summary.json's warnings of testbed.grip. The one reading of them that the
+    table, the figures' titles, the replay and a campaign's records share."""
+    out = {}
+    for k in ("grip", "steering"):
+        warning = summary[k].get("warning") if isinstance(summary.get(k), dict) else None
+        if warning:
+            out[k] = warning
+    return out
+
+
 def reference_caveats(summary: dict) -> list[str]:
-    """What the plant cannot give that the run's reference asks (summary.json's ``grip`` and
-    ``steering`` warnings, testbed.grip): every status of the run is read against them."""
-    return [w for w in (summary.get(k, {}).get("warning") for k in ("grip", "steering")
-                        if isinstance(summary.get(k), dict)) if w]
+    """The warnings of :func:`beyond_plant`: every status of the run is read against them."""
+    return list(beyond_plant(summary).values())
 
 
 def print_run_table(summary: dict) -> None:
@@ -223,5 +233,5 @@ def sweep_progress(total: int, running: int):
     return _SweepBar(total, running)
 
 
-__all__ = ["RUN_COLUMNS", "print_run_table", "progress_bar", "reference_caveats",
+__all__ = ["RUN_COLUMNS", "beyond_plant", "print_run_table", "progress_bar", "reference_caveats",
            "steps_progress", "sweep_progress"]

@@ -96,9 +96,10 @@ def run_cell(payload: dict, keep_logs: bool = False) -> dict:
     record["load"] = summary["load"]
     # What the plant cannot give that the reference asks (testbed.grip): every status of the
     # cell is read against it, as `testbed run`'s table marks it.
-    record["beyond_plant"] = [k for k in ("grip", "steering")
-                              if isinstance(summary.get(k), dict) and summary[k].get("warning")]
-    record["caveats"] = [summary[k]["warning"] for k in record["beyond_plant"]]
+    from testbed.output.console import beyond_plant
+
+    beyond = beyond_plant(summary)
+    record["beyond_plant"], record["caveats"] = list(beyond), list(beyond.values())
     record["wall_s"] = time.perf_counter() - t0
     record["ended_unix"] = time.time()  # on the worker's clock
     if keep_logs:
